@@ -1,0 +1,90 @@
+"""``python -m hyq_cosim.bench``: how fast the multibody model runs on this machine.
+
+Prints, as tables: wall seconds per simulated second and multibody steps per second for standing and the
+sine trot on both terrains (median of ``--repeats`` runs), where a step's time goes (Exudyn's solver
+timers plus the native kernel), and the cost of a state readout and of a torque update in microseconds.
+Targets (issue 2): wall <= 0.2 s per simulated second with contact (>= 5x real time on one core).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import numpy as np
+
+from .config import ModelConfig
+from .terrain import TerrainConfig
+
+
+def _time_per_call(fn, n: int) -> float:
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - t0) / n * 1e6
+
+
+def bench_gaits(duration: float, repeats: int) -> list[tuple]:
+    from .simulate import run
+
+    rows = []
+    for gait in ("stand", "sine-trot"):
+        for terrain in ("flat", "cobblestones"):
+            cfg = ModelConfig(terrain=TerrainConfig(kind=terrain, seed=3))
+            walls = [run(gait, duration, cfg)[0]["wall_per_sim_s"] for _ in range(repeats)]
+            w = statistics.median(walls)
+            rows.append((gait, terrain, w, 1.0 / w, 1.0 / (w * cfg.step_size) if w > 0 else float("nan")))
+    return rows
+
+
+def bench_parts() -> dict[str, float]:
+    from .gaits import StandGait
+    from .model import HyQModel
+
+    model = HyQModel()
+    gait = StandGait(model.robot)
+    s = model.state()
+    tau = np.zeros(12)
+    for _ in range(500):
+        model.step(gait.torques(model.time, s.joint_angles, s.joint_velocities))
+        s = model.state()
+    n = 2000
+    res = {
+        "communication step (1 ms = 4 multibody steps)": _time_per_call(lambda: model.step(), n),
+        "state readout (RobotState)": _time_per_call(model.state, n),
+        "torque update (set_joint_torques)": _time_per_call(lambda: model.set_joint_torques(tau), n),
+        "native kernel: contact + stops (one call)": _time_per_call(
+            lambda: model.kernel.forces(model.kernel.handle, model._p_q, model._p_qd, model._p_tau, model._p_f,
+                                        0, None, None, None, None, None), n),
+        "stand-gait PD law (Python)": _time_per_call(
+            lambda: gait.torques(model.time, s.joint_angles, s.joint_velocities), n),
+    }
+    timer = model.solver.timer
+    steps = model._steps
+    for name in ("massMatrix", "factorization", "ODE2RHS", "integrationFormula"):
+        res[f"Exudyn {name} per multibody step"] = getattr(timer, name) / steps * 1e6
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m hyq_cosim.bench", description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run (default 3)")
+    ap.add_argument("--repeats", type=int, default=3, help="runs per case; the median is shown (default 3)")
+    args = ap.parse_args(argv)
+    if args.duration <= 0 or args.repeats < 1:
+        ap.error("--duration must be > 0 and --repeats >= 1")
+    print(f"Exudyn module: {os.environ.get('EXUDYN_MODULE', 'default')}; step 0.25 ms ExplicitEuler; "
+          f"median of {args.repeats} x {args.duration:g} s\n")
+    print(f"{'gait':<10} {'terrain':<13} {'wall s / sim s':>15} {'x real time':>12} {'steps / s':>10}")
+    for gait, terrain, w, rt, sps in bench_gaits(args.duration, args.repeats):
+        print(f"{gait:<10} {terrain:<13} {w:>15.3f} {rt:>12.2f} {sps:>10.0f}")
+    print(f"\n{'part':<52} {'us':>8}")
+    for name, us in bench_parts().items():
+        print(f"{name:<52} {us:>8.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

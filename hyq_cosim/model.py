@@ -1,0 +1,241 @@
+"""HyQ as one Exudyn ``ObjectKinematicTree``, stepped by the co-simulation master.
+
+Coordinates (18): a virtual floating base ``PrismaticX, PrismaticY, PrismaticZ, RevoluteZ, RevoluteY,
+RevoluteX`` (x, y, z, yaw, pitch, roll; the trunk's mass on link 5) and the 12 leg joints in the order
+lf, rf, lh, rh x (haa, hfe, kfe). Everything is built from :class:`QuadrupedDescription` (the URDF).
+
+Per multibody step the native kernel turns the state into generalized forces (foot contact, joint
+stops, the joint torques held over the communication step) and Exudyn takes one explicit step. With
+``ExplicitEuler`` the kernel's force is exactly the force Euler evaluates at the step's start, so the
+split loses nothing. Usage::
+
+    model = HyQModel()
+    model.reset()                       # standing on the home pose above the ground
+    for _ in range(1000):
+        model.step(torques)             # one communication step (default 1 ms)
+        s = model.state()               # RobotState: views into one preallocated buffer
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .config import ModelConfig
+from .description import HOME_POSE, QuadrupedDescription, leg_forward_kinematics, load_hyq
+from .kernel import READOUT_LAYOUT, READOUT_SIZE, ContactKernel, ptr
+from .terrain import HeightField, make_terrain
+
+import exudyn as exu
+from exudyn.itemInterface import NodeGenericODE2, ObjectKinematicTree
+
+N_COORD = 18
+N_JOINT = 12
+_AXIS_TYPES = {(1, 0, 0): "X", (0, 1, 0): "Y", (0, 0, 1): "Z"}
+
+
+class SimulationError(RuntimeError):
+    """The multibody step failed or produced a non-finite state."""
+
+
+class RobotState:
+    """A state snapshot; every field is a view into one buffer that :meth:`HyQModel.state` refreshes.
+
+    World frame: x forward, y left, z up. Base frame: the trunk frame. Forces in N, lengths in m.
+    Fields: time, q (18), qd (18), joint_angles, joint_velocities, joint_torques (12, as applied by the
+    actuators), base_position, base_euler (yaw, pitch, roll), base_rotation (3x3, base to world),
+    base_quaternion (w, x, y, z), linear_velocity_world/base, angular_velocity_world/base, com,
+    com_velocity, foot_positions_world/base (4x3), foot_velocities_world, contact_forces (4x3, on the
+    feet), contact_points, in_contact (4, 0/1), centre_of_pressure (NaN without contact),
+    total_normal_force, kinetic_energy, potential_energy.
+    """
+
+    def __init__(self):
+        self.buffer = np.zeros(READOUT_SIZE)
+        self.q = np.zeros(N_COORD)
+        self.qd = np.zeros(N_COORD)
+        self.joint_torques = np.zeros(N_JOINT)
+        self.time = 0.0
+        for name, (offset, shape) in READOUT_LAYOUT.items():
+            if shape:
+                n = int(np.prod(shape))
+                setattr(self, name, self.buffer[offset:offset + n].reshape(shape))
+        self.joint_angles = self.q[6:]
+        self.joint_velocities = self.qd[6:]
+        self.base_position = self.q[0:3]
+        self.base_euler = self.q[3:6]
+        self.linear_velocity_world = self.qd[0:3]
+
+    @property
+    def kinetic_energy(self) -> float:
+        return float(self.buffer[READOUT_LAYOUT["kinetic_energy"][0]])
+
+    @property
+    def potential_energy(self) -> float:
+        return float(self.buffer[READOUT_LAYOUT["potential_energy"][0]])
+
+    @property
+    def total_normal_force(self) -> float:
+        return float(self.buffer[READOUT_LAYOUT["total_normal_force"][0]])
+
+    def copy(self) -> "RobotState":
+        other = RobotState()
+        other.buffer[:] = self.buffer
+        other.q[:] = self.q
+        other.qd[:] = self.qd
+        other.joint_torques[:] = self.joint_torques
+        other.time = self.time
+        return other
+
+
+class HyQModel:
+    """The multibody model: set joint torques, advance one communication step, read the state."""
+
+    def __init__(self, config: ModelConfig | None = None, robot: QuadrupedDescription | None = None,
+                 terrain: HeightField | None = None, comm_step: float = 1e-3):
+        self.config = config or ModelConfig()
+        self.robot = robot or load_hyq()
+        self.terrain = terrain if terrain is not None else make_terrain(self.config.terrain)
+        ratio = comm_step / self.config.step_size
+        if comm_step <= 0 or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"comm_step = {comm_step} s must be a positive integer multiple of "
+                             f"model.step_size = {self.config.step_size} s")
+        self.comm_step = comm_step
+        self.substeps = int(round(ratio))
+        self.mass = self.robot.total_mass
+        c = self.config
+        self.kernel = ContactKernel(
+            self.robot, self.terrain, gravity=c.gravity, contact_stiffness=c.contact.stiffness,
+            contact_damping=c.contact.damping, tangential_stiffness=c.contact.tangential_stiffness,
+            tangential_damping=c.contact.tangential_damping, friction=c.contact.friction,
+            stop_stiffness=c.stop_stiffness, stop_damping=c.stop_damping)
+        # preallocated buffers and the pointers the hot loop passes to the kernel
+        self._q, self._qd = np.zeros(N_COORD), np.zeros(N_COORD)
+        self._f = np.zeros(N_COORD)
+        self._tau = np.zeros(N_JOINT)
+        self._p_q, self._p_qd, self._p_f, self._p_tau = ptr(self._q), ptr(self._qd), ptr(self._f), ptr(self._tau)
+        self._state = RobotState()
+        self._p_readout = ptr(self._state.buffer)
+        self._p_state_q, self._p_state_qd, self._p_state_tau = (ptr(self._state.q), ptr(self._state.qd),
+                                                                ptr(self._state.joint_torques))
+        self._kernel_forces, self._kernel_handle = self.kernel.forces, self.kernel.handle
+        self._build_exudyn()
+        self.reset()
+
+    # ---- construction -------------------------------------------------------------------------
+    def _build_exudyn(self) -> None:
+        self.SC = exu.SystemContainer()
+        self.mbs = self.SC.AddSystem()
+        jt = exu.JointType
+        joint_types = [jt.PrismaticX, jt.PrismaticY, jt.PrismaticZ, jt.RevoluteZ, jt.RevoluteY, jt.RevoluteX]
+        parents = [-1, 0, 1, 2, 3, 4]
+        rotations = [np.eye(3)] * 6
+        offsets = [np.zeros(3)] * 6
+        masses = [0.0] * 5 + [self.robot.trunk.inertial.mass]
+        coms = [np.zeros(3)] * 5 + [self.robot.trunk.inertial.com]
+        inertias = [np.zeros((3, 3))] * 5 + [self.robot.trunk.inertial.inertia]
+        for leg in self.robot.legs:
+            for k, (joint, link) in enumerate(zip(leg.joints, leg.links)):
+                key = tuple(int(round(a)) for a in joint.axis)
+                if key not in _AXIS_TYPES or not np.allclose(joint.axis, key):
+                    raise ValueError(f"joint {joint.name!r}: axis {joint.axis} must be a unit x, y or z axis "
+                                     "for Exudyn's kinematic tree")
+                joint_types.append(getattr(jt, "Revolute" + _AXIS_TYPES[key]))
+                parents.append(5 if k == 0 else len(parents) - 1)
+                rotations.append(joint.origin_rotation)
+                offsets.append(joint.origin_xyz)
+                masses.append(link.inertial.mass)
+                coms.append(link.inertial.com)
+                inertias.append(link.inertial.inertia)
+        self.node = self.mbs.AddNode(NodeGenericODE2(
+            referenceCoordinates=[0.0] * N_COORD, initialCoordinates=[0.0] * N_COORD,
+            initialCoordinates_t=[0.0] * N_COORD, numberOfODE2Coordinates=N_COORD))
+        self.tree = self.mbs.AddObject(ObjectKinematicTree(
+            nodeNumber=self.node, jointTypes=joint_types, linkParents=parents,
+            jointTransformations=exu.Matrix3DList(rotations), jointOffsets=exu.Vector3DList(offsets),
+            linkInertiasCOM=exu.Matrix3DList(inertias), linkCOMs=exu.Vector3DList(coms), linkMasses=masses,
+            gravity=[0.0, 0.0, -self.config.gravity], forceUserFunction=self._generalized_forces,
+            visualization={"show": False, "showLinks": False, "showJoints": False, "color": [-1.0] * 4,
+                           "graphicsDataList": []}))
+        self.mbs.Assemble()
+        ss = exu.SimulationSettings()
+        h = self.config.step_size
+        ss.timeIntegration.numberOfSteps = 1
+        ss.timeIntegration.endTime = h
+        ss.timeIntegration.solverType = getattr(exu.DynamicSolverType, self.config.integrator)
+        ss.timeIntegration.verboseMode = 0
+        ss.timeIntegration.automaticStepSize = False
+        ss.timeIntegration.explicit.computeEndOfStepAccelerations = False
+        ss.solution.file.write = False
+        self.sim_settings = ss
+        self.solver = exu.MainSolverExplicit()
+
+    # ---- state ---------------------------------------------------------------------------------
+    def home_coordinates(self, x: float = 0.0, y: float = 0.0, clearance: float = 0.002) -> np.ndarray:
+        """Coordinates with the legs in the home pose and the lowest foot ``clearance`` above the ground."""
+        q = np.zeros(N_COORD)
+        q[6:] = HOME_POSE
+        feet = [leg_forward_kinematics(leg, HOME_POSE[3 * i:3 * i + 3]) for i, leg in enumerate(self.robot.legs)]
+        radius = self.robot.legs[0].foot_radius
+        ground = max(self.terrain_max_height_under(x + f[0], y + f[1], radius) for f in feet)
+        q[0], q[1] = x, y
+        q[2] = ground + radius + clearance - min(f[2] for f in feet)
+        return q
+
+    def terrain_max_height_under(self, x: float, y: float, r: float) -> float:
+        pts = [(x + dx, y + dy) for dx in (-r, 0, r) for dy in (-r, 0, r)]
+        return max(self.terrain.height_at(px, py) for px, py in pts)
+
+    def reset(self, q: np.ndarray | None = None, qd: np.ndarray | None = None) -> None:
+        """Restart at time 0 from coordinates ``q`` (default: home pose just above ground) and ``qd``."""
+        q = self.home_coordinates() if q is None else np.asarray(q, dtype=float)
+        qd = np.zeros(N_COORD) if qd is None else np.asarray(qd, dtype=float)
+        if q.shape != (N_COORD,) or qd.shape != (N_COORD,):
+            raise ValueError(f"q and qd must have shape ({N_COORD},), got {q.shape} and {qd.shape}")
+        self.mbs.SetNodeParameter(self.node, "initialCoordinates", q.tolist())
+        self.mbs.SetNodeParameter(self.node, "initialCoordinates_t", qd.tolist())
+        self.mbs.Assemble()
+        self.solver.InitializeSolver(self.mbs, self.sim_settings)
+        self.kernel.reset_contacts()
+        self._tau[:] = 0.0
+        self.time = 0.0
+        self._steps = 0
+        self._sd = self.mbs.systemData
+
+    # ---- stepping ------------------------------------------------------------------------------
+    def set_joint_torques(self, tau: np.ndarray) -> None:
+        """Joint torques [N m] held (zero-order hold) over the following communication steps."""
+        self._tau[:] = tau
+
+    def _generalized_forces(self, mbs, t, item, q, qd):
+        """Exudyn's force callback: one call per ExplicitEuler step (the kernel advances friction state)."""
+        self._q[:] = q
+        self._qd[:] = qd
+        self._kernel_forces(self._kernel_handle, self._p_q, self._p_qd, self._p_tau, self._p_f, 1,
+                            None, None, None, None, None)
+        return self._f
+
+    def step(self, tau: np.ndarray | None = None) -> None:
+        """Advance one communication step (``substeps`` multibody steps) with the held joint torques."""
+        if tau is not None:
+            self._tau[:] = tau
+        self._steps += self.substeps
+        self.solver.it.endTime = self._steps * self.config.step_size
+        try:
+            self.solver.SolveSteps(self.mbs, self.sim_settings)
+        except Exception as exc:  # Exudyn raises on a singular mass matrix, NaN, ...
+            raise SimulationError(f"multibody step failed at t = {self.time:.4f} s: {exc}") from exc
+        self.time = self._steps * self.config.step_size
+        if not math.isfinite(self._q[2]):
+            raise SimulationError(f"multibody state is not finite at t = {self.time:.4f} s")
+
+    def state(self) -> RobotState:
+        """Refresh and return the state snapshot (the same object every call: copy() to keep one)."""
+        s = self._state
+        s.q[:] = self._sd.GetODE2Coordinates()
+        s.qd[:] = self._sd.GetODE2Coordinates_t()
+        s.joint_torques[:] = self._tau
+        s.time = self.time
+        self.kernel.readout(self._kernel_handle, self._p_state_q, self._p_state_qd, self._p_state_tau,
+                            self._p_readout)
+        return s

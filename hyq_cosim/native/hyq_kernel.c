@@ -1,0 +1,374 @@
+/* hyq_kernel.c: per-step foot contact, joint-range stops and state readout for HyQ's Exudyn model.
+ *
+ * Exudyn integrates the kinematic tree; this kernel computes, once per multibody step, the generalized
+ * forces that Exudyn's own contact would otherwise give, with a model chosen to have neither pitfall of
+ * penalty contact under explicit integration (see docs/model.md):
+ *   - normal force  Fn = max(0, kn*delta + dn*delta_dot)   (never pulls at lift-off)
+ *   - friction: an elastic anchor (bristle) per foot, Ft = -kt*s - dt*v_t, capped at mu*Fn; the anchor
+ *     slides only when the cap is reached, so a standing foot has true static friction (no creep).
+ * Coordinates follow the Exudyn tree: q[0..2] base x,y,z; q[3..5] yaw, pitch, roll (Rz*Ry*Rx);
+ * q[6..17] leg joints in the order lf, rf, lh, rh x (haa, hfe, kfe).
+ * The kernel holds no global state; all state lives in the HyqKernel struct owned by the caller.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define NLEG 4
+#define NJ 12
+#define NQ 18
+#define NB 13 /* trunk + 12 leg links */
+
+#if defined(_WIN32)
+#define EXPORT __declspec(dllexport)
+#else
+#define EXPORT __attribute__((visibility("default")))
+#endif
+
+typedef struct {
+    double R0[NJ][9], o0[NJ][3], axis[NJ][3]; /* joint pre-transform (parent frame) and axis */
+    double mass[NB], com[NB][3], inertia[NB][9];
+    double foot[NLEG][3], radius, gravity;
+    double kn, dn, kt, dt, mu;
+    double qlo[NJ], qhi[NJ], kstop, dstop;
+    int nx, ny;
+    double x0, y0, dx, dy;
+    double *H; /* nx*ny heights, x-major; owned here */
+    double anchor[NLEG][3];
+    int touching[NLEG];
+    /* kinematics scratch, world frame */
+    double R[NB][9], o[NB][3], w[NB][3], v[NB][3], jaxis[NJ][3];
+    double base_axis[3][3];
+} HyqKernel;
+
+/* ---- small vector helpers ---- */
+static void mv(const double *M, const double *x, double *y) {
+    y[0] = M[0] * x[0] + M[1] * x[1] + M[2] * x[2];
+    y[1] = M[3] * x[0] + M[4] * x[1] + M[5] * x[2];
+    y[2] = M[6] * x[0] + M[7] * x[1] + M[8] * x[2];
+}
+static void mm(const double *A, const double *B, double *C) {
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            C[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j];
+}
+static void cross(const double *a, const double *b, double *c) {
+    double c0 = a[1] * b[2] - a[2] * b[1], c1 = a[2] * b[0] - a[0] * b[2], c2 = a[0] * b[1] - a[1] * b[0];
+    c[0] = c0; c[1] = c1; c[2] = c2;
+}
+static double dot(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+static void axis_rot(const double *a, double t, double *M) {
+    double c = cos(t), s = sin(t), C = 1.0 - c, x = a[0], y = a[1], z = a[2];
+    M[0] = c + x * x * C; M[1] = x * y * C - z * s; M[2] = x * z * C + y * s;
+    M[3] = y * x * C + z * s; M[4] = c + y * y * C; M[5] = y * z * C - x * s;
+    M[6] = z * x * C - y * s; M[7] = z * y * C + x * s; M[8] = c + z * z * C;
+}
+
+/* ---- parameters: one flat array, layout documented in hyq_cosim/kernel.py ---- */
+EXPORT int hyq_kernel_param_count(void) { return NJ * 15 + NB * 13 + NLEG * 3 + 2 + 5 + 2 * NJ + 2 + 4; }
+
+EXPORT HyqKernel *hyq_kernel_create(const double *p, int np, const double *H, int nx, int ny) {
+    if (np != hyq_kernel_param_count()) return NULL;
+    HyqKernel *k = (HyqKernel *)calloc(1, sizeof(HyqKernel));
+    if (!k) return NULL;
+    for (int j = 0; j < NJ; j++) {
+        memcpy(k->R0[j], p, 9 * sizeof(double)); p += 9;
+        memcpy(k->o0[j], p, 3 * sizeof(double)); p += 3;
+        memcpy(k->axis[j], p, 3 * sizeof(double)); p += 3;
+    }
+    for (int b = 0; b < NB; b++) {
+        k->mass[b] = *p++;
+        memcpy(k->com[b], p, 3 * sizeof(double)); p += 3;
+        memcpy(k->inertia[b], p, 9 * sizeof(double)); p += 9;
+    }
+    for (int l = 0; l < NLEG; l++) { memcpy(k->foot[l], p, 3 * sizeof(double)); p += 3; }
+    k->radius = *p++; k->gravity = *p++;
+    k->kn = *p++; k->dn = *p++; k->kt = *p++; k->dt = *p++; k->mu = *p++;
+    memcpy(k->qlo, p, NJ * sizeof(double)); p += NJ;
+    memcpy(k->qhi, p, NJ * sizeof(double)); p += NJ;
+    k->kstop = *p++; k->dstop = *p++;
+    k->x0 = *p++; k->y0 = *p++; k->dx = *p++; k->dy = *p++;
+    if (nx >= 2 && ny >= 2 && H) {
+        k->H = (double *)malloc((size_t)nx * ny * sizeof(double));
+        if (!k->H) { free(k); return NULL; }
+        memcpy(k->H, H, (size_t)nx * ny * sizeof(double));
+        k->nx = nx; k->ny = ny;
+    }
+    return k;
+}
+
+EXPORT void hyq_kernel_free(HyqKernel *k) {
+    if (!k) return;
+    free(k->H);
+    free(k);
+}
+
+EXPORT void hyq_kernel_reset_contacts(HyqKernel *k) { memset(k->touching, 0, sizeof(k->touching)); }
+
+/* Forward kinematics and velocities of all bodies (world frame). */
+static void kinematics(HyqKernel *k, const double *q, const double *qd) {
+    double cy = cos(q[3]), sy = sin(q[3]), cp = cos(q[4]), sp = sin(q[4]), cr = cos(q[5]), sr = sin(q[5]);
+    double *R = k->R[0];
+    R[0] = cy * cp; R[1] = cy * sp * sr - sy * cr; R[2] = cy * sp * cr + sy * sr;
+    R[3] = sy * cp; R[4] = sy * sp * sr + cy * cr; R[5] = sy * sp * cr - cy * sr;
+    R[6] = -sp;     R[7] = cp * sr;                R[8] = cp * cr;
+    /* axes of the virtual yaw, pitch, roll joints in world */
+    k->base_axis[0][0] = 0; k->base_axis[0][1] = 0; k->base_axis[0][2] = 1;
+    k->base_axis[1][0] = -sy; k->base_axis[1][1] = cy; k->base_axis[1][2] = 0;
+    k->base_axis[2][0] = R[0]; k->base_axis[2][1] = R[3]; k->base_axis[2][2] = R[6];
+    for (int i = 0; i < 3; i++) {
+        k->o[0][i] = q[i];
+        k->v[0][i] = qd[i];
+        k->w[0][i] = k->base_axis[0][i] * qd[3] + k->base_axis[1][i] * qd[4] + k->base_axis[2][i] * qd[5];
+    }
+    for (int j = 0; j < NJ; j++) {
+        int parent = (j % 3 == 0) ? 0 : j; /* body index of the parent: trunk or previous link (j) */
+        int b = j + 1;
+        double RP0[9], Rq[9], d[3], t[3];
+        mm(k->R[parent], k->R0[j], RP0);
+        mv(k->R[parent], k->o0[j], d);
+        mv(RP0, k->axis[j], k->jaxis[j]);
+        axis_rot(k->axis[j], q[6 + j], Rq);
+        mm(RP0, Rq, k->R[b]);
+        cross(k->w[parent], d, t);
+        for (int i = 0; i < 3; i++) {
+            k->o[b][i] = k->o[parent][i] + d[i];
+            k->v[b][i] = k->v[parent][i] + t[i];
+            k->w[b][i] = k->w[parent][i] + k->jaxis[j][i] * qd[6 + j];
+        }
+    }
+}
+
+/* Generalized force of a world force F applied at world point x on body b (b = 0 trunk, else leg link). */
+static void add_point_force(HyqKernel *k, int b, const double *x, const double *F, double *f) {
+    double r[3], m[3], c[3];
+    for (int i = 0; i < 3; i++) { f[i] += F[i]; r[i] = x[i] - k->o[0][i]; }
+    cross(r, F, m); /* moment about the base origin */
+    for (int a = 0; a < 3; a++) f[3 + a] += dot(k->base_axis[a], m);
+    if (b == 0) return;
+    int j_last = b - 1, j_first = j_last - (j_last % 3);
+    for (int j = j_first; j <= j_last; j++) {
+        int bj = j + 1;
+        for (int i = 0; i < 3; i++) r[i] = x[i] - k->o[bj][i];
+        cross(r, F, c);
+        f[6 + j] += dot(k->jaxis[j], c);
+    }
+}
+
+/* Closest point on triangle abc to p (Ericson, Real-Time Collision Detection, 5.1.5). */
+static void closest_on_triangle(const double *p, const double *a, const double *b, const double *c, double *out) {
+    double ab[3], ac[3], ap[3], bp[3], cp[3];
+    for (int i = 0; i < 3; i++) { ab[i] = b[i] - a[i]; ac[i] = c[i] - a[i]; ap[i] = p[i] - a[i]; }
+    double d1 = dot(ab, ap), d2 = dot(ac, ap);
+    if (d1 <= 0 && d2 <= 0) { memcpy(out, a, 3 * sizeof(double)); return; }
+    for (int i = 0; i < 3; i++) bp[i] = p[i] - b[i];
+    double d3 = dot(ab, bp), d4 = dot(ac, bp);
+    if (d3 >= 0 && d4 <= d3) { memcpy(out, b, 3 * sizeof(double)); return; }
+    double vc = d1 * d4 - d3 * d2;
+    if (vc <= 0 && d1 >= 0 && d3 <= 0) {
+        double v = d1 / (d1 - d3);
+        for (int i = 0; i < 3; i++) out[i] = a[i] + v * ab[i];
+        return;
+    }
+    for (int i = 0; i < 3; i++) cp[i] = p[i] - c[i];
+    double d5 = dot(ab, cp), d6 = dot(ac, cp);
+    if (d6 >= 0 && d5 <= d6) { memcpy(out, c, 3 * sizeof(double)); return; }
+    double vb = d5 * d2 - d1 * d6;
+    if (vb <= 0 && d2 >= 0 && d6 <= 0) {
+        double w = d2 / (d2 - d6);
+        for (int i = 0; i < 3; i++) out[i] = a[i] + w * ac[i];
+        return;
+    }
+    double va = d3 * d6 - d5 * d4;
+    if (va <= 0 && (d4 - d3) >= 0 && (d5 - d6) >= 0) {
+        double w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        for (int i = 0; i < 3; i++) out[i] = b[i] + w * (c[i] - b[i]);
+        return;
+    }
+    double denom = 1.0 / (va + vb + vc), v = vb * denom, w = vc * denom;
+    for (int i = 0; i < 3; i++) out[i] = a[i] + ab[i] * v + ac[i] * w;
+}
+
+/* Signed distance from p to the terrain and the contact normal (unit, pointing out of the ground). */
+static double terrain_distance(const HyqKernel *k, const double *p, double r, double *normal) {
+    double best = p[2], n[3] = {0, 0, 1}; /* plane z = 0 outside the height field */
+    int inside = 0;
+    if (k->nx >= 2) {
+        int i0 = (int)floor((p[0] - r - k->x0) / k->dx), i1 = (int)floor((p[0] + r - k->x0) / k->dx);
+        int j0 = (int)floor((p[1] - r - k->y0) / k->dy), j1 = (int)floor((p[1] + r - k->y0) / k->dy);
+        if (i1 >= 0 && j1 >= 0 && i0 < k->nx - 1 && j0 < k->ny - 1) {
+            double bestd2 = INFINITY, bc[3] = {0, 0, 0}, bn[3] = {0, 0, 1};
+            inside = i0 >= 0 && j0 >= 0 && i1 < k->nx - 1 && j1 < k->ny - 1;
+            if (i0 < 0) i0 = 0;
+            if (j0 < 0) j0 = 0;
+            if (i1 > k->nx - 2) i1 = k->nx - 2;
+            if (j1 > k->ny - 2) j1 = k->ny - 2;
+            for (int i = i0; i <= i1; i++)
+                for (int j = j0; j <= j1; j++) {
+                    double v00[3] = {k->x0 + i * k->dx, k->y0 + j * k->dy, k->H[i * k->ny + j]};
+                    double v10[3] = {v00[0] + k->dx, v00[1], k->H[(i + 1) * k->ny + j]};
+                    double v11[3] = {v00[0] + k->dx, v00[1] + k->dy, k->H[(i + 1) * k->ny + j + 1]};
+                    double v01[3] = {v00[0], v00[1] + k->dy, k->H[i * k->ny + j + 1]};
+                    const double *tri[2][3] = {{v00, v10, v11}, {v00, v11, v01}};
+                    for (int t = 0; t < 2; t++) {
+                        double c[3], e1[3], e2[3], tn[3], d[3];
+                        closest_on_triangle(p, tri[t][0], tri[t][1], tri[t][2], c);
+                        for (int a = 0; a < 3; a++) d[a] = p[a] - c[a];
+                        double d2 = dot(d, d);
+                        if (d2 < bestd2) {
+                            bestd2 = d2;
+                            memcpy(bc, c, sizeof(bc));
+                            for (int a = 0; a < 3; a++) { e1[a] = tri[t][1][a] - tri[t][0][a]; e2[a] = tri[t][2][a] - tri[t][0][a]; }
+                            cross(e1, e2, tn);
+                            double tl = sqrt(dot(tn, tn));
+                            for (int a = 0; a < 3; a++) bn[a] = tn[a] / tl;
+                        }
+                    }
+                }
+            double dist = sqrt(bestd2), d[3] = {p[0] - bc[0], p[1] - bc[1], p[2] - bc[2]};
+            double side = dot(d, bn);
+            if (dist > 1e-9 && side > 0) {
+                for (int a = 0; a < 3; a++) n[a] = d[a] / dist;
+            } else { /* centre below the surface: push out along the face normal */
+                memcpy(n, bn, sizeof(n));
+                dist = -fabs(side);
+            }
+            if (inside || dist < best) best = dist;
+            else memcpy(n, (double[3]){0, 0, 1}, sizeof(n));
+        }
+    }
+    memcpy(normal, n, 3 * sizeof(double));
+    return best;
+}
+
+/* Contact, stops and actuator torques -> generalized forces f[18].
+ * commit != 0 advances the friction anchors (call once per integration step); commit == 0 only reads.
+ * Per-foot outputs (world): foot centre pos/vel [12]/[12], contact force [12], contact point [12],
+ * touching flag [4]. Returns the number of feet touching. */
+EXPORT int hyq_kernel_forces(HyqKernel *k, const double *q, const double *qd, const double *tau, double *f,
+                             int commit, double *foot_pos, double *foot_vel, double *foot_force,
+                             double *contact_point, double *touching) {
+    kinematics(k, q, qd);
+    memset(f, 0, NQ * sizeof(double));
+    int count = 0;
+    for (int l = 0; l < NLEG; l++) {
+        int b = 3 * l + 3; /* lower leg body */
+        double p[3], r[3], vp[3], n[3], t[3];
+        mv(k->R[b], k->foot[l], r);
+        for (int i = 0; i < 3; i++) p[i] = k->o[b][i] + r[i];
+        cross(k->w[b], r, t);
+        for (int i = 0; i < 3; i++) vp[i] = k->v[b][i] + t[i];
+        double F[3] = {0, 0, 0}, xc[3] = {p[0], p[1], p[2]};
+        double dist = terrain_distance(k, p, k->radius, n);
+        double delta = k->radius - dist;
+        int touch = 0;
+        if (delta > 0) {
+            double rc[3], vc[3];
+            for (int i = 0; i < 3; i++) { xc[i] = p[i] - k->radius * n[i]; rc[i] = xc[i] - k->o[b][i]; }
+            cross(k->w[b], rc, t);
+            for (int i = 0; i < 3; i++) vc[i] = k->v[b][i] + t[i];
+            double vn = dot(vc, n);
+            double Fn = k->kn * delta - k->dn * vn;
+            if (Fn < 0) Fn = 0;
+            double *anc = k->anchor[l], anchor_new[3];
+            if (!k->touching[l]) memcpy(anchor_new, xc, sizeof(anchor_new));
+            else memcpy(anchor_new, anc, sizeof(anchor_new));
+            double s[3], vt[3], Ft[3];
+            for (int i = 0; i < 3; i++) s[i] = xc[i] - anchor_new[i];
+            double sn = dot(s, n);
+            for (int i = 0; i < 3; i++) { s[i] -= sn * n[i]; vt[i] = vc[i] - vn * n[i]; }
+            for (int i = 0; i < 3; i++) Ft[i] = -k->kt * s[i] - k->dt * vt[i];
+            double ftn = sqrt(dot(Ft, Ft)), cap = k->mu * Fn;
+            if (ftn > cap) { /* sliding: cap the force, move the anchor so the spring alone gives it */
+                double scale = ftn > 0 ? cap / ftn : 0;
+                for (int i = 0; i < 3; i++) { Ft[i] *= scale; anchor_new[i] = xc[i] + Ft[i] / k->kt; }
+            }
+            for (int i = 0; i < 3; i++) F[i] = Fn * n[i] + Ft[i];
+            if (commit) { memcpy(anc, anchor_new, sizeof(anchor_new)); k->touching[l] = 1; }
+            add_point_force(k, b, xc, F, f);
+            touch = 1;
+            count++;
+        } else if (commit) {
+            k->touching[l] = 0;
+        }
+        if (foot_pos) memcpy(foot_pos + 3 * l, p, 3 * sizeof(double));
+        if (foot_vel) memcpy(foot_vel + 3 * l, vp, 3 * sizeof(double));
+        if (foot_force) memcpy(foot_force + 3 * l, F, 3 * sizeof(double));
+        if (contact_point) memcpy(contact_point + 3 * l, xc, 3 * sizeof(double));
+        if (touching) touching[l] = touch;
+    }
+    for (int j = 0; j < NJ; j++) { /* one-sided range stops: push back, never pull */
+        double x = q[6 + j], xd = qd[6 + j], ts = 0;
+        if (x > k->qhi[j]) { ts = -k->kstop * (x - k->qhi[j]) - k->dstop * xd; if (ts > 0) ts = 0; }
+        else if (x < k->qlo[j]) { ts = -k->kstop * (x - k->qlo[j]) - k->dstop * xd; if (ts < 0) ts = 0; }
+        f[6 + j] += tau[j] + ts;
+    }
+    return count;
+}
+
+/* Whole-body readout: out[0] kinetic energy, out[1] potential energy (z = 0 reference),
+ * out[2..4] centre of mass, out[5..7] its velocity, out[8..10] trunk angular velocity (world),
+ * out[11..19] trunk rotation matrix (row-major, base -> world). */
+EXPORT void hyq_kernel_body_state(HyqKernel *k, const double *q, const double *qd, double *out) {
+    kinematics(k, q, qd);
+    double ke = 0, pe = 0, M = 0, c[3] = {0, 0, 0}, vc[3] = {0, 0, 0};
+    for (int b = 0; b < NB; b++) {
+        double m = k->mass[b], r[3], t[3], pc[3], vcom[3], Iw[9], tmp[9], RT[9], Iwv[3];
+        mv(k->R[b], k->com[b], r);
+        cross(k->w[b], r, t);
+        for (int i = 0; i < 3; i++) { pc[i] = k->o[b][i] + r[i]; vcom[i] = k->v[b][i] + t[i]; }
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++) RT[3 * i + j] = k->R[b][3 * j + i];
+        mm(k->R[b], k->inertia[b], tmp);
+        mm(tmp, RT, Iw);
+        mv(Iw, k->w[b], Iwv);
+        ke += 0.5 * m * dot(vcom, vcom) + 0.5 * dot(k->w[b], Iwv);
+        pe += m * k->gravity * pc[2];
+        M += m;
+        for (int i = 0; i < 3; i++) { c[i] += m * pc[i]; vc[i] += m * vcom[i]; }
+    }
+    out[0] = ke; out[1] = pe;
+    for (int i = 0; i < 3; i++) { out[2 + i] = c[i] / M; out[5 + i] = vc[i] / M; out[8 + i] = k->w[0][i]; }
+    memcpy(out + 11, k->R[0], 9 * sizeof(double));
+}
+
+/* Complete state snapshot into one flat buffer (layout in hyq_cosim/kernel.py, READOUT_LAYOUT).
+ * Reads the contact forces at the current state without advancing the friction anchors. */
+EXPORT void hyq_kernel_readout(HyqKernel *k, const double *q, const double *qd, const double *tau, double *out) {
+    double f[NQ];
+    hyq_kernel_forces(k, q, qd, tau, f, 0, out + 30, out + 54, out + 66, out + 78, out + 90);
+    hyq_kernel_body_state(k, q, qd, out);
+    const double *R = out + 11;
+    /* quaternion (w, x, y, z) from the rotation matrix (Shepperd's method) */
+    double tr = R[0] + R[4] + R[8], *qt = out + 20;
+    if (tr > 0) {
+        double s = sqrt(tr + 1.0) * 2;
+        qt[0] = 0.25 * s; qt[1] = (R[7] - R[5]) / s; qt[2] = (R[2] - R[6]) / s; qt[3] = (R[3] - R[1]) / s;
+    } else if (R[0] > R[4] && R[0] > R[8]) {
+        double s = sqrt(1.0 + R[0] - R[4] - R[8]) * 2;
+        qt[0] = (R[7] - R[5]) / s; qt[1] = 0.25 * s; qt[2] = (R[1] + R[3]) / s; qt[3] = (R[2] + R[6]) / s;
+    } else if (R[4] > R[8]) {
+        double s = sqrt(1.0 + R[4] - R[0] - R[8]) * 2;
+        qt[0] = (R[2] - R[6]) / s; qt[1] = (R[1] + R[3]) / s; qt[2] = 0.25 * s; qt[3] = (R[5] + R[7]) / s;
+    } else {
+        double s = sqrt(1.0 + R[8] - R[0] - R[4]) * 2;
+        qt[0] = (R[3] - R[1]) / s; qt[1] = (R[2] + R[6]) / s; qt[2] = (R[5] + R[7]) / s; qt[3] = 0.25 * s;
+    }
+    /* base-frame quantities: x_base = R^T x_world */
+    for (int i = 0; i < 3; i++) {
+        out[24 + i] = R[i] * qd[0] + R[3 + i] * qd[1] + R[6 + i] * qd[2];
+        out[27 + i] = R[i] * out[8] + R[3 + i] * out[9] + R[6 + i] * out[10];
+    }
+    double fz = 0, cop[3] = {0, 0, 0};
+    for (int l = 0; l < NLEG; l++) {
+        double d[3] = {out[30 + 3 * l] - q[0], out[31 + 3 * l] - q[1], out[32 + 3 * l] - q[2]};
+        for (int i = 0; i < 3; i++) out[42 + 3 * l + i] = R[i] * d[0] + R[3 + i] * d[1] + R[6 + i] * d[2];
+        double fl = out[68 + 3 * l];
+        if (fl > 0) {
+            fz += fl;
+            for (int i = 0; i < 3; i++) cop[i] += fl * out[78 + 3 * l + i];
+        }
+    }
+    for (int i = 0; i < 3; i++) out[94 + i] = fz > 0 ? cop[i] / fz : NAN;
+    out[97] = fz;
+}
