@@ -1,2 +1,6 @@
-"""Learning (not yet implemented): PI2 and relatives (PI2-CMA, CMA-ES), the policy parametrisation and the
-seed paper's cost function. Free of Exudyn and FMI: a rollout is a function params -> result."""
+"""Learning: PI² and PI²-CMA (``pi2``) and the seed paper's rollout cost with early abort (``cost``).
+
+Free of Exudyn and FMI: the optimiser sees a rollout only as parameters -> cost, so it is tested on
+analytic costs in milliseconds. Still to come (issue 6): CMA-ES through the ``cma`` package, the policy
+parametrisation of the RCF's learning variables, and ``python -m hyq_cosim.learn``.
+"""

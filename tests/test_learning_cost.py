@@ -1,0 +1,94 @@
+"""Each cost term of the seed (eqs. 3-9) on synthetic signals with hand-computed values."""
+import numpy as np
+import pytest
+
+from learning.cost import CostWeights, EarlyAbort, RolloutSignals, rollout_cost, terminal_trunk_motion
+
+W = CostWeights()
+
+
+def signals(n=100, dt=0.004, v=0.5, v_des=0.5, **kw):
+    t = np.arange(n) * dt
+    base = dict(t=t, forward_velocity=np.full(n, v), joint_velocities=np.zeros((n, 12)),
+                joint_torques=np.zeros((n, 12)), joint_angles=np.zeros((n, 12)),
+                foot_positions=np.zeros((n, 4, 3)), foot_positions_desired=np.zeros((n, 4, 3)),
+                cop=np.zeros((n, 3)), com=np.zeros((n, 3)), joint_lower=np.full(12, -1.0),
+                joint_upper=np.full(12, 1.0), torque_limits=np.full(12, 150.0), mass=80.0, desired_speed=v_des)
+    base.update(kw)
+    return RolloutSignals(**base)
+
+
+NO_DISCARD = CostWeights(discard_time=0.0)
+
+
+def test_speed_term_with_dead_band():
+    # 4 % error: inside the 5 % dead band
+    assert rollout_cost(signals(v=0.48), NO_DISCARD).r_s == 0.0
+    # 20 % error, 100 samples: 100 * 0.0375 * 0.2
+    assert rollout_cost(signals(v=0.4), NO_DISCARD).r_s == pytest.approx(100 * 0.0375 * 0.2)
+
+
+def test_energy_term_with_dead_band():
+    n = 50
+    om, tq = np.zeros((n, 12)), np.zeros((n, 12))
+    om[:, 0], tq[:, 0] = 2.0, -10.0          # |w tau| = 20 W -> 20 / (80 * 0.5) = 0.5 J/m: below 70
+    assert rollout_cost(signals(n, joint_velocities=om, joint_torques=tq), NO_DISCARD).r_e == 0.0
+    om[:, 1], tq[:, 1] = 10.0, 400.0         # + 4000 W -> 4020 / 40 = 100.5 J/m
+    assert rollout_cost(signals(n, joint_velocities=om, joint_torques=tq), NO_DISCARD).r_e == \
+        pytest.approx(n * 1e-4 * 100.5)
+
+
+def test_joint_limit_term():
+    n = 10
+    q = np.zeros((n, 12))
+    q[:, 3] = 1.0 - np.radians(10)           # 10 deg from the upper limit: exp(-(14*0.1745)^2)
+    c = rollout_cost(signals(n, joint_angles=q), NO_DISCARD).r_lim
+    per_joint_far = np.exp(-(14 * 1.0) ** 2)
+    expected = n * 0.25 * (np.exp(-(14 * np.radians(10)) ** 2) + 11 * per_joint_far)
+    assert c == pytest.approx(expected)
+
+
+def test_torque_term():
+    n = 20
+    tq = np.zeros((n, 12))
+    tq[:, :2] = [75.0, -150.0]               # |tau|/tau_max = 0.5 and 1.0
+    assert rollout_cost(signals(n, joint_torques=tq), NO_DISCARD).r_tau == pytest.approx(n * 0.0025 * 1.5)
+
+
+def test_foot_tracking_term_with_dead_band():
+    n = 10
+    p, pd = np.zeros((n, 4, 3)), np.zeros((n, 4, 3))
+    p[:, 0, 0] = 0.03                        # below 0.04 m: ignored
+    p[:, 1, 2] = 0.10                        # counted: 0.1 m
+    assert rollout_cost(signals(n, foot_positions=p, foot_positions_desired=pd), NO_DISCARD).r_ft == \
+        pytest.approx(n * 0.25 * 0.10)
+
+
+def test_trunk_motion_terminal_term():
+    n = 200
+    com = np.zeros((n, 3))
+    cop = np.zeros((n, 3))
+    cop[:, 0] = np.where(np.arange(n) % 2, 0.05, 0.01)    # distance alternates 1 cm / 5 cm: std 2 cm
+    assert terminal_trunk_motion(cop, com) == pytest.approx(0.02 ** 2)
+    cop[:, 0] = np.where(np.arange(n) % 2, 0.012, 0.004)  # std 4 mm: inside the 1 cm dead band
+    assert terminal_trunk_motion(cop, com) == 0.0
+
+
+def test_acceleration_phase_is_discarded_and_failure_penalised():
+    n = 1000                                  # 4 s at 250 Hz
+    v = np.where(np.arange(n) * 0.004 < 2.0, 0.0, 0.5)   # standing still during the first 2 s
+    terms = rollout_cost(signals(n, forward_velocity=v))
+    assert terms.r_s == 0.0 and terms.samples == 500
+    failed = rollout_cost(signals(n, forward_velocity=v, failed=True))
+    assert failed.phi_fail == W.fail_penalty and failed.total == pytest.approx(W.fail_penalty)
+
+
+def test_early_abort_triggers_only_above_150_percent_after_five_cycles():
+    ea = EarlyAbort(policy_cost=10.0, rollout_duration=7.0, gait_period=0.6)
+    assert ea.check_time == pytest.approx(3.0)
+    # at t = 3 s, 1 s of 5 scored seconds: running 3.2 -> estimate 16 > 15: abort
+    assert ea.should_abort(3.2, 0.0, 3.0) == (True, pytest.approx(16.0))
+    # 2.8 -> 14 < 15: keep going
+    assert ea.should_abort(2.8, 0.0, 3.0)[0] is False
+    # before five cycles never
+    assert ea.should_abort(100.0, 0.0, 2.5)[0] is False

@@ -1,0 +1,94 @@
+"""PI² and PI²-CMA on analytic costs, and the seed's specifics (weights, elite reuse, admissible region)."""
+import numpy as np
+import pytest
+
+from learning.pi2 import PI2, pi2_weights, sample_in_box
+
+
+def test_weights_sum_to_one_and_order_like_costs():
+    costs = np.array([3.0, 1.0, 2.0, 10.0])
+    w = pi2_weights(costs)
+    assert w.sum() == pytest.approx(1.0)
+    assert list(np.argsort(-w)) == list(np.argsort(costs))
+    # h = 10: best vs worst weight ratio exp(10)
+    assert w[1] / w[3] == pytest.approx(np.exp(10.0))
+    assert np.allclose(pi2_weights(np.ones(5)), 0.2)
+
+
+def test_non_finite_costs_are_rejected():
+    with pytest.raises(ValueError, match="finite"):
+        pi2_weights(np.array([1.0, np.nan]))
+
+
+def test_first_update_samples_eight_then_two_and_reuses_best_six():
+    opt = PI2(mean=np.zeros(3), sigma=1.0, lower=-5, upper=5, seed=0)
+    batch = opt.ask()
+    assert len(batch) == 8
+    costs = [float(np.sum(x ** 2)) for x in batch]
+    opt.tell(batch, costs)
+    best6 = sorted(costs)[:6]
+    assert [r.cost for r in opt.elites()] == best6
+    batch2 = opt.ask()
+    assert len(batch2) == 2
+    costs2 = [float(np.sum(x ** 2)) for x in batch2]
+    w = opt.tell(batch2, costs2)
+    assert len(w) == 8                              # 6 reused + 2 new
+    assert [r.cost for r in opt.elites()] == sorted(costs + costs2)[:6]
+
+
+def test_samples_never_leave_the_admissible_region(rng):
+    lower, upper = np.array([0.0, 0.1]), np.array([1.0, 0.9])
+    mean = np.array([0.0, 0.9])                     # on the bounds: half the Gaussian is outside
+    cov = np.diag([0.5, 0.5]) ** 2
+    xs = np.array([sample_in_box(rng, mean, cov, lower, upper, tries=3) for _ in range(2000)])
+    assert np.all(xs >= lower) and np.all(xs <= upper)
+    # reflection, not clipping: no mass piles up exactly on a bound
+    assert np.mean(xs[:, 0] == 0.0) < 0.01 and np.mean(xs[:, 1] == 0.9) < 0.01
+
+
+def test_bad_setup_is_a_clear_error():
+    with pytest.raises(ValueError, match="outside the admissible region"):
+        PI2(mean=np.array([2.0]), sigma=0.1, lower=0, upper=1)
+    with pytest.raises(ValueError, match="lower < upper"):
+        PI2(mean=np.array([0.0]), sigma=0.1, lower=1, upper=0)
+
+
+def run(opt, f, max_updates):
+    opt.record_policy_cost(f(opt.mean))
+    for _ in range(max_updates):
+        batch = opt.ask()
+        opt.tell(batch, [f(x) for x in batch])
+        opt.record_policy_cost(f(opt.mean))
+        if opt.converged:
+            break
+    return opt
+
+
+def test_pi2_converges_on_a_shifted_quadratic():
+    target = np.array([0.3, -0.2, 0.5, 0.1])
+    f = lambda x: float(np.sum((x - target) ** 2))
+    opt = run(PI2(mean=np.zeros(4), sigma=0.1, lower=-1, upper=1, seed=3, tol=1e-3), f, 300)
+    # budget: 8 + 2 per update
+    assert np.linalg.norm(opt.mean - target) < 0.05, opt.mean
+    assert opt.policy_costs[-1] < 0.01 * opt.policy_costs[0]
+
+
+def test_pi2_cma_follows_a_rosenbrock_valley():
+    f = lambda x: float((1 - x[0]) ** 2 + 10 * (x[1] - x[0] ** 2) ** 2)
+    opt = run(PI2(mean=np.array([-0.5, 0.5]), sigma=0.2, lower=-2, upper=2, seed=5, adapt_covariance=True,
+                  tol=1e-4, window=5), f, 400)
+    # budget: 400 updates = 808 rollouts; the valley's minimum is (1, 1)
+    assert np.linalg.norm(opt.mean - 1.0) < 0.02, opt.mean
+    assert f(opt.mean) < 1e-3
+
+
+def test_state_dict_resumes_exactly():
+    f = lambda x: float(np.sum((x - 0.4) ** 2))
+    a = PI2(mean=np.zeros(2), sigma=0.2, lower=-1, upper=1, seed=9)
+    for _ in range(3):
+        b = a.ask(); a.tell(b, [f(x) for x in b])
+    saved = a.state_dict()
+    ref = [a.ask() for _ in range(1)][0]
+    c = PI2(mean=np.zeros(2), sigma=0.2, lower=-1, upper=1, seed=0)
+    c.load_state_dict(saved)
+    assert np.array_equal(np.array(c.ask()), np.array(ref))
