@@ -215,21 +215,24 @@ class QuadrupedDescription:
     def joint_names(self) -> tuple[str, ...]:
         return tuple(j.name for leg in self.legs for j in leg.joints)
 
+    def _per_joint(self, attribute: str) -> np.ndarray:
+        return np.array([getattr(j, attribute) for leg in self.legs for j in leg.joints])
+
     @property
     def joint_lower(self) -> np.ndarray:
-        return np.array([j.lower for leg in self.legs for j in leg.joints])
+        return self._per_joint("lower")
 
     @property
     def joint_upper(self) -> np.ndarray:
-        return np.array([j.upper for leg in self.legs for j in leg.joints])
+        return self._per_joint("upper")
 
     @property
     def joint_effort(self) -> np.ndarray:
-        return np.array([j.effort for leg in self.legs for j in leg.joints])
+        return self._per_joint("effort")
 
     @property
     def joint_velocity_limit(self) -> np.ndarray:
-        return np.array([j.velocity for leg in self.legs for j in leg.joints])
+        return self._per_joint("velocity")
 
 
 def quadruped_from_urdf(robot: RobotDescription, trunk: str = "trunk") -> QuadrupedDescription:

@@ -34,6 +34,15 @@ def pi2_weights(costs: np.ndarray, h: float = 10.0) -> np.ndarray:
     return w / w.sum()
 
 
+def policy_cost_converged(costs: list[float], tol: float, window: int) -> bool:
+    """The policy cost changed less than ``tol`` (relative) over each of the last ``window`` updates."""
+    if len(costs) <= window:
+        return False
+    recent = np.array(costs[-window - 1:])
+    rel = np.abs(np.diff(recent)) / np.maximum(np.abs(recent[:-1]), 1e-12)
+    return bool(np.all(rel < tol))
+
+
 def sample_in_box(rng: np.random.Generator, mean: np.ndarray, cov: np.ndarray, lower: np.ndarray,
                   upper: np.ndarray, tries: int = 100) -> np.ndarray:
     """A Gaussian sample inside [lower, upper]: rejection first; reflection at the bounds as a fallback."""
@@ -131,13 +140,7 @@ class PI2:
 
     @property
     def converged(self) -> bool:
-        """Policy cost changed less than ``tol`` (relative) over each of the last ``window`` updates."""
-        c = self.policy_costs
-        if len(c) <= self.window:
-            return False
-        recent = np.array(c[-self.window - 1:])
-        rel = np.abs(np.diff(recent)) / np.maximum(np.abs(recent[:-1]), 1e-12)
-        return bool(np.all(rel < self.tol))
+        return policy_cost_converged(self.policy_costs, self.tol, self.window)
 
     def state_dict(self) -> dict:
         """Everything needed to resume exactly (JSON-serialisable apart from the RNG state dict)."""

@@ -92,3 +92,20 @@ def test_state_dict_resumes_exactly():
     c = PI2(mean=np.zeros(2), sigma=0.2, lower=-1, upper=1, seed=0)
     c.load_state_dict(saved)
     assert np.array_equal(np.array(c.ask()), np.array(ref))
+
+
+def test_cma_es_baseline_converges_and_stays_in_bounds():
+    from learning.cmaes import CMAES
+
+    target = np.array([0.3, -0.2, 0.5, 0.1])
+    f = lambda x: float(np.sum((x - target) ** 2))
+    opt = CMAES(mean=np.zeros(4), sigma=0.1, lower=-1, upper=1, seed=3, tol=1e-4)
+    seen = []
+    opt.record_policy_cost(f(opt.mean))
+    for _ in range(100):
+        batch = opt.ask()
+        seen += batch
+        opt.tell(batch, [f(x) for x in batch])
+        opt.record_policy_cost(f(opt.mean))
+    assert np.all(np.array(seen) >= -1) and np.all(np.array(seen) <= 1)
+    assert np.linalg.norm(opt.mean - target) < 0.01
