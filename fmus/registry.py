@@ -1,0 +1,223 @@
+"""The FMU library: model folders, their variable specs, and building ``.fmu`` files on first use.
+
+Each model lives in ``fmus/<name>/`` as ``model.c`` (its equations) and ``variables.toml`` (name,
+causality, unit, start, range and description of every variable; the single source of both the
+``modelDescription.xml`` and the C variable table ``vars.h``). The FMI 3.0 functions are shared
+(``fmus/common/fmi3_cs.c``). Array variables have ``n`` elements, chosen at build time, so one instance
+can serve all 12 joints. Builds are cached in ``$HYQ_COSIM_CACHE`` keyed by sources, flags and compiler.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import shutil
+import tomllib
+import uuid
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import escape
+
+from .cbuild import BuildError, build_shared_library, cache_dir
+
+ROOT = Path(__file__).parent
+COMMON = ROOT / "common"
+PLATFORM = "x86_64-linux"
+CAUSALITIES = ("parameter", "tunable", "input", "output", "local")
+KIND = {"parameter": 0, "tunable": 1, "input": 2, "output": 3, "local": 4}
+
+# SI base-unit exponents (kg, m, s, rad) of every unit the models use
+UNITS = {
+    "m": {"m": 1}, "m/s": {"m": 1, "s": -1}, "m/s2": {"m": 1, "s": -2}, "s": {"s": 1}, "Hz": {"s": -1},
+    "N": {"kg": 1, "m": 1, "s": -2}, "N.m": {"kg": 1, "m": 2, "s": -2}, "Pa": {"kg": 1, "m": -1, "s": -2},
+    "m2": {"m": 2}, "m3": {"m": 3}, "m3/s": {"m": 3, "s": -1}, "m3/rad": {"m": 3, "rad": -1},
+    "m3/(s.Pa)": {"kg": -1, "m": 4, "s": 1},
+    "N.s/m": {"kg": 1, "s": -1}, "N/m": {"kg": 1, "s": -2}, "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1}, "rad": {"rad": 1}, "rad/s": {"rad": 1, "s": -1},
+    "1/s": {"s": -1}, "W": {"kg": 1, "m": 2, "s": -3}, "1": {},
+}
+
+
+@dataclass(frozen=True)
+class Variable:
+    name: str
+    causality: str
+    vr: int
+    array: bool
+    start: float
+    unit: str
+    description: str
+    min: float | None
+    max: float | None
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    name: str
+    description: str
+    folder: Path
+    variables: tuple[Variable, ...]
+
+    def variable(self, name: str) -> Variable:
+        for v in self.variables:
+            if v.name == name:
+                return v
+        raise KeyError(f"{self.name} has no variable {name!r}; it has {', '.join(v.name for v in self.variables)}")
+
+
+def model_names() -> list[str]:
+    return sorted(p.parent.name for p in ROOT.glob("*/variables.toml"))
+
+
+def load_spec(name: str) -> ModelSpec:
+    folder = ROOT / name
+    path = folder / "variables.toml"
+    if not path.exists():
+        raise KeyError(f"no FMU model {name!r}; available: {', '.join(model_names())}")
+    data = tomllib.loads(path.read_text())
+    variables = []
+    for i, v in enumerate(data["variable"]):
+        where = f"{path}: variable {v.get('name')!r}"
+        if v.get("causality") not in CAUSALITIES:
+            raise ValueError(f"{where}: causality must be one of {CAUSALITIES}")
+        unit = v.get("unit", "1")
+        if unit not in UNITS:
+            raise ValueError(f"{where}: unit {unit!r} is not in fmus.registry.UNITS")
+        variables.append(Variable(v["name"], v["causality"], i + 1, bool(v.get("array", False)),
+                                  float(v.get("start", 0.0)), unit, v.get("description", ""),
+                                  v.get("min"), v.get("max")))
+    return ModelSpec(data["model"]["name"], data["model"]["description"], folder, tuple(variables))
+
+
+def _token(spec: ModelSpec, n: int) -> str:
+    h = hashlib.sha256((spec.folder / "variables.toml").read_bytes() + str(n).encode()).hexdigest()
+    return "{" + str(uuid.UUID(h[:32])) + "}"
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x)) if math.isfinite(x) else ("INFINITY" if x > 0 else "-INFINITY")
+
+
+def vars_header(spec: ModelSpec, n: int) -> str:
+    lines = [f"/* generated from {spec.name}/variables.toml: do not edit */",
+             "#ifndef HYQ_VARS_H", "#define HYQ_VARS_H", "#include <math.h>",
+             f"#define N_ACT {n}", f'#define MODEL_TOKEN "{_token(spec, n)}"',
+             "enum { VAR_PARAMETER, VAR_TUNABLE, VAR_INPUT, VAR_OUTPUT, VAR_LOCAL };",
+             "typedef struct { unsigned vr, offset, count; int kind; } VarInfo;"]
+    offset, table, start, macros = 0, [], [], []
+    for v in spec.variables:
+        count = n if v.array else 1
+        table.append(f"    {{{v.vr}, {offset}, {count}, {KIND[v.causality]}}}, /* {v.name} */")
+        start += [_fmt(v.start)] * count
+        macros.append(f"#define {v.name}_ (m->v + {offset})" if v.array else f"#define {v.name}_ (m->v[{offset}])")
+        offset += count
+    lines += [f"#define NV {offset}", f"#define NVARS {len(spec.variables)}",
+              "static const VarInfo VARS[NVARS] = {", *table, "};",
+              "static const double START[NV] = {" + ", ".join(start) + "};", *macros, "#endif", ""]
+    return "\n".join(lines)
+
+
+def model_description(spec: ModelSpec, n: int, step: float = 1e-3) -> str:
+    used = sorted({v.unit for v in spec.variables if v.unit != "1"})
+    out = ['<?xml version="1.0" encoding="UTF-8"?>',
+           f'<fmiModelDescription fmiVersion="3.0" modelName="{spec.name}" instantiationToken="{_token(spec, n)}"',
+           f'  description="{escape(spec.description)}" generationTool="hyq-cosim fmus" variableNamingConvention="flat">',
+           f'  <CoSimulation modelIdentifier="{spec.name}" canHandleVariableCommunicationStepSize="true"',
+           '    canGetAndSetFMUState="true" canSerializeFMUState="true" hasEventMode="false" providesIntermediateUpdate="false"/>']
+    if used:
+        out.append("  <UnitDefinitions>")
+        for u in used:
+            exps = " ".join(f'{k}="{v:g}"' for k, v in UNITS[u].items() if v)
+            out.append(f'    <Unit name="{escape(u)}"><BaseUnit {exps}/></Unit>')
+        out.append("  </UnitDefinitions>")
+    out += [f'  <DefaultExperiment startTime="0" stopTime="0.1" stepSize="{step:g}"/>',
+            "  <ModelVariables>",
+            '    <Float64 name="time" valueReference="0" causality="independent" variability="continuous" '
+            'description="simulation time"/>']
+    for v in spec.variables:
+        attrs = [f'name="{v.name}"', f'valueReference="{v.vr}"']
+        if v.causality == "parameter":
+            attrs += ['causality="parameter"', 'variability="fixed"']
+        elif v.causality == "tunable":
+            attrs += ['causality="parameter"', 'variability="tunable"']
+        elif v.causality == "local":
+            attrs += ['causality="local"', 'variability="continuous"', 'initial="exact"']
+        else:
+            attrs += [f'causality="{v.causality}"', 'variability="continuous"']
+        if v.description:
+            attrs.append(f'description="{escape(v.description)}"')
+        if v.unit != "1":
+            attrs.append(f'unit="{escape(v.unit)}"')
+        if v.min is not None:
+            attrs.append(f'min="{v.min!r}"')
+        if v.max is not None:
+            attrs.append(f'max="{v.max!r}"')
+        if v.causality == "output":
+            attrs.append('initial="calculated"')
+        else:
+            count = n if v.array else 1
+            attrs.append('start="' + " ".join([repr(v.start)] * count) + '"')
+        body = f'<Dimension start="{n}"/>' if v.array else ""
+        out.append(f"    <Float64 {' '.join(attrs)}>{body}</Float64>" if body else f"    <Float64 {' '.join(attrs)}/>")
+    out.append("  </ModelVariables>")
+    out.append("  <ModelStructure>")
+    outputs = [v for v in spec.variables if v.causality == "output"]
+    out += [f'    <Output valueReference="{v.vr}"/>' for v in outputs]
+    out += [f'    <InitialUnknown valueReference="{v.vr}"/>' for v in outputs]
+    out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
+    return "\n".join(out)
+
+
+def _fmi_headers() -> Path:
+    import fmpy
+    return Path(fmpy.__file__).parent / "c-code"
+
+
+def build_fmu(name: str, n: int = 12, force: bool = False) -> Path:
+    """Build (or take from the cache) ``<name>`` with arrays of ``n`` elements; returns the .fmu path."""
+    if not (isinstance(n, int) and 1 <= n <= 64):
+        raise ValueError(f"array size n = {n!r} must be an integer in 1..64")
+    spec = load_spec(name)
+    gen_src = vars_header(spec, n)
+    md = model_description(spec, n)
+    sources = [spec.folder / "model.c", *sorted(p for p in COMMON.iterdir() if p.suffix in (".c", ".h"))]
+    h = hashlib.sha256(gen_src.encode() + md.encode())
+    for s in sources:
+        h.update(s.read_bytes())
+    key = h.hexdigest()[:16]
+    work = cache_dir() / "fmus" / f"{name}-n{n}-{key}"
+    fmu = work / f"{name}.fmu"
+    if fmu.exists() and not force:
+        return fmu
+    gen = work / "sources"
+    gen.mkdir(parents=True, exist_ok=True)
+    for s in sources:
+        shutil.copy(s, gen / s.name)
+    (gen / "vars.h").write_text(gen_src)
+    (gen / "buildDescription.xml").write_text(
+        '<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
+        f'  <BuildConfiguration modelIdentifier="{name}">\n    <SourceFileSet language="C99">\n'
+        '      <SourceFile name="model.c"/>\n      <SourceFile name="fmi3_cs.c"/>\n    </SourceFileSet>\n'
+        '  </BuildConfiguration>\n</fmiBuildDescription>\n')
+    bin_dir = work / "binaries" / PLATFORM
+    bin_dir.mkdir(parents=True, exist_ok=True)
+    build_shared_library(name, [gen / "model.c", gen / "fmi3_cs.c"], include_dirs=[gen, _fmi_headers()],
+                         force=True, out_dir=bin_dir)
+    (work / "modelDescription.xml").write_text(md)
+    tmp = fmu.with_suffix(".tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        z.write(work / "modelDescription.xml", "modelDescription.xml")
+        z.write(bin_dir / f"{name}.so", f"binaries/{PLATFORM}/{name}.so")
+        for f in sorted(gen.iterdir()):
+            z.write(f, f"sources/{f.name}")
+    tmp.replace(fmu)
+    return fmu
+
+
+def validate(fmu: Path) -> list[str]:
+    """fmpy's validation of the model description: a list of problems (empty when valid)."""
+    from fmpy.validation import validate_fmu
+    return list(validate_fmu(str(fmu)))
+
+
+__all__ = ["BuildError", "ModelSpec", "Variable", "build_fmu", "load_spec", "model_names", "validate"]
