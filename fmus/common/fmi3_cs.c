@@ -13,6 +13,17 @@
 #include "model.h"
 #include "vars.h"
 
+#if defined(__SSE2__)
+#include <xmmintrin.h>
+/* Decaying states (spool velocity, pressure transients at rest) reach subnormal numbers, which are
+ * ~100x slower on x86. doStep flushes them to zero and restores the caller's FP mode on return. */
+#define FP_FAST_BEGIN unsigned int saved_csr_ = _mm_getcsr(); _mm_setcsr(saved_csr_ | 0x8040);
+#define FP_FAST_END _mm_setcsr(saved_csr_);
+#else
+#define FP_FAST_BEGIN
+#define FP_FAST_END
+#endif
+
 void model_error(ModelInstance *m, const char *fmt, ...) {
     char buf[512];
     va_list ap;
@@ -171,7 +182,10 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     if (earlyReturn) *earlyReturn = fmi3False;
     if (m->phase != 2) { model_error(m, "fmi3DoStep called outside step mode"); return fmi3Error; }
     if (!(communicationStepSize > 0)) { model_error(m, "fmi3DoStep: step size must be > 0"); return fmi3Error; }
-    if (model_do_step(m, currentCommunicationPoint, communicationStepSize) != 0) {
+    FP_FAST_BEGIN
+    int rc = model_do_step(m, currentCommunicationPoint, communicationStepSize);
+    FP_FAST_END
+    if (rc != 0) {
         m->phase = 4;
         if (lastSuccessfulTime) *lastSuccessfulTime = m->time;
         return fmi3Error;

@@ -46,11 +46,7 @@ int model_do_step(ModelInstance *m, double t, double h) {
         for (int k = 0; k < ns; k++) {
             double x = x_[i] + v * (k + 0.5) * dt; /* mid-substep position */
             double VA = V_A0_ + A_A_ * clampd(x, 0, stroke_), VB = V_B0_ + A_B_ * (stroke_ - clampd(x, 0, stroke_));
-            double QA, QB, Qs, Qr;
-            valve_flows(&hy, xv, pA, pB, &QA, &QB, &Qs, &Qr);
-            qs += Qs * dt;
-            qr += Qr * dt;
-            chamber_rk4(&hy, xv, &pA, &pB, VA, VB, A_A_ * v, -A_B_ * v, dt);
+            chamber_rk4(&hy, xv, &pA, &pB, VA, VB, A_A_ * v, -A_B_ * v, dt, &qs, &qr);
         }
         if (!(isfinite(pA) && isfinite(pB))) {
             model_error(m, "cylinder_hydraulic %s: pressure of actuator %d is not finite at t = %g s", m->name, i, t);

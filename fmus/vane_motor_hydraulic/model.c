@@ -38,11 +38,7 @@ int model_do_step(ModelInstance *m, double t, double h) {
         for (int k = 0; k < ns; k++) {
             double th = clampd(theta_[i] + w * (k + 0.5) * dt, theta_min_, theta_max_);
             double VA = V_A0_ + D_ * (th - theta_min_), VB = V_B0_ + D_ * (theta_max_ - th);
-            double QA, QB, Qs, Qr;
-            valve_flows(&hy, xv, pA, pB, &QA, &QB, &Qs, &Qr);
-            qs += Qs * dt;
-            qr += Qr * dt;
-            chamber_rk4(&hy, xv, &pA, &pB, VA, VB, D_ * w, -D_ * w, dt);
+            chamber_rk4(&hy, xv, &pA, &pB, VA, VB, D_ * w, -D_ * w, dt, &qs, &qr);
         }
         if (!(isfinite(pA) && isfinite(pB))) {
             model_error(m, "vane_motor_hydraulic %s: pressure of actuator %d is not finite at t = %g s", m->name, i, t);
