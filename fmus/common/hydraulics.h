@@ -1,7 +1,8 @@
 /* hydraulics.h: the physics shared by the cylinder and the vane motor (Merritt, Hydraulic Control Systems).
  * A critically centred 4-way valve with turbulent orifices feeds two chambers:
- *   Q = Kv xv g(dp),  g(dp) = dp / sqrt(|dp| + dp_lam)  (-> sign(dp) sqrt|dp| for |dp| >> dp_lam; linear with
- *   slope 1/sqrt(dp_lam) near dp = 0, the laminar region that keeps the pressure dynamics smooth at null)
+ *   Q = Kv xv g(dp),  g(dp) = sign(dp) sqrt|dp| for |dp| >= dp_lam (turbulent orifice, exact), and
+ *   g(dp) = dp / sqrt(dp_lam) (1.25 - 0.25 (dp/dp_lam)^2) below: a C1 laminar region that keeps the
+ *   slope at dp = 0 finite (1.25/sqrt(dp_lam)), so the pressure dynamics stay smooth at null.
  *   dpA/dt = beta / VA (QA - dVA/dt - Qleak),  dpB/dt = beta / VB (QB - dVB/dt + Qleak)
  */
 #ifndef HYQ_HYDRAULICS_H
@@ -9,11 +10,14 @@
 #include <math.h>
 
 typedef struct {
-    double Kv, dp_lam, ps, pt, beta, leak;
+    double Kv, dp_lam, ps, pt, beta, leak, sqrt_lam;
 } Hydraulics;
 
-static inline double orifice(double dp, double dp_lam) {
-    return dp / sqrt(fabs(dp) + dp_lam);
+static inline double orifice(double dp, double dp_lam, double sqrt_lam) {
+    double a = fabs(dp);
+    if (a >= dp_lam) return dp >= 0 ? sqrt(a) : -sqrt(a);
+    double r = dp / dp_lam;
+    return dp / sqrt_lam * (1.25 - 0.25 * r * r);
 }
 
 /* Flows for spool position xv (normalised, -1..1) and chamber pressures. QA, QB: into the chambers;
@@ -21,10 +25,10 @@ static inline double orifice(double dp, double dp_lam) {
 static inline void valve_flows(const Hydraulics *h, double xv, double pA, double pB,
                                double *QA, double *QB, double *Qs, double *Qr) {
     if (xv >= 0) { /* P -> A, B -> T */
-        double sA = h->Kv * xv * orifice(h->ps - pA, h->dp_lam), tB = h->Kv * xv * orifice(pB - h->pt, h->dp_lam);
+        double sA = h->Kv * xv * orifice(h->ps - pA, h->dp_lam, h->sqrt_lam), tB = h->Kv * xv * orifice(pB - h->pt, h->dp_lam, h->sqrt_lam);
         *QA = sA; *QB = -tB; *Qs = sA; *Qr = tB;
     } else {       /* P -> B, A -> T */
-        double sB = -h->Kv * xv * orifice(h->ps - pB, h->dp_lam), tA = -h->Kv * xv * orifice(pA - h->pt, h->dp_lam);
+        double sB = -h->Kv * xv * orifice(h->ps - pB, h->dp_lam, h->sqrt_lam), tA = -h->Kv * xv * orifice(pA - h->pt, h->dp_lam, h->sqrt_lam);
         *QA = -tA; *QB = sB; *Qs = sB; *Qr = tA;
     }
 }
