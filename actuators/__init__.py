@@ -1,5 +1,11 @@
-"""Actuators: HyQ's cylinder linkage kinematics (``linkage``) so far.
+"""Actuators: the port contract, FMU loading, actuator sets and their native fast path.
 
-Still to come (issue 3): the actuator port contract, loading and fast stepping of FMU groups, port maps for
-third-party FMUs and the actuator sets that say which FMU drives which joint.
+- ``contract``: the roles (joint_controller, valve, cylinder, vane, ideal_actuator) and their ports;
+  port maps for third-party FMUs.
+- ``fmu``: read, validate and extract an FMU once (fmpy), instantiate many; raw function pointers.
+- ``linkage``: HyQ's HFE/KFE cylinder linkage.
+- ``sets``: actuator sets from TOML (shipped: hydraulic, ideal), all 12 joints stepped by one call of
+  ``native/chain.c``.
+- ``bandwidth`` and ``bench``: torque-tracking study and cost benchmark (``python -m actuators.bandwidth``,
+  ``python -m actuators.bench``).
 """

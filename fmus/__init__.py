@@ -1,6 +1,7 @@
-"""FMU sources (C, modelDescription.xml), one folder per model, and their build.
+"""The FMU library: hydraulic actuator models as FMI 3.0 Co-Simulation FMUs, built on first use.
 
-So far this package holds ``cbuild``: compilation of C sources into a shared library cached by a hash of
-sources, flags and compiler (used by the native helpers). The hydraulic FMUs (servovalves, cylinder,
-vane motor, joint controller, ideal actuator) will live here, one folder each.
+One folder per model (``model.c`` with its equations, ``variables.toml`` with its variables); the FMI
+functions are written once in ``common/fmi3_cs.c`` and the shared hydraulics in ``common/hydraulics.h``.
+``registry`` generates each model description and builds cached ``.fmu`` files for any array size;
+``cbuild`` compiles C into a cache keyed by sources, flags and compiler. ``python -m fmus build|list|validate``.
 """

@@ -3,7 +3,9 @@
 Prints, as tables: wall seconds per simulated second and multibody steps per second for standing and the
 sine trot on both terrains (median of ``--repeats`` runs), where a step's time goes (Exudyn's solver
 timers plus the native kernel), and the cost of a state readout and of a torque update in microseconds.
-Targets (issue 2): wall <= 0.2 s per simulated second with contact (>= 5x real time on one core).
+Then the actuator chains of all 12 joints per 1 ms step, native fast path vs fmpy's high-level calls.
+Targets: model wall <= 0.2 s per simulated second with contact (>= 5x real time on one core); the
+hydraulic actuator set <= 40 us per 1 ms step.
 """
 from __future__ import annotations
 
@@ -83,6 +85,9 @@ def main(argv=None) -> int:
     print(f"\n{'part':<52} {'us':>8}")
     for name, us in bench_parts().items():
         print(f"{name:<52} {us:>8.2f}")
+    print()
+    from actuators.bench import main as actuator_bench
+    actuator_bench([])
     return 0
 
 
