@@ -1,2 +1,5 @@
-"""Controllers (not yet implemented): the Reactive Controller Framework in CasADi (gait generator,
-kinematics and dynamics, impedance profile, trunk controller), its generated C code and FMU."""
+"""Controllers: the Reactive Controller Framework (RCF) of the seed paper in CasADi.
+
+Built from a robot description passed as data (duck typed like ``hyq_cosim.description``), so this
+package imports nothing of ``hyq_cosim``.
+"""

@@ -49,6 +49,10 @@ class Variable:
     description: str
     min: float | None
     max: float | None
+    size: int | None = None      # fixed array size (overrides the build's n)
+
+    def count(self, n: int) -> int:
+        return self.size if self.size else (n if self.array else 1)
 
 
 @dataclass(frozen=True)
@@ -65,15 +69,22 @@ class ModelSpec:
         raise KeyError(f"{self.name} has no variable {name!r}; it has {', '.join(v.name for v in self.variables)}")
 
 
-def model_names() -> list[str]:
-    return sorted(p.parent.name for p in ROOT.glob("*/variables.toml"))
+def model_names(include_generated: bool = False) -> list[str]:
+    """Models that build from their folder alone (and, with ``include_generated``, those like
+    controller_rcf that need generated sources from their caller)."""
+    names = []
+    for p in sorted(ROOT.glob("*/variables.toml")):
+        generated = "generated_sources" in tomllib.loads(p.read_text()).get("model", {})
+        if include_generated or not generated:
+            names.append(p.parent.name)
+    return names
 
 
 def load_spec(name: str) -> ModelSpec:
     folder = ROOT / name
     path = folder / "variables.toml"
     if not path.exists():
-        raise KeyError(f"no FMU model {name!r}; available: {', '.join(model_names())}")
+        raise KeyError(f"no FMU model {name!r}; available: {', '.join(model_names(True))}")
     data = tomllib.loads(path.read_text())
     variables = []
     for i, v in enumerate(data["variable"]):
@@ -83,9 +94,9 @@ def load_spec(name: str) -> ModelSpec:
         unit = v.get("unit", "1")
         if unit not in UNITS:
             raise ValueError(f"{where}: unit {unit!r} is not in fmus.registry.UNITS")
-        variables.append(Variable(v["name"], v["causality"], i + 1, bool(v.get("array", False)),
+        variables.append(Variable(v["name"], v["causality"], i + 1, bool(v.get("array", False) or v.get("size")),
                                   float(v.get("start", 0.0)), unit, v.get("description", ""),
-                                  v.get("min"), v.get("max")))
+                                  v.get("min"), v.get("max"), v.get("size")))
     return ModelSpec(data["model"]["name"], data["model"]["description"], folder, tuple(variables))
 
 
@@ -106,7 +117,7 @@ def vars_header(spec: ModelSpec, n: int) -> str:
              "typedef struct { unsigned vr, offset, count; int kind; } VarInfo;"]
     offset, table, start, macros = 0, [], [], []
     for v in spec.variables:
-        count = n if v.array else 1
+        count = v.count(n)
         table.append(f"    {{{v.vr}, {offset}, {count}, {KIND[v.causality]}}}, /* {v.name} */")
         start += [_fmt(v.start)] * count
         macros.append(f"#define {v.name}_ (m->v + {offset})" if v.array else f"#define {v.name}_ (m->v[{offset}])")
@@ -155,9 +166,8 @@ def model_description(spec: ModelSpec, n: int, step: float = 1e-3) -> str:
         if v.causality == "output":
             attrs.append('initial="calculated"')
         else:
-            count = n if v.array else 1
-            attrs.append('start="' + " ".join([repr(v.start)] * count) + '"')
-        body = f'<Dimension start="{n}"/>' if v.array else ""
+            attrs.append('start="' + " ".join([repr(v.start)] * v.count(n)) + '"')
+        body = f'<Dimension start="{v.count(n)}"/>' if v.array else ""
         out.append(f"    <Float64 {' '.join(attrs)}>{body}</Float64>" if body else f"    <Float64 {' '.join(attrs)}/>")
     out.append("  </ModelVariables>")
     out.append("  <ModelStructure>")
@@ -173,15 +183,25 @@ def _fmi_headers() -> Path:
     return Path(fmpy.__file__).parent / "c-code"
 
 
-def build_fmu(name: str, n: int = 12, force: bool = False) -> Path:
-    """Build (or take from the cache) ``<name>`` with arrays of ``n`` elements; returns the .fmu path."""
+def build_fmu(name: str, n: int = 12, force: bool = False, extra_sources: tuple[Path, ...] = (),
+              extra_flags: tuple[str, ...] = ()) -> Path:
+    """Build (or take from the cache) ``<name>`` with arrays of ``n`` elements; returns the .fmu path.
+
+    ``extra_sources`` (C files and headers, e.g. generated controller code) are compiled in and shipped
+    in ``sources/``; they are part of the cache key."""
     if not (isinstance(n, int) and 1 <= n <= 64):
         raise ValueError(f"array size n = {n!r} must be an integer in 1..64")
     spec = load_spec(name)
+    needed = tomllib.loads((spec.folder / "variables.toml").read_text())["model"].get("generated_sources", [])
+    missing = set(needed) - {Path(e).name for e in extra_sources}
+    if missing:
+        raise BuildError(f"FMU {name} needs generated source(s) {sorted(missing)} from its caller "
+                         "(for controller_rcf: hyq_cosim.controller.build_controller_fmu)")
     gen_src = vars_header(spec, n)
     md = model_description(spec, n)
-    sources = [spec.folder / "model.c", *sorted(p for p in COMMON.iterdir() if p.suffix in (".c", ".h"))]
-    h = hashlib.sha256(gen_src.encode() + md.encode())
+    sources = [spec.folder / "model.c", *sorted(p for p in COMMON.iterdir() if p.suffix in (".c", ".h")),
+               *map(Path, extra_sources)]
+    h = hashlib.sha256(gen_src.encode() + md.encode() + "\0".join(extra_flags).encode())
     for s in sources:
         h.update(s.read_bytes())
     key = h.hexdigest()[:16]
@@ -201,7 +221,9 @@ def build_fmu(name: str, n: int = 12, force: bool = False) -> Path:
         '  </BuildConfiguration>\n</fmiBuildDescription>\n')
     bin_dir = work / "binaries" / PLATFORM
     bin_dir.mkdir(parents=True, exist_ok=True)
-    build_shared_library(name, [gen / "model.c", gen / "fmi3_cs.c"], include_dirs=[gen, _fmi_headers()],
+    c_files = [gen / "model.c", gen / "fmi3_cs.c"] + [gen / Path(e).name for e in extra_sources
+                                                        if Path(e).suffix == ".c"]
+    build_shared_library(name, c_files, include_dirs=[gen, _fmi_headers()], extra_flags=tuple(extra_flags),
                          force=True, out_dir=bin_dir)
     (work / "modelDescription.xml").write_text(md)
     tmp = fmu.with_suffix(".tmp")
