@@ -5,7 +5,8 @@ sine trot on both terrains (median of ``--repeats`` runs), where a step's time g
 timers plus the native kernel), and the cost of a state readout and of a torque update in microseconds.
 Then the actuator chains of all 12 joints per 1 ms step, native fast path vs fmpy's high-level calls.
 Targets: model wall <= 0.2 s per simulated second with contact (>= 5x real time on one core); the
-hydraulic actuator set <= 40 us per 1 ms step.
+hydraulic actuator set <= 40 us per 1 ms step; the compiled RCF <= 10 us per call. Last, the RCF per
+call: CasADi in Python, compiled fast path, FMU.
 """
 from __future__ import annotations
 
@@ -70,6 +71,35 @@ def bench_parts() -> dict[str, float]:
     return res
 
 
+def bench_controller() -> dict[str, float]:
+    """us per call of the RCF: CasADi in Python, the compiled fast path, and the FMU."""
+    import ctypes
+
+    from actuators.fmu import LoadedFMU
+    from controllers.rcf import default_params
+
+    from .controller import build_controller_fmu, compiled_controller, hyq_rcf
+    from .description import HOME_POSE
+
+    rcf, fast = hyq_rcf(), compiled_controller()
+    state = np.r_[np.zeros(5), HOME_POSE, np.zeros(12)]
+    p = default_params()
+    fast(state, 2.0, p, 0.5)
+    inst = LoadedFMU(build_controller_fmu()).instantiate("bench", {"params": p, "v_des": 0.5})
+    do_step = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int,
+                               ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)(inst.ptr_do_step)
+    flags = [ctypes.c_int() for _ in range(3)] + [ctypes.c_double()]
+    refs = [ctypes.byref(f) for f in flags]
+    res = {
+        "RCF: CasADi function called from Python": _time_per_call(lambda: rcf.function(state, 2.0, p, 0.5), 200),
+        "RCF: compiled, preallocated fast path": _time_per_call(fast.evaluate, 5000),
+        "RCF: FMU doStep through its function pointer": _time_per_call(
+            lambda: do_step(inst.ptr_instance, 2.0, 0.004, 1, *refs), 5000),
+    }
+    inst.close()
+    return res
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run (default 3)")
@@ -88,6 +118,9 @@ def main(argv=None) -> int:
     print()
     from actuators.bench import main as actuator_bench
     actuator_bench([])
+    print(f"\n{'controller':<52} {'us':>8}")
+    for name, us in bench_controller().items():
+        print(f"{name:<52} {us:>8.2f}")
     return 0
 
 

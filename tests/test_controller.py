@@ -1,0 +1,280 @@
+"""The RCF against kinematics, dynamics (Exudyn, the standing robot) and its own specification."""
+import math
+
+import numpy as np
+import pytest
+import exudyn as exu
+from exudyn.itemInterface import NodeGenericODE2, ObjectKinematicTree
+
+from actuators.fmu import LoadedFMU
+from controllers.rcf import (LEARNING_VARIABLES, N_BASIS, RCF, ParameterError, RCFSettings, default_params,
+                             group_slice, von_mises_basis)
+from hyq_cosim.controller import build_controller_fmu, compiled_controller, hyq_rcf
+from hyq_cosim.description import HOME_POSE
+from hyq_cosim.model import HyQModel
+
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def rcf():
+    return hyq_rcf()
+
+
+def random_state(rng, spread=0.1):
+    s = np.zeros(29)
+    s[0:2] = rng.normal(0, 0.03, 2)
+    s[2:5] = rng.normal(0, 0.2, 3)
+    s[5:17] = HOME_POSE + rng.uniform(-spread, spread, 12)
+    s[17:29] = rng.normal(0, 1.0, 12)
+    return s
+
+
+def test_ik_inverts_fk_over_a_grid_of_reachable_foot_positions(rcf):
+    for k, leg in enumerate(rcf.legs):
+        nominal = np.array(rcf.settings.nominal_feet[k])
+        # the gait's workspace: the largest admissible swing ellipse (Ls 0.30 m, Hs 0.15 m), 5 cm below
+        for dx in np.linspace(-0.15, 0.15, 7):
+            for dy in np.linspace(-0.05, 0.05, 3):
+                for dz in np.linspace(-0.05, 0.15, 5):
+                    if dz > 0 and (dx / 0.15) ** 2 + (dz / 0.15) ** 2 > 1:
+                        continue
+                    p = nominal + [dx, dy, dz]
+                    q = leg.ik(p)
+                    assert np.allclose(np.array(leg.fk(q)).ravel(), p, atol=1e-10), (leg.name, p)
+                    assert np.all(q >= leg.lower) and np.all(q <= leg.upper), (leg.name, p, q)
+
+
+def test_fk_matches_the_exudyn_model(rcf, rng):
+    model = HyQModel()
+    for _ in range(10):
+        q = model.home_coordinates()
+        q[6:] = HOME_POSE + rng.uniform(-0.3, 0.3, 12)
+        q[2] += 1.0
+        model.reset(q)
+        s = model.state()
+        for k, leg in enumerate(rcf.legs):
+            assert np.allclose(np.array(leg.fk(q[6 + 3 * k:9 + 3 * k])).ravel(), s.foot_positions_base[k], atol=1e-12)
+
+
+def test_jacobians_match_finite_differences(rcf, rng):
+    for leg in rcf.legs:
+        q = rng.uniform(leg.lower, leg.upper)
+        J = np.array(leg.jacobian(q))
+        for j in range(3):
+            dq = np.zeros(3)
+            dq[j] = 1e-6
+            fd = (np.array(leg.fk(q + dq)) - np.array(leg.fk(q - dq))).ravel() / 2e-6
+            assert np.allclose(J[:, j], fd, atol=1e-8)
+
+
+def exudyn_leg_acceleration(leg, q, qd, tau, g_base):
+    """Acceleration of one leg with its hip fixed, from Exudyn (one tiny explicit step)."""
+    SC = exu.SystemContainer()
+    mbs = SC.AddSystem()
+    jt = {(1, 0, 0): exu.JointType.RevoluteX, (0, 1, 0): exu.JointType.RevoluteY, (0, 0, 1): exu.JointType.RevoluteZ}
+    node = mbs.AddNode(NodeGenericODE2(referenceCoordinates=[0.0] * 3, initialCoordinates=list(q),
+                                       initialCoordinates_t=list(qd), numberOfODE2Coordinates=3))
+    mbs.AddObject(ObjectKinematicTree(
+        nodeNumber=node, jointTypes=[jt[tuple(int(round(a)) for a in j.axis)] for j in leg.joints],
+        linkParents=[-1, 0, 1], jointTransformations=exu.Matrix3DList([j.origin_rotation for j in leg.joints]),
+        jointOffsets=exu.Vector3DList([j.origin_xyz for j in leg.joints]),
+        linkInertiasCOM=exu.Matrix3DList([l.inertial.inertia for l in leg.links]),
+        linkCOMs=exu.Vector3DList([l.inertial.com for l in leg.links]),
+        linkMasses=[l.inertial.mass for l in leg.links], gravity=list(g_base), jointForceVector=list(tau)))
+    mbs.Assemble()
+    ss = exu.SimulationSettings()
+    h = 1e-8
+    ss.timeIntegration.numberOfSteps = 1
+    ss.timeIntegration.endTime = h
+    ss.timeIntegration.verboseMode = 0
+    ss.solution.file.write = False
+    mbs.SolveDynamic(ss, solverType=exu.DynamicSolverType.ExplicitEuler)
+    return (np.array(mbs.systemData.GetODE2Coordinates_t()) - qd) / h
+
+
+def test_inverse_dynamics_matches_exudyn_for_a_leg_with_fixed_trunk(rcf, rng):
+    from hyq_cosim.description import load_hyq
+    robot = load_hyq()
+    for k, (leg, kin) in enumerate(zip(robot.legs, rcf.legs)):
+        q = HOME_POSE[3 * k:3 * k + 3] + rng.uniform(-0.3, 0.3, 3)
+        qd, qdd = rng.normal(0, 2, 3), rng.normal(0, 20, 3)
+        g_base = np.array([0.5, -0.3, -G])
+        tau = np.array(kin.rnea(q, qd, qdd, g_base, np.zeros(3))).ravel()
+        acc = exudyn_leg_acceleration(leg, q, qd, tau, g_base)
+        assert np.allclose(acc, qdd, rtol=1e-5, atol=1e-3), (leg.name, acc, qdd)
+
+
+def test_static_gravity_compensation_matches_the_standing_robot(rcf):
+    model = HyQModel()
+    kp, kd = 1000.0, 30.0
+    s = model.state()
+    for _ in range(3000):
+        model.step(kp * (HOME_POSE - s.joint_angles) - kd * s.joint_velocities)
+        s = model.state()
+    R = s.base_rotation
+    g_base = R.T @ np.array([0, 0, -G])
+    for k, leg in enumerate(rcf.legs):
+        qk = s.joint_angles[3 * k:3 * k + 3]
+        f_base = R.T @ s.contact_forces[k]                    # ground force on the foot, base frame
+        J = np.array(leg.jacobian(qk))
+        expected = np.array(leg.rnea(qk, np.zeros(3), np.zeros(3), g_base, np.zeros(3))).ravel() - J.T @ f_base
+        measured = s.joint_torques[3 * k:3 * k + 3]
+        # the contact acts 2 cm below the foot centre: its lever on the lower leg bounds the difference
+        assert np.allclose(measured, expected, atol=1.0), (leg.name, measured, expected)
+        assert np.abs(measured).max() > 10                     # the legs really carry load
+
+
+def gait_params(v=0.5, f=1.7, duty=0.6, hs=0.08):
+    p = default_params()
+    p[0], p[2], p[3] = hs, f, duty
+    p[1] = v * duty / f          # stance speed Ls f / D equals v
+    return p
+
+
+def test_gait_generator_stance_speed_apex_duty_and_trot_phases(rcf):
+    v, f, duty, hs = 0.5, 1.7, 0.6, 0.08
+    p = gait_params(v, f, duty, hs)
+    t_sym = np.arange(3.0, 3.0 + 1.0 / f, 1e-4)             # one cycle after the start ramp
+    feet = np.array([np.array(rcf.foot_reference(t, p, v)[0][0]).ravel() if False else
+                     np.array(rcf.function(np.r_[np.zeros(5), HOME_POSE, np.zeros(12)], t, p, v)[5]).ravel()
+                     for t in t_sym]).reshape(len(t_sym), 4, 3)
+    nominal = np.array(rcf.settings.nominal_feet)
+    z = feet[:, :, 2] - nominal[:, 2]
+    stance = np.abs(z) < 1e-12
+    # duty factor: stance share of the cycle, for every foot
+    assert np.allclose(stance.mean(axis=0), duty, atol=2e-3)
+    # stance: the foot moves back along the ground at the stance speed (-v in the base frame)
+    vx = np.gradient(feet[:, :, 0], t_sym, axis=0)
+    inner = stance & np.roll(stance, 1, axis=0) & np.roll(stance, -1, axis=0)
+    assert np.allclose(vx[inner], -v, rtol=1e-6)
+    # swing apex at the step height
+    assert np.allclose(z.max(axis=0), hs, rtol=1e-4)
+    # trot: LF with RH, RF with LH, the pairs half a cycle apart
+    assert np.allclose(feet[:, 0, [0, 2]], feet[:, 3, [0, 2]] + (nominal[0] - nominal[3])[[0, 2]], atol=1e-12)
+    assert np.allclose(feet[:, 1, [0, 2]], feet[:, 2, [0, 2]] + (nominal[1] - nominal[2])[[0, 2]], atol=1e-12)
+    half = int(round(0.5 / f / 1e-4))
+    assert np.allclose(z[:-half, 0], z[half:, 1], atol=2e-3)
+
+
+def test_start_ramp_begins_at_the_standing_pose(rcf):
+    p = gait_params()
+    out = rcf(np.r_[np.zeros(5), HOME_POSE, np.zeros(12)], 0.0, p, 0.5)
+    assert np.allclose(out["feet_des"].reshape(4, 3), rcf.settings.nominal_feet, atol=1e-12)
+    assert np.allclose(out["qd_d"], 0, atol=1e-12)
+
+
+def test_von_mises_mixture_fits_a_target_profile_by_least_squares():
+    import casadi as ca
+    duty = 0.6
+    phi = ca.SX.sym("phi")
+    basis = ca.Function("b", [phi], [ca.vertcat(*von_mises_basis(phi, duty))])
+    phases = np.linspace(duty, 1.0, 200)
+    B = np.array([np.array(basis(x)).ravel() for x in phases])
+    s = (phases - duty) / (1 - duty)
+    target = 800 + 1500 * np.sin(np.pi * s) ** 2 + 600 * s      # soft in mid-swing? any smooth profile
+    w, *_ = np.linalg.lstsq(B, target, rcond=None)
+    fit = B @ w
+    assert np.abs(fit - target).max() < 0.02 * target.max()
+    assert np.allclose(B.sum(axis=1), 1.0)                     # normalised mixture
+
+
+def test_joint_gains_are_symmetric_psd_and_critically_damped(rcf, rng):
+    p = default_params()
+    p[group_slice("impedance")] = rng.uniform(500, 4000, N_BASIS)
+    for _ in range(5):
+        state, t = random_state(rng), rng.uniform(2, 6)
+        Kp, Kd = rcf.gain_matrices(state, t, p, 0.5)
+        stance = np.array(rcf.function(state, t, p, 0.5)[6]).ravel()
+        for k, leg in enumerate(rcf.legs):
+            for K in (Kp[k], Kd[k]):
+                assert np.allclose(K, K.T, atol=1e-9 * np.abs(K).max())
+                assert np.linalg.eigvalsh(K).min() > -1e-9 * np.abs(K).max()
+            q = state[5 + 3 * k:8 + 3 * k]
+            J, M = np.array(leg.jacobian(q)), np.array(leg.mass_matrix(q))
+            Lam = np.linalg.inv(J @ np.linalg.solve(M, J.T) + rcf.settings.inertia_regularisation * np.eye(3))
+            Jinv = np.linalg.inv(J)
+            Kc, Dc = Jinv.T @ Kp[k] @ Jinv, Jinv.T @ Kd[k] @ Jinv    # back to the foot's task space
+            stiffness = Kc[0, 0]
+            assert np.allclose(Kc, stiffness * np.eye(3), atol=1e-6 * stiffness)
+            # Lam x'' + D x' + k x = 0 with isotropic k: the modes are Lam's eigenvectors; D must share
+            # them and damp each critically, d_i = 2 sqrt(k lam_i)
+            lam, V = np.linalg.eigh(Lam)
+            for i in range(3):
+                v = V[:, i]
+                d = v @ Dc @ v
+                assert np.linalg.norm(Dc @ v - d * v) < 1e-6 * np.abs(Dc).max(), (leg.name, i)
+                assert d / (2 * math.sqrt(stiffness * lam[i])) == pytest.approx(1.0, abs=1e-6), (leg.name, i)
+
+
+def test_trunk_controller_moments_are_realised_by_the_stance_feet(rcf):
+    # duty factor 0.9: at this time all four feet are in full stance, so any roll/pitch moment is feasible
+    p = gait_params(duty=0.9)
+    t = (5 + 0.25) / p[2]                                      # phases 0.25 (LF, RH) and 0.75 (RF, LH)
+    base = np.r_[0.04, -0.03, 0.0, 0.0, 0.0, HOME_POSE, np.zeros(12)]          # rolled and pitched
+    assert np.allclose(np.array(rcf.function(base, t, p, 0.5)[6]).ravel(), 1.0)
+    p0 = p.copy()
+    p0[group_slice("trunk")] = 0.0
+    dtau = np.array(rcf.function(base, t, p, 0.5)[2]).ravel() - np.array(rcf.function(base, t, p0, 0.5)[2]).ravel()
+    com = np.array(rcf.robot.trunk.inertial.com)
+    moment, force = np.zeros(3), np.zeros(3)
+    for k, leg in enumerate(rcf.legs):
+        qk = base[5 + 3 * k:8 + 3 * k]
+        J = np.array(leg.jacobian(qk))
+        df = -np.linalg.solve(J.T, dtau[3 * k:3 * k + 3])      # extra ground force on foot k (tau = -J^T f)
+        foot = np.array(leg.fk(qk)).ravel()
+        moment += np.cross(foot - com, df)
+        force += df
+    kp_r, kd_r, kp_p, kd_p = p[group_slice("trunk")]
+    # the feet push along the world vertical; the moment about the base x and y axes is the PD's
+    assert moment[0] == pytest.approx(-kp_r * 0.04, rel=0.02)
+    assert moment[1] == pytest.approx(-kp_p * -0.03, rel=0.02)
+    assert abs(force @ np.array([0.03, 0.04, 1.0])) < 1.0      # no net extra vertical force
+
+
+def test_compiled_and_fmu_match_casadi(rcf, rng):
+    compiled = compiled_controller()
+    fmu = LoadedFMU(build_controller_fmu())
+    p = default_params()
+    inst = fmu.instantiate("rcf_test", {"params": p, "v_des": 0.5})
+    for k in range(10):
+        state, t = random_state(rng), 0.004 * k
+        ref = rcf(state, t, p, 0.5)
+        got = compiled(state, t, p, 0.5)
+        inst.set("state", state)
+        inst.do_step(t, 0.004)
+        for name, value in ref.items():
+            scale = np.maximum(np.abs(value), 1e-300)
+            assert np.all(np.abs(got[name] - value) <= 1e-12 * scale), name
+            assert np.all(np.abs(inst.get(name) - value) <= 1e-12 * scale), name
+
+
+def test_parameters_outside_the_admissible_region_are_refused(rcf):
+    p = default_params()
+    p[3] = 1.2
+    with pytest.raises(ParameterError, match=r"duty_factor = 1.2 .*outside \[0.5, 0.9\]"):
+        rcf.check_params(p)
+    p = default_params()
+    p[0] = np.nan
+    with pytest.raises(ParameterError, match="step_height"):
+        rcf.check_params(p)
+    with pytest.raises(ParameterError, match="18 values"):
+        rcf.check_params(p[:5])
+
+
+def test_unreachable_gait_is_refused():
+    from hyq_cosim.description import load_hyq
+    low = RCFSettings(nominal_feet=tuple((x, y, -0.76) for x, y, _ in RCFSettings().nominal_feet))
+    rcf = RCF(load_hyq(), low)                                 # legs almost straight at the nominal pose
+    p = default_params()
+    p[1] = 0.30
+    with pytest.raises(ParameterError, match="cannot reach"):
+        rcf.check_params(p)
+
+
+def test_compiled_controller_never_passes_nan_on():
+    compiled = compiled_controller()
+    state = np.r_[np.zeros(5), HOME_POSE, np.zeros(12)]
+    state[6] = np.nan
+    with pytest.raises(FloatingPointError, match="non-finite"):
+        compiled(state, 1.0, default_params(), 0.5)
