@@ -1,11 +1,15 @@
-"""``python -m hyq_cosim.simulate``: run the HyQ multibody model with a test gait and report.
+"""``python -m hyq_cosim.simulate``: run a scenario (the full co-simulation) or a bare-model test gait.
 
-Example::
+Examples::
 
+    python -m hyq_cosim.simulate --scenario flat-0.5 --out runs/flat-0.5
+    python -m hyq_cosim.simulate --scenario cobblestones-0.5 --actuators ideal --params learned.toml --out runs/x
     python -m hyq_cosim.simulate --gait sine-trot --terrain cobblestones --seed 3 --duration 10 --out runs/trot
 
-Prints a metrics table; writes ``summary.json`` and figures (trunk height, per-foot normal forces, joint
-angles) to ``--out``.
+With ``--scenario`` (the default mode) the Exudyn robot, the actuator FMUs and the compiled RCF run
+together; the metrics table is printed and ``summary.json``, figures (trunk speed, footfall, joint
+torques, chamber pressures, foot trajectories) and ``animation.gif`` go to ``--out``. With ``--gait`` the
+bare multibody model runs a joint-space test gait (stand, sine-trot).
 """
 from __future__ import annotations
 
@@ -206,28 +210,72 @@ def load_model_config(path: str | None, terrain: str | None, seed: int | None,
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.simulate", description=__doc__.splitlines()[0])
-    ap.add_argument("--gait", default="stand", help=f"one of {', '.join(GAITS)} (default stand)")
-    ap.add_argument("--terrain", default=None, help=f"one of {', '.join(TERRAIN_KINDS)} (default flat)")
+    ap.add_argument("--scenario", default=None, help="a shipped scenario (flat-0.2, flat-0.5, flat-0.8, "
+                    "cobblestones-0.3, cobblestones-0.5) or a scenario .toml (default flat-0.5)")
+    ap.add_argument("--params", default=None, help="learning-variable file ([params] table); default: the baseline")
+    ap.add_argument("--actuators", default=None, help="actuator set: hydraulic, ideal or a set .toml")
+    ap.add_argument("--gait", default=None, help=f"bare-model test gait instead of a scenario: {', '.join(GAITS)}")
+    ap.add_argument("--terrain", default=None, help=f"test gaits: one of {', '.join(TERRAIN_KINDS)} (default flat)")
     ap.add_argument("--seed", type=int, default=None, help="terrain seed (cobblestones)")
-    ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds (default 5)")
-    ap.add_argument("--step-size", type=float, default=None, help="multibody step [s] (default 0.00025)")
-    ap.add_argument("--config", default=None, help="TOML file with a [model] table (contact, terrain, ...)")
+    ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's, 5 s for gaits)")
+    ap.add_argument("--step-size", type=float, default=None, help="test gaits: multibody step [s] (default 0.00025)")
+    ap.add_argument("--config", default=None, help="test gaits: TOML file with a [model] table")
+    ap.add_argument("--no-animation", action="store_true", help="skip animation.gif")
     ap.add_argument("--out", default=None, help="directory for summary.json and figures")
     args = ap.parse_args(argv)
+    if args.gait is not None:
+        return _main_gait(args)
+    from .scenario import load_params, load_scenario, scenario_dict
+    try:
+        gait_only = [flag for flag, value in (("--terrain", args.terrain), ("--step-size", args.step_size),
+                                               ("--config", args.config)) if value is not None]
+        if gait_only:
+            raise ValueError(f"{', '.join(gait_only)} apply to the --gait test gaits; a scenario sets its terrain "
+                             "and model in its .toml (give --scenario FILE)")
+        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+            raise ValueError(f"--duration {args.duration} must be > 0 seconds")
+        scen = load_scenario(args.scenario or "flat-0.5")
+        params = load_params(args.params) if args.params else None
+        scen = scen.with_overrides(duration=args.duration, actuators=args.actuators, params=params, seed=args.seed)
+        from .controller import hyq_rcf
+        hyq_rcf().check_params(scen.params)
+    except (ValueError, DescriptionError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    from .rollout import animation, figures, run_scenario
+    print(f"running {scen.name}: {scen.duration:g} s, actuators {scen.actuators}, v* = {scen.desired_speed} m/s",
+          file=sys.stderr)
+    summary, rec, sim = run_scenario(scen)
+    table = {k: v for k, v in summary.items() if not isinstance(v, (dict, list))}
+    print(format_table(table))
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        summary["scenario_config"] = scenario_dict(scen)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+        paths = figures(rec, sim, summary, out)
+        if not args.no_animation and rec.size:
+            paths.append(animation(rec, sim, out))
+        print(f"wrote {out / 'summary.json'} and {', '.join(p.name for p in paths)}")
+    return 0 if not summary["fell"] else 1
+
+
+def _main_gait(args) -> int:
     try:
         if args.gait not in GAITS:
             raise ValueError(f"--gait {args.gait!r} is unknown; allowed: {', '.join(GAITS)}")
         if args.terrain is not None and args.terrain not in TERRAIN_KINDS:
             raise ValueError(f"--terrain {args.terrain!r} is unknown; allowed: {', '.join(TERRAIN_KINDS)}")
-        if not (math.isfinite(args.duration) and args.duration > 0):
-            raise ValueError(f"--duration {args.duration} must be > 0 seconds")
+        duration = 5.0 if args.duration is None else args.duration
+        if not (math.isfinite(duration) and duration > 0):
+            raise ValueError(f"--duration {duration} must be > 0 seconds")
         if args.step_size is not None and not args.step_size > 0:
             raise ValueError(f"--step-size {args.step_size} must be > 0 seconds")
         cfg = load_model_config(args.config, args.terrain, args.seed, args.step_size)
     except (ValueError, DescriptionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    summary, rec = run(args.gait, args.duration, cfg, progress=True)
+    summary, rec = run(args.gait, duration, cfg, progress=True)
     print(format_table(summary))
     if args.out:
         out = Path(args.out)

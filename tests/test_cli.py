@@ -22,9 +22,13 @@ def test_simulate_writes_summary_and_figures(tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--gait", "gallop"], "stand, sine-trot"),
-    (["--terrain", "ice"], "flat, cobblestones"),
+    (["--gait", "stand", "--terrain", "ice"], "flat, cobblestones"),
+    (["--gait", "stand", "--duration", "-1"], "--duration"),
     (["--duration", "-1"], "--duration"),
-    (["--step-size", "-0.001"], "--step-size"),
+    (["--gait", "stand", "--step-size", "-0.001"], "--step-size"),
+    (["--terrain", "flat"], "apply to the --gait test gaits"),
+    (["--scenario", "mars-0.5"], "shipped: cobblestones-0.3"),
+    (["--actuators", "pneumatic"], "hydraulic, ideal"),
 ])
 def test_bad_arguments_are_clear_errors(args, message, capsys):
     assert main(args) == 2
@@ -40,7 +44,7 @@ def test_config_errors_name_the_field(tmp_path):
         ModelConfig.from_dict({"stepsize": 0.001})
     cfg = tmp_path / "bad.toml"
     cfg.write_text("[model]\nintegrator = 'Leapfrog'\n")
-    assert main(["--config", str(cfg)]) == 2
+    assert main(["--gait", "stand", "--config", str(cfg)]) == 2
 
 
 def test_module_entry_point_runs():

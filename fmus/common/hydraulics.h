@@ -3,15 +3,21 @@
  *   Q = Kv xv g(dp),  g(dp) = sign(dp) sqrt|dp| for |dp| >= dp_lam (turbulent orifice, exact), and
  *   g(dp) = dp / sqrt(dp_lam) (1.25 - 0.25 (dp/dp_lam)^2) below: a C1 laminar region that keeps the
  *   slope at dp = 0 finite (1.25/sqrt(dp_lam)), so the pressure dynamics stay smooth at null.
- *   dpA/dt = beta / VA (QA - dVA/dt - Qleak),  dpB/dt = beta / VB (QB - dVB/dt + Qleak)
+ *   dpA/dt = beta / VA (QA - dVA/dt - Qleak - Qrelief_A),  dpB/dt = beta / VB (QB - dVB/dt + Qleak - Qrelief_B)
  */
 #ifndef HYQ_HYDRAULICS_H
 #define HYQ_HYDRAULICS_H
 #include <math.h>
 
 typedef struct {
-    double Kv, dp_lam, ps, pt, beta, leak, sqrt_lam;
+    double Kv, dp_lam, ps, pt, beta, leak, sqrt_lam, p_relief, k_relief;
 } Hydraulics;
+
+/* Pressure-relief valve of a chamber to tank: linear above its cracking pressure (impacts on a closed
+ * valve would otherwise compress the chamber without bound). */
+static inline double relief(const Hydraulics *h, double p) {
+    return p > h->p_relief ? h->k_relief * (p - h->p_relief) : 0.0;
+}
 
 static inline double orifice(double dp, double dp_lam, double sqrt_lam) {
     double a = fabs(dp);
@@ -39,9 +45,10 @@ static inline void chamber_rates(const Hydraulics *h, double xv, double pA, doub
                                  double dVA, double dVB, double *dpA, double *dpB, double *Qs, double *Qr) {
     double QA, QB;
     valve_flows(h, xv, pA, pB, &QA, &QB, Qs, Qr);
-    double Ql = h->leak * (pA - pB);
-    *dpA = kA * (QA - dVA - Ql);
-    *dpB = kB * (QB - dVB + Ql);
+    double Ql = h->leak * (pA - pB), RA = relief(h, pA), RB = relief(h, pB);
+    *Qr += RA + RB;
+    *dpA = kA * (QA - dVA - Ql - RA);
+    *dpB = kB * (QB - dVB + Ql - RB);
 }
 
 /* One RK4 step of the chamber pressures with the actuator motion (V, dV) held over the step;

@@ -8,7 +8,7 @@
 #include "hydraulics.h"
 
 static Hydraulics params(ModelInstance *m) {
-    Hydraulics h = {Q_rated_ / sqrt(dp_rated_), dp_lam_, p_s_, p_t_, beta_, leakage_, sqrt(dp_lam_)};
+    Hydraulics h = {Q_rated_ / sqrt(dp_rated_), dp_lam_, p_s_, p_t_, beta_, leakage_, sqrt(dp_lam_), p_relief_, k_relief_};
     return h;
 }
 

@@ -30,7 +30,7 @@ int model_initialize(ModelInstance *m) {
 }
 
 int model_do_step(ModelInstance *m, double t, double h) {
-    Hydraulics hy = {Q_rated_ / sqrt(dp_rated_), dp_lam_, p_s_, p_t_, beta_, leakage_, sqrt(dp_lam_)};
+    Hydraulics hy = {Q_rated_ / sqrt(dp_rated_), dp_lam_, p_s_, p_t_, beta_, leakage_, sqrt(dp_lam_), p_relief_, k_relief_};
     int ns = (int)ceil(h / dt_sub_ - 1e-9);
     double dt = h / ns;
     for (int i = 0; i < N_ACT; i++) {

@@ -1,0 +1,191 @@
+"""The co-simulation master: Exudyn robot + actuator FMUs + the compiled RCF, at fixed rates.
+
+Rates (integer ratios): the whole-body controller every ``controller_period`` (default 4 ms, 250 Hz),
+the actuator chains (board firmware, valves, cylinders) every ``actuator_step`` (1 ms), the multibody
+every ``model.step_size`` (0.25 ms). Evaluation order of one actuator step [t, t + h]:
+
+1. read the robot state at t;
+2. on a controller tick: evaluate the RCF on that state (its setpoints are then held; the boards
+   extrapolate the position setpoint with its desired velocity);
+3. step all actuator chains from the joint state at t (zero-order hold of their inputs over the step);
+4. step the multibody over [t, t + h] with the joint torques held;
+5. record.
+
+A component failure raises :class:`CoSimError` naming the component and the time; :meth:`run` turns it
+(and falls) into a status instead of an exception, so a rollout always ends with a result.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from actuators.fmu import FMUError
+from actuators.sets import ActuatorError, ActuatorSet, JointInfo
+
+from .config import ModelConfig
+from .description import JOINT_KINDS, QuadrupedDescription, load_hyq
+from .model import HyQModel, SimulationError
+
+FALL_HEIGHT = 0.30      # trunk this close to the ground [m]: fallen
+FALL_TILT = math.radians(40.0)
+
+
+class CoSimError(RuntimeError):
+    """A component of the co-simulation failed; the message names it and the time."""
+
+
+def joint_infos(robot: QuadrupedDescription) -> list[JointInfo]:
+    return [JointInfo(j.name, kind, leg.name.endswith("f"), j.lower, j.upper)
+            for leg in robot.legs for j, kind in zip(leg.joints, JOINT_KINDS)]
+
+
+@dataclass
+class Recorder:
+    """Preallocated signals, one row per actuator step."""
+    n: int
+    t: np.ndarray = field(init=False)
+    data: dict = field(init=False)
+
+    SHAPES = {"base": (6,), "base_velocity": (3,), "angular_velocity_base": (3,), "q": (12,), "qd": (12,),
+              "tau": (12,), "tau_ref": (12,), "feet_base": (4, 3), "feet_des": (4, 3), "contact_forces": (4, 3),
+              "in_contact": (4,), "stance": (4,), "cop": (3,), "com": (3,), "p_A": (12,), "p_B": (12,),
+              "xv": (12,), "Q_s": (12,), "Q_r": (12,), "hydraulic_power": (12,)}
+
+    def __post_init__(self):
+        self.t = np.zeros(self.n)
+        self.data = {k: np.zeros((self.n, *s)) for k, s in self.SHAPES.items()}
+        self.size = 0
+
+    def __getitem__(self, key):
+        return self.t[:self.size] if key == "t" else self.data[key][:self.size]
+
+
+class CoSimulation:
+    def __init__(self, params: np.ndarray, desired_speed: float, model_config: ModelConfig | None = None,
+                 actuators: str = "hydraulic", controller_period: float = 4e-3, actuator_step: float = 1e-3,
+                 robot: QuadrupedDescription | None = None, controller=None):
+        from .controller import compiled_controller, hyq_rcf
+
+        self.robot = robot or load_hyq()
+        ratio = controller_period / actuator_step
+        if not (controller_period > 0 and actuator_step > 0 and abs(ratio - round(ratio)) < 1e-9 and round(ratio) >= 1):
+            raise ValueError(f"controller_period = {controller_period} s must be a positive integer multiple of "
+                             f"actuator_step = {actuator_step} s")
+        if controller_period < 1e-3 - 1e-12:
+            raise ValueError(f"controller_period = {controller_period} s: the controller runs at most at 1 kHz")
+        self.ratio = int(round(ratio))
+        self.actuator_step = actuator_step
+        self.controller_period = controller_period
+        self.rcf = hyq_rcf()
+        self.params = self.rcf.check_params(params)
+        if not (math.isfinite(desired_speed) and 0 < desired_speed <= 2.0):
+            raise ValueError(f"desired_speed = {desired_speed} m/s must be in (0, 2]")
+        self.desired_speed = desired_speed
+        self.model = HyQModel(model_config, self.robot, comm_step=actuator_step)
+        self.actuators = ActuatorSet(actuators, joint_infos(self.robot), step=actuator_step)
+        self.controller = controller or compiled_controller()
+        self.controller.params[:] = self.params
+        self.controller.v_des[0] = desired_speed
+        self.mass = self.robot.total_mass
+        self.timing = {"multibody": 0.0, "actuators": 0.0, "controller": 0.0, "glue": 0.0}
+
+    def start_pose(self) -> np.ndarray:
+        """The RCF's standing pose (nominal feet) placed just above the terrain."""
+        q = self.model.home_coordinates()
+        feet = self.rcf.settings.nominal_feet
+        q[6:] = np.concatenate([leg.ik(np.array(p)) for leg, p in zip(self.rcf.legs, feet)])
+        ground = max(self.model.terrain_max_height_under(q[0] + p[0], q[1] + p[1], 0.03) for p in feet)
+        q[2] = ground + self.robot.legs[0].foot_radius - min(p[2] for p in feet) + 0.001
+        return q
+
+    def run(self, duration: float, stop=None, record: bool = True) -> tuple[str, Recorder]:
+        """Run for ``duration`` s; ``stop(i, rec)`` may end it early (early abort). Returns (status, rec)."""
+        if not (math.isfinite(duration) and duration > 0):
+            raise ValueError(f"duration = {duration!r} must be a positive number of seconds")
+        n = int(round(duration / self.actuator_step))
+        rec = Recorder(n)
+        model, acts, ctrl = self.model, self.actuators, self.controller
+        model.reset(self.start_pose())
+        state = model.state()
+        c_state, out = ctrl.state, ctrl
+        status = "ok"
+        clock = time.perf_counter
+        tm = self.timing
+        data = rec.data
+        for i in range(n):
+            t0 = clock()
+            t = model.time
+            if i % self.ratio == 0:
+                c_state[0] = state.base_euler[2]     # roll
+                c_state[1] = state.base_euler[1]     # pitch
+                c_state[2:5] = state.angular_velocity_base
+                c_state[5:17] = state.joint_angles
+                c_state[17:29] = state.joint_velocities
+                ctrl.t[0] = t
+                try:
+                    ctrl.evaluate()
+                except FloatingPointError as exc:
+                    status = f"error: controller: {exc}"
+                    break
+                acts.set_setpoints(out.q_d, out.qd_d, out.tau_ff, out.kp, out.kd)
+            t1 = clock()
+            try:
+                tau = acts.step(state.joint_angles, state.joint_velocities)
+            except (ActuatorError, FMUError) as exc:
+                status = f"error: actuators: {exc}"
+                break
+            t2 = clock()
+            try:
+                model.step(tau)
+                state = model.state()
+            except SimulationError as exc:
+                status = f"error: multibody: {exc}"
+                break
+            t3 = clock()
+            if not np.isfinite(state.q).all():
+                status = f"error: multibody: non-finite state at t = {model.time:.4f} s"
+                break
+            if record:
+                rec.t[i] = model.time
+                data["base"][i] = state.q[:6]
+                data["base_velocity"][i] = state.linear_velocity_world
+                data["angular_velocity_base"][i] = state.angular_velocity_base
+                data["q"][i] = state.joint_angles
+                data["qd"][i] = state.joint_velocities
+                data["tau"][i] = tau
+                data["tau_ref"][i] = acts.signals["tau_ref"]
+                data["feet_base"][i] = state.foot_positions_base
+                data["feet_des"][i] = out.feet_des.reshape(4, 3)
+                data["contact_forces"][i] = state.contact_forces
+                data["in_contact"][i] = state.in_contact
+                data["stance"][i] = out.stance
+                data["cop"][i] = state.centre_of_pressure
+                data["com"][i] = state.com
+                for key in ("p_A", "p_B", "xv", "Q_s", "Q_r"):
+                    data[key][i] = acts.signals[key]
+                data["hydraulic_power"][i] = acts.hydraulic_power()
+                rec.size = i + 1
+            t4 = clock()
+            tm["controller"] += t1 - t0
+            tm["actuators"] += t2 - t1
+            tm["multibody"] += t3 - t2
+            tm["glue"] += t4 - t3
+            if self._fallen(state):
+                status = "fell"
+                break
+            if stop is not None and stop(i, rec):
+                status = "aborted"
+                break
+        return status, rec
+
+    def _fallen(self, state) -> bool:
+        x, y, z = state.base_position
+        ground = self.model.terrain.height_at(x, y)
+        return bool(z - ground < FALL_HEIGHT or abs(state.base_euler[1]) > FALL_TILT
+                    or abs(state.base_euler[2]) > FALL_TILT)
+
+    def close(self) -> None:
+        self.actuators.close()

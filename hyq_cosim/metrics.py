@@ -1,0 +1,78 @@
+"""Metrics of a co-simulated run, from its recording (the acceleration phase discarded).
+
+- forward speed: the base velocity along the trunk's heading, mean over the steady part;
+- mechanical cost of transport: sum_j int |w_j tau_j| dt / (m g d);
+- hydraulic cost of transport: int sum_j (p_s Q_s - p_t Q_r) dt / (m g d);
+- speed-tracking error |1 - v/v*|, foot-tracking error (base frame), variance of the horizontal
+  CoP-CoM distance (the seed's trunk-motion estimator), joint-limit and torque margins, per-cycle values.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .cosim import Recorder
+
+G = 9.81
+
+
+def forward_velocity(rec: Recorder) -> np.ndarray:
+    yaw = rec["base"][:, 3]
+    v = rec["base_velocity"]
+    return v[:, 0] * np.cos(yaw) + v[:, 1] * np.sin(yaw)
+
+
+def run_metrics(rec: Recorder, mass: float, desired_speed: float, discard_time: float, joint_lower, joint_upper,
+                torque_limit, step_frequency: float, dt: float) -> dict:
+    t = rec["t"]
+    keep = t >= discard_time
+    out = {"samples_scored": int(keep.sum())}
+    if keep.sum() < 2:
+        return {**out, "mean_speed_mps": math.nan, "cot_mech": math.nan, "cot_hydraulic": math.nan}
+    base = rec["base"][keep]
+    d_xy = np.linalg.norm(base[-1, :2] - base[0, :2])
+    v = forward_velocity(rec)[keep]
+    duration = t[keep][-1] - t[keep][0] + dt
+    mech = float(np.abs(rec["qd"][keep] * rec["tau"][keep]).sum() * dt)
+    hyd_power = rec["hydraulic_power"][keep]
+    hyd = float(np.nansum(hyd_power) * dt) if np.isfinite(hyd_power).any() else math.nan
+    lo, hi = np.asarray(joint_lower), np.asarray(joint_upper)
+    q = rec["q"][keep]
+    margin = np.minimum(q - lo, hi - q)
+    foot_err = np.linalg.norm(rec["feet_base"][keep] - rec["feet_des"][keep], axis=2)
+    cop, com = rec["cop"][keep], rec["com"][keep]
+    dist = np.linalg.norm(cop[:, :2] - com[:, :2], axis=1)
+    dist = dist[np.isfinite(dist)]
+    out.update({
+        "distance_m": float(d_xy),
+        "mean_speed_mps": float(v.mean()),
+        "speed_tracking_error": float(abs(1 - v.mean() / desired_speed)),
+        "mechanical_work_J": mech,
+        "hydraulic_energy_J": hyd,
+        "cot_mech": mech / (mass * G * d_xy) if d_xy > 1e-3 else math.inf,
+        "cot_hydraulic": hyd / (mass * G * d_xy) if d_xy > 1e-3 and math.isfinite(hyd) else math.nan,
+        "foot_tracking_error_m": float(foot_err.mean()),
+        "cop_com_distance_variance_m2": float(np.var(dist)) if dist.size > 1 else math.nan,
+        "min_joint_limit_margin_rad": float(margin.min()),
+        "max_commanded_torque_ratio": float((np.abs(rec["tau_ref"][keep]) / torque_limit).max()),
+        "max_torque_Nm": float(np.abs(rec["tau"][keep]).max()),
+        "max_roll_rad": float(np.abs(base[:, 5]).max()),
+        "max_pitch_rad": float(np.abs(base[:, 4]).max()),
+        "heading_change_rad": float(base[-1, 3] - base[0, 3]),
+    })
+    # per gait cycle (complete cycles of the steady part)
+    period = 1.0 / step_frequency
+    n_cycles = int(duration // period)
+    if n_cycles >= 1:
+        cycles = []
+        t_keep = t[keep]
+        power = np.abs(rec["qd"][keep] * rec["tau"][keep]).sum(axis=1)
+        for c in range(n_cycles):
+            sel = (t_keep >= t_keep[0] + c * period) & (t_keep < t_keep[0] + (c + 1) * period)
+            dx = np.linalg.norm(base[sel][-1, :2] - base[sel][0, :2])
+            cycles.append({"speed_mps": float(v[sel].mean()),
+                           "cot_mech": float(power[sel].sum() * dt / (mass * G * dx)) if dx > 1e-4 else math.inf})
+        out["cycles"] = cycles
+        out["cycle_speed_std_mps"] = float(np.std([c["speed_mps"] for c in cycles]))
+    return out
