@@ -5,8 +5,9 @@ sine trot on both terrains (median of ``--repeats`` runs), where a step's time g
 timers plus the native kernel), and the cost of a state readout and of a torque update in microseconds.
 Then the actuator chains of all 12 joints per 1 ms step, native fast path vs fmpy's high-level calls.
 Targets: model wall <= 0.2 s per simulated second with contact (>= 5x real time on one core); the
-hydraulic actuator set <= 40 us per 1 ms step; the compiled RCF <= 10 us per call. Last, the RCF per
-call: CasADi in Python, compiled fast path, FMU.
+hydraulic actuator set <= 40 us per 1 ms step; the compiled RCF <= 10 us per call. Then the RCF per
+call (CasADi in Python, compiled fast path, FMU) and the full co-simulation (flat-0.5 and
+cobblestones-0.5, hydraulic and ideal sets) with the share of multibody, FMUs, controller and glue.
 """
 from __future__ import annotations
 
@@ -100,6 +101,20 @@ def bench_controller() -> dict[str, float]:
     return res
 
 
+def bench_cosim(duration: float = 3.0) -> list[tuple]:
+    """Full co-simulation: wall s per simulated s and the share of each component."""
+    from .rollout import run_scenario
+    from .scenario import load_scenario
+
+    rows = []
+    for name in ("flat-0.5", "cobblestones-0.5"):
+        for acts in ("hydraulic", "ideal"):
+            summary, _, _ = run_scenario(load_scenario(name).with_overrides(duration=duration, actuators=acts),
+                                         record=True)
+            rows.append((name, acts, 1.0 / summary["realtime_factor"], summary["time_share"]))
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run (default 3)")
@@ -121,6 +136,10 @@ def main(argv=None) -> int:
     print(f"\n{'controller':<52} {'us':>8}")
     for name, us in bench_controller().items():
         print(f"{name:<52} {us:>8.2f}")
+    print(f"\n{'co-simulation':<30} {'wall s / sim s':>15} {'x real time':>12}   share: multibody / FMUs / controller / glue")
+    for name, acts, w, share in bench_cosim(args.duration):
+        print(f"{name + ' ' + acts:<30} {w:>15.3f} {1 / w:>12.2f}   "
+              + " / ".join(f"{100 * share[k]:.0f} %" for k in ("multibody", "actuators", "controller", "glue")))
     return 0
 
 
