@@ -17,8 +17,11 @@ from .scenario import Scenario
 LEG_NAMES = ("LF", "RF", "LH", "RH")
 
 
-def run_scenario(s: Scenario, stop=None, record: bool = True) -> tuple[dict, Recorder, CoSimulation]:
+def run_scenario(s: Scenario, stop=None, record: bool = True, on_start=None) -> tuple[dict, Recorder, CoSimulation]:
+    """Co-simulate a scenario. ``stop(i, rec)`` may end it early; ``on_start(sim)`` sees the simulation."""
     sim = CoSimulation(s.params, s.desired_speed, s.model, s.actuators, s.controller_period)
+    if on_start is not None:
+        on_start(sim)
     try:
         t0 = time.perf_counter()
         status, rec = sim.run(s.duration, stop=stop, record=record)

@@ -4,7 +4,7 @@ R = φ + Σ_i r_i, summed over the samples i after the discarded acceleration ph
 r = r_s + r_e + r_lim + r_τ + r_ft and φ = φ_tm + φ_fail:
 
 - r_s  = w_s |1 − v/v*|                                  (dead band: errors below 5 % count as 0)
-- r_e  = w_e Σ_j |ω_j τ_j| / (m v*)   [J/m]              (dead band: values below 70 J/m count as 0)
+- r_e  = w_e Σ_j |ω_j τ_j| / v*   [J/m]                  (dead band: values below 70 J/m count as 0)
 - r_lim = w_lim Σ_j exp(−(u (θ_lim,j − θ_j))²), u = 14, θ_lim the nearer limit of joint j
 - r_τ  = w_τ Σ_j |1 − (τ_max,j − |τ_j|)/τ_max,j|   (= w_τ Σ_j |τ_j|/τ_max,j)
 - r_ft = w_ft Σ_k ‖p_k − p_k*‖ (feet in the base frame; dead band: errors below 0.04 m count as 0)
@@ -12,7 +12,10 @@ r = r_s + r_e + r_lim + r_τ + r_ft and φ = φ_tm + φ_fail:
   counts as 0), φ_fail = a large penalty if the robot slipped or fell.
 
 Dead bands follow the seed's wording "values below are ignored": a value under its band contributes 0, a
-value above it contributes in full. The seed sums r per controller time step; we sample the signals at the
+value above it contributes in full. Energy (ours): the seed writes r_e with Σ|ω τ| / (m v*) but gives its
+dead band as 70 J/m; per unit mass HyQ's trot needs only ~2 J/(kg m), so every rollout would fall below
+the band and r_e would vanish. We keep the band's units, Σ|ω τ| / v* in J/m (a 0.5 m/s trot: ~200 J/m);
+``CostWeights.energy_per_mass = True`` restores the literal formula. The seed sums r per controller time step; we sample the signals at the
 controller period (``CostWeights.sample_period``, default 4 ms = 250 Hz) so R does not depend on the
 simulator's step.
 """
@@ -37,6 +40,7 @@ class CostWeights:
     band_foot: float = 0.04            # m
     band_trunk: float = 0.01           # m (standard deviation of the CoP-CoM distance)
     fail_penalty: float = 1000.0       # φ_fail (ours: the seed gives no number)
+    energy_per_mass: bool = False      # divide r_e by the mass as the seed's formula (see module doc)
     discard_time: float = 2.0          # s of acceleration phase dropped before scoring (ours)
     sample_period: float = 0.004       # s, the controller period the running cost is summed at
 
@@ -93,7 +97,7 @@ def running_cost_per_sample(sig: RolloutSignals, w: CostWeights = CostWeights())
         raise ValueError(f"desired_speed = {v_des} must be > 0 m/s")
     speed_err = np.abs(1.0 - sig.forward_velocity / v_des)
     power = np.abs(sig.joint_velocities * sig.joint_torques).sum(axis=1)
-    energy = power / (sig.mass * v_des)                            # J/m
+    energy = power / v_des / (sig.mass if w.energy_per_mass else 1.0)   # J/m (or J/(kg m))
     dist = np.minimum(sig.joint_upper - sig.joint_angles, sig.joint_angles - sig.joint_lower)
     lim = np.exp(-(w.u_lim * dist) ** 2).sum(axis=1)
     tau = np.abs(1.0 - (sig.torque_limits - np.abs(sig.joint_torques)) / sig.torque_limits).sum(axis=1)
@@ -142,7 +146,9 @@ class EarlyAbort:
     """Seed: after five gait cycles, estimate the rollout's cost; stop it if above 150 % of the policy's.
 
     The estimate extrapolates the running cost scored so far to the full scored duration (the terminal
-    terms are added as they stand), so it is comparable with a complete rollout's cost.
+    terms are added as they stand), so it is comparable with a complete rollout's cost. The check waits
+    for at least one scored cycle after the discarded acceleration phase (ours: fast gaits reach five
+    cycles before any data is scored).
     """
     policy_cost: float
     rollout_duration: float
@@ -150,10 +156,12 @@ class EarlyAbort:
     weights: CostWeights = CostWeights()
     cycles: int = 5
     ratio: float = 1.5
+    min_scored_cycles: int = 1
 
     @property
     def check_time(self) -> float:
-        return self.cycles * self.gait_period
+        return max(self.cycles * self.gait_period,
+                   self.weights.discard_time + self.min_scored_cycles * self.gait_period)
 
     def estimate(self, running_so_far: float, terminal_so_far: float, t_now: float) -> float:
         scored = max(t_now - self.weights.discard_time, 0.0)

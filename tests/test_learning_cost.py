@@ -31,11 +31,14 @@ def test_speed_term_with_dead_band():
 def test_energy_term_with_dead_band():
     n = 50
     om, tq = np.zeros((n, 12)), np.zeros((n, 12))
-    om[:, 0], tq[:, 0] = 2.0, -10.0          # |w tau| = 20 W -> 20 / (80 * 0.5) = 0.5 J/m: below 70
+    om[:, 0], tq[:, 0] = 2.0, -10.0          # |w tau| = 20 W -> 20 / 0.5 = 40 J/m: below 70
     assert rollout_cost(signals(n, joint_velocities=om, joint_torques=tq), NO_DISCARD).r_e == 0.0
-    om[:, 1], tq[:, 1] = 10.0, 400.0         # + 4000 W -> 4020 / 40 = 100.5 J/m
+    om[:, 1], tq[:, 1] = 3.0, 10.0           # + 30 W -> 50 / 0.5 = 100 J/m
     assert rollout_cost(signals(n, joint_velocities=om, joint_torques=tq), NO_DISCARD).r_e == \
-        pytest.approx(n * 1e-4 * 100.5)
+        pytest.approx(n * 1e-4 * 100.0)
+    # the seed's literal per-mass form: 100 / 80 = 1.25 J/(kg m), below the band
+    literal = CostWeights(discard_time=0.0, energy_per_mass=True)
+    assert rollout_cost(signals(n, joint_velocities=om, joint_torques=tq), literal).r_e == 0.0
 
 
 def test_joint_limit_term():
@@ -92,3 +95,8 @@ def test_early_abort_triggers_only_above_150_percent_after_five_cycles():
     assert ea.should_abort(2.8, 0.0, 3.0)[0] is False
     # before five cycles never
     assert ea.should_abort(100.0, 0.0, 2.5)[0] is False
+
+
+def test_early_abort_waits_for_scored_data_on_fast_gaits():
+    ea = EarlyAbort(policy_cost=10.0, rollout_duration=7.0, gait_period=1 / 2.8)   # five cycles: 1.79 s
+    assert ea.check_time == pytest.approx(2.0 + 1 / 2.8)

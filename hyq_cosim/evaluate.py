@@ -1,0 +1,74 @@
+"""A learning rollout: learning variables -> the seed's cost, from one co-simulated scenario run.
+
+``evaluate_rollout`` is a plain top-level function of picklable arguments, so a process pool or a Dask
+cluster can run it. The scenario's terrain seed is replaced by the rollout's own seed (cobblestones:
+a new field each rollout, the same field for the same seed). With a finite ``policy_cost`` the rollout
+stops after five gait cycles when its estimated cost exceeds 150 % of the policy's (the seed's early
+abort) and keeps that estimate.
+"""
+from __future__ import annotations
+
+import math
+import traceback
+
+import numpy as np
+
+from learning.cost import CostWeights, EarlyAbort, RolloutSignals, rollout_cost, running_cost_per_sample, \
+    terminal_trunk_motion
+
+from .cosim import Recorder
+from .metrics import forward_velocity
+
+SAMPLE_EVERY = 4          # actuator steps per cost sample: the 250 Hz controller period
+
+
+def signals(rec: Recorder, sim, desired_speed: float, failed: bool, every: int = SAMPLE_EVERY) -> RolloutSignals:
+    sl = slice(every - 1, rec.size, every)
+    return RolloutSignals(
+        t=rec["t"][sl], forward_velocity=forward_velocity(rec)[sl], joint_velocities=rec["qd"][sl],
+        joint_torques=rec["tau"][sl], joint_angles=rec["q"][sl], foot_positions=rec["feet_base"][sl],
+        foot_positions_desired=rec["feet_des"][sl], cop=rec["cop"][sl], com=rec["com"][sl],
+        joint_lower=sim.robot.joint_lower, joint_upper=sim.robot.joint_upper,
+        torque_limits=sim.robot.joint_effort, mass=sim.mass, desired_speed=desired_speed, failed=failed)
+
+
+def evaluate_rollout(scenario, params, seed: int, policy_cost: float = math.inf,
+                     weights: CostWeights = CostWeights()) -> dict:
+    """Run one rollout; returns cost, every cost term, status and the run's metrics (never raises)."""
+    from .rollout import run_scenario
+
+    try:
+        sc = scenario.with_overrides(params=np.asarray(params, float), seed=int(seed))
+        w = CostWeights(**{**weights.__dict__, "discard_time": sc.discard_time})
+        abort = EarlyAbort(policy_cost, sc.duration, 1.0 / float(sc.params[2]), w)
+        holder = {}
+
+        def stop(i, rec):
+            t = rec.t[i]
+            if "checked" in holder or t < abort.check_time or not math.isfinite(policy_cost):
+                return False
+            holder["checked"] = True
+            sim = holder["sim"]
+            sig = signals(rec, sim, sc.desired_speed, False)
+            keep = sig.t >= w.discard_time
+            per = running_cost_per_sample(sig, w)
+            running = float(sum(v[keep].sum() for v in per.values()))
+            terminal = terminal_trunk_motion(sig.cop[keep], sig.com[keep], w)
+            aborted, estimate = abort.should_abort(running, terminal, t)
+            holder["estimate"] = estimate
+            return aborted
+
+        summary, rec, sim = run_scenario(sc, stop=stop, on_start=lambda s: holder.__setitem__("sim", s))
+        failed = summary["fell"]
+        terms = rollout_cost(signals(rec, sim, sc.desired_speed, failed), w)
+        cost = terms.total
+        if summary["status"] == "aborted":
+            cost = float(holder["estimate"])
+        return {"status": summary["status"], "cost": cost, "terms": terms.as_dict(), "seed": int(seed),
+                "sim_time_s": summary["duration_s"], "wall_s": summary["wall_s"],
+                "cot_mech": summary.get("cot_mech", math.nan), "cot_hydraulic": summary.get("cot_hydraulic", math.nan),
+                "mean_speed_mps": summary.get("mean_speed_mps", math.nan)}
+    except Exception as exc:          # a broken rollout is a result, not the end of the learning run
+        return {"status": f"error: {type(exc).__name__}: {exc}", "cost": math.nan, "terms": {}, "seed": int(seed),
+                "sim_time_s": 0.0, "wall_s": 0.0, "cot_mech": math.nan, "cot_hydraulic": math.nan,
+                "mean_speed_mps": math.nan, "traceback": traceback.format_exc(limit=5)}

@@ -1,0 +1,122 @@
+"""python -m hyq_cosim.learn: artefacts, improvement, resume after a kill, failures, bad input."""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hyq_cosim import learn as learn_module
+from hyq_cosim.learn import main
+
+SMOKE = ["--rollout-duration", "3.5", "--max-rollouts", "14", "--groups", "gait", "--seed", "3"]
+ARTEFACTS = ("config.json", "rollouts.jsonl", "checkpoint.pkl", "learned_params.toml", "learning_curve.png",
+             "impedance_profile.png", "gait_parameters.png", "summary.json")
+SUMMARY_KEYS = ("scenario", "algorithm", "rollouts", "updates", "exploration_time_s", "wall_s", "baseline_cot",
+                "learned_cot", "cot_improvement", "baseline_cost", "learned_cost", "converged")
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("learn") / "run"
+    assert main(SMOKE + ["--workers", "1", "--out", str(out)]) == 0
+    return out
+
+
+def test_smoke_run_improves_the_policy_and_writes_every_artefact(smoke_run):
+    for name in ARTEFACTS:
+        assert (smoke_run / name).exists(), name
+    summary = json.loads((smoke_run / "summary.json").read_text())
+    for key in SUMMARY_KEYS:
+        assert key in summary, key
+    for name in ("step_height", "step_length", "step_frequency", "duty_factor"):
+        assert name in summary["learned_gait"]
+    assert summary["learned_cost"] < summary["baseline_cost"]
+    assert summary["rollouts"] >= 14
+    log = [json.loads(line) for line in (smoke_run / "rollouts.jsonl").read_text().splitlines()]
+    assert len(log) == summary["rollouts"]
+    assert {"params", "terms", "status", "seed", "cost"} <= set(log[0])
+    # the learned parameters are a file simulate accepts
+    from hyq_cosim.scenario import load_params
+    p = load_params(smoke_run / "learned_params.toml")
+    assert np.allclose(list(summary["learned_params"].values()), p)
+
+
+def test_killed_run_resumes_and_matches_an_uninterrupted_run(smoke_run, tmp_path):
+    out = tmp_path / "killed"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent.parent)] + sys.path)}
+    proc = subprocess.Popen([sys.executable, "-m", "hyq_cosim.learn", *SMOKE, "--workers", "2", "--out", str(out)],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    import pickle
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:   # kill it mid-run, after its second checkpoint
+        ck = out / "checkpoint.pkl"
+        if ck.exists():
+            try:
+                if len(pickle.loads(ck.read_bytes()).history) >= 2:
+                    break
+            except Exception:
+                pass
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    proc.wait(timeout=60)
+    assert not (out / "summary.json").exists()
+    assert main(["--resume", str(out)]) == 0
+    a = json.loads((smoke_run / "summary.json").read_text())
+    b = json.loads((out / "summary.json").read_text())
+    assert b["learned_params"] == a["learned_params"]     # same seed: same rollouts, with 1 or 2 workers
+    assert b["learned_cost"] == a["learned_cost"] and b["rollouts"] == a["rollouts"]
+
+
+def test_failing_rollouts_are_retried_once_then_recorded_and_learning_goes_on(monkeypatch, tmp_path):
+    calls = []
+
+    def fake_evaluate(scenario, params, seed, policy_cost=math.inf, weights=None):
+        calls.append(seed)
+        if seed % 5 == 0:
+            raise_like = {"status": "error: RuntimeError: solver exploded", "cost": math.nan, "terms": {},
+                          "seed": seed, "sim_time_s": 0.0, "wall_s": 0.0, "cot_mech": math.nan,
+                          "cot_hydraulic": math.nan, "mean_speed_mps": math.nan}
+            return raise_like
+        x = np.asarray(params)[:4]
+        cost = float(np.sum((x - [0.05, 0.15, 1.6, 0.55]) ** 2 / [0.01, 0.01, 0.1, 0.01]))
+        return {"status": "ok", "cost": cost, "terms": {"total": cost}, "seed": seed, "sim_time_s": 7.0,
+                "wall_s": 0.0, "cot_mech": 0.2 + cost, "cot_hydraulic": 1.0, "mean_speed_mps": 0.5}
+
+    monkeypatch.setattr(learn_module, "evaluate_rollout", fake_evaluate)
+    out = tmp_path / "fake"
+    assert main(["--groups", "gait", "--workers", "1", "--max-rollouts", "40", "--seed", "5", "--out", str(out)]) == 0
+    log = [json.loads(line) for line in (out / "rollouts.jsonl").read_text().splitlines()]
+    failed = [r for r in log if r["status"].startswith("error")]
+    assert failed and all(r.get("retried") for r in failed)          # each retried once, then recorded
+    failing_seeds = {r["seed"] for r in failed}
+    assert all(calls.count(s) == 2 for s in failing_seeds)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["rollouts"] >= 40 or summary["converged"]        # learning went on past the failures
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--algorithm", "sgd"], "pi2, pi2-cma, cma-es"),
+    (["--groups", "gait,legs"], "subset of gait, impedance, trunk"),
+    (["--init", "zero"], "baseline or random"),
+    (["--scenario", "moon-0.1"], "shipped: cobblestones-0.3"),
+    (["--workers", "0"], "at least 1"),
+    (["--rollout-duration", "1.5"], "discarded acceleration phase"),
+])
+def test_bad_input_is_refused_before_any_rollout(args, message, capsys, tmp_path):
+    t0 = time.time()
+    assert main(args + ["--out", str(tmp_path / "x")]) == 2
+    assert message in capsys.readouterr().err
+    assert time.time() - t0 < 10
+
+
+def test_resume_without_a_checkpoint_and_reuse_of_a_run_directory_are_refused(smoke_run, tmp_path, capsys):
+    assert main(["--resume", str(tmp_path)]) == 2
+    assert "no checkpoint.pkl" in capsys.readouterr().err
+    assert main(SMOKE + ["--out", str(smoke_run)]) == 2
+    assert "already holds a learning run" in capsys.readouterr().err
