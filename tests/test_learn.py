@@ -120,3 +120,32 @@ def test_resume_without_a_checkpoint_and_reuse_of_a_run_directory_are_refused(sm
     assert "no checkpoint.pkl" in capsys.readouterr().err
     assert main(SMOKE + ["--out", str(smoke_run)]) == 2
     assert "already holds a learning run" in capsys.readouterr().err
+
+
+def test_rollouts_on_a_dask_cluster_match_the_local_run(smoke_run, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        out = tmp_path / "dask"
+        assert main(SMOKE + ["--scheduler", cluster.scheduler_address, "--out", str(out)]) == 0
+    a = json.loads((smoke_run / "summary.json").read_text())
+    b = json.loads((out / "summary.json").read_text())
+    assert b["learned_params"] == a["learned_params"]
+
+
+def quadratic_rollout(scenario, params, seed, policy_cost=math.inf, weights=None):
+    """An analytic stand-in for the co-simulation: the loop's mechanics in milliseconds."""
+    x = np.asarray(params)[:4]
+    cost = float(np.sum((x - [0.05, 0.15, 1.6, 0.55]) ** 2 / [0.01, 0.01, 0.1, 0.01]))
+    return {"status": "ok", "cost": cost, "terms": {"total": cost}, "seed": seed, "sim_time_s": 7.0,
+            "wall_s": 0.0, "cot_mech": 0.2 + cost, "cot_hydraulic": 1.0, "mean_speed_mps": 0.5}
+
+
+@pytest.mark.parametrize("algorithm", ["pi2", "pi2-cma", "cma-es"])
+def test_every_algorithm_runs_through_the_command(algorithm, monkeypatch, tmp_path):
+    monkeypatch.setattr(learn_module, "evaluate_rollout", quadratic_rollout)
+    out = tmp_path / algorithm
+    assert main(["--algorithm", algorithm, "--groups", "gait", "--workers", "1", "--max-rollouts", "60",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["algorithm"] == algorithm
+    assert summary["learned_cost"] < 0.5 * summary["baseline_cost"]
