@@ -85,8 +85,7 @@ class SimulatedRobot:
         self.boards = [[Board(leg, n, q0[3 * leg + n - 1]) for n in (1, 2, 3)] for leg in range(4)]
         self.networks = []
         for leg, ch in enumerate(channels):
-            net = canopen.Network()
-            net.connect(interface=interface, channel=ch, receive_own_messages=False)
+            net = P.canopen_network(interface=interface, channel=ch)
             for n in (1, 2, 3):
                 node = canopen.LocalNode(n, str(eds))
                 node.sdo[0x2000][5].raw = n
@@ -98,6 +97,7 @@ class SimulatedRobot:
         self.feedback = (q0, np.zeros(12), np.zeros(12), np.zeros(12), np.zeros(12), np.zeros(12))
         self.silent: set[tuple[int, int]] = set()      # fault injection: boards that no longer answer
         self.stale: set[tuple[int, int]] = set()       # boards whose counter echo freezes
+        self.mute_heartbeat: set[tuple[int, int]] = set()
         self.corrupt: dict[tuple[int, int], float] = {}
 
     def local_node(self, leg: int, node: int):
@@ -196,7 +196,7 @@ class SimulatedRobot:
                         bus.send(can.Message(arbitration_id=P.frame_id("FB_HYD", b.node), is_extended_id=False,
                                              data=P.pack("FB_HYD", [np.nan_to_num(pa[j]), np.nan_to_num(pb[j]),
                                                                     np.nan_to_num(xv[j]), 0])))
-                if self.cycle % 10 == 0:
+                if self.cycle % 10 == 0 and key not in self.mute_heartbeat:
                     bus.send(can.Message(arbitration_id=P.COB_HEARTBEAT + b.node, data=bytes([int(b.nmt)]),
                                          is_extended_id=False))
 

@@ -204,8 +204,9 @@ def check_bus_load(cfg: BusLoadConfig) -> dict:
 
 
 # ---- DBC -------------------------------------------------------------------------------------------
-def dbc_database(legs: int = 4):
-    """A cantools database of every cyclic frame (one DBC for all buses; per-node frames for nodes 1-3)."""
+def dbc_database():
+    """A cantools database of every frame on a leg bus (one DBC for all four buses; per-node frames for
+    nodes 1-3): the cyclic frames and the NMT, SYNC, E-STOP, EMCY and heartbeat frames."""
     from cantools.database import Database, Message, Signal
     from cantools.database.conversion import BaseConversion
 
@@ -222,6 +223,25 @@ def dbc_database(legs: int = 4):
                                       minimum=lo, maximum=hi, unit=f.unit or None))
                 start += length
             messages.append(Message(can_id, msg_name, start // 8, signals, senders=["PC" if cob >= 0x200 else "BOARD"]))
+
+    def simple(can_id, name, fields):
+        signals, start = [], 0
+        for fname, length in fields:
+            signals.append(Signal(fname, start, length, "little_endian", False))
+            start += length
+        return Message(can_id, name, start // 8, signals)
+
+    # the CANopen service frames (NMT, E-STOP, SYNC, heartbeats, EMCY, SDO), so every frame of a log decodes
+    messages += [simple(COB_NMT, "NMT", [("command", 8), ("node", 8)]),
+                 simple(COB_ESTOP, "ESTOP", [("magic", 8), ("source", 8)]),
+                 simple(COB_SYNC, "SYNC", []),
+                 simple(COB_HEARTBEAT + PC_NODE, "HEARTBEAT_PC", [("nmt_state", 8)])]
+    sdo = [("command", 8), ("index", 16), ("subindex", 8), ("data", 32)]
+    for n in range(1, JOINTS_PER_LEG + 1):
+        messages += [simple(0x580 + n, f"SDO_TX_N{n}", sdo), simple(0x600 + n, f"SDO_RX_N{n}", sdo)]
+        messages += [simple(COB_EMCY + n, f"EMCY_N{n}", [("error_code", 16), ("error_register", 8), ("cause", 8),
+                                                          ("reserved", 32)]),
+                     simple(COB_HEARTBEAT + n, f"HEARTBEAT_N{n}", [("nmt_state", 8)])]
     return Database(messages)
 
 
@@ -232,3 +252,12 @@ def write_dbc(path: Path = DBC_PATH) -> Path:
 
 def joint_values(array: np.ndarray, leg: int) -> list[float]:
     return [float(x) for x in array[JOINTS_PER_LEG * leg:JOINTS_PER_LEG * (leg + 1)]]
+
+
+def canopen_network(**bus_kwargs):
+    """A connected canopen Network whose notifier polls every 50 ms (so it also stops within 50 ms)."""
+    import canopen
+    net = canopen.Network()
+    net.NOTIFIER_CYCLE = 0.05
+    net.connect(receive_own_messages=False, **bus_kwargs)
+    return net

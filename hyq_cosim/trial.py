@@ -63,8 +63,6 @@ class RobotPlant:
 
 def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_config: dict | None = None,
               dry_run: bool = False, inject=None) -> dict:
-    import canopen
-
     from .controller import compiled_controller
     from hw.nodes import SimulatedRobot
 
@@ -97,9 +95,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
     buses = [can.Bus(receive_own_messages=False, **{k: v for k, v in s.items()}) for s in specs]
     networks = []
     for s in specs:
-        net = canopen.Network()
-        net.connect(receive_own_messages=False, **s)
-        networks.append(net)
+        networks.append(P.canopen_network(**s))
     master = BusMaster(buses, limits, setpoint_every=every, idle=idle, log=writer.on_message_received,
                        networks=networks)
     rows, status = [], "ok"
