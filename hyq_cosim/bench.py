@@ -115,6 +115,44 @@ def bench_cosim(duration: float = 3.0) -> list[tuple]:
     return rows
 
 
+def bench_can_master(cycles: int = 2000) -> dict[str, float]:
+    """CPU time of the bus master per 1 kHz cycle (4 buses, 12 joints, python-can virtual buses)."""
+    import can
+
+    from actuators.bandwidth import HOME, HYQ_JOINTS
+    from actuators.sets import ActuatorSet
+    from hw import protocol as P
+    from hw.master import BusMaster
+    from hw.nodes import JointLoadPlant, SimulatedRobot
+    from hw.safety import Limits
+
+    channels = [f"bench-leg{k}" for k in range(4)]
+    robot = SimulatedRobot(channels, JointLoadPlant(ActuatorSet("ideal", HYQ_JOINTS), HOME))
+    buses = [can.Bus(interface="virtual", channel=c, receive_own_messages=False) for c in channels]
+    nets = [P.canopen_network(interface="virtual", channel=c) for c in channels]
+    lower, upper = np.array([j.lower for j in HYQ_JOINTS]), np.array([j.upper for j in HYQ_JOINTS])
+    m = BusMaster(buses, Limits(lower, upper), idle=robot.process, networks=nets)
+    kp, kd, z = np.full(12, 300.0), np.full(12, 10.0), np.zeros(12)
+    try:
+        m.wait_heartbeats()
+        m.check_and_configure(P.Mode.IMPEDANCE, 150.0)
+        m.enable(kp, kd)
+        m.cycle_times.clear()
+        for i in range(cycles):
+            m.cycle((HOME, z, z, kp, kd) if i % 4 == 0 else None)
+        t = np.array(m.cycle_times)
+        tick = t[::4]
+    finally:
+        robot.close()
+        for n in nets:
+            n.disconnect()
+        for b in buses:
+            b.shutdown()
+    return {"median_us": float(np.median(t) * 1e6), "p99_us": float(np.percentile(t, 99) * 1e6),
+            "setpoint_tick_median_us": float(np.median(tick) * 1e6),
+            "sustained_rate_hz": float(1.0 / t.mean())}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run (default 3)")
@@ -136,6 +174,10 @@ def main(argv=None) -> int:
     print(f"\n{'controller':<52} {'us':>8}")
     for name, us in bench_controller().items():
         print(f"{name:<52} {us:>8.2f}")
+    hwb = bench_can_master()
+    print(f"\nCAN bus master, 4 buses x 3 boards, per 1 kHz cycle (virtual buses): median {hwb['median_us']:.0f} us, "
+          f"p99 {hwb['p99_us']:.0f} us, setpoint ticks {hwb['setpoint_tick_median_us']:.0f} us; "
+          f"sustains {hwb['sustained_rate_hz']:.0f} Hz of master CPU time")
     print(f"\n{'co-simulation':<30} {'wall s / sim s':>15} {'x real time':>12}   share: multibody / FMUs / controller / glue")
     for name, acts, w, share in bench_cosim(args.duration):
         print(f"{name + ' ' + acts:<30} {w:>15.3f} {1 / w:>12.2f}   "
