@@ -201,7 +201,4 @@ class SimulatedRobot:
                                          is_extended_id=False))
 
     def close(self) -> None:
-        for net in self.networks:
-            net.disconnect()
-        for bus in self.buses:
-            bus.shutdown()
+        P.close_all(self.networks, self.buses)

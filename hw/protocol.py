@@ -261,3 +261,11 @@ def canopen_network(**bus_kwargs):
     net.NOTIFIER_CYCLE = 0.05
     net.connect(receive_own_messages=False, **bus_kwargs)
     return net
+
+
+def close_all(networks=(), buses=()) -> None:
+    """Disconnect canopen networks and shut python-can buses down (in that order)."""
+    for net in networks:
+        net.disconnect()
+    for bus in buses:
+        bus.shutdown()

@@ -144,10 +144,7 @@ def bench_can_master(cycles: int = 2000) -> dict[str, float]:
         tick = t[::4]
     finally:
         robot.close()
-        for n in nets:
-            n.disconnect()
-        for b in buses:
-            b.shutdown()
+        P.close_all(nets, buses)
     return {"median_us": float(np.median(t) * 1e6), "p99_us": float(np.percentile(t, 99) * 1e6),
             "setpoint_tick_median_us": float(np.median(tick) * 1e6),
             "sustained_rate_hz": float(1.0 / t.mean())}

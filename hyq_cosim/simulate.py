@@ -249,15 +249,22 @@ def main(argv: list[str] | None = None) -> int:
     table = {k: v for k, v in summary.items() if not isinstance(v, (dict, list))}
     print(format_table(table))
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        summary["scenario_config"] = scenario_dict(scen)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
-        paths = figures(rec, sim, summary, out)
-        if not args.no_animation and rec.size:
-            paths.append(animation(rec, sim, out))
-        print(f"wrote {out / 'summary.json'} and {', '.join(p.name for p in paths)}")
+        def draw(out):
+            paths = figures(rec, sim, summary, out)
+            if not args.no_animation and rec.size:
+                paths.append(animation(rec, sim, out))
+            return paths
+        _write_outputs(Path(args.out), summary, "scenario_config", scenario_dict(scen), draw)
     return 0 if not summary["fell"] else 1
+
+
+def _write_outputs(out: Path, summary: dict, config_key: str, config, draw) -> None:
+    """summary.json (with the resolved configuration) and the figures ``draw(out)`` makes."""
+    out.mkdir(parents=True, exist_ok=True)
+    summary[config_key] = config
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    paths = draw(out)
+    print(f"wrote {out / 'summary.json'} and {', '.join(p.name for p in paths)}")
 
 
 def _main_gait(args) -> int:
@@ -278,12 +285,8 @@ def _main_gait(args) -> int:
     summary, rec = run(args.gait, duration, cfg, progress=True)
     print(format_table(summary))
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        summary["config"] = asdict(cfg)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
-        paths = write_figures(rec, out, f"{args.gait} on {cfg.terrain.kind}")
-        print(f"wrote {out / 'summary.json'} and {', '.join(p.name for p in paths)}")
+        _write_outputs(Path(args.out), summary, "config", asdict(cfg),
+                       lambda out: write_figures(rec, out, f"{args.gait} on {cfg.terrain.kind}"))
     return 0 if not summary["fell"] else 1
 
 

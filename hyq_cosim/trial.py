@@ -138,10 +138,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
         status = f"startup failed: {exc}"
     finally:
         writer.stop()
-        for net in networks:
-            net.disconnect()
-        for b in buses:
-            b.shutdown()
+        P.close_all(networks, buses)
         if sim:
             sim.close()
         if plant:

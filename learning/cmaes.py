@@ -14,7 +14,7 @@ from .pi2 import policy_cost_converged
 
 class CMAES:
     def __init__(self, mean, sigma, lower, upper, seed: int = 0, popsize: int = 8, tol: float = 1e-2,
-                 window: int = 3):
+                 window: int = 5):
         mean = np.asarray(mean, dtype=float)
         n = mean.size
         sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (n,))

@@ -35,12 +35,14 @@ def pi2_weights(costs: np.ndarray, h: float = 10.0) -> np.ndarray:
 
 
 def policy_cost_converged(costs: list[float], tol: float, window: int) -> bool:
-    """The policy cost changed less than ``tol`` (relative) over each of the last ``window`` updates."""
-    if len(costs) <= window:
+    """The mean policy cost of the last ``window`` updates differs from that of the ``window`` before by
+    less than ``tol`` (relative). Means, not single updates: on rough terrain, or when the policy keeps
+    moving inside a flat valley, single noise-free evaluations wander by a few per cent."""
+    if len(costs) < 2 * window:
         return False
-    recent = np.array(costs[-window - 1:])
-    rel = np.abs(np.diff(recent)) / np.maximum(np.abs(recent[:-1]), 1e-12)
-    return bool(np.all(rel < tol))
+    last = float(np.mean(costs[-window:]))
+    before = float(np.mean(costs[-2 * window:-window]))
+    return abs(last - before) / max(abs(before), 1e-12) < tol
 
 
 def sample_in_box(rng: np.random.Generator, mean: np.ndarray, cov: np.ndarray, lower: np.ndarray,
@@ -78,7 +80,7 @@ class PI2:
     min_sigma_fraction: float = 0.05  # PI²-CMA floor on the covariance, relative to the initial sigma
     cov_rate: float = 0.3             # PI²-CMA: blend of the new weighted covariance into the old one
     tol: float = 1e-2                 # relative change of the policy cost for convergence
-    window: int = 3                   # ... over this many consecutive updates
+    window: int = 5                   # ... between the means of two consecutive windows of updates
     updates: int = 0
     pool: list[Rollout] = field(default_factory=list)
     policy_costs: list[float] = field(default_factory=list)

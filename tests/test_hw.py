@@ -83,10 +83,7 @@ class Rig:
 
     def close(self):
         self.robot.close()
-        for n in self.nets:
-            n.disconnect()
-        for b in self.buses:
-            b.shutdown()
+        P.close_all(self.nets, self.buses)
 
 
 @pytest.fixture

@@ -109,3 +109,11 @@ def test_cma_es_baseline_converges_and_stays_in_bounds():
         opt.record_policy_cost(f(opt.mean))
     assert np.all(np.array(seen) >= -1) and np.all(np.array(seen) <= 1)
     assert np.linalg.norm(opt.mean - target) < 0.01
+
+
+def test_convergence_compares_window_means():
+    from learning.pi2 import policy_cost_converged
+    wandering = [10.0, 9.0, 8.0, 7.0, 6.0] + [5.0, 5.1, 4.9, 5.05, 4.95] + [5.0, 4.9, 5.1, 5.0, 5.0]
+    assert not policy_cost_converged(wandering[:10], 1e-2, 5)       # still falling: 8.0 -> 5.0
+    assert policy_cost_converged(wandering, 1e-2, 5)                # 5.0 -> 5.0 within 1 %
+    assert not policy_cost_converged(wandering[:9], 1e-2, 5)        # too few updates
