@@ -229,7 +229,6 @@ class RCF:
         names_out = ["q_d", "qd_d", "tau_ff", "kp", "kd", "feet_des", "stance"]
         self.gains_function = ca.Function("rcf_gains", [state, t, params, v_des],
                                           [ca.vertcat(*full_kp), ca.vertcat(*full_kd)], names_in, ["Kp", "Kd"])
-        self.stance_function = ca.Function("rcf_stance", [t, params, v_des], [ca.vertcat(*c)])
         # common-subexpression elimination merges the kinematics the leg functions recompute (-15 %)
         return ca.Function("rcf", [state, t, params, v_des], res, names_in, names_out, {"cse": True})
 

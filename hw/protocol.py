@@ -250,9 +250,6 @@ def write_dbc(path: Path = DBC_PATH) -> Path:
     return Path(path)
 
 
-def joint_values(array: np.ndarray, leg: int) -> list[float]:
-    return [float(x) for x in array[JOINTS_PER_LEG * leg:JOINTS_PER_LEG * (leg + 1)]]
-
 
 def canopen_network(**bus_kwargs):
     """A connected canopen Network whose notifier polls every 50 ms (so it also stops within 50 ms)."""

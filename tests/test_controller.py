@@ -136,9 +136,8 @@ def test_gait_generator_stance_speed_apex_duty_and_trot_phases(rcf):
     v, f, duty, hs = 0.5, 1.7, 0.6, 0.08
     p = gait_params(v, f, duty, hs)
     t_sym = np.arange(3.0, 3.0 + 1.0 / f, 1e-4)             # one cycle after the start ramp
-    feet = np.array([np.array(rcf.foot_reference(t, p, v)[0][0]).ravel() if False else
-                     np.array(rcf.function(np.r_[np.zeros(5), HOME_POSE, np.zeros(12)], t, p, v)[5]).ravel()
-                     for t in t_sym]).reshape(len(t_sym), 4, 3)
+    standing = np.r_[np.zeros(5), HOME_POSE, np.zeros(12)]
+    feet = np.array([np.array(rcf.function(standing, t, p, v)[5]).ravel() for t in t_sym]).reshape(len(t_sym), 4, 3)
     nominal = np.array(rcf.settings.nominal_feet)
     z = feet[:, :, 2] - nominal[:, 2]
     stance = np.abs(z) < 1e-12
