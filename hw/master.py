@@ -64,6 +64,9 @@ class BusMaster:
         self.control_word = 0
         self.cycle_times: list[float] = []
         self.estop_seen = False
+        self.imu = np.zeros(4)            # roll, pitch, roll rate, pitch rate
+        self.last_imu = -np.inf
+        self.require_imu = False
 
     # ---- frame I/O -------------------------------------------------------------------------------
     def _send(self, leg: int, cid: int, data: bytes) -> None:
@@ -106,6 +109,9 @@ class BusMaster:
         elif P.COB_FB_HYD < cid <= P.COB_FB_HYD + 3:
             j = 3 * leg + cid - P.COB_FB_HYD - 1
             self.fb.p_a[j], self.fb.p_b[j], self.fb.xv[j], _ = P.unpack("FB_HYD", data)
+        elif cid == P.COB_IMU:
+            self.imu[:] = P.unpack("IMU", data)
+            self.last_imu = self.t
         elif P.COB_HEARTBEAT < cid <= P.COB_HEARTBEAT + 3:
             j = 3 * leg + cid - P.COB_HEARTBEAT - 1
             self.last_heartbeat[j] = self.t
@@ -121,7 +127,7 @@ class BusMaster:
     def _sync_all(self) -> None:
         for leg in range(4):
             self._send(leg, P.COB_SYNC, b"")
-        if self.cycle_count % 10 == 0:
+        if self.cycle_count % P.HEARTBEAT_EVERY == 0:
             for leg in range(4):
                 self._send(leg, P.COB_HEARTBEAT + P.PC_NODE, bytes([int(P.NMTState.OPERATIONAL)]))
         self.cycle_count += 1
@@ -220,6 +226,8 @@ class BusMaster:
         if np.any(self.missed >= sup.limits.missed_feedback):
             sup.trip(self.t, "missing_feedback", f"no feedback from joints {np.flatnonzero(self.missed >= sup.limits.missed_feedback).tolist()}"
                                                  f" for {sup.limits.missed_feedback} cycles")
+        if self.require_imu and self.t - self.last_imu > sup.limits.imu_timeout:
+            sup.trip(self.t, "imu_lost", f"no IMU frame for {1e3 * (self.t - self.last_imu):.0f} ms")
         lost = self.t - self.last_heartbeat > sup.limits.heartbeat_timeout
         if np.any(lost):
             sup.trip(self.t, "heartbeat_lost", f"no heartbeat from joints {np.flatnonzero(lost).tolist()}")

@@ -3,7 +3,8 @@
 Each board follows NMT, the control word (DISABLED -> HOLD -> ACTIVE, FAULT), applies the packed leg
 setpoints and answers SYNC with its feedback; its SDO server is a canopen ``LocalNode`` on the shipped
 EDS. Watchdogs on the node side: no setpoint for ``deadline`` cycles, or no PC heartbeat for 30 ms,
-sends the board to HOLD and an EMCY. An E-STOP frame or NMT stop holds every board.
+sends the board to HOLD and an EMCY. An E-STOP frame or NMT stop holds every board. The IMU bridge
+(roll, pitch and their rates, 250 Hz on leg 0's bus) is simulated here too.
 
 The physics behind the boards is a plant stepped once per SYNC in simulated time (lock-step), so tests
 do not depend on this machine's timing: :class:`JointLoadPlant` (the actuator FMUs against simple joint
@@ -20,7 +21,8 @@ EMCY_RPDO_TIMEOUT, EMCY_HEARTBEAT, EMCY_ESTOP = 0x8250, 0x8130, 0x1000
 
 
 class JointLoadPlant:
-    """12 joints: the actuator set's chains driving inertias (0.05 kg m^2, 1 N m s/rad), 1 ms steps."""
+    """12 joints: the actuator set's chains driving inertias (0.05 kg m^2, 1 N m s/rad), 1 ms steps.
+    Its "trunk" is level and at rest (the IMU bridge reports zeros)."""
 
     def __init__(self, actuator_set, q0: np.ndarray, inertia: float = 0.05, damping: float = 1.0):
         self.acts, self.q, self.qd = actuator_set, np.array(q0, float), np.zeros(12)
@@ -33,6 +35,9 @@ class JointLoadPlant:
         self.q += self.acts.step_size * self.qd
         s = self.acts.signals
         return self.q, self.qd, tau, s["p_A"], s["p_B"], s["xv"]
+
+    def imu(self):
+        return 0.0, 0.0, 0.0, 0.0
 
 
 class Board:
@@ -98,6 +103,7 @@ class SimulatedRobot:
         self.silent: set[tuple[int, int]] = set()      # fault injection: boards that no longer answer
         self.stale: set[tuple[int, int]] = set()       # boards whose counter echo freezes
         self.mute_heartbeat: set[tuple[int, int]] = set()
+        self.imu_silent = False
         self.corrupt: dict[tuple[int, int], float] = {}
 
     def local_node(self, leg: int, node: int):
@@ -174,13 +180,16 @@ class SimulatedRobot:
                         b.enter_hold(q_now[b.joint])
                         b.flags |= P.STATUS_RPDO_TIMEOUT
                         self._emcy(b, EMCY_RPDO_TIMEOUT, 2)
-                    elif self.cycle - self.last_master_heartbeat > 30:
+                    elif self.cycle - self.last_master_heartbeat > 3 * P.HEARTBEAT_EVERY:
                         b.enter_hold(q_now[b.joint])
                         b.flags |= P.STATUS_MASTER_LOST
                         self._emcy(b, EMCY_HEARTBEAT, 3)
                 sp[:, b.joint] = b.setpoint if b.state == P.State.ACTIVE else b.hold
         self.feedback = tuple(np.array(a, float) for a in self.plant.step(*sp))
         q, qd, tau, pa, pb, xv = self.feedback
+        if self.cycle % P.IMU_EVERY == 0 and not self.imu_silent:     # the IMU bridge on leg 0's bus
+            self.buses[0].send(can.Message(arbitration_id=P.COB_IMU, data=P.pack("IMU", self.plant.imu()),
+                                           is_extended_id=False))
         for legs in self.boards:
             for b in legs:
                 key = (b.leg, b.node)
@@ -192,11 +201,11 @@ class SimulatedRobot:
                     qj = q[j] + self.corrupt.get(key, 0.0)
                     bus.send(can.Message(arbitration_id=P.frame_id("FB", b.node), is_extended_id=False,
                                          data=P.pack("FB", [qj, qd[j], tau[j], b.counter_echo, b.status])))
-                    if self.cycle % 8 == 0:
+                    if self.cycle % P.HYDRAULIC_EVERY == 0:
                         bus.send(can.Message(arbitration_id=P.frame_id("FB_HYD", b.node), is_extended_id=False,
                                              data=P.pack("FB_HYD", [np.nan_to_num(pa[j]), np.nan_to_num(pb[j]),
                                                                     np.nan_to_num(xv[j]), 0])))
-                if self.cycle % 10 == 0 and key not in self.mute_heartbeat:
+                if self.cycle % P.HEARTBEAT_EVERY == 0 and key not in self.mute_heartbeat:
                     bus.send(can.Message(arbitration_id=P.COB_HEARTBEAT + b.node, data=bytes([int(b.nmt)]),
                                          is_extended_id=False))
 

@@ -15,8 +15,9 @@ node 0x7F):
 | SP_KP | 0x240 | PC -> leg | 250 Hz | kp x3 (u16, 0.1 N m/rad) |
 | SP_KD | 0x250 | PC -> leg | 250 Hz | kd x3 (u16, 0.01 N m s/rad) |
 | FB | 0x180 + node | board | cycle (1 kHz) | q (i16, 1e-4 rad), qd (i16, 1e-3 rad/s), tau (i16, 1e-2 N m), counter echo u8, status word u8 |
-| FB_HYD | 0x280 + node | board | 125 Hz | p_A, p_B (u16, 1 kPa), spool xv (i16, 1e-4), error u16 |
-| heartbeat | 0x700 + node | all | 100 Hz | NMT state u8 |
+| FB_HYD | 0x280 + node | board | 50 Hz | p_A, p_B (u16, 1 kPa), spool xv (i16, 1e-4), error u16 |
+| IMU | 0x390 | IMU bridge -> PC (leg 0 bus) | 250 Hz | roll, pitch (i16, 1e-4 rad), roll and pitch rates (i16, 1e-3 rad/s) |
+| heartbeat | 0x700 + node | all | 50 Hz | NMT state u8 |
 | SDO | 0x580/0x600 + node | | configuration | CANopen expedited SDO (object dictionary: hyq_joint_board.eds) |
 
 Setpoints are packed per leg (the three boards of a leg each read their slot), feedback per board. The
@@ -41,7 +42,8 @@ JOINTS_PER_LEG = 3
 
 COB_NMT, COB_ESTOP, COB_SYNC, COB_EMCY = 0x000, 0x001, 0x080, 0x080
 COB_SP_POS, COB_SP_VEL, COB_SP_TAU, COB_SP_KP, COB_SP_KD = 0x210, 0x220, 0x230, 0x240, 0x250
-COB_FB, COB_FB_HYD, COB_HEARTBEAT = 0x180, 0x280, 0x700
+COB_FB, COB_FB_HYD, COB_HEARTBEAT, COB_IMU = 0x180, 0x280, 0x700, 0x390
+HYDRAULIC_EVERY, HEARTBEAT_EVERY, IMU_EVERY = 20, 20, 4      # in SYNC cycles (1 kHz): 50, 50, 250 Hz
 ESTOP_MAGIC = 0xE5
 
 
@@ -116,6 +118,8 @@ FRAMES: dict[str, tuple[int, list[Field]]] = {
                     Field("counter", "B", 1), Field("status", "B", 1)]),
     "FB_HYD": (COB_FB_HYD, [Field("p_A", "H", 1e3, "Pa"), Field("p_B", "H", 1e3, "Pa"), Field("xv", "h", 1e-4),
                             Field("error", "H", 1)]),
+    "IMU": (COB_IMU, [Field("roll", "h", 1e-4, "rad"), Field("pitch", "h", 1e-4, "rad"),
+                      Field("roll_rate", "h", 1e-3, "rad/s"), Field("pitch_rate", "h", 1e-3, "rad/s")]),
 }
 PER_NODE = {"FB", "FB_HYD"}
 _STRUCTS = {name: struct.Struct("<" + "".join(f.fmt for f in fields)) for name, (_, fields) in FRAMES.items()}
@@ -166,8 +170,9 @@ class BusLoadConfig:
     bitrate: float = 1e6
     cycle_rate: float = 1000.0         # SYNC and board feedback [Hz]
     setpoint_rate: float = 250.0       # whole-body controller [Hz]
-    hydraulic_feedback_rate: float = 125.0
-    heartbeat_rate: float = 100.0
+    hydraulic_feedback_rate: float = 50.0
+    heartbeat_rate: float = 50.0
+    imu_rate: float = 250.0            # the IMU bridge shares leg 0's bus (0 for the other legs)
     boards: int = JOINTS_PER_LEG
     torque_mode: bool = False          # SP_TAU at the cycle rate, no POS/VEL/KP/KD frames
     limit: float = 0.70
@@ -181,7 +186,8 @@ def bus_load(cfg: BusLoadConfig, worst_case_stuffing: bool = True) -> dict:
     parts = {"SYNC": cfg.cycle_rate * frame_bits(0, worst_case_stuffing),
              "FB": cfg.cycle_rate * cfg.boards * bits("FB"),
              "FB_HYD": cfg.hydraulic_feedback_rate * cfg.boards * bits("FB_HYD"),
-             "heartbeat": cfg.heartbeat_rate * (cfg.boards + 1) * frame_bits(1, worst_case_stuffing)}
+             "heartbeat": cfg.heartbeat_rate * (cfg.boards + 1) * frame_bits(1, worst_case_stuffing),
+             "IMU": cfg.imu_rate * bits("IMU")}
     if cfg.torque_mode:
         parts["setpoints"] = cfg.cycle_rate * bits("SP_TAU")
     else:

@@ -26,7 +26,8 @@ class Limits:
     plausible_margin: float = 0.15       # feedback angles beyond range + margin are implausible [rad]
     pressure_max: float = 25e6           # plausible chamber pressure [Pa]
     missed_feedback: int = 5             # consecutive cycles without a fresh counter echo: trip
-    heartbeat_timeout: float = 0.03      # 3x the boards' 10 ms heartbeat [s]
+    heartbeat_timeout: float = 0.06      # 3x the boards' 20 ms heartbeat [s]
+    imu_timeout: float = 0.02            # 5 IMU periods [s]
 
 
 @dataclass

@@ -5,9 +5,11 @@
 
 A rehearsal runs the same code path as a hardware trial: the compiled RCF on the "PC" -> packed CAN
 setpoint frames on four python-can buses -> simulated boards (protocol, watchdogs) -> the actuator FMUs
--> the Exudyn robot -> feedback frames -> the PC. The boards step in lock-step with SYNC. The joint state
-the controller uses comes from the CAN feedback; the trunk's attitude and rates come from the robot's
-state estimator (in a rehearsal: the simulated robot), which is not on these buses.
+-> the Exudyn robot -> feedback frames -> the PC. The boards step in lock-step with SYNC. Everything the
+controller uses arrives over CAN: the joint state from the boards, the trunk's roll, pitch and rates from
+the IMU bridge on leg 0's bus (simulated in a rehearsal). The forward speed and the centre of pressure,
+which the cost's r_s and phi_tm need, are not on the buses: a rehearsal takes them from the simulated
+robot, a hardware trial reports those terms as unmeasured.
 
 Every frame is logged to ``frames.blf`` (python-can's BLF writer; decode with ``hw/hyq_can.dbc``),
 telemetry to ``telemetry.csv``; ``summary.json`` holds the seed's cost terms (Table III) computed from the
@@ -52,6 +54,10 @@ class RobotPlant:
         self.state = self.model.state()
         self.q = self.state.joint_angles.copy()
 
+    def imu(self):
+        s = self.state
+        return s.base_euler[2], s.base_euler[1], s.angular_velocity_base[0], s.angular_velocity_base[1]
+
     def step(self, q_d, qd_d, tau_ff, kp, kd):
         self.acts.set_setpoints(q_d, qd_d, tau_ff, kp, kd)
         tau = self.acts.step(self.state.joint_angles, self.state.joint_velocities).copy()
@@ -75,6 +81,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
     every = int(round(scenario.controller_period / 1e-3))
     writer = can.BLFWriter(str(out / "frames.blf"))
     plant = sim = None
+    base_state = None
     if rehearse:
         channels = [f"hyq-trial-{id(out)}-leg{k}" for k in range(4)]
         specs = [{"interface": "virtual", "channel": ch} for ch in channels]
@@ -99,12 +106,12 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
     master = BusMaster(buses, limits, setpoint_every=every, idle=idle, log=writer.on_message_received,
                        networks=networks)
     rows, status = [], "ok"
-    base_state = plant.state if plant else None
     try:
         master.wait_heartbeats()
         master.check_and_configure(P.Mode.IMPEDANCE, limits.torque)
         kp0, kd0 = np.full(12, 300.0), np.full(12, 10.0)
         master.enable(kp0, kd0, activate=not dry_run)
+        master.require_imu = True
         n = int(round(duration / 1e-3)) if not dry_run else 50
         for i in range(n):
             if inject is not None:
@@ -112,10 +119,8 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
             setpoints = None
             fb = master.fb
             if i % every == 0 and not dry_run:
-                st = plant.state if plant else None
                 s = ctrl.state
-                s[0], s[1] = (st.base_euler[2], st.base_euler[1]) if st is not None else (0.0, 0.0)
-                s[2:5] = st.angular_velocity_base if st is not None else 0.0
+                s[0:2], s[2:4], s[4] = master.imu[0:2], master.imu[2:4], 0.0   # the RCF uses no yaw rate
                 s[5:17], s[17:29] = fb.q, fb.qd
                 ctrl.t[0] = i * 1e-3
                 ctrl.evaluate(check=False)
@@ -169,7 +174,10 @@ def _summarise(rows, scenario, robot, master, status, rehearse, out: Path) -> di
         v, eul = a[:, 61:64], a[:, 64:67]
         cop, com = a[:, 67:70], a[:, 70:73]
         feet = np.stack([_fk(robot, q[i]) for i in range(len(q))])
+        measured = bool(rehearse)
         fwd = v[:, 0] * np.cos(eul[:, 0]) + v[:, 1] * np.sin(eul[:, 0])
+        if not measured:                   # no speed or CoP on the buses: r_s and phi_tm stay unmeasured
+            fwd = np.full_like(t, scenario.desired_speed)
         sl = slice(3, None, 4)
         sig = RolloutSignals(t[sl], fwd[sl], qd[sl], tau[sl], q[sl], feet[sl], feet_des[sl], cop[sl], com[sl],
                              robot.joint_lower, robot.joint_upper, robot.joint_effort, robot.total_mass,
@@ -178,8 +186,14 @@ def _summarise(rows, scenario, robot, master, status, rehearse, out: Path) -> di
         keep = t >= min(scenario.discard_time, t[-1] / 2)
         dist = float(np.sum(fwd[keep]) * 1e-3)
         work = float(np.abs(qd[keep] * tau[keep]).sum() * 1e-3)
-        summary.update({"cost_terms": terms.as_dict(), "mean_speed_mps": float(fwd[keep].mean()),
-                        "cot_mech": work / (robot.total_mass * 9.81 * dist) if dist > 1e-3 else math.inf})
+        cost_terms = terms.as_dict()
+        if not measured:
+            for k in ("r_s", "phi_tm"):
+                cost_terms[k] = None
+        summary.update({"cost_terms": cost_terms,
+                        "mean_speed_mps": float(fwd[keep].mean()) if measured else None,
+                        "cot_mech": (work / (robot.total_mass * 9.81 * dist) if dist > 1e-3 else math.inf)
+                        if measured else None})
         _figures(out, t, tau, tau_cmd, q, feet, feet_des, float(scenario.params[2]), keep)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     return summary
@@ -248,11 +262,8 @@ def main(argv=None) -> int:
             buses = bus_config.get("bus", [])
             if len(buses) != 4 or any("interface" not in b or "channel" not in b for b in buses):
                 raise ValueError(f"--bus-config {args.bus_config}: needs four [[bus]] tables with interface and channel")
-            for b in buses:
-                P.check_bus_load(P.BusLoadConfig(bitrate=float(b.get("bitrate", 1e6))))
-            if not args.dry_run:
-                raise ValueError("hardware trials need the trunk state estimator, which is not connected in this "
-                                 "version: use --dry-run (checks buses, boards, identity and configuration) or --rehearse")
+            for leg, b in enumerate(buses):
+                P.check_bus_load(P.BusLoadConfig(bitrate=float(b.get("bitrate", 1e6)), imu_rate=250.0 if leg == 0 else 0.0))
     except (ValueError, OSError, tomllib.TOMLDecodeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

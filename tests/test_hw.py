@@ -42,8 +42,9 @@ def test_codec_agrees_with_the_dbc_for_every_frame_and_the_range_ends(rng):
 def test_bus_load_against_hand_computed_numbers():
     assert P.frame_bits(8) == 135 and P.frame_bits(8, False) == 111
     assert P.frame_bits(0) == 55 and P.frame_bits(0, False) == 47
-    # SYNC 1 kHz + 3 feedback 1 kHz + 3 hydraulics 125 Hz + 4 heartbeats 100 Hz + 5 setpoint frames 250 Hz
-    hand = 1000 * 55 + 1000 * 3 * 135 + 125 * 3 * 135 + 100 * 4 * 65 + 250 * (3 * 135 + 2 * 115)
+    # SYNC 1 kHz + 3 feedback 1 kHz + 3 hydraulics 50 Hz + 4 heartbeats 50 Hz + 5 setpoint frames 250 Hz
+    # + the IMU bridge 250 Hz (leg 0's bus)
+    hand = 1000 * 55 + 1000 * 3 * 135 + 50 * 3 * 135 + 50 * 4 * 65 + 250 * (3 * 135 + 2 * 115) + 250 * 135
     assert P.bus_load(P.BusLoadConfig())["bits_per_second"] == hand
     assert P.check_bus_load(P.BusLoadConfig())["load"] == pytest.approx(hand / 1e6)
     with pytest.raises(P.BusLoadError, match="exceeds the limit 70 %"):
@@ -196,8 +197,17 @@ def test_estop_frame_holds_everything(rig):
 def test_heartbeat_timeout(rig):
     rig.run(20)
     rig.robot.mute_heartbeat.add((1, 1))
-    rig.run(60)
+    rig.run(100)
     assert_safe_hold(rig, "heartbeat_lost")
+
+
+def test_imu_loss(rig):
+    rig.master.require_imu = True
+    rig.run(20)
+    assert not rig.master.supervisor.faults
+    rig.robot.imu_silent = True
+    rig.run(40)
+    assert_safe_hold(rig, "imu_lost")
 
 
 def test_bus_error(rig):
@@ -275,6 +285,8 @@ def test_trial_command_refuses_bad_input(tmp_path, capsys):
     cfg.write_text("".join(f'[[bus]]\ninterface = "virtual"\nchannel = "hw{k}"\nbitrate = 500000\n' for k in range(4)))
     assert main(["--bus-config", str(cfg), "--dry-run"]) == 2
     assert "exceeds the limit" in capsys.readouterr().err
+    # real-time start-up against buses where no board answers: a clear failure, not a hang
     cfg.write_text("".join(f'[[bus]]\ninterface = "virtual"\nchannel = "hw{k}"\n' for k in range(4)))
-    assert main(["--bus-config", str(cfg)]) == 2
-    assert "state estimator" in capsys.readouterr().err
+    assert main(["--bus-config", str(cfg), "--dry-run", "--out", str(tmp_path / "hw")]) == 1
+    summary = json.loads((tmp_path / "hw" / "summary.json").read_text())
+    assert summary["mode"] == "hardware" and summary["status"].startswith("startup failed: no heartbeat from leg 0 node 1")
