@@ -202,12 +202,14 @@ class ActuatorSet:
             per_joint = sizes == {1} and n > 1
             params = {**pm.parameters, **r.get("parameters", {})}
             count = n if per_joint else 1
+            created = []
             for c in range(count):
                 inst = fmu.instantiate(f"{self.name}.{name}.{role}" + (f"[{c}]" if per_joint else ""), params)
-                self.instances.append(inst)
+                created.append(inst)
                 m = 1 if per_joint else n
                 stages.append(self._fmu_stage(inst, pm, inputs, outputs, c if per_joint else 0, m))
-            return fmu
+            self.instances += created
+            return created, pm
 
         fmu_role("joint_controller", {k: b[k] for k in ("q_d", "qd_d", "tau_ff", "kp", "kd", "q", "qd", "p_A", "p_B",
                                                         "lever")}, {"u": b["u"], "tau_ref": b["tau_ref"]})
@@ -217,18 +219,20 @@ class ActuatorSet:
             fmu_role("valve", {"u": b["u"]}, {"xv": b["xv"]})
             outs = {k: b[k] for k in ("p_A", "p_B", "Q_s", "Q_r")}
             if chain_type == "cylinder":
-                fmu_role("cylinder", {"xv": b["xv"], "x": b["x"], "xdot": b["xdot"]}, {"F": b["F"], **outs})
+                actuator, pm = fmu_role("cylinder", {"xv": b["xv"], "x": b["x"], "xdot": b["xdot"]},
+                                        {"F": b["F"], **outs})
                 stages.append(lambda lib, ch, k: lib.chain_set_scale(ch, k, n, _addr(b["F"]), _addr(b["lever"]),
                                                                      _addr(b["tau"])))
             else:
-                fmu_role("vane", {"xv": b["xv"], "theta": b["q"], "theta_dot": b["qd"]}, {"tau": b["tau"], **outs})
-            # initial pressures for the first controller step, and the supply/tank pressures for power
-            inst = self.instances[-1]
+                actuator, pm = fmu_role("vane", {"xv": b["xv"], "theta": b["q"], "theta_dot": b["qd"]},
+                                        {"tau": b["tau"], **outs})
+            # initial pressures for the first controller step (through the port map, one value per joint
+            # from an array FMU or from each scalar instance), and supply/tank pressures for the power
             for key in ("p_A", "p_B"):
-                b[key][:] = inst.get(inst.fmu.variables[key].name) if inst.fmu.variables[key].size == n else b[key]
+                b[key][:] = np.concatenate([inst.get(pm.name(key)) for inst in actuator]) * pm.scale.get(key, 1.0)
             for attr, var in ((self.supply_pressure, "p_s"), (self.tank_pressure, "p_t")):
-                if var in inst.fmu.variables:
-                    attr[idx] = inst.get(var)[0]
+                if var in actuator[0].fmu.variables:
+                    attr[idx] = actuator[0].get(var)[0]
         stages.append(scatter(b["tau"], self.tau))
         for s in SIGNALS:
             stages.append(scatter(b[s], self.signals[s]))

@@ -63,7 +63,7 @@ class BusMaster:
         self.period = 1e-3
         self.control_word = 0
         self.cycle_times: list[float] = []
-        self.estop_seen = False
+        self._stale = np.zeros(12, int)
         self.imu = np.zeros(4)            # roll, pitch, roll rate, pitch rate
         self.last_imu = -np.inf
         self.require_imu = False
@@ -121,7 +121,6 @@ class BusMaster:
             self.emcy.append((leg, cid - P.COB_EMCY, code))
             self.supervisor.trip(self.t, "node_emcy", f"leg {leg} node {cid - P.COB_EMCY}: EMCY 0x{code:04X}")
         elif cid == P.COB_ESTOP:
-            self.estop_seen = True
             self.supervisor.trip(self.t, "estop", f"E-STOP frame on leg {leg} bus")
 
     def _sync_all(self) -> None:
@@ -234,7 +233,7 @@ class BusMaster:
         if self.cycle_count > self.setpoint_every + 2:
             lag = (self.counter - fb.counter) % 256
             stale = lag > 1
-            self._stale = np.where(stale & fb.fresh, getattr(self, "_stale", np.zeros(12, int)) + 1, 0)
+            self._stale = np.where(stale & fb.fresh, self._stale + 1, 0)
             if np.any(self._stale >= sup.limits.missed_feedback):
                 sup.trip(self.t, "stale_feedback", f"counter echo of joints {np.flatnonzero(self._stale >= sup.limits.missed_feedback).tolist()} "
                                                    "stopped following the setpoints")

@@ -118,7 +118,6 @@ class Learner:
         self.history: list[dict] = []       # one entry per update: policy cost, mean, best cost
         self.best_cost = math.inf
         self.fail_penalty = CostWeights().fail_penalty
-        self.started = time.time()
         self.wall_before = 0.0
 
     def full(self, x_free) -> np.ndarray:
