@@ -6,6 +6,6 @@
 - ``linkage``: HyQ's HFE/KFE cylinder linkage.
 - ``sets``: actuator sets from TOML (shipped: hydraulic, ideal), all 12 joints stepped by one call of
   ``native/chain.c``.
-- ``bandwidth`` and ``bench``: torque-tracking study and cost benchmark (``python -m actuators.bandwidth``,
-  ``python -m actuators.bench``).
+- ``bandwidth`` and ``bench``: torque-tracking study and cost benchmark of an actuator set for joints
+  given as data (run for HyQ by ``python -m hyq_cosim.bandwidth`` and ``python -m hyq_cosim.bench``).
 """

@@ -1,47 +1,37 @@
-"""Torque tracking of the hydraulic chain on a blocked joint: step response and Bode magnitude.
+"""Torque tracking of an actuator set on blocked joints: step response and Bode magnitude.
 
-``python -m actuators.bandwidth [--set hydraulic] [--out DIR]`` prints, for one HAA (vane) and one HFE
-and KFE (cylinder) joint, the step overshoot, 10-90 % rise time and the -3 dB bandwidth of torque
-tracking (reference: the feed-forward torque; the joint held at its home angle), and writes
-``torque_bode.png`` and ``torque_step.png``.
+The robot comes as data (``joints``: JointInfo per joint, ``home``: the angles the joints are held at);
+``python -m hyq_cosim.bandwidth`` runs this study for HyQ from its URDF, prints the step overshoot,
+10-90 % rise time and -3 dB bandwidth, and plots ``torque_bode.png`` and ``torque_step.png``.
 """
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
 
-from .sets import ActuatorSet, JointInfo
+from .sets import ActuatorSet
 
-# HyQ's joints as data (the robot's description lives in hyq_cosim; these are its limits [HYQ_FACTS])
-_RAD = np.radians
-HYQ_JOINTS = [JointInfo(f"{leg}_{kind}_joint", kind, leg.endswith("f"), *rng)
-              for leg in ("lf", "rf", "lh", "rh")
-              for kind, rng in (("haa", (_RAD(-70), _RAD(25))),
-                                ("hfe", (_RAD(-50), _RAD(70)) if leg.endswith("f") else (_RAD(-70), _RAD(50))),
-                                ("kfe", (_RAD(-140), _RAD(-20)) if leg.endswith("f") else (_RAD(20), _RAD(140))))]
-HOME = np.array([-0.2, 0.75, -1.5] * 2 + [-0.2, -0.75, 1.5] * 2)
-
-
-def _blocked(set_name, settle: int = 100) -> ActuatorSet:
-    s = ActuatorSet(set_name, HYQ_JOINTS)
-    z = np.zeros(12)
-    s.set_setpoints(HOME, z, z, z, z)
+def _blocked(set_name, joints, home, settle: int = 100) -> ActuatorSet:
+    s = ActuatorSet(set_name, joints)
+    z = np.zeros(len(joints))
+    s.set_setpoints(home, z, z, z, z)
     for _ in range(settle):
-        s.step(HOME, z)
+        s.step(home, z)
     return s
 
 
-def step_response(set_name="hydraulic", amplitude: float = 30.0, duration: float = 0.05, bias: float = 20.0):
+def step_response(joints, home, set_name="hydraulic", amplitude: float = 30.0, duration: float = 0.05,
+                  bias: float = 20.0):
     """Torques of all joints after a feed-forward step bias -> bias + amplitude (1 kHz samples)."""
-    s = _blocked(set_name)
-    z = np.zeros(12)
-    s.set_setpoints(HOME, z, np.full(12, bias), z, z)
+    s = _blocked(set_name, joints, home)
+    n = len(joints)
+    z = np.zeros(n)
+    s.set_setpoints(home, z, np.full(n, bias), z, z)
     for _ in range(100):
-        s.step(HOME, z)
-    s.set_setpoints(HOME, z, np.full(12, bias + amplitude), z, z)
-    out = np.array([s.step(HOME, z).copy() for _ in range(int(round(duration / s.step_size)))])
+        s.step(home, z)
+    s.set_setpoints(home, z, np.full(n, bias + amplitude), z, z)
+    out = np.array([s.step(home, z).copy() for _ in range(int(round(duration / s.step_size)))])
     s.close()
     return (out - bias) / amplitude   # normalised: 0 before, 1 at the reference
 
@@ -54,21 +44,23 @@ def step_metrics(y: np.ndarray, dt: float = 1e-3) -> dict:
             "steady_state_error": float(1.0 - final)}
 
 
-def frequency_response(set_name="hydraulic", freqs=(1, 5, 10, 20, 40, 60, 80, 100, 150, 200, 250, 300, 400), amplitude=20.0,
+def frequency_response(joints, home, set_name="hydraulic",
+                       freqs=(1, 5, 10, 20, 40, 60, 80, 100, 150, 200, 250, 300, 400), amplitude=20.0,
                        bias: float = 20.0, cycles: int = 6):
     """|tau / tau_ref| per joint at each frequency, from the fundamental of the last cycles (1 kHz)."""
     gains = []
+    nj = len(joints)
     for f in freqs:
-        s = _blocked(set_name)
-        z = np.zeros(12)
+        s = _blocked(set_name, joints, home)
+        z = np.zeros(nj)
         n_period = max(int(round(1.0 / (f * s.step_size))), 4)
         n = n_period * cycles
         t = np.arange(n) * s.step_size
         ref = bias + amplitude * np.sin(2 * np.pi * f * t)
-        taus = np.empty((n, 12))
+        taus = np.empty((n, nj))
         for k in range(n):
-            s.set_setpoints(HOME, z, np.full(12, ref[k]), z, z)
-            taus[k] = s.step(HOME, z)
+            s.set_setpoints(home, z, np.full(nj, ref[k]), z, z)
+            taus[k] = s.step(home, z)
         s.close()
         keep = slice(n - 3 * n_period, n)   # last three cycles, after the transient
         basis = np.exp(-2j * np.pi * f * t[keep])
@@ -92,44 +84,37 @@ def bandwidth_hz(freqs: np.ndarray, gain: np.ndarray) -> float:
     return float(np.exp(np.log(f0) + w * (np.log(f1) - np.log(f0))))
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m actuators.bandwidth", description=__doc__.splitlines()[0])
-    ap.add_argument("--set", default="hydraulic", help="actuator set (name or TOML path)")
-    ap.add_argument("--out", default=None, help="directory for torque_bode.png and torque_step.png")
-    args = ap.parse_args(argv)
-    y = step_response(args.set)
-    freqs, gains = frequency_response(args.set)
-    joints = {"HAA (vane)": 0, "HFE (cylinder)": 1, "KFE (cylinder)": 2}
+def report(joints, home, set_name: str = "hydraulic", out: Path | None = None,
+           shown: dict[str, int] | None = None) -> None:
+    """Print step and bandwidth figures of the ``shown`` joints (label -> index); plot them into ``out``."""
+    shown = shown or {j.name: k for k, j in enumerate(joints[:3])}
+    y = step_response(joints, home, set_name)
+    freqs, gains = frequency_response(joints, home, set_name)
     print(f"{'joint':<16} {'overshoot':>10} {'rise 10-90 [ms]':>16} {'-3 dB [Hz]':>11}")
-    for name, j in joints.items():
+    for name, j in shown.items():
         m = step_metrics(y[:, j])
         print(f"{name:<16} {100 * m['overshoot']:>9.1f}% {1e3 * m['rise_time_s']:>16.1f} "
               f"{bandwidth_hz(freqs, gains[:, j]):>11.1f}")
-    if args.out:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        fig, ax = plt.subplots(figsize=(6.5, 4))
-        for name, j in joints.items():
-            ax.semilogx(freqs, 20 * np.log10(gains[:, j]), "o-", label=name)
-        ax.axhline(-3, color="k", lw=0.8, ls="--")
-        ax.set(xlabel="frequency [Hz]", ylabel="|tau / tau_ref| [dB]", title="Blocked-joint torque tracking")
-        ax.grid(alpha=0.3, which="both")
-        ax.legend()
-        fig.tight_layout(); fig.savefig(out / "torque_bode.png", dpi=120); plt.close(fig)
-        fig, ax = plt.subplots(figsize=(6.5, 4))
-        t = np.arange(len(y)) * 1e3 * 1e-3
-        for name, j in joints.items():
-            ax.plot(t, y[:, j], label=name)
-        ax.set(xlabel="time [ms]", ylabel="tau / step", title="Torque step response (blocked joint)")
-        ax.grid(alpha=0.3)
-        ax.legend()
-        fig.tight_layout(); fig.savefig(out / "torque_step.png", dpi=120); plt.close(fig)
-        print(f"wrote {out / 'torque_bode.png'} and {out / 'torque_step.png'}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    if out is None:
+        return
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for name, j in shown.items():
+        ax.semilogx(freqs, 20 * np.log10(gains[:, j]), "o-", label=name)
+    ax.axhline(-3, color="k", lw=0.8, ls="--")
+    ax.set(xlabel="frequency [Hz]", ylabel="|tau / tau_ref| [dB]", title="Blocked-joint torque tracking")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    fig.tight_layout(); fig.savefig(out / "torque_bode.png", dpi=120); plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    t = np.arange(len(y)) * 1e3 * 1e-3
+    for name, j in shown.items():
+        ax.plot(t, y[:, j], label=name)
+    ax.set(xlabel="time [ms]", ylabel="tau / step", title="Torque step response (blocked joint)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout(); fig.savefig(out / "torque_step.png", dpi=120); plt.close(fig)
+    print(f"wrote {out / 'torque_bode.png'} and {out / 'torque_step.png'}")

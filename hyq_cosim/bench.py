@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 from .config import ModelConfig
+from .description import load_hyq
 from .terrain import TerrainConfig
 
 
@@ -119,19 +120,23 @@ def bench_can_master(cycles: int = 2000) -> dict[str, float]:
     """CPU time of the bus master per 1 kHz cycle (4 buses, 12 joints, python-can virtual buses)."""
     import can
 
-    from actuators.bandwidth import HOME, HYQ_JOINTS
     from actuators.sets import ActuatorSet
     from hw import protocol as P
     from hw.master import BusMaster
     from hw.nodes import JointLoadPlant, SimulatedRobot
     from hw.safety import Limits
 
+    from .cosim import joint_infos
+    from .description import HOME_POSE as HOME
+
+    robot_description = load_hyq()
+    joints = joint_infos(robot_description)
     channels = [f"bench-leg{k}" for k in range(4)]
-    robot = SimulatedRobot(channels, JointLoadPlant(ActuatorSet("ideal", HYQ_JOINTS), HOME))
+    robot = SimulatedRobot(channels, JointLoadPlant(ActuatorSet("ideal", joints), HOME))
     buses = [can.Bus(interface="virtual", channel=c, receive_own_messages=False) for c in channels]
     nets = [P.canopen_network(interface="virtual", channel=c) for c in channels]
-    lower, upper = np.array([j.lower for j in HYQ_JOINTS]), np.array([j.upper for j in HYQ_JOINTS])
-    m = BusMaster(buses, Limits(lower, upper), idle=robot.process, networks=nets)
+    m = BusMaster(buses, Limits(robot_description.joint_lower, robot_description.joint_upper),
+                  idle=robot.process, networks=nets)
     kp, kd, z = np.full(12, 300.0), np.full(12, 10.0), np.zeros(12)
     try:
         m.wait_heartbeats()
@@ -166,8 +171,11 @@ def main(argv=None) -> int:
     for name, us in bench_parts().items():
         print(f"{name:<52} {us:>8.2f}")
     print()
-    from actuators.bench import main as actuator_bench
-    actuator_bench([])
+    from actuators.bench import report as actuator_bench
+
+    from .cosim import joint_infos
+    from .description import HOME_POSE
+    actuator_bench(joint_infos(load_hyq()), HOME_POSE)
     print(f"\n{'controller':<52} {'us':>8}")
     for name, us in bench_controller().items():
         print(f"{name:<52} {us:>8.2f}")

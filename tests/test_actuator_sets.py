@@ -6,11 +6,14 @@ import numpy as np
 import pytest
 
 import fmpy
-from actuators.bandwidth import HOME, HYQ_JOINTS, bandwidth_hz, frequency_response, step_metrics, step_response
+from actuators.bandwidth import bandwidth_hz, frequency_response, step_metrics, step_response
 from actuators.contract import ContractError
 from actuators.sets import ActuatorError, ActuatorSet, available_sets
 from fmus.cbuild import build_shared_library
+from hyq_cosim.cosim import joint_infos
+from hyq_cosim.description import HOME_POSE as HOME, load_hyq
 
+HYQ_JOINTS = joint_infos(load_hyq())
 DATA = Path(__file__).parent / "data" / "fmi2_valve"
 Z = np.zeros(12)
 
@@ -34,7 +37,7 @@ def test_ideal_set_applies_the_impedance_law_with_extrapolated_setpoints():
 
 
 def test_hydraulic_torque_step_within_twenty_percent_overshoot():
-    y = step_response("hydraulic")
+    y = step_response(HYQ_JOINTS, HOME, "hydraulic")
     for j in range(12):
         m = step_metrics(y[:, j])
         assert m["overshoot"] <= 0.20, (j, m)
@@ -43,7 +46,7 @@ def test_hydraulic_torque_step_within_twenty_percent_overshoot():
 
 
 def test_hydraulic_torque_bandwidth_above_100_hz():
-    freqs, gains = frequency_response("hydraulic", freqs=(10, 100, 300))
+    freqs, gains = frequency_response(HYQ_JOINTS, HOME, "hydraulic", freqs=(10, 100, 300))
     for j in (0, 1, 2):
         assert abs(20 * np.log10(gains[0, j])) < 1.0           # tracks at 10 Hz
         assert gains[1, j] > 1 / np.sqrt(2)                    # -3 dB beyond 100 Hz

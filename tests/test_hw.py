@@ -7,13 +7,15 @@ import cantools
 import numpy as np
 import pytest
 
-from actuators.bandwidth import HOME, HYQ_JOINTS
 from actuators.sets import ActuatorSet
 from hw import protocol as P
 from hw.master import BusMaster, StartupError
 from hw.nodes import JointLoadPlant, SimulatedRobot
 from hw.safety import Limits
+from hyq_cosim.cosim import joint_infos
+from hyq_cosim.description import HOME_POSE as HOME, load_hyq
 
+HYQ_JOINTS = joint_infos(load_hyq())
 LOWER = np.array([j.lower for j in HYQ_JOINTS])
 UPPER = np.array([j.upper for j in HYQ_JOINTS])
 KP, KD = np.full(12, 300.0), np.full(12, 10.0)
