@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from hyq_cosim.description import load_hyq
+from hyq_cosim.robot.description import load_hyq
 
 
 @pytest.fixture(scope="session")

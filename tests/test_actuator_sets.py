@@ -10,8 +10,8 @@ from actuators.bandwidth import bandwidth_hz, frequency_response, step_metrics, 
 from actuators.contract import ContractError
 from actuators.sets import ActuatorError, ActuatorSet, available_sets
 from fmus.cbuild import build_shared_library
-from hyq_cosim.cosim import joint_infos
-from hyq_cosim.description import HOME_POSE as HOME, load_hyq
+from hyq_cosim.cosim.master import joint_infos
+from hyq_cosim.robot.description import HOME_POSE as HOME, load_hyq
 
 HYQ_JOINTS = joint_infos(load_hyq())
 DATA = Path(__file__).parent / "data" / "fmi2_valve"

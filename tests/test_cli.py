@@ -4,8 +4,8 @@ import sys
 
 import pytest
 
-from hyq_cosim.config import ModelConfig
-from hyq_cosim.simulate import main
+from hyq_cosim.multibody.config import ModelConfig
+from hyq_cosim.commands.simulate import main
 
 
 def test_simulate_writes_summary_and_figures(tmp_path):
@@ -48,6 +48,6 @@ def test_config_errors_name_the_field(tmp_path):
 
 
 def test_module_entry_point_runs():
-    out = subprocess.run([sys.executable, "-m", "hyq_cosim.simulate", "--gait", "unknown"],
+    out = subprocess.run([sys.executable, "-m", "hyq_cosim.commands.simulate", "--gait", "unknown"],
                          capture_output=True, text=True)
     assert out.returncode == 2 and "unknown" in out.stderr

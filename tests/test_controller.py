@@ -9,9 +9,9 @@ from exudyn.itemInterface import NodeGenericODE2, ObjectKinematicTree
 from actuators.fmu import LoadedFMU
 from controllers.rcf import (LEARNING_VARIABLES, N_BASIS, RCF, ParameterError, RCFSettings, default_params,
                              group_slice, von_mises_basis)
-from hyq_cosim.controller import build_controller_fmu, compiled_controller, hyq_rcf
-from hyq_cosim.description import HOME_POSE
-from hyq_cosim.model import HyQModel
+from hyq_cosim.cosim.controller import build_controller_fmu, compiled_controller, hyq_rcf
+from hyq_cosim.robot.description import HOME_POSE
+from hyq_cosim.multibody.model import HyQModel
 
 G = 9.81
 
@@ -94,7 +94,7 @@ def exudyn_leg_acceleration(leg, q, qd, tau, g_base):
 
 
 def test_inverse_dynamics_matches_exudyn_for_a_leg_with_fixed_trunk(rcf, rng):
-    from hyq_cosim.description import load_hyq
+    from hyq_cosim.robot.description import load_hyq
     robot = load_hyq()
     for k, (leg, kin) in enumerate(zip(robot.legs, rcf.legs)):
         q = HOME_POSE[3 * k:3 * k + 3] + rng.uniform(-0.3, 0.3, 3)
@@ -262,7 +262,7 @@ def test_parameters_outside_the_admissible_region_are_refused(rcf):
 
 
 def test_unreachable_gait_is_refused():
-    from hyq_cosim.description import load_hyq
+    from hyq_cosim.robot.description import load_hyq
     low = RCFSettings(nominal_feet=tuple((x, y, -0.76) for x, y, _ in RCFSettings().nominal_feet))
     rcf = RCF(load_hyq(), low)                                 # legs almost straight at the nominal pose
     p = default_params()

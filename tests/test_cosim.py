@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from hyq_cosim.cosim import CoSimulation
-from hyq_cosim.metrics import run_metrics
-from hyq_cosim.rollout import run_scenario
-from hyq_cosim.scenario import available_scenarios, load_scenario
-from hyq_cosim.simulate import main
+from hyq_cosim.cosim.master import CoSimulation
+from hyq_cosim.cosim.metrics import run_metrics
+from hyq_cosim.cosim.run import run_scenario
+from hyq_cosim.cosim.scenario import available_scenarios, load_scenario
+from hyq_cosim.commands.simulate import main
 
 SCENARIOS = ["flat-0.2", "flat-0.5", "flat-0.8", "cobblestones-0.3", "cobblestones-0.5"]
 
@@ -123,7 +123,7 @@ def test_a_failing_fmu_ends_the_run_with_a_clear_status(monkeypatch):
 
 
 def test_a_nan_in_the_state_ends_the_run_with_a_clear_status(monkeypatch):
-    from hyq_cosim import model as model_module
+    import hyq_cosim.multibody.model as model_module
     original = model_module.HyQModel.state
 
     def corrupt(self):
@@ -161,7 +161,7 @@ def test_simulate_scenario_writes_summary_figures_and_animation(tmp_path):
 
 
 def test_simulate_params_file_round_trip(tmp_path):
-    from hyq_cosim.scenario import load_params, write_params
+    from hyq_cosim.cosim.scenario import load_params, write_params
     s = load_scenario("flat-0.5")
     path = tmp_path / "p.toml"
     write_params(path, s.baseline, "baseline of flat-0.5")

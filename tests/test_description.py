@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from hyq_cosim.description import (HOME_POSE, HYQ_URDF, JOINT_NAMES, DescriptionError, leg_forward_kinematics,
+from hyq_cosim.robot.description import (HOME_POSE, HYQ_URDF, JOINT_NAMES, DescriptionError, leg_forward_kinematics,
                                    load_hyq)
 
 # HYQ_FACTS: home-pose feet at (+-0.367, +-0.323, -0.574) m in the base frame [D]

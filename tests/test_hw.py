@@ -12,8 +12,8 @@ from hw import protocol as P
 from hw.master import BusMaster, StartupError
 from hw.nodes import JointLoadPlant, SimulatedRobot
 from hw.safety import Limits
-from hyq_cosim.cosim import joint_infos
-from hyq_cosim.description import HOME_POSE as HOME, load_hyq
+from hyq_cosim.cosim.master import joint_infos
+from hyq_cosim.robot.description import HOME_POSE as HOME, load_hyq
 
 HYQ_JOINTS = joint_infos(load_hyq())
 LOWER = np.array([j.lower for j in HYQ_JOINTS])
@@ -241,16 +241,16 @@ def test_boards_hold_by_themselves_when_setpoints_stop(rig):
 
 @pytest.fixture(scope="module")
 def rehearsal(tmp_path_factory):
-    from hyq_cosim.scenario import load_scenario
-    from hyq_cosim.trial import run_trial
+    from hyq_cosim.cosim.scenario import load_scenario
+    from hyq_cosim.trials.trial import run_trial
     out = tmp_path_factory.mktemp("trial")
     summary = run_trial(load_scenario("flat-0.5"), 4.0, out)
     return out, summary
 
 
 def test_rehearsal_trots_through_can_like_the_direct_cosimulation(rehearsal):
-    from hyq_cosim.evaluate import evaluate_rollout
-    from hyq_cosim.scenario import load_scenario
+    from hyq_cosim.tuning.evaluate import evaluate_rollout
+    from hyq_cosim.cosim.scenario import load_scenario
     out, summary = rehearsal
     assert summary["status"] == "ok" and not summary["faults"]
     assert summary["mode"] == "rehearsal" and summary["frames_sent"] > 10000
@@ -280,7 +280,7 @@ def test_blf_log_opens_with_python_can_and_decodes_with_the_dbc(rehearsal):
 
 
 def test_trial_command_refuses_bad_input(tmp_path, capsys):
-    from hyq_cosim.trial import main
+    from hyq_cosim.trials.trial import main
     assert main(["--duration", "1"]) == 2
     assert "exactly one of --rehearse or --bus-config" in capsys.readouterr().err
     cfg = tmp_path / "buses.toml"

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hyq_cosim import learn as learn_module
-from hyq_cosim.learn import main
+import hyq_cosim.commands.learn as learn_module
+from hyq_cosim.commands.learn import main
 
 SMOKE = ["--rollout-duration", "3.5", "--max-rollouts", "14", "--groups", "gait", "--seed", "3"]
 ARTEFACTS = ("config.json", "rollouts.jsonl", "checkpoint.pkl", "learned_params.toml", "learning_curve.png",
@@ -42,7 +42,7 @@ def test_smoke_run_improves_the_policy_and_writes_every_artefact(smoke_run):
     assert len(log) == summary["rollouts"]
     assert {"params", "terms", "status", "seed", "cost"} <= set(log[0])
     # the learned parameters are a file simulate accepts
-    from hyq_cosim.scenario import load_params
+    from hyq_cosim.cosim.scenario import load_params
     p = load_params(smoke_run / "learned_params.toml")
     assert np.allclose(list(summary["learned_params"].values()), p)
 
@@ -50,7 +50,7 @@ def test_smoke_run_improves_the_policy_and_writes_every_artefact(smoke_run):
 def test_killed_run_resumes_and_matches_an_uninterrupted_run(smoke_run, tmp_path):
     out = tmp_path / "killed"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent.parent)] + sys.path)}
-    proc = subprocess.Popen([sys.executable, "-m", "hyq_cosim.learn", *SMOKE, "--workers", "2", "--out", str(out)],
+    proc = subprocess.Popen([sys.executable, "-m", "hyq_cosim.commands.learn", *SMOKE, "--workers", "2", "--out", str(out)],
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     import pickle
     deadline = time.time() + 300

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from actuators.linkage import hfe_linkage, kfe_linkage
-from hyq_cosim.description import load_hyq
+from hyq_cosim.robot.description import load_hyq
 
 PISTON_AREA = np.pi / 4 * 0.016 ** 2                          # 2.011e-4 m^2 [HYQ_FACTS]
 ANNULUS_AREA = PISTON_AREA - np.pi / 4 * 0.010 ** 2           # 1.225e-4 m^2

@@ -4,10 +4,10 @@ import pytest
 import exudyn as exu
 from exudyn.itemInterface import MarkerKinematicTreeRigid
 
-from hyq_cosim.config import ModelConfig
-from hyq_cosim.description import HOME_POSE
-from hyq_cosim.model import HyQModel
-from hyq_cosim.simulate import run
+from hyq_cosim.multibody.config import ModelConfig
+from hyq_cosim.robot.description import HOME_POSE
+from hyq_cosim.multibody.model import HyQModel
+from hyq_cosim.commands.simulate import run
 
 G = 9.81
 

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from hyq_cosim.config import ModelConfig
-from hyq_cosim.simulate import run
-from hyq_cosim.terrain import TerrainConfig, make_terrain
+from hyq_cosim.multibody.config import ModelConfig
+from hyq_cosim.commands.simulate import run
+from hyq_cosim.multibody.terrain import TerrainConfig, make_terrain
 
 
 def test_cobblestone_heights_within_seed_range():

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from .terrain import TerrainConfig
+from hyq_cosim.multibody.terrain import TerrainConfig
 
 INTEGRATORS = ("ExplicitEuler", "ExplicitMidpoint", "RK44")
 

@@ -25,9 +25,9 @@ import numpy as np
 from actuators.fmu import FMUError
 from actuators.sets import ActuatorError, ActuatorSet, JointInfo
 
-from .config import ModelConfig
-from .description import JOINT_KINDS, QuadrupedDescription, load_hyq
-from .model import HyQModel, SimulationError
+from hyq_cosim.multibody.config import ModelConfig
+from hyq_cosim.robot.description import JOINT_KINDS, QuadrupedDescription, load_hyq
+from hyq_cosim.multibody.model import HyQModel, SimulationError
 
 FALL_HEIGHT = 0.30      # trunk this close to the ground [m]: fallen
 FALL_TILT = math.radians(40.0)
@@ -67,7 +67,7 @@ class CoSimulation:
     def __init__(self, params: np.ndarray, desired_speed: float, model_config: ModelConfig | None = None,
                  actuators: str = "hydraulic", controller_period: float = 4e-3, actuator_step: float = 1e-3,
                  robot: QuadrupedDescription | None = None, controller=None):
-        from .controller import compiled_controller, hyq_rcf
+        from hyq_cosim.cosim.controller import compiled_controller, hyq_rcf
 
         self.robot = robot or load_hyq()
         ratio = controller_period / actuator_step

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from .cosim import Recorder
+from hyq_cosim.cosim.master import Recorder
 
 G = 9.81
 

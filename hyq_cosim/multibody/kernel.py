@@ -8,8 +8,8 @@ import numpy as np
 
 from fmus.cbuild import build_shared_library
 
-from .description import QuadrupedDescription
-from .terrain import HeightField
+from hyq_cosim.robot.description import QuadrupedDescription
+from hyq_cosim.multibody.terrain import HeightField
 
 _SOURCE = Path(__file__).parent / "native" / "hyq_kernel.c"
 _P = ctypes.POINTER(ctypes.c_double)

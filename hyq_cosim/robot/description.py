@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-HYQ_URDF = Path(__file__).parent / "robot" / "hyq.urdf"
+HYQ_URDF = Path(__file__).parent / "hyq.urdf"
 LEGS = ("lf", "rf", "lh", "rh")
 JOINT_KINDS = ("haa", "hfe", "kfe")
 JOINT_NAMES = tuple(f"{leg}_{kind}_joint" for leg in LEGS for kind in JOINT_KINDS)

@@ -16,8 +16,8 @@ import numpy as np
 from learning.cost import CostWeights, EarlyAbort, RolloutSignals, rollout_cost, running_cost_per_sample, \
     terminal_trunk_motion
 
-from .cosim import Recorder
-from .metrics import forward_velocity
+from hyq_cosim.cosim.master import Recorder
+from hyq_cosim.cosim.metrics import forward_velocity
 
 SAMPLE_EVERY = 4          # actuator steps per cost sample: the 250 Hz controller period
 
@@ -35,7 +35,7 @@ def signals(rec: Recorder, sim, desired_speed: float, failed: bool, every: int =
 def evaluate_rollout(scenario, params, seed: int, policy_cost: float = math.inf,
                      weights: CostWeights = CostWeights()) -> dict:
     """Run one rollout; returns cost, every cost term, status and the run's metrics (never raises)."""
-    from .rollout import run_scenario
+    from hyq_cosim.cosim.run import run_scenario
 
     try:
         sc = scenario.with_overrides(params=np.asarray(params, float), seed=int(seed))

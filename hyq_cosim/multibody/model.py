@@ -21,10 +21,10 @@ import math
 
 import numpy as np
 
-from .config import ModelConfig
-from .description import HOME_POSE, QuadrupedDescription, leg_forward_kinematics, load_hyq
-from .kernel import READOUT_LAYOUT, READOUT_SIZE, ContactKernel, ptr
-from .terrain import HeightField, make_terrain
+from hyq_cosim.multibody.config import ModelConfig
+from hyq_cosim.robot.description import HOME_POSE, QuadrupedDescription, leg_forward_kinematics, load_hyq
+from hyq_cosim.multibody.kernel import READOUT_LAYOUT, READOUT_SIZE, ContactKernel, ptr
+from hyq_cosim.multibody.terrain import HeightField, make_terrain
 
 import exudyn as exu
 from exudyn.itemInterface import NodeGenericODE2, ObjectKinematicTree

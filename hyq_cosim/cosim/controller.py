@@ -15,7 +15,7 @@ from controllers.rcf import RCF, RCFSettings
 from fmus.cbuild import build_shared_library
 from fmus.registry import build_fmu
 
-from .description import load_hyq
+from hyq_cosim.robot.description import load_hyq
 
 
 def _compile(name, sources, include_dirs, extra_flags):

@@ -9,10 +9,10 @@ import numpy as np
 
 from controllers.rcf import params_to_dict
 
-from .cosim import CoSimulation, Recorder
-from .description import axis_rotation
-from .metrics import run_metrics
-from .scenario import Scenario
+from hyq_cosim.cosim.master import CoSimulation, Recorder
+from hyq_cosim.robot.description import axis_rotation
+from hyq_cosim.cosim.metrics import run_metrics
+from hyq_cosim.cosim.scenario import Scenario
 
 LEG_NAMES = ("LF", "RF", "LH", "RH")
 
@@ -48,7 +48,7 @@ def figures(rec: Recorder, sim: CoSimulation, summary: dict, out: Path) -> list[
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .metrics import forward_velocity
+    from hyq_cosim.cosim.metrics import forward_velocity
 
     out.mkdir(parents=True, exist_ok=True)
     t = rec["t"]

@@ -3,7 +3,7 @@
 A scenario names the terrain and its seed, the desired speed, the duration, the actuator set, the
 controller rate, the learning-variable values (``"baseline"``, or a params file) and the multibody
 settings. Shipped: the seed's five, ``flat-0.2``, ``flat-0.5``, ``flat-0.8`` (7 s) and
-``cobblestones-0.3``, ``cobblestones-0.5`` (15 s); ``hyq_cosim/scenarios/*.toml``.
+``cobblestones-0.3``, ``cobblestones-0.5`` (15 s); ``hyq_cosim/cosim/scenarios/*.toml``.
 
 A params file is TOML with a ``[params]`` table of learning-variable names and values (unlisted ones take
 the controller's defaults); ``python -m hyq_cosim.learn`` writes one, ``simulate --params`` reads it.
@@ -21,7 +21,7 @@ import numpy as np
 from actuators.sets import available_sets
 from controllers.rcf import LEARNING_VARIABLES, params_from_dict, params_to_dict
 
-from .config import ModelConfig
+from hyq_cosim.multibody.config import ModelConfig
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 

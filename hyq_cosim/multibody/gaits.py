@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from .description import HOME_POSE, QuadrupedDescription, leg_forward_kinematics
+from hyq_cosim.robot.description import HOME_POSE, QuadrupedDescription, leg_forward_kinematics
 
 GAITS = ("stand", "sine-trot")
 

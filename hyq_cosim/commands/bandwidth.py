@@ -1,0 +1,29 @@
+"""``python -m hyq_cosim.bandwidth [--set hydraulic] [--out DIR]``: HyQ's blocked-joint torque tracking.
+
+Runs ``actuators.bandwidth`` on HyQ's joints from the URDF, held at the home pose: prints the step
+overshoot, 10-90 % rise time and -3 dB bandwidth for one HAA (vane) and one HFE and KFE (cylinder)
+joint, and writes ``torque_bode.png`` and ``torque_step.png`` to ``--out``.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from actuators.bandwidth import report
+
+from hyq_cosim.cosim.master import joint_infos
+from hyq_cosim.robot.description import HOME_POSE, load_hyq
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m hyq_cosim.bandwidth", description=__doc__.splitlines()[0])
+    ap.add_argument("--set", default="hydraulic", help="actuator set (name or TOML path)")
+    ap.add_argument("--out", default=None, help="directory for torque_bode.png and torque_step.png")
+    args = ap.parse_args(argv)
+    report(joint_infos(load_hyq()), HOME_POSE, args.set, Path(args.out) if args.out else None,
+           {"HAA (vane)": 0, "HFE (cylinder)": 1, "KFE (cylinder)": 2})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""The co-simulation: the master (Exudyn + actuator FMUs + compiled RCF), scenarios, runs and metrics."""

@@ -1,0 +1,1 @@
+"""Figures of runs (PNG through explicit matplotlib canvases: no global backend switch)."""

@@ -1,0 +1,1 @@
+"""The Exudyn multibody model of HyQ: the kinematic tree, the native contact kernel, terrains, test gaits."""
