@@ -1,7 +1,25 @@
 """hyq-cosim: the HyQ quadruped co-simulated in Exudyn with FMU actuators and a CasADi controller.
 
-This package is the integration layer: the robot description (``description``, the URDF), terrains
-(``terrain``), the Exudyn multibody model (``model``), configuration (``config``) and the command-line
-entry points ``python -m hyq_cosim.simulate`` and ``python -m hyq_cosim.bench``.
+The library API (the commands ``python -m hyq_cosim.NAME`` are thin wrappers over it)::
+
+    import hyq_cosim
+    scenario = hyq_cosim.load_scenario("flat-0.5")
+    result = hyq_cosim.simulate(scenario, duration=3.0)           # -> SimulationResult
+    run = hyq_cosim.learn(scenario, max_rollouts=40, out="runs/x")  # -> LearnResult
+    run = hyq_cosim.resume("runs/x")
+
+Sub-packages: ``robot`` (URDF, description, the robot spec), ``multibody`` (the Exudyn model, contact
+kernel, terrain), ``cosim`` (master, scenarios, runs, metrics), ``tuning`` (learning runs), ``trials``
+(CAN trials and rehearsals), ``figures``, ``commands``. See docs/api.md.
 """
-__version__ = "0.1.0"
+from hyq_cosim.cosim.master import CoSimulation
+from hyq_cosim.cosim.run import SimulationResult, simulate
+from hyq_cosim.cosim.scenario import Scenario, available_scenarios, load_params, load_scenario, write_params
+from hyq_cosim.robot.description import load_hyq
+from hyq_cosim.robot.spec import FailureCriteria, RunStatus
+from hyq_cosim.tuning.run import CheckpointError, LearnedParams, LearnResult, learn, resume
+
+__version__ = "0.2.0"
+__all__ = ["CoSimulation", "SimulationResult", "simulate", "Scenario", "available_scenarios", "load_params",
+           "load_scenario", "write_params", "load_hyq", "FailureCriteria", "RunStatus", "CheckpointError",
+           "LearnedParams", "LearnResult", "learn", "resume"]

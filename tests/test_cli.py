@@ -48,6 +48,6 @@ def test_config_errors_name_the_field(tmp_path):
 
 
 def test_module_entry_point_runs():
-    out = subprocess.run([sys.executable, "-m", "hyq_cosim.commands.simulate", "--gait", "unknown"],
+    out = subprocess.run([sys.executable, "-m", "hyq_cosim.simulate", "--gait", "unknown"],
                          capture_output=True, text=True)
     assert out.returncode == 2 and "unknown" in out.stderr

@@ -7,9 +7,14 @@ import pytest
 
 from hyq_cosim.cosim.master import CoSimulation
 from hyq_cosim.cosim.metrics import run_metrics
-from hyq_cosim.cosim.run import run_scenario
+from hyq_cosim.cosim.run import simulate
 from hyq_cosim.cosim.scenario import available_scenarios, load_scenario
 from hyq_cosim.commands.simulate import main
+
+def run_scenario(scenario):
+    r = simulate(scenario)
+    return r.summary, r.recording, r.simulation
+
 
 SCENARIOS = ["flat-0.2", "flat-0.5", "flat-0.8", "cobblestones-0.3", "cobblestones-0.5"]
 
@@ -96,9 +101,9 @@ def test_results_converge_in_the_communication_and_multibody_steps():
     for act_step, mb_step in ((1e-3, 2.5e-4), (5e-4, 1.25e-4)):
         sim = CoSimulation(s.params, s.desired_speed, dataclasses.replace(s.model, step_size=mb_step),
                            s.actuators, s.controller_period, actuator_step=act_step)
-        status, rec = sim.run(s.duration)
-        sim.close()
-        assert status == "ok"
+        with sim:
+            status, rec = sim.run(s.duration)
+        assert status == "ok", sim.cause
         out.append(run_metrics(rec, sim.mass, s.desired_speed, s.discard_time, sim.robot.joint_lower,
                                sim.robot.joint_upper, sim.robot.joint_effort, s.params[2], act_step))
     assert out[1]["cot_mech"] == pytest.approx(out[0]["cot_mech"], rel=0.02)
@@ -117,9 +122,10 @@ def test_a_failing_fmu_ends_the_run_with_a_clear_status(monkeypatch):
 
     monkeypatch.setattr(ActuatorSet, "step", broken_sensor)
     summary, _, _ = run_scenario(load_scenario("flat-0.5").with_overrides(duration=2.0))
-    assert summary["status"].startswith("error: actuators: FMU cylinder_hydraulic instance 'hydraulic.hfe_kfe.cylinder'")
-    assert "t = 0.50" in summary["status"]
-    assert summary["fell"] is True
+    assert summary["status"] == "error"
+    assert summary["cause"].startswith("actuators: FMU cylinder_hydraulic instance 'hydraulic.hfe_kfe.cylinder'")
+    assert "t = 0.50" in summary["cause"]
+    assert summary["fell"] is False          # a component's failure is not the robot's: no phi_fail
 
 
 def test_a_nan_in_the_state_ends_the_run_with_a_clear_status(monkeypatch):
@@ -134,17 +140,20 @@ def test_a_nan_in_the_state_ends_the_run_with_a_clear_status(monkeypatch):
 
     monkeypatch.setattr(model_module.HyQModel, "state", corrupt)
     summary, _, _ = run_scenario(load_scenario("flat-0.5").with_overrides(duration=2.0))
-    assert summary["status"] == "error: multibody: non-finite state at t = 0.5000 s"
+    assert summary["status"] == "error"
+    assert summary["cause"] == "multibody: non-finite state at t = 0.5000 s"
 
 
-def test_a_fall_ends_the_run_with_status_fell(tmp_path):
+def test_a_collapse_ends_the_run_as_a_robot_failure(tmp_path):
     weak = tmp_path / "weak.toml"
     weak.write_text('[[group]]\nname = "all"\njoints = ["haa", "hfe", "kfe"]\n[group.joint_controller]\n'
                     'fmu = "joint_controller"\nparameters = { tau_max = 5.0 }\n[group.ideal_actuator]\n'
                     'fmu = "actuator_ideal_torque"\nparameters = { tau_max = 5.0 }\n')
     summary, rec, _ = run_scenario(load_scenario("flat-0.5").with_overrides(duration=5.0, actuators=str(weak)))
-    assert summary["status"] == "fell" and summary["fell"] is True
-    assert rec["t"][-1] < 5.0                      # stopped at the fall, not run to the end
+    # 5 N m joints cannot carry the robot: the knees are driven through their range before the trunk lands
+    assert summary["status"] == "failed" and summary["fell"] is True
+    assert "kfe_joint" in summary["cause"] and "past its range" in summary["cause"]
+    assert rec["t"][-1] < 1.0                      # stopped at the collapse, not run to the end
 
 
 def test_simulate_scenario_writes_summary_figures_and_animation(tmp_path):

@@ -15,7 +15,7 @@ import hyq_cosim.commands.learn as learn_module
 from hyq_cosim.commands.learn import main
 
 SMOKE = ["--rollout-duration", "3.5", "--max-rollouts", "14", "--groups", "gait", "--seed", "3"]
-ARTEFACTS = ("config.json", "rollouts.jsonl", "checkpoint.pkl", "learned_params.toml", "learning_curve.png",
+ARTEFACTS = ("config.json", "rollouts.jsonl", "checkpoint.json", "learned_params.toml", "learning_curve.png",
              "impedance_profile.png", "gait_parameters.png", "summary.json")
 SUMMARY_KEYS = ("scenario", "algorithm", "rollouts", "updates", "exploration_time_s", "wall_s", "baseline_cot",
                 "learned_cot", "cot_improvement", "baseline_cost", "learned_cost", "converged")
@@ -49,28 +49,47 @@ def test_smoke_run_improves_the_policy_and_writes_every_artefact(smoke_run):
 
 def test_killed_run_resumes_and_matches_an_uninterrupted_run(smoke_run, tmp_path):
     out = tmp_path / "killed"
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parent.parent)] + sys.path)}
-    proc = subprocess.Popen([sys.executable, "-m", "hyq_cosim.commands.learn", *SMOKE, "--workers", "2", "--out", str(out)],
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}    # what this process imports
+    proc = subprocess.Popen([sys.executable, "-m", "hyq_cosim.learn", *SMOKE, "--workers", "2", "--out", str(out)],
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    import pickle
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None:   # kill it mid-run, after its second checkpoint
-        ck = out / "checkpoint.pkl"
+        ck = out / "checkpoint.json"
         if ck.exists():
             try:
-                if len(pickle.loads(ck.read_bytes()).history) >= 2:
+                if len(json.loads(ck.read_text())["history"]) >= 2:
                     break
-            except Exception:
+            except (ValueError, KeyError):
                 pass
         time.sleep(0.2)
+    workers = children_of(proc.pid)
+    assert workers, "the run should have started its pool workers"
     proc.send_signal(signal.SIGTERM)
-    proc.wait(timeout=60)
+    assert proc.wait(timeout=60) == 130                      # the exit code says: interrupted
+    assert "interrupted" in proc.stderr.read()
     assert not (out / "summary.json").exists()
+    time.sleep(1.0)
+    assert not [pid for pid in workers if alive(pid)], "pool workers outlived the killed command"
+    json.loads((out / "checkpoint.json").read_text())        # the last checkpoint is intact
     assert main(["--resume", str(out)]) == 0
     a = json.loads((smoke_run / "summary.json").read_text())
     b = json.loads((out / "summary.json").read_text())
     assert b["learned_params"] == a["learned_params"]     # same seed: same rollouts, with 1 or 2 workers
     assert b["learned_cost"] == a["learned_cost"] and b["rollouts"] == a["rollouts"]
+
+
+def children_of(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        kids += [int(c) for c in (task / "children").read_text().split()]
+    return kids
+
+
+def alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
 
 
 def test_failing_rollouts_are_retried_once_then_recorded_and_learning_goes_on(monkeypatch, tmp_path):
@@ -117,7 +136,7 @@ def test_bad_input_is_refused_before_any_rollout(args, message, capsys, tmp_path
 
 def test_resume_without_a_checkpoint_and_reuse_of_a_run_directory_are_refused(smoke_run, tmp_path, capsys):
     assert main(["--resume", str(tmp_path)]) == 2
-    assert "no checkpoint.pkl" in capsys.readouterr().err
+    assert "no checkpoint.json" in capsys.readouterr().err
     assert main(SMOKE + ["--out", str(smoke_run)]) == 2
     assert "already holds a learning run" in capsys.readouterr().err
 

@@ -7,7 +7,7 @@ from exudyn.itemInterface import MarkerKinematicTreeRigid
 from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.robot.description import HOME_POSE
 from hyq_cosim.multibody.model import HyQModel
-from hyq_cosim.commands.simulate import run
+from hyq_cosim.multibody.testrun import run
 
 G = 9.81
 

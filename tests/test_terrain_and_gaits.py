@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from hyq_cosim.multibody.config import ModelConfig
-from hyq_cosim.commands.simulate import run
+from hyq_cosim.multibody.testrun import run
 from hyq_cosim.multibody.terrain import TerrainConfig, make_terrain
 
 

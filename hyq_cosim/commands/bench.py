@@ -32,7 +32,7 @@ def _time_per_call(fn, n: int) -> float:
 
 
 def bench_gaits(duration: float, repeats: int) -> list[tuple]:
-    from hyq_cosim.commands.simulate import run
+    from hyq_cosim.multibody.testrun import run
 
     rows = []
     for gait in ("stand", "sine-trot"):
@@ -104,14 +104,12 @@ def bench_controller() -> dict[str, float]:
 
 def bench_cosim(duration: float = 3.0) -> list[tuple]:
     """Full co-simulation: wall s per simulated s and the share of each component."""
-    from hyq_cosim.cosim.run import run_scenario
-    from hyq_cosim.cosim.scenario import load_scenario
+    from hyq_cosim.cosim.run import simulate
 
     rows = []
     for name in ("flat-0.5", "cobblestones-0.5"):
         for acts in ("hydraulic", "ideal"):
-            summary, _, _ = run_scenario(load_scenario(name).with_overrides(duration=duration, actuators=acts),
-                                         record=True)
+            summary = simulate(name, duration=duration, actuators=acts).summary
             rows.append((name, acts, 1.0 / summary["realtime_factor"], summary["time_share"]))
     return rows
 

@@ -27,10 +27,17 @@ def hyq_rcf(settings: RCFSettings = RCFSettings()) -> RCF:
     return RCF(load_hyq(), settings)
 
 
+@functools.lru_cache(maxsize=4)
+def _controller_library(settings: RCFSettings) -> Path:
+    """Generate and compile once per process (the build cache makes later processes cheap too)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        src = generate_c(hyq_rcf(settings).function, Path(tmp), "rcf_gen")
+        return _compile("rcf_gen", [src], [Path(tmp)], (EXPORT_FLAG,))
+
+
 def compiled_controller(settings: RCFSettings = RCFSettings()) -> CompiledRCF:
-    """The compiled RCF for HyQ (generated and compiled on first use, then cached)."""
-    rcf = hyq_rcf(settings)
-    return CompiledRCF.build(rcf, _compile)
+    """A compiled RCF for HyQ with its own input/output buffers (the library is built once per process)."""
+    return CompiledRCF(_controller_library(settings), hyq_rcf(settings).function)
 
 
 def build_controller_fmu(settings: RCFSettings = RCFSettings()) -> Path:

@@ -11,8 +11,11 @@ every ``model.step_size`` (0.25 ms). Evaluation order of one actuator step [t, t
 4. step the multibody over [t, t + h] with the joint torques held;
 5. record.
 
-A component failure raises :class:`CoSimError` naming the component and the time; :meth:`run` turns it
-(and falls) into a status instead of an exception, so a rollout always ends with a result.
+:meth:`run` never raises for what happens inside the run: a component failure (the controller's NaN
+guard, an FMU error, a diverging multibody step) ends it with :attr:`RunStatus.ERROR` and a cause naming
+the component and the time; a fall or damage (:class:`~hyq_cosim.robot.spec.FailureCriteria`) with
+``FELL`` / ``FAILED``. So a rollout always ends with a result. A ``CoSimulation`` holds FMU instances:
+use it as a context manager (or call :meth:`close`).
 """
 from __future__ import annotations
 
@@ -26,20 +29,15 @@ from actuators.fmu import FMUError
 from actuators.sets import ActuatorError, ActuatorSet, JointInfo
 
 from hyq_cosim.multibody.config import ModelConfig
-from hyq_cosim.robot.description import JOINT_KINDS, QuadrupedDescription, load_hyq
 from hyq_cosim.multibody.model import HyQModel, SimulationError
-
-FALL_HEIGHT = 0.30      # trunk this close to the ground [m]: fallen
-FALL_TILT = math.radians(40.0)
-
-
-class CoSimError(RuntimeError):
-    """A component of the co-simulation failed; the message names it and the time."""
+from hyq_cosim.robot.description import JOINT_KINDS, QuadrupedDescription, load_hyq
+from hyq_cosim.robot.spec import FailureCriteria, FailureMonitor, RunStatus, is_front
 
 
 def joint_infos(robot: QuadrupedDescription) -> list[JointInfo]:
-    return [JointInfo(j.name, kind, leg.name.endswith("f"), j.lower, j.upper)
-            for leg in robot.legs for j, kind in zip(leg.joints, JOINT_KINDS)]
+    """The robot's joints as the actuator library takes them (name, kind, front, range)."""
+    return [JointInfo(j.name, kind, front, j.lower, j.upper)
+            for leg, front in zip(robot.legs, is_front(robot)) for j, kind in zip(leg.joints, JOINT_KINDS)]
 
 
 @dataclass
@@ -66,7 +64,8 @@ class Recorder:
 class CoSimulation:
     def __init__(self, params: np.ndarray, desired_speed: float, model_config: ModelConfig | None = None,
                  actuators: str = "hydraulic", controller_period: float = 4e-3, actuator_step: float = 1e-3,
-                 robot: QuadrupedDescription | None = None, controller=None):
+                 robot: QuadrupedDescription | None = None, controller=None,
+                 failure: FailureCriteria = FailureCriteria()):
         from hyq_cosim.cosim.controller import compiled_controller, hyq_rcf
 
         self.robot = robot or load_hyq()
@@ -90,6 +89,8 @@ class CoSimulation:
         self.controller.params[:] = self.params
         self.controller.v_des[0] = desired_speed
         self.mass = self.robot.total_mass
+        self.monitor = FailureMonitor(self.robot, failure)
+        self.cause = ""                  # why the last run ended (empty when it ran to the end)
         self.timing = {"multibody": 0.0, "actuators": 0.0, "controller": 0.0, "glue": 0.0}
 
     def start_pose(self) -> np.ndarray:
@@ -101,17 +102,26 @@ class CoSimulation:
         q[2] = ground + self.robot.legs[0].foot_radius - min(p[2] for p in feet) + 0.001
         return q
 
-    def run(self, duration: float, stop=None, record: bool = True) -> tuple[str, Recorder]:
-        """Run for ``duration`` s; ``stop(i, rec)`` may end it early (early abort). Returns (status, rec)."""
+    def __enter__(self) -> "CoSimulation":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def run(self, duration: float, stop=None, record: bool = True) -> tuple[RunStatus, Recorder]:
+        """Run for ``duration`` s; ``stop(i, rec)`` may end it early (early abort).
+
+        Returns (status, recording); :attr:`cause` says why a run that did not end ``OK`` ended."""
         if not (math.isfinite(duration) and duration > 0):
             raise ValueError(f"duration = {duration!r} must be a positive number of seconds")
         n = int(round(duration / self.actuator_step))
         rec = Recorder(n)
         model, acts, ctrl = self.model, self.actuators, self.controller
         model.reset(self.start_pose())
+        self.monitor.reset()
         state = model.state()
         c_state, out = ctrl.state, ctrl
-        status = "ok"
+        status, self.cause = RunStatus.OK, ""
         clock = time.perf_counter
         tm = self.timing
         data = rec.data
@@ -127,26 +137,26 @@ class CoSimulation:
                 ctrl.t[0] = t
                 try:
                     ctrl.evaluate()
-                except FloatingPointError as exc:
-                    status = f"error: controller: {exc}"
+                except (FloatingPointError, RuntimeError) as exc:     # NaN guard, or the C code's error
+                    status, self.cause = RunStatus.ERROR, f"controller: {exc}"
                     break
                 acts.set_setpoints(out.q_d, out.qd_d, out.tau_ff, out.kp, out.kd)
             t1 = clock()
             try:
                 tau = acts.step(state.joint_angles, state.joint_velocities)
             except (ActuatorError, FMUError) as exc:
-                status = f"error: actuators: {exc}"
+                status, self.cause = RunStatus.ERROR, f"actuators: {exc}"
                 break
             t2 = clock()
             try:
                 model.step(tau)
                 state = model.state()
             except SimulationError as exc:
-                status = f"error: multibody: {exc}"
+                status, self.cause = RunStatus.ERROR, f"multibody: {exc}"
                 break
             t3 = clock()
             if not np.isfinite(state.q).all():
-                status = f"error: multibody: non-finite state at t = {model.time:.4f} s"
+                status, self.cause = RunStatus.ERROR, f"multibody: non-finite state at t = {model.time:.4f} s"
                 break
             if record:
                 rec.t[i] = model.time
@@ -173,19 +183,18 @@ class CoSimulation:
             tm["actuators"] += t2 - t1
             tm["multibody"] += t3 - t2
             tm["glue"] += t4 - t3
-            if self._fallen(state):
-                status = "fell"
+            # failures are checked at the controller's rate: 4 ms resolves a fall or a joint past its range
+            failure = None if (i + 1) % self.ratio else self.monitor.check(
+                state, model.terrain.height_at(state.base_position[0], state.base_position[1]))
+            if failure is not None:
+                status, cause = failure
+                self.cause = f"{cause} at t = {model.time:.3f} s"
                 break
             if stop is not None and stop(i, rec):
-                status = "aborted"
+                status, self.cause = RunStatus.ABORTED, f"stopped early at t = {model.time:.3f} s"
                 break
         return status, rec
 
-    def _fallen(self, state) -> bool:
-        x, y, z = state.base_position
-        ground = self.model.terrain.height_at(x, y)
-        return bool(z - ground < FALL_HEIGHT or abs(state.base_euler[1]) > FALL_TILT
-                    or abs(state.base_euler[2]) > FALL_TILT)
-
     def close(self) -> None:
+        """Free the FMU instances; safe to call twice."""
         self.actuators.close()

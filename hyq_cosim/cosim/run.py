@@ -1,168 +1,152 @@
-"""One co-simulated run of a scenario, summarised; and its figures and animation."""
+"""One co-simulated run of a scenario: :func:`simulate`, the library's main call, and its result.
+
+Modelled on FMPy's ``simulate_fmu``: one call with typed keywords, a result object::
+
+    import hyq_cosim
+    result = hyq_cosim.simulate("flat-0.5", duration=3.0)
+    result.status, result.summary["cot_mech"], result.recording["q"]
+    result.write("runs/flat", animation=False)      # summary.json + figures
+"""
 from __future__ import annotations
 
+import json
+import logging
 import math
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from controllers.rcf import params_to_dict
+from controllers.rcf import LEARNING_VARIABLES, params_to_dict
 
 from hyq_cosim.cosim.master import CoSimulation, Recorder
-from hyq_cosim.robot.description import axis_rotation
 from hyq_cosim.cosim.metrics import run_metrics
-from hyq_cosim.cosim.scenario import Scenario
+from hyq_cosim.cosim.scenario import Scenario, load_params, load_scenario, params_with, scenario_dict
+from hyq_cosim.robot.spec import RunStatus
 
-LEG_NAMES = ("LF", "RF", "LH", "RH")
+log = logging.getLogger(__name__)
+
+STEP_FREQUENCY = [v.name for v in LEARNING_VARIABLES].index("step_frequency")
 
 
-def run_scenario(s: Scenario, stop=None, record: bool = True, on_start=None) -> tuple[dict, Recorder, CoSimulation]:
-    """Co-simulate a scenario. ``stop(i, rec)`` may end it early; ``on_start(sim)`` sees the simulation."""
-    sim = CoSimulation(s.params, s.desired_speed, s.model, s.actuators, s.controller_period)
-    if on_start is not None:
-        on_start(sim)
-    try:
+@dataclass
+class SimulationResult:
+    """What :func:`simulate` returns: the status (and why), the metrics, the recording."""
+    status: RunStatus
+    cause: str
+    summary: dict
+    recording: Recorder = field(repr=False)
+    scenario: Scenario = field(repr=False)
+    simulation: CoSimulation = field(repr=False)     # closed; kept for the robot, terrain and rates
+
+    @property
+    def ok(self) -> bool:
+        return self.status is RunStatus.OK
+
+    def figures(self, out: str | Path) -> list[Path]:
+        """Trunk speed, footfall, joint torques, chamber pressures, foot trajectories (PNG) into ``out``."""
+        from hyq_cosim.figures.cosim import run_figures
+        if not self.recording.size:
+            log.warning("no figures: the run ended before its first step (%s)", self.cause)
+            return []
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        return run_figures(self.recording, self.simulation, self.summary, out)
+
+    def animation(self, out: str | Path, seconds: float | None = 4.0) -> Path | None:
+        """A side-view stick-figure GIF of the last ``seconds`` (rendered without a display)."""
+        from hyq_cosim.figures.cosim import animation
+        if not self.recording.size:
+            return None
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        return animation(self.recording, self.simulation, out, seconds=seconds)
+
+    def write(self, out: str | Path, figures: bool = True, animation: bool = True) -> list[Path]:
+        """``summary.json`` (with the resolved scenario), figures and the animation into ``out``."""
+        out = check_out_dir(out)
+        summary = {**self.summary, "scenario_config": scenario_dict(self.scenario)}
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+        paths = [out / "summary.json"]
+        if figures:
+            paths += self.figures(out)
+        if animation:
+            gif = self.animation(out)
+            paths += [gif] if gif else []
+        return paths
+
+
+def check_out_dir(out: str | Path) -> Path:
+    """An output directory, created if needed; an existing file there is a clear error."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output directory {out} is an existing file; give a directory path")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def resolve_params(scenario: Scenario, params) -> np.ndarray:
+    """``params`` as the full learning-variable vector: None (the scenario's), a params-file path, a dict of
+    names (the rest from the scenario's baseline) or a full vector."""
+    if params is None:
+        return scenario.params
+    if isinstance(params, (str, Path)):
+        return load_params(params, base=scenario.baseline)
+    if isinstance(params, dict):
+        return params_with(params, scenario.baseline, "params")
+    p = np.asarray(params, float)
+    if p.shape != (len(LEARNING_VARIABLES),):
+        raise ValueError(f"params: a vector of {len(LEARNING_VARIABLES)} learning variables "
+                         f"({', '.join(v.name for v in LEARNING_VARIABLES)}), got shape {p.shape}")
+    return p
+
+
+def prepare(scenario: Scenario | str | Path, *, params=None, actuators: str | None = None,
+            duration: float | None = None, seed: int | None = None) -> Scenario:
+    """The scenario with the overrides applied and checked (nothing is simulated yet)."""
+    from hyq_cosim.cosim.controller import hyq_rcf
+    s = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    if duration is not None and not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration = {duration!r} must be a number of seconds > 0")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
+        raise ValueError(f"seed = {seed!r} must be an integer")
+    s = s.with_overrides(duration=duration, actuators=actuators, params=resolve_params(s, params), seed=seed)
+    hyq_rcf().check_params(s.params)
+    return s
+
+
+def simulate(scenario: Scenario | str | Path, *, params=None, actuators: str | None = None,
+             duration: float | None = None, seed: int | None = None, record: bool = True,
+             stop=None, on_start=None) -> SimulationResult:
+    """Co-simulate a scenario (a shipped name, a .toml path or a :class:`Scenario`).
+
+    ``params``: learning variables (see :func:`resolve_params`); ``actuators``: ``hydraulic``, ``ideal`` or
+    an actuator-set .toml; ``duration`` [s] and terrain ``seed`` override the scenario's. Bad input raises
+    ``ValueError`` before anything runs; what happens during the run is in ``result.status``.
+    ``stop(i, rec)`` may end the run early (the learning's early abort); ``on_start(sim)`` sees the
+    simulation before it runs.
+    """
+    s = prepare(scenario, params=params, actuators=actuators, duration=duration, seed=seed)
+    log.info("simulating %s: %g s, actuators %s, v* = %g m/s", s.name, s.duration, s.actuators, s.desired_speed)
+    with CoSimulation(s.params, s.desired_speed, s.model, s.actuators, s.controller_period) as sim:
+        if on_start is not None:
+            on_start(sim)
         t0 = time.perf_counter()
         status, rec = sim.run(s.duration, stop=stop, record=record)
         wall = time.perf_counter() - t0
-    finally:
-        sim.close()
     sim_time = float(rec["t"][-1]) if rec.size else 0.0
     m = run_metrics(rec, sim.mass, s.desired_speed, s.discard_time, sim.robot.joint_lower, sim.robot.joint_upper,
-                    sim.robot.joint_effort, float(s.params[2]), sim.actuator_step)
+                    sim.robot.joint_effort, float(s.params[STEP_FREQUENCY]), sim.actuator_step)
     total = sum(sim.timing.values()) or 1.0
     summary = {
         "scenario": s.name, "desired_speed_mps": s.desired_speed, "actuators": s.actuators,
-        "terrain": s.model.terrain.kind, "terrain_seed": s.model.terrain.seed, "status": status,
-        "fell": status != "ok" and status != "aborted", "duration_s": sim_time, "wall_s": wall,
+        "terrain": s.model.terrain.kind, "terrain_seed": s.model.terrain.seed, "status": status.value,
+        "cause": sim.cause, "fell": status.is_robot_failure, "duration_s": sim_time, "wall_s": wall,
         "realtime_factor": sim_time / wall if wall > 0 else math.inf, **m,
         "time_share": {k: v / total for k, v in sim.timing.items()},
         "params": params_to_dict(s.params),
     }
-    return summary, rec, sim
-
-
-def figures(rec: Recorder, sim: CoSimulation, summary: dict, out: Path) -> list[Path]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from hyq_cosim.cosim.metrics import forward_velocity
-
-    out.mkdir(parents=True, exist_ok=True)
-    t = rec["t"]
-    paths = []
-    title = f"{summary['scenario']} ({summary['actuators']})"
-
-    def save(fig, name):
-        fig.tight_layout()
-        fig.savefig(out / name, dpi=110)
-        plt.close(fig)
-        paths.append(out / name)
-
-    fig, ax = plt.subplots(figsize=(7, 3.2))
-    ax.plot(t, forward_velocity(rec), lw=0.8, label="forward speed")
-    ax.axhline(summary["desired_speed_mps"], color="k", ls="--", lw=0.8, label="desired")
-    ax.set(xlabel="time [s]", ylabel="speed [m/s]", title=f"{title}: trunk speed")
-    ax.legend(); ax.grid(alpha=0.3)
-    save(fig, "trunk_speed.png")
-
-    fig, ax = plt.subplots(figsize=(7, 2.6))
-    for k in range(4):
-        on = rec["in_contact"][:, k] > 0.5
-        edges = np.flatnonzero(np.diff(np.r_[0, on.astype(int), 0]))
-        for a, b in zip(edges[::2], edges[1::2]):
-            ax.broken_barh([(t[a], t[b - 1] - t[a])], (3 - k - 0.4, 0.8), color="0.25")
-    ax.set_yticks([3, 2, 1, 0], LEG_NAMES)
-    ax.set(xlabel="time [s]", title=f"{title}: footfall (contact)")
-    ax.set_xlim(max(0, t[-1] - 3), t[-1])
-    save(fig, "footfall.png")
-
-    fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
-    for j, (ax, kind) in enumerate(zip(axes, ("HAA", "HFE", "KFE"))):
-        for leg in range(4):
-            ax.plot(t, rec["tau"][:, 3 * leg + j], lw=0.7, label=LEG_NAMES[leg])
-        ax.set_ylabel(f"{kind} [N m]"); ax.grid(alpha=0.3)
-    axes[0].legend(ncol=4, fontsize=8); axes[0].set_title(f"{title}: joint torques"); axes[-1].set_xlabel("time [s]")
-    save(fig, "joint_torques.png")
-
-    if np.isfinite(rec["p_A"]).any():
-        fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
-        for j, (ax, kind) in enumerate(zip(axes, ("HAA", "HFE", "KFE"))):
-            ax.plot(t, rec["p_A"][:, j] / 1e6, lw=0.7, label="chamber A")
-            ax.plot(t, rec["p_B"][:, j] / 1e6, lw=0.7, label="chamber B")
-            ax.set_ylabel(f"LF {kind} [MPa]"); ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8); axes[0].set_title(f"{title}: LF chamber pressures"); axes[-1].set_xlabel("time [s]")
-        save(fig, "chamber_pressures.png")
-
-    fig, axes = plt.subplots(2, 2, figsize=(7, 5), sharex=True, sharey=True)
-    sel = t > max(0, t[-1] - 1.5)
-    for k, ax in enumerate(axes.ravel()):
-        ax.plot(rec["feet_des"][sel, k, 0], rec["feet_des"][sel, k, 2], "k--", lw=0.8, label="desired")
-        ax.plot(rec["feet_base"][sel, k, 0], rec["feet_base"][sel, k, 2], lw=0.9, label="actual")
-        ax.set_title(LEG_NAMES[k], fontsize=9); ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
-    fig.suptitle(f"{title}: foot trajectories in the base frame (x-z) [m]")
-    save(fig, "foot_trajectories.png")
-    return paths
-
-
-def animation(rec: Recorder, sim: CoSimulation, out: Path, fps: int = 20, seconds: float | None = 4.0) -> Path:
-    """Side view (x-z) stick figure of the last ``seconds``, as a GIF (rendered without a display)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
-
-    t = rec["t"]
-    step = max(1, int(round(1.0 / (fps * sim.actuator_step))))
-    start = 0 if seconds is None else max(0, len(t) - int(seconds / sim.actuator_step))
-    frames = list(range(start, len(t), step))
-    legs = sim.robot.legs
-
-    def points(i):
-        q = rec["base"][i]
-        cy, sy, cp, sp, cr, sr = (math.cos(q[3]), math.sin(q[3]), math.cos(q[4]), math.sin(q[4]),
-                                  math.cos(q[5]), math.sin(q[5]))
-        R = np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                      [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], [-sp, cp * sr, cp * cr]])
-        chains = []
-        for k, leg in enumerate(legs):
-            Rl, p = np.eye(3), np.zeros(3)
-            pts = []
-            for joint, angle in zip(leg.joints, rec["q"][i, 3 * k:3 * k + 3]):
-                p = p + Rl @ joint.origin_xyz
-                Rl = Rl @ joint.origin_rotation @ axis_rotation(joint.axis, angle)
-                pts.append(p.copy())
-            pts.append(p + Rl @ leg.foot_offset)
-            chains.append(np.array([q[:3] + R @ x for x in pts]))
-        corners = np.array([q[:3] + R @ np.array(c) for c in ((0.5, 0, 0.09), (0.5, 0, -0.09), (-0.5, 0, -0.09),
-                                                              (-0.5, 0, 0.09), (0.5, 0, 0.09))])
-        return corners, chains
-
-    fig, ax = plt.subplots(figsize=(6.4, 3.2))
-    trunk, = ax.plot([], [], "k-", lw=2)
-    lines = [ax.plot([], [], "-o", lw=1.5, ms=3)[0] for _ in range(4)]
-    ground, = ax.plot([], [], color="0.5", lw=1)
-    ax.set_aspect("equal")
-    ax.set_ylim(-0.1, 0.9)
-    ax.set_xlabel("x [m]")
-
-    def update(i):
-        corners, chains = points(i)
-        x0 = rec["base"][i, 0]
-        ax.set_xlim(x0 - 1.0, x0 + 1.0)
-        trunk.set_data(corners[:, 0], corners[:, 2])
-        for line, ch in zip(lines, chains):
-            line.set_data(ch[:, 0], ch[:, 2])
-        xs = np.linspace(x0 - 1.0, x0 + 1.0, 200)
-        ground.set_data(xs, [sim.model.terrain.height_at(x, rec["base"][i, 1]) for x in xs])
-        ax.set_title(f"t = {t[i]:.2f} s")
-        return [trunk, ground, *lines]
-
-    anim = FuncAnimation(fig, update, frames=frames, blit=False)
-    path = out / "animation.gif"
-    anim.save(path, writer=PillowWriter(fps=fps))
-    plt.close(fig)
-    return path
+    if status is not RunStatus.OK:
+        log.info("%s ended %s: %s", s.name, status.value, sim.cause)
+    return SimulationResult(status, sim.cause, summary, rec, s, sim)

@@ -76,8 +76,11 @@ def _check_actuators(name: str) -> None:
         raise ValueError(f"scenario.actuators = {name!r}: file not found")
 
 
-def load_params(path: str | Path) -> np.ndarray:
-    """Learning variables from a params file (``[params]`` table); unknown names are an error."""
+def load_params(path: str | Path, base: np.ndarray | None = None) -> np.ndarray:
+    """Learning variables from a params file (``[params]`` table); unknown names are an error.
+
+    Variables the file does not set come from ``base`` (give the scenario's baseline: a file that tunes
+    only the gait keeps the scenario's gains), else from the controller's defaults."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -87,7 +90,18 @@ def load_params(path: str | Path) -> np.ndarray:
         raise ValueError(f"params file {path}: not valid TOML ({exc})") from None
     if "params" not in data:
         raise ValueError(f"params file {path}: needs a [params] table of learning variables")
-    return params_from_dict(data["params"])
+    return params_with(data["params"], base, f"params file {path}")
+
+
+def params_with(values: dict, base: np.ndarray | None, where: str) -> np.ndarray:
+    """``base`` with the named learning variables replaced; names and types checked (errors say where)."""
+    for name, x in values.items():
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise ValueError(f"{where}: {name} = {x!r} must be a finite number")
+    try:
+        return params_from_dict(values, base)
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
 
 
 def write_params(path: str | Path, params, comment: str = "") -> None:
@@ -130,10 +144,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ValueError(f"scenario.discard_time = {discard} s must be in [0, duration)")
     actuators = sc.get("actuators", "hydraulic")
     _check_actuators(actuators)
-    baseline = params_from_dict(data.get("baseline", {}))
+    baseline = params_with(data.get("baseline", {}), None, f"scenario {path} [baseline]")
     params_spec = sc.get("params", "baseline")
     params = baseline if params_spec == "baseline" else load_params(
-        (path.parent / params_spec) if not Path(params_spec).is_absolute() else params_spec)
+        (path.parent / params_spec) if not Path(params_spec).is_absolute() else params_spec, base=baseline)
     model = ModelConfig.from_dict(data.get("model", {}))
     return Scenario(sc.get("name", path.stem), float(sc["desired_speed"]), float(sc["duration"]), actuators,
                     float(rate), float(discard), baseline, params, model, str(path))
@@ -145,3 +159,17 @@ def scenario_dict(s: Scenario) -> dict:
             "controller_rate": s.controller_rate, "discard_time": s.discard_time, "source": s.source,
             "params": params_to_dict(s.params), "baseline": params_to_dict(s.baseline),
             "model": dataclasses.asdict(s.model)}
+
+
+def scenario_from_dict(d: dict) -> Scenario:
+    """The inverse of :func:`scenario_dict` (a run directory's scenario, without its source file)."""
+    try:
+        baseline = params_with(d["baseline"], None, "scenario baseline")
+        params = params_with(d["params"], baseline, "scenario params")
+        model = ModelConfig.from_dict(d["model"])
+        return Scenario(str(d["name"]), float(d["desired_speed"]), float(d["duration"]), str(d["actuators"]),
+                        float(d["controller_rate"]), float(d["discard_time"]), baseline, params, model,
+                        str(d.get("source", "")))
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"scenario record incomplete or malformed ({type(exc).__name__}: {exc})") from None
+

@@ -9,6 +9,7 @@ checks exactly the fields the model needs, with errors that name the file, the e
 """
 from __future__ import annotations
 
+import functools
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -273,7 +274,13 @@ def quadruped_from_urdf(robot: RobotDescription, trunk: str = "trunk") -> Quadru
 
 def load_hyq(path: str | Path | None = None) -> QuadrupedDescription:
     """HyQ's description from the shipped URDF (or another file with the same structure)."""
-    return quadruped_from_urdf(parse_urdf(HYQ_URDF if path is None else path))
+    return _shipped_hyq() if path is None else quadruped_from_urdf(parse_urdf(path))
+
+
+@functools.lru_cache(maxsize=1)
+def _shipped_hyq() -> QuadrupedDescription:
+    # parsed once per process: every rollout of a learning run asks for it
+    return quadruped_from_urdf(parse_urdf(HYQ_URDF))
 
 
 def leg_forward_kinematics(leg: LegDescription, q: np.ndarray) -> np.ndarray:

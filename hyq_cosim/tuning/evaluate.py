@@ -18,6 +18,8 @@ from learning.cost import CostWeights, EarlyAbort, RolloutSignals, rollout_cost,
 
 from hyq_cosim.cosim.master import Recorder
 from hyq_cosim.cosim.metrics import forward_velocity
+from hyq_cosim.cosim.run import STEP_FREQUENCY
+from hyq_cosim.robot.spec import RunStatus
 
 SAMPLE_EVERY = 4          # actuator steps per cost sample: the 250 Hz controller period
 
@@ -32,15 +34,27 @@ def signals(rec: Recorder, sim, desired_speed: float, failed: bool, every: int =
         torque_limits=sim.robot.joint_effort, mass=sim.mass, desired_speed=desired_speed, failed=failed)
 
 
+def failed_result(seed: int, status: str, traceback_text: str = "") -> dict:
+    """The record of a rollout that produced no cost (its exception, or a lost worker)."""
+    out = {"status": status, "cost": math.nan, "terms": {}, "seed": int(seed), "sim_time_s": 0.0, "wall_s": 0.0,
+           "cot_mech": math.nan, "cot_hydraulic": math.nan, "mean_speed_mps": math.nan}
+    if traceback_text:
+        out["traceback"] = traceback_text
+    return out
+
+
 def evaluate_rollout(scenario, params, seed: int, policy_cost: float = math.inf,
                      weights: CostWeights = CostWeights()) -> dict:
-    """Run one rollout; returns cost, every cost term, status and the run's metrics (never raises)."""
-    from hyq_cosim.cosim.run import run_scenario
+    """Run one rollout; returns cost, every cost term, status and the run's metrics (never raises).
+
+    A fall or damage (``fell``/``failed``) is the robot's failure and adds phi_fail; a component's error
+    (``error: ...``) is not: its cost is NaN, and the learning run retries it once, then scores it."""
+    from hyq_cosim.cosim.run import simulate
 
     try:
         sc = scenario.with_overrides(params=np.asarray(params, float), seed=int(seed))
         w = CostWeights(**{**weights.__dict__, "discard_time": sc.discard_time})
-        abort = EarlyAbort(policy_cost, sc.duration, 1.0 / float(sc.params[2]), w)
+        abort = EarlyAbort(policy_cost, sc.duration, 1.0 / float(sc.params[STEP_FREQUENCY]), w)
         holder = {}
 
         def stop(i, rec):
@@ -58,17 +72,16 @@ def evaluate_rollout(scenario, params, seed: int, policy_cost: float = math.inf,
             holder["estimate"] = estimate
             return aborted
 
-        summary, rec, sim = run_scenario(sc, stop=stop, on_start=lambda s: holder.__setitem__("sim", s))
-        failed = summary["fell"]
-        terms = rollout_cost(signals(rec, sim, sc.desired_speed, failed), w)
-        cost = terms.total
-        if summary["status"] == "aborted":
-            cost = float(holder["estimate"])
-        return {"status": summary["status"], "cost": cost, "terms": terms.as_dict(), "seed": int(seed),
-                "sim_time_s": summary["duration_s"], "wall_s": summary["wall_s"],
+        result = simulate(sc, stop=stop, on_start=lambda s: holder.__setitem__("sim", s))
+        summary, status = result.summary, result.status
+        if status is RunStatus.ERROR:
+            return failed_result(seed, f"error: {result.cause}")
+        terms = rollout_cost(signals(result.recording, result.simulation, sc.desired_speed,
+                                     status.is_robot_failure), w)
+        cost = float(holder["estimate"]) if status is RunStatus.ABORTED else terms.total
+        return {"status": status.value, "cause": result.cause, "cost": cost, "terms": terms.as_dict(),
+                "seed": int(seed), "sim_time_s": summary["duration_s"], "wall_s": summary["wall_s"],
                 "cot_mech": summary.get("cot_mech", math.nan), "cot_hydraulic": summary.get("cot_hydraulic", math.nan),
                 "mean_speed_mps": summary.get("mean_speed_mps", math.nan)}
     except Exception as exc:          # a broken rollout is a result, not the end of the learning run
-        return {"status": f"error: {type(exc).__name__}: {exc}", "cost": math.nan, "terms": {}, "seed": int(seed),
-                "sim_time_s": 0.0, "wall_s": 0.0, "cot_mech": math.nan, "cot_hydraulic": math.nan,
-                "mean_speed_mps": math.nan, "traceback": traceback.format_exc(limit=5)}
+        return failed_result(seed, f"error: {type(exc).__name__}: {exc}", traceback.format_exc(limit=5))

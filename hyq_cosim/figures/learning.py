@@ -1,0 +1,58 @@
+"""Figures of a learning run: the learning curve, the swing impedance profile, the gait parameters."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from controllers.rcf import LEARNING_VARIABLES, group_slice, von_mises_basis
+
+from hyq_cosim.figures.canvas import save_figure, subplots
+
+NAMES = [v.name for v in LEARNING_VARIABLES]
+GAIT = ("step_height", "step_length", "step_frequency", "duty_factor")
+
+
+def impedance_profile(mean: np.ndarray, samples: int = 100) -> tuple[np.ndarray, np.ndarray]:
+    """The swing stiffness [N/m] over the normalised swing phase (lift-off 0, touch-down 1)."""
+    import casadi as ca
+    duty = float(mean[NAMES.index("duty_factor")])
+    phi = ca.SX.sym("phi")
+    basis = ca.Function("b", [phi], [ca.vertcat(*von_mises_basis(phi, duty))])
+    s = np.linspace(0, 1, samples)
+    weights = np.asarray(mean)[group_slice("impedance")]
+    return s, np.array([float(np.array(basis(duty + x * (1 - duty))).ravel() @ weights) for x in s])
+
+
+def learning_figures(history: list[dict], baseline: np.ndarray, title: str, out: Path) -> list[Path]:
+    paths = []
+    fig, axes = subplots(1, 2, figsize=(9, 3.4))
+    axes[0].plot([e["update"] for e in history], [e["policy_cost"] for e in history], "o-", ms=3)
+    axes[0].set(xlabel="update", ylabel="policy cost R", title="learning curve")
+    axes[1].plot([e["exploration_time_s"] / 60 for e in history], [e["policy_cost"] for e in history], "o-", ms=3)
+    axes[1].set(xlabel="exploration time [min] (simulated)", ylabel="policy cost R", title=title)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    paths.append(save_figure(fig, out / "learning_curve.png"))
+
+    fig, ax = subplots(figsize=(6, 3.6))
+    marks = [(0, "start", "k", 2.0, "-"), (5, "after 5 updates", "C0", 1.0, ":"),
+             (10, "after 10 updates", "C0", 0.8, "-"), (len(history) - 1, "final", "C1", 2.5, "-")]
+    for idx, label, color, lw, ls in marks:
+        if idx < len(history):
+            s, k = impedance_profile(np.array(history[idx]["mean"]))
+            ax.plot(s, k, color=color, lw=lw, ls=ls, label=label)
+    ax.set(xlabel="normalised swing phase (LO = 0, TD = 1)", ylabel="foot stiffness [N/m]",
+           title="swing impedance profile")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    paths.append(save_figure(fig, out / "impedance_profile.png"))
+
+    fig, axes = subplots(1, 4, figsize=(10, 3))
+    final = np.array(history[-1]["mean"])
+    for ax, name in zip(axes, GAIT):
+        i = NAMES.index(name)
+        ax.bar(["baseline", "learned"], [baseline[i], final[i]], color=["0.6", "C1"])
+        ax.set_title(f"{name} [{LEARNING_VARIABLES[i].unit}]", fontsize=9)
+    paths.append(save_figure(fig, out / "gait_parameters.png"))
+    return paths

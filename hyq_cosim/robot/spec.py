@@ -1,0 +1,132 @@
+"""HyQ's robot spec: every number about the robot that is not in the URDF, defined once.
+
+The URDF (``hyq.urdf``, read by :mod:`hyq_cosim.robot.description`) holds geometry, masses, joint
+ranges and torque limits. This module adds what a URDF cannot say and what the rest of the package
+(multibody, co-simulation, trials, the hardware path) must agree on:
+
+- the leg order and display names, which legs are front (from the hips' positions in the URDF);
+- gravity, the hold gains a board uses when it holds position (start-up, faults, shutdown);
+- the one failure criterion of every run (:class:`FailureCriteria`): trunk too low or tilted (a fall),
+  a joint held past its range, a knee flipped to the wrong side, a foot slipping in stance.
+
+Libraries that stand alone (``hw``, ``controllers``, ``actuators``) receive these as data.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from hyq_cosim.robot.description import JOINT_KINDS, LEGS, QuadrupedDescription
+
+GRAVITY = 9.81                 # [m/s^2], along -z
+LEG_NAMES = tuple(leg.upper() for leg in LEGS)     # LF, RF, LH, RH: the order of every per-leg array
+N_LEGS, JOINTS_PER_LEG = len(LEGS), len(JOINT_KINDS)
+N_JOINTS = N_LEGS * JOINTS_PER_LEG
+KFE = JOINT_KINDS.index("kfe")
+
+# A board holding position (start-up, fault, shutdown): stiff enough to carry the robot's weight at the
+# home pose without sagging, soft enough not to jerk [ours; HyQ's stance gains are 150-250 N m/rad].
+HOLD_KP = 300.0                # [N m/rad]
+HOLD_KD = 10.0                 # [N m s/rad]
+
+
+def is_front(robot: QuadrupedDescription) -> tuple[bool, ...]:
+    """Front legs are those whose hip (HAA axis) sits ahead of the trunk's centre."""
+    return tuple(bool(leg.joints[0].origin_xyz[0] > 0) for leg in robot.legs)
+
+
+class RunStatus(str, Enum):
+    """How a run ended. ``FELL`` and ``FAILED`` are the robot's failures (the cost adds phi_fail);
+    ``ERROR`` is a component's failure (a broken FMU, a diverging controller), not the robot's."""
+    OK = "ok"
+    FELL = "fell"              # trunk too low or too tilted
+    FAILED = "failed"          # damage: a joint past its range, a flipped knee, a slipping foot
+    ABORTED = "aborted"        # stopped early on purpose (the seed's early abort)
+    ERROR = "error"            # a component failed; the cause names it
+
+    @property
+    def is_robot_failure(self) -> bool:
+        return self in (RunStatus.FELL, RunStatus.FAILED)
+
+
+@dataclass(frozen=True)
+class FailureCriteria:
+    """The one failure criterion of every run (co-simulation, bare-model test gaits, rehearsals).
+
+    Fall: trunk origin less than ``min_height`` above the terrain under it, or roll or pitch beyond
+    ``max_tilt`` (HyQ's trunk is 0.6 m high when walking; at 0.3 m its belly is 0.21 m off the ground).
+    Damage: a joint more than ``joint_range_margin`` past its URDF range (the model's stops let it
+    penetrate ~0.005 rad under the robot's weight; on the robot that is a cylinder at its end stop);
+    a knee on the wrong side (HyQ's front knees bend backwards, KFE < 0; hind knees forwards, KFE > 0);
+    a foot in contact sliding more than ``max_slip`` over one stance.
+    """
+    min_height: float = 0.30               # [m]
+    max_tilt: float = math.radians(40.0)   # [rad]
+    joint_range_margin: float = 0.03       # [rad]
+    max_slip: float = 0.05                 # [m] per stance
+
+    def __post_init__(self):
+        for name in ("min_height", "max_tilt", "joint_range_margin", "max_slip"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"FailureCriteria.{name} = {value!r} must be a finite number > 0")
+
+
+class FailureMonitor:
+    """Applies :class:`FailureCriteria` to a run's states; ``check`` returns (status, cause) or None.
+
+    Cheap enough to call every step: a few scalar comparisons and one vector test.
+    """
+
+    def __init__(self, robot: QuadrupedDescription, criteria: FailureCriteria = FailureCriteria()):
+        self.criteria = criteria
+        margin = criteria.joint_range_margin
+        self.lower = robot.joint_lower - margin
+        self.upper = robot.joint_upper + margin
+        self.names = robot.joint_names
+        front = is_front(robot)
+        # the sign a healthy knee keeps: front KFE < 0, hind KFE > 0
+        self.knee_index = np.array([JOINTS_PER_LEG * k + KFE for k in range(N_LEGS)])
+        self.knee_sign = np.array([-1.0 if f else 1.0 for f in front])
+        self.anchor = np.full((N_LEGS, 2), np.nan)     # where each foot touched down (world x, y)
+
+    def reset(self) -> None:
+        self.anchor[:] = np.nan
+
+    def check(self, state, terrain_height: float) -> tuple[RunStatus, str] | None:
+        c = self.criteria
+        x, y, z = state.base_position
+        if z - terrain_height < c.min_height:
+            return RunStatus.FELL, f"trunk {z - terrain_height:.3f} m above the terrain (< {c.min_height} m)"
+        yaw, pitch, roll = state.base_euler
+        if abs(pitch) > c.max_tilt or abs(roll) > c.max_tilt:
+            return RunStatus.FELL, (f"trunk tilted (roll {math.degrees(roll):.0f}°, pitch {math.degrees(pitch):.0f}°;"
+                                    f" limit {math.degrees(c.max_tilt):.0f}°)")
+        q = state.joint_angles
+        bad = (q < self.lower) | (q > self.upper)
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            return RunStatus.FAILED, (f"joint {self.names[j]} at {q[j]:.3f} rad, past its range "
+                                      f"[{self.lower[j] + c.joint_range_margin:.3f}, "
+                                      f"{self.upper[j] - c.joint_range_margin:.3f}] by more than "
+                                      f"{c.joint_range_margin} rad")
+        flipped = q[self.knee_index] * self.knee_sign < 0
+        if flipped.any():
+            k = int(np.flatnonzero(flipped)[0])
+            return RunStatus.FAILED, f"{LEG_NAMES[k]} knee flipped (KFE = {q[self.knee_index[k]]:.3f} rad)"
+        return self._slip(state)
+
+    def _slip(self, state) -> tuple[RunStatus, str] | None:
+        feet = state.foot_positions_world[:, :2]
+        contact = state.in_contact > 0.5
+        self.anchor[~contact] = np.nan
+        new = contact & np.isnan(self.anchor[:, 0])
+        self.anchor[new] = feet[new]
+        slip = np.linalg.norm(feet - self.anchor, axis=1)
+        worst = int(np.nanargmax(slip)) if contact.any() else -1
+        if worst >= 0 and slip[worst] > self.criteria.max_slip:
+            return RunStatus.FAILED, f"{LEG_NAMES[worst]} foot slipped {slip[worst]:.3f} m in one stance"
+        return None

@@ -1,0 +1,119 @@
+"""Rollouts in parallel: a local process pool or a Dask cluster, always shut down, never leaked.
+
+Results come back in submission order, so a learning run does not depend on the number of workers. A
+rollout whose result is an error, or whose worker died, is run once more; an interrupt
+(KeyboardInterrupt, or SIGTERM turned into one by the command) stops the workers at once.
+"""
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import signal
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+
+from hyq_cosim.tuning.evaluate import failed_result
+
+log = logging.getLogger(__name__)
+
+
+def _worker_init() -> None:
+    # Ctrl-C reaches the whole process group: the parent decides, the workers must not die mid-write
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+class RolloutRunner:
+    """``run(jobs)`` evaluates ``rollout(*job)`` for every job. Use as a context manager."""
+
+    def __init__(self, rollout, workers: int = 1, scheduler: str | None = None):
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers = {workers!r}: need an integer >= 1")
+        self.rollout, self.workers, self.scheduler = rollout, workers, scheduler
+        self._pool: ProcessPoolExecutor | None = None
+        self._client = None
+        if scheduler:
+            try:
+                from dask.distributed import Client
+            except ImportError:
+                raise ValueError("scheduler: rollouts on a Dask cluster need dask.distributed: "
+                                 "pip install 'hyq-cosim[cluster]'") from None
+            self._client = Client(scheduler)
+            log.info("rollouts on the Dask cluster at %s", scheduler)
+
+    @property
+    def parallelism(self) -> int:
+        if self._client is not None:
+            return max(1, sum(self._client.nthreads().values()))
+        return self.workers
+
+    def __enter__(self) -> "RolloutRunner":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(terminate=exc_type is not None)
+
+    def _submit_all(self, jobs) -> list[dict]:
+        if self._client is not None:
+            futures = [self._client.submit(self.rollout, *job, pure=False) for job in jobs]
+            try:
+                return [f.result() for f in futures]
+            except BaseException:
+                self._client.cancel(futures)
+                raise
+        if self.workers <= 1:
+            return [self.rollout(*job) for job in jobs]
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
+                                             initializer=_worker_init)
+        return list(self._pool.map(self.rollout, *zip(*jobs)))
+
+    def run(self, jobs: list[tuple]) -> list[dict]:
+        if not jobs:
+            return []
+        try:
+            results = self._submit_all(jobs)
+        except BrokenProcessPool:          # a worker died: a fresh pool, and every job of the batch again
+            log.warning("a rollout worker died; running the batch of %d again on a fresh pool", len(jobs))
+            self._discard_pool()
+            try:
+                results = self._submit_all(jobs)
+            except BrokenProcessPool:
+                self._discard_pool()
+                return [failed_result(job[2], "error: the worker running this rollout died twice") for job in jobs]
+        retry = [k for k, r in enumerate(results) if r["status"].startswith("error")]
+        if retry:
+            log.info("retrying %d failed rollout(s) once", len(retry))
+            again = self._submit_all([jobs[k] for k in retry])
+            for k, r in zip(retry, again):
+                r["retried"] = True
+                results[k] = r
+        return results
+
+    def _discard_pool(self) -> None:
+        if self._pool is not None:
+            self._terminate_pool()
+            self._pool = None
+
+    def _terminate_pool(self) -> None:
+        pool = self._pool
+        pool.shutdown(wait=False, cancel_futures=True)
+        if hasattr(pool, "terminate_workers"):          # Python >= 3.14
+            pool.terminate_workers()
+        else:
+            for p in list((getattr(pool, "_processes", None) or {}).values()):
+                p.terminate()
+        for p in list((getattr(pool, "_processes", None) or {}).values()):
+            p.join(timeout=5)
+
+    def close(self, terminate: bool = False) -> None:
+        """Stop the workers (at once with ``terminate``, e.g. after an interrupt); safe to call twice."""
+        if self._pool is not None:
+            if terminate:
+                self._terminate_pool()
+            else:
+                self._pool.shutdown(wait=True)
+            self._pool = None
+        if self._client is not None:
+            self._client.close()
+            self._client = None
