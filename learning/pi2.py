@@ -77,7 +77,7 @@ class PI2:
     new_per_update: int = 2
     h: float = 10.0
     adapt_covariance: bool = False    # True: PI²-CMA
-    min_sigma_fraction: float = 0.05  # PI²-CMA floor on the covariance, relative to the initial sigma
+    min_sigma_fraction: float = 0.05  # PI²-CMA: floor on each variable's std, relative to its initial sigma
     cov_rate: float = 0.3             # PI²-CMA: blend of the new weighted covariance into the old one
     tol: float = 1e-2                 # relative change of the policy cost for convergence
     window: int = 5                   # ... between the means of two consecutive windows of updates
@@ -129,10 +129,14 @@ class PI2:
         self.mean = w @ theta
         if self.adapt_covariance:
             d = theta - old_mean
-            cov = (w[:, None] * d).T @ d
-            floor = np.diag((self.min_sigma_fraction * self._sigma0) ** 2)
             # blending keeps the estimate from collapsing onto the single best sample when h is large
-            self.cov = (1 - self.cov_rate) * self.cov + self.cov_rate * cov + floor
+            cov = (1 - self.cov_rate) * self.cov + self.cov_rate * ((w[:, None] * d).T @ d)
+            # The floor is a clamp on the diagonal, as dmpbbo's UpdaterCovarAdaptation (diagonal_min) does:
+            # no variable explores less than min_sigma_fraction of its initial sigma. (Adding the floor every
+            # update, as before, settled at floor / cov_rate, ~3.3x the documented variance.)
+            idx = np.diag_indices_from(cov)
+            cov[idx] = np.maximum(cov[idx], (self.min_sigma_fraction * self._sigma0) ** 2)
+            self.cov = cov
         self.pool = sorted(self.pool + new, key=lambda r: r.cost)[:max(self.reuse, 1)]
         self.updates += 1
         return w

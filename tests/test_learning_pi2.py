@@ -82,6 +82,34 @@ def test_pi2_cma_follows_a_rosenbrock_valley():
     assert f(opt.mean) < 1e-3
 
 
+def test_pi2_cma_floor_is_a_clamp_not_an_increment():
+    """Issue 10: the floor was added every update, so the exploration settled at ~3.3x the documented
+    variance (1/cov_rate). dmp_bbo bounds the covariance from below; one update whose blended covariance
+    is above the floor everywhere must leave it exactly as blended."""
+    sigma0 = np.array([0.1, 0.2, 0.05])
+    opt = PI2(mean=np.zeros(3), sigma=sigma0, lower=-1, upper=1, seed=7, adapt_covariance=True)
+    cov0, mean0 = opt.cov.copy(), opt.mean.copy()
+    batch = opt.ask()
+    w = opt.tell(batch, [float(np.sum((x - 0.1) ** 2)) for x in batch])
+    d = np.array(batch) - mean0
+    blended = 0.7 * cov0 + 0.3 * (w[:, None] * d).T @ d
+    assert np.allclose(opt.cov, blended, rtol=1e-12, atol=0)
+
+
+def test_pi2_cma_exploration_settles_on_the_documented_floor():
+    """Issue 10: each variable's exploration floor is 5 % of its initial sigma, not ~9 % (0.05/sqrt(0.3))."""
+    sigma0 = np.array([0.1, 0.2, 0.05, 0.1])
+    opt = PI2(mean=np.full(4, 0.3), sigma=sigma0, lower=-1, upper=1, seed=3, adapt_covariance=True)
+    f = lambda x: float(np.sum(((x - 0.3) / sigma0) ** 2))   # started on the optimum: exploration shrinks
+    for _ in range(150):
+        batch = opt.ask()
+        opt.tell(batch, [f(x) for x in batch])
+        ratio = np.sqrt(np.diag(opt.cov)) / sigma0
+        assert np.all(ratio >= 0.05 * (1 - 1e-12))
+        np.linalg.cholesky(opt.cov)                          # stays positive definite
+    assert np.allclose(ratio, 0.05, rtol=1e-9)              # every variable sits on the floor, exactly
+
+
 def test_state_dict_resumes_exactly():
     f = lambda x: float(np.sum((x - 0.4) ** 2))
     a = PI2(mean=np.zeros(2), sigma=0.2, lower=-1, upper=1, seed=9)
