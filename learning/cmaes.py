@@ -1,51 +1,154 @@
-"""CMA-ES through the ``cma`` package, behind the same ask/tell interface as :class:`learning.pi2.PI2`.
+"""CMA-ES through the ``cma`` package, behind the same ask/tell protocol as :class:`learning.pi2.PI2`.
 
 A baseline for comparison (``--algorithm cma-es``): pycma's own sampling, step-size and covariance
-adaptation, with its bound handling keeping samples in the admissible region.
+adaptation, with its bound handling keeping samples in the admissible region. pycma draws its normal
+numbers from a ``numpy.random.RandomState`` owned by this object (the same stream that seeding the global
+generator with ``seed + 1`` gave before, without touching the caller's global state).
+
+Checkpoint: ``state_dict()`` records the configuration and every generation's samples and costs;
+``from_state()`` rebuilds the strategy by replaying them from the same seed (pycma's internal state is
+not plain data; a deterministic replay is exact). The replay checks every re-drawn sample and the final
+generator state against the recorded ones, so a state that does not replay bit for bit (corrupt, or a
+pycma release that samples differently) is a :class:`~learning.state.StateError`, not a silent drift.
+
+Terrain noise: CMA-ES reuses no elites (comma selection: every generation is ranked afresh), so there is
+nothing to re-evaluate or age; its batches never ask for re-evaluations. What applies is common random
+numbers (one terrain for all rollouts of ``batch.update``) and the convergence test on a validation
+series. Its ranking is invariant to the size of a lucky draw, and a lucky draw counts for one generation.
 """
 from __future__ import annotations
 
-import numpy as np
+import logging
+from collections.abc import Sequence
 
 import cma
+import numpy as np
 
-from .pi2 import policy_cost_converged
+from . import state as st
+from .convergence import WindowConvergence
+from .pi2 import Batch, same_params
+
+log = logging.getLogger(__name__)
 
 
 class CMAES:
+    FORMAT = "learning.cmaes.CMAES"
+    VERSION = 1
+
     def __init__(self, mean, sigma, lower, upper, seed: int = 0, popsize: int = 8, tol: float = 1e-2,
                  window: int = 5):
         mean = np.asarray(mean, dtype=float)
         n = mean.size
-        sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (n,))
+        sigma = np.broadcast_to(np.asarray(sigma, dtype=float), (n,)).copy()
         self.lower = np.broadcast_to(np.asarray(lower, dtype=float), (n,)).copy()
         self.upper = np.broadcast_to(np.asarray(upper, dtype=float), (n,)).copy()
+        if np.any(sigma <= 0):
+            raise ValueError("sigma must be > 0 for every variable")
         if np.any(self.lower >= self.upper):
             raise ValueError("admissible region empty: need lower < upper for every variable")
         if np.any(mean < self.lower) or np.any(mean > self.upper):
             raise ValueError("initial mean outside the admissible region")
+        if not (isinstance(popsize, int) and popsize >= 2):
+            raise ValueError(f"popsize must be an int >= 2, got {popsize!r}")
+        self._config = {"mean": mean.tolist(), "sigma": sigma.tolist(), "lower": self.lower.tolist(),
+                        "upper": self.upper.tolist(), "seed": int(seed), "popsize": popsize,
+                        "tol": float(tol), "window": int(window)}
+        self._randn = np.random.RandomState(int(seed) + 1)
         scale = float(sigma.max())
-        opts = {"bounds": [self.lower.tolist(), self.upper.tolist()], "seed": int(seed) + 1,
+        opts = {"bounds": [self.lower.tolist(), self.upper.tolist()], "seed": np.nan, "randn": self._randn.randn,
                 "popsize": popsize, "CMA_stds": (sigma / scale).tolist(), "verbose": -9}
         self.es = cma.CMAEvolutionStrategy(mean.tolist(), scale, opts)
-        self.tol, self.window = tol, window
+        self.convergence = WindowConvergence(tol, window)
         self.updates = 0
-        self.policy_costs: list[float] = []
+        self.pending: Batch | None = None
+        self.history: list[tuple[list[list[float]], list[float]]] = []   # per told generation: samples, costs
 
     @property
     def mean(self) -> np.ndarray:
         return np.clip(np.asarray(self.es.mean, dtype=float), self.lower, self.upper)
 
-    def ask(self) -> list[np.ndarray]:
-        return [np.asarray(x, dtype=float) for x in self.es.ask()]
+    @property
+    def policy_costs(self) -> list[float]:
+        return self.convergence.costs
 
-    def tell(self, params, costs) -> None:
-        self.es.tell([list(p) for p in params], [float(c) for c in costs])
+    def ask(self) -> Batch:
+        """The next generation (``popsize`` new samples); the same one again until :meth:`tell`."""
+        if self.pending is None:
+            self.pending = Batch(self.updates, [np.asarray(x, dtype=float) for x in self.es.ask()])
+        return self.pending
+
+    def tell(self, batch: Sequence, costs: Sequence[float]) -> None:
+        pending = self.pending
+        if pending is None:
+            raise RuntimeError("tell() without a pending batch: call ask() first")
+        if batch is not pending and not same_params(batch, pending):
+            raise ValueError("tell() got parameter vectors that are not the batch the last ask() returned")
+        costs = [float(c) for c in costs]
+        if len(costs) != len(pending):
+            raise ValueError(f"tell() needs one cost per vector of the batch: {len(pending)}, got {len(costs)}")
+        if not np.all(np.isfinite(costs)):
+            raise ValueError("costs must be finite (score failed rollouts with a large finite penalty)")
+        params = [x.tolist() for x in pending]
+        self.es.tell(params, costs)
+        self.history.append((params, costs))
         self.updates += 1
+        self.pending = None
 
     def record_policy_cost(self, cost: float) -> None:
-        self.policy_costs.append(float(cost))
+        self.convergence.add(cost)
 
     @property
     def converged(self) -> bool:
-        return policy_cost_converged(self.policy_costs, self.tol, self.window)
+        return self.convergence.converged
+
+    # --- checkpoint as plain data (a replayable record) ---------------------------------------------
+
+    def _rng_plain(self) -> dict:
+        name, key, pos, has_gauss, cached = self._randn.get_state()
+        return {"bit_generator": name, "key": [int(k) for k in key], "pos": int(pos),
+                "has_gauss": int(has_gauss), "cached_gaussian": float(cached)}
+
+    def state_dict(self) -> dict:
+        return {"format": self.FORMAT, "version": self.VERSION, "cma_version": cma.__version__,
+                "config": dict(self._config),
+                "generations": [{"params": p, "costs": c} for p, c in self.history],
+                "pending": None if self.pending is None else self.pending.to_plain(),
+                "convergence": self.convergence.state_dict(), "rng": self._rng_plain()}
+
+    @classmethod
+    def from_state(cls, d: dict) -> "CMAES":
+        """Rebuild by replaying the recorded generations; :class:`~learning.state.StateError` if ``d`` is
+        not a valid state or does not replay exactly."""
+        st.check_header(d, cls.FORMAT, cls.VERSION)
+        cfg = st.field(d, "config", dict, "state")
+        n = len(st.field(cfg, "mean", list, "config"))
+        kwargs = {k: st.array(cfg, k, "config", (n,)) for k in ("mean", "sigma", "lower", "upper")}
+        for key, kind in (("seed", int), ("popsize", int), ("tol", float), ("window", int)):
+            kwargs[key] = st.field(cfg, key, kind, "config")
+        try:
+            opt = cls(**kwargs)
+        except ValueError as exc:
+            raise st.StateError(f"state.config is not a valid CMAES setup: {exc}") from None
+        written_by = d.get("cma_version")
+        if written_by != cma.__version__:
+            log.warning("CMA-ES state written with cma %s, replayed with cma %s", written_by, cma.__version__)
+        generations = st.field(d, "generations", list, "state")
+        for g, gen in enumerate(generations):
+            where = f"state.generations[{g}]"
+            params = st.field(gen, "params", list, where)
+            costs = st.array(gen, "costs", where, (len(params),))
+            recorded = [st.array({"x": p}, "x", f"{where}.params[{k}]", (n,)) for k, p in enumerate(params)]
+            batch = opt.ask()
+            if not same_params(batch, recorded):
+                raise st.StateError(f"{where}: replay diverged (the re-drawn samples differ from the recorded "
+                                    f"ones; state written with cma {written_by}, this is cma {cma.__version__})")
+            opt.tell(batch, costs.tolist())
+        pending = st.field(d, "pending", (dict, type(None)), "state")
+        if pending is not None:
+            recorded = Batch.from_plain(pending, n, "state.pending")
+            if recorded.update != opt.updates or not same_params(opt.ask(), recorded):
+                raise st.StateError("state.pending: replay diverged (the pending generation differs)")
+        if st.field(d, "rng", dict, "state") != opt._rng_plain():
+            raise st.StateError("state.rng: the replayed generator state differs from the recorded one")
+        opt.convergence = WindowConvergence.from_state(st.field(d, "convergence", dict, "state"))
+        return opt

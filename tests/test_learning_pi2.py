@@ -82,6 +82,107 @@ def test_pi2_cma_follows_a_rosenbrock_valley():
     assert f(opt.mean) < 1e-3
 
 
+def test_state_dict_resumes_exactly():
+    f = lambda x: float(np.sum((x - 0.4) ** 2))
+    a = PI2(mean=np.zeros(2), sigma=0.2, lower=-1, upper=1, seed=9)
+    for _ in range(3):
+        b = a.ask(); a.tell(b, [f(x) for x in b])
+    saved = a.state_dict()
+    ref = a.ask()
+    c = PI2.from_state(saved)
+    assert np.array_equal(np.array(c.ask()), np.array(ref))
+
+
+def reference_pi2_means(f, mean, sigma, lower, upper, seed, updates):
+    """The seed's PI² written out independently of learning.pi2 (8 first, then 2 new + best 6 ever)."""
+    rng = np.random.default_rng(seed)
+    L = np.linalg.cholesky(np.diag(np.broadcast_to(sigma, mean.shape) ** 2))
+    pool, means = [], []
+    for u in range(updates):
+        xs = []
+        for _ in range(8 if u == 0 else 2):
+            while True:                                  # rejection into the box (the mean stays well inside)
+                x = mean + L @ rng.standard_normal(mean.size)
+                if np.all(x >= lower) and np.all(x <= upper):
+                    break
+            xs.append(x)
+        new = [(x, f(x)) for x in xs]
+        used = (pool if u else []) + new
+        costs = np.array([c for _, c in used])
+        w = np.exp(-10 * (costs - costs.min()) / (costs.max() - costs.min()))
+        mean = (w / w.sum()) @ np.array([x for x, _ in used])
+        pool = sorted(pool + new, key=lambda r: r[1])[:6]
+        means.append(mean)
+    return means
+
+
+def test_best_ever_is_the_seeds_pi2_bit_for_bit():
+    """Flat scenarios must not change: the default elite handling is the seed's, to the last bit."""
+    target = np.linspace(-0.3, 0.4, 5)
+    f = lambda x: float(np.sum((x - target) ** 2))
+    expected = reference_pi2_means(f, np.zeros(5), 0.1, -1.0, 1.0, seed=4, updates=40)
+    opt = PI2(mean=np.zeros(5), sigma=0.1, lower=-1, upper=1, seed=4)
+    for want in expected:
+        batch = opt.ask()
+        opt.tell(batch, [f(x) for x in batch])
+        assert np.array_equal(opt.mean, want)
+
+
+def test_reevaluation_on_a_deterministic_cost_follows_best_ever_exactly():
+    """Re-scoring elites whose cost cannot change changes nothing but the number of rollouts."""
+    f = lambda x: float(np.sum((x - 0.25) ** 2 * np.arange(1, 5)))
+    a = PI2(mean=np.zeros(4), sigma=0.1, lower=-1, upper=1, seed=2)
+    b = PI2(mean=np.zeros(4), sigma=0.1, lower=-1, upper=1, seed=2, elite_handling="reevaluate")
+    spent = 0
+    for _ in range(30):
+        ba, bb = a.ask(), b.ask()
+        assert np.array_equal(np.array(ba), np.array(bb.new))
+        assert len(bb.reevaluate) == (6 if bb.update else 0)
+        a.tell(ba, [f(x) for x in ba])
+        b.tell(bb, [f(x) for x in bb])
+        spent += len(bb)
+        assert np.array_equal(a.mean, b.mean)
+    assert spent == 8 + 29 * 8
+
+
+def test_batch_protocol():
+    f = lambda x: float(np.sum(x ** 2))
+    opt = PI2(mean=np.zeros(3), sigma=0.1, lower=-1, upper=1, seed=0, elite_handling="reevaluate",
+              reevaluations=2)
+    b0 = opt.ask()
+    assert opt.ask() is b0                                   # same batch until told
+    assert b0.kinds == ("new",) * 8 and b0.update == 0
+    with pytest.raises(ValueError, match="one cost per vector"):
+        opt.tell(b0, [1.0])
+    with pytest.raises(ValueError, match="not the batch"):
+        opt.tell([x + 1 for x in b0], [f(x) for x in b0])
+    opt.tell(list(b0), [f(x) for x in b0])                   # a plain list of the same vectors is fine
+    with pytest.raises(RuntimeError, match="ask"):
+        opt.tell(b0, [f(x) for x in b0])
+    b1 = opt.ask()
+    assert b1.kinds == ("new", "new", "reevaluate", "reevaluate") and b1.update == 1
+    best2 = [r.params for r in opt.elites()[:2]]
+    assert all(np.array_equal(x, y) for x, y in zip(b1.reevaluate, best2))
+    with pytest.raises(ValueError):                          # read-only: the caller cannot alter a pending batch
+        b1[0][0] = 5.0
+    with pytest.raises(ValueError, match="elite_handling"):
+        PI2(mean=np.zeros(1), sigma=0.1, lower=-1, upper=1, elite_handling="lucky")
+    with pytest.raises(ValueError, match="reevaluations"):
+        PI2(mean=np.zeros(1), sigma=0.1, lower=-1, upper=1, elite_handling="reevaluate", reevaluations=7)
+
+
+def test_ageing_drops_elites_after_max_age_updates():
+    opt = PI2(mean=np.zeros(2), sigma=0.1, lower=-1, upper=1, seed=1, elite_handling="ageing", max_age=4)
+    b = opt.ask()
+    opt.tell(b, [-100.0] + [1.0] * 7)                        # one absurdly lucky draw in update 0
+    lucky = b[0]
+    for u in range(1, 8):
+        in_use = any(np.array_equal(r.params, lucky) for r in opt.elites())
+        assert in_use == (u <= 4), u                        # reused in updates 1..4, gone from update 5
+        b = opt.ask()
+        opt.tell(b, [1.0 + 0.01 * k for k in range(len(b))])
+
+
 def test_pi2_cma_floor_is_a_clamp_not_an_increment():
     """Issue 10: the floor was added every update, so the exploration settled at ~3.3x the documented
     variance (1/cov_rate). dmp_bbo bounds the covariance from below; one update whose blended covariance
@@ -110,16 +211,14 @@ def test_pi2_cma_exploration_settles_on_the_documented_floor():
     assert np.allclose(ratio, 0.05, rtol=1e-9)              # every variable sits on the floor, exactly
 
 
-def test_state_dict_resumes_exactly():
-    f = lambda x: float(np.sum((x - 0.4) ** 2))
-    a = PI2(mean=np.zeros(2), sigma=0.2, lower=-1, upper=1, seed=9)
-    for _ in range(3):
-        b = a.ask(); a.tell(b, [f(x) for x in b])
-    saved = a.state_dict()
-    ref = [a.ask() for _ in range(1)][0]
-    c = PI2(mean=np.zeros(2), sigma=0.2, lower=-1, upper=1, seed=0)
-    c.load_state_dict(saved)
-    assert np.array_equal(np.array(c.ask()), np.array(ref))
+def test_pi2_cma_covariance_stays_positive_definite_in_18_dimensions():
+    """The diagonal clamp alone let a rank-deficient matrix through (Cholesky failed) on this benchmark."""
+    from learning.benchmark import NoisyQuadratic, make, run as run_benchmark
+    for s in (4, 5):
+        p = NoisyQuadratic(noise=0.5, seed=s)
+        opt = make("pi2-cma", p, seed=s)
+        run_benchmark(opt, p, 600, "fresh", terrain_seed=s)
+        assert np.all(np.linalg.eigvalsh(opt.cov / np.outer(opt.sigma, opt.sigma)) > 0)
 
 
 def test_cma_es_baseline_converges_and_stays_in_bounds():
@@ -145,3 +244,32 @@ def test_convergence_compares_window_means():
     assert not policy_cost_converged(wandering[:10], 1e-2, 5)       # still falling: 8.0 -> 5.0
     assert policy_cost_converged(wandering, 1e-2, 5)                # 5.0 -> 5.0 within 1 %
     assert not policy_cost_converged(wandering[:9], 1e-2, 5)        # too few updates
+
+
+def test_cma_es_leaves_the_global_random_state_alone_and_samples_as_before():
+    """pycma seeded numpy's global generator (a library changing its caller's state); the wrapper now owns
+    its RandomState, which draws the same numbers, so CMA-ES runs are unchanged."""
+    import cma
+
+    from learning.cmaes import CMAES
+
+    f = lambda x: float(np.sum((np.asarray(x) - 0.2) ** 2))
+    before = np.random.get_state()
+    opt = CMAES(mean=np.zeros(4), sigma=[0.1, 0.2, 0.1, 0.05], lower=-1, upper=1, seed=3)
+    ours = []
+    for _ in range(10):
+        batch = opt.ask()
+        ours.append(np.array(batch))
+        opt.tell(batch, [f(x) for x in batch])
+    after = np.random.get_state()
+    assert before[0] == after[0] and np.array_equal(before[1], after[1]) and before[2:] == after[2:]
+    try:                                  # the previous wrapper's construction, seeding the global generator
+        sigma = np.array([0.1, 0.2, 0.1, 0.05])
+        es = cma.CMAEvolutionStrategy([0.0] * 4, 0.2, {"bounds": [[-1] * 4, [1] * 4], "seed": 4, "popsize": 8,
+                                                       "CMA_stds": (sigma / 0.2).tolist(), "verbose": -9})
+        for want in ours:
+            xs = es.ask()
+            assert np.array_equal(np.array(xs), want)
+            es.tell(xs, [f(x) for x in xs])
+    finally:
+        np.random.set_state(before)
