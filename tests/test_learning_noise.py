@@ -1,0 +1,58 @@
+"""Learning under terrain noise (issue 16): on a cheap noisy analytic cost, re-evaluating the reused elites
+learns where the seed's best-ever reuse stalls; with common random numbers it is blind to terrain luck.
+
+NoisyQuadratic: 18 variables, noise-free cost 1 at the start and 0 at the optimum, plus a terrain offset
+of standard deviation 0.5 with a heavy lower tail (a few terrains are much cheaper than the rest).
+"""
+import numpy as np
+import pytest
+
+from learning.benchmark import NoisyQuadratic, make, run
+
+SEEDS = range(10)
+BUDGET = 400        # rollouts, re-evaluations included: the variants are compared at equal cost
+
+
+def final_costs(algorithm, terrains, noise=0.5, **kw):
+    out = []
+    for s in SEEDS:
+        problem = NoisyQuadratic(noise=noise, seed=s)
+        out.append(run(make(algorithm, problem, seed=s, **kw), problem, BUDGET, terrains, terrain_seed=s))
+    return np.array([r["noise_free"] for r in out]), np.array([r["distance"] for r in out])
+
+
+def test_reevaluation_learns_where_best_ever_stalls_with_a_new_terrain_every_rollout():
+    """Today's run loop: every rollout on its own terrain, so each cost carries its own luck."""
+    stalled, stalled_dist = final_costs("pi2", "fresh")
+    # best-ever: the pool fills with lucky draws and the mean is pulled towards them, not the optimum;
+    # less than a fifth of the initial gap is closed (measured: it ends above the start, 1.17 ± 0.34)
+    assert stalled.mean() > 0.8
+    for kw in ({}, {"reevaluations": 2}):
+        learned, dist = final_costs("pi2", "fresh", elite_handling="reevaluate", **kw)
+        # at least 40 % of the gap closed, and less than half the stalled cost (measured: 0.41, 0.39)
+        assert learned.mean() < 0.6, kw
+        assert learned.mean() < 0.5 * stalled.mean(), kw
+        assert dist.mean() < stalled_dist.mean(), kw
+
+
+@pytest.mark.parametrize("algorithm", ["pi2", "pi2-cma", "cma-es"])
+def test_with_common_terrain_per_batch_the_update_is_blind_to_terrain_luck(algorithm):
+    """All rollouts of a batch on the same terrain: PI²'s weights depend on cost differences only and
+    CMA-ES on ranks only, so a terrain offset common to the batch cannot change the update. With
+    re-evaluated elites (and CMA-ES, which reuses none) every cost of an update is from that update's
+    terrain: the run equals the noise-free one, up to rounding for PI². Best-ever compares elites scored
+    on older terrains with new samples and drifts away from it."""
+    kw = {} if algorithm == "cma-es" else {"elite_handling": "reevaluate"}
+    for s in SEEDS[:4]:
+        quiet, noisy = NoisyQuadratic(noise=0.0, seed=s), NoisyQuadratic(noise=0.5, seed=s)
+        a, b = make(algorithm, quiet, seed=s, **kw), make(algorithm, noisy, seed=s, **kw)
+        run(a, quiet, BUDGET, "common", terrain_seed=s)
+        run(b, noisy, BUDGET, "common", terrain_seed=s)
+        if algorithm == "cma-es":
+            assert np.array_equal(a.mean, b.mean)
+        else:
+            assert np.max(np.abs(a.mean - b.mean)) < 1e-9
+            c, d = make(algorithm, quiet, seed=s), make(algorithm, noisy, seed=s)       # best-ever
+            run(c, quiet, BUDGET, "common", terrain_seed=s)
+            run(d, noisy, BUDGET, "common", terrain_seed=s)
+            assert np.max(np.abs(c.mean - d.mean)) > 0.1
