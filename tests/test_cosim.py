@@ -105,7 +105,8 @@ def test_results_converge_in_the_communication_and_multibody_steps():
             status, rec = sim.run(s.duration)
         assert status == "ok", sim.cause
         out.append(run_metrics(rec, sim.mass, s.desired_speed, s.discard_time, sim.robot.joint_lower,
-                               sim.robot.joint_upper, sim.robot.joint_effort, s.params[2], act_step))
+                               sim.robot.joint_upper, sim.robot.joint_effort, s.params[2], act_step,
+                               s.model.gravity))
     assert out[1]["cot_mech"] == pytest.approx(out[0]["cot_mech"], rel=0.02)
     assert out[1]["mean_speed_mps"] == pytest.approx(out[0]["mean_speed_mps"], rel=0.02)
 

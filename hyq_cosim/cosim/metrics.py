@@ -14,8 +14,6 @@ import numpy as np
 
 from hyq_cosim.cosim.master import Recorder
 
-G = 9.81
-
 
 def forward_velocity(rec: Recorder) -> np.ndarray:
     yaw = rec["base"][:, 3]
@@ -24,7 +22,8 @@ def forward_velocity(rec: Recorder) -> np.ndarray:
 
 
 def run_metrics(rec: Recorder, mass: float, desired_speed: float, discard_time: float, joint_lower, joint_upper,
-                torque_limit, step_frequency: float, dt: float) -> dict:
+                torque_limit, step_frequency: float, dt: float, gravity: float) -> dict:
+    weight = mass * gravity
     t = rec["t"]
     keep = t >= discard_time
     out = {"samples_scored": int(keep.sum())}
@@ -50,8 +49,8 @@ def run_metrics(rec: Recorder, mass: float, desired_speed: float, discard_time: 
         "speed_tracking_error": float(abs(1 - v.mean() / desired_speed)),
         "mechanical_work_J": mech,
         "hydraulic_energy_J": hyd,
-        "cot_mech": mech / (mass * G * d_xy) if d_xy > 1e-3 else math.inf,
-        "cot_hydraulic": hyd / (mass * G * d_xy) if d_xy > 1e-3 and math.isfinite(hyd) else math.nan,
+        "cot_mech": mech / (weight * d_xy) if d_xy > 1e-3 else math.inf,
+        "cot_hydraulic": hyd / (weight * d_xy) if d_xy > 1e-3 and math.isfinite(hyd) else math.nan,
         "foot_tracking_error_m": float(foot_err.mean()),
         "cop_com_distance_variance_m2": float(np.var(dist)) if dist.size > 1 else math.nan,
         "min_joint_limit_margin_rad": float(margin.min()),
@@ -72,7 +71,7 @@ def run_metrics(rec: Recorder, mass: float, desired_speed: float, discard_time: 
             sel = (t_keep >= t_keep[0] + c * period) & (t_keep < t_keep[0] + (c + 1) * period)
             dx = np.linalg.norm(base[sel][-1, :2] - base[sel][0, :2])
             cycles.append({"speed_mps": float(v[sel].mean()),
-                           "cot_mech": float(power[sel].sum() * dt / (mass * G * dx)) if dx > 1e-4 else math.inf})
+                           "cot_mech": float(power[sel].sum() * dt / (weight * dx)) if dx > 1e-4 else math.inf})
         out["cycles"] = cycles
         out["cycle_speed_std_mps"] = float(np.std([c["speed_mps"] for c in cycles]))
     return out

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hyq_cosim.multibody.terrain import TerrainConfig
+from hyq_cosim.robot.spec import GRAVITY
 
 INTEGRATORS = ("ExplicitEuler", "ExplicitMidpoint", "RK44")
 
@@ -47,7 +48,7 @@ class ContactConfig:
 class ModelConfig:
     step_size: float = 2.5e-4            # multibody step [s]
     integrator: str = "ExplicitEuler"
-    gravity: float = 9.81                # [m/s^2], along -z
+    gravity: float = GRAVITY             # [m/s^2], along -z
     stop_stiffness: float = 1.0e4        # joint-range stops [N m/rad]
     stop_damping: float = 20.0           # [N m s/rad]
     contact: ContactConfig = field(default_factory=ContactConfig)
