@@ -41,6 +41,14 @@ def parse_args(argv):
     ap.add_argument("--max-time", type=float, default=None, help="wall-time budget [s] (default: none)")
     ap.add_argument("--tol", type=float, default=1e-2, help="convergence: relative policy-cost change (default 1e-2)")
     ap.add_argument("--rollout-duration", type=float, default=None, help="override the scenario's rollout time [s]")
+    ap.add_argument("--terrain-noise", default="auto", help="stochastic terrain: common (one terrain per update, "
+                    "the default there) or per-rollout")
+    ap.add_argument("--elite-handling", default="auto", help="best-ever (the seed's; default on flat), reevaluate "
+                    "(default on stochastic terrain) or ageing")
+    ap.add_argument("--validation-terrains", type=int, default=None, help="fixed terrains of the learning curve "
+                    "(default 1 flat, 3 stochastic)")
+    ap.add_argument("--heldout-terrains", type=int, default=5, help="unseen terrains of the final comparison "
+                    "(stochastic scenarios; default 5)")
     ap.add_argument("--out", default=None, help="run directory (default runs/learn-<scenario>-<algorithm>-<seed>)")
     ap.add_argument("--resume", default=None, help="continue the run in this directory from its checkpoint")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -62,7 +70,10 @@ def main(argv=None) -> int:
                 result = tuning.learn(args.scenario, algorithm=args.algorithm, groups=groups, init=args.init,
                                       seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                                       max_rollouts=args.max_rollouts, max_time=args.max_time, tol=args.tol,
-                                      rollout_duration=args.rollout_duration, out=args.out, progress=progress,
+                                      rollout_duration=args.rollout_duration, terrain_noise=args.terrain_noise,
+                                      elite_handling=args.elite_handling,
+                                      validation_terrains=args.validation_terrains,
+                                      heldout_terrains=args.heldout_terrains, out=args.out, progress=progress,
                                       rollout=evaluate_rollout)
         except ValueError as exc:
             return error(str(exc))

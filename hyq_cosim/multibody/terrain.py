@@ -40,6 +40,11 @@ class TerrainConfig:
             if not lo < hi:
                 raise ValueError(f"terrain.{name} = {(lo, hi)} must be (low, high) with low < high")
 
+    @property
+    def stochastic(self) -> bool:
+        """Whether the ground depends on the seed (a rollout's cost then carries the terrain's luck)."""
+        return self.kind != "flat"
+
 
 @dataclass(frozen=True)
 class HeightField:

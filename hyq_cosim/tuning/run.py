@@ -34,6 +34,8 @@ from hyq_cosim.tuning.runner import RolloutRunner
 log = logging.getLogger(__name__)
 
 ALGORITHMS = ("pi2", "pi2-cma", "cma-es")
+# terrain seeds: seed * 1000003 + index; the index ranges keep exploration, validation and held-out apart
+EXPLORATION_UPDATE_SEEDS, VALIDATION_SEEDS, HELDOUT_SEEDS = 500_000, 900_000, 950_000
 CHECKPOINT = "checkpoint.json"
 CHECKPOINT_FORMAT = "hyq-cosim learning checkpoint"
 CHECKPOINT_VERSION = 1
@@ -73,6 +75,11 @@ class LearnConfig:
     max_time: float | None = None       # wall-time budget [s]
     tol: float = 1e-2                   # convergence: relative change of the policy cost (the seed's 1e-2)
     rollout_duration: float | None = None
+    # terrain noise (stochastic scenarios; see docs/learning.md): "auto" picks per scenario
+    terrain_noise: str = "auto"         # "per-rollout" (a new terrain each rollout) or "common" (one per update)
+    elite_handling: str = "auto"        # "best-ever" (the seed's), "reevaluate" or "ageing"
+    validation_terrains: int | None = None   # fixed terrains of the learning curve (auto: 1 flat, 3 stochastic)
+    heldout_terrains: int = 5           # unseen terrains of the final comparison (stochastic scenarios)
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -93,6 +100,30 @@ class LearnConfig:
             raise ValueError(f"tol = {self.tol!r}: must be in (0, 1)")
         if self.rollout_duration is not None and not (math.isfinite(self.rollout_duration) and self.rollout_duration > 0):
             raise ValueError(f"rollout_duration = {self.rollout_duration!r}: must be > 0 s")
+        if self.terrain_noise not in ("auto", "per-rollout", "common"):
+            raise ValueError(f"terrain_noise = {self.terrain_noise!r}: use auto, per-rollout or common")
+        if self.elite_handling not in ("auto", "best-ever", "reevaluate", "ageing"):
+            raise ValueError(f"elite_handling = {self.elite_handling!r}: use auto, best-ever, reevaluate or ageing")
+        for name in ("validation_terrains", "heldout_terrains"):
+            n = getattr(self, name)
+            if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+                raise ValueError(f"{name} = {n!r}: need an integer of at least 1")
+        if self.algorithm == "cma-es" and self.elite_handling not in ("auto", "best-ever"):
+            raise ValueError(f"elite_handling = {self.elite_handling!r}: CMA-ES keeps no elites (every generation "
+                             "is ranked afresh); use auto")
+
+    def resolved(self, stochastic: bool) -> "LearnConfig":
+        """``auto`` settings made concrete: on a stochastic terrain every rollout of an update shares its
+        terrain (common random numbers), elites are re-evaluated on it, and the learning curve is the mean
+        over 3 fixed validation terrains; on flat ground the seed's PI² as it is (bit-identical)."""
+        from dataclasses import replace
+        return replace(self,
+                       terrain_noise=("common" if stochastic else "per-rollout") if self.terrain_noise == "auto"
+                       else self.terrain_noise,
+                       elite_handling=(("reevaluate" if stochastic and self.algorithm != "cma-es" else "best-ever")
+                                       if self.elite_handling == "auto" else self.elite_handling),
+                       validation_terrains=(3 if stochastic else 1) if self.validation_terrains is None
+                       else self.validation_terrains)
 
 
 @dataclass
@@ -120,7 +151,7 @@ def _optimiser(config: LearnConfig, x0, free):
         return CMAES(x0[free], sigma, lo[free], hi[free], seed=config.seed, tol=config.tol)
     from learning.pi2 import PI2
     return PI2(x0[free], sigma, lo[free], hi[free], seed=config.seed, tol=config.tol,
-               adapt_covariance=config.algorithm == "pi2-cma")
+               adapt_covariance=config.algorithm == "pi2-cma", elite_handling=config.elite_handling)
 
 
 def _finite_or_none(x: float):
@@ -140,6 +171,8 @@ class LearningRun:
     """The state of a learning run, saved as plain data after every update."""
 
     def __init__(self, scenario: Scenario, config: LearnConfig, out: Path):
+        self.stochastic = scenario.model.terrain.stochastic
+        config = config.resolved(self.stochastic)
         self.scenario, self.config, self.out = scenario, config, out
         self.free = np.array([v.group in config.groups for v in LEARNING_VARIABLES])
         x0 = scenario.baseline.copy()
@@ -175,19 +208,34 @@ class LearningRun:
         with open(self.out / "rollouts.jsonl", "a") as fh:
             fh.write(json.dumps(record, default=float) + "\n")
 
+    def validation_seeds(self) -> list[int]:
+        """The policy's terrains: fixed for the whole run on stochastic ground, so that its learning curve
+        changes only with the parameters (flat ground: one run, its seed is only a label)."""
+        if not self.stochastic:
+            return [self.seed_of(self.rollouts)]
+        return [self.seed_of(VALIDATION_SEEDS + v) for v in range(self.config.validation_terrains)]
+
+    def exploration_seeds(self, batch) -> list[int]:
+        if self.config.terrain_noise == "common":       # common random numbers: one terrain per update
+            return [self.seed_of(EXPLORATION_UPDATE_SEEDS + batch.update)] * len(batch)
+        return [self.seed_of(self.rollouts + k) for k in range(len(batch))]
+
     def _evaluate_policy(self, runner: RolloutRunner, update: int) -> dict:
         mean = self.full(self.opt.mean)
-        res = runner.run([(self.scenario, mean, self.seed_of(self.rollouts), math.inf)])[0]
-        self._log({"update": update, "rollout": self.rollouts, "kind": "policy", **res, "params": params_to_dict(mean)})
-        self.rollouts += 1
-        self.exploration_time += res["sim_time_s"]
-        self.policy_cost = self._score(res)
+        seeds = self.validation_seeds()
+        results = runner.run([(self.scenario, mean, seed, math.inf) for seed in seeds])
+        for r in results:
+            self._log({"update": update, "rollout": self.rollouts, "kind": "policy", **r, "params": params_to_dict(mean)})
+            self.rollouts += 1
+            self.exploration_time += r["sim_time_s"]
+        self.policy_cost = float(np.mean([self._score(r) for r in results]))
         self.opt.record_policy_cost(self.policy_cost)
         self.best_cost = min(self.best_cost, self.policy_cost) if update == 0 else self.best_cost
+        cot = float(np.mean([r["cot_mech"] for r in results]))
         self.history.append({"update": update, "policy_cost": self.policy_cost, "mean": mean.tolist(),
                              "best_cost": self.best_cost, "exploration_time_s": self.exploration_time,
-                             "cot_mech": res["cot_mech"], "rollouts": self.rollouts})
-        return res
+                             "cot_mech": cot, "rollouts": self.rollouts})
+        return {**results[0], "cot_mech": cot}
 
     def done(self, wall: float) -> bool:
         c = self.config
@@ -202,13 +250,14 @@ class LearningRun:
             update = len(self.history)
             batch = self.opt.ask()
             first = self.rollouts
-            jobs = [(self.scenario, self.full(x), self.seed_of(first + k), self.policy_cost)
-                    for k, x in enumerate(batch)]
+            kinds = getattr(batch, "kinds", ("new",) * len(batch))
+            jobs = [(self.scenario, self.full(x), seed, self.policy_cost)
+                    for x, seed in zip(batch, self.exploration_seeds(batch))]
             results = runner.run(jobs)
             costs = [self._score(r) for r in results]
-            for k, (x, r) in enumerate(zip(batch, results)):
-                self._log({"update": update, "rollout": first + k, "kind": "exploration", **r,
-                           "params": params_to_dict(self.full(x))})
+            for k, (x, r, kind) in enumerate(zip(batch, results, kinds)):
+                self._log({"update": update, "rollout": first + k, "kind": "exploration" if kind == "new" else kind,
+                           **r, "params": params_to_dict(self.full(x))})
             self.rollouts += len(batch)
             self.exploration_time += sum(r["sim_time_s"] for r in results)
             self.best_cost = min(self.best_cost, *costs)
@@ -280,32 +329,61 @@ class LearningRun:
 
     # --- the end
     def finish(self, runner: RolloutRunner) -> dict:
-        """Re-evaluate baseline and learned policy noise-free (the scenario's own terrain seed) and report."""
+        """Baseline and learned policy compared noise-free: on the scenario's own terrain (flat), or as
+        mean ± std over ``heldout_terrains`` terrains never used in the run (stochastic)."""
         from hyq_cosim.figures.learning import learning_figures
         scen = self.scenario
-        seed = scen.model.terrain.seed
         learned = self.full(self.opt.mean)
-        base_res, learned_res = runner.run([(scen, scen.baseline, seed, math.inf), (scen, learned, seed, math.inf)])
+        seeds = ([self.seed_of(HELDOUT_SEEDS + n) for n in range(self.config.heldout_terrains)] if self.stochastic
+                 else [scen.model.terrain.seed])
+        results = runner.run([(scen, p, seed, math.inf) for p in (scen.baseline, learned) for seed in seeds])
+        base, lrn = results[:len(seeds)], results[len(seeds):]
         write_params(self.out / "learned_params.toml", learned,
                      f"learned by hyq-cosim ({self.config.algorithm}) on {scen.name}, {self.rollouts} rollouts")
         paths = learning_figures(self.history, scen.baseline, scen.name, self.out)
-        improvement = (1 - learned_res["cot_mech"] / base_res["cot_mech"]) if base_res["cot_mech"] > 0 else math.nan
         c = self.config
         summary = {
             "scenario": scen.name, "algorithm": c.algorithm, "groups": list(c.groups), "init": c.init,
             "seed": c.seed, "rollouts": self.rollouts, "updates": len(self.history) - 1,
             "exploration_time_s": self.exploration_time, "wall_s": self.wall_before,
-            "baseline_cot": base_res["cot_mech"], "learned_cot": learned_res["cot_mech"],
-            "cot_improvement": improvement, "baseline_cost": base_res["cost"], "learned_cost": learned_res["cost"],
-            "baseline_speed_mps": base_res["mean_speed_mps"], "learned_speed_mps": learned_res["mean_speed_mps"],
-            "baseline_terms": base_res["terms"], "learned_terms": learned_res["terms"],
-            "converged": bool(self.opt.converged), "learned_status": learned_res["status"],
+            "terrain_noise": c.terrain_noise, "elite_handling": c.elite_handling,
+            "validation_terrains": c.validation_terrains, "evaluation_terrain_seeds": seeds,
+            **_comparison(base, lrn),
+            "baseline_terms": _mean_terms(base), "learned_terms": _mean_terms(lrn),
+            "converged": bool(self.opt.converged), "learned_status": lrn[0]["status"],
+            "learned_statuses": [r["status"] for r in lrn],
             "learned_gait": {name: float(learned[VARIABLE_NAMES.index(name)])
                              for name in ("step_height", "step_length", "step_frequency", "duty_factor")},
             "learned_params": params_to_dict(learned), "figures": [p.name for p in paths],
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
         return summary
+
+
+def _mean_terms(results: list[dict]) -> dict:
+    keys = set().union(*(r["terms"] for r in results))
+    return {k: float(np.mean([r["terms"].get(k, math.nan) for r in results])) for k in sorted(keys)}
+
+
+def _comparison(base: list[dict], learned: list[dict]) -> dict:
+    """Baseline vs learned: means (and std and the improvement's standard error over several terrains)."""
+    out = {}
+    for key, name in (("cot_mech", "cot"), ("cot_hydraulic", "cot_hydraulic"), ("cost", "cost"),
+                      ("mean_speed_mps", "speed_mps")):
+        b = np.array([r[key] for r in base], float)
+        lv = np.array([r[key] for r in learned], float)
+        out[f"baseline_{name}"], out[f"learned_{name}"] = float(np.mean(b)), float(np.mean(lv))
+        if len(base) > 1:
+            out[f"baseline_{name}_std"], out[f"learned_{name}_std"] = float(np.std(b, ddof=1)), float(np.std(lv, ddof=1))
+    b = np.array([r["cot_mech"] for r in base], float)
+    lv = np.array([r["cot_mech"] for r in learned], float)
+    out["cot_improvement"] = float(1 - lv.mean() / b.mean()) if b.mean() > 0 else math.nan
+    if len(base) > 1:      # paired per terrain: the terrain's own difficulty cancels
+        per = 1 - lv / b
+        out["cot_improvement_stderr"] = float(np.std(per, ddof=1) / math.sqrt(len(per)))
+    out["learned_failures"] = sum(r["status"] in ("fell", "failed") for r in learned)
+    out["baseline_failures"] = sum(r["status"] in ("fell", "failed") for r in base)
+    return out
 
 
 class _ProgressBar:
@@ -340,17 +418,21 @@ def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, pr
 def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2", groups=GROUPS,
           init: str = "baseline", seed: int = 1, workers: int | None = None, scheduler: str | None = None,
           max_rollouts: int = 120, max_time: float | None = None, tol: float = 1e-2,
-          rollout_duration: float | None = None, out: str | Path | None = None, progress: bool = True,
-          rollout=evaluate_rollout) -> LearnResult:
+          rollout_duration: float | None = None, terrain_noise: str = "auto", elite_handling: str = "auto",
+          validation_terrains: int | None = None, heldout_terrains: int = 5, out: str | Path | None = None,
+          progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
     """Learn gait parameters, swing impedance and trunk gains on a scenario; see the module docstring.
 
     ``workers``: local processes (default: all cores); ``scheduler``: a Dask scheduler address instead.
     ``out``: the run directory (default ``runs/learn-<scenario>-<algorithm>-<seed>``); it must not hold a
     run already (use :func:`resume`). ``rollout(scenario, params, seed, policy_cost) -> dict`` replaces
     the co-simulated rollout (for analytic studies and tests; it must be picklable for a pool).
+    Terrain noise (stochastic scenarios): ``terrain_noise``, ``elite_handling``, ``validation_terrains`` and
+    ``heldout_terrains`` (see :meth:`LearnConfig.resolved`; ``auto`` keeps flat runs the seed's PI²).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
-    config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration)
+    config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
+                         terrain_noise, elite_handling, validation_terrains, heldout_terrains)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
