@@ -3,21 +3,44 @@
 fmpy reads, validates and extracts the FMU and instantiates it; after initialisation the fast path uses
 the FMU's raw function pointers (``set``, ``get``, ``do_step``) from the native chain (``chain.c``).
 fmpy's high-level methods are for set-up, tests and state save/restore, never for the 1 kHz loop.
+
+:func:`load_fmu` keeps one :class:`LoadedFMU` per FMU file content (keyed by its SHA-256) for the life of
+the process, so a worker that builds an actuator set for every rollout reads and unzips each FMU once.
+Instances are independent, so any number of them can come from one cached FMU. Instances are created
+with ``loggingOn = True``: what the FMU logs is kept in :attr:`FMUInstance.messages`, logged at debug
+level, and quoted in every :class:`FMUError`.
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
+import hashlib
+import logging
 import shutil
 import tempfile
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from fmpy import extract, read_model_description
 
+log = logging.getLogger(__name__)
+STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+
 
 class FMUError(RuntimeError):
-    """An FMU failed (instantiation, initialisation or a step); the message names FMU, instance and time."""
+    """An FMU failed (instantiation, initialisation or a step); the message names FMU, instance and time
+    and quotes what the FMU logged."""
+
+
+@dataclass(frozen=True)
+class UnitInfo:
+    """A unit as the FMU defines it: SI base-unit exponents, and value_SI = factor * value + offset."""
+    name: str
+    exponents: tuple[tuple[str, int], ...]     # non-zero (base unit, exponent) pairs, sorted
+    factor: float = 1.0
+    offset: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -28,13 +51,21 @@ class VariableInfo:
     variability: str
     unit: str | None
     size: int              # number of elements (1 for scalars)
+    type: str = "Float64"  # FMI type name: Float64 / Float32 / Int32 / ... (FMI 3), Real / Integer / ... (FMI 2)
+
+
+BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
 
 
 class LoadedFMU:
-    """An FMU file read, validated and extracted once; ``instantiate`` makes independent instances."""
+    """An FMU file read, validated and extracted once; ``instantiate`` makes independent instances.
 
-    def __init__(self, path: str | Path):
+    A context manager: leaving the block closes it (its extraction is deleted). FMUs from
+    :func:`load_fmu` are shared and stay until the process ends (their ``close`` does nothing)."""
+
+    def __init__(self, path: str | Path, *, shared: bool = False):
         self.path = Path(path)
+        self.shared = shared
         if not self.path.exists():
             raise FMUError(f"FMU {self.path} does not exist")
         try:
@@ -49,49 +80,126 @@ class LoadedFMU:
         self.model_identifier = self.md.coSimulation.modelIdentifier
         self._unzip = tempfile.mkdtemp(prefix=f"hyq_fmu_{self.model_identifier}_")
         extract(str(self.path), self._unzip)
+        self.units: dict[str, UnitInfo] = {}
+        for u in self.md.unitDefinitions:
+            b = u.baseUnit
+            exps = tuple(sorted((k, int(getattr(b, k))) for k in BASE_UNITS if b is not None and getattr(b, k)))
+            self.units[u.name] = UnitInfo(u.name, exps, float(b.factor) if b else 1.0, float(b.offset) if b else 0.0)
         self.variables: dict[str, VariableInfo] = {}
         for v in self.md.modelVariables:
             size = 1
             if getattr(v, "dimensions", None):
                 size = int(np.prod([int(d.start) if d.start is not None else 1 for d in v.dimensions]))
             unit = v.declaredType.unit if (v.unit is None and v.declaredType is not None) else v.unit
-            self.variables[v.name] = VariableInfo(v.name, v.valueReference, v.causality, v.variability, unit, size)
+            self.variables[v.name] = VariableInfo(v.name, v.valueReference, v.causality, v.variability, unit, size,
+                                                  str(v.type))
 
     @property
     def is_fmi3(self) -> bool:
         return self.fmi_version.startswith("3.")
 
+    @property
+    def float_type(self) -> str:
+        """The FMI type the native chain exchanges: Float64 (FMI 3) or Real (FMI 2)."""
+        return "Float64" if self.is_fmi3 else "Real"
+
     def instantiate(self, instance_name: str, parameters: dict[str, float] | None = None,
                     start_values: dict[str, object] | None = None, start_time: float = 0.0) -> "FMUInstance":
+        if getattr(self, "_unzip", None) is None:
+            raise FMUError(f"FMU {self.path} was closed")
         return FMUInstance(self, instance_name, parameters or {}, start_values or {}, start_time)
 
+    def close(self) -> None:
+        """Delete the extraction (idempotent; nothing for a shared FMU of :func:`load_fmu`)."""
+        if not self.shared:
+            self._remove()
+
+    def _remove(self) -> None:
+        unzip, self._unzip = getattr(self, "_unzip", None), None
+        if unzip:
+            shutil.rmtree(unzip, ignore_errors=True)
+
+    def __enter__(self) -> "LoadedFMU":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def __del__(self):
-        shutil.rmtree(getattr(self, "_unzip", ""), ignore_errors=True)
+        self._remove()
+
+
+_CACHE: dict[str, LoadedFMU] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def file_digest(path: str | Path) -> str:
+    """SHA-256 of a file's content: the key of the FMU cache (a rebuilt FMU gets a new entry)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def load_fmu(path: str | Path) -> LoadedFMU:
+    """The FMU at ``path``, read and extracted once per process and content (thread-safe); instances
+    made from it are independent. Use :class:`LoadedFMU` directly for an FMU of your own lifetime."""
+    path = Path(path)
+    if not path.exists():
+        raise FMUError(f"FMU {path} does not exist")
+    key = file_digest(path)
+    with _CACHE_LOCK:
+        fmu = _CACHE.get(key)
+        if fmu is None:
+            fmu = _CACHE[key] = LoadedFMU(path, shared=True)
+            log.debug("extracted %s (sha256 %s) to %s", path, key[:12], fmu._unzip)
+        return fmu
+
+
+def clear_fmu_cache() -> None:
+    """Forget (and delete the extractions of) every FMU :func:`load_fmu` loaded. Live instances keep
+    working: their shared libraries stay mapped."""
+    with _CACHE_LOCK:
+        for fmu in _CACHE.values():
+            fmu._remove()
+        _CACHE.clear()
+
+
+atexit.register(clear_fmu_cache)
 
 
 class FMUInstance:
-    """One initialised instance in step mode, with raw function pointers for the native chain."""
+    """One initialised instance in step mode, with raw function pointers for the native chain.
+
+    A context manager: leaving the block terminates and frees the instance (``close`` is idempotent)."""
 
     def __init__(self, fmu: LoadedFMU, name: str, parameters: dict, start_values: dict, start_time: float):
         self.fmu, self.name = fmu, name
         self.messages: list[str] = []
+        self.slave = None
         kw = dict(guid=fmu.md.guid, unzipDirectory=fmu._unzip, modelIdentifier=fmu.model_identifier,
                   instanceName=name)
-        if fmu.is_fmi3:
-            from fmpy.fmi3 import FMU3Slave
-            self.slave = FMU3Slave(**kw)
-            self.slave.instantiate(logMessage=self._log3)
-        else:
-            from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-            from fmpy.fmi2 import defaultCallbacks
-            self.slave = FMU2Slave(**kw)
-            callbacks = fmi2CallbackFunctions()
-            callbacks.logger = fmi2CallbackLoggerTYPE(self._log2)
-            callbacks.allocateMemory = defaultCallbacks.allocateMemory
-            callbacks.freeMemory = defaultCallbacks.freeMemory
-            self._callbacks = callbacks
-            self.slave.instantiate(callbacks=callbacks)
-            self.slave.setupExperiment(startTime=start_time)
+        try:
+            if fmu.is_fmi3:
+                from fmpy.fmi3 import FMU3Slave
+                slave = FMU3Slave(**kw)
+                slave.instantiate(loggingOn=True, logMessage=self._log3)
+            else:
+                from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+                from fmpy.fmi2 import defaultCallbacks
+                slave = FMU2Slave(**kw)
+                callbacks = fmi2CallbackFunctions()
+                callbacks.logger = fmi2CallbackLoggerTYPE(self._log2)
+                callbacks.allocateMemory = defaultCallbacks.allocateMemory
+                callbacks.freeMemory = defaultCallbacks.freeMemory
+                self._callbacks = callbacks
+                slave.instantiate(callbacks=callbacks, loggingOn=True)
+                slave.setupExperiment(startTime=start_time)
+        except Exception as exc:
+            raise FMUError(f"FMU {fmu.model_identifier} instance {name!r}: instantiation failed: {exc}"
+                           f"{self.quote_messages()}") from None
+        self.slave = slave
         try:
             values = {**start_values, **parameters}
             for key, value in values.items():
@@ -100,8 +208,10 @@ class FMUInstance:
                 self.slave.enterInitializationMode()
             self.slave.exitInitializationMode()
         except Exception as exc:
-            raise FMUError(f"FMU {fmu.model_identifier} instance {name!r}: initialisation failed: {exc}; "
-                           f"messages: {self.messages}") from None
+            error = exc if isinstance(exc, FMUError) else FMUError(
+                f"FMU {fmu.model_identifier} instance {name!r}: initialisation failed: {exc}{self.quote_messages()}")
+            self.close()
+            raise error from None
         dll = self.slave.dll
         prefix = "fmi3" if fmu.is_fmi3 else "fmi2"
         kind = "Float64" if fmu.is_fmi3 else "Real"
@@ -110,11 +220,24 @@ class FMUInstance:
         self.ptr_do_step = ctypes.cast(getattr(dll, f"{prefix}DoStep"), ctypes.c_void_p).value
         self.ptr_instance = ctypes.cast(self.slave.component, ctypes.c_void_p).value
 
+    def _record(self, status, category, message) -> None:
+        text = message.decode(errors="replace") if isinstance(message, bytes) else str(message)
+        cat = category.decode(errors="replace") if isinstance(category, bytes) else str(category)
+        self.messages.append(f"[{STATUS.get(int(status), status)}] {text}")
+        log.debug("FMU %s instance %r [%s %s]: %s", self.fmu.model_identifier, self.name,
+                  STATUS.get(int(status), status), cat, text)
+
     def _log3(self, env, status, category, message):
-        self.messages.append(message.decode(errors="replace") if isinstance(message, bytes) else str(message))
+        self._record(status, category, message)
 
     def _log2(self, env, instance_name, status, category, message):
-        self.messages.append(message.decode(errors="replace") if isinstance(message, bytes) else str(message))
+        self._record(status, category, message)
+
+    def quote_messages(self, last: int = 5) -> str:
+        """The FMU's last messages, for an error text ("" when it logged nothing)."""
+        if not self.messages:
+            return "; the FMU logged no message"
+        return "; the FMU logged: " + " | ".join(self.messages[-last:])
 
     def variable(self, name: str) -> VariableInfo:
         try:
@@ -127,23 +250,31 @@ class FMUInstance:
     def set(self, name: str, value) -> None:
         info = self.variable(name)
         values = np.broadcast_to(np.asarray(value, dtype=float), (info.size,)).tolist()
-        if self.fmu.is_fmi3:
-            self.slave.setFloat64([info.vr], values)
-        else:
-            self.slave.setReal([info.vr], values)
+        try:
+            if self.fmu.is_fmi3:
+                self.slave.setFloat64([info.vr], values)
+            else:
+                self.slave.setReal([info.vr], values)
+        except Exception as exc:
+            raise FMUError(f"FMU {self.fmu.model_identifier} instance {self.name!r}: setting {name} = {value!r} "
+                           f"failed: {exc}{self.quote_messages()}") from None
 
     def get(self, name: str) -> np.ndarray:
         info = self.variable(name)
-        if self.fmu.is_fmi3:
-            return np.array(self.slave.getFloat64([info.vr], nValues=info.size))
-        return np.array(self.slave.getReal([info.vr]))
+        try:
+            if self.fmu.is_fmi3:
+                return np.array(self.slave.getFloat64([info.vr], nValues=info.size))
+            return np.array(self.slave.getReal([info.vr]))
+        except Exception as exc:
+            raise FMUError(f"FMU {self.fmu.model_identifier} instance {self.name!r}: getting {name} failed: "
+                           f"{exc}{self.quote_messages()}") from None
 
     def do_step(self, t: float, h: float) -> None:
         try:
             self.slave.doStep(t, h)
         except Exception as exc:
             raise FMUError(f"FMU {self.fmu.model_identifier} instance {self.name!r} failed at t = {t:.6f} s: "
-                           f"{exc}; messages: {self.messages}") from None
+                           f"{exc}{self.quote_messages()}") from None
 
     def get_state(self):
         return self.slave.getFMUState()
@@ -155,10 +286,17 @@ class FMUInstance:
         self.slave.freeFMUState(state)
 
     def close(self) -> None:
-        if getattr(self, "slave", None) is not None:
+        """Terminate and free the instance (idempotent)."""
+        slave, self.slave = getattr(self, "slave", None), None
+        if slave is not None:
             try:
-                self.slave.terminate()
+                slave.terminate()
             except Exception:
-                pass
-            self.slave.freeInstance()
-            self.slave = None
+                pass            # already terminated, e.g. after an error: freeing is all that is left
+            slave.freeInstance()
+
+    def __enter__(self) -> "FMUInstance":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -25,8 +25,8 @@ import numpy as np
 
 from fmus.cbuild import build_shared_library
 
-from .contract import PortMap, ROLES, require_role
-from .fmu import FMUError, FMUInstance, LoadedFMU
+from .contract import PortMap, ROLES, port_scales, require_role
+from .fmu import FMUInstance, load_fmu
 from .linkage import hfe_linkage, kfe_linkage
 
 SETS_DIR = Path(__file__).parent / "sets"
@@ -69,7 +69,10 @@ def _chain_lib() -> ctypes.CDLL:
     lib.chain_create.argtypes = [i]
     lib.chain_free.argtypes = [vp]
     lib.chain_set_fmu.argtypes = [vp, i, i, vp, vp, vp, vp]
+    lib.chain_set_fmu.restype = i
     lib.chain_add_port.argtypes = [vp, i, i, ctypes.c_uint, vp, sz, d]
+    lib.chain_add_port.restype = i
+    lib.chain_limits.argtypes = [ctypes.POINTER(i), ctypes.POINTER(i)]
     lib.chain_set_linkage.argtypes = [vp, i, i] + [vp] * 10
     lib.chain_set_scale.argtypes = [vp, i, i, vp, vp, vp]
     lib.chain_set_index_copy.argtypes = [vp, i, i, i, vp, vp, vp]
@@ -110,7 +113,11 @@ def load_set_spec(name_or_path: str | Path) -> tuple[dict, Path]:
 
 
 class ActuatorSet:
-    """All 12 joints' actuators: in go setpoints and joint state, out joint torques and actuator signals."""
+    """All 12 joints' actuators: in go setpoints and joint state, out joint torques and actuator signals.
+
+    A context manager (``with ActuatorSet("hydraulic", joints) as s: ...``): leaving the block frees the
+    native chain and every FMU instance; ``close`` is idempotent. The FMUs are loaded through
+    :func:`actuators.fmu.load_fmu`, so building a set again in the same process unzips nothing."""
 
     def __init__(self, name_or_path: str | Path, joints: list[JointInfo], step: float = 1e-3):
         spec, base = load_set_spec(name_or_path)
@@ -134,17 +141,29 @@ class ActuatorSet:
             raise ValueError(f"actuator set {self.name}: needs at least one [[group]]")
         covered = np.zeros(nj, bool)
         stages = []
-        for g in groups:
-            stages += self._build_group(g, base, covered)
+        try:
+            for g in groups:
+                stages += self._build_group(g, base, covered)
+        except Exception:
+            self.close()               # the instances of the groups built so far
+            raise
         if not covered.all():
             missing = [j.name for j, c in zip(joints, covered) if not c]
             raise ValueError(f"actuator set {self.name}: no group drives joint(s) {missing}")
         lib = _chain_lib()
         self._lib = lib
         self._chain = lib.chain_create(len(stages))
-        for k, stage in enumerate(stages):
-            stage(lib, self._chain, k)
+        if not self._chain:
+            self.close()
+            raise ActuatorError(f"native chain: cannot allocate {len(stages)} stages")
+        try:
+            for k, stage in enumerate(stages):
+                stage(lib, self._chain, k)
+        except Exception:
+            self.close()
+            raise
         self._labels = [getattr(st, "label", "native chain stage") for st in stages]
+        self._stage_instances = [getattr(st, "instance", None) for st in stages]
         self._step = lib.chain_step
         self.time = 0.0
 
@@ -196,8 +215,9 @@ class ActuatorSet:
             if "fmu" not in r:
                 raise ValueError(f"actuator set {self.name}: group {name!r} role {role!r} needs fmu = ...")
             pm = PortMap.load(base / r["port_map"]) if "port_map" in r else PortMap()
-            fmu = LoadedFMU(_resolve_fmu(r["fmu"], n, base))
+            fmu = load_fmu(_resolve_fmu(r["fmu"], n, base))     # read and unzipped once per process
             require_role(fmu, role, n, pm)
+            scales = port_scales(fmu, role, pm)
             sizes = {fmu.variables[pm.name(p)].size for p in list(inputs) + list(outputs)}
             per_joint = sizes == {1} and n > 1
             params = {**pm.parameters, **r.get("parameters", {})}
@@ -207,9 +227,9 @@ class ActuatorSet:
                 inst = fmu.instantiate(f"{self.name}.{name}.{role}" + (f"[{c}]" if per_joint else ""), params)
                 created.append(inst)
                 m = 1 if per_joint else n
-                stages.append(self._fmu_stage(inst, pm, inputs, outputs, c if per_joint else 0, m))
+                stages.append(self._fmu_stage(inst, pm, scales, inputs, outputs, c if per_joint else 0, m))
             self.instances += created
-            return created, pm
+            return created, pm, scales
 
         fmu_role("joint_controller", {k: b[k] for k in ("q_d", "qd_d", "tau_ff", "kp", "kd", "q", "qd", "p_A", "p_B",
                                                         "lever")}, {"u": b["u"], "tau_ref": b["tau_ref"]})
@@ -219,17 +239,17 @@ class ActuatorSet:
             fmu_role("valve", {"u": b["u"]}, {"xv": b["xv"]})
             outs = {k: b[k] for k in ("p_A", "p_B", "Q_s", "Q_r")}
             if chain_type == "cylinder":
-                actuator, pm = fmu_role("cylinder", {"xv": b["xv"], "x": b["x"], "xdot": b["xdot"]},
+                actuator, pm, scales = fmu_role("cylinder", {"xv": b["xv"], "x": b["x"], "xdot": b["xdot"]},
                                         {"F": b["F"], **outs})
                 stages.append(lambda lib, ch, k: lib.chain_set_scale(ch, k, n, _addr(b["F"]), _addr(b["lever"]),
                                                                      _addr(b["tau"])))
             else:
-                actuator, pm = fmu_role("vane", {"xv": b["xv"], "theta": b["q"], "theta_dot": b["qd"]},
+                actuator, pm, scales = fmu_role("vane", {"xv": b["xv"], "theta": b["q"], "theta_dot": b["qd"]},
                                         {"tau": b["tau"], **outs})
             # initial pressures for the first controller step (through the port map, one value per joint
             # from an array FMU or from each scalar instance), and supply/tank pressures for the power
             for key in ("p_A", "p_B"):
-                b[key][:] = np.concatenate([inst.get(pm.name(key)) for inst in actuator]) * pm.scale.get(key, 1.0)
+                b[key][:] = np.concatenate([inst.get(pm.name(key)) for inst in actuator]) * scales[key]
             for attr, var in ((self.supply_pressure, "p_s"), (self.tank_pressure, "p_t")):
                 if var in actuator[0].fmu.variables:
                     attr[idx] = actuator[0].get(var)[0]
@@ -253,18 +273,29 @@ class ActuatorSet:
                                                         _addr(b["xdot"]), _addr(b["lever"]), _addr(a), _addr(bb),
                                                         _addr(g0), _addr(sg), _addr(c0))
 
-    def _fmu_stage(self, inst: FMUInstance, pm: PortMap, inputs: dict, outputs: dict, element: int, m: int):
+    def _fmu_stage(self, inst: FMUInstance, pm: PortMap, scales: dict[str, float], inputs: dict, outputs: dict,
+                   element: int, m: int):
         version = 3 if inst.fmu.is_fmi3 else 2
+        label = f"FMU {inst.fmu.model_identifier} instance {inst.name!r}"
 
         def setup(lib, ch, k):
-            lib.chain_set_fmu(ch, k, version, inst.ptr_instance, inst.ptr_set, inst.ptr_get, inst.ptr_do_step)
+            if lib.chain_set_fmu(ch, k, version, inst.ptr_instance, inst.ptr_set, inst.ptr_get, inst.ptr_do_step):
+                raise ActuatorError(f"native chain: cannot place {label} at stage {k}")
             for is_out, ports in ((0, inputs), (1, outputs)):
                 for port, buf in ports.items():
                     vr = inst.fmu.variables[pm.name(port)].vr
-                    scale = pm.scale.get(port, 1.0)
+                    scale = scales[port]
                     # inputs: FMU value = canonical / scale; outputs: canonical = scale * FMU value
-                    lib.chain_add_port(ch, k, is_out, vr, _addr(buf, element), m, scale if is_out else 1.0 / scale)
-        setup.label = f"FMU {inst.fmu.model_identifier} instance {inst.name!r}"
+                    rc = lib.chain_add_port(ch, k, is_out, vr, _addr(buf, element), m, scale if is_out else 1.0 / scale)
+                    if rc:
+                        max_ports, max_values = ctypes.c_int(), ctypes.c_int()
+                        lib.chain_limits(ctypes.byref(max_ports), ctypes.byref(max_values))
+                        why = {-1: f"more than {max_ports.value} {'output' if is_out else 'input'} ports per FMU",
+                               -2: f"{m} values in one port, more than the {max_values.value} of the native "
+                                   "chain's scratch buffer (a scaled port of that size)",
+                               -3: f"stage {k} is not an FMU stage or does not exist"}.get(rc, f"error {rc}")
+                        raise ActuatorError(f"native chain: port {port!r} of {label}: {why}")
+        setup.label = label
         setup.instance = inst
         return setup
 
@@ -275,6 +306,8 @@ class ActuatorSet:
 
     def step(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """One communication step from the joint state at its start; returns the joint torques."""
+        if not self._chain:
+            raise ActuatorError(f"actuator set {self.name} was closed")
         self.q[:] = q
         self.qd[:] = qd
         rc = self._step(self._chain, self.time, self.step_size)
@@ -285,20 +318,28 @@ class ActuatorSet:
         return self.tau
 
     def _describe_failure(self, stage: int, status: int) -> str:
-        msgs = [m for inst in self.instances for m in inst.messages]
-        return f"{self._labels[stage]} failed at t = {self.time:.6f} s (FMI status {status}); messages: {msgs[-3:]}"
+        inst = self._stage_instances[stage]
+        said = inst.quote_messages() if inst is not None else ""
+        return f"{self._labels[stage]} failed at t = {self.time:.6f} s (FMI status {status}){said}"
 
     def hydraulic_power(self) -> np.ndarray:
         """Per joint mean hydraulic power drawn over the last step, p_s Q_s - p_t Q_r [W] (NaN for ideal)."""
         return self.supply_pressure * self.signals["Q_s"] - self.tank_pressure * self.signals["Q_r"]
 
     def close(self) -> None:
+        """Free the native chain and every FMU instance (idempotent)."""
         if getattr(self, "_chain", None):
             self._lib.chain_free(self._chain)
             self._chain = None
-        for inst in self.instances:
+        for inst in getattr(self, "instances", []):
             inst.close()
         self.instances = []
+
+    def __enter__(self) -> "ActuatorSet":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def __del__(self):
         try:

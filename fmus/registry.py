@@ -16,7 +16,7 @@ import uuid
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from xml.sax.saxutils import escape
+from xml.sax.saxutils import escape, quoteattr
 
 from .cbuild import BuildError, build_shared_library, cache_dir
 
@@ -50,6 +50,8 @@ class Variable:
     min: float | None
     max: float | None
     size: int | None = None      # fixed array size (overrides the build's n)
+    init_depends: tuple[str, ...] | None = None   # outputs: the knowns their initial value depends on
+
 
     def count(self, n: int) -> int:
         return self.size if self.size else (n if self.array else 1)
@@ -94,9 +96,20 @@ def load_spec(name: str) -> ModelSpec:
         unit = v.get("unit", "1")
         if unit not in UNITS:
             raise ValueError(f"{where}: unit {unit!r} is not in fmus.registry.UNITS")
+        depends = v.get("init_depends")     # absent: depends on every known (FMI's default)
+        if depends is not None and v["causality"] != "output":
+            raise ValueError(f"{where}: only outputs list init_depends (the inputs and parameters their value "
+                             "in Initialization Mode is computed from; [] for none)")
         variables.append(Variable(v["name"], v["causality"], i + 1, bool(v.get("array", False) or v.get("size")),
                                   float(v.get("start", 0.0)), unit, v.get("description", ""),
-                                  v.get("min"), v.get("max"), v.get("size")))
+                                  v.get("min"), v.get("max"), v.get("size"),
+                                  tuple(depends) if depends is not None else None))
+    knowns = {v.name for v in variables if v.causality in ("parameter", "tunable", "input")} | {"time"}
+    for v in variables:
+        unknown = set(v.init_depends or ()) - knowns
+        if unknown:
+            raise ValueError(f"{path}: output {v.name!r}: init_depends names {sorted(unknown)}, which are not "
+                             "inputs, parameters or time")
     return ModelSpec(data["model"]["name"], data["model"]["description"], folder, tuple(variables))
 
 
@@ -114,11 +127,13 @@ def vars_header(spec: ModelSpec, n: int) -> str:
              "#ifndef HYQ_VARS_H", "#define HYQ_VARS_H", "#include <math.h>",
              f"#define N_ACT {n}", f'#define MODEL_TOKEN "{_token(spec, n)}"',
              "enum { VAR_PARAMETER, VAR_TUNABLE, VAR_INPUT, VAR_OUTPUT, VAR_LOCAL };",
-             "typedef struct { unsigned vr, offset, count; int kind; } VarInfo;"]
+             "typedef struct { unsigned vr, offset, count; int kind; const char *name; } VarInfo;",
+             'static const char *const KIND_NAMES[] = {"a fixed parameter", "a tunable parameter", "an input", '
+             '"an output", "a calculated local"};']
     offset, table, start, macros = 0, [], [], []
     for v in spec.variables:
         count = v.count(n)
-        table.append(f"    {{{v.vr}, {offset}, {count}, {KIND[v.causality]}}}, /* {v.name} */")
+        table.append(f'    {{{v.vr}, {offset}, {count}, {KIND[v.causality]}, "{v.name}"}},')
         start += [_fmt(v.start)] * count
         macros.append(f"#define {v.name}_ (m->v + {offset})" if v.array else f"#define {v.name}_ (m->v[{offset}])")
         offset += count
@@ -141,7 +156,10 @@ def model_description(spec: ModelSpec, n: int, step: float = 1e-3) -> str:
             exps = " ".join(f'{k}="{v:g}"' for k, v in UNITS[u].items() if v)
             out.append(f'    <Unit name="{escape(u)}"><BaseUnit {exps}/></Unit>')
         out.append("  </UnitDefinitions>")
-    out += [f'  <DefaultExperiment startTime="0" stopTime="0.1" stepSize="{step:g}"/>',
+    out += ["  <LogCategories>",
+            '    <Category name="logStatusError" description="why a call returned fmi3Error"/>',
+            "  </LogCategories>",
+            f'  <DefaultExperiment startTime="0" stopTime="0.1" stepSize="{step:g}"/>',
             "  <ModelVariables>",
             '    <Float64 name="time" valueReference="0" causality="independent" variability="continuous" '
             'description="simulation time"/>']
@@ -152,7 +170,8 @@ def model_description(spec: ModelSpec, n: int, step: float = 1e-3) -> str:
         elif v.causality == "tunable":
             attrs += ['causality="parameter"', 'variability="tunable"']
         elif v.causality == "local":
-            attrs += ['causality="local"', 'variability="continuous"', 'initial="exact"']
+            # internal states, computed in Initialization Mode and never settable
+            attrs += ['causality="local"', 'variability="continuous"', 'initial="calculated"']
         else:
             attrs += [f'causality="{v.causality}"', 'variability="continuous"']
         if v.description:
@@ -165,17 +184,47 @@ def model_description(spec: ModelSpec, n: int, step: float = 1e-3) -> str:
             attrs.append(f'max="{v.max!r}"')
         if v.causality == "output":
             attrs.append('initial="calculated"')
-        else:
+        elif v.causality != "local":
             attrs.append('start="' + " ".join([repr(v.start)] * v.count(n)) + '"')
         body = f'<Dimension start="{v.count(n)}"/>' if v.array else ""
         out.append(f"    <Float64 {' '.join(attrs)}>{body}</Float64>" if body else f"    <Float64 {' '.join(attrs)}/>")
     out.append("  </ModelVariables>")
     out.append("  <ModelStructure>")
     outputs = [v for v in spec.variables if v.causality == "output"]
-    out += [f'    <Output valueReference="{v.vr}"/>' for v in outputs]
-    out += [f'    <InitialUnknown valueReference="{v.vr}"/>' for v in outputs]
+    vr_of = {v.name: v.vr for v in spec.variables} | {"time": 0}
+    # At a communication point no output depends on an input: outputs change only in fmi3DoStep (the
+    # inputs act over the step that follows), so an importer may close loops without iteration.
+    out += [f'    <Output valueReference="{v.vr}" dependencies=""/>' for v in outputs]
+    # In Initialization Mode each output is computed from the knowns it lists (variables.toml)
+    # (no init_depends: the attribute is left out, which means "depends on every known")
+    for v in outputs:
+        deps = "" if v.init_depends is None else (
+            ' dependencies="' + " ".join(str(vr) for vr in sorted(vr_of[d] for d in v.init_depends)) + '"')
+        out.append(f'    <InitialUnknown valueReference="{v.vr}"{deps}/>')
     out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
     return "\n".join(out)
+
+
+def build_description(name: str, c_files: list[str], flags: tuple[str, ...] = ()) -> str:
+    """``sources/buildDescription.xml``: every C file the binary is compiled from and every flag it is
+    compiled with (``-DNAME[=VALUE]`` as preprocessor definitions, other flags as compiler options), so
+    an importer can rebuild the binary from the FMU alone. Headers are in ``sources/``; libm is linked."""
+    defines, options = [], []
+    for f in flags:
+        if f.startswith("-D"):
+            key, _, value = f[2:].partition("=")
+            defines.append(f'      <PreprocessorDefinition name="{escape(key)}"'
+                           + (f' value={quoteattr(value)}' if value else "") + "/>")
+        else:
+            options.append(f)
+    opts = f" compilerOptions={quoteattr(' '.join(options))}" if options else ""
+    return "\n".join([
+        '<?xml version="1.0" encoding="UTF-8"?>', '<fmiBuildDescription fmiVersion="3.0">',
+        f'  <BuildConfiguration modelIdentifier="{name}">', f'    <SourceFileSet language="C99"{opts}>',
+        *[f'      <SourceFile name="{escape(c)}"/>' for c in c_files], *defines,
+        '      <IncludeDirectory name="."/>', "    </SourceFileSet>",
+        '    <Library name="m" external="true" description="the C math library (-lm)"/>',
+        "  </BuildConfiguration>", "</fmiBuildDescription>", ""])
 
 
 def _fmi_headers() -> Path:
@@ -214,15 +263,11 @@ def build_fmu(name: str, n: int = 12, force: bool = False, extra_sources: tuple[
     for s in sources:
         shutil.copy(s, gen / s.name)
     (gen / "vars.h").write_text(gen_src)
-    (gen / "buildDescription.xml").write_text(
-        '<?xml version="1.0" encoding="UTF-8"?>\n<fmiBuildDescription fmiVersion="3.0">\n'
-        f'  <BuildConfiguration modelIdentifier="{name}">\n    <SourceFileSet language="C99">\n'
-        '      <SourceFile name="model.c"/>\n      <SourceFile name="fmi3_cs.c"/>\n    </SourceFileSet>\n'
-        '  </BuildConfiguration>\n</fmiBuildDescription>\n')
-    bin_dir = work / "binaries" / PLATFORM
-    bin_dir.mkdir(parents=True, exist_ok=True)
     c_files = [gen / "model.c", gen / "fmi3_cs.c"] + [gen / Path(e).name for e in extra_sources
                                                         if Path(e).suffix == ".c"]
+    (gen / "buildDescription.xml").write_text(build_description(name, [f.name for f in c_files], extra_flags))
+    bin_dir = work / "binaries" / PLATFORM
+    bin_dir.mkdir(parents=True, exist_ok=True)
     build_shared_library(name, c_files, include_dirs=[gen, _fmi_headers()], extra_flags=tuple(extra_flags),
                          force=True, out_dir=bin_dir)
     (work / "modelDescription.xml").write_text(md)

@@ -148,7 +148,8 @@ def test_failing_fmu_in_the_chain_names_it_and_the_time():
     s.set_setpoints(HOME, Z, Z, Z, Z)
     s.step(HOME, Z)
     q = HOME.copy()
-    q[1] = np.nan                                   # a broken joint angle reaches the cylinder
-    with pytest.raises(ActuatorError, match=r"cylinder_hydraulic instance 'hydraulic.hfe_kfe.cylinder'.*t = 0\.001"):
+    q[1] = np.nan                  # a broken joint angle: the first FMU it reaches, the board, refuses it
+    with pytest.raises(ActuatorError, match=r"joint_controller instance 'hydraulic.hfe_kfe.joint_controller'.*"
+                                            r"t = 0\.001.*the FMU logged: .*q\[0\] = nan is not a finite number"):
         s.step(q, Z)
     s.close()

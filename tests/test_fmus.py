@@ -195,9 +195,10 @@ def test_state_save_restore_reproduces_a_trajectory_and_instances_are_independen
 
 def test_a_failing_fmu_names_fmu_instance_and_time():
     jc = instance("joint_controller", 1)
+    jc.do_step(0.0, 1e-3)
     jc.set("lever", 0.0)                         # impossible linkage lever
-    with pytest.raises(FMUError, match=r"joint_controller.*test_joint_controller.*t = 0\.002"):
-        jc.do_step(0.002, 1e-3)
+    with pytest.raises(FMUError, match=r"joint_controller.*test_joint_controller.*t = 0\.001.*lever of joint 0"):
+        jc.do_step(1e-3, 1e-3)
 
 
 def test_bad_parameter_fails_initialisation_with_its_name():

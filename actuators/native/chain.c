@@ -71,9 +71,19 @@ EXPORT int chain_set_fmu(Chain *c, int k, int fmi_version, void *instance, void 
     return 0;
 }
 
+#define SCRATCH_VALUES ((int)(sizeof(((Chain *)0)->scratch) / sizeof(double)))
+
+/* The limits behind chain_add_port's error codes, for the caller's error message. */
+EXPORT void chain_limits(int *max_ports, int *max_values) { *max_ports = MAX_PORTS; *max_values = SCRATCH_VALUES; }
+
+/* Returns 0, -1 (more than MAX_PORTS inputs or outputs), -2 (more values than the scratch buffer holds)
+ * or -3 (k is not an FMU stage set by chain_set_fmu). A port that is not added would silently never be
+ * exchanged, so the caller must treat every non-zero code as an error. */
 EXPORT int chain_add_port(Chain *c, int k, int is_output, unsigned vr, double *buf, size_t count, double scale) {
+    if (k < 0 || k >= c->n_stages) return -3;
     Stage *s = &c->stages[k];
-    if (count > sizeof(c->scratch) / sizeof(double)) return -2;
+    if (s->type != STAGE_FMI3 && s->type != STAGE_FMI2) return -3;
+    if (count > (size_t)SCRATCH_VALUES) return -2;
     if (is_output) {
         if (s->n_out >= MAX_PORTS) return -1;
         s->out_vr[s->n_out] = vr; s->out_buf[s->n_out] = buf; s->out_n[s->n_out] = count;

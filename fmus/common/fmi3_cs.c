@@ -4,7 +4,14 @@
  * variable table VARS[], START[], MODEL_TOKEN). Only Float64 variables exist; the functions of other
  * types and of Model Exchange / Scheduled Execution exist (importers such as fmpy resolve every symbol)
  * and report that they are not supported. No global state: any number of instances per process.
+ *
+ * The FMI 3.0 state machine is enforced (Instantiated -> Initialization Mode -> Step Mode -> Terminated;
+ * a call in the wrong state, or any call that returns fmi3Error, is logged and the instance enters
+ * Terminated). Outputs are computed in Initialization Mode on every get, from the parameters and inputs
+ * set so far. Non-finite values are refused at fmi3SetFloat64. The log callback is only called while
+ * logging is on (loggingOn at instantiation, fmi3SetDebugLogging).
  */
+#include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -24,13 +31,58 @@
 #define FP_FAST_END
 #endif
 
+#define LOG_CATEGORY "logStatusError"   /* the one category of modelDescription.xml's <LogCategories> */
+
+static const char *const PHASE_NAMES[] = {"Instantiated", "Initialization Mode", "Step Mode", "Terminated"};
+
+static void vlog(ModelInstance *m, const char *fmt, va_list ap) {
+    char buf[640];
+    int n = snprintf(buf, sizeof buf, "%s: ", m->name);
+    vsnprintf(buf + n, sizeof buf - (size_t)n, fmt, ap);
+    if (m->logging && m->log) m->log(m->env, fmi3Error, LOG_CATEGORY, buf);
+}
+
 void model_error(ModelInstance *m, const char *fmt, ...) {
-    char buf[512];
     va_list ap;
     va_start(ap, fmt);
-    vsnprintf(buf, sizeof buf, fmt, ap);
+    vlog(m, fmt, ap);
     va_end(ap);
-    if (m->log) m->log(m->env, fmi3Error, "logStatusError", buf);
+}
+
+/* Log, enter Terminated (FMI 3.0: an fmi3Error return in any state leads there) and return fmi3Error. */
+static fmi3Status fail(ModelInstance *m, const char *fmt, ...) {
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(m, fmt, ap);
+    va_end(ap);
+    m->phase = PHASE_TERMINATED;
+    m->failed = 1;
+    return fmi3Error;
+}
+
+/* 1 if the instance is in one of the states of `allowed` (a bit mask of 1 << PHASE_*), else log and fail. */
+static int in_phase(ModelInstance *m, const char *fn, unsigned allowed) {
+    if (allowed & (1u << m->phase)) return 1;
+    fail(m, "%s must not be called in state %s%s", fn, PHASE_NAMES[m->phase],
+         m->failed ? " (entered after an earlier error)" : "");
+    return 0;
+}
+#define BIT(p) (1u << (p))
+#define ANY_PHASE (BIT(PHASE_INSTANTIATED) | BIT(PHASE_INITIALIZATION) | BIT(PHASE_STEP) | BIT(PHASE_TERMINATED))
+
+int model_substeps(ModelInstance *m, double h, double dt_sub, long *ns) {
+    if (!(isfinite(dt_sub) && dt_sub > 0)) {
+        model_error(m, "dt_sub = %g s: the substep must be finite and > 0", dt_sub);
+        return 1;
+    }
+    double n = ceil(h / dt_sub - 1e-9);    /* in double first: h / dt_sub may not fit an integer */
+    if (!(n <= (double)MAX_SUBSTEPS)) {
+        model_error(m, "a step of h = %g s needs %.3g substeps of dt_sub = %g s, more than the %ld allowed: "
+                       "take shorter communication steps or a larger dt_sub", h, n, dt_sub, MAX_SUBSTEPS);
+        return 1;
+    }
+    *ns = n < 1 ? 1 : (long)n;
+    return 0;
 }
 
 static const VarInfo *find_var(fmi3ValueReference vr) {
@@ -43,8 +95,14 @@ const char *fmi3GetVersion(void) { return fmi3Version; }
 
 fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, size_t nCategories,
                                const fmi3String categories[]) {
-    (void)nCategories; (void)categories;
-    ((ModelInstance *)instance)->logging = loggingOn;
+    ModelInstance *m = (ModelInstance *)instance;
+    for (size_t i = 0; i < nCategories; i++)
+        if (!categories[i] || strcmp(categories[i], LOG_CATEGORY) != 0) {
+            m->logging = 1;   /* say why, even if logging was off */
+            return fail(m, "fmi3SetDebugLogging: unknown log category '%s' (this FMU has: " LOG_CATEGORY ")",
+                        categories[i] ? categories[i] : "(null)");
+        }
+    m->logging = loggingOn;
     return fmi3OK;
 }
 
@@ -57,13 +115,16 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                                          fmi3LogMessageCallback logMessage,
                                          fmi3IntermediateUpdateCallback intermediateUpdate) {
     (void)resourcePath; (void)visible; (void)earlyReturnAllowed; (void)requiredIntermediateVariables;
-    (void)nRequiredIntermediateVariables; (void)intermediateUpdate;
-    if (instantiationToken && strcmp(instantiationToken, MODEL_TOKEN) != 0) {
-        if (logMessage) logMessage(instanceEnvironment, fmi3Error, "logStatusError", "wrong instantiationToken");
-        return NULL;
-    }
-    if (eventModeUsed) {
-        if (logMessage) logMessage(instanceEnvironment, fmi3Error, "logStatusError", "event mode is not supported");
+    (void)intermediateUpdate;
+    const char *why = NULL;
+    if (!instantiationToken || strcmp(instantiationToken, MODEL_TOKEN) != 0)
+        why = "wrong instantiationToken: the binary does not belong to this modelDescription.xml";
+    else if (eventModeUsed)
+        why = "eventModeUsed = true, but this FMU has no event mode (hasEventMode = false)";
+    else if (nRequiredIntermediateVariables > 0)
+        why = "intermediate variables requested, but this FMU provides no intermediate update";
+    if (why) {
+        if (loggingOn && logMessage) logMessage(instanceEnvironment, fmi3Error, LOG_CATEGORY, why);
         return NULL;
     }
     ModelInstance *m = (ModelInstance *)calloc(1, sizeof(ModelInstance));
@@ -76,20 +137,23 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     m->env = instanceEnvironment;
     m->log = logMessage;
     m->logging = loggingOn;
+    m->phase = PHASE_INSTANTIATED;
     return m;
 }
 
-fmi3Instance fmi3InstantiateModelExchange(fmi3String a, fmi3String b, fmi3String c, fmi3Boolean d, fmi3Boolean e,
-                                          fmi3InstanceEnvironment f, fmi3LogMessageCallback g) {
-    (void)a; (void)b; (void)c; (void)d; (void)e; (void)f; (void)g;
+fmi3Instance fmi3InstantiateModelExchange(fmi3String a, fmi3String b, fmi3String c, fmi3Boolean d, fmi3Boolean loggingOn,
+                                          fmi3InstanceEnvironment env, fmi3LogMessageCallback log) {
+    (void)a; (void)b; (void)c; (void)d;
+    if (loggingOn && log) log(env, fmi3Error, LOG_CATEGORY, "this FMU implements only Co-Simulation, not Model Exchange");
     return NULL;
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(fmi3String a, fmi3String b, fmi3String c, fmi3Boolean d,
-                                               fmi3Boolean e, fmi3InstanceEnvironment f, fmi3LogMessageCallback g,
-                                               fmi3ClockUpdateCallback h, fmi3LockPreemptionCallback i,
-                                               fmi3UnlockPreemptionCallback j) {
-    (void)a; (void)b; (void)c; (void)d; (void)e; (void)f; (void)g; (void)h; (void)i; (void)j;
+                                               fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
+                                               fmi3LogMessageCallback log, fmi3ClockUpdateCallback h,
+                                               fmi3LockPreemptionCallback i, fmi3UnlockPreemptionCallback j) {
+    (void)a; (void)b; (void)c; (void)d; (void)h; (void)i; (void)j;
+    if (loggingOn && log) log(env, fmi3Error, LOG_CATEGORY, "this FMU implements only Co-Simulation, not Scheduled Execution");
     return NULL;
 }
 
@@ -103,69 +167,119 @@ void fmi3FreeInstance(fmi3Instance instance) {
 
 fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined, fmi3Float64 tolerance,
                                        fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
-    (void)toleranceDefined; (void)tolerance; (void)stopTimeDefined; (void)stopTime;
+    (void)toleranceDefined; (void)tolerance;
     ModelInstance *m = (ModelInstance *)instance;
+    if (!in_phase(m, "fmi3EnterInitializationMode", BIT(PHASE_INSTANTIATED))) return fmi3Error;
+    if (!isfinite(startTime)) return fail(m, "fmi3EnterInitializationMode: startTime = %g is not finite", startTime);
+    if (stopTimeDefined && !(stopTime >= startTime))
+        return fail(m, "fmi3EnterInitializationMode: stopTime = %g must be >= startTime = %g", stopTime, startTime);
     m->time = startTime;
-    m->phase = 1;
+    m->stop_time_defined = stopTimeDefined;
+    m->stop_time = stopTime;
+    m->phase = PHASE_INITIALIZATION;
     return fmi3OK;
 }
 
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
     ModelInstance *m = (ModelInstance *)instance;
-    if (model_initialize(m) != 0) { m->phase = 4; return fmi3Error; }
-    m->phase = 2;
+    if (!in_phase(m, "fmi3ExitInitializationMode", BIT(PHASE_INITIALIZATION))) return fmi3Error;
+    if (model_initialize(m) != 0) return fail(m, "fmi3ExitInitializationMode: initialisation failed");
+    m->phase = PHASE_STEP;
     return fmi3OK;
 }
 
-fmi3Status fmi3EnterEventMode(fmi3Instance instance) { (void)instance; return fmi3Error; }
+fmi3Status fmi3EnterEventMode(fmi3Instance instance) {
+    return fail((ModelInstance *)instance, "fmi3EnterEventMode: this FMU has no event mode (hasEventMode = false)");
+}
 
-fmi3Status fmi3Terminate(fmi3Instance instance) { ((ModelInstance *)instance)->phase = 3; return fmi3OK; }
+fmi3Status fmi3Terminate(fmi3Instance instance) {
+    ModelInstance *m = (ModelInstance *)instance;
+    if (!in_phase(m, "fmi3Terminate", BIT(PHASE_STEP))) return fmi3Error;
+    m->phase = PHASE_TERMINATED;
+    return fmi3OK;
+}
 
 fmi3Status fmi3Reset(fmi3Instance instance) {
     ModelInstance *m = (ModelInstance *)instance;
     memcpy(m->v, START, NV * sizeof(double));
     m->time = 0;
-    m->phase = 0;
+    m->phase = PHASE_INSTANTIATED;
+    m->failed = 0;
+    m->stop_time_defined = 0;
     return fmi3OK;
+}
+
+/* The variables of vr[0..nvr) exist and hold exactly nValues values (FMI 3.0: nValues is their total). */
+static int check_refs(ModelInstance *m, const char *fn, const fmi3ValueReference vr[], size_t nvr, size_t nValues,
+                      int time_allowed) {
+    size_t total = 0;
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] == 0 && time_allowed) { total += 1; continue; }
+        const VarInfo *info = find_var(vr[i]);
+        if (!info) {
+            fail(m, "%s: no Float64 variable has value reference %u%s", fn, (unsigned)vr[i],
+                 vr[i] == 0 ? " that can be set (0 is the independent variable time)" : "");
+            return 0;
+        }
+        total += info->count;
+    }
+    if (total != nValues) {
+        fail(m, "%s: nValues = %zu, but the %zu variable(s) referenced have %zu value(s) in total", fn, nValues, nvr, total);
+        return 0;
+    }
+    return 1;
 }
 
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 values[],
                           size_t nValues) {
     ModelInstance *m = (ModelInstance *)instance;
+    if (!in_phase(m, "fmi3GetFloat64", ANY_PHASE)) return fmi3Error;
+    if (!check_refs(m, "fmi3GetFloat64", vr, nvr, nValues, 1)) return fmi3Error;
+    /* Initialization Mode: outputs and states from the parameters and inputs set so far */
+    if (m->phase == PHASE_INITIALIZATION && model_initialize(m) != 0)
+        return fail(m, "fmi3GetFloat64: the initial values cannot be computed");
     size_t k = 0;
     for (size_t i = 0; i < nvr; i++) {
-        if (vr[i] == 0) { /* time */
-            if (k + 1 > nValues) return fmi3Error;
-            values[k++] = m->time;
-            continue;
-        }
+        if (vr[i] == 0) { values[k++] = m->time; continue; }
         const VarInfo *info = find_var(vr[i]);
-        if (!info || k + info->count > nValues) {
-            model_error(m, "fmi3GetFloat64: unknown value reference %u or too few values", (unsigned)vr[i]);
-            return fmi3Error;
-        }
         memcpy(values + k, m->v + info->offset, info->count * sizeof(double));
         k += info->count;
     }
     return fmi3OK;
 }
 
+/* May this variable be set in this state? (FMI 3.0: fixed parameters until Initialization Mode,
+ * tunable parameters and inputs also in Step Mode, outputs and calculated locals never.) */
+static int settable(const VarInfo *info, int phase) {
+    switch (info->kind) {
+    case VAR_PARAMETER: return phase <= PHASE_INITIALIZATION;
+    case VAR_TUNABLE:
+    case VAR_INPUT: return phase <= PHASE_STEP;
+    default: return 0;
+    }
+}
+
 fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
                           const fmi3Float64 values[], size_t nValues) {
     ModelInstance *m = (ModelInstance *)instance;
+    if (!in_phase(m, "fmi3SetFloat64", BIT(PHASE_INSTANTIATED) | BIT(PHASE_INITIALIZATION) | BIT(PHASE_STEP)))
+        return fmi3Error;
+    if (!check_refs(m, "fmi3SetFloat64", vr, nvr, nValues, 0)) return fmi3Error;
+    /* check everything first: a refused call changes nothing */
     size_t k = 0;
     for (size_t i = 0; i < nvr; i++) {
         const VarInfo *info = find_var(vr[i]);
-        if (!info || k + info->count > nValues) {
-            model_error(m, "fmi3SetFloat64: unknown value reference %u or too few values", (unsigned)vr[i]);
-            return fmi3Error;
-        }
-        /* inputs always; parameters only before the step mode; tunable parameters always */
-        if (info->kind == VAR_OUTPUT || info->kind == VAR_LOCAL ||
-            (info->kind == VAR_PARAMETER && m->phase >= 2)) {
-            model_error(m, "fmi3SetFloat64: variable %u cannot be set now", (unsigned)vr[i]);
-            return fmi3Error;
-        }
+        if (!settable(info, m->phase))
+            return fail(m, "fmi3SetFloat64: %s (value reference %u, %s) cannot be set in %s", info->name,
+                        (unsigned)vr[i], KIND_NAMES[info->kind], PHASE_NAMES[m->phase]);
+        for (unsigned e = 0; e < info->count; e++)
+            if (!isfinite(values[k + e]))
+                return fail(m, "fmi3SetFloat64: %s[%u] = %g is not a finite number", info->name, e, values[k + e]);
+        k += info->count;
+    }
+    k = 0;
+    for (size_t i = 0; i < nvr; i++) {
+        const VarInfo *info = find_var(vr[i]);
         memcpy(m->v + info->offset, values + k, info->count * sizeof(double));
         k += info->count;
     }
@@ -177,33 +291,72 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
                       fmi3Boolean *terminateSimulation, fmi3Boolean *earlyReturn, fmi3Float64 *lastSuccessfulTime) {
     (void)noSetFMUStatePriorToCurrentPoint;
     ModelInstance *m = (ModelInstance *)instance;
+    double t = currentCommunicationPoint, h = communicationStepSize;
     if (eventHandlingNeeded) *eventHandlingNeeded = fmi3False;
     if (terminateSimulation) *terminateSimulation = fmi3False;
     if (earlyReturn) *earlyReturn = fmi3False;
-    if (m->phase != 2) { model_error(m, "fmi3DoStep called outside step mode"); return fmi3Error; }
-    if (!(communicationStepSize > 0)) { model_error(m, "fmi3DoStep: step size must be > 0"); return fmi3Error; }
+    if (lastSuccessfulTime) *lastSuccessfulTime = m->time;
+    if (!in_phase(m, "fmi3DoStep", BIT(PHASE_STEP))) return fmi3Error;
+    if (!(isfinite(h) && h > 0))
+        return fail(m, "fmi3DoStep: communicationStepSize = %g s must be finite and > 0", h);
+    /* the step must start where the FMU is (up to rounding of the importer's time) */
+    double tol = fmin(1e-9 * fmax(1.0, fabs(m->time)), 1e-3 * h);
+    if (!(fabs(t - m->time) <= tol))
+        return fail(m, "fmi3DoStep: currentCommunicationPoint = %.17g s, but the FMU is at t = %.17g s "
+                       "(steps must follow each other; restore a state with fmi3SetFMUState to go back)", t, m->time);
+    if (m->stop_time_defined && t + h > m->stop_time + tol)
+        return fail(m, "fmi3DoStep: t + h = %.17g s is past stopTime = %.17g s", t + h, m->stop_time);
     FP_FAST_BEGIN
-    int rc = model_do_step(m, currentCommunicationPoint, communicationStepSize);
+    int rc = model_do_step(m, t, h);
     FP_FAST_END
-    if (rc != 0) {
-        m->phase = 4;
-        if (lastSuccessfulTime) *lastSuccessfulTime = m->time;
-        return fmi3Error;
-    }
-    m->time = currentCommunicationPoint + communicationStepSize;
+    if (rc != 0) return fail(m, "fmi3DoStep failed in [%g, %g] s", t, t + h);
+    m->time = t + h;
     if (lastSuccessfulTime) *lastSuccessfulTime = m->time;
     return fmi3OK;
 }
 
-/* ---- FMU state: a copy of v and the time ---- */
-typedef struct { double time; int phase; double v[NV]; } SavedState;
+/* ---- FMU state: a copy of v and the time, with a header that names the model and build ---- */
+#define STATE_MAGIC "hyqFMUs"
+typedef struct {
+    char magic[8];
+    char token[48];       /* MODEL_TOKEN: the model, its variables and array size */
+    unsigned nv;
+    int phase, failed, stop_time_defined;
+    double time, stop_time;
+    double v[NV];
+} SavedState;
+
+/* 1 if s is a state of this model and build, else log why and fail. */
+static int check_state(ModelInstance *m, const char *fn, const SavedState *s) {
+    if (!s) { fail(m, "%s: FMUState is a null pointer", fn); return 0; }
+    if (memcmp(s->magic, STATE_MAGIC, sizeof s->magic) != 0) {
+        fail(m, "%s: not an FMU state of a hyq-cosim FMU (garbage or another tool's state)", fn);
+        return 0;
+    }
+    if (strncmp(s->token, MODEL_TOKEN, sizeof s->token) != 0 || s->nv != NV) {
+        fail(m, "%s: the state belongs to another model or build (token %.40s, this FMU is %s)", fn, s->token, MODEL_TOKEN);
+        return 0;
+    }
+    if (s->phase < PHASE_INSTANTIATED || s->phase > PHASE_TERMINATED || !isfinite(s->time)) {
+        fail(m, "%s: the state is corrupt (state %d, time %g)", fn, s->phase, s->time);
+        return 0;
+    }
+    return 1;
+}
 
 fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
     ModelInstance *m = (ModelInstance *)instance;
-    SavedState *s = (SavedState *)(*FMUState ? *FMUState : malloc(sizeof(SavedState)));
-    if (!s) return fmi3Error;
+    SavedState *s = (SavedState *)*FMUState;
+    if (s && !check_state(m, "fmi3GetFMUState", s)) return fmi3Error;   /* never overwrite a foreign buffer */
+    if (!s && !(s = (SavedState *)calloc(1, sizeof(SavedState)))) return fail(m, "fmi3GetFMUState: out of memory");
+    memcpy(s->magic, STATE_MAGIC, sizeof s->magic);
+    strncpy(s->token, MODEL_TOKEN, sizeof s->token - 1);
+    s->nv = NV;
     s->time = m->time;
     s->phase = m->phase;
+    s->failed = m->failed;
+    s->stop_time_defined = m->stop_time_defined;
+    s->stop_time = m->stop_time;
     memcpy(s->v, m->v, NV * sizeof(double));
     *FMUState = s;
     return fmi3OK;
@@ -212,9 +365,12 @@ fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
 fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState) {
     ModelInstance *m = (ModelInstance *)instance;
     const SavedState *s = (const SavedState *)FMUState;
-    if (!s) return fmi3Error;
+    if (!check_state(m, "fmi3SetFMUState", s)) return fmi3Error;
     m->time = s->time;
     m->phase = s->phase;
+    m->failed = s->failed;
+    m->stop_time_defined = s->stop_time_defined;
+    m->stop_time = s->stop_time;
     memcpy(m->v, s->v, NV * sizeof(double));
     return fmi3OK;
 }
@@ -226,41 +382,54 @@ fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
 }
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size) {
-    (void)instance; (void)FMUState;
+    ModelInstance *m = (ModelInstance *)instance;
+    if (!check_state(m, "fmi3SerializedFMUStateSize", (const SavedState *)FMUState)) return fmi3Error;
     *size = sizeof(SavedState);
     return fmi3OK;
 }
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, fmi3Byte serializedState[], size_t size) {
-    (void)instance;
-    if (size < sizeof(SavedState)) return fmi3Error;
+    ModelInstance *m = (ModelInstance *)instance;
+    if (!check_state(m, "fmi3SerializeFMUState", (const SavedState *)FMUState)) return fmi3Error;
+    if (size < sizeof(SavedState))
+        return fail(m, "fmi3SerializeFMUState: buffer of %zu bytes, the state needs %zu", size, sizeof(SavedState));
     memcpy(serializedState, FMUState, sizeof(SavedState));
     return fmi3OK;
 }
 
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[], size_t size,
                                    fmi3FMUState *FMUState) {
-    (void)instance;
-    if (size < sizeof(SavedState)) return fmi3Error;
-    SavedState *s = (SavedState *)(*FMUState ? *FMUState : malloc(sizeof(SavedState)));
-    if (!s) return fmi3Error;
-    memcpy(s, serializedState, sizeof(SavedState));
+    ModelInstance *m = (ModelInstance *)instance;
+    if (size != sizeof(SavedState))
+        return fail(m, "fmi3DeserializeFMUState: %zu bytes, but a state of this FMU has %zu "
+                       "(a state of another model or build, or not a state)", size, sizeof(SavedState));
+    SavedState tmp;
+    memcpy(&tmp, serializedState, sizeof tmp);
+    if (!check_state(m, "fmi3DeserializeFMUState", &tmp)) return fmi3Error;
+    SavedState *s = (SavedState *)*FMUState;
+    if (s && !check_state(m, "fmi3DeserializeFMUState (target FMUState)", s)) return fmi3Error;
+    if (!s && !(s = (SavedState *)malloc(sizeof(SavedState)))) return fail(m, "fmi3DeserializeFMUState: out of memory");
+    memcpy(s, &tmp, sizeof tmp);
     *FMUState = s;
     return fmi3OK;
 }
 
-/* ---- everything this FMU does not support ---- */
+/* ---- everything this FMU does not support: fmi3Error with the reason logged ---- */
+static fmi3Status unsupported(fmi3Instance instance, const char *fn, const char *why) {
+    return fail((ModelInstance *)instance, "%s is not supported: %s", fn, why);
+}
+#define NOT_FLOAT64 "every variable of this FMU is Float64"
 #define NO_VARS_GET(Name, T)                                                                                   \
     fmi3Status fmi3Get##Name(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, T values[],     \
                              size_t nValues) {                                                                 \
-        (void)instance; (void)vr; (void)values; (void)nValues;                                                 \
-        return nvr ? fmi3Error : fmi3OK;                                                                       \
+        (void)vr; (void)values; (void)nValues;                                                                 \
+        return nvr ? unsupported(instance, __func__, NOT_FLOAT64) : fmi3OK;                                    \
     }
 #define NO_VARS_SET(Name, T)                                                                                   \
     fmi3Status fmi3Set##Name(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, const T values[], \
                              size_t nValues) {                                                                 \
-        (void)instance; (void)vr; (void)values; (void)nValues;                                                 \
-        return nvr ? fmi3Error : fmi3OK;                                                                       \
+        (void)vr; (void)values; (void)nValues;                                                                 \
+        return nvr ? unsupported(instance, __func__, NOT_FLOAT64) : fmi3OK;                                    \
     }
 #define NO_VARS(Name, T) NO_VARS_GET(Name, T) NO_VARS_SET(Name, T)
 NO_VARS(Float32, fmi3Float32)
@@ -277,53 +446,55 @@ NO_VARS(String, fmi3String)
 
 fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, size_t valueSizes[],
                          fmi3Binary values[], size_t nValues) {
-    (void)instance; (void)vr; (void)valueSizes; (void)values; (void)nValues;
-    return nvr ? fmi3Error : fmi3OK;
+    (void)vr; (void)valueSizes; (void)values; (void)nValues;
+    return nvr ? unsupported(instance, __func__, NOT_FLOAT64) : fmi3OK;
 }
 fmi3Status fmi3SetBinary(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, const size_t valueSizes[],
                          const fmi3Binary values[], size_t nValues) {
-    (void)instance; (void)vr; (void)valueSizes; (void)values; (void)nValues;
-    return nvr ? fmi3Error : fmi3OK;
+    (void)vr; (void)valueSizes; (void)values; (void)nValues;
+    return nvr ? unsupported(instance, __func__, NOT_FLOAT64) : fmi3OK;
 }
 fmi3Status fmi3GetClock(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Clock values[]) {
-    (void)instance; (void)vr; (void)values;
-    return nvr ? fmi3Error : fmi3OK;
+    (void)vr; (void)values;
+    return nvr ? unsupported(instance, __func__, "this FMU has no clocks") : fmi3OK;
 }
 fmi3Status fmi3SetClock(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, const fmi3Clock values[]) {
-    (void)instance; (void)vr; (void)values;
-    return nvr ? fmi3Error : fmi3OK;
+    (void)vr; (void)values;
+    return nvr ? unsupported(instance, __func__, "this FMU has no clocks") : fmi3OK;
 }
 
-#define UNSUPPORTED(decl) decl { return fmi3Error; }
+#define UNSUPPORTED(why, decl) decl { return unsupported(instance, __func__, why); }
+#define ME_ONLY "Model Exchange only; this FMU implements Co-Simulation"
+#define NO_CLOCKS "this FMU has no clocks"
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wunused-parameter"
-UNSUPPORTED(fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance instance, fmi3ValueReference valueReference, size_t *nDependencies))
-UNSUPPORTED(fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference dependent, size_t elementIndicesOfDependent[], fmi3ValueReference independents[], size_t elementIndicesOfIndependents[], fmi3DependencyKind dependencyKinds[], size_t nDependencies))
-UNSUPPORTED(fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns, const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[], size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity))
-UNSUPPORTED(fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns, const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[], size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity))
-UNSUPPORTED(fmi3Status fmi3EnterConfigurationMode(fmi3Instance instance))
-UNSUPPORTED(fmi3Status fmi3ExitConfigurationMode(fmi3Instance instance))
-UNSUPPORTED(fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Float64 intervals[], fmi3IntervalQualifier qualifiers[]))
-UNSUPPORTED(fmi3Status fmi3GetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3UInt64 counters[], fmi3UInt64 resolutions[], fmi3IntervalQualifier qualifiers[]))
-UNSUPPORTED(fmi3Status fmi3GetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Float64 shifts[]))
-UNSUPPORTED(fmi3Status fmi3GetShiftFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3UInt64 counters[], fmi3UInt64 resolutions[]))
-UNSUPPORTED(fmi3Status fmi3SetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Float64 intervals[]))
-UNSUPPORTED(fmi3Status fmi3SetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]))
-UNSUPPORTED(fmi3Status fmi3SetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Float64 shifts[]))
-UNSUPPORTED(fmi3Status fmi3SetShiftFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]))
-UNSUPPORTED(fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance))
-UNSUPPORTED(fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discreteStatesNeedUpdate, fmi3Boolean *terminateSimulation, fmi3Boolean *nominalsOfContinuousStatesChanged, fmi3Boolean *valuesOfContinuousStatesChanged, fmi3Boolean *nextEventTimeDefined, fmi3Float64 *nextEventTime))
-UNSUPPORTED(fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance))
-UNSUPPORTED(fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint, fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation))
-UNSUPPORTED(fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time))
-UNSUPPORTED(fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[], size_t nContinuousStates))
-UNSUPPORTED(fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[], size_t nContinuousStates))
-UNSUPPORTED(fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[], size_t nEventIndicators))
-UNSUPPORTED(fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[], size_t nContinuousStates))
-UNSUPPORTED(fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[], size_t nContinuousStates))
-UNSUPPORTED(fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators))
-UNSUPPORTED(fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates))
-UNSUPPORTED(fmi3Status fmi3EnterStepMode(fmi3Instance instance))
-UNSUPPORTED(fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Int32 orders[], fmi3Float64 values[], size_t nValues))
-UNSUPPORTED(fmi3Status fmi3ActivateModelPartition(fmi3Instance instance, fmi3ValueReference clockReference, fmi3Float64 activationTime))
+UNSUPPORTED("the dependencies are declared in modelDescription.xml's ModelStructure (no per-element dependencies)", fmi3Status fmi3GetNumberOfVariableDependencies(fmi3Instance instance, fmi3ValueReference valueReference, size_t *nDependencies))
+UNSUPPORTED("the dependencies are declared in modelDescription.xml's ModelStructure (no per-element dependencies)", fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference dependent, size_t elementIndicesOfDependent[], fmi3ValueReference independents[], size_t elementIndicesOfIndependents[], fmi3DependencyKind dependencyKinds[], size_t nDependencies))
+UNSUPPORTED("this FMU provides no directional derivatives", fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns, const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[], size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity))
+UNSUPPORTED("this FMU provides no adjoint derivatives", fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns, const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[], size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity))
+UNSUPPORTED("this FMU has no structural parameters", fmi3Status fmi3EnterConfigurationMode(fmi3Instance instance))
+UNSUPPORTED("this FMU has no structural parameters", fmi3Status fmi3ExitConfigurationMode(fmi3Instance instance))
+UNSUPPORTED(NO_CLOCKS, fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Float64 intervals[], fmi3IntervalQualifier qualifiers[]))
+UNSUPPORTED(NO_CLOCKS, fmi3Status fmi3GetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3UInt64 counters[], fmi3UInt64 resolutions[], fmi3IntervalQualifier qualifiers[]))
+UNSUPPORTED(NO_CLOCKS, fmi3Status fmi3GetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3Float64 shifts[]))
+UNSUPPORTED(NO_CLOCKS, fmi3Status fmi3GetShiftFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, fmi3UInt64 counters[], fmi3UInt64 resolutions[]))
+UNSUPPORTED(NO_CLOCKS, fmi3Status fmi3SetIntervalDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Float64 intervals[]))
+UNSUPPORTED(NO_CLOCKS, fmi3Status fmi3SetIntervalFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]))
+UNSUPPORTED(NO_CLOCKS, fmi3Status fmi3SetShiftDecimal(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Float64 shifts[]))
+UNSUPPORTED(NO_CLOCKS, fmi3Status fmi3SetShiftFraction(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3UInt64 counters[], const fmi3UInt64 resolutions[]))
+UNSUPPORTED("this FMU has no event mode", fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance))
+UNSUPPORTED("this FMU has no event mode", fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discreteStatesNeedUpdate, fmi3Boolean *terminateSimulation, fmi3Boolean *nominalsOfContinuousStatesChanged, fmi3Boolean *valuesOfContinuousStatesChanged, fmi3Boolean *nextEventTimeDefined, fmi3Float64 *nextEventTime))
+UNSUPPORTED(ME_ONLY, fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance))
+UNSUPPORTED(ME_ONLY, fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint, fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation))
+UNSUPPORTED(ME_ONLY, fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time))
+UNSUPPORTED(ME_ONLY, fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[], size_t nContinuousStates))
+UNSUPPORTED(ME_ONLY, fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[], size_t nContinuousStates))
+UNSUPPORTED(ME_ONLY, fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[], size_t nEventIndicators))
+UNSUPPORTED(ME_ONLY, fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[], size_t nContinuousStates))
+UNSUPPORTED(ME_ONLY, fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[], size_t nContinuousStates))
+UNSUPPORTED(ME_ONLY, fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators))
+UNSUPPORTED(ME_ONLY, fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates))
+UNSUPPORTED("this FMU has no event mode", fmi3Status fmi3EnterStepMode(fmi3Instance instance))
+UNSUPPORTED("this FMU provides no output derivatives (maxOutputDerivativeOrder = 0)", fmi3Status fmi3GetOutputDerivatives(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences, const fmi3Int32 orders[], fmi3Float64 values[], size_t nValues))
+UNSUPPORTED("this FMU implements only Co-Simulation", fmi3Status fmi3ActivateModelPartition(fmi3Instance instance, fmi3ValueReference clockReference, fmi3Float64 activationTime))
 #pragma GCC diagnostic pop

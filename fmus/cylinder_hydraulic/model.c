@@ -39,11 +39,12 @@ int model_initialize(ModelInstance *m) {
 int model_do_step(ModelInstance *m, double t, double h) {
     (void)t;
     Hydraulics hy = params(m);
-    int ns = (int)ceil(h / dt_sub_ - 1e-9);
+    long ns;
+    if (model_substeps(m, h, dt_sub_, &ns)) return 1;
     double dt = h / ns;
     for (int i = 0; i < N_ACT; i++) {
         double pA = p_A_[i], pB = p_B_[i], v = xdot_[i], xv = xv_[i], qs = 0, qr = 0;
-        for (int k = 0; k < ns; k++) {
+        for (long k = 0; k < ns; k++) {
             double x = x_[i] + v * (k + 0.5) * dt; /* mid-substep position */
             double VA = V_A0_ + A_A_ * clampd(x, 0, stroke_), VB = V_B0_ + A_B_ * (stroke_ - clampd(x, 0, stroke_));
             chamber_rk4(&hy, xv, &pA, &pB, VA, VB, A_A_ * v, -A_B_ * v, dt, &qs, &qr);

@@ -5,6 +5,7 @@
 
 int model_initialize(ModelInstance *m) {
     if (!(tau_ > 0)) { model_error(m, "servovalve_first_order: tau = %g must be > 0 s", tau_); return 1; }
+    for (int i = 0; i < N_ACT; i++) xv_[i] = 0.0;   /* the spool starts centred */
     return 0;
 }
 

@@ -9,6 +9,7 @@ int model_initialize(ModelInstance *m) {
         model_error(m, "servovalve_second_order: omega_n, zeta, v_max and dt_sub must be > 0");
         return 1;
     }
+    for (int i = 0; i < N_ACT; i++) xv_[i] = vs_[i] = 0.0;   /* the spool starts centred and at rest */
     return 0;
 }
 
@@ -18,11 +19,12 @@ static inline double accel(double x, double v, double r, double wn, double z) {
 
 int model_do_step(ModelInstance *m, double t, double h) {
     (void)t;
-    int ns = (int)ceil(h / dt_sub_ - 1e-9);
+    long ns;
+    if (model_substeps(m, h, dt_sub_, &ns)) return 1;
     double dt = h / ns, wn = omega_n_, z = zeta_, vm = v_max_;
     for (int i = 0; i < N_ACT; i++) {
         double r = clampd(u_scale_ * u_[i], -1.0, 1.0), x = xv_[i], v = vs_[i];
-        for (int k = 0; k < ns; k++) {
+        for (long k = 0; k < ns; k++) {
             double k1x = v, k1v = accel(x, v, r, wn, z);
             double k2x = v + 0.5 * dt * k1v, k2v = accel(x + 0.5 * dt * k1x, k2x, r, wn, z);
             double k3x = v + 0.5 * dt * k2v, k3v = accel(x + 0.5 * dt * k2x, k3x, r, wn, z);

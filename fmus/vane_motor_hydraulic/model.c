@@ -31,11 +31,12 @@ int model_initialize(ModelInstance *m) {
 
 int model_do_step(ModelInstance *m, double t, double h) {
     Hydraulics hy = {Q_rated_ / sqrt(dp_rated_), dp_lam_, p_s_, p_t_, beta_, leakage_, sqrt(dp_lam_), p_relief_, k_relief_};
-    int ns = (int)ceil(h / dt_sub_ - 1e-9);
+    long ns;
+    if (model_substeps(m, h, dt_sub_, &ns)) return 1;
     double dt = h / ns;
     for (int i = 0; i < N_ACT; i++) {
         double pA = p_A_[i], pB = p_B_[i], w = theta_dot_[i], xv = xv_[i], qs = 0, qr = 0;
-        for (int k = 0; k < ns; k++) {
+        for (long k = 0; k < ns; k++) {
             double th = clampd(theta_[i] + w * (k + 0.5) * dt, theta_min_, theta_max_);
             double VA = V_A0_ + D_ * (th - theta_min_), VB = V_B0_ + D_ * (theta_max_ - th);
             chamber_rk4(&hy, xv, &pA, &pB, VA, VB, D_ * w, -D_ * w, dt, &qs, &qr);
