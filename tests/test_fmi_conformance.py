@@ -1,0 +1,375 @@
+"""The project's FMUs against the FMI 3.0 standard: state machine, values, logging, FMU state, model
+structure, build description, schema, and a second importer (ecospy).
+
+Each test drives the FMU through fmpy's low-level ``FMU3Slave`` (what any importer does) and checks the
+status the FMU returns and what it logs, so a test names the rule of the standard it guards.
+"""
+import math
+import re
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lxml import etree
+
+import fmpy
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi3 import FMU3Slave
+
+from fmus.registry import build_fmu, load_spec, model_names
+
+SCHEMA = Path(fmpy.__file__).parent / "schema" / "fmi3"
+
+
+def status_of(call, *args, **kwargs) -> int:
+    """The fmi3Status a call returned (fmpy raises for Error and Fatal)."""
+    try:
+        call(*args, **kwargs)
+        return 0
+    except FMICallException as exc:
+        return exc.status
+
+
+class Raw:
+    """One instance of a built FMU through fmpy's FMU3Slave, recording every logMessage call."""
+
+    def __init__(self, name: str, n: int = 1, logging: bool = True, path: Path | None = None):
+        self.path = Path(path or build_fmu(name, n))
+        self.md = read_model_description(str(self.path))
+        self.dir = extract(str(self.path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.size = {v.name: (int(v.dimensions[0].start) if v.dimensions else 1) for v in self.md.modelVariables}
+        self.messages: list[str] = []
+        self.slave = FMU3Slave(guid=self.md.guid, unzipDirectory=self.dir,
+                               modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="raw")
+        self.slave.instantiate(loggingOn=logging, logMessage=self._log)
+
+    def _log(self, env, status, category, message):
+        self.messages.append(message.decode())
+
+    def set(self, name, value):
+        values = np.broadcast_to(np.asarray(value, float), (self.size[name],)).tolist()
+        return status_of(self.slave.setFloat64, [self.vr[name]], values)
+
+    def get(self, name):
+        return np.array(self.slave.getFloat64([self.vr[name]], nValues=self.size[name]))
+
+    def to_step_mode(self):
+        self.slave.enterInitializationMode(startTime=0.0)
+        self.slave.exitInitializationMode()
+
+    def close(self):
+        if self.slave is not None:
+            self.slave.freeInstance()
+            self.slave = None
+            shutil.rmtree(self.dir, ignore_errors=True)
+
+
+@pytest.fixture
+def raw():
+    made = []
+
+    def make(*args, **kwargs):
+        r = Raw(*args, **kwargs)
+        made.append(r)
+        return r
+    yield make
+    for r in made:
+        r.close()
+
+
+# ---- Initialization Mode ---------------------------------------------------------------------
+
+def test_outputs_and_initial_unknowns_are_computed_in_initialization_mode(raw):
+    c = raw("cylinder_hydraulic", 2)
+    c.slave.enterInitializationMode(startTime=0.0)
+    assert c.set("x", [0.01, 0.05]) == 0
+    assert c.set("p_A_init", 6e6) == 0
+    pA, pB, F = c.get("p_A"), c.get("p_B"), c.get("F")
+    assert np.all(pA == 6e6) and np.all(pB == 8.208e6)
+    aa, ab = 2.011e-4, 1.225e-4
+    assert F == pytest.approx(6e6 * aa - 8.208e6 * ab, rel=1e-12)     # at rest, inside the stroke
+    t = raw("actuator_ideal_torque", 3)
+    t.slave.enterInitializationMode(startTime=0.0)
+    t.set("tau_ref", [10.0, -200.0, 30.0])
+    assert list(t.get("tau")) == [10.0, -150.0, 30.0]
+
+
+# ---- logging -----------------------------------------------------------------------------------
+
+def test_no_log_calls_while_logging_is_off_and_reasons_while_it_is_on(raw):
+    quiet = raw("servovalve_ideal", 1, logging=False)
+    assert quiet.set("u", math.nan) == 3
+    assert status_of(quiet.slave.exitInitializationMode) == 3
+    assert quiet.messages == []
+    loud = raw("servovalve_ideal", 1, logging=True)
+    assert loud.set("u", math.nan) == 3
+    assert any("u[0] = nan is not a finite number" in m for m in loud.messages), loud.messages
+    quiet2 = raw("servovalve_ideal", 1, logging=False)
+    quiet2.slave.setDebugLogging(True, [])                          # switched on later
+    assert quiet2.set("u", math.inf) == 3 and quiet2.messages
+
+
+# ---- the state machine -------------------------------------------------------------------------
+
+def test_state_machine_is_enforced(raw):
+    a = raw("servovalve_first_order")
+    assert status_of(a.slave.exitInitializationMode) == 3               # without enterInitializationMode
+    assert "fmi3ExitInitializationMode must not be called in state Instantiated" in a.messages[-1]
+    b = raw("servovalve_first_order")
+    b.to_step_mode()
+    assert status_of(b.slave.enterInitializationMode, startTime=0.0) == 3
+    assert "fmi3EnterInitializationMode must not be called in state Step Mode" in b.messages[-1]
+    c = raw("servovalve_first_order")
+    c.to_step_mode()
+    c.slave.terminate()
+    assert c.set("u", 0.3) == 3
+    assert "fmi3SetFloat64 must not be called in state Terminated" in c.messages[-1]
+    assert c.get("xv")[0] == 0.0                                        # getting is allowed there
+    d = raw("servovalve_first_order")
+    assert status_of(d.slave.doStep, 0.0, 1e-3) == 3                    # no step before initialisation
+    d2 = raw("servovalve_first_order")
+    d2.to_step_mode()
+    assert d2.set("tau", 1e-3) == 3                                     # a fixed parameter in Step Mode
+    assert "tau (value reference" in d2.messages[-1] and "fixed parameter" in d2.messages[-1]
+    e = raw("servovalve_first_order")                                   # an error enters Terminated ...
+    e.to_step_mode()
+    assert e.set("u", math.nan) == 3
+    assert status_of(e.slave.doStep, 0.0, 1e-3) == 3
+    assert "Terminated (entered after an earlier error)" in e.messages[-1]
+    e.slave.reset()                                                     # ... which fmi3Reset leaves
+    e.to_step_mode()
+    assert status_of(e.slave.doStep, 0.0, 1e-3) == 0
+
+
+def test_nvalues_must_be_exactly_the_number_of_values(raw):
+    v = raw("servovalve_ideal", 3)
+    v.to_step_mode()
+    vr = v.vr["u"]
+    assert status_of(v.slave.fmi3SetFloat64, v.slave.component, (fmpy.fmi3.fmi3ValueReference * 1)(vr), 1,
+                     (fmpy.fmi3.fmi3Float64 * 4)(0.1, 0.2, 0.3, 0.4), 4) == 3
+    assert "nValues = 4, but the 1 variable(s) referenced have 3 value(s)" in v.messages[-1]
+    w = raw("servovalve_ideal", 3)
+    assert status_of(w.slave.getFloat64, [w.vr["xv"]], nValues=2) == 3
+    x = raw("servovalve_ideal", 3)
+    assert status_of(x.slave.getFloat64, [x.vr["xv"]], nValues=4) == 3
+    assert np.array_equal(raw("servovalve_ideal", 3).get("xv"), np.zeros(3))   # the exact count works
+
+
+def test_unsupported_functions_return_error_and_log_why(raw):
+    from fmpy.fmi3 import fmi3Int32, fmi3ValueReference
+    v = raw("servovalve_ideal")
+    assert status_of(v.slave.fmi3GetInt32, v.slave.component, (fmi3ValueReference * 1)(1), 1,
+                     (fmi3Int32 * 1)(), 1) == 3
+    assert "fmi3GetInt32 is not supported: every variable of this FMU is Float64" in v.messages[-1]
+    w = raw("servovalve_ideal")
+    assert status_of(w.slave.fmi3EnterEventMode, w.slave.component) == 3
+    assert "no event mode" in w.messages[-1]
+    x = raw("servovalve_ideal")
+    assert status_of(x.slave.fmi3GetNumberOfContinuousStates, x.slave.component, fmpy.fmi3.byref(fmpy.fmi3.c_size_t())) == 3
+    assert "fmi3GetNumberOfContinuousStates is not supported: Model Exchange only" in x.messages[-1]
+
+
+# ---- values ------------------------------------------------------------------------------------
+
+def _settable(spec):
+    return [v.name for v in spec.variables if v.causality in ("parameter", "tunable", "input")]
+
+
+@pytest.mark.parametrize("name", model_names())
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_inputs_and_parameters_are_refused_with_a_message(raw, name, bad):
+    spec = load_spec(name)
+    for var in _settable(spec):
+        r = raw(name, 2)
+        if spec.variable(var).causality == "parameter":
+            assert r.set(var, bad) == 3, var                           # before initialisation
+        else:
+            r.to_step_mode()
+            assert r.set(var, [0.0, bad]) == 3, var                    # a step-mode input, one element bad
+        assert re.search(rf"{var}\[\d\] = -?(nan|inf) is not a finite number", r.messages[-1]), r.messages
+        r.close()
+
+
+@pytest.mark.parametrize("name,h,dt_sub,why", [
+    ("cylinder_hydraulic", math.inf, None, "communicationStepSize = inf s must be finite"),
+    ("cylinder_hydraulic", 1e6, None, "needs 2e\\+10 substeps"),
+    ("cylinder_hydraulic", 1e-3, 1e-300, "needs 1e\\+297 substeps"),
+    ("vane_motor_hydraulic", 1e6, None, "needs 2e\\+10 substeps"),
+    ("servovalve_second_order", 1e-3, 1e-300, "substeps"),
+    ("servovalve_first_order", math.nan, None, "must be finite and > 0"),
+])
+def test_steps_that_cannot_be_integrated_are_refused(raw, name, h, dt_sub, why):
+    r = raw(name)
+    if dt_sub is not None:
+        assert r.set("dt_sub", dt_sub) == 0
+    r.to_step_mode()
+    assert status_of(r.slave.doStep, 0.0, h) == 3
+    assert re.search(why, " | ".join(r.messages)), r.messages
+
+
+def test_infinite_dt_sub_is_refused(raw):
+    r = raw("cylinder_hydraulic")
+    assert r.set("dt_sub", math.inf) == 3
+
+
+def test_do_step_at_a_time_other_than_the_fmus_own_is_refused(raw):
+    r = raw("servovalve_first_order")
+    r.to_step_mode()
+    r.slave.doStep(0.0, 1e-3)
+    assert status_of(r.slave.doStep, 0.5, 1e-3) == 3
+    assert "currentCommunicationPoint = 0.5 s, but the FMU is at t = 0.001" in r.messages[-1]
+    ok = raw("servovalve_first_order")
+    ok.to_step_mode()
+    for k in range(1000):                          # k * h and a running sum differ in the last bits: fine
+        ok.slave.doStep(k * 1e-3, 1e-3)
+
+
+def test_foreign_or_garbage_fmu_states_are_refused(raw):
+    c = raw("cylinder_hydraulic")
+    c.to_step_mode()
+    blob = c.slave.serializeFMUState(c.slave.getFMUState())
+    same = raw("cylinder_hydraulic")
+    same.slave.setFMUState(same.slave.deserializeFMUState(blob))   # its own kind is accepted
+    assert same.get("p_A")[0] == 5e6
+    other = raw("servovalve_ideal")
+    assert status_of(other.slave.deserializeFMUState, blob) == 3
+    assert "a state of this FMU has" in other.messages[-1]
+    wider = raw("cylinder_hydraulic", 2)                          # same model, another build (n = 2)
+    big = wider.slave.serializeFMUState(wider.slave.getFMUState())
+    c12 = raw("cylinder_hydraulic", 1)
+    assert status_of(c12.slave.deserializeFMUState, big[:len(blob)]) == 3
+    assert "another model or build" in c12.messages[-1]
+    g = raw("cylinder_hydraulic")
+    garbage = bytes(np.random.default_rng(0).integers(0, 256, len(blob), dtype=np.uint8))
+    assert status_of(g.slave.deserializeFMUState, garbage) == 3
+    assert "not an FMU state of a hyq-cosim FMU" in g.messages[-1]
+
+
+# ---- model description -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", model_names())
+def test_what_is_declared_settable_can_be_set_and_nothing_else(raw, name):
+    """FMI 3.0, state Instantiated: fmi3Set is allowed exactly for variables with initial exact or approx
+    (parameters and inputs included); locals that the FMU computes must say initial="calculated"."""
+    md = read_model_description(str(build_fmu(name, 1)))
+    for v in md.modelVariables:
+        if v.causality == "independent":
+            continue
+        initial = v.initial or {"parameter": "exact", "input": None, "output": "calculated"}.get(v.causality)
+        declared_settable = v.causality in ("parameter", "input") or initial in ("exact", "approx")
+        r = raw(name, 1)
+        value = float(v.start.split()[0]) if v.start else 0.0
+        assert (r.set(v.name, value) == 0) == declared_settable, (v.name, v.causality, initial, r.messages)
+        r.close()
+
+
+@pytest.mark.parametrize("name", model_names())
+def test_model_structure_declares_dependencies_and_the_fmu_keeps_them(raw, name):
+    md = read_model_description(str(build_fmu(name, 1)))
+    spec = load_spec(name)
+    by_vr = {v.valueReference: v.name for v in md.modelVariables}
+    outputs = [v.name for v in spec.variables if v.causality == "output"]
+    assert [by_vr[u.variable.valueReference] for u in md.outputs] == outputs
+    for u in md.outputs:                               # no output depends on an input at a communication point
+        assert u.dependencies == [], u.variable.name
+    inputs = [v.name for v in spec.variables if v.causality == "input"]
+    r = raw(name, 1)
+    r.to_step_mode()
+    r.slave.doStep(0.0, 1e-3)
+    before = {o: r.get(o) for o in outputs}
+    for i in inputs:
+        r.set(i, float(r.get(i)[0]) * 1.3 + 0.1)
+    assert all(np.array_equal(r.get(o), before[o]) for o in outputs)
+    # Initialization Mode: an initial unknown changes with no known it does not list
+    knowns = _settable(spec)
+    for u in md.initialUnknowns:
+        out = u.variable.name
+        assert u.dependencies is not None, f"{name}.{out} declares no dependencies"
+        listed = {d.name for d in u.dependencies}
+        changed = set()
+        for k in knowns:
+            r = raw(name, 1)
+            r.slave.enterInitializationMode(startTime=0.0)
+            base = r.get(out)
+            if r.set(k, float(r.get(k)[0]) * 1.1 + 0.01) != 0:
+                continue
+            try:
+                if not np.array_equal(r.get(out), base):
+                    changed.add(k)
+            except FMICallException:
+                pass                                   # the perturbed value is inadmissible: no evidence
+            r.close()
+        assert changed <= listed, f"{name}.{out} depends on {sorted(changed - listed)} but does not declare it"
+        assert not listed or changed, f"{name}.{out}: no declared dependency has any effect"
+
+
+def _all_fmus():
+    return [(name, build_fmu(name, n)) for name in model_names() for n in (1, 12)]
+
+
+def test_every_fmu_passes_fmpy_validation_and_the_fmi3_schema():
+    from hyq_cosim.controller import build_controller_fmu
+    md_schema = etree.XMLSchema(file=str(SCHEMA / "fmi3ModelDescription.xsd"))
+    bd_schema = etree.XMLSchema(file=str(SCHEMA / "fmi3BuildDescription.xsd"))
+    for name, path in _all_fmus() + [("controller_rcf", build_controller_fmu())]:
+        assert fmpy.validation.validate_fmu(str(path)) == [], name
+        with zipfile.ZipFile(path) as z:
+            for doc, schema in (("modelDescription.xml", md_schema), ("sources/buildDescription.xml", bd_schema)):
+                root = etree.fromstring(z.read(doc))
+                assert schema.validate(root), (name, doc, [str(e) for e in schema.error_log])
+
+
+def _simulate(fmu_dir_or_file):
+    return fmpy.simulate_fmu(str(fmu_dir_or_file), stop_time=0.01, output_interval=1e-3, fmi_type="CoSimulation")
+
+
+def test_a_source_build_from_the_build_description_alone_loads_and_matches():
+    """fmpy builds each FMU from sources/ and buildDescription.xml (CMake, nothing else) and the rebuilt
+    binary gives the shipped binary's results."""
+    if shutil.which("cmake") is None:
+        pytest.skip("cmake is not installed (fmpy's source build uses it): apt-get install cmake")
+    from fmpy.build import build_platform_binary
+    from hyq_cosim.controller import build_controller_fmu
+    for name, path in [(n, build_fmu(n, 12)) for n in model_names()] + [("controller_rcf", build_controller_fmu())]:
+        with tempfile.TemporaryDirectory() as tmp:
+            extract(str(path), tmp)
+            shutil.rmtree(Path(tmp) / "binaries")
+            (Path(tmp) / "build").mkdir()
+            build_platform_binary(tmp, build_dir=Path(tmp) / "build")
+            rebuilt, shipped = _simulate(tmp), _simulate(path)
+            for col in shipped.dtype.names:
+                assert np.allclose(rebuilt[col], shipped[col], rtol=1e-12, atol=0), (name, col)
+
+
+# ---- a second importer ---------------------------------------------------------------------------
+
+def _ecospy():
+    try:
+        import ecospy
+        return ecospy
+    except ImportError as exc:
+        pytest.skip(f"ecospy (second FMI importer) is not installed: pip install ecospy ({exc})")
+    except OSError as exc:        # its native library needs Intel TBB
+        pytest.skip(f"ecospy cannot load its native library ({exc}): apt-get install libtbb12")
+
+
+@pytest.mark.parametrize("name", model_names())
+def test_every_fmu_steps_in_a_second_importer(name):
+    """ecospy (another FMI 3.0 importer) initialises and steps every FMU and reads its scalars; it has
+    no array support, so array variables are not read through it."""
+    eco = _ecospy()
+    spec = load_spec(name)
+    structure = eco.EcosSimulationStructure()
+    structure.add_model("m", str(build_fmu(name, 1)))
+    with eco.EcosSimulation(structure=structure, step_size=1e-3) as sim:
+        assert sim.init()
+        assert sim.step(10) == pytest.approx(0.01)
+        for v in spec.variables:
+            if v.causality == "parameter" and not v.array:
+                assert sim.get_real(f"m::{v.name}") == v.start, v.name
+        sim.terminate()
