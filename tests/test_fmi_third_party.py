@@ -1,0 +1,207 @@
+"""Third-party FMUs as first-class actuators, and the loader and native chain around them: the pythonfmu
+example set, the FMU's own messages in errors, port-map checks by type and unit, chain limits, context
+managers and the per-process FMU cache."""
+import math
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import actuators.fmu as fmu_module
+from actuators.contract import ContractError, PortMap, check_role, port_scales
+from actuators.fmu import FMUError, LoadedFMU, clear_fmu_cache, load_fmu
+from actuators.sets import ActuatorError, ActuatorSet, _chain_lib
+from fmus.registry import build_fmu
+from hyq_cosim.cosim import joint_infos
+from hyq_cosim.description import HOME_POSE as HOME, load_hyq
+
+HYQ_JOINTS = joint_infos(load_hyq())
+Z = np.zeros(12)
+
+
+def pythonfmu_or_skip():
+    try:
+        import pythonfmu  # noqa: F401
+    except ImportError:
+        pytest.skip("pythonfmu (the independent FMI 2.0 exporter of the example) is not installed: pip install pythonfmu")
+
+
+def run(set_path, n=40):
+    with ActuatorSet(set_path, HYQ_JOINTS) as s:
+        rng = np.random.default_rng(3)
+        out = []
+        for _ in range(n):
+            s.set_setpoints(HOME, Z, rng.uniform(-40, 40, 12), Z, Z)
+            out.append(s.step(HOME, np.full(12, 0.1)).copy())
+        return np.array(out), {k: v.copy() for k, v in s.signals.items()}
+
+
+# ---- the shipped example: a pythonfmu valve through a port map -----------------------------------
+
+def test_pythonfmu_valve_example_set_matches_the_builtin_first_order_valve(tmp_path):
+    pythonfmu_or_skip()
+    from actuators.third_party import export_example
+    set_file = export_example(tmp_path / "example")
+    from fmpy import read_model_description
+    md = read_model_description(str(tmp_path / "example" / "lagvalve_py.fmu"))
+    assert md.fmiVersion == "2.0" and md.generationTool.startswith("PythonFMU")
+    builtin = tmp_path / "builtin.toml"                   # the same set with the built-in valve of the same law
+    builtin.write_text(set_file.read_text().replace('fmu = "lagvalve_py.fmu"', 'fmu = "servovalve_first_order"')
+                       .replace('port_map = "portmap.toml"', ""))
+    third, sig3 = run(set_file)
+    ours, sig = run(builtin)
+    assert np.all(np.abs(third) > 0)
+    assert np.allclose(third, ours, rtol=1e-9, atol=1e-9)
+    assert np.allclose(sig3["xv"], sig["xv"], rtol=1e-9, atol=1e-12)
+
+
+def test_a_failing_third_party_fmu_is_reported_with_its_own_message(tmp_path):
+    pythonfmu_or_skip()
+    from actuators.third_party import export_example
+    set_file = export_example(tmp_path / "example")
+    (tmp_path / "example" / "portmap.toml").write_text('[ports]\nu = "cmd"\nxv = "spool"\n[parameters]\nT = -1.0\n')
+    s = ActuatorSet(set_file, HYQ_JOINTS)
+    s.set_setpoints(HOME, Z, Z, Z, Z)
+    with pytest.raises(ActuatorError, match=r"(?s)lagvalve_py instance '.*set\.toml\.haa\.valve\[0\]'.*t = 0\.000000 s.*"
+                                            r"the FMU logged: .*T = -1\.0 s: the spool time constant must be > 0"):
+        s.step(HOME, Z)
+    s.close()
+
+
+# ---- port maps: types and units ------------------------------------------------------------------
+
+def fake_fmu(tmp_path, variables, units="", name="thirdparty") -> Path:
+    """An FMI 2.0 FMU with only a model description (enough for the port checks)."""
+    rows = []
+    for i, (var, causality, typ, unit) in enumerate(variables):
+        attr = f' unit="{unit}"' if unit else ""
+        start = ' start="0"' if causality in ("input", "parameter") else ""
+        rows.append(f'<ScalarVariable name="{var}" valueReference="{i}" causality="{causality}" '
+                    f'variability="{"fixed" if causality == "parameter" else ("discrete" if typ == "Integer" else "continuous")}">'
+                    f'<{typ}{attr}{start}/></ScalarVariable>')
+    outputs = "".join(f'<Unknown index="{i + 1}"/>' for i, v in enumerate(variables) if v[1] == "output")
+    md = (f'<?xml version="1.0" encoding="UTF-8"?><fmiModelDescription fmiVersion="2.0" modelName="{name}" '
+          f'guid="{{00000000-0000-0000-0000-000000000000}}"><CoSimulation modelIdentifier="{name}"/>'
+          f'{"<UnitDefinitions>" + units + "</UnitDefinitions>" if units else ""}'
+          f'<ModelVariables>{"".join(rows)}</ModelVariables><ModelStructure>'
+          f'{"<Outputs>" + outputs + "</Outputs>" if outputs else ""}</ModelStructure></fmiModelDescription>')
+    path = tmp_path / f"{name}_{abs(hash(md))}.fmu"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("modelDescription.xml", md)
+    return path
+
+
+def ideal(tmp_path, in_unit, out_unit, out_type="Real", units=""):
+    return LoadedFMU(fake_fmu(tmp_path, [("tau_ref", "input", "Real", in_unit),
+                                         ("tau", "output", out_type, out_unit)], units))
+
+
+NM = '<Unit name="Nm"><BaseUnit kg="1" m="2" s="-2"/></Unit>'
+NCM = '<Unit name="N.cm"><BaseUnit kg="1" m="2" s="-2" factor="0.01"/></Unit>'
+NEWTON = '<Unit name="N"><BaseUnit kg="1" m="1" s="-2"/></Unit>'
+
+
+def test_an_integer_output_on_a_float_port_is_refused(tmp_path):
+    problems = check_role(ideal(tmp_path, "Nm", None, out_type="Integer", units=NM), "ideal_actuator", 1)
+    assert any("ideal_actuator.tau: variable 'tau' is of type Integer; the chain exchanges Real" in p
+               for p in problems), problems
+
+
+def test_units_are_compared_by_dimension_not_by_name(tmp_path):
+    assert check_role(ideal(tmp_path, "Nm", "Nm", units=NM), "ideal_actuator", 1) == []
+    problems = check_role(ideal(tmp_path, "Nm", "N", units=NM + NEWTON), "ideal_actuator", 1)
+    assert any("unit 'N' = kg m s-2, which is not N.m = kg m2 s-2" in p for p in problems), problems
+
+
+def test_a_unit_with_a_factor_is_converted_and_a_contradicting_scale_refused(tmp_path):
+    f = ideal(tmp_path, "N.cm", "N.cm", units=NCM)
+    assert check_role(f, "ideal_actuator", 1) == []
+    assert port_scales(f, "ideal_actuator") == {"tau_ref": 0.01, "tau": 0.01}
+    wrong = PortMap(scale={"tau": 100.0})
+    problems = check_role(f, "ideal_actuator", 1, wrong)
+    assert any("is in 'N.cm' = 0.01 N.m, but the port map gives [scale] tau = 100" in p for p in problems), problems
+
+
+def test_a_unitless_variable_needs_an_explicit_scale_on_a_port_with_a_unit(tmp_path):
+    f = ideal(tmp_path, None, None)
+    problems = check_role(f, "ideal_actuator", 1)
+    assert any("ideal_actuator.tau: variable 'tau' declares no unit, expected N.m: give [scale] tau" in p
+               for p in problems), problems
+    assert check_role(f, "ideal_actuator", 1, PortMap(scale={"tau_ref": 1.0, "tau": 1.0})) == []
+
+
+def test_a_scale_that_contradicts_a_declared_unit_stops_the_set(tmp_path):
+    path = tmp_path / "half.toml"
+    path.write_text('[ports]\n[scale]\ntau = 0.5\ntau_ref = 0.5\n')
+    with pytest.raises(ContractError, match=r"is in 'N.m' = 1 N.m, but the port map gives \[scale\] tau = 0.5"):
+        set_file = tmp_path / "set.toml"
+        set_file.write_text('[[group]]\nname = "all"\njoints = ["haa", "hfe", "kfe"]\n'
+                            '[group.joint_controller]\nfmu = "joint_controller"\n'
+                            '[group.ideal_actuator]\nfmu = "actuator_ideal_torque"\nport_map = "half.toml"\n')
+        ActuatorSet(set_file, HYQ_JOINTS)
+
+
+# ---- the native chain's limits -------------------------------------------------------------------
+
+def test_chain_port_overflow_is_an_error_that_names_the_limit():
+    lib = _chain_lib()
+    with LoadedFMU(build_fmu("servovalve_ideal", 1)) as fmu, fmu.instantiate("overflow") as inst:
+        buf = np.zeros(300)
+        ch = lib.chain_create(1)
+        try:
+            many = {f"p{i}": buf for i in range(17)}          # 17 inputs: one more than MAX_PORTS
+            pm = PortMap(ports={f"p{i}": "u" for i in range(17)} | {"xv": "xv"})
+            stage = ActuatorSet._fmu_stage(None, inst, pm, {p: 1.0 for p in [*many, "xv"]}, many, {}, 0, 1)
+            with pytest.raises(ActuatorError, match=r"port 'p16' of FMU servovalve_ideal .*more than 16 input ports"):
+                stage(lib, ch, 0)
+            big = ActuatorSet._fmu_stage(None, inst, PortMap(), {"u": 1.0, "xv": 1.0}, {"u": buf}, {}, 0, 300)
+            with pytest.raises(ActuatorError, match=r"300 values in one port, more than the 256"):
+                big(lib, ch, 0)
+        finally:
+            lib.chain_free(ch)
+
+
+# ---- context managers and the FMU cache ----------------------------------------------------------
+
+def test_actuator_sets_instances_and_loaded_fmus_are_context_managers():
+    with ActuatorSet("ideal", HYQ_JOINTS) as s:
+        s.set_setpoints(HOME, Z, Z, Z, Z)
+        s.step(HOME, Z)
+        instances = list(s.instances)
+    assert s.instances == [] and all(i.slave is None for i in instances)
+    s.close()                                             # idempotent
+    with pytest.raises(ActuatorError, match="was closed"):
+        s.step(HOME, Z)
+    with LoadedFMU(build_fmu("servovalve_ideal", 1)) as fmu:
+        unzip = Path(fmu._unzip)
+        with fmu.instantiate("cm") as inst:
+            inst.do_step(0.0, 1e-3)
+        assert inst.slave is None
+        inst.close()
+    assert not unzip.exists()
+    fmu.close()
+    with pytest.raises(FMUError, match="was closed"):
+        fmu.instantiate("again")
+
+
+def test_fmus_are_extracted_once_per_process_and_shared_safely(monkeypatch):
+    clear_fmu_cache()
+    calls = []
+    real = fmu_module.extract
+    monkeypatch.setattr(fmu_module, "extract", lambda *a, **k: calls.append(a[0]) or real(*a, **k))
+    a = ActuatorSet("hydraulic", HYQ_JOINTS)
+    first = len(calls)
+    assert first == 6                                    # 2 groups x (controller, valve, actuator)
+    b = ActuatorSet("hydraulic", HYQ_JOINTS)             # a second rollout's set: nothing unzipped again
+    assert len(calls) == first
+    assert load_fmu(build_fmu("cylinder_hydraulic", 8)) is load_fmu(build_fmu("cylinder_hydraulic", 8))
+    for s in (a, b):
+        s.set_setpoints(HOME, Z, np.full(12, 10.0), Z, Z)
+    ta = [a.step(HOME, Z).copy() for _ in range(5)]
+    tb = [b.step(HOME, Z).copy() for _ in range(5)]
+    assert np.array_equal(ta, tb)                        # instances of one cached FMU are independent
+    a.close()
+    b.set_setpoints(HOME, Z, np.full(12, -10.0), Z, Z)
+    assert np.all(np.isfinite(b.step(HOME, Z)))          # closing one set leaves the other working
+    b.close()
