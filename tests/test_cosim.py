@@ -112,12 +112,13 @@ def test_a_failing_fmu_ends_the_run_with_a_clear_status(monkeypatch):
     def broken_sensor(self, q, qd):
         if self.time >= 0.5:
             q = q.copy()
-            q[1] = np.nan           # the cylinder FMU gets a NaN joint angle and must fail
+            q[1] = np.nan           # the first FMU the NaN joint angle reaches (the board) must refuse it
         return original(self, q, qd)
 
     monkeypatch.setattr(ActuatorSet, "step", broken_sensor)
     summary, _, _ = run_scenario(load_scenario("flat-0.5").with_overrides(duration=2.0))
-    assert summary["status"].startswith("error: actuators: FMU cylinder_hydraulic instance 'hydraulic.hfe_kfe.cylinder'")
+    assert summary["status"].startswith("error: actuators: FMU joint_controller instance 'hydraulic.hfe_kfe.joint_controller'")
+    assert "q[0] = nan is not a finite number" in summary["status"]
     assert "t = 0.50" in summary["status"]
     assert summary["fell"] is True
 
