@@ -15,6 +15,7 @@ import tomllib
 import uuid
 import zipfile
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from xml.sax.saxutils import escape, quoteattr
 
@@ -71,12 +72,24 @@ class ModelSpec:
         raise KeyError(f"{self.name} has no variable {name!r}; it has {', '.join(v.name for v in self.variables)}")
 
 
+@lru_cache(maxsize=256)
+def _parse_toml(path: str, mtime_ns: int, size: int) -> dict:
+    return tomllib.loads(Path(path).read_text())
+
+
+def _read_toml(path: Path) -> dict:
+    """A parsed TOML file, re-read only when the file changes (an actuator set resolves its models for
+    every rollout; parsing every variables.toml each time was most of its set-up)."""
+    st = path.stat()
+    return _parse_toml(str(path), st.st_mtime_ns, st.st_size)
+
+
 def model_names(include_generated: bool = False) -> list[str]:
     """Models that build from their folder alone (and, with ``include_generated``, those like
     controller_rcf that need generated sources from their caller)."""
     names = []
     for p in sorted(ROOT.glob("*/variables.toml")):
-        generated = "generated_sources" in tomllib.loads(p.read_text()).get("model", {})
+        generated = "generated_sources" in _read_toml(p).get("model", {})
         if include_generated or not generated:
             names.append(p.parent.name)
     return names
@@ -87,7 +100,7 @@ def load_spec(name: str) -> ModelSpec:
     path = folder / "variables.toml"
     if not path.exists():
         raise KeyError(f"no FMU model {name!r}; available: {', '.join(model_names(True))}")
-    data = tomllib.loads(path.read_text())
+    data = _read_toml(path)
     variables = []
     for i, v in enumerate(data["variable"]):
         where = f"{path}: variable {v.get('name')!r}"
@@ -241,7 +254,7 @@ def build_fmu(name: str, n: int = 12, force: bool = False, extra_sources: tuple[
     if not (isinstance(n, int) and 1 <= n <= 64):
         raise ValueError(f"array size n = {n!r} must be an integer in 1..64")
     spec = load_spec(name)
-    needed = tomllib.loads((spec.folder / "variables.toml").read_text())["model"].get("generated_sources", [])
+    needed = _read_toml(spec.folder / "variables.toml")["model"].get("generated_sources", [])
     missing = set(needed) - {Path(e).name for e in extra_sources}
     if missing:
         raise BuildError(f"FMU {name} needs generated source(s) {sorted(missing)} from its caller "
