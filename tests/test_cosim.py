@@ -118,13 +118,14 @@ def test_a_failing_fmu_ends_the_run_with_a_clear_status(monkeypatch):
     def broken_sensor(self, q, qd):
         if self.time >= 0.5:
             q = q.copy()
-            q[1] = np.nan           # the cylinder FMU gets a NaN joint angle and must fail
+            q[1] = np.nan           # the first FMU the NaN joint angle reaches (the board) must refuse it
         return original(self, q, qd)
 
     monkeypatch.setattr(ActuatorSet, "step", broken_sensor)
     summary, _, _ = run_scenario(load_scenario("flat-0.5").with_overrides(duration=2.0))
     assert summary["status"] == "error"
-    assert summary["cause"].startswith("actuators: FMU cylinder_hydraulic instance 'hydraulic.hfe_kfe.cylinder'")
+    assert summary["cause"].startswith("actuators: FMU joint_controller instance 'hydraulic.hfe_kfe.joint_controller'")
+    assert "q[0] = nan is not a finite number" in summary["cause"]
     assert "t = 0.50" in summary["cause"]
     assert summary["fell"] is False          # a component's failure is not the robot's: no phi_fail
 
