@@ -313,7 +313,7 @@ def _all_fmus():
 
 
 def test_every_fmu_passes_fmpy_validation_and_the_fmi3_schema():
-    from hyq_cosim.controller import build_controller_fmu
+    from hyq_cosim.cosim.controller import build_controller_fmu
     md_schema = etree.XMLSchema(file=str(SCHEMA / "fmi3ModelDescription.xsd"))
     bd_schema = etree.XMLSchema(file=str(SCHEMA / "fmi3BuildDescription.xsd"))
     for name, path in _all_fmus() + [("controller_rcf", build_controller_fmu())]:
@@ -334,7 +334,7 @@ def test_a_source_build_from_the_build_description_alone_loads_and_matches():
     if shutil.which("cmake") is None:
         pytest.skip("cmake is not installed (fmpy's source build uses it): apt-get install cmake")
     from fmpy.build import build_platform_binary
-    from hyq_cosim.controller import build_controller_fmu
+    from hyq_cosim.cosim.controller import build_controller_fmu
     for name, path in [(n, build_fmu(n, 12)) for n in model_names()] + [("controller_rcf", build_controller_fmu())]:
         with tempfile.TemporaryDirectory() as tmp:
             extract(str(path), tmp)

@@ -13,8 +13,8 @@ from actuators.contract import ContractError, PortMap, check_role, port_scales
 from actuators.fmu import FMUError, LoadedFMU, clear_fmu_cache, load_fmu
 from actuators.sets import ActuatorError, ActuatorSet, _chain_lib
 from fmus.registry import build_fmu
-from hyq_cosim.cosim import joint_infos
-from hyq_cosim.description import HOME_POSE as HOME, load_hyq
+from hyq_cosim.cosim.master import joint_infos
+from hyq_cosim.robot.description import HOME_POSE as HOME, load_hyq
 
 HYQ_JOINTS = joint_infos(load_hyq())
 Z = np.zeros(12)

@@ -90,6 +90,31 @@ class RolloutRunner:
                 results[k] = r
         return results
 
+    def as_completed(self, jobs: list[tuple]):
+        """Yield ``(index, result)`` as each job finishes (studies record every result at once, so an
+        interrupt loses at most the jobs still running)."""
+        if self._client is not None:
+            from dask.distributed import as_completed
+            futures = {self._client.submit(self.rollout, *job, pure=False): k for k, job in enumerate(jobs)}
+            try:
+                for f in as_completed(futures):
+                    yield futures[f], f.result()
+            except BaseException:
+                self._client.cancel(list(futures))
+                raise
+            return
+        if self.workers <= 1:
+            for k, job in enumerate(jobs):
+                yield k, self.rollout(*job)
+            return
+        from concurrent.futures import as_completed
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
+                                             initializer=_worker_init)
+        futures = {self._pool.submit(self.rollout, *job): k for k, job in enumerate(jobs)}
+        for f in as_completed(futures):
+            yield futures[f], f.result()
+
     def _discard_pool(self) -> None:
         if self._pool is not None:
             self._terminate_pool()

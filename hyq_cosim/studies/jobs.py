@@ -1,0 +1,113 @@
+"""Jobs of a study: each a simulation or a learning, recorded as it finishes, resumable, in parallel.
+
+A :class:`Job` is plain data (a key unique in the study, a kind, keyword arguments), so it pickles to a
+process pool or a Dask worker and its result is a JSON line in ``jobs.jsonl``. A resumed study skips the
+keys already recorded; an interrupted learning job continues from its own checkpoint (learnings are
+resumable rollout by rollout). Learnings run with one process each, so a study with more workers than
+one learning can use runs several learnings at once: PI²'s parallelism is bounded by its rollouts per
+update (2 new + the re-evaluations), a study's by its number of jobs.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hyq_cosim.tuning.runner import RolloutRunner
+
+log = logging.getLogger(__name__)
+
+KINDS = ("simulate", "learn")
+SUMMARY_KEYS = ("status", "cause", "mean_speed_mps", "speed_tracking_error", "cot_mech", "cot_hydraulic",
+                "foot_tracking_error_m", "cop_com_distance_variance_m2", "max_torque_Nm", "duration_s", "wall_s",
+                "realtime_factor")
+
+
+@dataclass(frozen=True)
+class Job:
+    key: str
+    kind: str
+    kwargs: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"job {self.key!r}: kind {self.kind!r}; use one of {', '.join(KINDS)}")
+
+
+def run_job(job: Job, out: str) -> dict:
+    """Run one job in this process; returns plain data (never raises: an exception is a result)."""
+    import traceback
+    t0 = time.perf_counter()
+    try:
+        if job.kind == "simulate":
+            from hyq_cosim.cosim.run import simulate
+            result = simulate(**job.kwargs, record=True)
+            data = {k: result.summary.get(k) for k in SUMMARY_KEYS}
+            data["cycles"] = result.summary.get("cycles", [])
+        else:
+            from hyq_cosim.tuning.run import CHECKPOINT, learn, resume
+            run_dir = Path(out) / "learn" / job.key
+            if (run_dir / CHECKPOINT).exists():
+                res = resume(run_dir, workers=1, progress=False)
+            else:
+                res = learn(**job.kwargs, workers=1, progress=False, out=run_dir)
+            data = {**res.summary, "history": res.history, "run_dir": str(run_dir)}
+        data["job_wall_s"] = time.perf_counter() - t0
+        return data
+    except Exception as exc:
+        return {"status": "error", "cause": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc(limit=5),
+                "job_wall_s": time.perf_counter() - t0}
+
+
+def load_results(out: Path) -> dict[str, dict]:
+    path = out / "jobs.jsonl"
+    done = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            if line.strip():
+                rec = json.loads(line)
+                done[rec["key"]] = rec["result"]
+    return done
+
+
+def run_jobs(jobs: list[Job], out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
+             progress: bool = True, description: str = "study") -> dict[str, dict]:
+    """Run the jobs not yet recorded in ``out/jobs.jsonl``; returns every job's result by key."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    keys = [j.key for j in jobs]
+    if len(set(keys)) != len(keys):
+        raise ValueError(f"{description}: job keys must be unique")
+    done = load_results(out)
+    todo = [j for j in jobs if j.key not in done]
+    log.info("%s: %d jobs, %d done, %d to run", description, len(jobs), len(jobs) - len(todo), len(todo))
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+        bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="job", desc=description, dynamic_ncols=True)
+    try:
+        with RolloutRunner(run_job, workers or os.cpu_count() or 1, scheduler) as runner:
+            for k, result in runner.as_completed([(job, str(out)) for job in todo]):
+                line = json.dumps({"key": todo[k].key, "result": result}, default=_plain)
+                with open(out / "jobs.jsonl", "a") as fh:
+                    fh.write(line + "\n")
+                done[todo[k].key] = json.loads(line)["result"]     # as a resumed study will read it
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+    return {k: done[k] for k in keys}
+
+
+def _plain(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return str(x)
