@@ -47,6 +47,7 @@ class JointInfo:
     front: bool
     lower: float
     upper: float
+    effort: float | None = None    # torque limit [N m]; given, it sets the FMUs' tau_max (the robot's number)
 
 
 class ActuatorError(RuntimeError):
@@ -221,9 +222,19 @@ class ActuatorSet:
             sizes = {fmu.variables[pm.name(p)].size for p in list(inputs) + list(outputs)}
             per_joint = sizes == {1} and n > 1
             params = {**pm.parameters, **r.get("parameters", {})}
+            efforts = [self.joints[i].effort for i in idx]
+            robot_limit = "tau_max" in fmu.variables and "tau_max" not in params and None not in efforts
+            if robot_limit and not per_joint and fmu.variables["tau_max"].size != n and len(set(efforts)) > 1:
+                raise ValueError(f"actuator set {self.name}: group {name!r} role {role!r}: the FMU has one tau_max "
+                                 f"for all its joints but their torque limits differ ({sorted(set(efforts))}); "
+                                 "split the group or give tau_max in the set")
             count = n if per_joint else 1
             created = []
             for c in range(count):
+                if robot_limit:      # the torque limit is the robot's (its URDF), not the FMU's default
+                    limit = efforts[c] if per_joint else (
+                        np.array(efforts) if fmu.variables["tau_max"].size == n else efforts[0])
+                    params = {**params, "tau_max": limit}
                 inst = fmu.instantiate(f"{self.name}.{name}.{role}" + (f"[{c}]" if per_joint else ""), params)
                 created.append(inst)
                 m = 1 if per_joint else n

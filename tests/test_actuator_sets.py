@@ -153,3 +153,14 @@ def test_failing_fmu_in_the_chain_names_it_and_the_time():
                                             r"t = 0\.001.*the FMU logged: .*q\[0\] = nan is not a finite number"):
         s.step(q, Z)
     s.close()
+
+
+def test_the_torque_limit_comes_from_the_robot_not_the_fmu_default():
+    import dataclasses
+    joints = [dataclasses.replace(j, effort=120.0) for j in joint_infos(load_hyq())]
+    with ActuatorSet("hydraulic", joints) as acts:
+        ctrl = [i for i in acts.instances if i.fmu.model_identifier == "joint_controller"]
+        assert ctrl and all(np.all(i.get("tau_max") == 120.0) for i in ctrl)
+    uneven = [dataclasses.replace(j, effort=90.0 + k) for k, j in enumerate(joints)]
+    with pytest.raises(ValueError, match="torque limits differ"):
+        ActuatorSet("hydraulic", uneven)

@@ -36,7 +36,7 @@ from hyq_cosim.robot.spec import FailureCriteria, FailureMonitor, RunStatus, is_
 
 def joint_infos(robot: QuadrupedDescription) -> list[JointInfo]:
     """The robot's joints as the actuator library takes them (name, kind, front, range)."""
-    return [JointInfo(j.name, kind, front, j.lower, j.upper)
+    return [JointInfo(j.name, kind, front, j.lower, j.upper, j.effort)
             for leg, front in zip(robot.legs, is_front(robot)) for j, kind in zip(leg.joints, JOINT_KINDS)]
 
 
