@@ -163,9 +163,10 @@ def quadratic_rollout(scenario, params, seed, policy_cost=math.inf, weights=None
             "wall_s": 0.0, "cot_mech": 0.2 + cost, "cot_hydraulic": 1.0, "mean_speed_mps": 0.5}
 
 
-@pytest.mark.parametrize("algorithm", ["pi2", "pi2-cma", "cma-es"])
-def test_an_interrupted_learning_resumes_to_the_identical_result(algorithm, tmp_path):
-    kw = dict(algorithm=algorithm, groups=["gait"], workers=1, progress=False, rollout=quadratic_rollout)
+@pytest.mark.parametrize("algorithm, overlap", [("pi2", True), ("pi2", False), ("pi2-cma", True), ("cma-es", True)])
+def test_an_interrupted_learning_resumes_to_the_identical_result(algorithm, overlap, tmp_path):
+    kw = dict(algorithm=algorithm, groups=["gait"], workers=1, progress=False, rollout=quadratic_rollout,
+              overlap=overlap)
     whole = hyq_cosim.learn("flat-0.5", max_rollouts=30, out=tmp_path / "whole", **kw)
 
     calls = {"n": 0}

@@ -49,6 +49,8 @@ def parse_args(argv):
                     "(default 1 flat, 3 stochastic)")
     ap.add_argument("--heldout-terrains", type=int, default=5, help="unseen terrains of the final comparison "
                     "(stochastic scenarios; default 5)")
+    ap.add_argument("--no-overlap", action="store_true", help="evaluate each policy after its update's "
+                    "exploration, not beside the next one (the seed's order; one worker idles meanwhile)")
     ap.add_argument("--out", default=None, help="run directory (default runs/learn-<scenario>-<algorithm>-<seed>)")
     ap.add_argument("--resume", default=None, help="continue the run in this directory from its checkpoint")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -73,7 +75,8 @@ def main(argv=None) -> int:
                                       rollout_duration=args.rollout_duration, terrain_noise=args.terrain_noise,
                                       elite_handling=args.elite_handling,
                                       validation_terrains=args.validation_terrains,
-                                      heldout_terrains=args.heldout_terrains, out=args.out, progress=progress,
+                                      heldout_terrains=args.heldout_terrains, overlap=not args.no_overlap,
+                                      out=args.out, progress=progress,
                                       rollout=evaluate_rollout)
         except ValueError as exc:
             return error(str(exc))

@@ -80,6 +80,7 @@ class LearnConfig:
     elite_handling: str = "auto"        # "best-ever" (the seed's), "reevaluate" or "ageing"
     validation_terrains: int | None = None   # fixed terrains of the learning curve (auto: 1 flat, 3 stochastic)
     heldout_terrains: int = 5           # unseen terrains of the final comparison (stochastic scenarios)
+    overlap: bool = True                # policy evaluation in one batch with the next exploration (see run)
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -215,15 +216,18 @@ class LearningRun:
             return [self.seed_of(self.rollouts)]
         return [self.seed_of(VALIDATION_SEEDS + v) for v in range(self.config.validation_terrains)]
 
-    def exploration_seeds(self, batch) -> list[int]:
+    def exploration_seeds(self, batch, first: int) -> list[int]:
+        """Terrains of an update's rollouts (``first``: the index of its first rollout in the run)."""
         if self.config.terrain_noise == "common":       # common random numbers: one terrain per update
             return [self.seed_of(EXPLORATION_UPDATE_SEEDS + batch.update)] * len(batch)
-        return [self.seed_of(self.rollouts + k) for k in range(len(batch))]
+        return [self.seed_of(first + k) for k in range(len(batch))]
 
-    def _evaluate_policy(self, runner: RolloutRunner, update: int) -> dict:
+    def _policy_jobs(self) -> list[tuple]:
         mean = self.full(self.opt.mean)
-        seeds = self.validation_seeds()
-        results = runner.run([(self.scenario, mean, seed, math.inf) for seed in seeds])
+        return [(self.scenario, mean, seed, math.inf) for seed in self.validation_seeds()]
+
+    def _record_policy(self, update: int, results: list[dict]) -> dict:
+        mean = self.full(self.opt.mean)
         for r in results:
             self._log({"update": update, "rollout": self.rollouts, "kind": "policy", **r, "params": params_to_dict(mean)})
             self.rollouts += 1
@@ -237,40 +241,81 @@ class LearningRun:
                              "cot_mech": cot, "rollouts": self.rollouts})
         return {**results[0], "cot_mech": cot}
 
+    def _exploration_jobs(self, batch, abort_cost: float, first: int) -> list[tuple]:
+        return [(self.scenario, self.full(x), seed, abort_cost)
+                for x, seed in zip(batch, self.exploration_seeds(batch, first))]
+
+    def _record_exploration(self, update: int, batch, results: list[dict], kind_override: str | None = None) -> list[float]:
+        kinds = getattr(batch, "kinds", ("new",) * len(batch))
+        first = self.rollouts
+        for k, (x, r, kind) in enumerate(zip(batch, results, kinds)):
+            kind = kind_override or ("exploration" if kind == "new" else kind)
+            self._log({"update": update, "rollout": first + k, "kind": kind, **r, "params": params_to_dict(self.full(x))})
+        self.rollouts += len(batch)
+        self.exploration_time += sum(r["sim_time_s"] for r in results)
+        costs = [self._score(r) for r in results]
+        if kind_override is None:
+            self.best_cost = min(self.best_cost, *costs)
+        return costs
+
     def done(self, wall: float) -> bool:
         c = self.config
         return bool(self.opt.converged or self.rollouts >= c.max_rollouts or (c.max_time and wall >= c.max_time))
 
     def run(self, runner: RolloutRunner, progress=None) -> None:
+        """Updates until converged or out of budget; a checkpoint after every update.
+
+        ``overlap`` (default): the policy evaluation of update u runs in the same parallel batch as the
+        exploration of update u + 1 (both need only the mean after update u), so a worker that finishes
+        early starts the next rollout instead of idling. The exploration's early-abort threshold is then
+        the previous policy's cost (update u - 1; none in the first update). When the policy evaluation
+        shows convergence, that exploration was speculative: it is logged as such and not used.
+        """
         wall0 = time.time()
-        if not self.history:                        # update 0: the initial policy, noise-free
-            self._evaluate_policy(runner, 0)
-            self.save()
-        while not self.done(self.wall_before + time.time() - wall0):
-            update = len(self.history)
-            batch = self.opt.ask()
-            first = self.rollouts
-            kinds = getattr(batch, "kinds", ("new",) * len(batch))
-            jobs = [(self.scenario, self.full(x), seed, self.policy_cost)
-                    for x, seed in zip(batch, self.exploration_seeds(batch))]
-            results = runner.run(jobs)
-            costs = [self._score(r) for r in results]
-            for k, (x, r, kind) in enumerate(zip(batch, results, kinds)):
-                self._log({"update": update, "rollout": first + k, "kind": "exploration" if kind == "new" else kind,
-                           **r, "params": params_to_dict(self.full(x))})
-            self.rollouts += len(batch)
-            self.exploration_time += sum(r["sim_time_s"] for r in results)
-            self.best_cost = min(self.best_cost, *costs)
-            self.opt.tell(batch, costs)
-            res = self._evaluate_policy(runner, update)
+
+        def tick(res):
             self.wall_before += time.time() - wall0
-            wall0 = time.time()
             self.save()
             log.info("update %3d | rollouts %4d | best %9.3f | policy %9.3f | CoT %.3f | wall %6.0f s | "
-                     "exploration %6.0f s", update, self.rollouts, self.best_cost, self.policy_cost,
+                     "exploration %6.0f s", len(self.history) - 1, self.rollouts, self.best_cost, self.policy_cost,
                      res["cot_mech"], self.wall_before, self.exploration_time)
             if progress is not None:
                 progress(self, res)
+
+        if not self.config.overlap:
+            if not self.history:                        # update 0: the initial policy, noise-free
+                self._record_policy(0, runner.run(self._policy_jobs()))
+                self.save()
+            while not self.done(self.wall_before + time.time() - wall0):
+                update = len(self.history)
+                batch = self.opt.ask()
+                results = runner.run(self._exploration_jobs(batch, self.policy_cost, self.rollouts))
+                self.opt.tell(batch, self._record_exploration(update, batch, results))
+                res = self._record_policy(update, runner.run(self._policy_jobs()))
+                tick(res)
+                wall0 = time.time()
+            self.wall_before += time.time() - wall0
+            return
+
+        while self.opt.updates >= len(self.history):    # the policy after update u = len(history) is pending
+            update = len(self.history)
+            policy = self._policy_jobs()
+            wall = self.wall_before + time.time() - wall0
+            explore = not (self.opt.converged or self.rollouts + len(policy) >= self.config.max_rollouts
+                           or (self.config.max_time and wall >= self.config.max_time))
+            batch = self.opt.ask() if explore else ()
+            # the policy's rollouts come first in the run's numbering, then the exploration's
+            explore_jobs = self._exploration_jobs(batch, self.policy_cost, self.rollouts + len(policy)) if explore else []
+            results = runner.run(policy + explore_jobs)
+            res = self._record_policy(update, results[:len(policy)])
+            if explore and not self.opt.converged:
+                self.opt.tell(batch, self._record_exploration(update + 1, batch, results[len(policy):]))
+            elif explore:
+                self._record_exploration(update + 1, batch, results[len(policy):], kind_override="speculative")
+            tick(res)
+            wall0 = time.time()
+            if not explore or self.opt.converged:
+                break
         self.wall_before += time.time() - wall0
 
     # --- checkpoint as data
@@ -317,6 +362,12 @@ class LearningRun:
         run._truncate_log()
         return run
 
+    def _early_abort_savings(self) -> dict:
+        """How much simulated time the seed's early abort saved in this run (from rollouts.jsonl)."""
+        path = self.out / "rollouts.jsonl"
+        lines = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
+        return _early_abort_figures(lines, self.scenario.duration)
+
     def _truncate_log(self) -> None:
         """Drop rollouts logged after the checkpoint (an interrupted update runs again on resume)."""
         path = self.out / "rollouts.jsonl"
@@ -348,7 +399,7 @@ class LearningRun:
             "exploration_time_s": self.exploration_time, "wall_s": self.wall_before,
             "terrain_noise": c.terrain_noise, "elite_handling": c.elite_handling,
             "validation_terrains": c.validation_terrains, "evaluation_terrain_seeds": seeds,
-            **_comparison(base, lrn),
+            **_comparison(base, lrn), "early_abort": self._early_abort_savings(),
             "baseline_terms": _mean_terms(base), "learned_terms": _mean_terms(lrn),
             "converged": bool(self.opt.converged), "learned_status": lrn[0]["status"],
             "learned_statuses": [r["status"] for r in lrn],
@@ -358,6 +409,14 @@ class LearningRun:
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
         return summary
+
+
+def _early_abort_figures(log_lines: list[dict], duration: float) -> dict:
+    aborted = [r for r in log_lines if r.get("status") == "aborted"]
+    saved = sum(duration - r["sim_time_s"] for r in aborted)
+    run = sum(r["sim_time_s"] for r in log_lines)
+    return {"aborted_rollouts": len(aborted), "rollouts": len(log_lines), "simulated_s": run, "saved_s": saved,
+            "saved_share": saved / (run + saved) if run + saved > 0 else 0.0}
 
 
 def _mean_terms(results: list[dict]) -> dict:
@@ -419,7 +478,8 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
           init: str = "baseline", seed: int = 1, workers: int | None = None, scheduler: str | None = None,
           max_rollouts: int = 120, max_time: float | None = None, tol: float = 1e-2,
           rollout_duration: float | None = None, terrain_noise: str = "auto", elite_handling: str = "auto",
-          validation_terrains: int | None = None, heldout_terrains: int = 5, out: str | Path | None = None,
+          validation_terrains: int | None = None, heldout_terrains: int = 5, overlap: bool = True,
+          out: str | Path | None = None,
           progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
     """Learn gait parameters, swing impedance and trunk gains on a scenario; see the module docstring.
 
@@ -429,10 +489,11 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     the co-simulated rollout (for analytic studies and tests; it must be picklable for a pool).
     Terrain noise (stochastic scenarios): ``terrain_noise``, ``elite_handling``, ``validation_terrains`` and
     ``heldout_terrains`` (see :meth:`LearnConfig.resolved`; ``auto`` keeps flat runs the seed's PI²).
+    ``overlap``: evaluate each policy in one parallel batch with the next exploration (:meth:`LearningRun.run`).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
-                         terrain_noise, elite_handling, validation_terrains, heldout_terrains)
+                         terrain_noise, elite_handling, validation_terrains, heldout_terrains, overlap)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
