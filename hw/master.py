@@ -1,17 +1,35 @@
-"""The PC-side bus master: one python-can bus per leg, start-up, cyclic exchange, shutdown, supervision.
+"""The PC-side bus master: one python-can bus per leg, start-up, the cyclic loop, a fail-safe exit.
 
-Start-up: wait for every board's heartbeat; check device type and identity over SDO (canopen
-``RemoteNode`` on the shipped EDS); configure mode, torque limit, joint range and setpoint deadline;
-NMT start; control word ENABLE until every status word says HOLD, then ACTIVATE until ACTIVE. Cyclic:
-``cycle()`` first takes the feedback that arrived since the last cycle (it never waits for it), checks
-it, then sends the setpoints (on controller ticks) and SYNC. Shutdown: HOLD, disable, NMT
-pre-operational. Every frame in or out can be logged (BLF).
+Use it as a context manager and run the cyclic phase with :meth:`BusMaster.run`::
 
-``idle`` is called whenever the master has sent and would wait: on hardware it sleeps until the next tick
-(real time); in a rehearsal it lets the simulated boards process their frames (lock-step).
+    with BusMaster(buses, limits, layout, clock=WallClock(), networks=networks) as master:
+        master.wait_heartbeats()
+        master.check_and_configure(Mode.IMPEDANCE)
+        master.enable()
+        report = master.run(controller, cycles=2500)     # controller(k, feedback) -> setpoints or None
+
+**Fail-safe by construction.** Every way out of :meth:`run` -- the end, a supervisor trip (any fault
+below, a bus error, a missed deadline beyond the bound), an exception or KeyboardInterrupt in the
+controller, SIGTERM turned into :class:`hw.realtime.Terminated` by the command -- sends HOLD to every
+board on every bus at once (not at the next tick), then the documented shutdown (:meth:`shutdown`).
+Leaving the ``with`` block does the same if the boards may still be active, then closes the buses.
+Start-up honours E-STOP and EMCY in every state: they end :meth:`enable` with HOLD and a
+:class:`StartupError`; nothing discards them.
+
+**The cycle** (period ``protocol.CYCLE_PERIOD``, 4 ms): wait for the tick; SYNC (and every 20 ms the PC
+heartbeat) on every bus; wait the feedback window (1 ms) while the boards answer; take and check every
+frame that arrived; call the controller; check and send the setpoints (window 1), unless past their
+deadline (then the boards extrapolate and the miss is counted). A frame that does not belong -- an
+unknown or foreign COB-ID, a wrong length, any frame on the E-STOP ID, two answers from one node in a
+cycle -- trips with a named cause, as do status words other than ACTIVE, a heartbeat state other than
+OPERATIONAL, silent or stale boards, implausible feedback or IMU values.
+
+Frames are logged (``log`` callback, e.g. a BLF writer) with wall-clock timestamps; :class:`CycleStats`
+holds the nominal time of every cycle beside its wall-clock time and lateness.
 """
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass
 
@@ -19,11 +37,15 @@ import can
 import numpy as np
 
 from . import protocol as P
-from .safety import Limits, Supervisor
+from .realtime import CycleStats, LockStepClock, RealTimeConfig, Terminated, WallClock, realtime_section
+from .safety import Layout, Limits, Supervisor
+
+log = logging.getLogger(__name__)
 
 
 class StartupError(RuntimeError):
-    """A board did not answer, reported the wrong identity, or did not reach the requested state."""
+    """A board did not answer, reported the wrong identity, did not reach the requested state, or a
+    fault (E-STOP, EMCY, ...) arrived during start-up."""
 
 
 @dataclass
@@ -36,220 +58,478 @@ class Feedback:
     xv: np.ndarray
     status: np.ndarray
     counter: np.ndarray
-    fresh: np.ndarray       # received in the last cycle
+    fresh: np.ndarray       # received in this cycle
+
+
+@dataclass
+class RunReport:
+    reason: str             # "completed", "fault: <cause>", "interrupted", "terminated", "exception: <type>"
+    cycles: int
+    stats: dict
+    faults: list
 
 
 class BusMaster:
-    def __init__(self, buses: list[can.BusABC], limits: Limits, setpoint_every: int = 4, idle=None,
-                 log=None, clock=time.perf_counter, networks=None):
-        if len(buses) != 4:
-            raise ValueError(f"one bus per leg: need 4 buses, got {len(buses)}")
-        self.buses, self.supervisor = buses, Supervisor(limits)
-        self.setpoint_every = setpoint_every
-        self.idle = idle or (lambda: None)
+    """The bus master. ``limits`` and ``layout`` are the robot's numbers and names (from the caller);
+    ``clock`` a :class:`WallClock` (hardware) or :class:`LockStepClock` (simulated boards);
+    ``networks`` canopen networks on the same buses (for SDO at start-up). The master owns the buses
+    and networks it is given: :meth:`close` (or leaving the ``with`` block) shuts them down."""
+
+    def __init__(self, buses: list[can.BusABC], limits: Limits, layout: Layout, *, clock=None, log=None,
+                 networks=None, mode: P.Mode = P.Mode.IMPEDANCE, realtime: RealTimeConfig | None = None,
+                 period: float = P.CYCLE_PERIOD):
+        if len(buses) != len(layout.legs):
+            raise ValueError(f"one bus per leg: {len(layout.legs)} legs {layout.legs} but {len(buses)} buses")
+        if limits.n_joints != layout.n_joints:
+            raise ValueError(f"Limits cover {limits.n_joints} joints, the layout {layout.n_joints}")
+        self.buses, self.layout, self.limits = list(buses), layout, limits
+        self.supervisor = Supervisor(limits, layout)
+        self.clock = clock if clock is not None else WallClock()
         self.log = log
-        self.clock = clock
-        self.networks = networks or []
-        self.cycle_count = 0
-        self.counter = 0
-        z = lambda: np.zeros(12)
-        self.fb = Feedback(z(), z(), z(), z(), z(), z(), np.zeros(12, int), np.zeros(12, int), np.zeros(12, bool))
-        self.missed = np.zeros(12, int)
-        self.last_heartbeat = np.full(12, -np.inf)
-        self.nmt_state = np.zeros(12, int)
+        self.networks = list(networks or [])
+        self.mode = P.Mode(mode)
+        self.realtime = realtime or RealTimeConfig()
+        self.period = period
+        n = self.n = layout.n_joints
+        z = lambda: np.zeros(n)
+        self.fb = Feedback(z(), z(), z(), z(), z(), z(), np.zeros(n, int), np.zeros(n, int), np.zeros(n, bool))
+        self.missed = np.zeros(n, int)
+        self._stale = np.zeros(n, int)
+        self._answers = np.zeros(n, int)          # FB frames per joint this cycle (duplicate detection)
+        self.last_heartbeat = np.full(n, -np.inf)
+        self.nmt_state = np.zeros(n, int)
         self.emcy: list[tuple[int, int, int]] = []
         self.frames_sent = self.frames_received = 0
-        self.t = 0.0
-        self.period = 1e-3
+        self.counter = 0
         self.control_word = 0
-        self.cycle_times: list[float] = []
-        self._stale = np.zeros(12, int)
-        self.imu = np.zeros(4)            # roll, pitch, roll rate, pitch rate
+        self.imu = np.zeros(4)                    # roll, pitch, roll rate, pitch rate
         self.last_imu = -np.inf
         self.require_imu = False
+        self.active = False                       # boards may be ACTIVE or holding on our command
+        self.setpoints_sent = 0
+        self.stats = CycleStats(0, period)
+        self._startup = True
+        self._expected = [P.expected_frames(leg, True) for leg in range(len(self.buses))]
+        self._next_heartbeat = -np.inf
+        self._closed = False
+        self._arrived: list[can.Message] = []
+
+    # ---- context manager ----------------------------------------------------------------------------
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            if self.active:
+                self._fail_safe(exc)
+        finally:
+            self.close()
+        return False
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            P.close_all(self.networks, self.buses)
+
+    @property
+    def t(self) -> float:
+        return self.clock.now()
 
     # ---- frame I/O -------------------------------------------------------------------------------
-    def _send(self, leg: int, cid: int, data: bytes) -> None:
+    def _send(self, leg: int, cid: int, data: bytes) -> bool:
         msg = can.Message(arbitration_id=cid, data=data, is_extended_id=False, channel=leg)
         try:
             self.buses[leg].send(msg)
-        except can.CanError as exc:
-            self.supervisor.trip(self.t, "bus_error", f"leg {leg} bus: {exc}")
-            return
+        except (can.CanError, OSError, ValueError) as exc:
+            self.supervisor.trip(self.t, "bus_error", f"{self.layout.legs[leg]} bus: {exc}")
+            return False
         self.frames_sent += 1
         if self.log:
-            msg.timestamp = self.t
+            msg.timestamp, msg.is_rx = time.time(), False      # wall clock; the nominal cycle is in CycleStats
             self.log(msg)
+        return True
 
     def _collect(self) -> None:
-        self.fb.fresh[:] = False
+        """Take every frame that has arrived on every bus; E-STOP frames are decoded first, so the fault
+        they cause is named E-STOP, not the boards' EMCY that follows it."""
+        arrived = self._arrived
+        arrived.clear()
         for leg, bus in enumerate(self.buses):
             state = getattr(bus, "state", can.BusState.ACTIVE)
             if state == can.BusState.ERROR:
-                self.supervisor.trip(self.t, "bus_error", f"leg {leg} bus is in error state (bus-off)")
+                self.supervisor.trip(self.t, "bus_error", f"{self.layout.legs[leg]} bus is in error state (bus-off)")
             while True:
-                msg = bus.recv(timeout=0)
+                try:
+                    msg = bus.recv(timeout=0)
+                except (can.CanError, OSError, ValueError) as exc:
+                    self.supervisor.trip(self.t, "bus_error", f"{self.layout.legs[leg]} bus: {exc}")
+                    break
                 if msg is None:
                     break
                 self.frames_received += 1
+                msg.channel = leg
                 if self.log:
-                    msg.channel = leg
-                    msg.timestamp = self.t
                     self.log(msg)
-                self._decode(leg, msg)
+                if msg.arbitration_id == P.COB_ESTOP:
+                    self._decode(leg, msg)
+                else:
+                    arrived.append(msg)
+        for msg in arrived:
+            self._decode(msg.channel, msg)
 
     def _decode(self, leg: int, msg: can.Message) -> None:
+        sup, t = self.supervisor, self.t
         cid, data = msg.arbitration_id, bytes(msg.data)
-        if P.COB_FB < cid <= P.COB_FB + 3:
-            j = 3 * leg + cid - P.COB_FB - 1
+        where = self.layout.legs[leg]
+        if cid == P.COB_ESTOP:                      # any frame on the E-STOP ID is an E-STOP
+            src = f"source node {data[1]}" if len(data) >= 2 and data[0] == P.ESTOP_MAGIC else f"payload {data.hex() or 'empty'}"
+            sup.trip(t, "estop", f"E-STOP frame on the {where} bus ({src})")
+            return
+        if msg.is_extended_id or msg.is_remote_frame or getattr(msg, "is_error_frame", False):
+            kind = "error frame" if getattr(msg, "is_error_frame", False) else \
+                "remote frame" if msg.is_remote_frame else "extended ID"
+            sup.trip(t, "foreign_frame", f"{kind} 0x{cid:X} on the {where} bus")
+            return
+        size = self._expected[leg].get(cid)
+        if size is None:
+            sup.trip(t, "foreign_frame", f"COB-ID 0x{cid:03X} does not belong on the {where} bus "
+                                         f"({'start-up' if self._startup else 'cyclic phase'}): another master "
+                                         "or a misconfigured node")
+            return
+        if len(data) != size:
+            sup.trip(t, "wrong_dlc", f"COB-ID 0x{cid:03X} on the {where} bus has {len(data)} data bytes, expected {size}")
+            return
+        node = cid & 0x7F
+        j = 3 * leg + node - 1
+        base = cid - node
+        if base == P.COB_FB:
             q, qd, tau, counter, status = P.unpack("FB", data)
-            self.fb.q[j], self.fb.qd[j], self.fb.tau[j] = q, qd, tau
-            self.fb.counter[j], self.fb.status[j] = int(counter), int(status)
-            self.fb.fresh[j] = True
-        elif P.COB_FB_HYD < cid <= P.COB_FB_HYD + 3:
-            j = 3 * leg + cid - P.COB_FB_HYD - 1
+            self._answers[j] += 1
+            if self._answers[j] > 1:
+                sup.trip(t, "duplicate_node", f"two FB frames from {self.layout.joint_name(j)} (node {node}) "
+                                              "answering one SYNC: a second node with the same id")
+            fb = self.fb
+            fb.q[j], fb.qd[j], fb.tau[j] = q, qd, tau
+            fb.counter[j], fb.status[j] = int(counter), int(status)
+            fb.fresh[j] = True
+        elif base == P.COB_FB_HYD:
             self.fb.p_a[j], self.fb.p_b[j], self.fb.xv[j], _ = P.unpack("FB_HYD", data)
         elif cid == P.COB_IMU:
             self.imu[:] = P.unpack("IMU", data)
-            self.last_imu = self.t
-        elif P.COB_HEARTBEAT < cid <= P.COB_HEARTBEAT + 3:
-            j = 3 * leg + cid - P.COB_HEARTBEAT - 1
-            self.last_heartbeat[j] = self.t
-            self.nmt_state[j] = data[0]
-        elif P.COB_EMCY < cid <= P.COB_EMCY + 3:
+            self.last_imu = t
+            sup.check_imu(t, self.imu)
+        elif base == P.COB_HEARTBEAT:
+            state = data[0]
+            if self.last_heartbeat[j] > -np.inf and t - self.last_heartbeat[j] < 0.5e-3 * P.HEARTBEAT_MS \
+                    and not self._startup:
+                sup.trip(t, "duplicate_node", f"heartbeats from {self.layout.joint_name(j)} (node {node}) "
+                                              f"{1e3 * (t - self.last_heartbeat[j]):.1f} ms apart "
+                                              f"(producer period {P.HEARTBEAT_MS} ms): a second node with the same id")
+            self.last_heartbeat[j] = t
+            self.nmt_state[j] = state
+            if not self._startup:
+                if state == P.NMTState.BOOT:
+                    sup.trip(t, "node_reset", f"boot-up message from {self.layout.joint_name(j)}: the board restarted")
+                elif state != P.NMTState.OPERATIONAL:
+                    name = P.NMTState(state).name if state in P.NMTState._value2member_map_ else f"0x{state:02X}"
+                    sup.trip(t, "heartbeat_state", f"{self.layout.joint_name(j)} reports NMT state {name}, "
+                                                   "expected OPERATIONAL")
+        elif base == P.COB_EMCY:
             code = int.from_bytes(data[:2], "little")
-            self.emcy.append((leg, cid - P.COB_EMCY, code))
-            self.supervisor.trip(self.t, "node_emcy", f"leg {leg} node {cid - P.COB_EMCY}: EMCY 0x{code:04X}")
-        elif cid == P.COB_ESTOP:
-            self.supervisor.trip(self.t, "estop", f"E-STOP frame on leg {leg} bus")
+            self.emcy.append((leg, node, code))
+            if code != P.EMCY_NO_ERROR:             # 0x0000 is "error reset", not an error
+                sup.trip(t, "node_emcy", f"{self.layout.joint_name(j)}: EMCY 0x{code:04X}, error register "
+                                         f"0x{data[2]:02X}, cause {data[3]}")
+        # SDO (start-up only) is canopen's business; nothing to decode here
 
     def _sync_all(self) -> None:
-        for leg in range(4):
+        for leg in range(len(self.buses)):
             self._send(leg, P.COB_SYNC, b"")
-        if self.cycle_count % P.HEARTBEAT_EVERY == 0:
-            for leg in range(4):
+        t = self.t
+        if t >= self._next_heartbeat:             # the PC heartbeat rides in window 0 with SYNC
+            self._next_heartbeat = max(self._next_heartbeat + 1e-3 * P.HEARTBEAT_MS, t)
+            for leg in range(len(self.buses)):
                 self._send(leg, P.COB_HEARTBEAT + P.PC_NODE, bytes([int(P.NMTState.OPERATIONAL)]))
-        self.cycle_count += 1
-        self.t += self.period
-        self.idle()
 
-    def _send_setpoints(self, q_d, qd_d, tau, kp, kd, control: int, mode: int = P.Mode.IMPEDANCE) -> None:
+    def _send_setpoints(self, q_d, qd_d, tau, kp, kd, control: int) -> None:
+        """The five frames of every leg; the two that carry the control word first."""
         self.counter = (self.counter + 1) % 256
-        for leg in range(4):
+        c = self.counter
+        for leg in range(len(self.buses)):
             j = slice(3 * leg, 3 * leg + 3)
-            self._send(leg, P.COB_SP_VEL, P.pack("SP_VEL", [*qd_d[j], mode, 0]))
+            self._send(leg, P.COB_SP_POS, P.pack("SP_POS", [*q_d[j], c, control]))
+            self._send(leg, P.COB_SP_TAU, P.pack("SP_TAU", [*tau[j], c, control]))
+            self._send(leg, P.COB_SP_VEL, P.pack("SP_VEL", [*qd_d[j], int(self.mode), 0]))
             self._send(leg, P.COB_SP_KP, P.pack("SP_KP", [*kp[j]]))
             self._send(leg, P.COB_SP_KD, P.pack("SP_KD", [*kd[j]]))
-            self._send(leg, P.COB_SP_TAU, P.pack("SP_TAU", [*tau[j], self.counter, control]))
-            self._send(leg, P.COB_SP_POS, P.pack("SP_POS", [*q_d[j], self.counter, control]))
+        self.setpoints_sent += 1
+
+    def send_hold(self) -> None:
+        """HOLD to every board on every bus, now: the last plausible measured position, zero velocity and
+        feed-forward, the hold gains. Never raises (a failing bus is recorded and the others still get it)."""
+        try:
+            self._send_setpoints(*self.supervisor.hold_setpoints(), control=int(P.Control.HOLD))
+        except Exception as exc:                  # pragma: no cover - the frames are checked data
+            log.exception("sending HOLD failed: %s", exc)
 
     def nmt(self, command: P.NMT) -> None:
-        for leg in range(4):
+        for leg in range(len(self.buses)):
             self._send(leg, P.COB_NMT, P.nmt_payload(command, 0))
 
     def estop(self) -> None:
-        for leg in range(4):
+        for leg in range(len(self.buses)):
             self._send(leg, P.COB_ESTOP, bytes([P.ESTOP_MAGIC, P.PC_NODE]))
         self.supervisor.trip(self.t, "estop", "E-STOP requested by the PC")
 
+    def _exchange(self, control: int | None, wait_feedback: bool = True) -> None:
+        """One start-up/shutdown cycle on the master's clock: SYNC, feedback window, collect, then hold
+        setpoints with ``control`` (None: none)."""
+        t_k = self.clock.now()
+        self._begin_collect()
+        self._sync_all()
+        if wait_feedback:
+            self.clock.wait_until(t_k + P.FEEDBACK_WINDOW)
+        self._collect()
+        if control is not None:
+            self._send_setpoints(*self.supervisor.hold_setpoints(), control=control)
+        self.clock.wait_until(t_k + self.period)
+
+    def _begin_collect(self) -> None:
+        self.fb.fresh[:] = False
+        self._answers[:] = 0
+
     # ---- start-up and shutdown ------------------------------------------------------------------------
-    def wait_heartbeats(self, timeout_cycles: int = 100) -> None:
-        for _ in range(timeout_cycles):
-            self._sync_all()
+    def wait_heartbeats(self, timeout: float = 0.5) -> None:
+        """Wait (in master time) for a heartbeat of every board; they need nothing from the PC for it."""
+        t_end = self.t + timeout
+        while True:
             self._collect()
+            self._raise_if_latched("waiting for heartbeats")
             if np.all(np.isfinite(self.last_heartbeat)):
                 return
-        missing = [f"leg {j // 3} node {j % 3 + 1}" for j in np.flatnonzero(~np.isfinite(self.last_heartbeat))]
-        raise StartupError(f"no heartbeat from {', '.join(missing)} within {timeout_cycles} ms")
+            if self.t >= t_end:
+                break
+            self.clock.wait_until(min(self.t + self.period, t_end))
+        missing = [self.layout.joint_name(j) for j in np.flatnonzero(~np.isfinite(self.last_heartbeat))]
+        raise StartupError(f"no heartbeat from {', '.join(missing)} within {1e3 * timeout:.0f} ms")
 
-    def check_and_configure(self, mode: P.Mode, torque_limit: float, deadline_cycles: int = 12) -> None:
+    def check_and_configure(self, mode: P.Mode | None = None, deadline_ms: int = 12, sync_timeout_ms: int = 12,
+                            consumer_ms: int = 60) -> None:
+        """Over SDO: check every board's device type, product code and joint index; write the joint mode,
+        torque limit, joint range, hold gains and watchdogs; read every value back."""
         import canopen
-        L = self.supervisor.limits
+        if mode is not None:
+            self.mode = P.Mode(mode)
+        L = self.limits
         for leg, net in enumerate(self.networks):
-            for n in (1, 2, 3):
+            for n in P.BOARD_NODES:
+                j = 3 * leg + n - 1
+                name = self.layout.joint_name(j)
                 node = net.add_node(canopen.RemoteNode(n, str(P.EDS_PATH))) if n not in net else net[n]
                 try:
                     device, product, index = node.sdo[0x1000].raw, node.sdo[0x1018][2].raw, node.sdo[0x2000][5].raw
                 except Exception as exc:
-                    raise StartupError(f"leg {leg} node {n}: SDO read failed ({exc})") from None
+                    raise StartupError(f"{name} (leg bus {leg}, node {n}): SDO read failed ({exc})") from None
                 if device & 0xFFFF != 0x0198 or product != 0x408 or index != n:
-                    raise StartupError(f"leg {leg} node {n}: device type 0x{device:X}, product 0x{product:X}, "
+                    raise StartupError(f"{name} (node {n}): device type 0x{device:X}, product 0x{product:X}, "
                                        f"joint index {index}; expected a CiA 408-style HyQ board 0x408 for joint {n}")
-                j = 3 * leg + n - 1
-                node.sdo[0x6060].raw = int(mode)
-                node.sdo[0x2000][1].raw = int(round(torque_limit * 100))
-                node.sdo[0x2000][2].raw = deadline_cycles
-                node.sdo[0x2000][3].raw = int(round(L.lower[j] * 1e4))
-                node.sdo[0x2000][4].raw = int(round(L.upper[j] * 1e4))
+                values = [((0x2001, None), int(self.mode)),
+                          ((0x2000, 1), int(round(L.torque[j] * 100))), ((0x2000, 2), deadline_ms),
+                          ((0x2000, 3), int(round(L.lower[j] * 1e4))), ((0x2000, 4), int(round(L.upper[j] * 1e4))),
+                          ((0x2000, 6), sync_timeout_ms),
+                          ((0x2002, 1), int(round(L.hold_kp[j] * 10))), ((0x2002, 2), int(round(L.hold_kd[j] * 100))),
+                          ((0x1016, 1), (P.PC_NODE << 16) | consumer_ms)]
+                try:
+                    for (index, sub), value in values:
+                        var = node.sdo[index] if sub is None else node.sdo[index][sub]
+                        var.raw = value
+                        if var.raw != value:
+                            raise StartupError(f"{name}: 0x{index:04X}:{sub or 0} reads back {var.raw}, wrote {value}")
+                except canopen.SdoAbortedError as exc:
+                    raise StartupError(f"{name}: configuration refused ({exc})") from None
+                except canopen.SdoCommunicationError as exc:
+                    raise StartupError(f"{name}: SDO failed ({exc})") from None
+            self._raise_if_latched("configuration")
 
-    def enable(self, kp, kd, activate: bool = True, timeout_cycles: int = 50) -> None:
-        """NMT start, then the enable sequence, confirmed by the status words; holds the current pose."""
+    def _raise_if_latched(self, phase: str) -> None:
+        sup = self.supervisor
+        if sup.latched:
+            self.send_hold()
+            f = sup.faults[-1]
+            raise StartupError(f"{f.cause} during {phase}: {f.detail}")
+
+    def enable(self, activate: bool = True, timeout: float = 0.2) -> None:
+        """NMT start, then ENABLE until every status word says HOLD and, if ``activate``, ACTIVATE until
+        ACTIVE (each within ``timeout`` s). Any fault on the way (E-STOP, EMCY, a FAULT status, a frame
+        that does not belong) sends HOLD and raises StartupError; nothing is reset on the way."""
+        sup = self.supervisor
+        if sup.latched:
+            f = sup.faults[-1]
+            raise StartupError(f"cannot enable while HOLD is latched ({f.cause}: {f.detail}); remove the cause, "
+                               "then supervisor.reset()")
+        self.active = True                       # from here on every exit holds the boards
         self.nmt(P.NMT.START)
-        self._sync_all()
-        self._collect()
         steps = [(P.Control.ENABLE, P.State.HOLD)] + ([(P.Control.ACTIVATE, P.State.ACTIVE)] if activate else [])
         for word, wanted in steps:
-            for _ in range(timeout_cycles):
-                hold = self.supervisor.hold_setpoints(self.fb.q, kp, kd)
-                self._send_setpoints(*hold, control=int(word))
-                self._sync_all()
-                self._collect()
-                if np.all(self.fb.status & 0x03 == wanted) and np.all(self.fb.fresh):
+            t_end = self.t + timeout
+            while True:
+                self._exchange(int(word))
+                self._check_startup_status()
+                self._raise_if_latched(f"enable ({word.name})")
+                state = self.fb.status & 0x03
+                if np.all(state == wanted) and np.all(self.fb.fresh):
                     break
-            else:
-                bad = np.flatnonzero(self.fb.status & 0x03 != wanted)
-                raise StartupError(f"joints {bad.tolist()} did not reach {wanted.name} (status "
-                                   f"{self.fb.status[bad].tolist()})")
+                if self.t >= t_end:
+                    self.send_hold()
+                    bad = np.flatnonzero((state != wanted) | ~self.fb.fresh)
+                    raise StartupError(f"{self.layout.names(bad)} did not reach {wanted.name} within "
+                                       f"{1e3 * timeout:.0f} ms (status {self.fb.status[bad].tolist()}, "
+                                       f"answering {self.fb.fresh[bad].tolist()})")
         self.control_word = int(steps[-1][0])
-        self.supervisor.reset()
+        self._startup = False
+        self._expected = [P.expected_frames(leg, False) for leg in range(len(self.buses))]
+        now = self.t
+        self.last_heartbeat[np.isfinite(self.last_heartbeat)] = np.maximum(
+            self.last_heartbeat[np.isfinite(self.last_heartbeat)], now - 1e-3 * P.HEARTBEAT_MS)
 
-    def shutdown(self) -> None:
-        hold = self.supervisor.hold_setpoints(self.fb.q, np.full(12, 300.0), np.full(12, 10.0))
-        for word in (P.Control.HOLD, P.Control.HOLD, 0):
-            self._send_setpoints(*hold, control=int(word))
-            self._sync_all()
-            self._collect()
-        self.nmt(P.NMT.PRE_OPERATIONAL)
-        self._sync_all()
-        self._collect()
+    def _check_startup_status(self) -> None:
+        st = self.fb.status
+        fault = self.fb.fresh & ((st & 0x03) == P.State.FAULT)
+        if np.any(fault):
+            self.supervisor.trip(self.t, "board_fault", f"{self.layout.names(np.flatnonzero(fault))} report FAULT")
 
-    # ---- the cycle ------------------------------------------------------------------------------------
-    def cycle(self, setpoints=None) -> Feedback:
-        """One cycle: take and check the feedback of the previous cycle, then send the (checked) setpoints
-        when given (a controller tick) and SYNC. Returns the feedback used."""
-        t0 = self.clock()
-        self._collect()
+    def shutdown(self, confirm_timeout: float = 0.04) -> bool:
+        """The documented shutdown: HOLD now; keep sending HOLD with SYNC until every answering board
+        reports HOLD (or FAULT/DISABLED) or ``confirm_timeout`` s pass; then NMT pre-operational (the
+        boards keep holding and accept no setpoints). The boards are left holding position: lowering the
+        robot and removing hydraulic pressure is the operator's. Returns True if every board confirmed."""
+        self.active = False
+        self.send_hold()
+        confirmed = False
+        t_end = self.t + confirm_timeout
+        try:
+            while True:
+                self._exchange(int(P.Control.HOLD))
+                state = self.fb.status & 0x03
+                if np.all(self.fb.fresh) and np.all(state != P.State.ACTIVE):
+                    confirmed = True
+                    break
+                if self.t >= t_end:
+                    break
+        finally:
+            self.nmt(P.NMT.PRE_OPERATIONAL)
+            self.clock.poll()
+        if not confirmed:
+            still = np.flatnonzero(~self.fb.fresh | ((self.fb.status & 0x03) == P.State.ACTIVE))
+            log.error("shutdown: %s did not confirm HOLD within %.0f ms (their own watchdogs hold them)",
+                      self.layout.names(still), 1e3 * confirm_timeout)
+        return confirmed
+
+    def _fail_safe(self, exc: BaseException | None) -> None:
+        """HOLD immediately, then the shutdown; never lets a second error hide the first."""
+        if exc is not None:
+            cause = "interrupted" if isinstance(exc, KeyboardInterrupt) else \
+                "terminated" if isinstance(exc, Terminated) else "exception"
+            self.supervisor.trip(self.t, cause, f"{type(exc).__name__}: {exc}")
+        self.send_hold()
+        try:
+            self.shutdown()
+        except BaseException as exc2:            # the HOLD frames are out; report and go on unwinding
+            log.exception("shutdown after %s failed: %s", type(exc).__name__ if exc else "fault", exc2)
+
+    # ---- the cyclic phase ------------------------------------------------------------------------------
+    def run(self, controller, cycles: int) -> RunReport:
+        """Run ``cycles`` cycles; ``controller(k, feedback)`` returns (q_d, qd_d, tau_ff, kp, kd) or None
+        (no setpoints this cycle: the boards extrapolate, their deadline watches). Ends with HOLD and the
+        shutdown on every way out (see the module docstring); exceptions propagate after it."""
+        if not self.active or self.control_word == 0:
+            raise RuntimeError("run() needs enable() first")
         sup = self.supervisor
-        fb = self.fb
+        stats = self.stats = CycleStats(cycles, self.period)
+        reason = "completed"
+        k = 0
+        try:
+            with realtime_section(self.realtime, stats.realtime_granted):
+                t0 = self.clock.now()
+                tick = 0
+                while k < cycles:
+                    t_k = t0 + tick * self.period
+                    self.clock.wait_until(t_k)
+                    now = self.clock.now()
+                    late = now - t_k
+                    if late > self.realtime.max_lateness:
+                        sup.trip(now, "deadline_missed", f"cycle {k} started {1e3 * late:.1f} ms after its tick "
+                                                         f"(bound {1e3 * self.realtime.max_lateness:.1f} ms)")
+                    if late >= self.period:             # skip the ticks we missed, never catch up in a burst
+                        skipped = int(late // self.period)
+                        stats.missed_ticks += skipped
+                        tick += skipped
+                        t_k += skipped * self.period
+                    stats.t_nominal[k], stats.t_wall[k], stats.t_mono[k], stats.lateness[k] = \
+                        t_k - t0, time.time(), time.monotonic(), late
+                    stats.cycles = k + 1
+                    if sup.latched:
+                        break
+                    self._begin_collect()
+                    self._sync_all()
+                    self.clock.wait_until(t_k + P.FEEDBACK_WINDOW)
+                    self._collect()
+                    self._check_cycle()
+                    if sup.latched:
+                        break
+                    setpoints = controller(k, self.fb)
+                    if setpoints is not None:
+                        if self.clock.now() - t_k > P.SETPOINT_DEADLINE:
+                            stats.late_setpoints += 1          # its window is past: the boards extrapolate
+                        else:
+                            q_d, qd_d, tau, kp, kd = (np.asarray(a, float) for a in setpoints)
+                            if sup.check_setpoints(self.t, q_d, qd_d, tau, kp, kd):
+                                self._send_setpoints(q_d, qd_d, tau, kp, kd, control=self.control_word)
+                    stats.work[k] = time.monotonic() - stats.t_mono[k]
+                    if sup.latched:
+                        break
+                    k += 1
+                    tick += 1
+        except BaseException as exc:
+            reason = "interrupted" if isinstance(exc, KeyboardInterrupt) else \
+                "terminated" if isinstance(exc, Terminated) else f"exception: {type(exc).__name__}"
+            self._fail_safe(exc)
+            raise
+        if sup.latched:
+            reason = f"fault: {sup.cause}"
+        self._fail_safe(None)
+        return RunReport(reason, k, stats.summary(), list(sup.faults))
+
+    def _check_cycle(self) -> None:
+        sup, fb, L, t = self.supervisor, self.fb, self.limits, self.t
         self.missed = np.where(fb.fresh, 0, self.missed + 1)
-        if np.any(self.missed >= sup.limits.missed_feedback):
-            sup.trip(self.t, "missing_feedback", f"no feedback from joints {np.flatnonzero(self.missed >= sup.limits.missed_feedback).tolist()}"
-                                                 f" for {sup.limits.missed_feedback} cycles")
-        if self.require_imu and self.t - self.last_imu > sup.limits.imu_timeout:
-            sup.trip(self.t, "imu_lost", f"no IMU frame for {1e3 * (self.t - self.last_imu):.0f} ms")
-        lost = self.t - self.last_heartbeat > sup.limits.heartbeat_timeout
+        silent = self.missed >= L.missed_feedback
+        if np.any(silent):
+            sup.trip(t, "missing_feedback", f"no feedback from {self.layout.names(np.flatnonzero(silent))} for "
+                                            f"{L.missed_feedback} cycles")
+        if self.require_imu and t - self.last_imu > L.imu_timeout:
+            sup.trip(t, "imu_lost", f"no IMU frame for {1e3 * (t - self.last_imu):.0f} ms")
+        lost = t - self.last_heartbeat > L.heartbeat_timeout
         if np.any(lost):
-            sup.trip(self.t, "heartbeat_lost", f"no heartbeat from joints {np.flatnonzero(lost).tolist()}")
-        if self.cycle_count > self.setpoint_every + 2:
+            sup.trip(t, "heartbeat_lost", f"no heartbeat from {self.layout.names(np.flatnonzero(lost))} for "
+                                          f"{1e3 * L.heartbeat_timeout:.0f} ms")
+        if self.setpoints_sent >= 2:
             lag = (self.counter - fb.counter) % 256
-            stale = lag > 1
-            self._stale = np.where(stale & fb.fresh, self._stale + 1, 0)
-            if np.any(self._stale >= sup.limits.missed_feedback):
-                sup.trip(self.t, "stale_feedback", f"counter echo of joints {np.flatnonzero(self._stale >= sup.limits.missed_feedback).tolist()} "
-                                                   "stopped following the setpoints")
-        sup.check_feedback(self.t, fb.q, fb.qd, fb.p_a, fb.p_b)
-        if np.any(fb.status & 0x03 == P.State.HOLD) and self.control_word == P.Control.ACTIVATE and np.all(fb.fresh):
-            held = np.flatnonzero(fb.status & 0x03 == P.State.HOLD)
-            sup.trip(self.t, "board_hold", f"joints {held.tolist()} went to HOLD (status flags "
-                                           f"{[int(s) for s in fb.status[held]]})")
-        if setpoints is not None:
-            q_d, qd_d, tau, kp, kd = (np.asarray(a, float) for a in setpoints)
-            if not sup.latched:
-                sup.check_setpoints(self.t, q_d, qd_d, tau, kp, kd)
-            if sup.latched:
-                self._send_setpoints(*sup.hold_setpoints(fb.q, kp, kd), control=int(P.Control.HOLD))
-            else:
-                self._send_setpoints(q_d, qd_d, tau, kp, kd, control=self.control_word)
-        self.cycle_times.append(self.clock() - t0)
-        self._sync_all()
-        return fb
+            self._stale = np.where(fb.fresh & (lag > 1), self._stale + 1, np.where(fb.fresh, 0, self._stale))
+            stale = self._stale >= L.missed_feedback
+            if np.any(stale):
+                sup.trip(t, "stale_feedback", f"the counter echo of {self.layout.names(np.flatnonzero(stale))} "
+                                              "stopped following the setpoints")
+        sup.check_feedback(t, fb.q, fb.qd, fb.tau, fb.fresh, fb.p_a, fb.p_b)
+        state = fb.status & 0x03
+        for wanted_not, cause in ((P.State.FAULT, "board_fault"), (P.State.DISABLED, "board_disabled"),
+                                  (P.State.HOLD, "board_hold")):
+            bad = fb.fresh & (state == wanted_not)
+            if np.any(bad):
+                sup.trip(t, cause, f"{self.layout.names(np.flatnonzero(bad))} report {wanted_not.name} "
+                                   f"(status words {[int(s) for s in fb.status[bad]]})")
+        flagged = fb.fresh & ((fb.status & (P.STATUS_FAULT | P.STATUS_RPDO_TIMEOUT | P.STATUS_MASTER_LOST
+                                            | P.STATUS_SYNC_LOST)) != 0)
+        if np.any(flagged):
+            sup.trip(t, "board_flag", f"{self.layout.names(np.flatnonzero(flagged))} report fault flags "
+                                      f"{[hex(int(s)) for s in fb.status[flagged]]}")

@@ -1,32 +1,38 @@
 """The CAN protocol between the PC and HyQ's 12 joint boards: one classic CAN bus per leg, 1 Mbit/s.
 
 CANopen framing where it fits (node id = 1 + joint index on its leg: HAA 1, HFE 2, KFE 3; the PC is
-node 0x7F):
+node 0x7F). The cycle is the controller's period, 4 ms (250 Hz): the PC sends SYNC, every board answers
+with its feedback sampled at the SYNC, the PC runs the controller and sends the leg's setpoints. The
+boards close the joint loop at 1 kHz on their own clock and extrapolate the setpoints in between
+(``hw.nodes``), so the PC needs no 1 kHz cycle.
 
-| frame | COB-ID | dir | rate | payload (little endian) |
+| frame | COB-ID | sender -> receiver | when (window of the 4 ms cycle) | payload (little endian) |
 |---|---|---|---|---|
-| NMT | 0x000 | PC -> all | event | command, node (0 = all) |
-| E-STOP | 0x001 | any -> all | event | magic 0xE5, source node |
-| SYNC | 0x080 | PC -> all | cycle (1 kHz) | none |
-| EMCY | 0x080 + node | board | event | error code u16, error register u8, cause u8 |
-| SP_POS | 0x210 | PC -> leg | 250 Hz | q_d x3 (i16, 1e-4 rad), counter u8, control word u8 |
-| SP_VEL | 0x220 | PC -> leg | 250 Hz | qd_d x3 (i16, 1e-3 rad/s), mode u8, spare |
-| SP_TAU | 0x230 | PC -> leg | 250 Hz (1 kHz in torque mode) | tau_ff / tau_ref x3 (i16, 1e-2 N m), counter u8, control u8 |
-| SP_KP | 0x240 | PC -> leg | 250 Hz | kp x3 (u16, 0.1 N m/rad) |
-| SP_KD | 0x250 | PC -> leg | 250 Hz | kd x3 (u16, 0.01 N m s/rad) |
-| FB | 0x180 + node | board | cycle (1 kHz) | q (i16, 1e-4 rad), qd (i16, 1e-3 rad/s), tau (i16, 1e-2 N m), counter echo u8, status word u8 |
-| FB_HYD | 0x280 + node | board | 50 Hz | p_A, p_B (u16, 1 kPa), spool xv (i16, 1e-4), error u16 |
-| IMU | 0x390 | IMU bridge -> PC (leg 0 bus) | 250 Hz | roll, pitch (i16, 1e-4 rad), roll and pitch rates (i16, 1e-3 rad/s) |
-| heartbeat | 0x700 + node | all | 50 Hz | NMT state u8 |
-| SDO | 0x580/0x600 + node | | configuration | CANopen expedited SDO (object dictionary: hyq_joint_board.eds) |
+| NMT | 0x000 | PC -> all | event (start-up, shutdown) | command, node (0 = all) |
+| E-STOP | 0x001 | any -> all | event; any frame on this ID is an E-STOP | magic 0xE5, source node |
+| SYNC | 0x080 | PC -> all | every cycle, window 0 | none |
+| EMCY | 0x080 + node | board | event | error code u16, error register u8, cause u8, 4 spare |
+| FB | 0x180 + node | board -> PC | answers SYNC, window 0 | q (i16, 1e-4 rad), qd (i16, 1e-3 rad/s), tau (i16, 1e-2 N m), counter echo u8, status word u8 |
+| IMU | 0x390 | IMU bridge -> PC (leg 0 bus only) | answers SYNC, window 0 | roll, pitch (i16, 1e-4 rad), roll and pitch rates (i16, 1e-3 rad/s) |
+| SP_POS | 0x210 | PC -> leg | every cycle, window 1 | q_d x3 (i16, 1e-4 rad), counter u8, control word u8 |
+| SP_VEL | 0x220 | PC -> leg | every cycle, window 1 | qd_d x3 (i16, 1e-3 rad/s), mode u8, spare |
+| SP_TAU | 0x230 | PC -> leg | every cycle, window 1 | tau_ff / tau_ref x3 (i16, 1e-2 N m), counter u8, control u8 |
+| SP_KP | 0x240 | PC -> leg | every cycle, window 1 | kp x3 (u16, 0.1 N m/rad) |
+| SP_KD | 0x250 | PC -> leg | every cycle, window 1 | kd x3 (u16, 0.01 N m s/rad) |
+| heartbeat | 0x700 + 0x7F | PC | every 20 ms, window 2 | NMT state u8 |
+| FB_HYD | 0x280 + node | board -> PC | every 5th SYNC, 3 ms after it (window 3) | p_A, p_B (u16, 1 kPa), spool xv (i16, 1e-4), error u16 |
+| heartbeat | 0x700 + node | board | every 20 ms of the board's clock (any window) | NMT state u8 (0 = boot-up) |
+| SDO | 0x580/0x600 + node | | start-up only | CANopen expedited SDO (object dictionary: hyq_joint_board.eds) |
 
 Setpoints are packed per leg (the three boards of a leg each read their slot), feedback per board. The
 device control and status words follow CiA 408 (fluid-power valves) in spirit: states DISABLED, HOLD
-(valve to null, position held), ACTIVE, FAULT. The struct codec below is the 1 kHz path; the shipped DBC
-(``hyq_can.dbc``, generated from the same table) lets any CAN tool decode a log.
+(valve to null, position held), ACTIVE, FAULT. The struct codec below is the cyclic path; the shipped
+DBC (``hyq_can.dbc``, generated from the same table) lets any CAN tool decode a log, and
+:func:`check_bus_schedule` checks every 1 ms window of this schedule with worst-case bit stuffing.
 """
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
@@ -39,19 +45,31 @@ DBC_PATH = HERE / "hyq_can.dbc"
 EDS_PATH = HERE / "hyq_joint_board.eds"
 PC_NODE = 0x7F
 JOINTS_PER_LEG = 3
+BOARD_NODES = (1, 2, 3)
 
 COB_NMT, COB_ESTOP, COB_SYNC, COB_EMCY = 0x000, 0x001, 0x080, 0x080
 COB_SP_POS, COB_SP_VEL, COB_SP_TAU, COB_SP_KP, COB_SP_KD = 0x210, 0x220, 0x230, 0x240, 0x250
 COB_FB, COB_FB_HYD, COB_HEARTBEAT, COB_IMU = 0x180, 0x280, 0x700, 0x390
-HYDRAULIC_EVERY, HEARTBEAT_EVERY, IMU_EVERY = 20, 20, 4      # in SYNC cycles (1 kHz): 50, 50, 250 Hz
+COB_SDO_TX, COB_SDO_RX = 0x580, 0x600
 ESTOP_MAGIC = 0xE5
+
+# The cyclic schedule (see the module docstring and check_bus_schedule).
+CYCLE_PERIOD = 4e-3            # SYNC, feedback, IMU and setpoints [s] (the controller's 250 Hz)
+BOARD_TICK = 1e-3              # the boards' local joint loop [s]
+FEEDBACK_WINDOW = 1e-3         # the PC collects the SYNC's answers this long after it, then sends setpoints
+SETPOINT_DEADLINE = 3e-3       # setpoints later than this after their SYNC are not sent (window 3 is FB_HYD's)
+HYDRAULIC_EVERY = 5            # FB_HYD on every 5th SYNC (50 Hz) ...
+HYDRAULIC_DELAY_MS = 3         # ... 3 ms after it
+HEARTBEAT_MS = 20              # producer heartbeat of the boards and the PC [ms]
+PC_HEARTBEAT_WINDOW = 2        # the PC sends its heartbeat in this 1 ms window of a cycle
 
 
 class NMT(IntEnum):
     START = 0x01
     STOP = 0x02
     PRE_OPERATIONAL = 0x80
-    RESET = 0x81
+    RESET = 0x81                 # reset node: every object back to its default, then boot-up
+    RESET_COMMUNICATION = 0x82   # reset communication: objects 0x1000-0x1FFF back to their defaults
 
 
 class NMTState(IntEnum):
@@ -78,16 +96,28 @@ class Control(IntEnum):
 
 
 class Mode(IntEnum):
+    """Joint control mode (object 0x2001; also carried in SP_VEL's mode byte)."""
     IMPEDANCE = 1
     TORQUE = 2
-    SPOOL = 3
 
 
 # status word bits 2..7
 STATUS_FAULT = 0x08
 STATUS_RPDO_TIMEOUT = 0x10
 STATUS_MASTER_LOST = 0x20
-STATUS_LIMIT = 0x40
+STATUS_LIMIT = 0x40          # a setpoint was clamped to the configured joint range or torque limit
+STATUS_SYNC_LOST = 0x80
+
+# EMCY error codes (CiA 301 table 21 where one fits) and the error-register bits they set (0x1001)
+EMCY_NO_ERROR = 0x0000         # error reset
+EMCY_GENERIC = 0x1000          # E-STOP received
+EMCY_HEARTBEAT = 0x8130        # the PC's heartbeat was lost
+EMCY_COMMUNICATION = 0x8100    # SYNC lost
+EMCY_PROTOCOL = 0x8200         # a setpoint frame disagrees with the configuration (mode byte)
+EMCY_LENGTH = 0x8210           # a setpoint frame with the wrong length was not processed
+EMCY_RPDO_TIMEOUT = 0x8250     # setpoint deadline missed
+EMCY_PARAMETER = 0x6320        # ENABLE refused: joint range or hold gains not configured
+ERR_GENERIC, ERR_COMMUNICATION, ERR_MANUFACTURER = 0x01, 0x10, 0x80
 
 
 @dataclass(frozen=True)
@@ -155,7 +185,27 @@ def emcy_payload(code: int, register: int, cause: int) -> bytes:
     return struct.pack("<HBB4x", code, register, cause)
 
 
-# ---- bus load --------------------------------------------------------------------------------------
+# ---- what the PC accepts from a bus ------------------------------------------------------------------
+def expected_frames(leg: int, startup: bool) -> dict[int, int]:
+    """COB-ID -> data length of every frame a board (or the IMU bridge) may send on this leg's bus.
+    Anything else, or a listed ID with another length, is a fault (another master, a misconfigured
+    node, a wrong DBC on a tool). SDO answers belong only to the start-up. The E-STOP ID is absent:
+    every frame on it is an E-STOP, whatever its length."""
+    frames = {}
+    for n in BOARD_NODES:
+        frames[COB_FB + n] = _STRUCTS["FB"].size
+        frames[COB_FB_HYD + n] = _STRUCTS["FB_HYD"].size
+        frames[COB_EMCY + n] = 8
+        frames[COB_HEARTBEAT + n] = 1
+        if startup:
+            frames[COB_SDO_TX + n] = 8
+            frames[COB_SDO_RX + n] = 8     # the PC's own SDO client, seen by the PC's raw bus
+    if leg == 0:
+        frames[COB_IMU] = _STRUCTS["IMU"].size
+    return frames
+
+
+# ---- bus load: average and every 1 ms window ------------------------------------------------------
 def frame_bits(data_bytes: int, worst_case_stuffing: bool = True) -> int:
     """Bits of a classic CAN frame with an 11-bit identifier (incl. 3-bit interframe space); bit stuffing
     covers SOF..CRC (34 + 8n bits), worst case one stuff bit per 4 after the first."""
@@ -167,88 +217,161 @@ def frame_bits(data_bytes: int, worst_case_stuffing: bool = True) -> int:
 
 @dataclass(frozen=True)
 class BusLoadConfig:
+    """The schedule of one leg's bus. Times in ms; a frame's window is its offset from its cycle's SYNC."""
     bitrate: float = 1e6
-    cycle_rate: float = 1000.0         # SYNC and board feedback [Hz]
-    setpoint_rate: float = 250.0       # whole-body controller [Hz]
-    hydraulic_feedback_rate: float = 50.0
-    heartbeat_rate: float = 50.0
-    imu_rate: float = 250.0            # the IMU bridge shares leg 0's bus (0 for the other legs)
+    cycle_ms: int = 4                  # SYNC, FB, IMU (and setpoints when setpoint_every = 1)
+    setpoint_every: int = 1            # setpoints on every n-th cycle
+    setpoint_window: int = 1           # ms after SYNC (the feedback window)
+    hydraulic_every: int = HYDRAULIC_EVERY
+    hydraulic_window: int = HYDRAULIC_DELAY_MS
+    heartbeat_ms: int = HEARTBEAT_MS
+    pc_heartbeat_window: int = PC_HEARTBEAT_WINDOW
+    imu: bool = True                   # the IMU bridge shares leg 0's bus (False for the other legs)
+    imu_every: int = 1                 # IMU on every n-th cycle
     boards: int = JOINTS_PER_LEG
-    torque_mode: bool = False          # SP_TAU at the cycle rate, no POS/VEL/KP/KD frames
-    limit: float = 0.70
+    torque_mode: bool = False          # SP_TAU only
+    event_reserve: int = 1             # 8-byte event frames (EMCY, E-STOP) reserved in every window
+    limit: float = 0.70                # average load
+    window_ms: int = 1
+
+    def scheduled(self) -> list[tuple[str, int, int, int, int]]:
+        """(frame, data bytes, count, period ms, offset ms) of every frame whose time the PC sets."""
+        setpoints = ("SP_TAU",) if self.torque_mode else ("SP_POS", "SP_VEL", "SP_TAU", "SP_KP", "SP_KD")
+        c = self.cycle_ms
+        rows = [("SYNC", 0, 1, c, 0), ("FB", _STRUCTS["FB"].size, self.boards, c, 0),
+                ("FB_HYD", _STRUCTS["FB_HYD"].size, self.boards, c * self.hydraulic_every, self.hydraulic_window),
+                ("HEARTBEAT_PC", 1, 1, self.heartbeat_ms, self.pc_heartbeat_window)]
+        rows += [(f, _STRUCTS[f].size, 1, c * self.setpoint_every, self.setpoint_window) for f in setpoints]
+        if self.imu:
+            rows.append(("IMU", _STRUCTS["IMU"].size, 1, c * self.imu_every, 0))
+        return rows
+
+    def unscheduled(self) -> list[tuple[str, int, int]]:
+        """(frame, data bytes, count) of frames that may fall in any window: the boards' heartbeats run on
+        their own clocks, events come when they come. Reserved in full in every window."""
+        return [("HEARTBEAT_BOARD", 1, self.boards), ("EVENT", 8, self.event_reserve)]
+
+
+def _hyperperiod(cfg: BusLoadConfig) -> int:
+    periods = [row[3] for row in cfg.scheduled()] + [cfg.window_ms]
+    return math.lcm(*periods)
+
+
+def window_loads(cfg: BusLoadConfig, worst_case_stuffing: bool = True) -> np.ndarray:
+    """Bits in every ``window_ms`` window of one hyperperiod of the schedule: the scheduled frames of the
+    window plus the unscheduled reserve."""
+    n = _hyperperiod(cfg) // cfg.window_ms
+    bits = np.zeros(n)
+    for name, size, count, period, offset in cfg.scheduled():
+        if offset >= cfg.cycle_ms and period == cfg.cycle_ms * cfg.setpoint_every and name.startswith("SP_"):
+            raise ValueError(f"{name} window {offset} ms is beyond the {cfg.cycle_ms} ms cycle")
+        for t in range(offset % period, n * cfg.window_ms, period):
+            bits[t // cfg.window_ms] += count * frame_bits(size, worst_case_stuffing)
+    bits += sum(count * frame_bits(size, worst_case_stuffing) for _, size, count in cfg.unscheduled())
+    return bits
 
 
 def bus_load(cfg: BusLoadConfig, worst_case_stuffing: bool = True) -> dict:
-    """Bus load of one leg's bus (fraction of the bit rate) and its parts, in bits per second."""
-    def bits(frame):
-        return frame_bits(_STRUCTS[frame].size, worst_case_stuffing)
-
-    parts = {"SYNC": cfg.cycle_rate * frame_bits(0, worst_case_stuffing),
-             "FB": cfg.cycle_rate * cfg.boards * bits("FB"),
-             "FB_HYD": cfg.hydraulic_feedback_rate * cfg.boards * bits("FB_HYD"),
-             "heartbeat": cfg.heartbeat_rate * (cfg.boards + 1) * frame_bits(1, worst_case_stuffing),
-             "IMU": cfg.imu_rate * bits("IMU")}
-    if cfg.torque_mode:
-        parts["setpoints"] = cfg.cycle_rate * bits("SP_TAU")
-    else:
-        parts["setpoints"] = cfg.setpoint_rate * sum(bits(f) for f in ("SP_POS", "SP_VEL", "SP_TAU", "SP_KP", "SP_KD"))
+    """Average bus load of one leg's bus (fraction of the bit rate) and its parts in bit/s (the scheduled
+    frames and the boards' heartbeats; the event reserve is not part of the average)."""
+    parts: dict[str, float] = {}
+    for name, size, count, period, _ in cfg.scheduled():
+        key = "setpoints" if name.startswith("SP_") else name
+        parts[key] = parts.get(key, 0.0) + count * frame_bits(size, worst_case_stuffing) * 1e3 / period
+    parts["HEARTBEAT_BOARD"] = cfg.boards * frame_bits(1, worst_case_stuffing) * 1e3 / cfg.heartbeat_ms
     total = sum(parts.values())
     return {"load": total / cfg.bitrate, "bits_per_second": total, "parts": parts}
 
 
 class BusLoadError(ValueError):
-    """A bus configuration above the load limit."""
+    """A bus schedule above the load limit or with an overfull window."""
 
 
-def check_bus_load(cfg: BusLoadConfig) -> dict:
+def check_bus_schedule(cfg: BusLoadConfig) -> dict:
+    """Refuse a schedule whose average load exceeds ``cfg.limit`` or in which any window holds more bits
+    (worst-case stuffing, unscheduled reserve included) than the window lasts bit-times."""
     result = bus_load(cfg, True)
     if result["load"] > cfg.limit:
         raise BusLoadError(f"bus load {100 * result['load']:.1f} % (worst-case bit stuffing) exceeds the limit "
                            f"{100 * cfg.limit:.0f} %: lower the rates or use one bus per leg at 1 Mbit/s "
                            f"(parts, bit/s: { {k: round(v) for k, v in result['parts'].items()} })")
-    return result
+    capacity = cfg.bitrate * cfg.window_ms * 1e-3
+    loads = window_loads(cfg, True)
+    over = np.flatnonzero(loads > capacity)
+    if over.size:
+        w = int(over[0])
+        raise BusLoadError(f"{over.size} of {loads.size} {cfg.window_ms} ms windows exceed {capacity:.0f} bit-times "
+                           f"(worst-case stuffing); the first, window {w} ({w * cfg.window_ms} ms into the "
+                           f"{_hyperperiod(cfg)} ms schedule), holds {loads[w]:.0f}: move frames to other windows")
+    return {**result, "window_bits_max": float(loads.max()), "window_capacity": capacity,
+            "windows": loads.size}
+
+
+check_bus_load = check_bus_schedule     # the name the trial command used
 
 
 # ---- DBC -------------------------------------------------------------------------------------------
+DBC_NODES = {"PC": "the PC (CANopen node 0x7F): SYNC, NMT, setpoints, heartbeat, SDO client",
+             "BOARD_1": "HAA joint board (node 1)", "BOARD_2": "HFE joint board (node 2)",
+             "BOARD_3": "KFE joint board (node 3)", "IMU_BRIDGE": "the trunk IMU bridge (leg 0's bus only)"}
+_BOARDS = [f"BOARD_{n}" for n in BOARD_NODES]
+
+
 def dbc_database():
     """A cantools database of every frame on a leg bus (one DBC for all four buses; per-node frames for
-    nodes 1-3): the cyclic frames and the NMT, SYNC, E-STOP, EMCY and heartbeat frames."""
+    nodes 1-3) with its sender and receivers: the cyclic frames and the NMT, SYNC, E-STOP, EMCY, SDO and
+    heartbeat frames."""
     from cantools.database import Database, Message, Signal
+    from cantools.database.can import Node
     from cantools.database.conversion import BaseConversion
 
     messages = []
-    for name, (cob, fields) in FRAMES.items():
-        ids = [(f"{name}_N{n}", cob + n) for n in range(1, JOINTS_PER_LEG + 1)] if name in PER_NODE else [(name, cob)]
-        for msg_name, can_id in ids:
-            signals, start = [], 0
-            for f in fields:
-                length = struct.calcsize(f.fmt) * 8
-                lo, hi = f.limits
-                signals.append(Signal(f.name, start, length, "little_endian", f.fmt == "h",
-                                      conversion=BaseConversion.factory(scale=f.scale, offset=0),
-                                      minimum=lo, maximum=hi, unit=f.unit or None))
-                start += length
-            messages.append(Message(can_id, msg_name, start // 8, signals, senders=["PC" if cob >= 0x200 else "BOARD"]))
 
-    def simple(can_id, name, fields):
+    def signals_of(fields, receivers):
+        out, start = [], 0
+        for f in fields:
+            length = struct.calcsize(f.fmt) * 8
+            lo, hi = f.limits
+            out.append(Signal(f.name, start, length, "little_endian", f.fmt == "h",
+                              conversion=BaseConversion.factory(scale=f.scale, offset=0),
+                              minimum=lo, maximum=hi, unit=f.unit or None, receivers=list(receivers)))
+            start += length
+        return out, start // 8
+
+    for name, (cob, fields) in FRAMES.items():
+        if name in PER_NODE:                                     # FB, FB_HYD: board n -> PC
+            for n in BOARD_NODES:
+                sig, size = signals_of(fields, ["PC"])
+                messages.append(Message(cob + n, f"{name}_N{n}", size, sig, senders=[f"BOARD_{n}"]))
+        elif name == "IMU":
+            sig, size = signals_of(fields, ["PC"])
+            messages.append(Message(cob, name, size, sig, senders=["IMU_BRIDGE"]))
+        else:                                                    # setpoints: PC -> the leg's boards
+            sig, size = signals_of(fields, _BOARDS)
+            messages.append(Message(cob, name, size, sig, senders=["PC"]))
+
+    def simple(can_id, name, fields, senders, receivers):
         signals, start = [], 0
         for fname, length in fields:
-            signals.append(Signal(fname, start, length, "little_endian", False))
+            signals.append(Signal(fname, start, length, "little_endian", False, receivers=list(receivers)))
             start += length
-        return Message(can_id, name, start // 8, signals)
+        return Message(can_id, name, start // 8, signals, senders=list(senders))
 
-    # the CANopen service frames (NMT, E-STOP, SYNC, heartbeats, EMCY, SDO), so every frame of a log decodes
-    messages += [simple(COB_NMT, "NMT", [("command", 8), ("node", 8)]),
-                 simple(COB_ESTOP, "ESTOP", [("magic", 8), ("source", 8)]),
-                 simple(COB_SYNC, "SYNC", []),
-                 simple(COB_HEARTBEAT + PC_NODE, "HEARTBEAT_PC", [("nmt_state", 8)])]
+    everyone = ["PC", *_BOARDS, "IMU_BRIDGE"]
+    messages += [simple(COB_NMT, "NMT", [("command", 8), ("node", 8)], ["PC"], _BOARDS),
+                 simple(COB_ESTOP, "ESTOP", [("magic", 8), ("source", 8)], everyone, everyone),
+                 simple(COB_SYNC, "SYNC", [], ["PC"], [*_BOARDS, "IMU_BRIDGE"]),
+                 simple(COB_HEARTBEAT + PC_NODE, "HEARTBEAT_PC", [("nmt_state", 8)], ["PC"], _BOARDS)]
     sdo = [("command", 8), ("index", 16), ("subindex", 8), ("data", 32)]
-    for n in range(1, JOINTS_PER_LEG + 1):
-        messages += [simple(0x580 + n, f"SDO_TX_N{n}", sdo), simple(0x600 + n, f"SDO_RX_N{n}", sdo)]
-        messages += [simple(COB_EMCY + n, f"EMCY_N{n}", [("error_code", 16), ("error_register", 8), ("cause", 8),
-                                                          ("reserved", 32)]),
-                     simple(COB_HEARTBEAT + n, f"HEARTBEAT_N{n}", [("nmt_state", 8)])]
-    return Database(messages)
+    for n in BOARD_NODES:
+        board = f"BOARD_{n}"
+        messages += [simple(COB_SDO_TX + n, f"SDO_TX_N{n}", sdo, [board], ["PC"]),
+                     simple(COB_SDO_RX + n, f"SDO_RX_N{n}", sdo, ["PC"], [board]),
+                     simple(COB_EMCY + n, f"EMCY_N{n}", [("error_code", 16), ("error_register", 8), ("cause", 8),
+                                                         ("reserved", 32)], [board], ["PC"]),
+                     simple(COB_HEARTBEAT + n, f"HEARTBEAT_N{n}", [("nmt_state", 8)], [board], ["PC"])]
+    nodes = [Node(name, comment) for name, comment in DBC_NODES.items()]
+    return Database(messages, nodes=nodes)
 
 
 def write_dbc(path: Path = DBC_PATH) -> Path:

@@ -34,7 +34,8 @@ import numpy as np
 
 from hw import protocol as P
 from hw.master import BusMaster, StartupError
-from hw.safety import Limits
+from hw.realtime import LockStepClock, RealTimeConfig, Terminated, WallClock, sigterm_as_exception
+from hw.safety import Layout, Limits
 from learning.cost import CostWeights, RolloutSignals, rollout_cost
 
 from .description import load_hyq
@@ -67,106 +68,123 @@ class RobotPlant:
         return self.state.joint_angles, self.state.joint_velocities, tau, s["p_A"], s["p_B"], s["xv"]
 
 
+class _Fell(Exception):
+    """The rehearsed robot fell: ends the master's loop through its fail-safe exit."""
+
+
 def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_config: dict | None = None,
               dry_run: bool = False, inject=None) -> dict:
+    """A trial (or its rehearsal). ``inject(k, master, sim)`` is called before the controller of cycle k
+    (fault injection in tests). Every way out of the cyclic loop holds the boards and shuts down
+    (``hw.master``); KeyboardInterrupt and ``hw.realtime.Terminated`` are re-raised after the summary."""
     from .controller import compiled_controller
     from hw.nodes import SimulatedRobot
 
     out.mkdir(parents=True, exist_ok=True)
     robot = load_hyq()
-    limits = Limits(robot.joint_lower, robot.joint_upper, torque=float(robot.joint_effort.max()))
+    kp0, kd0 = 300.0, 10.0                       # the hold gains (HOLD and start-up)
+    limits = Limits(robot.joint_lower, robot.joint_upper, torque=float(robot.joint_effort.max()),
+                    hold_kp=kp0, hold_kd=kd0)
+    layout = Layout(tuple(leg.name.upper() for leg in robot.legs), ("HAA", "HFE", "KFE"))
     ctrl = compiled_controller()
     ctrl.params[:] = scenario.params
     ctrl.v_des[0] = scenario.desired_speed
-    every = int(round(scenario.controller_period / 1e-3))
+    period = scenario.controller_period
     writer = can.BLFWriter(str(out / "frames.blf"))
     plant = sim = None
-    base_state = None
     if rehearse:
         channels = [f"hyq-trial-{id(out)}-leg{k}" for k in range(4)]
         specs = [{"interface": "virtual", "channel": ch} for ch in channels]
         plant = RobotPlant(scenario)
-        sim = SimulatedRobot(channels, plant)
-        idle = sim.process
+        sim = SimulatedRobot(channels, plant, disabled_gains=(kp0, kd0))
+        clock = LockStepClock(sim.run_until)
     else:
         specs = bus_config["bus"]
-        next_tick = [time.perf_counter()]
-
-        def idle():                          # real time: wait for the next tick, skip missed ones
-            next_tick[0] += 1e-3
-            delay = next_tick[0] - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                next_tick[0] = time.perf_counter()
-    buses = [can.Bus(receive_own_messages=False, **{k: v for k, v in s.items()}) for s in specs]
-    networks = []
-    for s in specs:
-        networks.append(P.canopen_network(**s))
-    master = BusMaster(buses, limits, setpoint_every=every, idle=idle, log=writer.on_message_received,
-                       networks=networks)
-    rows, status = [], "ok"
+        clock = WallClock()
+    rows, status, report, interrupt = [], "ok", None, None
+    buses, networks = [], []
     try:
-        master.wait_heartbeats()
-        master.check_and_configure(P.Mode.IMPEDANCE, limits.torque)
-        kp0, kd0 = np.full(12, 300.0), np.full(12, 10.0)
-        master.enable(kp0, kd0, activate=not dry_run)
-        master.require_imu = True
-        n = int(round(duration / 1e-3)) if not dry_run else 50
-        for i in range(n):
-            if inject is not None:
-                inject(i, master, sim)
-            setpoints = None
-            fb = master.fb
-            if i % every == 0 and not dry_run:
-                s = ctrl.state
-                s[0:2], s[2:4], s[4] = master.imu[0:2], master.imu[2:4], 0.0   # the RCF uses no yaw rate
-                s[5:17], s[17:29] = fb.q, fb.qd
-                ctrl.t[0] = i * 1e-3
-                ctrl.evaluate(check=False)
-                setpoints = (ctrl.q_d.copy(), ctrl.qd_d.copy(), ctrl.tau_ff.copy(), ctrl.kp.copy(), ctrl.kd.copy())
-            master.cycle(setpoints)
-            if master.supervisor.latched and status == "ok":
-                status = f"hold: {master.supervisor.cause}"
-            st = plant.state if plant else None
-            tau_cmd = ctrl.tau_ff + ctrl.kp * (ctrl.q_d - fb.q) + ctrl.kd * (ctrl.qd_d - fb.qd)
-            rows.append([i * 1e-3, *fb.q, *fb.qd, *fb.tau, *np.clip(tau_cmd, -150, 150), *ctrl.feet_des,
-                         *(st.linear_velocity_world if st is not None else np.zeros(3)),
-                         *(st.base_euler if st is not None else np.zeros(3)),
-                         *(st.centre_of_pressure if st is not None else np.full(3, np.nan)),
-                         *(st.com if st is not None else np.full(3, np.nan)), *ctrl.stance])
-            if st is not None and st.base_position[2] < 0.3:
-                status = "fell"
-                break
-        master.shutdown()
-    except StartupError as exc:
-        status = f"startup failed: {exc}"
-    finally:
+        buses = [can.Bus(receive_own_messages=False, **{k: v for k, v in s.items()}) for s in specs]
+        networks = [P.canopen_network(**s) for s in specs]
+        master = BusMaster(buses, limits, layout, clock=clock, log=writer.on_message_received,
+                           networks=networks, period=period, realtime=RealTimeConfig())
+    except BaseException:
         writer.stop()
         P.close_all(networks, buses)
         if sim:
             sim.close()
         if plant:
             plant.cosim.close()
-    summary = _summarise(rows, scenario, robot, master, status, rehearse, out)
+        raise
+    cycles = int(round(duration / period)) if not dry_run else 0
+
+    def controller(k, fb):
+        if inject is not None:
+            inject(k, master, sim)
+        s = ctrl.state
+        s[0:2], s[2:4], s[4] = master.imu[0:2], master.imu[2:4], 0.0   # the RCF uses no yaw rate
+        s[5:17], s[17:29] = fb.q, fb.qd
+        ctrl.t[0] = k * period
+        ctrl.evaluate(check=False)
+        st = plant.state if plant else None
+        tau_cmd = ctrl.tau_ff + ctrl.kp * (ctrl.q_d - fb.q) + ctrl.kd * (ctrl.qd_d - fb.qd)
+        rows.append([k * period, *fb.q, *fb.qd, *fb.tau, *np.clip(tau_cmd, -limits.torque, limits.torque),
+                     *ctrl.feet_des, *(st.linear_velocity_world if st is not None else np.zeros(3)),
+                     *(st.base_euler if st is not None else np.zeros(3)),
+                     *(st.centre_of_pressure if st is not None else np.full(3, np.nan)),
+                     *(st.com if st is not None else np.full(3, np.nan)), *ctrl.stance,
+                     k, time.time(), 1e3 * float(master.stats.lateness[k])])
+        if st is not None and st.base_position[2] < 0.3:
+            raise _Fell(f"trunk at {st.base_position[2]:.3f} m")
+        return ctrl.q_d.copy(), ctrl.qd_d.copy(), ctrl.tau_ff.copy(), ctrl.kp.copy(), ctrl.kd.copy()
+
+    try:
+        with master:
+            master.wait_heartbeats()
+            master.check_and_configure(P.Mode.IMPEDANCE)
+            master.enable(activate=not dry_run)
+            master.require_imu = True
+            if dry_run:
+                master.shutdown()
+            else:
+                report = master.run(controller, cycles)
+                if report.reason != "completed":
+                    status = f"hold: {master.supervisor.cause}"
+    except StartupError as exc:
+        status = f"startup failed: {exc}"
+    except _Fell:
+        status = "fell"
+    except (KeyboardInterrupt, Terminated) as exc:
+        status = "interrupted" if isinstance(exc, KeyboardInterrupt) else "terminated"
+        interrupt = exc
+    finally:
+        writer.stop()
+        if sim:
+            sim.close()
+        if plant:
+            plant.cosim.close()
+    summary = _summarise(rows, scenario, robot, master, status, rehearse, out, period,
+                         report.stats if report else master.stats.summary())
+    if interrupt is not None:
+        raise interrupt
     return summary
 
 
-def _summarise(rows, scenario, robot, master, status, rehearse, out: Path) -> dict:
+def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, period: float, realtime: dict) -> dict:
     header = (["t"] + [f"q{j}" for j in range(12)] + [f"qd{j}" for j in range(12)] + [f"tau{j}" for j in range(12)]
               + [f"tau_cmd{j}" for j in range(12)] + [f"foot_des{k}" for k in range(12)] + ["vx", "vy", "vz"]
               + ["yaw", "pitch", "roll"] + ["cop_x", "cop_y", "cop_z", "com_x", "com_y", "com_z"]
-              + [f"stance{k}" for k in range(4)])
+              + [f"stance{k}" for k in range(4)] + ["cycle", "t_wall", "lateness_ms"])
     with open(out / "telemetry.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(header)
         w.writerows(rows)
     summary = {"mode": "rehearsal" if rehearse else "hardware", "scenario": scenario.name, "status": status,
-               "duration_s": rows[-1][0] + 1e-3 if rows else 0.0, "frames_sent": master.frames_sent,
+               "duration_s": rows[-1][0] + period if rows else 0.0, "frames_sent": master.frames_sent,
                "frames_received": master.frames_received,
-               "faults": [{"t": f.time, "cause": f.cause, "detail": f.detail} for f in master.supervisor.faults],
-               "master_cycle_us_median": float(np.median(master.cycle_times) * 1e6) if master.cycle_times else None,
-               "master_cycle_us_p99": float(np.percentile(master.cycle_times, 99) * 1e6) if master.cycle_times else None}
+               "faults": [{"t": f.time, "t_wall": f.wall, "cause": f.cause, "detail": f.detail}
+                          for f in master.supervisor.faults],
+               "realtime": realtime}
     if len(rows) > 10:
         a = np.array(rows)
         t, q, qd, tau, tau_cmd = a[:, 0], a[:, 1:13], a[:, 13:25], a[:, 25:37], a[:, 37:49]
@@ -178,14 +196,14 @@ def _summarise(rows, scenario, robot, master, status, rehearse, out: Path) -> di
         fwd = v[:, 0] * np.cos(eul[:, 0]) + v[:, 1] * np.sin(eul[:, 0])
         if not measured:                   # no speed or CoP on the buses: r_s and phi_tm stay unmeasured
             fwd = np.full_like(t, scenario.desired_speed)
-        sl = slice(3, None, 4)
+        sl = slice(None)                   # one row per controller cycle
         sig = RolloutSignals(t[sl], fwd[sl], qd[sl], tau[sl], q[sl], feet[sl], feet_des[sl], cop[sl], com[sl],
                              robot.joint_lower, robot.joint_upper, robot.joint_effort, robot.total_mass,
                              scenario.desired_speed, failed=status == "fell")
         terms = rollout_cost(sig, CostWeights(discard_time=min(scenario.discard_time, t[-1] / 2)))
         keep = t >= min(scenario.discard_time, t[-1] / 2)
-        dist = float(np.sum(fwd[keep]) * 1e-3)
-        work = float(np.abs(qd[keep] * tau[keep]).sum() * 1e-3)
+        dist = float(np.sum(fwd[keep]) * period)
+        work = float(np.abs(qd[keep] * tau[keep]).sum() * period)
         cost_terms = terms.as_dict()
         if not measured:
             for k in ("r_s", "phi_tm"):
@@ -263,12 +281,21 @@ def main(argv=None) -> int:
             if len(buses) != 4 or any("interface" not in b or "channel" not in b for b in buses):
                 raise ValueError(f"--bus-config {args.bus_config}: needs four [[bus]] tables with interface and channel")
             for leg, b in enumerate(buses):
-                P.check_bus_load(P.BusLoadConfig(bitrate=float(b.get("bitrate", 1e6)), imu_rate=250.0 if leg == 0 else 0.0))
+                P.check_bus_schedule(P.BusLoadConfig(bitrate=float(b.get("bitrate", 1e6)), imu=leg == 0,
+                                                     cycle_ms=int(round(scen.controller_period * 1e3))))
     except (ValueError, OSError, tomllib.TOMLDecodeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    summary = run_trial(scen, args.duration, Path(args.out), rehearse=args.rehearse, bus_config=bus_config,
-                        dry_run=args.dry_run)
+    try:
+        with sigterm_as_exception():              # SIGTERM ends the loop through the fail-safe exit too
+            summary = run_trial(scen, args.duration, Path(args.out), rehearse=args.rehearse, bus_config=bus_config,
+                                dry_run=args.dry_run)
+    except KeyboardInterrupt:
+        print("interrupted: the boards were sent HOLD and shut down", file=sys.stderr)
+        return 130
+    except Terminated:
+        print("terminated: the boards were sent HOLD and shut down", file=sys.stderr)
+        return 143
     print(json.dumps({k: v for k, v in summary.items() if k != "faults"}, indent=2, default=float))
     return 0 if summary["status"] == "ok" else 1
 

@@ -1,5 +1,4 @@
 """CAN protocol, bus master and safety supervisor against simulated boards on python-can buses."""
-import itertools
 import json
 
 import can
@@ -7,19 +6,9 @@ import cantools
 import numpy as np
 import pytest
 
-from actuators.sets import ActuatorSet
 from hw import protocol as P
-from hw.master import BusMaster, StartupError
-from hw.nodes import JointLoadPlant, SimulatedRobot
-from hw.safety import Limits
-from hyq_cosim.cosim import joint_infos
-from hyq_cosim.description import HOME_POSE as HOME, load_hyq
-
-HYQ_JOINTS = joint_infos(load_hyq())
-LOWER = np.array([j.lower for j in HYQ_JOINTS])
-UPPER = np.array([j.upper for j in HYQ_JOINTS])
-KP, KD = np.full(12, 300.0), np.full(12, 10.0)
-_rig_ids = itertools.count()
+from hw.master import StartupError
+from test_hw_rig import HOME, KD, KP, LOWER, UPPER, Rig, assert_boards_hold, assert_safe_after, rig  # noqa: F401
 
 
 def test_codec_agrees_with_the_dbc_for_every_frame_and_the_range_ends(rng):
@@ -44,127 +33,70 @@ def test_codec_agrees_with_the_dbc_for_every_frame_and_the_range_ends(rng):
 def test_bus_load_against_hand_computed_numbers():
     assert P.frame_bits(8) == 135 and P.frame_bits(8, False) == 111
     assert P.frame_bits(0) == 55 and P.frame_bits(0, False) == 47
-    # SYNC 1 kHz + 3 feedback 1 kHz + 3 hydraulics 50 Hz + 4 heartbeats 50 Hz + 5 setpoint frames 250 Hz
-    # + the IMU bridge 250 Hz (leg 0's bus)
-    hand = 1000 * 55 + 1000 * 3 * 135 + 50 * 3 * 135 + 50 * 4 * 65 + 250 * (3 * 135 + 2 * 115) + 250 * 135
+    # per 4 ms cycle: SYNC, 3 FB, IMU (leg 0's bus), SP_POS/VEL/TAU (8 bytes), SP_KP/KD (6 bytes);
+    # FB_HYD x3 every 20 ms; heartbeats of the PC and the 3 boards every 20 ms
+    hand = 250 * (55 + 3 * 135 + 135 + 3 * 135 + 2 * 115) + 50 * 3 * 135 + 50 * 4 * 65
     assert P.bus_load(P.BusLoadConfig())["bits_per_second"] == hand
-    assert P.check_bus_load(P.BusLoadConfig())["load"] == pytest.approx(hand / 1e6)
+    assert P.check_bus_schedule(P.BusLoadConfig())["load"] == pytest.approx(hand / 1e6)
     with pytest.raises(P.BusLoadError, match="exceeds the limit 70 %"):
-        P.check_bus_load(P.BusLoadConfig(boards=12))                    # all joints on one bus
+        P.check_bus_schedule(P.BusLoadConfig(boards=12, cycle_ms=1))          # all joints on one bus, 1 kHz
     with pytest.raises(P.BusLoadError):
-        P.check_bus_load(P.BusLoadConfig(bitrate=500e3))
-
-
-class Rig:
-    def __init__(self, start=True, silent=()):
-        k = next(_rig_ids)
-        self.channels = [f"rig{k}-leg{leg}" for leg in range(4)]
-        self.plant = JointLoadPlant(ActuatorSet("hydraulic", HYQ_JOINTS), HOME)
-        self.robot = SimulatedRobot(self.channels, self.plant)
-        self.robot.silent.update(silent)
-        self.buses = [can.Bus(interface="virtual", channel=c, receive_own_messages=False) for c in self.channels]
-        self.nets = []
-        for c in self.channels:
-            self.nets.append(P.canopen_network(interface="virtual", channel=c))
-        self.log = []
-        self.master = BusMaster(self.buses, Limits(LOWER, UPPER), idle=self.robot.process, networks=self.nets,
-                                log=self.log.append)
-        if start:
-            self.master.wait_heartbeats()
-            self.master.check_and_configure(P.Mode.IMPEDANCE, 150.0)
-            self.master.enable(KP, KD)
-
-    def run(self, cycles, setpoints=None, every=4):
-        for i in range(cycles):
-            sp = None
-            if i % every == 0:
-                sp = setpoints(i) if callable(setpoints) else (HOME.copy(), np.zeros(12), np.zeros(12), KP, KD)
-            self.master.cycle(sp)
-
-    def sent_after(self, t):
-        return [m for m in self.log if m.timestamp > t and m.arbitration_id in (P.COB_SP_POS, P.COB_SP_TAU)]
-
-    def close(self):
-        self.robot.close()
-        P.close_all(self.nets, self.buses)
-
-
-@pytest.fixture
-def rig():
-    r = Rig()
-    yield r
-    r.close()
+        P.check_bus_schedule(P.BusLoadConfig(bitrate=500e3))
 
 
 def test_startup_enable_cyclic_exchange_and_shutdown(rig):
     m = rig.master
     assert np.all(m.fb.status & 0x03 == P.State.ACTIVE)
     target = HOME + 0.05
-    rig.run(300, lambda i: (target, np.zeros(12), np.zeros(12), KP, KD))
-    assert not m.supervisor.faults
+    report = rig.run(80, setpoints=lambda k, fb: (target, np.zeros(12), np.zeros(12), KP, KD))
+    assert report.reason == "completed" and not m.supervisor.faults
     assert np.abs(m.fb.q - target).max() < 0.01                  # the boards track through CAN
-    assert np.all(m.fb.fresh)
-    m.shutdown()
-    rig.run(20)
-    assert np.all(m.fb.status & 0x03 == P.State.DISABLED) or not np.any(m.fb.fresh)
-    assert all(b.nmt == P.NMTState.PRE_OPERATIONAL for leg in rig.robot.boards for b in leg)
-    # the boards' SDO servers took the configuration
+    # the documented shutdown: the boards hold (a hydraulic robot must not be dropped) and leave
+    # OPERATIONAL, so they take no more setpoints. (The previous shutdown disabled them.)
+    assert_boards_hold(rig)
+    assert all(b.nmt == P.NMTState.PRE_OPERATIONAL for b in rig.robot.all_boards())
+    # the boards' SDO servers took the configuration, and it took effect
     assert rig.robot.local_node(0, 2).sdo[0x2000][1].raw == 15000
+    assert rig.robot.boards[0][1].cfg.torque_limit == pytest.approx(150.0)
 
 
-def assert_safe_hold(rig, cause):
+def assert_tripped(rig, report, cause):
     m = rig.master
-    assert m.supervisor.latched and m.supervisor.cause == cause, m.supervisor.faults
-    t_fault = m.supervisor.faults[-1].time
-    rig.run(8)
-    frames = rig.sent_after(t_fault)
-    assert frames
-    for msg in frames:
-        name = "SP_POS" if msg.arbitration_id == P.COB_SP_POS else "SP_TAU"
-        values = P.unpack(name, bytes(msg.data))
-        assert int(values[4]) == P.Control.HOLD
-        if name == "SP_TAU":
-            assert values[:3] == [0.0, 0.0, 0.0]
-        else:
-            leg = msg.channel
-            assert np.all(np.array(values[:3]) >= LOWER[3 * leg:3 * leg + 3])
-            assert np.all(np.array(values[:3]) <= UPPER[3 * leg:3 * leg + 3])
+    assert report.reason == f"fault: {cause}", (report.reason, m.supervisor.faults)
+    assert m.supervisor.faults[0].cause == cause
+    assert_safe_after(rig, m.supervisor.faults[0].time)
+    assert_boards_hold(rig)
 
 
 def test_dropped_node_stops_the_startup():
     r = Rig(start=False, silent={(1, 2)})
     try:
-        with pytest.raises(StartupError, match="leg 1 node 2"):
-            r.master.wait_heartbeats(timeout_cycles=50)
+        with pytest.raises(StartupError, match="RF HFE"):
+            r.master.wait_heartbeats(timeout=0.1)
     finally:
         r.close()
 
 
 def test_node_that_stops_answering(rig):
-    rig.run(40)
-    rig.robot.silent.add((2, 3))
-    rig.run(20)
-    assert_safe_hold(rig, "missing_feedback")
+    report = rig.run(40, inject=lambda k: k == 10 and rig.robot.silent.add((2, 3)))
+    assert_tripped(rig, report, "missing_feedback")
 
 
 def test_stale_counter(rig):
     rig.robot.stale.add((0, 1))
-    rig.run(60)
-    assert_safe_hold(rig, "stale_feedback")
+    assert_tripped(rig, rig.run(40), "stale_feedback")
 
 
 def test_nan_from_the_controller(rig):
-    rig.run(20)
     bad = HOME.copy()
     bad[4] = np.nan
-    rig.run(4, lambda i: (bad, np.zeros(12), np.zeros(12), KP, KD))
-    assert_safe_hold(rig, "nan_setpoint")
+    report = rig.run(20, setpoints=lambda k, fb: (bad if k >= 5 else HOME, np.zeros(12), np.zeros(12), KP, KD))
+    assert_tripped(rig, report, "nan_setpoint")
 
 
 @pytest.mark.parametrize("which, cause", [("tau", "torque_limit"), ("q", "joint_limit"), ("kp", "gain_limit"),
                                           ("jump", "slew_limit")])
 def test_setpoint_beyond_limits(rig, which, cause):
-    rig.run(20)
     q, tau, kp = HOME.copy(), np.zeros(12), KP.copy()
     if which == "tau":
         tau[7] = 400.0
@@ -174,69 +106,63 @@ def test_setpoint_beyond_limits(rig, which, cause):
         kp[0] = 1e5
     else:
         q[5] += 0.3
-    rig.run(4, lambda i: (q, np.zeros(12), tau, kp, KD))
-    assert_safe_hold(rig, cause)
+    report = rig.run(20, setpoints=lambda k, fb: (q, np.zeros(12), tau, kp, KD) if k >= 5 else
+                     (HOME, np.zeros(12), np.zeros(12), KP, KD))
+    assert_tripped(rig, report, cause)
 
 
 def test_implausible_feedback(rig):
-    rig.run(20)
-    rig.robot.corrupt[(3, 1)] = 2.5                     # a broken encoder
-    rig.run(4)
-    assert_safe_hold(rig, "implausible_feedback")
+    report = rig.run(20, inject=lambda k: k == 5 and rig.robot.corrupt.__setitem__((3, 1), 2.5))   # a broken encoder
+    assert_tripped(rig, report, "implausible_feedback")
 
 
 def test_estop_frame_holds_everything(rig):
-    rig.run(20)
-    other = can.Bus(interface="virtual", channel=rig.channels[2], receive_own_messages=False)
-    other.send(can.Message(arbitration_id=P.COB_ESTOP, data=bytes([P.ESTOP_MAGIC, 0x10]), is_extended_id=False))
-    other.shutdown()
-    rig.run(8)
-    assert rig.master.supervisor.faults[0].cause == "estop"
-    assert all(b.state == P.State.HOLD for leg in rig.robot.boards for b in leg)
-    assert_safe_hold(rig, rig.master.supervisor.cause)
+    other = rig.client(2)
+    report = rig.run(20, inject=lambda k: k == 5 and other.send(
+        can.Message(arbitration_id=P.COB_ESTOP, data=bytes([P.ESTOP_MAGIC, 0x10]), is_extended_id=False)))
+    assert_tripped(rig, report, "estop")
 
 
 def test_heartbeat_timeout(rig):
-    rig.run(20)
-    rig.robot.mute_heartbeat.add((1, 1))
-    rig.run(100)
-    assert_safe_hold(rig, "heartbeat_lost")
+    report = rig.run(60, inject=lambda k: k == 5 and rig.robot.mute_heartbeat.add((1, 1)))
+    assert_tripped(rig, report, "heartbeat_lost")
 
 
 def test_imu_loss(rig):
     rig.master.require_imu = True
-    rig.run(20)
-    assert not rig.master.supervisor.faults
-    rig.robot.imu_silent = True
-    rig.run(40)
-    assert_safe_hold(rig, "imu_lost")
+    report = rig.run(30, inject=lambda k: k == 10 and setattr(rig.robot, "imu_silent", True))
+    assert_tripped(rig, report, "imu_lost")
+
+
+class Broken(can.BusABC):
+    def __init__(self):
+        super().__init__(channel="broken")
+
+    def send(self, msg, timeout=None):
+        raise can.CanOperationError("bus-off")
+
+    def _recv_internal(self, timeout):
+        return None, False
 
 
 def test_bus_error(rig):
-    rig.run(20)
-
-    class Broken(can.BusABC):
-        def __init__(self):
-            super().__init__(channel="broken")
-
-        def send(self, msg, timeout=None):
-            raise can.CanOperationError("bus-off")
-
-        def _recv_internal(self, timeout):
-            return None, False
-
-    rig.master.buses[3] = Broken()
-    rig.run(4)
-    assert rig.master.supervisor.faults[0].cause == "bus_error"
+    good = rig.master.buses[3]
+    report = rig.run(20, inject=lambda k: k == 5 and rig.master.buses.__setitem__(3, Broken()))
+    assert report.reason == "fault: bus_error"
+    rig.master.buses[3] = good                           # (so the rig closes the real one)
+    # the other three buses still got the HOLD
+    t = rig.master.supervisor.faults[0].time
+    legs = {m.channel for _, m in rig.sent(t) if m.arbitration_id == P.COB_SP_POS}
+    assert legs == {0, 1, 2}
+    assert all(b.state == P.State.HOLD for b in rig.robot.all_boards() if b.leg != 3)
 
 
 def test_boards_hold_by_themselves_when_setpoints_stop(rig):
-    rig.run(20)
-    for _ in range(30):                                   # SYNC continues, setpoints do not
-        rig.master.cycle(None)
-    assert all(b.state == P.State.HOLD and b.flags & P.STATUS_RPDO_TIMEOUT for leg in rig.robot.boards for b in leg)
-    assert rig.master.supervisor.cause == "node_emcy"
-    assert any(code == 0x8250 for _, _, code in rig.master.emcy)
+    report = rig.run(20, setpoints=lambda k, fb: None if k >= 5 else (HOME, np.zeros(12), np.zeros(12), KP, KD))
+    assert report.reason == "fault: node_emcy"           # SYNC continues, setpoints do not: 12 ms deadline
+    assert all(b.flags & P.STATUS_RPDO_TIMEOUT for b in rig.robot.all_boards())
+    assert any(code == P.EMCY_RPDO_TIMEOUT for _, _, code in rig.master.emcy)
+    assert_boards_hold(rig)
 
 
 @pytest.fixture(scope="module")
@@ -286,9 +212,10 @@ def test_trial_command_refuses_bad_input(tmp_path, capsys):
     cfg = tmp_path / "buses.toml"
     cfg.write_text("".join(f'[[bus]]\ninterface = "virtual"\nchannel = "hw{k}"\nbitrate = 500000\n' for k in range(4)))
     assert main(["--bus-config", str(cfg), "--dry-run"]) == 2
-    assert "exceeds the limit" in capsys.readouterr().err
+    # 34 % on average at 500 kbit/s, but the 1 ms windows after SYNC do not fit
+    assert "1 ms windows exceed 500 bit-times" in capsys.readouterr().err
     # real-time start-up against buses where no board answers: a clear failure, not a hang
     cfg.write_text("".join(f'[[bus]]\ninterface = "virtual"\nchannel = "hw{k}"\n' for k in range(4)))
     assert main(["--bus-config", str(cfg), "--dry-run", "--out", str(tmp_path / "hw")]) == 1
     summary = json.loads((tmp_path / "hw" / "summary.json").read_text())
-    assert summary["mode"] == "hardware" and summary["status"].startswith("startup failed: no heartbeat from leg 0 node 1")
+    assert summary["mode"] == "hardware" and summary["status"].startswith("startup failed: no heartbeat from LF HAA")
