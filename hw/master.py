@@ -290,6 +290,8 @@ class BusMaster:
         if wait_feedback:
             self.clock.wait_until(t_k + P.FEEDBACK_WINDOW)
         self._collect()
+        if self.supervisor.latched:
+            control = int(P.Control.HOLD)          # a fault that just arrived overrides the start-up word
         if control is not None:
             self._send_setpoints(*self.supervisor.hold_setpoints(), control=control)
         self.clock.wait_until(t_k + self.period)
@@ -354,7 +356,10 @@ class BusMaster:
     def _raise_if_latched(self, phase: str) -> None:
         sup = self.supervisor
         if sup.latched:
-            self.send_hold()
+            if self.active:                      # enable() had started the boards: HOLD and shut down
+                self._fail_safe(None)
+            else:
+                self.send_hold()
             f = sup.faults[-1]
             raise StartupError(f"{f.cause} during {phase}: {f.detail}")
 
@@ -380,11 +385,12 @@ class BusMaster:
                 if np.all(state == wanted) and np.all(self.fb.fresh):
                     break
                 if self.t >= t_end:
-                    self.send_hold()
                     bad = np.flatnonzero((state != wanted) | ~self.fb.fresh)
-                    raise StartupError(f"{self.layout.names(bad)} did not reach {wanted.name} within "
-                                       f"{1e3 * timeout:.0f} ms (status {self.fb.status[bad].tolist()}, "
-                                       f"answering {self.fb.fresh[bad].tolist()})")
+                    message = (f"{self.layout.names(bad)} did not reach {wanted.name} within {1e3 * timeout:.0f} ms "
+                               f"(status {self.fb.status[bad].tolist()}, answering {self.fb.fresh[bad].tolist()})")
+                    self.supervisor.trip(self.t, "enable_timeout", message)
+                    self._fail_safe(None)
+                    raise StartupError(message)
         self.control_word = int(steps[-1][0])
         self._startup = False
         self._expected = [P.expected_frames(leg, False) for leg in range(len(self.buses))]

@@ -92,8 +92,9 @@ def decode(msg):
 
 def assert_safe_after(rig, fault_time, hold_q=None):
     """Every frame the master sent from ``fault_time`` on decodes (cantools, the shipped DBC) to a safe
-    hold: setpoint frames command HOLD at the hold targets (inside the soft range) with zero velocity
-    and feed-forward and the hold gains; NMT only stops or pre-operational; the first frame is a HOLD."""
+    hold: setpoint frames command HOLD inside the soft range (at ``hold_q[joint]`` for the joints given)
+    with zero velocity and feed-forward and the hold gains; NMT only stops or pre-operational; the first
+    frame is a HOLD, sent at the fault's instant."""
     frames = rig.sent(fault_time)
     assert frames, "nothing sent after the fault"
     first_name, first = decode(frames[0][1])
@@ -109,8 +110,9 @@ def assert_safe_after(rig, fault_time, hold_q=None):
             q = np.array([v["q_d_haa"], v["q_d_hfe"], v["q_d_kfe"]])
             assert v["control"] == P.Control.HOLD
             assert np.all(q >= LOWER[j] + LIMITS.soft_margin - 1e-4) and np.all(q <= UPPER[j] - LIMITS.soft_margin + 1e-4)
-            if hold_q is not None:
-                assert q == pytest.approx(hold_q[j], abs=1e-4)
+            for joint, value in (hold_q or {}).items():
+                if joint // 3 == leg:
+                    assert q[joint % 3] == pytest.approx(value, abs=1e-4)
         elif name == "SP_TAU":
             assert v["control"] == P.Control.HOLD
             assert [v["tau_haa"], v["tau_hfe"], v["tau_kfe"]] == [0, 0, 0]

@@ -1,0 +1,201 @@
+"""Fail-safe by construction (issue 15, Deliver 1): every way out of the master's loop sends HOLD to
+every board on every bus at once, then the documented shutdown; start-up honours E-STOP and EMCY;
+frames that do not belong trip with a named cause. Each test decodes the frames actually sent."""
+import os
+import signal
+
+import can
+import numpy as np
+import pytest
+
+from hw import protocol as P
+from hw.master import StartupError
+from hw.realtime import RealTimeConfig, Terminated, sigterm_as_exception
+from test_hw_rig import DB, HOME, KD, KP, Rig, assert_boards_hold, assert_safe_after, decode, rig  # noqa: F401
+
+
+class Boom(RuntimeError):
+    pass
+
+
+@pytest.mark.parametrize("raise_, cause", [(Boom("controller bug"), "exception"),
+                                          (KeyboardInterrupt(), "interrupted")])
+def test_exception_or_ctrl_c_in_the_controller_holds_every_board(rig, raise_, cause):
+    def controller(k, fb):
+        if k == 6:
+            raise raise_
+        return HOME, np.zeros(12), np.zeros(12), KP, KD
+
+    with pytest.raises(type(raise_)):
+        rig.master.run(controller, 50)
+    f = rig.master.supervisor.faults[0]
+    assert f.cause == cause
+    assert_safe_after(rig, f.time)               # the first frame after it is HOLD, all after it are safe
+    assert_boards_hold(rig)
+    assert all(b.nmt == P.NMTState.PRE_OPERATIONAL for b in rig.robot.all_boards())
+
+
+def test_sigterm_turned_into_an_exception_by_the_command_holds_every_board(rig):
+    def controller(k, fb):
+        if k == 6:
+            os.kill(os.getpid(), signal.SIGTERM)     # the handler raises Terminated at the next bytecode
+        return HOME, np.zeros(12), np.zeros(12), KP, KD
+
+    previous = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(Terminated):
+        with sigterm_as_exception():
+            rig.master.run(controller, 50)
+    assert signal.getsignal(signal.SIGTERM) is previous
+    f = rig.master.supervisor.faults[0]
+    assert f.cause == "terminated"
+    assert_safe_after(rig, f.time)
+    assert_boards_hold(rig)
+
+
+def test_leaving_the_with_block_by_an_exception_holds_the_enabled_boards():
+    r = Rig(start=False)
+    try:
+        with pytest.raises(Boom):
+            with r.master:
+                r.master.wait_heartbeats()
+                r.master.check_and_configure(P.Mode.IMPEDANCE)
+                r.master.enable()
+                raise Boom("between enable() and run()")
+        f = r.master.supervisor.faults[0]
+        assert f.cause == "exception"
+        assert_safe_after(r, f.time)
+        assert_boards_hold(r)
+    finally:
+        r.close()
+
+
+def test_a_supervisor_trip_sends_hold_at_once_not_at_the_next_tick(rig):
+    bad = HOME.copy()
+    bad[4] = np.nan
+    report = rig.run(20, setpoints=lambda k, fb: (bad if k == 5 else HOME, np.zeros(12), np.zeros(12), KP, KD))
+    assert report.reason == "fault: nan_setpoint"
+    assert_safe_after(rig, rig.master.supervisor.faults[0].time)
+
+
+def test_wrong_dlc_on_a_feedback_id_trips_instead_of_raising_struct_error(rig):
+    other = rig.client(1)
+    report = rig.run(20, inject=lambda k: k == 5 and other.send(
+        can.Message(arbitration_id=P.COB_FB + 2, data=b"\x01\x02\x03", is_extended_id=False)))
+    assert report.reason == "fault: wrong_dlc"
+    assert "0x182" in rig.master.supervisor.faults[0].detail and "expected 8" in rig.master.supervisor.faults[0].detail
+    assert_safe_after(rig, rig.master.supervisor.faults[0].time)
+
+
+@pytest.mark.parametrize("cid, data", [(0x123, b"\x00" * 8),            # nobody's ID
+                                       (P.COB_SP_POS, b"\x00" * 8),     # a second master's setpoints
+                                       (P.COB_FB + 5, b"\x00" * 8)])    # a node that is not on a leg
+def test_a_frame_that_does_not_belong_trips(rig, cid, data):
+    other = rig.client(3)
+    report = rig.run(20, inject=lambda k: k == 5 and other.send(
+        can.Message(arbitration_id=cid, data=data, is_extended_id=False)))
+    assert report.reason == "fault: foreign_frame"
+    assert f"0x{cid:03X}" in rig.master.supervisor.faults[0].detail
+    assert_safe_after(rig, rig.master.supervisor.faults[0].time)
+
+
+@pytest.mark.parametrize("source", ["estop", "emcy"])
+def test_estop_or_emcy_during_enable_ends_the_start_up_in_hold(source):
+    r = Rig(start=False)
+    try:
+        m = r.master
+        m.wait_heartbeats()
+        m.check_and_configure(P.Mode.IMPEDANCE)
+        other = r.client(0)
+        frame = can.Message(arbitration_id=P.COB_ESTOP, data=bytes([P.ESTOP_MAGIC, 0x20]), is_extended_id=False) \
+            if source == "estop" else can.Message(arbitration_id=P.COB_EMCY + 2, is_extended_id=False,
+                                                  data=P.emcy_payload(0x5000, 0x01, 9))
+        sent = []
+        real_exchange = m._exchange
+
+        def exchange(control):                  # the fault arrives after the first ENABLE cycle
+            real_exchange(control)
+            if not sent:
+                other.send(frame)
+                sent.append(r.clock.now())
+        m._exchange = exchange
+        with pytest.raises(StartupError, match="estop during enable" if source == "estop" else "node_emcy during enable"):
+            m.enable()
+        t = m.supervisor.faults[0].time
+        controls = [decode(msg)[1]["control"] for _, msg in r.sent(sent[0]) if msg.arbitration_id in
+                    (P.COB_SP_POS, P.COB_SP_TAU)]
+        assert controls and P.Control.ACTIVATE not in controls       # no ACTIVATE after the fault
+        assert_safe_after(r, t)
+        assert all(b.state != P.State.ACTIVE for b in r.robot.all_boards())
+        # and the latch stands: enabling again is refused until an explicit reset
+        with pytest.raises(StartupError, match="cannot enable while HOLD is latched"):
+            m.enable()
+    finally:
+        r.close()
+
+
+@pytest.mark.parametrize("state, cause", [(P.State.FAULT, "board_fault"), (P.State.DISABLED, "board_disabled")])
+def test_fault_or_disabled_status_word_trips(rig, state, cause):
+    def inject(k):
+        if k == 5:
+            rig.robot.boards[2][0].state = state
+    report = rig.run(20, inject=inject)
+    assert report.reason == f"fault: {cause}"
+    assert "LH HAA" in rig.master.supervisor.faults[0].detail
+    assert_safe_after(rig, rig.master.supervisor.faults[0].time)
+
+
+def test_a_cloned_node_is_detected_in_the_first_cycle_it_answers(rig):
+    clone = rig.client(0)
+
+    def inject(k):
+        if k >= 5:                  # answers SYNC like the real HFE board, with a plausible frame
+            clone.send(can.Message(arbitration_id=P.COB_FB + 2, is_extended_id=False,
+                                   data=P.pack("FB", [HOME[1], 0.0, 0.0, rig.master.counter, int(P.State.ACTIVE)])))
+    report = rig.run(20, inject=inject)
+    assert report.reason == "fault: duplicate_node"
+    assert report.cycles == 6                    # the clone's first frame arrives with cycle 6's answers
+    assert_safe_after(rig, rig.master.supervisor.faults[0].time)
+
+
+def test_hold_targets_come_from_the_last_plausible_measurement(rig):
+    """A 0.616 rad jump inside the plausible range: the jump trips, and the hold target is the angle
+    before it (the old supervisor held the corrupt angle)."""
+    j = 4                                         # RF HFE
+    before = {}
+
+    def inject(k):
+        if k == 8:
+            before["q"] = rig.master.supervisor.q_plausible.copy()
+            rig.robot.corrupt[(1, 2)] = 0.616
+    report = rig.run(30, inject=inject)
+    assert report.reason == "fault: implausible_feedback"
+    assert "RF HFE" in rig.master.supervisor.faults[0].detail
+    hold_q = before["q"]
+    assert abs(rig.master.fb.q[j] - hold_q[j]) > 0.5                    # the measurement is corrupt ...
+    assert_safe_after(rig, rig.master.supervisor.faults[0].time, hold_q={j: hold_q[j]})   # ... the hold is not
+
+
+def test_a_missed_deadline_beyond_the_bound_trips_and_late_setpoints_are_not_sent(rig):
+    rig.master.realtime = RealTimeConfig(max_lateness=3e-3)
+
+    def slow(k, fb):
+        if k == 5:
+            rig.clock.wait_until(rig.clock.now() + 0.007)     # the controller takes 7 ms of master time
+        return HOME, np.zeros(12), np.zeros(12), KP, KD
+    report = rig.master.run(slow, 30)
+    assert report.reason == "fault: deadline_missed"
+    # cycle 5's setpoints were 8 ms after their SYNC (deadline 3 ms): not sent; cycle 6 started 4 ms late
+    assert report.stats["late_setpoints"] == 1 and report.stats["missed_ticks"] == 1
+    assert "started 4.0 ms after its tick" in rig.master.supervisor.faults[0].detail
+    assert_safe_after(rig, rig.master.supervisor.faults[0].time)
+
+
+def test_dbc_names_the_senders_and_the_nodes():
+    """Issue 10: FB_HYD and IMU were said to come from the PC, and the DBC had no BU_ nodes."""
+    assert {n.name for n in DB.nodes} == {"PC", "BOARD_1", "BOARD_2", "BOARD_3", "IMU_BRIDGE"}
+    for n in (1, 2, 3):
+        for name in (f"FB_N{n}", f"FB_HYD_N{n}", f"EMCY_N{n}", f"HEARTBEAT_N{n}", f"SDO_TX_N{n}"):
+            assert DB.get_message_by_name(name).senders == [f"BOARD_{n}"], name
+    assert DB.get_message_by_name("IMU").senders == ["IMU_BRIDGE"]
+    for name in ("SP_POS", "SP_VEL", "SP_TAU", "SP_KP", "SP_KD", "SYNC", "NMT", "HEARTBEAT_PC"):
+        assert DB.get_message_by_name(name).senders == ["PC"], name
