@@ -135,6 +135,7 @@ class Board:
         self.t_master_heartbeat = None    # the consumer is armed by the first PC heartbeat
         self.next_heartbeat = now
         self.hold_q = None
+        self.t_hold = None                # board time of the last entry into HOLD [ms]
         self.enable_refused = False
         self.length_error = False
         self.syncs = 0
@@ -268,6 +269,7 @@ class SimulatedRobot:
     def _enter_hold(self, b: Board, q_now: float) -> None:
         if b.state != P.State.HOLD:
             b.hold_q = float(np.clip(q_now, b.cfg.lower, b.cfg.upper)) if b.cfg.configured else float(q_now)
+            b.t_hold = self.now
         b.state = P.State.HOLD
 
     def _disable(self, b: Board) -> None:

@@ -1,0 +1,138 @@
+"""Fault injection from a second bus client (issue 15, "Must show"). Each fault: HOLD latched with the
+right cause within the stated bound (master time, lock-step with the boards), every frame the master
+sent from the fault on decodes with cantools (shipped DBC) to a safe hold, every board holds.
+
+Bounds, with the 4 ms cycle and the 1 ms feedback window: a bad frame is seen by the next collect
+(<= 4 ms); a frozen counter after 3 cycles of lag (<= 16 ms); a silent heartbeat 60 ms + one cycle
+after the last one (<= 64 ms); a killed master: every board holds by itself 13 ms (its 12 ms deadline,
+then the next 1 ms tick) after the last setpoint, in board time."""
+import can
+import numpy as np
+import pytest
+
+from hw import protocol as P
+from test_hw_rig import HOME, assert_boards_hold, assert_safe_after, rig  # noqa: F401
+
+
+def fb_frame(node, q, tau=0.0, counter=0, status=int(P.State.ACTIVE)):
+    return can.Message(arbitration_id=P.COB_FB + node, is_extended_id=False,
+                       data=P.pack("FB", [q, 0.0, tau, counter, status]))
+
+
+def wrong_dlc(rig, other):
+    other.send(can.Message(arbitration_id=P.COB_FB + 1, data=b"\x00\x00\x00\x00", is_extended_id=False))
+
+
+def estop_flood(rig, other):
+    for _ in range(500):                                      # junk, not even the E-STOP magic
+        other.send(can.Message(arbitration_id=P.COB_ESTOP, data=b"\x00", is_extended_id=False))
+
+
+def clone(status):
+    def inject(rig, other):
+        # from now on a clone of RF HFE answers every SYNC with a frame like the real board's
+        rig.robot_extra = lambda: other.send(fb_frame(2, HOME[4], counter=rig.master.counter, status=status))
+        rig.robot_extra()
+    return inject
+
+
+def spoofed_heartbeat(rig, other):
+    other.send(can.Message(arbitration_id=P.COB_HEARTBEAT + 3, data=bytes([int(P.NMTState.STOPPED)]),
+                           is_extended_id=False))
+
+
+def torque_out_of_range(rig, other):
+    rig.robot.silent.add((1, 1))                             # an impostor replaces RF HAA ...
+    other.send(fb_frame(1, HOME[3], tau=400.0, counter=rig.master.counter))   # ... with 400 N m
+
+
+def imu_out_of_range(rig, other):
+    other.send(can.Message(arbitration_id=P.COB_IMU, data=P.pack("IMU", [2.0, 0.0, 0.0, 0.0]), is_extended_id=False))
+
+
+def nmt_preop(rig, other):
+    other.send(can.Message(arbitration_id=P.COB_NMT, data=bytes([P.NMT.PRE_OPERATIONAL, 0]), is_extended_id=False))
+
+
+def frozen_counter(rig, other):
+    rig.robot.stale.add((2, 2))
+
+
+# (fault, leg of the second client, injector, cause, bound from injection to the latch [ms])
+FAULTS = [("wrong DLC", 0, wrong_dlc, "wrong_dlc", 4),
+          ("flood on 0x001", 2, estop_flood, "estop", 4),
+          ("duplicate node, plausible", 1, clone(int(P.State.ACTIVE)), "duplicate_node", 4),
+          ("duplicate node, FAULT status", 1, clone(int(P.State.FAULT)), "duplicate_node", 4),
+          ("spoofed heartbeat state", 3, spoofed_heartbeat, "heartbeat_state", 4),
+          ("feedback torque out of range", 1, torque_out_of_range, "implausible_feedback", 4),
+          ("IMU value out of range", 0, imu_out_of_range, "implausible_imu", 4),
+          ("NMT pre-operational while active", 2, nmt_preop, "foreign_frame", 4),
+          ("frozen counter", 0, frozen_counter, "stale_feedback", 16)]
+
+
+@pytest.mark.parametrize("fault, leg, inject, cause, bound_ms", FAULTS, ids=[f[0] for f in FAULTS])
+def test_injected_fault_latches_hold_with_its_cause_in_time(rig, fault, leg, inject, cause, bound_ms):
+    other = rig.client(leg)
+    t_inject = []
+    rig.robot_extra = None
+
+    def injector(k):
+        if k == 10:
+            t_inject.append(rig.clock.now())
+            inject(rig, other)
+        elif rig.robot_extra is not None:
+            rig.robot_extra()
+
+    report = rig.run(60, inject=injector)
+    f = rig.master.supervisor.faults[0]
+    assert report.reason == f"fault: {cause}", (fault, rig.master.supervisor.faults)
+    latency_ms = 1e3 * (f.time - t_inject[0])
+    assert 0 <= latency_ms <= bound_ms + 1e-6, (fault, latency_ms)
+    assert_safe_after(rig, f.time)
+    assert_boards_hold(rig)
+
+
+def test_nmt_pre_operational_from_outside_holds_the_boards_at_once(rig):
+    other = rig.client(2)
+    held_at = {}
+
+    def injector(k):
+        if k == 10:
+            nmt_preop(rig, other)
+            rig.robot.process()                 # the boards handle it now, at this board time
+            held_at.update({(b.leg, b.node): b.state for b in rig.robot.boards[2]})
+    rig.run(30, inject=injector)
+    assert set(held_at.values()) == {P.State.HOLD}
+
+
+def test_a_board_that_stops_heartbeating(rig):
+    report = rig.run(60, inject=lambda k: k == 5 and rig.robot.mute_heartbeat.add((3, 2)))
+    f = rig.master.supervisor.faults[0]
+    assert report.reason == "fault: heartbeat_lost" and "RH HFE" in f.detail
+    last = rig.master.last_heartbeat[3 * 3 + 1]
+    assert 60 < 1e3 * (f.time - last) <= 64 + 1e-6
+    assert_safe_after(rig, f.time)
+
+
+def test_master_killed_mid_trial_boards_hold_within_their_deadline_in_board_time(rig):
+    """The master stops dead (no HOLD, no frame) for 100 ms: the boards' own watchdogs hold every one of
+    them 13 ms after its last setpoint, with an RPDO-timeout EMCY; the master, back, finds the EMCYs."""
+    seen = {}
+
+    def injector(k):
+        if k == 10:
+            t_last = rig.clock.now() - 4e-3                  # cycle 9's setpoints, 1 ms after its SYNC
+            rig.robot.run_until(rig.clock.now() + 0.1)      # frozen master: the boards run alone
+            rig.clock.t += 0.1
+            seen.update({(b.leg, b.node): (b.state, b.flags, b.t_hold, b.t_setpoint, t_last)
+                         for b in rig.robot.all_boards()})
+    report = rig.run(40, inject=injector)
+    assert len(seen) == 12
+    for key, (state, flags, t_hold, t_setpoint, t_last) in seen.items():
+        assert state == P.State.HOLD and flags & P.STATUS_RPDO_TIMEOUT, key
+        assert t_setpoint == round(1e3 * t_last)
+        assert t_hold - t_setpoint == 13, (key, t_hold, t_setpoint)
+    codes = {code for _, _, code in rig.master.emcy}
+    assert P.EMCY_RPDO_TIMEOUT in codes
+    assert report.reason in ("fault: node_emcy", "fault: deadline_missed")
+    assert_safe_after(rig, rig.master.supervisor.faults[0].time)
