@@ -29,6 +29,7 @@ holds the nominal time of every cycle beside its wall-clock time and lateness.
 """
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from dataclasses import dataclass
@@ -112,6 +113,8 @@ class BusMaster:
         self._expected = [P.expected_frames(leg, True) for leg in range(len(self.buses))]
         self._next_heartbeat = -np.inf
         self._closed = False
+        self._draining = False
+        self.late_feedback = 0                    # FB frames that missed their feedback window
         self._arrived: list[can.Message] = []
 
     # ---- context manager ----------------------------------------------------------------------------
@@ -149,9 +152,11 @@ class BusMaster:
             self.log(msg)
         return True
 
-    def _collect(self) -> None:
+    def _collect(self, drain: bool = False) -> None:
         """Take every frame that has arrived on every bus; E-STOP frames are decoded first, so the fault
-        they cause is named E-STOP, not the boards' EMCY that follows it."""
+        they cause is named E-STOP, not the boards' EMCY that follows it. ``drain``: before a SYNC, what
+        is still arriving belongs to the previous cycle: feedback is counted late, not used."""
+        self._draining = drain
         arrived = self._arrived
         arrived.clear()
         for leg, bus in enumerate(self.buses):
@@ -203,6 +208,9 @@ class BusMaster:
         j = 3 * leg + node - 1
         base = cid - node
         if base == P.COB_FB:
+            if self._draining:                  # an answer to the previous SYNC, after its window
+                self.late_feedback += 1
+                return
             q, qd, tau, counter, status = P.unpack("FB", data)
             self._answers[j] += 1
             if self._answers[j] > 1:
@@ -286,6 +294,9 @@ class BusMaster:
         setpoints with ``control`` (None: none)."""
         t_k = self.clock.now()
         self._begin_collect()
+        if self.supervisor.latched and control != int(P.Control.HOLD):
+            self.send_hold()                       # a fault that arrived since the last cycle: HOLD first
+            control = int(P.Control.HOLD)
         self._sync_all()
         if wait_feedback:
             self.clock.wait_until(t_k + P.FEEDBACK_WINDOW)
@@ -297,6 +308,8 @@ class BusMaster:
         self.clock.wait_until(t_k + self.period)
 
     def _begin_collect(self) -> None:
+        """Before SYNC: drain what arrived since the last collect, then count this SYNC's answers."""
+        self._collect(drain=True)
         self.fb.fresh[:] = False
         self._answers[:] = 0
 
@@ -372,6 +385,8 @@ class BusMaster:
             f = sup.faults[-1]
             raise StartupError(f"cannot enable while HOLD is latched ({f.cause}: {f.detail}); remove the cause, "
                                "then supervisor.reset()")
+        if self.realtime.freeze_gc:
+            gc.collect()                         # now, while nothing is enabled; run() freezes what is left
         self.active = True                       # from here on every exit holds the boards
         self.nmt(P.NMT.START)
         steps = [(P.Control.ENABLE, P.State.HOLD)] + ([(P.Control.ACTIVATE, P.State.ACTIVE)] if activate else [])
@@ -477,6 +492,8 @@ class BusMaster:
                     if sup.latched:
                         break
                     self._begin_collect()
+                    if sup.latched:
+                        break
                     self._sync_all()
                     self.clock.wait_until(t_k + P.FEEDBACK_WINDOW)
                     self._collect()
@@ -504,7 +521,9 @@ class BusMaster:
         if sup.latched:
             reason = f"fault: {sup.cause}"
         self._fail_safe(None)
-        return RunReport(reason, k, stats.summary(), list(sup.faults))
+        summary = stats.summary()
+        summary["late_feedback"] = self.late_feedback
+        return RunReport(reason, k, summary, list(sup.faults))
 
     def _check_cycle(self) -> None:
         sup, fb, L, t = self.supervisor, self.fb, self.limits, self.t

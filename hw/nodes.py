@@ -70,6 +70,25 @@ class JointLoadPlant:
         return 0.0, 0.0, 0.0, 0.0
 
 
+class IdealJointPlant:
+    """Joints as inertias driven by exactly the boards' impedance law (no actuator dynamics), 1 ms steps;
+    numpy only, so it runs wherever ``hw`` does (e.g. the boards' process of ``hw.bench``)."""
+
+    def __init__(self, q0, inertia: float = 0.05, damping: float = 1.0, dt: float = 1e-3):
+        self.q, self.qd = np.array(q0, float), np.zeros(len(q0))
+        self.inertia, self.damping, self.dt = inertia, damping, dt
+        self._zero = np.zeros(len(q0))
+
+    def step(self, q_d, qd_d, tau_ff, kp, kd):
+        tau = tau_ff + kp * (q_d - self.q) + kd * (qd_d - self.qd)
+        self.qd += self.dt * (tau - self.damping * self.qd) / self.inertia
+        self.q += self.dt * self.qd
+        return self.q, self.qd, tau, self._zero, self._zero, self._zero
+
+    def imu(self):
+        return 0.0, 0.0, 0.0, 0.0
+
+
 class BoardConfig:
     """A board's configuration, read from its object dictionary (defaults from the EDS, then SDO writes)."""
 
@@ -431,6 +450,36 @@ class SimulatedRobot:
             self.buses[leg].send(msg)
         except can.CanError as exc:              # a board cannot do more than count it
             log.warning("leg %d: board frame 0x%03X not sent: %s", leg, msg.arbitration_id, exc)
+
+    def configure(self, lower, upper, torque, hold_kp, hold_kd) -> None:
+        """Set every board's joint range, torque limit and hold gains directly (as if stored in the
+        boards' non-volatile memory), for runs without the SDO start-up."""
+        for b in self.all_boards():
+            j = b.joint
+            for (index, sub), raw in {(0x2000, 3): round(lower[j] * 1e4), (0x2000, 4): round(upper[j] * 1e4),
+                                      (0x2000, 1): round(torque[j] * 100), (0x2002, 1): round(hold_kp[j] * 10),
+                                      (0x2002, 2): round(hold_kd[j] * 100)}.items():
+                b.cfg.set_raw(index, sub, int(raw))
+
+    def serve_realtime(self, duration: float, stop=None) -> dict:
+        """Run the boards on the wall clock: a 1 ms tick whenever the clock passes it (late ticks are run,
+        and counted, in a row), frames handled as they come. Ends after ``duration`` s or when ``stop``
+        (a threading/multiprocessing Event) is set. Returns tick statistics."""
+        t0 = time.monotonic()
+        late_ticks = ticks = 0
+        next_tick = t0 + 1e-3
+        while time.monotonic() - t0 < duration and not (stop is not None and stop.is_set()):
+            self.process()
+            now = time.monotonic()
+            if now >= next_tick:
+                self.tick()
+                ticks += 1
+                if now - next_tick > 1e-3:
+                    late_ticks += 1
+                next_tick += 1e-3
+            else:
+                time.sleep(min(next_tick - now, 2e-4))
+        return {"ticks": ticks, "late_ticks": late_ticks}
 
     def close(self) -> None:
         P.close_all(self.networks, self.buses)

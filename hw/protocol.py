@@ -14,12 +14,12 @@ boards close the joint loop at 1 kHz on their own clock and extrapolate the setp
 | EMCY | 0x080 + node | board | event | error code u16, error register u8, cause u8, 4 spare |
 | FB | 0x180 + node | board -> PC | answers SYNC, window 0 | q (i16, 1e-4 rad), qd (i16, 1e-3 rad/s), tau (i16, 1e-2 N m), counter echo u8, status word u8 |
 | IMU | 0x390 | IMU bridge -> PC (leg 0 bus only) | answers SYNC, window 0 | roll, pitch (i16, 1e-4 rad), roll and pitch rates (i16, 1e-3 rad/s) |
-| SP_POS | 0x210 | PC -> leg | every cycle, window 1 | q_d x3 (i16, 1e-4 rad), counter u8, control word u8 |
-| SP_VEL | 0x220 | PC -> leg | every cycle, window 1 | qd_d x3 (i16, 1e-3 rad/s), mode u8, spare |
-| SP_TAU | 0x230 | PC -> leg | every cycle, window 1 | tau_ff / tau_ref x3 (i16, 1e-2 N m), counter u8, control u8 |
-| SP_KP | 0x240 | PC -> leg | every cycle, window 1 | kp x3 (u16, 0.1 N m/rad) |
-| SP_KD | 0x250 | PC -> leg | every cycle, window 1 | kd x3 (u16, 0.01 N m s/rad) |
-| heartbeat | 0x700 + 0x7F | PC | every 20 ms, window 2 | NMT state u8 |
+| SP_POS | 0x210 | PC -> leg | every cycle, windows 1-2 (started by 2.3 ms) | q_d x3 (i16, 1e-4 rad), counter u8, control word u8 |
+| SP_VEL | 0x220 | PC -> leg | every cycle, windows 1-2 (started by 2.3 ms) | qd_d x3 (i16, 1e-3 rad/s), mode u8, spare |
+| SP_TAU | 0x230 | PC -> leg | every cycle, windows 1-2 (started by 2.3 ms) | tau_ff / tau_ref x3 (i16, 1e-2 N m), counter u8, control u8 |
+| SP_KP | 0x240 | PC -> leg | every cycle, windows 1-2 (started by 2.3 ms) | kp x3 (u16, 0.1 N m/rad) |
+| SP_KD | 0x250 | PC -> leg | every cycle, windows 1-2 (started by 2.3 ms) | kd x3 (u16, 0.01 N m s/rad) |
+| heartbeat | 0x700 + 0x7F | PC | every 20 ms, window 0 (with SYNC) | NMT state u8 |
 | FB_HYD | 0x280 + node | board -> PC | every 5th SYNC, 3 ms after it (window 3) | p_A, p_B (u16, 1 kPa), spool xv (i16, 1e-4), error u16 |
 | heartbeat | 0x700 + node | board | every 20 ms of the board's clock (any window) | NMT state u8 (0 = boot-up) |
 | SDO | 0x580/0x600 + node | | start-up only | CANopen expedited SDO (object dictionary: hyq_joint_board.eds) |
@@ -57,11 +57,12 @@ ESTOP_MAGIC = 0xE5
 CYCLE_PERIOD = 4e-3            # SYNC, feedback, IMU and setpoints [s] (the controller's 250 Hz)
 BOARD_TICK = 1e-3              # the boards' local joint loop [s]
 FEEDBACK_WINDOW = 1e-3         # the PC collects the SYNC's answers this long after it, then sends setpoints
-SETPOINT_DEADLINE = 3e-3       # setpoints later than this after their SYNC are not sent (window 3 is FB_HYD's)
+SETPOINT_DEADLINE = 2.3e-3     # setpoints not started by then are not sent: the five frames (0.64 ms at
+                               # 1 Mbit/s, worst-case stuffing) must end in window 2; window 3 is FB_HYD's
 HYDRAULIC_EVERY = 5            # FB_HYD on every 5th SYNC (50 Hz) ...
 HYDRAULIC_DELAY_MS = 3         # ... 3 ms after it
 HEARTBEAT_MS = 20              # producer heartbeat of the boards and the PC [ms]
-PC_HEARTBEAT_WINDOW = 2        # the PC sends its heartbeat in this 1 ms window of a cycle
+PC_HEARTBEAT_WINDOW = 0        # the PC sends its heartbeat with SYNC, in window 0
 
 
 class NMT(IntEnum):
@@ -221,7 +222,7 @@ class BusLoadConfig:
     bitrate: float = 1e6
     cycle_ms: int = 4                  # SYNC, FB, IMU (and setpoints when setpoint_every = 1)
     setpoint_every: int = 1            # setpoints on every n-th cycle
-    setpoint_window: int = 1           # ms after SYNC (the feedback window)
+    setpoint_windows: tuple[int, ...] = (1, 2)   # ms after SYNC: after the feedback window, before the deadline
     hydraulic_every: int = HYDRAULIC_EVERY
     hydraulic_window: int = HYDRAULIC_DELAY_MS
     heartbeat_ms: int = HEARTBEAT_MS
@@ -234,14 +235,17 @@ class BusLoadConfig:
     limit: float = 0.70                # average load
     window_ms: int = 1
 
-    def scheduled(self) -> list[tuple[str, int, int, int, int]]:
-        """(frame, data bytes, count, period ms, offset ms) of every frame whose time the PC sets."""
+    def scheduled(self, setpoint_window: int | None = None) -> list[tuple[str, int, int, int, int]]:
+        """(frame, data bytes, count, period ms, offset ms) of every frame whose time the PC sets, with the
+        setpoints in ``setpoint_window`` (default: the first allowed)."""
+        if setpoint_window is None:
+            setpoint_window = self.setpoint_windows[0]
         setpoints = ("SP_TAU",) if self.torque_mode else ("SP_POS", "SP_VEL", "SP_TAU", "SP_KP", "SP_KD")
         c = self.cycle_ms
         rows = [("SYNC", 0, 1, c, 0), ("FB", _STRUCTS["FB"].size, self.boards, c, 0),
                 ("FB_HYD", _STRUCTS["FB_HYD"].size, self.boards, c * self.hydraulic_every, self.hydraulic_window),
                 ("HEARTBEAT_PC", 1, 1, self.heartbeat_ms, self.pc_heartbeat_window)]
-        rows += [(f, _STRUCTS[f].size, 1, c * self.setpoint_every, self.setpoint_window) for f in setpoints]
+        rows += [(f, _STRUCTS[f].size, 1, c * self.setpoint_every, setpoint_window) for f in setpoints]
         if self.imu:
             rows.append(("IMU", _STRUCTS["IMU"].size, 1, c * self.imu_every, 0))
         return rows
@@ -259,16 +263,20 @@ def _hyperperiod(cfg: BusLoadConfig) -> int:
 
 def window_loads(cfg: BusLoadConfig, worst_case_stuffing: bool = True) -> np.ndarray:
     """Bits in every ``window_ms`` window of one hyperperiod of the schedule: the scheduled frames of the
-    window plus the unscheduled reserve."""
+    window plus the unscheduled reserve; the setpoints may go out in any of their allowed windows, so
+    each window takes the worst of those placements."""
     n = _hyperperiod(cfg) // cfg.window_ms
-    bits = np.zeros(n)
-    for name, size, count, period, offset in cfg.scheduled():
-        if offset >= cfg.cycle_ms and period == cfg.cycle_ms * cfg.setpoint_every and name.startswith("SP_"):
-            raise ValueError(f"{name} window {offset} ms is beyond the {cfg.cycle_ms} ms cycle")
-        for t in range(offset % period, n * cfg.window_ms, period):
-            bits[t // cfg.window_ms] += count * frame_bits(size, worst_case_stuffing)
-    bits += sum(count * frame_bits(size, worst_case_stuffing) for _, size, count in cfg.unscheduled())
-    return bits
+    worst = np.zeros(n)
+    for placement in cfg.setpoint_windows:
+        if placement >= cfg.cycle_ms * cfg.setpoint_every:
+            raise ValueError(f"setpoint window {placement} ms is beyond the {cfg.cycle_ms * cfg.setpoint_every} ms "
+                             "setpoint period")
+        bits = np.zeros(n)
+        for name, size, count, period, offset in cfg.scheduled(placement):
+            for t in range(offset % period, n * cfg.window_ms, period):
+                bits[t // cfg.window_ms] += count * frame_bits(size, worst_case_stuffing)
+        worst = np.maximum(worst, bits)
+    return worst + sum(count * frame_bits(size, worst_case_stuffing) for _, size, count in cfg.unscheduled())
 
 
 def bus_load(cfg: BusLoadConfig, worst_case_stuffing: bool = True) -> dict:

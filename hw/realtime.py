@@ -130,9 +130,8 @@ def realtime_section(cfg: RealTimeConfig, granted: dict | None = None):
     old_policy = None
     locked = False
     try:
-        if cfg.freeze_gc:
-            gc.collect()
-            gc.freeze()
+        if cfg.freeze_gc:                         # (the master collects before enable(): a full
+            gc.freeze()                           # collection here could outlast the boards' watchdogs)
             gc.disable()
             granted["gc_frozen"] = True
         if cfg.fifo_priority is not None and hasattr(os, "sched_setscheduler"):

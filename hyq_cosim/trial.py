@@ -106,8 +106,10 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
     try:
         buses = [can.Bus(receive_own_messages=False, **{k: v for k, v in s.items()}) for s in specs]
         networks = [P.canopen_network(**s) for s in specs]
+        # on hardware: SCHED_FIFO and locked memory where permitted (refusals are logged and reported)
+        rt = RealTimeConfig() if rehearse else RealTimeConfig(fifo_priority=50, lock_memory=True)
         master = BusMaster(buses, limits, layout, clock=clock, log=writer.on_message_received,
-                           networks=networks, period=period, realtime=RealTimeConfig())
+                           networks=networks, period=period, realtime=rt)
     except BaseException:
         writer.stop()
         P.close_all(networks, buses)

@@ -203,6 +203,15 @@ def test_blf_log_opens_with_python_can_and_decodes_with_the_dbc(rehearsal):
             db.decode_message(msg.arbitration_id, msg.data)
             decoded += 1
     assert decoded == len(frames)                        # every logged frame
+    # wall-clock timestamps (the old log carried the nominal time: 100 % on the 1 ms grid) ...
+    stamps = np.array([m.timestamp for m in frames])
+    assert np.mean(np.abs(stamps * 1e3 - np.round(stamps * 1e3)) < 1e-6) < 0.05
+    # ... and the telemetry has the nominal cycle beside the wall clock
+    import csv
+    rows = list(csv.DictReader(open(out / "telemetry.csv")))
+    assert [int(r["cycle"]) for r in rows[:3]] == [0, 1, 2]
+    assert float(rows[0]["t_wall"]) == pytest.approx(stamps.min(), abs=60)
+    assert summary["realtime"]["cycles"] == len(rows)
 
 
 def test_trial_command_refuses_bad_input(tmp_path, capsys):

@@ -146,15 +146,31 @@ def test_fault_or_disabled_status_word_trips(rig, state, cause):
 
 def test_a_cloned_node_is_detected_in_the_first_cycle_it_answers(rig):
     clone = rig.client(0)
+    real_on_sync = rig.robot._on_sync
 
-    def inject(k):
-        if k >= 5:                  # answers SYNC like the real HFE board, with a plausible frame
+    def on_sync(leg):                # from cycle 6 a clone answers SYNC like the real LF HFE board
+        real_on_sync(leg)
+        if leg == 0 and rig.master.stats.cycles > 6:
             clone.send(can.Message(arbitration_id=P.COB_FB + 2, is_extended_id=False,
                                    data=P.pack("FB", [HOME[1], 0.0, 0.0, rig.master.counter, int(P.State.ACTIVE)])))
-    report = rig.run(20, inject=inject)
+    rig.robot._on_sync = on_sync
+    report = rig.run(20)
     assert report.reason == "fault: duplicate_node"
-    assert report.cycles == 6                    # the clone's first frame arrives with cycle 6's answers
+    assert report.cycles == 6                    # caught in the first cycle the clone answers
     assert_safe_after(rig, rig.master.supervisor.faults[0].time)
+
+
+def test_an_answer_after_its_window_is_late_feedback_not_a_clone(rig):
+    """A board whose answer misses the 1 ms window (a loaded PC, a slow board): counted late, not mistaken
+    for a duplicate when the next SYNC's answer comes."""
+    late = rig.client(0)
+
+    def inject(k):
+        if k == 5:                   # after this cycle's window: an answer that arrived too late
+            late.send(can.Message(arbitration_id=P.COB_FB + 1, is_extended_id=False,
+                                  data=P.pack("FB", [HOME[0], 0.0, 0.0, rig.master.counter - 1, int(P.State.ACTIVE)])))
+    report = rig.run(20, inject=inject)
+    assert report.reason == "completed" and report.stats["late_feedback"] == 1
 
 
 def test_hold_targets_come_from_the_last_plausible_measurement(rig):

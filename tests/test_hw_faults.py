@@ -30,9 +30,14 @@ def estop_flood(rig, other):
 
 def clone(status):
     def inject(rig, other):
-        # from now on a clone of RF HFE answers every SYNC with a frame like the real board's
-        rig.robot_extra = lambda: other.send(fb_frame(2, HOME[4], counter=rig.master.counter, status=status))
-        rig.robot_extra()
+        # from now on a clone of RF HFE answers every SYNC, like the real board, with a frame like its
+        real_on_sync = rig.robot._on_sync
+
+        def on_sync(leg):
+            real_on_sync(leg)
+            if leg == 1:
+                other.send(fb_frame(2, HOME[4], counter=rig.master.counter, status=status))
+        rig.robot._on_sync = on_sync
     return inject
 
 
@@ -43,7 +48,13 @@ def spoofed_heartbeat(rig, other):
 
 def torque_out_of_range(rig, other):
     rig.robot.silent.add((1, 1))                             # an impostor replaces RF HAA ...
-    other.send(fb_frame(1, HOME[3], tau=400.0, counter=rig.master.counter))   # ... with 400 N m
+    real_on_sync = rig.robot._on_sync
+
+    def on_sync(leg):
+        real_on_sync(leg)
+        if leg == 1:                                         # ... and answers SYNC with 400 N m
+            other.send(fb_frame(1, HOME[3], tau=400.0, counter=rig.master.counter))
+    rig.robot._on_sync = on_sync
 
 
 def imu_out_of_range(rig, other):
@@ -74,14 +85,11 @@ FAULTS = [("wrong DLC", 0, wrong_dlc, "wrong_dlc", 4),
 def test_injected_fault_latches_hold_with_its_cause_in_time(rig, fault, leg, inject, cause, bound_ms):
     other = rig.client(leg)
     t_inject = []
-    rig.robot_extra = None
 
     def injector(k):
         if k == 10:
             t_inject.append(rig.clock.now())
             inject(rig, other)
-        elif rig.robot_extra is not None:
-            rig.robot_extra()
 
     report = rig.run(60, inject=injector)
     f = rig.master.supervisor.faults[0]
