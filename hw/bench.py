@@ -51,14 +51,17 @@ class SocketPairBus(can.BusABC):
 
     def _recv_internal(self, timeout):
         try:
-            raw = self._sock.recv(_WIRE.size)
-        except BlockingIOError:
-            if not timeout:
-                return None, False
-            ready, _, _ = select.select([self._sock], [], [], timeout)
-            if not ready:
-                return None, False
-            raw = self._sock.recv(_WIRE.size)
+            try:
+                raw = self._sock.recv(_WIRE.size)
+            except BlockingIOError:
+                if not timeout:
+                    return None, False
+                ready, _, _ = select.select([self._sock], [], [], timeout)
+                if not ready:
+                    return None, False
+                raw = self._sock.recv(_WIRE.size)
+        except OSError as exc:                    # the other end has gone: the bus is down
+            raise can.CanOperationError(f"socket pair: {exc}") from exc
         if not raw:
             return None, False
         cid, dlc, data = _WIRE.unpack(raw)
@@ -80,7 +83,10 @@ def _boards_process(socks, q0, lower, upper, torque, hold_kp, hold_kd, duration,
         granted = {}
         with realtime_section(RealTimeConfig(fifo_priority=fifo_priority), granted):
             ready.set()
-            result.update(robot.serve_realtime(duration, stop))
+            try:
+                result.update(robot.serve_realtime(duration, stop))
+            except can.CanError:                  # the master's end closed: the run is over
+                pass
         result["realtime"] = granted
     finally:
         robot.close()
@@ -96,6 +102,7 @@ class _TimingOnlyMaster(BusMaster):
         self.active = False
         self.send_hold()
         self.nmt(P.NMT.PRE_OPERATIONAL)
+        self._leave_realtime()
         return True
 
 

@@ -29,6 +29,7 @@ holds the nominal time of every cycle beside its wall-clock time and lateness.
 """
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
 import time
@@ -64,7 +65,7 @@ class Feedback:
 
 @dataclass
 class RunReport:
-    reason: str             # "completed", "fault: <cause>", "interrupted", "terminated", "exception: <type>"
+    reason: str             # "completed" or "fault: <cause>" (an exception propagates instead)
     cycles: int
     stats: dict
     faults: list
@@ -113,6 +114,8 @@ class BusMaster:
         self._expected = [P.expected_frames(leg, True) for leg in range(len(self.buses))]
         self._next_heartbeat = -np.inf
         self._closed = False
+        self._realtime_stack = None
+        self.realtime_granted: dict = {}
         self._draining = False
         self.late_feedback = 0                    # FB frames that missed their feedback window
         self._arrived: list[can.Message] = []
@@ -130,6 +133,7 @@ class BusMaster:
         return False
 
     def close(self) -> None:
+        self._leave_realtime()
         if not self._closed:
             self._closed = True
             P.close_all(self.networks, self.buses)
@@ -386,7 +390,8 @@ class BusMaster:
             raise StartupError(f"cannot enable while HOLD is latched ({f.cause}: {f.detail}); remove the cause, "
                                "then supervisor.reset()")
         if self.realtime.freeze_gc:
-            gc.collect()                         # now, while nothing is enabled; run() freezes what is left
+            gc.collect()                         # now, while nothing is enabled; then frozen until shutdown
+        self._enter_realtime()                   # FIFO, mlockall, GC off: before the boards watch our timing
         self.active = True                       # from here on every exit holds the boards
         self.nmt(P.NMT.START)
         steps = [(P.Control.ENABLE, P.State.HOLD)] + ([(P.Control.ACTIVATE, P.State.ACTIVE)] if activate else [])
@@ -412,6 +417,16 @@ class BusMaster:
         now = self.t
         self.last_heartbeat[np.isfinite(self.last_heartbeat)] = np.maximum(
             self.last_heartbeat[np.isfinite(self.last_heartbeat)], now - 1e-3 * P.HEARTBEAT_MS)
+
+    def _enter_realtime(self) -> None:
+        if self._realtime_stack is None:
+            self._realtime_stack = contextlib.ExitStack()
+            self._realtime_stack.enter_context(realtime_section(self.realtime, self.realtime_granted))
+
+    def _leave_realtime(self) -> None:
+        if self._realtime_stack is not None:
+            stack, self._realtime_stack = self._realtime_stack, None
+            stack.close()
 
     def _check_startup_status(self) -> None:
         st = self.fb.status
@@ -440,6 +455,7 @@ class BusMaster:
         finally:
             self.nmt(P.NMT.PRE_OPERATIONAL)
             self.clock.poll()
+            self._leave_realtime()
         if not confirmed:
             still = np.flatnonzero(~self.fb.fresh | ((self.fb.status & 0x03) == P.State.ACTIVE))
             log.error("shutdown: %s did not confirm HOLD within %.0f ms (their own watchdogs hold them)",
@@ -470,52 +486,51 @@ class BusMaster:
         reason = "completed"
         k = 0
         try:
-            with realtime_section(self.realtime, stats.realtime_granted):
-                t0 = self.clock.now()
-                tick = 0
-                while k < cycles:
-                    t_k = t0 + tick * self.period
-                    self.clock.wait_until(t_k)
-                    now = self.clock.now()
-                    late = now - t_k
-                    if late > self.realtime.max_lateness:
-                        sup.trip(now, "deadline_missed", f"cycle {k} started {1e3 * late:.1f} ms after its tick "
-                                                         f"(bound {1e3 * self.realtime.max_lateness:.1f} ms)")
-                    if late >= self.period:             # skip the ticks we missed, never catch up in a burst
-                        skipped = int(late // self.period)
-                        stats.missed_ticks += skipped
-                        tick += skipped
-                        t_k += skipped * self.period
-                    stats.t_nominal[k], stats.t_wall[k], stats.t_mono[k], stats.lateness[k] = \
-                        t_k - t0, time.time(), time.monotonic(), late
-                    stats.cycles = k + 1
-                    if sup.latched:
-                        break
-                    self._begin_collect()
-                    if sup.latched:
-                        break
-                    self._sync_all()
-                    self.clock.wait_until(t_k + P.FEEDBACK_WINDOW)
-                    self._collect()
-                    self._check_cycle()
-                    if sup.latched:
-                        break
-                    setpoints = controller(k, self.fb)
-                    if setpoints is not None:
-                        if self.clock.now() - t_k > P.SETPOINT_DEADLINE:
-                            stats.late_setpoints += 1          # its window is past: the boards extrapolate
-                        else:
-                            q_d, qd_d, tau, kp, kd = (np.asarray(a, float) for a in setpoints)
-                            if sup.check_setpoints(self.t, q_d, qd_d, tau, kp, kd):
-                                self._send_setpoints(q_d, qd_d, tau, kp, kd, control=self.control_word)
-                    stats.work[k] = time.monotonic() - stats.t_mono[k]
-                    if sup.latched:
-                        break
-                    k += 1
-                    tick += 1
-        except BaseException as exc:
-            reason = "interrupted" if isinstance(exc, KeyboardInterrupt) else \
-                "terminated" if isinstance(exc, Terminated) else f"exception: {type(exc).__name__}"
+            self._enter_realtime()
+            stats.realtime_granted = self.realtime_granted
+            t0 = self.clock.now()
+            tick = 0
+            while k < cycles:
+                t_k = t0 + tick * self.period
+                self.clock.wait_until(t_k)
+                now = self.clock.now()
+                late = now - t_k
+                if late > self.realtime.max_lateness:
+                    sup.trip(now, "deadline_missed", f"cycle {k} started {1e3 * late:.1f} ms after its tick "
+                                                     f"(bound {1e3 * self.realtime.max_lateness:.1f} ms)")
+                if late >= self.period:             # skip the ticks we missed, never catch up in a burst
+                    skipped = int(late // self.period)
+                    stats.missed_ticks += skipped
+                    tick += skipped
+                    t_k += skipped * self.period
+                stats.t_nominal[k], stats.t_wall[k], stats.t_mono[k], stats.lateness[k] = \
+                    t_k - t0, time.time(), time.monotonic(), late
+                stats.cycles = k + 1
+                if sup.latched:
+                    break
+                self._begin_collect()
+                if sup.latched:
+                    break
+                self._sync_all()
+                self.clock.wait_until(t_k + P.FEEDBACK_WINDOW)
+                self._collect()
+                self._check_cycle()
+                if sup.latched:
+                    break
+                setpoints = controller(k, self.fb)
+                if setpoints is not None:
+                    if self.clock.now() - t_k > P.SETPOINT_DEADLINE:
+                        stats.late_setpoints += 1          # its window is past: the boards extrapolate
+                    else:
+                        q_d, qd_d, tau, kp, kd = (np.asarray(a, float) for a in setpoints)
+                        if sup.check_setpoints(self.t, q_d, qd_d, tau, kp, kd):
+                            self._send_setpoints(q_d, qd_d, tau, kp, kd, control=self.control_word)
+                stats.work[k] = time.monotonic() - stats.t_mono[k]
+                if sup.latched:
+                    break
+                k += 1
+                tick += 1
+        except BaseException as exc:             # HOLD and shut down, then let it go on
             self._fail_safe(exc)
             raise
         if sup.latched:
