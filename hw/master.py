@@ -218,8 +218,13 @@ class BusMaster:
             q, qd, tau, counter, status = P.unpack("FB", data)
             self._answers[j] += 1
             if self._answers[j] > 1:
-                sup.trip(t, "duplicate_node", f"two FB frames from {self.layout.joint_name(j)} (node {node}) "
-                                              "answering one SYNC: a second node with the same id")
+                if int(counter) == self.fb.counter[j]:
+                    sup.trip(t, "duplicate_node", f"two FB frames from {self.layout.joint_name(j)} (node {node}) "
+                                                  "answering one SYNC: a second node with the same id")
+                else:                           # echoes of different setpoints: one answered the last SYNC late
+                    self.late_feedback += 1
+                    if self.fb.counter[j] == self.counter:
+                        return                  # the one already taken is the current answer
             fb = self.fb
             fb.q[j], fb.qd[j], fb.tau[j] = q, qd, tau
             fb.counter[j], fb.status[j] = int(counter), int(status)

@@ -215,3 +215,20 @@ def test_dbc_names_the_senders_and_the_nodes():
     assert DB.get_message_by_name("IMU").senders == ["IMU_BRIDGE"]
     for name in ("SP_POS", "SP_VEL", "SP_TAU", "SP_KP", "SP_KD", "SYNC", "NMT", "HEARTBEAT_PC"):
         assert DB.get_message_by_name(name).senders == ["PC"], name
+
+
+def test_a_late_answer_inside_the_next_window_is_not_a_clone(rig):
+    """A lagging board's answer to the previous SYNC lands in this SYNC's window beside the current one:
+    it echoes older setpoints, so it is counted late; a clone echoes the same ones (test above)."""
+    late = rig.client(0)
+    real_on_sync = rig.robot._on_sync
+
+    def on_sync(leg):
+        if leg == 0 and rig.master.stats.cycles == 8:
+            late.send(can.Message(arbitration_id=P.COB_FB + 1, is_extended_id=False,
+                                  data=P.pack("FB", [HOME[0], 0.0, 0.0, (rig.master.counter - 1) % 256,
+                                                     int(P.State.ACTIVE)])))
+        real_on_sync(leg)
+    rig.robot._on_sync = on_sync
+    report = rig.run(20)
+    assert report.reason == "completed" and report.stats["late_feedback"] == 1
