@@ -469,7 +469,10 @@ class SimulatedRobot:
         late_ticks = ticks = 0
         next_tick = t0 + 1e-3
         while time.monotonic() - t0 < duration and not (stop is not None and stop.is_set()):
-            self.process()
+            try:
+                self.process()
+            except can.CanError:                 # the bus went down (the other end closed)
+                break
             now = time.monotonic()
             if now >= next_tick:
                 self.tick()
