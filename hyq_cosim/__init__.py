@@ -7,6 +7,7 @@ The library API (the commands ``python -m hyq_cosim.NAME`` are thin wrappers ove
     result = hyq_cosim.simulate(scenario, duration=3.0)           # -> SimulationResult
     run = hyq_cosim.learn(scenario, max_rollouts=40, out="runs/x")  # -> LearnResult
     run = hyq_cosim.resume("runs/x")
+    trial = hyq_cosim.rehearse(scenario, params=run.params, duration=4.0)   # through CAN, simulated boards
 
 Sub-packages: ``robot`` (URDF, description, the robot spec), ``multibody`` (the Exudyn model, contact
 kernel, terrain), ``cosim`` (master, scenarios, runs, metrics), ``tuning`` (learning runs), ``trials``
@@ -17,9 +18,10 @@ from hyq_cosim.cosim.run import SimulationResult, simulate
 from hyq_cosim.cosim.scenario import Scenario, available_scenarios, load_params, load_scenario, write_params
 from hyq_cosim.robot.description import load_hyq
 from hyq_cosim.robot.spec import FailureCriteria, RunStatus
+from hyq_cosim.trials.trial import TrialResult, rehearse, trial
 from hyq_cosim.tuning.run import CheckpointError, LearnedParams, LearnResult, learn, resume
 
 __version__ = "0.2.0"
 __all__ = ["CoSimulation", "SimulationResult", "simulate", "Scenario", "available_scenarios", "load_params",
            "load_scenario", "write_params", "load_hyq", "FailureCriteria", "RunStatus", "CheckpointError",
-           "LearnedParams", "LearnResult", "learn", "resume"]
+           "LearnedParams", "LearnResult", "learn", "resume", "TrialResult", "rehearse", "trial"]

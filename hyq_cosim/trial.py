@@ -1,7 +1,7 @@
-"""``python -m hyq_cosim.trial``: the command lives in :mod:`hyq_cosim.trials.trial`; this module only runs it."""
+"""``python -m hyq_cosim.trial``: the command lives in :mod:`hyq_cosim.commands.trial`; this module only runs it."""
 import sys
 
-from hyq_cosim.trials.trial import main
+from hyq_cosim.commands.trial import main
 
 if __name__ == "__main__":
     sys.exit(main())

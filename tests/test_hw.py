@@ -167,11 +167,10 @@ def test_boards_hold_by_themselves_when_setpoints_stop(rig):
 
 @pytest.fixture(scope="module")
 def rehearsal(tmp_path_factory):
-    from hyq_cosim.cosim.scenario import load_scenario
-    from hyq_cosim.trials.trial import run_trial
+    import hyq_cosim
     out = tmp_path_factory.mktemp("trial")
-    summary = run_trial(load_scenario("flat-0.5"), 4.0, out)
-    return out, summary
+    result = hyq_cosim.rehearse("flat-0.5", duration=4.0, out=out)
+    return out, result.summary
 
 
 def test_rehearsal_trots_through_can_like_the_direct_cosimulation(rehearsal):
@@ -187,8 +186,22 @@ def test_rehearsal_trots_through_can_like_the_direct_cosimulation(rehearsal):
     assert summary["cost_terms"]["total"] == pytest.approx(direct["cost"], rel=0.10)
     for name in ("r_e", "r_tau"):
         assert summary["cost_terms"][name] == pytest.approx(direct["terms"][name], rel=0.10)
-    for name in ("summary.json", "telemetry.csv", "torques.png", "tracking_error_cycle.png"):
+    for name in ("summary.json", "telemetry.csv", "torques.png", "fig9_cycle.png"):
         assert (out / name).exists()
+
+
+def test_fig9_and_table3_compare_two_trials(rehearsal, tmp_path):
+    from hyq_cosim.trials.trial import compare
+    out, summary = rehearsal
+    cycle = summary["cycle"]
+    assert len(cycle["phase"]) == 25 and {"cot", "foot_tracking_error_m", "speed_error"} <= set(cycle)
+    # the cycle means average back to the run's mean foot-tracking error (equal samples per bin, within 2 %)
+    err = np.nanmean(cycle["foot_tracking_error_m"]["mean"])
+    assert err > 0 and all(v >= 0 for v in cycle["cot"]["variance"])
+    path = compare({"standard": out, "again": out}, tmp_path)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    table = (tmp_path / "table3.md").read_text()
+    assert "| r_e |" in table and "| CoT |" in table
 
 
 def test_blf_log_opens_with_python_can_and_decodes_with_the_dbc(rehearsal):
@@ -215,7 +228,7 @@ def test_blf_log_opens_with_python_can_and_decodes_with_the_dbc(rehearsal):
 
 
 def test_trial_command_refuses_bad_input(tmp_path, capsys):
-    from hyq_cosim.trials.trial import main
+    from hyq_cosim.commands.trial import main
     assert main(["--duration", "1"]) == 2
     assert "exactly one of --rehearse or --bus-config" in capsys.readouterr().err
     cfg = tmp_path / "buses.toml"

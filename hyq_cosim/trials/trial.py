@@ -1,7 +1,9 @@
-"""``python -m hyq_cosim.trial``: a gait on HyQ's joint boards over CAN, or its rehearsal in simulation.
+"""A gait on HyQ's joint boards over CAN (:func:`trial`), or its rehearsal in simulation (:func:`rehearse`).
 
-    python -m hyq_cosim.trial --rehearse --scenario flat-0.5 --duration 4 --out runs/trial
-    python -m hyq_cosim.trial --bus-config buses.toml --dry-run --out runs/check
+    import hyq_cosim
+    result = hyq_cosim.rehearse("flat-0.5", duration=4.0, out="runs/rehearsal")
+    result.status, result.summary["cost_terms"]
+    hyq_cosim.trial("flat-0.5", bus_config="buses.toml", dry_run=True, out="runs/check")
 
 A rehearsal runs the same code path as a hardware trial: the compiled RCF on the "PC" -> packed CAN
 setpoint frames on four python-can buses -> simulated boards (protocol, watchdogs) -> the actuator FMUs
@@ -20,13 +22,12 @@ A hard-wired e-stop remains mandatory on the robot: the software supervisor is a
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
-import sys
 import time
 import tomllib
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
@@ -38,7 +39,21 @@ from hw.realtime import LockStepClock, RealTimeConfig, Terminated, WallClock, si
 from hw.safety import Layout, Limits
 from learning.cost import CostWeights, RolloutSignals, rollout_cost
 
-from hyq_cosim.robot.description import load_hyq
+from hyq_cosim.cosim.run import STEP_FREQUENCY, check_out_dir, prepare
+from hyq_cosim.figures.canvas import save_figure, subplots
+from hyq_cosim.robot.description import JOINT_KINDS, load_hyq
+from hyq_cosim.robot.spec import HOLD_KD, HOLD_KP, LEG_NAMES, FailureMonitor, RunStatus
+
+
+
+def hw_limits(robot) -> Limits:
+    """The robot's limits as the bus master's supervisor takes them (from the URDF and the spec)."""
+    return Limits(robot.joint_lower, robot.joint_upper, torque=robot.joint_effort, hold_kp=HOLD_KP, hold_kd=HOLD_KD,
+                  velocity=float(robot.joint_velocity_limit.min()))
+
+
+def hw_layout() -> Layout:
+    return Layout(LEG_NAMES, tuple(k.upper() for k in JOINT_KINDS))
 
 
 class RobotPlant:
@@ -69,7 +84,7 @@ class RobotPlant:
 
 
 class _Fell(Exception):
-    """The rehearsed robot fell: ends the master's loop through its fail-safe exit."""
+    """The rehearsed robot fell or failed (the robot spec's criterion): ends the loop through its fail-safe exit."""
 
 
 def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_config: dict | None = None,
@@ -82,10 +97,8 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
 
     out.mkdir(parents=True, exist_ok=True)
     robot = load_hyq()
-    kp0, kd0 = 300.0, 10.0                       # the hold gains (HOLD and start-up)
-    limits = Limits(robot.joint_lower, robot.joint_upper, torque=float(robot.joint_effort.max()),
-                    hold_kp=kp0, hold_kd=kd0)
-    layout = Layout(tuple(leg.name.upper() for leg in robot.legs), ("HAA", "HFE", "KFE"))
+    kp0, kd0 = HOLD_KP, HOLD_KD                  # the hold gains (HOLD and start-up)
+    limits, layout = hw_limits(robot), hw_layout()
     ctrl = compiled_controller()
     ctrl.params[:] = scenario.params
     ctrl.v_des[0] = scenario.desired_speed
@@ -96,12 +109,14 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
         channels = [f"hyq-trial-{id(out)}-leg{k}" for k in range(4)]
         specs = [{"interface": "virtual", "channel": ch} for ch in channels]
         plant = RobotPlant(scenario)
+        monitor = FailureMonitor(robot)
         sim = SimulatedRobot(channels, plant, disabled_gains=(kp0, kd0))
         clock = LockStepClock(sim.run_until)
     else:
         specs = bus_config["bus"]
         clock = WallClock()
     rows, status, report, interrupt = [], "ok", None, None
+    cause_of_failure = [""]
     buses, networks = [], []
     try:
         buses = [can.Bus(receive_own_messages=False, **{k: v for k, v in s.items()}) for s in specs]
@@ -136,8 +151,10 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
                      *(st.centre_of_pressure if st is not None else np.full(3, np.nan)),
                      *(st.com if st is not None else np.full(3, np.nan)), *ctrl.stance,
                      k, time.time(), 1e3 * float(master.stats.lateness[k])])
-        if st is not None and st.base_position[2] < 0.3:
-            raise _Fell(f"trunk at {st.base_position[2]:.3f} m")
+        if st is not None:
+            failure = monitor.check(st, plant.model.terrain.height_at(st.base_position[0], st.base_position[1]))
+            if failure is not None:
+                raise _Fell(*failure)
         return ctrl.q_d.copy(), ctrl.qd_d.copy(), ctrl.tau_ff.copy(), ctrl.kp.copy(), ctrl.kd.copy()
 
     try:
@@ -154,8 +171,9 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
                     status = f"hold: {master.supervisor.cause}"
     except StartupError as exc:
         status = f"startup failed: {exc}"
-    except _Fell:
-        status = "fell"
+    except _Fell as exc:
+        status = exc.args[0].value
+        cause_of_failure[0] = exc.args[1]
     except (KeyboardInterrupt, Terminated) as exc:
         status = "interrupted" if isinstance(exc, KeyboardInterrupt) else "terminated"
         interrupt = exc
@@ -167,6 +185,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
             plant.cosim.close()
     summary = _summarise(rows, scenario, robot, master, status, rehearse, out, period,
                          report.stats if report else master.stats.summary())
+    summary["cause"] = cause_of_failure[0]
     if interrupt is not None:
         raise interrupt
     return summary
@@ -201,7 +220,7 @@ def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, perio
         sl = slice(None)                   # one row per controller cycle
         sig = RolloutSignals(t[sl], fwd[sl], qd[sl], tau[sl], q[sl], feet[sl], feet_des[sl], cop[sl], com[sl],
                              robot.joint_lower, robot.joint_upper, robot.joint_effort, robot.total_mass,
-                             scenario.desired_speed, failed=status == "fell")
+                             scenario.desired_speed, failed=status in (RunStatus.FELL.value, RunStatus.FAILED.value))
         terms = rollout_cost(sig, CostWeights(discard_time=min(scenario.discard_time, t[-1] / 2)))
         keep = t >= min(scenario.discard_time, t[-1] / 2)
         dist = float(np.sum(fwd[keep]) * period)
@@ -212,9 +231,14 @@ def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, perio
                 cost_terms[k] = None
         summary.update({"cost_terms": cost_terms,
                         "mean_speed_mps": float(fwd[keep].mean()) if measured else None,
-                        "cot_mech": (work / (robot.total_mass * 9.81 * dist) if dist > 1e-3 else math.inf)
-                        if measured else None})
-        _figures(out, t, tau, tau_cmd, q, feet, feet_des, float(scenario.params[2]), keep)
+                        "cot_mech": (work / (robot.total_mass * scenario.model.gravity * dist) if dist > 1e-3
+                                     else math.inf) if measured else None})
+        f = float(scenario.params[STEP_FREQUENCY])
+        summary["cycle"] = cycle_statistics(t[keep], f, np.linalg.norm(feet - feet_des, axis=2)[keep],
+                                            np.abs(qd[keep] * tau[keep]).sum(axis=1), fwd[keep],
+                                            scenario.desired_speed, robot.total_mass * scenario.model.gravity,
+                                            measured)
+        _figures(out, t, tau, tau_cmd, summary["cycle"])
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     return summary
 
@@ -224,83 +248,119 @@ def _fk(robot, q):
     return np.array([leg_forward_kinematics(leg, q[3 * k:3 * k + 3]) for k, leg in enumerate(robot.legs)])
 
 
-def _figures(out, t, tau, tau_cmd, q, feet, feet_des, f, keep):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+PHASE_BINS = 25
 
-    fig, axes = plt.subplots(3, 1, figsize=(7, 6.5), sharex=True)
+
+def cycle_statistics(t, f, foot_err, power, speed, v_des, weight, measured: bool) -> dict:
+    """The seed's Fig. 9 over one gait cycle: CoT, foot-tracking error and CoM speed error per phase bin,
+    mean and variance over the cycles of the steady part (CoT and speed need the speed: rehearsals only)."""
+    phase = (t * f) % 1.0
+    idx = np.clip((phase * PHASE_BINS).astype(int), 0, PHASE_BINS - 1)
+    err = foot_err.mean(axis=1)
+    cot = power / (weight * np.maximum(np.abs(speed), 1e-3))
+    speed_err = np.abs(1 - speed / v_des)
+
+    def stats(x):
+        mean = [float(np.mean(x[idx == b])) if np.any(idx == b) else math.nan for b in range(PHASE_BINS)]
+        var = [float(np.var(x[idx == b])) if np.any(idx == b) else math.nan for b in range(PHASE_BINS)]
+        return {"mean": mean, "variance": var}
+    out = {"phase": [(b + 0.5) / PHASE_BINS for b in range(PHASE_BINS)], "foot_tracking_error_m": stats(err)}
+    if measured:
+        out["cot"] = stats(cot)
+        out["speed_error"] = stats(speed_err)
+    return out
+
+
+def fig9(cycles: dict[str, dict], path: Path, title: str = "over one gait cycle") -> Path:
+    """The seed's Fig. 9 for one or more trials (e.g. standard vs learned): mean and +- std per phase."""
+    panels = [k for k in ("cot", "foot_tracking_error_m", "speed_error") if all(k in c for c in cycles.values())]
+    labels = {"cot": "CoT [-]", "foot_tracking_error_m": "foot tracking error [m]", "speed_error": "|1 - v/v*| [-]"}
+    fig, axes = subplots(len(panels), 1, figsize=(6.5, 2.4 * len(panels)), sharex=True, squeeze=False)
+    for ax, key in zip(axes[:, 0], panels):
+        for name, c in cycles.items():
+            m, sd = np.array(c[key]["mean"]), np.sqrt(np.array(c[key]["variance"]))
+            ax.plot(c["phase"], m, label=name)
+            ax.fill_between(c["phase"], m - sd, m + sd, alpha=0.2)
+        ax.set_ylabel(labels[key])
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    axes[0, 0].set_title(title)
+    axes[-1, 0].set_xlabel("gait cycle phase")
+    return save_figure(fig, path)
+
+
+def _figures(out, t, tau, tau_cmd, cycle):
+    fig, axes = subplots(3, 1, figsize=(7, 6.5), sharex=True)
     sel = t > max(0, t[-1] - 1.5)
     for ax, j, name in zip(axes, (0, 1, 2), ("LF HAA", "LF HFE", "LF KFE")):
         ax.plot(t[sel], tau_cmd[sel, j], "k--", lw=0.8, label="commanded")
         ax.plot(t[sel], tau[sel, j], lw=0.9, label="measured (CAN feedback)")
-        ax.set_ylabel(f"{name} [N m]"); ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8); axes[-1].set_xlabel("time [s]")
+        ax.set_ylabel(f"{name} [N m]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("time [s]")
     axes[0].set_title("trial: commanded vs measured joint torques")
-    fig.tight_layout(); fig.savefig(out / "torques.png", dpi=110); plt.close(fig)
-
-    phase = ((t * f) % 1.0)[keep]
-    err = np.linalg.norm(feet - feet_des, axis=2)[keep]
-    bins = np.linspace(0, 1, 26)
-    idx = np.clip(np.digitize(phase, bins) - 1, 0, 24)
-    fig, ax = plt.subplots(figsize=(6.5, 3.5))
-    for k, name in enumerate(("LF", "RF", "LH", "RH")):
-        mean = np.array([err[idx == b, k].mean() if np.any(idx == b) else np.nan for b in range(25)])
-        std = np.array([err[idx == b, k].std() if np.any(idx == b) else np.nan for b in range(25)])
-        c = 0.5 * (bins[1:] + bins[:-1])
-        ax.plot(c, mean * 1e3, label=name)
-        ax.fill_between(c, (mean - std) * 1e3, (mean + std) * 1e3, alpha=0.2)
-    ax.set(xlabel="gait cycle phase", ylabel="foot tracking error [mm]", title="tracking error over one cycle")
-    ax.legend(fontsize=8); ax.grid(alpha=0.3)
-    fig.tight_layout(); fig.savefig(out / "tracking_error_cycle.png", dpi=110); plt.close(fig)
+    save_figure(fig, out / "torques.png")
+    fig9({"trial": cycle}, out / "fig9_cycle.png")
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m hyq_cosim.trial", description=__doc__.splitlines()[0])
-    ap.add_argument("--rehearse", action="store_true", help="run against the simulated robot")
-    ap.add_argument("--bus-config", default=None, help="TOML with four [[bus]] tables (interface, channel, bitrate)")
-    ap.add_argument("--params", default=None, help="learned values (default: the scenario's hand-tuned baseline)")
-    ap.add_argument("--scenario", default="flat-0.5")
-    ap.add_argument("--duration", type=float, default=5.0)
-    ap.add_argument("--dry-run", action="store_true", help="everything but enabling the boards")
-    ap.add_argument("--out", default="runs/trial")
-    args = ap.parse_args(argv)
-    from hyq_cosim.cosim.scenario import load_params, load_scenario
+@dataclass
+class TrialResult:
+    """What :func:`rehearse` and :func:`trial` return; the files are in ``out``."""
+    status: str                 # ok, fell, failed, hold: <cause>, startup failed: ..., interrupted, terminated
+    summary: dict = field(repr=False)
+    out: Path = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def load_bus_config(path: str | Path, controller_period: float) -> dict:
+    """Four ``[[bus]]`` tables (interface, channel, bitrate), each checked against the per-window budget."""
     try:
-        if args.rehearse == bool(args.bus_config):
-            raise ValueError("give exactly one of --rehearse or --bus-config FILE")
-        if not (math.isfinite(args.duration) and args.duration > 0):
-            raise ValueError(f"--duration {args.duration} must be > 0 s")
-        scen = load_scenario(args.scenario)
-        if args.params:
-            scen = scen.with_overrides(params=load_params(args.params))
-        from hyq_cosim.cosim.controller import hyq_rcf
-        hyq_rcf().check_params(scen.params)
-        bus_config = None
-        if args.bus_config:
-            bus_config = tomllib.loads(Path(args.bus_config).read_text())
-            buses = bus_config.get("bus", [])
-            if len(buses) != 4 or any("interface" not in b or "channel" not in b for b in buses):
-                raise ValueError(f"--bus-config {args.bus_config}: needs four [[bus]] tables with interface and channel")
-            for leg, b in enumerate(buses):
-                P.check_bus_schedule(P.BusLoadConfig(bitrate=float(b.get("bitrate", 1e6)), imu=leg == 0,
-                                                     cycle_ms=int(round(scen.controller_period * 1e3))))
-    except (ValueError, OSError, tomllib.TOMLDecodeError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        with sigterm_as_exception():              # SIGTERM ends the loop through the fail-safe exit too
-            summary = run_trial(scen, args.duration, Path(args.out), rehearse=args.rehearse, bus_config=bus_config,
-                                dry_run=args.dry_run)
-    except KeyboardInterrupt:
-        print("interrupted: the boards were sent HOLD and shut down", file=sys.stderr)
-        return 130
-    except Terminated:
-        print("terminated: the boards were sent HOLD and shut down", file=sys.stderr)
-        return 143
-    print(json.dumps({k: v for k, v in summary.items() if k != "faults"}, indent=2, default=float))
-    return 0 if summary["status"] == "ok" else 1
+        data = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"bus config {path}: {exc}") from None
+    buses = data.get("bus", [])
+    if len(buses) != 4 or any("interface" not in b or "channel" not in b for b in buses):
+        raise ValueError(f"bus config {path}: needs four [[bus]] tables with interface and channel (one per leg)")
+    for leg, b in enumerate(buses):
+        P.check_bus_schedule(P.BusLoadConfig(bitrate=float(b.get("bitrate", 1e6)), imu=leg == 0,
+                                             cycle_ms=int(round(controller_period * 1e3))))
+    return data
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def rehearse(scenario="flat-0.5", *, params=None, duration: float = 5.0, out="runs/rehearsal",
+             inject=None) -> TrialResult:
+    """A trial's rehearsal: the same code path as :func:`trial`, against the simulated boards and robot.
+    ``params`` as in :func:`hyq_cosim.simulate` (unset variables from the scenario's baseline)."""
+    s = prepare(scenario, params=params, duration=duration)
+    summary = run_trial(s, s.duration, check_out_dir(out), rehearse=True, inject=inject)
+    return TrialResult(summary["status"], summary, Path(out))
+
+
+def trial(scenario="flat-0.5", *, bus_config, params=None, duration: float = 5.0, out="runs/trial",
+          dry_run: bool = False) -> TrialResult:
+    """A trial on the robot's four CAN buses (``bus_config``: a TOML path or its dict). A hard-wired e-stop
+    remains mandatory: the software supervisor is a second line of defence (docs/hw.md)."""
+    s = prepare(scenario, params=params, duration=duration)
+    config = bus_config if isinstance(bus_config, dict) else load_bus_config(bus_config, s.controller_period)
+    summary = run_trial(s, s.duration, check_out_dir(out), rehearse=False, bus_config=config, dry_run=dry_run)
+    return TrialResult(summary["status"], summary, Path(out))
+
+
+def compare(runs: dict[str, str | Path], out: str | Path) -> Path:
+    """The seed's Fig. 9 and Table III for several trials (e.g. ``{"standard": A, "learned": B}``)."""
+    out = check_out_dir(out)
+    summaries = {name: json.loads((Path(d) / "summary.json").read_text()) for name, d in runs.items()}
+    path = fig9({n: s["cycle"] for n, s in summaries.items()}, out / "fig9_compare.png", "standard vs learned")
+    terms = ("r_s", "r_e", "r_tau", "r_lim", "r_ft", "phi_tm", "total")
+    lines = ["| term | " + " | ".join(summaries) + " |", "|---|" + "---|" * len(summaries)]
+    for t in terms:
+        vals = [s.get("cost_terms", {}).get(t) for s in summaries.values()]
+        lines.append(f"| {t} | " + " | ".join("unmeasured" if v is None else f"{v:.3f}" for v in vals) + " |")
+    lines.append("| CoT | " + " | ".join("unmeasured" if s.get("cot_mech") is None else f"{s['cot_mech']:.3f}"
+                                          for s in summaries.values()) + " |")
+    (out / "table3.md").write_text("\n".join(lines) + "\n")
+    return path

@@ -1,0 +1,67 @@
+"""``python -m hyq_cosim.trial``: a gait on HyQ's joint boards over CAN, or its rehearsal in simulation.
+
+    python -m hyq_cosim.trial --rehearse --scenario flat-0.5 --duration 4 --out runs/trial
+    python -m hyq_cosim.trial --bus-config buses.toml --dry-run --out runs/check
+    python -m hyq_cosim.trial --compare runs/standard runs/learned --out runs/fig9
+
+A thin wrapper over :func:`hyq_cosim.rehearse`, :func:`hyq_cosim.trial` and
+:func:`hyq_cosim.trials.trial.compare` (see :mod:`hyq_cosim.trials.trial`). Ctrl-C and SIGTERM end the
+cyclic loop through its fail-safe exit (HOLD to every board, then shutdown): exit 130 / 143.
+A hard-wired e-stop remains mandatory on the robot: the software supervisor is a second line of defence.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from hw.realtime import Terminated, sigterm_as_exception
+
+from hyq_cosim.commands._common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, error
+from hyq_cosim.trials import trial as trials
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m hyq_cosim.trial", description=__doc__.splitlines()[0])
+    ap.add_argument("--rehearse", action="store_true", help="run against the simulated robot")
+    ap.add_argument("--bus-config", default=None, help="TOML with four [[bus]] tables (interface, channel, bitrate)")
+    ap.add_argument("--compare", nargs="+", default=None, metavar="DIR",
+                    help="Fig. 9 and Table III of earlier trial directories (e.g. standard and learned)")
+    ap.add_argument("--params", default=None, help="learned values (unset ones: the scenario's hand-tuned baseline)")
+    ap.add_argument("--scenario", default="flat-0.5")
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--dry-run", action="store_true", help="everything but enabling the boards")
+    ap.add_argument("--out", default="runs/trial")
+    args = ap.parse_args(argv)
+    if args.compare:
+        try:
+            path = trials.compare({d: d for d in args.compare}, args.out)
+        except (OSError, KeyError, ValueError) as exc:
+            return error(f"--compare: {exc}")
+        print(f"wrote {path} and {path.with_name('table3.md')}")
+        return EXIT_OK
+    try:
+        if args.rehearse == bool(args.bus_config):
+            raise ValueError("give exactly one of --rehearse or --bus-config FILE")
+        if not (0 < args.duration < float("inf")):
+            raise ValueError(f"--duration {args.duration} must be > 0 s")
+        with sigterm_as_exception():              # SIGTERM ends the loop through the fail-safe exit too
+            if args.rehearse:
+                result = trials.rehearse(args.scenario, params=args.params, duration=args.duration, out=args.out)
+            else:
+                result = trials.trial(args.scenario, bus_config=args.bus_config, params=args.params,
+                                      duration=args.duration, out=args.out, dry_run=args.dry_run)
+    except ValueError as exc:
+        return error(str(exc))
+    except KeyboardInterrupt:
+        print("interrupted: the boards were sent HOLD and shut down", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Terminated:
+        print("terminated: the boards were sent HOLD and shut down", file=sys.stderr)
+        return 143
+    print(json.dumps({k: v for k, v in result.summary.items() if k not in ("faults", "cycle")}, indent=2, default=float))
+    return EXIT_OK if result.ok else EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())
