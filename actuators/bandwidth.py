@@ -84,37 +84,47 @@ def bandwidth_hz(freqs: np.ndarray, gain: np.ndarray) -> float:
     return float(np.exp(np.log(f0) + w * (np.log(f1) - np.log(f0))))
 
 
-def report(joints, home, set_name: str = "hydraulic", out: Path | None = None,
-           shown: dict[str, int] | None = None) -> None:
-    """Print step and bandwidth figures of the ``shown`` joints (label -> index); plot them into ``out``."""
+def study(joints, home, set_name: str = "hydraulic", shown: dict[str, int] | None = None) -> dict:
+    """Step and bandwidth figures of the ``shown`` joints (label -> index): overshoot, 10-90 % rise time,
+    -3 dB bandwidth, with the raw step and frequency responses (for :func:`write_figures`)."""
     shown = shown or {j.name: k for k, j in enumerate(joints[:3])}
     y = step_response(joints, home, set_name)
     freqs, gains = frequency_response(joints, home, set_name)
-    print(f"{'joint':<16} {'overshoot':>10} {'rise 10-90 [ms]':>16} {'-3 dB [Hz]':>11}")
+    rows = {}
     for name, j in shown.items():
         m = step_metrics(y[:, j])
-        print(f"{name:<16} {100 * m['overshoot']:>9.1f}% {1e3 * m['rise_time_s']:>16.1f} "
-              f"{bandwidth_hz(freqs, gains[:, j]):>11.1f}")
-    if out is None:
-        return
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+        rows[name] = {"joint": j, "overshoot": m["overshoot"], "rise_time_s": m["rise_time_s"],
+                      "bandwidth_hz": bandwidth_hz(freqs, gains[:, j])}
+    return {"set": set_name, "joints": rows, "step": y, "freqs": freqs, "gains": gains}
+
+
+def write_figures(result: dict, out: Path) -> list[Path]:
+    """``torque_bode.png`` and ``torque_step.png`` (explicit Agg canvases: no pyplot, no backend switch)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     out.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    for name, j in shown.items():
-        ax.semilogx(freqs, 20 * np.log10(gains[:, j]), "o-", label=name)
-    ax.axhline(-3, color="k", lw=0.8, ls="--")
-    ax.set(xlabel="frequency [Hz]", ylabel="|tau / tau_ref| [dB]", title="Blocked-joint torque tracking")
-    ax.grid(alpha=0.3, which="both")
-    ax.legend()
-    fig.tight_layout(); fig.savefig(out / "torque_bode.png", dpi=120); plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    t = np.arange(len(y)) * 1e3 * 1e-3
-    for name, j in shown.items():
-        ax.plot(t, y[:, j], label=name)
-    ax.set(xlabel="time [ms]", ylabel="tau / step", title="Torque step response (blocked joint)")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout(); fig.savefig(out / "torque_step.png", dpi=120); plt.close(fig)
-    print(f"wrote {out / 'torque_bode.png'} and {out / 'torque_step.png'}")
+    freqs, gains, y = result["freqs"], result["gains"], result["step"]
+    paths = []
+    for name, draw in (("torque_bode.png", "bode"), ("torque_step.png", "step")):
+        fig = Figure(figsize=(6.5, 4))
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
+        for label, row in result["joints"].items():
+            j = row["joint"]
+            if draw == "bode":
+                ax.semilogx(freqs, 20 * np.log10(gains[:, j]), "o-", label=label)
+            else:
+                ax.plot(np.arange(len(y)) * 1.0, y[:, j], label=label)
+        if draw == "bode":
+            ax.axhline(-3, color="k", lw=0.8, ls="--")
+            ax.set(xlabel="frequency [Hz]", ylabel="|tau / tau_ref| [dB]", title="Blocked-joint torque tracking")
+            ax.grid(alpha=0.3, which="both")
+        else:
+            ax.set(xlabel="time [ms]", ylabel="tau / step", title="Torque step response (blocked joint)")
+            ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=120)
+        paths.append(out / name)
+    return paths

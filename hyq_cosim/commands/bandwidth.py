@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from actuators.bandwidth import report
+from actuators.bandwidth import study, write_figures
 
 from hyq_cosim.cosim.master import joint_infos
 from hyq_cosim.robot.description import HOME_POSE, load_hyq
@@ -20,8 +20,14 @@ def main(argv=None) -> int:
     ap.add_argument("--set", default="hydraulic", help="actuator set (name or TOML path)")
     ap.add_argument("--out", default=None, help="directory for torque_bode.png and torque_step.png")
     args = ap.parse_args(argv)
-    report(joint_infos(load_hyq()), HOME_POSE, args.set, Path(args.out) if args.out else None,
-           {"HAA (vane)": 0, "HFE (cylinder)": 1, "KFE (cylinder)": 2})
+    result = study(joint_infos(load_hyq()), HOME_POSE, args.set,
+                   {"HAA (vane)": 0, "HFE (cylinder)": 1, "KFE (cylinder)": 2})
+    print(f"{'joint':<16} {'overshoot':>10} {'rise 10-90 [ms]':>16} {'-3 dB [Hz]':>11}")
+    for name, row in result["joints"].items():
+        print(f"{name:<16} {100 * row['overshoot']:>9.1f}% {1e3 * row['rise_time_s']:>16.1f} {row['bandwidth_hz']:>11.1f}")
+    if args.out:
+        paths = write_figures(result, Path(args.out))
+        print(f"wrote {' and '.join(str(p) for p in paths)}")
     return 0
 
 
