@@ -55,15 +55,31 @@ class CompiledRCF:
         self._res = (P * max(n_res, len(self.outputs)))(*[a.ctypes.data_as(P) for a in self.outputs])
         self._iw_p = self._iw.ctypes.data_as(ctypes.c_void_p)
         self._w_p = self._w.ctypes.data_as(P)
-        self.state, self.t, self.params, self.v_des = self.inputs
-        (self.q_d, self.qd_d, self.tau_ff, self.kp, self.kd, self.feet_des, self.stance) = self.outputs
+        # every input and output as an attribute named like the function's (ctrl.state, ctrl.memory_next)
+        self.names_in = function.name_in()
+        for name, array in zip(self.names_in, self.inputs):
+            setattr(self, name, array)
+        for name, array in zip(self.names_out, self.outputs):
+            setattr(self, name, array)
+        self._initial_memory = None
+
+    def reset(self, initial_memory) -> None:
+        """Start a run: the reactive memory back to ``initial_memory`` (kept for later resets)."""
+        self._initial_memory = np.array(initial_memory, float)
+        self.memory[:] = self._initial_memory
+
+    def advance(self) -> None:
+        """Feed the memory the last evaluation produced back to the next one."""
+        self.memory[:] = self.memory_next
 
     @classmethod
     def build(cls, rcf, compile, name: str = "rcf_gen") -> "CompiledRCF":
         with tempfile.TemporaryDirectory() as tmp:
             src = generate_c(rcf.function, Path(tmp), name)
             library = compile(name, [src], [Path(tmp)], (EXPORT_FLAG,))
-        return cls(library, rcf.function)
+        compiled = cls(library, rcf.function)
+        compiled.reset(rcf.initial_memory())
+        return compiled
 
     def evaluate(self, check: bool = True) -> None:
         """Compute the outputs from the current contents of the input arrays; with ``check``, refuse
@@ -75,10 +91,12 @@ class CompiledRCF:
             raise FloatingPointError(f"RCF produced non-finite {', '.join(bad)} at t = {self.t[0]:.4f} s "
                                      f"(state finite: {bool(np.isfinite(self.state).all())})")
 
-    def __call__(self, state, t, params, v_des) -> dict[str, np.ndarray]:
+    def __call__(self, state, t, params, v_des, memory) -> dict[str, np.ndarray]:
+        """One evaluation from the given inputs (``memory`` explicit: the caller owns the feedback)."""
         self.state[:] = state
         self.t[0] = t
         self.params[:] = params
         self.v_des[0] = v_des
+        self.memory[:] = memory
         self.evaluate()
-        return {n: o for n, o in zip(self.names_out, self.outputs)}
+        return {n: o.copy() for n, o in zip(self.names_out, self.outputs)}

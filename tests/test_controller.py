@@ -7,7 +7,8 @@ import exudyn as exu
 from exudyn.itemInterface import NodeGenericODE2, ObjectKinematicTree
 
 from actuators.fmu import LoadedFMU
-from controllers.rcf import (LEARNING_VARIABLES, N_BASIS, RCF, ParameterError, RCFSettings, default_params,
+from controllers.layout import MEMORY, STATE
+from controllers.rcf import (LEARNING_VARIABLES, N_BASIS, RCF, ParameterError, Params, RCFSettings, default_params,
                              group_slice, von_mises_basis)
 from hyq_cosim.cosim.controller import build_controller_fmu, compiled_controller, hyq_rcf
 from hyq_cosim.robot.description import HOME_POSE
@@ -22,11 +23,31 @@ def rcf():
 
 
 def random_state(rng, spread=0.1):
-    s = np.zeros(29)
-    s[0:2] = rng.normal(0, 0.03, 2)
-    s[2:5] = rng.normal(0, 0.2, 3)
-    s[5:17] = HOME_POSE + rng.uniform(-spread, spread, 12)
-    s[17:29] = rng.normal(0, 1.0, 12)
+    s = np.zeros(STATE.size)
+    s[STATE.roll], s[STATE.pitch] = rng.normal(0, 0.03, 2)
+    s[STATE.angular_velocity] = rng.normal(0, 0.2, 3)
+    s[STATE.joint_angles] = HOME_POSE + rng.uniform(-spread, spread, 12)
+    s[STATE.joint_velocities] = rng.normal(0, 1.0, 12)
+    s[STATE.joint_torques] = rng.normal(0, 40.0, 12)
+    return s
+
+
+def random_memory(rng, rcf):
+    """A reachable memory: any mix of stance and swing, contacts, touch-down latches."""
+    m = rcf.initial_memory()
+    m[MEMORY.stance_mode] = rng.integers(0, 2, 4)
+    m[MEMORY.contact] = rng.integers(0, 2, 4)
+    m[MEMORY.touchdown_phase] = rng.uniform(0, 1, 4)
+    m[MEMORY.offset_x] = rng.uniform(-0.03, 0.03, 4)
+    m[MEMORY.offset_z] = rng.uniform(-0.03, 0.03, 4)
+    m[MEMORY.previous_joint_velocities] = rng.normal(0, 1.0, 12)
+    m[MEMORY.previous_time] = rng.choice([-1.0, 0.0])
+    return m
+
+
+def standing_state():
+    s = np.zeros(STATE.size)
+    s[STATE.joint_angles] = HOME_POSE
     return s
 
 
@@ -126,39 +147,45 @@ def test_static_gravity_compensation_matches_the_standing_robot(rcf):
 
 
 def gait_params(v=0.5, f=1.7, duty=0.6, hs=0.08):
-    p = default_params()
-    p[0], p[2], p[3] = hs, f, duty
-    p[1] = v * duty / f          # stance speed Ls f / D equals v
-    return p
+    p = Params(default_params())
+    p.step_height, p.step_frequency, p.duty_factor = hs, f, duty
+    p.step_length = v * duty / f          # stance speed Ls f / D equals v
+    return p.values
 
 
 def test_gait_generator_stance_speed_apex_duty_and_trot_phases(rcf):
+    from rcf_helpers import KinematicLoop
     v, f, duty, hs = 0.5, 1.7, 0.6, 0.08
     p = gait_params(v, f, duty, hs)
-    t_sym = np.arange(3.0, 3.0 + 1.0 / f, 1e-4)             # one cycle after the start ramp
-    standing = np.r_[np.zeros(5), HOME_POSE, np.zeros(12)]
-    feet = np.array([np.array(rcf.function(standing, t, p, v)[5]).ravel() for t in t_sym]).reshape(len(t_sym), 4, 3)
+    dt = 2e-4
+    loop = KinematicLoop(rcf, p, v, dt=dt)                   # perfect tracking, flat ground at the nominal feet
+    loop.run_until(3.0)
+    rows = loop.run_until(3.0 + 1.0 / f)                    # one cycle after the start ramp
+    t_sym = np.array([r["t"] for r in rows])
+    feet = np.array([r["feet_des"] for r in rows]).reshape(len(rows), 4, 3)
     nominal = np.array(rcf.settings.nominal_feet)
     z = feet[:, :, 2] - nominal[:, 2]
-    stance = np.abs(z) < 1e-12
-    # duty factor: stance share of the cycle, for every foot
-    assert np.allclose(stance.mean(axis=0), duty, atol=2e-3)
+    stance = np.array([r["memory_next"][MEMORY.stance_mode] > 0.5 for r in rows])
+    # in stance the foot stays on the ground it touched (within the tick's descent)
+    assert np.abs(z[stance]).max() < 2e-3
+    # duty factor: stance share of the cycle, for every foot (touch-down detected within a tick)
+    assert np.allclose(stance.mean(axis=0), duty, atol=3 * dt * f)
     # stance: the foot moves back along the ground at the stance speed (-v in the base frame)
     vx = np.gradient(feet[:, :, 0], t_sym, axis=0)
-    inner = stance & np.roll(stance, 1, axis=0) & np.roll(stance, -1, axis=0)
+    inner = stance & np.roll(stance, 1, axis=0) & np.roll(stance, -1, axis=0) & np.roll(stance, 2, axis=0)
     assert np.allclose(vx[inner], -v, rtol=1e-6)
     # swing apex at the step height
-    assert np.allclose(z.max(axis=0), hs, rtol=1e-4)
-    # trot: LF with RH, RF with LH, the pairs half a cycle apart
-    assert np.allclose(feet[:, 0, [0, 2]], feet[:, 3, [0, 2]] + (nominal[0] - nominal[3])[[0, 2]], atol=1e-12)
-    assert np.allclose(feet[:, 1, [0, 2]], feet[:, 2, [0, 2]] + (nominal[1] - nominal[2])[[0, 2]], atol=1e-12)
-    half = int(round(0.5 / f / 1e-4))
+    assert np.allclose(z.max(axis=0), hs, rtol=1e-3)
+    # trot: LF with RH, RF with LH, the pairs half a cycle apart (up to the detection tick)
+    assert np.allclose(feet[:, 0, [0, 2]], feet[:, 3, [0, 2]] + (nominal[0] - nominal[3])[[0, 2]], atol=1e-3)
+    assert np.allclose(feet[:, 1, [0, 2]], feet[:, 2, [0, 2]] + (nominal[1] - nominal[2])[[0, 2]], atol=1e-3)
+    half = int(round(0.5 / f / dt))
     assert np.allclose(z[:-half, 0], z[half:, 1], atol=2e-3)
 
 
 def test_start_ramp_begins_at_the_standing_pose(rcf):
     p = gait_params()
-    out = rcf(np.r_[np.zeros(5), HOME_POSE, np.zeros(12)], 0.0, p, 0.5)
+    out = rcf(standing_state(), 0.0, p, 0.5)
     assert np.allclose(out["feet_des"].reshape(4, 3), rcf.settings.nominal_feet, atol=1e-12)
     assert np.allclose(out["qd_d"], 0, atol=1e-12)
 
@@ -182,14 +209,13 @@ def test_joint_gains_are_symmetric_psd_and_critically_damped(rcf, rng):
     p = default_params()
     p[group_slice("impedance")] = rng.uniform(500, 4000, N_BASIS)
     for _ in range(5):
-        state, t = random_state(rng), rng.uniform(2, 6)
-        Kp, Kd = rcf.gain_matrices(state, t, p, 0.5)
-        stance = np.array(rcf.function(state, t, p, 0.5)[6]).ravel()
+        state, t, memory = random_state(rng), rng.uniform(2, 6), random_memory(rng, rcf)
+        Kp, Kd = rcf.gain_matrices(state, t, p, 0.5, memory)
         for k, leg in enumerate(rcf.legs):
             for K in (Kp[k], Kd[k]):
                 assert np.allclose(K, K.T, atol=1e-9 * np.abs(K).max())
                 assert np.linalg.eigvalsh(K).min() > -1e-9 * np.abs(K).max()
-            q = state[5 + 3 * k:8 + 3 * k]
+            q = state[STATE.joint_angles][3 * k:3 * k + 3]
             J, M = np.array(leg.jacobian(q)), np.array(leg.mass_matrix(q))
             Lam = np.linalg.inv(J @ np.linalg.solve(M, J.T) + rcf.settings.inertia_regularisation * np.eye(3))
             Jinv = np.linalg.inv(J)
@@ -207,27 +233,29 @@ def test_joint_gains_are_symmetric_psd_and_critically_damped(rcf, rng):
 
 
 def test_trunk_controller_moments_are_realised_by_the_stance_feet(rcf):
+    from rcf_helpers import loaded_memory, state_with_ground_forces
     # duty factor 0.9: at this time all four feet are in full stance, so any roll/pitch moment is feasible
     p = gait_params(duty=0.9)
-    t = (5 + 0.25) / p[2]                                      # phases 0.25 (LF, RH) and 0.75 (RF, LH)
-    base = np.r_[0.04, -0.03, 0.0, 0.0, 0.0, HOME_POSE, np.zeros(12)]          # rolled and pitched
-    assert np.allclose(np.array(rcf.function(base, t, p, 0.5)[6]).ravel(), 1.0)
+    t = (5 + 0.25) / Params(p).step_frequency                  # phases 0.25 (LF, RH) and 0.75 (RF, LH)
+    base = state_with_ground_forces(rcf, np.r_[0.04, -0.03], HOME_POSE, [200.0] * 4)      # rolled and pitched
+    memory = loaded_memory(rcf, t, p)
+    assert np.allclose(rcf(base, t, p, 0.5, memory)["stance"], 1.0)
     p0 = p.copy()
     p0[group_slice("trunk")] = 0.0
-    dtau = np.array(rcf.function(base, t, p, 0.5)[2]).ravel() - np.array(rcf.function(base, t, p0, 0.5)[2]).ravel()
+    dtau = rcf(base, t, p, 0.5, memory)["tau_ff"] - rcf(base, t, p0, 0.5, memory)["tau_ff"]
     com = np.array(rcf.robot.trunk.inertial.com)
     moment, force = np.zeros(3), np.zeros(3)
     for k, leg in enumerate(rcf.legs):
-        qk = base[5 + 3 * k:8 + 3 * k]
+        qk = base[STATE.joint_angles][3 * k:3 * k + 3]
         J = np.array(leg.jacobian(qk))
         df = -np.linalg.solve(J.T, dtau[3 * k:3 * k + 3])      # extra ground force on foot k (tau = -J^T f)
         foot = np.array(leg.fk(qk)).ravel()
         moment += np.cross(foot - com, df)
         force += df
-    kp_r, kd_r, kp_p, kd_p = p[group_slice("trunk")]
+    named = Params(p)
     # the feet push along the world vertical; the moment about the base x and y axes is the PD's
-    assert moment[0] == pytest.approx(-kp_r * 0.04, rel=0.02)
-    assert moment[1] == pytest.approx(-kp_p * -0.03, rel=0.02)
+    assert moment[0] == pytest.approx(-named.kp_roll * 0.04, rel=0.02)
+    assert moment[1] == pytest.approx(-named.kp_pitch * -0.03, rel=0.02)
     assert abs(force @ np.array([0.03, 0.04, 1.0])) < 1.0      # no net extra vertical force
 
 
@@ -236,25 +264,29 @@ def test_compiled_and_fmu_match_casadi(rcf, rng):
     fmu = LoadedFMU(build_controller_fmu())
     p = default_params()
     inst = fmu.instantiate("rcf_test", {"params": p, "v_des": 0.5})
-    for k in range(10):
-        state, t = random_state(rng), 0.004 * k
-        ref = rcf(state, t, p, 0.5)
-        got = compiled(state, t, p, 0.5)
+    memory = rcf.initial_memory()                  # the FMU starts from it and advances its own
+    for k in range(40):
+        # random sensors, with the feet's estimated load swept through the hysteresis band
+        state, t = random_state(rng), 0.5 + 0.004 * k
+        ref = rcf(state, t, p, 0.5, memory)
+        got = compiled(state, t, p, 0.5, memory)
         inst.set("state", state)
         inst.do_step(t, 0.004)
         for name, value in ref.items():
             scale = np.maximum(np.abs(value), 1e-300)
             assert np.all(np.abs(got[name] - value) <= 1e-12 * scale), name
-            assert np.all(np.abs(inst.get(name) - value) <= 1e-12 * scale), name
+            if name != "memory_next":
+                assert np.all(np.abs(inst.get(name) - value) <= 1e-12 * scale), name
+        memory = ref["memory_next"]
 
 
 def test_parameters_outside_the_admissible_region_are_refused(rcf):
     p = default_params()
-    p[3] = 1.2
+    Params(p).duty_factor = 1.2
     with pytest.raises(ParameterError, match=r"duty_factor = 1.2 .*outside \[0.5, 0.9\]"):
         rcf.check_params(p)
     p = default_params()
-    p[0] = np.nan
+    Params(p).step_height = np.nan
     with pytest.raises(ParameterError, match="step_height"):
         rcf.check_params(p)
     with pytest.raises(ParameterError, match="18 values"):
@@ -266,14 +298,14 @@ def test_unreachable_gait_is_refused():
     low = RCFSettings(nominal_feet=tuple((x, y, -0.76) for x, y, _ in RCFSettings().nominal_feet))
     rcf = RCF(load_hyq(), low)                                 # legs almost straight at the nominal pose
     p = default_params()
-    p[1] = 0.30
+    Params(p).step_length = 0.30
     with pytest.raises(ParameterError, match="cannot reach"):
         rcf.check_params(p)
 
 
 def test_compiled_controller_never_passes_nan_on():
     compiled = compiled_controller()
-    state = np.r_[np.zeros(5), HOME_POSE, np.zeros(12)]
-    state[6] = np.nan
+    state = standing_state()
+    state[STATE.joint_angles.start + 1] = np.nan
     with pytest.raises(FloatingPointError, match="non-finite"):
-        compiled(state, 1.0, default_params(), 0.5)
+        compiled(state, 1.0, default_params(), 0.5, hyq_rcf().initial_memory())

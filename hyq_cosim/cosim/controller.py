@@ -11,9 +11,10 @@ import tempfile
 from pathlib import Path
 
 from controllers.codegen import EXPORT_FLAG, CompiledRCF, generate_c
+from controllers.layout import c_header
 from controllers.rcf import RCF, RCFSettings
-from fmus.cbuild import build_shared_library
-from fmus.registry import build_fmu
+from fmus.cbuild import BuildError, build_shared_library
+from fmus.registry import build_fmu, load_spec
 
 from hyq_cosim.robot.description import load_hyq
 
@@ -33,14 +34,44 @@ def compiled_controller(settings: RCFSettings = RCFSettings()) -> CompiledRCF:
     return CompiledRCF.build(rcf, _compile)
 
 
+def _fmu_sizes_header(rcf: RCF) -> str:
+    """Work sizes, output sizes and the initial memory of the RCF for the FMU's C code."""
+    f = rcf.function
+    n_out = f.n_out()
+    init = ", ".join(repr(float(x)) for x in rcf.initial_memory())
+    return (c_header() + f"#define RCF_SZ_ARG {f.sz_arg()}\n#define RCF_SZ_RES {f.sz_res()}\n"
+            f"#define RCF_SZ_IW {f.sz_iw()}\n#define RCF_SZ_W {f.sz_w()}\n"
+            f"#define RCF_N_OUT {n_out - 1}   /* the outputs checked for finiteness: all but memory_next */\n"
+            f"#define RCF_OUT_SIZES {{{', '.join(str(f.nnz_out(i)) for i in range(n_out - 1))}}}\n"
+            f"#define RCF_MEMORY_INIT {{{init}}}\n")
+
+
+def check_fmu_variables(rcf: RCF) -> None:
+    """The FMU's variable sizes (variables.toml) must be the function's; a mismatch names the variable."""
+    spec = load_spec("controller_rcf")
+    f = rcf.function
+    expected = {name: f.nnz_in(i) for i, name in enumerate(f.name_in()) if name not in ("t",)}
+    expected.update({name: f.nnz_out(i) for i, name in enumerate(f.name_out()) if name != "memory_next"})
+    for name, size in expected.items():
+        try:
+            v = spec.variable(name)
+        except KeyError:
+            raise BuildError(f"fmus/controller_rcf/variables.toml has no variable {name!r} "
+                             f"(the RCF has an argument of that name, size {size})") from None
+        if v.count(12) != size:
+            raise BuildError(f"fmus/controller_rcf/variables.toml: {name} has size {v.count(12)}, the RCF's "
+                             f"{name} has {size} (controllers.layout); make them equal")
+    if f.name_out()[-1] != "memory_next" or f.name_in()[-1] != "memory":
+        raise BuildError("the RCF must take memory last and return memory_next last (model.c relies on it)")
+
+
 def build_controller_fmu(settings: RCFSettings = RCFSettings()) -> Path:
     """The RCF as an FMI 3.0 Co-Simulation FMU (role: whole-body controller)."""
     rcf = hyq_rcf(settings)
-    f = rcf.function
+    check_fmu_variables(rcf)
     with tempfile.TemporaryDirectory() as tmp:
-        src = generate_c(f, Path(tmp), "rcf_gen")
+        src = generate_c(rcf.function, Path(tmp), "rcf_gen")
         sizes = Path(tmp) / "rcf_sizes.h"
-        sizes.write_text(f"#define RCF_SZ_ARG {f.sz_arg()}\n#define RCF_SZ_RES {f.sz_res()}\n"
-                         f"#define RCF_SZ_IW {f.sz_iw()}\n#define RCF_SZ_W {f.sz_w()}\n")
+        sizes.write_text(_fmu_sizes_header(rcf))
         return build_fmu("controller_rcf", 12, extra_sources=(src, Path(tmp) / "rcf_gen.h", sizes),
                          extra_flags=(EXPORT_FLAG,))

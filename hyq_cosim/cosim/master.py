@@ -24,6 +24,7 @@ import numpy as np
 
 from actuators.fmu import FMUError
 from actuators.sets import ActuatorError, ActuatorSet, JointInfo
+from controllers.layout import STATE
 
 from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.robot.description import JOINT_KINDS, QuadrupedDescription, load_hyq
@@ -119,17 +120,21 @@ class CoSimulation:
             t0 = clock()
             t = model.time
             if i % self.ratio == 0:
-                c_state[0] = state.base_euler[2]     # roll
-                c_state[1] = state.base_euler[1]     # pitch
-                c_state[2:5] = state.angular_velocity_base
-                c_state[5:17] = state.joint_angles
-                c_state[17:29] = state.joint_velocities
+                if i == 0:
+                    ctrl.reset(self.rcf.initial_memory())     # the reactive memory: standing on four feet
+                c_state[STATE.roll] = state.base_euler[2]
+                c_state[STATE.pitch] = state.base_euler[1]
+                c_state[STATE.angular_velocity] = state.angular_velocity_base
+                c_state[STATE.joint_angles] = state.joint_angles
+                c_state[STATE.joint_velocities] = state.joint_velocities
+                c_state[STATE.joint_torques] = state.joint_torques    # what the load cells measure
                 ctrl.t[0] = t
                 try:
                     ctrl.evaluate()
                 except FloatingPointError as exc:
                     status = f"error: controller: {exc}"
                     break
+                ctrl.advance()                                # memory_next -> memory for the next tick
                 acts.set_setpoints(out.q_d, out.qd_d, out.tau_ff, out.kp, out.kd)
             t1 = clock()
             try:

@@ -32,6 +32,7 @@ from pathlib import Path
 import can
 import numpy as np
 
+from controllers.layout import STATE
 from hw import protocol as P
 from hw.master import BusMaster, StartupError
 from hw.safety import Limits
@@ -120,10 +121,13 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
             fb = master.fb
             if i % every == 0 and not dry_run:
                 s = ctrl.state
-                s[0:2], s[2:4], s[4] = master.imu[0:2], master.imu[2:4], 0.0   # the RCF uses no yaw rate
-                s[5:17], s[17:29] = fb.q, fb.qd
+                s[STATE.roll], s[STATE.pitch] = master.imu[0], master.imu[1]
+                s[STATE.angular_velocity] = (master.imu[2], master.imu[3], 0.0)   # the RCF uses no yaw rate
+                s[STATE.joint_angles], s[STATE.joint_velocities] = fb.q, fb.qd
+                s[STATE.joint_torques] = fb.tau                  # contact from the boards' torques: bus data only
                 ctrl.t[0] = i * 1e-3
                 ctrl.evaluate(check=False)
+                ctrl.advance()
                 setpoints = (ctrl.q_d.copy(), ctrl.qd_d.copy(), ctrl.tau_ff.copy(), ctrl.kp.copy(), ctrl.kd.copy())
             master.cycle(setpoints)
             if master.supervisor.latched and status == "ok":
