@@ -171,6 +171,8 @@ class RCFSettings:
     liftoff_ramp: float = 0.05           # phase: ... and out over this before its lift-off (unloading)
     late_descent_speed: float = 0.3      # m/s: a foot that has not touched down at the nominal time keeps going down
     max_extension: float = 0.06          # m below the nominal foot height, at most
+    height_recovery: float = 0.3         # phase over which a stance foot moves from its touch-down height ...
+    height_recovery_share: float = 0.3   # ... this share of the way back to the nominal height (the trunk's height loop)
     contact: ContactSettings = field(default_factory=ContactSettings)
     basis_margin: float = 0.05           # the von Mises centres cover [LO - margin, TD + margin]
     ramp_min: float = 1.0                # s, shortest start-up ramp
@@ -258,11 +260,18 @@ class RCF:
             sw = ca.fmin(ca.fmax((phase - duty) / (1 - duty), 0), 1)
             blend = 0.5 * (1 - ca.cos(math.pi * sw))
             x_swing = -a * ls / 2 * ca.cos(math.pi * sw) + dx[k] * (1 - blend)
-            z_swing = a * hs * ca.sin(math.pi * sw) + dz[k] * (1 - blend)
+            z_lift_off = dz[k] * (1 - s.height_recovery_share * _smoothstep(
+                _wrap(duty - memory[MEMORY.touchdown_phase][k]) / s.height_recovery))
+            z_swing = a * hs * ca.sin(math.pi * sw) + z_lift_off * (1 - blend)
             # past the nominal touch-down without contact: keep descending along the stance path
             z_late = -ca.fmin(s.late_descent_speed * phase / f, s.max_extension)
+            # in stance the foot height moves smoothly part of the way from the touch-down height back to the
+            # nominal one: step by step the legs bring the trunk back to its height above the ground (a slow
+            # height loop; without it the height drifts: nothing else sets it), never with a jolt
+            since_td = _wrap(phase - memory[MEMORY.touchdown_phase][k])
+            z_stance = dz[k] * (1 - s.height_recovery_share * _smoothstep(since_td / s.height_recovery))
             x = ca.if_else(mode[k] > 0.5, x_stance + dx[k], ca.if_else(in_swing_window, x_swing, x_stance))
-            z = ca.if_else(mode[k] > 0.5, dz[k], ca.if_else(in_swing_window, z_swing, z_late))
+            z = ca.if_else(mode[k] > 0.5, z_stance, ca.if_else(in_swing_window, z_swing, z_late))
             offsets.append(ca.vertcat(x, 0, z))
         return offsets
 
