@@ -178,7 +178,7 @@ class RCFSettings:
     ramp_min: float = 1.0                # s, shortest start-up ramp
     ramp_accel: float = 0.5              # m/s^2: ramp length v_des / ramp_accel if longer
     gravity: float = 9.81
-    force_regularisation: float = 1e-4
+    force_regularisation: float = 1e-6   # of the 3x3 solve (entries 1, m, m^2): finite with no foot loaded
     inertia_regularisation: float = 1e-3  # 1/kg: caps the operational-space inertia near singularities
 
 
