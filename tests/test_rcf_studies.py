@@ -1,0 +1,96 @@
+"""Studies over co-simulated runs: the contact estimate against the simulator, the gait map, Table I."""
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from hyq_cosim.cosim.scenario import load_scenario
+from hyq_cosim.studies import gaitmap as gm
+from hyq_cosim.studies.contact import ContactTrace, detection_stats, record_contacts
+
+
+def test_detection_stats_on_a_synthetic_trace():
+    t = np.arange(0, 2, 1e-3)
+    true = np.zeros((len(t), 4))
+    det = np.zeros((len(t), 4))
+    evaluated = np.floor(t / 4e-3) * 4e-3
+    for start in (1.1, 1.5):                       # two steps of leg 0; detected 3 ms and 12 ms late
+        true[(t >= start) & (t < start + 0.2), 0] = 1
+    det[(t >= 1.103) & (t < 1.3), 0] = 1
+    det[(t >= 1.512) & (t < 1.7), 0] = 1
+    det[(t >= 1.9) & (t < 1.95), 1] = 1            # a false touch-down of leg 1
+    stats = detection_stats(ContactTrace(t, true, det, t.copy()), discard=1.0)
+    assert stats["touchdowns"] == 2 and stats["false_touchdowns"] == 1
+    assert stats["share_within_10ms"] == 0.5
+    assert stats["delay_max_ms"] == pytest.approx(12.0, abs=1e-6)
+
+
+def test_touchdowns_are_detected_within_10ms_on_a_short_flat_run():
+    summary, trace = record_contacts(load_scenario("flat-0.5"), duration=3.0)
+    stats = detection_stats(trace, discard=1.0)
+    assert summary["status"] == "ok"
+    assert stats["touchdowns"] >= 12 and stats["missed_touchdowns"] == 0
+    assert stats["share_within_10ms"] > 0.95
+    assert stats["samples_precision"] > 0.98 and stats["samples_recall"] > 0.95
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,seed", [("flat-0.5", None)] + [("cobblestones-0.5", s) for s in range(5)])
+def test_touchdowns_are_detected_within_10ms_in_95_percent_of_steps(name, seed):
+    summary, trace = record_contacts(load_scenario(name), seed=seed)
+    stats = detection_stats(trace, discard=2.0)
+    assert summary["status"] == "ok"
+    assert stats["share_within_10ms"] > 0.95, stats
+
+
+def test_gait_map_cells_keep_the_nominal_speed_and_mark_the_unreachable():
+    s = load_scenario("cobblestones-0.5")
+    from controllers.rcf import Params
+    p = Params(gm.cell_params(s, 0.55, 2.0, None))
+    base = Params(s.baseline.copy())
+    ratio = base.step_length * base.step_frequency / (base.duty_factor * s.desired_speed)
+    assert ratio == pytest.approx(1.1, rel=1e-3)         # the scenario's own stance-speed margin
+    assert p.step_length * p.step_frequency / p.duty_factor == pytest.approx(ratio * s.desired_speed)
+    assert p.step_height == base.step_height and p.kp_roll == base.kp_roll
+    cells = gm.plan(gm.GaitMapSpec("flat-0.5", (0.5, 0.8), (1.2, 2.4)))
+    unreachable = {(c.duty_factor, c.step_frequency) for c in cells if not c.reachable}
+    assert unreachable == {(0.8, 1.2)}                   # Ls = 0.33 m: outside the admissible 0.30 m
+
+
+def test_failure_classification():
+    ok = {"status": "ok", "min_joint_limit_margin_rad": 0.1, "speed_tracking_error": 0.05}
+    assert gm.classify(ok) == ()
+    assert gm.classify({**ok, "status": "fell"}) == ("fall",)
+    assert gm.classify({**ok, "min_joint_limit_margin_rad": -0.05}) == ("joint_limit",)
+    assert gm.classify({**ok, "speed_tracking_error": 0.2}) == ("speed",)
+    assert gm.classify({**ok, "speed_tracking_error": math.nan}) == ("speed",)   # no speed measured: failed
+
+
+def test_gait_map_runs_in_parallel_and_writes_csv_and_figure(tmp_path):
+    spec = gm.GaitMapSpec("flat-0.5", (0.6,), (1.6, 2.0), duration=1.5)
+    cells = gm.run_gait_map(spec, workers=2)
+    assert [c.status for c in cells] == ["ok", "ok"]
+    assert all(np.isfinite(c.cot_mech) for c in cells)
+    path = gm.write_csv(cells, tmp_path / "map.csv")
+    back = gm.read_csv(path)
+    assert [(c.duty_factor, c.step_frequency, c.status, c.failures) for c in back] == \
+        [(c.duty_factor, c.step_frequency, c.status, c.failures) for c in cells]
+    png = gm.heat_map(cells, tmp_path / "map.png", "smoke")
+    assert png.stat().st_size > 10_000
+
+
+def test_gait_map_refuses_an_empty_grid():
+    with pytest.raises(ValueError, match="duty_factors is empty"):
+        gm.GaitMapSpec("flat-0.5", (), (1.6,))
+
+
+@pytest.mark.slow
+def test_table_i_gaits_trot_without_failure_within_15_percent_of_the_speed():
+    from hyq_cosim.studies.seed_gaits import run_seed_gaits
+    rows = [r for r in run_seed_gaits() if r["gait"] == "table_i"]
+    assert len(rows) == 3 + 2 * 5
+    for r in rows:
+        assert r["status"] == "ok", r
+        assert r["speed_tracking_error"] < 0.15, r
+        assert r["min_joint_limit_margin_rad"] > -gm.JOINT_LIMIT_TOLERANCE, r
