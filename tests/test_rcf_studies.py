@@ -50,7 +50,7 @@ def test_gait_map_cells_keep_the_nominal_speed_and_mark_the_unreachable():
     p = Params(gm.cell_params(s, 0.55, 2.0, None))
     base = Params(s.baseline.copy())
     ratio = base.step_length * base.step_frequency / (base.duty_factor * s.desired_speed)
-    assert ratio == pytest.approx(1.1, rel=1e-3)         # the scenario's own stance-speed margin
+    assert ratio == pytest.approx(1.0, rel=1e-3)         # the baseline's stance speed is the desired speed
     assert p.step_length * p.step_frequency / p.duty_factor == pytest.approx(ratio * s.desired_speed)
     assert p.step_height == base.step_height and p.kp_roll == base.kp_roll
     cells = gm.plan(gm.GaitMapSpec("flat-0.5", (0.5, 0.8), (1.2, 2.4)))

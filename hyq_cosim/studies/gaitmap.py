@@ -2,8 +2,8 @@
 
 Every cell runs the scenario with its baseline, only the gait changed: duty factor D, step frequency f
 (and step height), and the step length that keeps the scenario's nominal speed,
-``Ls = k v D / f`` with ``k`` the baseline's own ratio ``Ls_b f_b / (D_b v)`` (1 on flat, 1.1 on
-cobblestones). A cell whose step the legs cannot reach within their joint ranges, or whose step length
+``Ls = k v D / f`` with ``k`` the baseline's own ratio ``Ls_b f_b / (D_b v)`` (1 for the shipped
+baselines). A cell whose step the legs cannot reach within their joint ranges, or whose step length
 is outside the admissible region, is ``unreachable`` and not run.
 
 Failures of a run cell (any of them makes the cell fail):
