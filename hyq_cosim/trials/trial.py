@@ -33,6 +33,7 @@ from pathlib import Path
 import can
 import numpy as np
 
+from controllers.layout import STATE
 from hw import protocol as P
 from hw.master import BusMaster, StartupError
 from hw.realtime import LockStepClock, RealTimeConfig, Terminated, WallClock, sigterm_as_exception
@@ -92,7 +93,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
     """A trial (or its rehearsal). ``inject(k, master, sim)`` is called before the controller of cycle k
     (fault injection in tests). Every way out of the cyclic loop holds the boards and shuts down
     (``hw.master``); KeyboardInterrupt and ``hw.realtime.Terminated`` are re-raised after the summary."""
-    from hyq_cosim.cosim.controller import compiled_controller
+    from hyq_cosim.cosim.controller import compiled_controller, hyq_rcf
     from hw.nodes import SimulatedRobot
 
     out.mkdir(parents=True, exist_ok=True)
@@ -138,11 +139,16 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
     def controller(k, fb):
         if inject is not None:
             inject(k, master, sim)
+        if k == 0:
+            ctrl.reset(hyq_rcf().initial_memory())         # the reactive memory: standing on four feet
         s = ctrl.state
-        s[0:2], s[2:4], s[4] = master.imu[0:2], master.imu[2:4], 0.0   # the RCF uses no yaw rate
-        s[5:17], s[17:29] = fb.q, fb.qd
+        s[STATE.roll], s[STATE.pitch] = master.imu[0], master.imu[1]
+        s[STATE.angular_velocity] = (master.imu[2], master.imu[3], 0.0)   # the RCF uses no yaw rate
+        s[STATE.joint_angles], s[STATE.joint_velocities] = fb.q, fb.qd
+        s[STATE.joint_torques] = fb.tau                  # contact from the boards' torques: bus data only
         ctrl.t[0] = k * period
         ctrl.evaluate(check=False)
+        ctrl.advance()
         st = plant.state if plant else None
         tau_cmd = ctrl.tau_ff + ctrl.kp * (ctrl.q_d - fb.q) + ctrl.kd * (ctrl.qd_d - fb.qd)
         rows.append([k * period, *fb.q, *fb.qd, *fb.tau, *np.clip(tau_cmd, -limits.torque, limits.torque),
