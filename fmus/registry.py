@@ -135,7 +135,18 @@ def _fmt(x: float) -> str:
     return repr(float(x)) if math.isfinite(x) else ("INFINITY" if x > 0 else "-INFINITY")
 
 
-def vars_header(spec: ModelSpec, n: int) -> str:
+def _starts(spec: ModelSpec, v: Variable, n: int, starts: dict | None) -> list[float]:
+    """A variable's start values: the spec's scalar for every element, or the caller's list of them."""
+    count = v.count(n)
+    if starts and v.name in starts:
+        values = [float(x) for x in starts[v.name]]
+        if len(values) != count:
+            raise ValueError(f"FMU {spec.name}: start of {v.name!r} needs {count} values, got {len(values)}")
+        return values
+    return [v.start] * count
+
+
+def vars_header(spec: ModelSpec, n: int, starts: dict | None = None) -> str:
     lines = [f"/* generated from {spec.name}/variables.toml: do not edit */",
              "#ifndef HYQ_VARS_H", "#define HYQ_VARS_H", "#include <math.h>",
              f"#define N_ACT {n}", f'#define MODEL_TOKEN "{_token(spec, n)}"',
@@ -147,7 +158,7 @@ def vars_header(spec: ModelSpec, n: int) -> str:
     for v in spec.variables:
         count = v.count(n)
         table.append(f'    {{{v.vr}, {offset}, {count}, {KIND[v.causality]}, "{v.name}"}},')
-        start += [_fmt(v.start)] * count
+        start += [_fmt(x) for x in _starts(spec, v, n, starts)]
         macros.append(f"#define {v.name}_ (m->v + {offset})" if v.array else f"#define {v.name}_ (m->v[{offset}])")
         offset += count
     lines += [f"#define NV {offset}", f"#define NVARS {len(spec.variables)}",
@@ -156,7 +167,7 @@ def vars_header(spec: ModelSpec, n: int) -> str:
     return "\n".join(lines)
 
 
-def model_description(spec: ModelSpec, n: int, step: float = 1e-3) -> str:
+def model_description(spec: ModelSpec, n: int, step: float = 1e-3, starts: dict | None = None) -> str:
     used = sorted({v.unit for v in spec.variables if v.unit != "1"})
     out = ['<?xml version="1.0" encoding="UTF-8"?>',
            f'<fmiModelDescription fmiVersion="3.0" modelName="{spec.name}" instantiationToken="{_token(spec, n)}"',
@@ -198,7 +209,7 @@ def model_description(spec: ModelSpec, n: int, step: float = 1e-3) -> str:
         if v.causality == "output":
             attrs.append('initial="calculated"')
         elif v.causality != "local":
-            attrs.append('start="' + " ".join([repr(v.start)] * v.count(n)) + '"')
+            attrs.append('start="' + " ".join(repr(x) for x in _starts(spec, v, n, starts)) + '"')
         body = f'<Dimension start="{v.count(n)}"/>' if v.array else ""
         out.append(f"    <Float64 {' '.join(attrs)}>{body}</Float64>" if body else f"    <Float64 {' '.join(attrs)}/>")
     out.append("  </ModelVariables>")
@@ -246,11 +257,12 @@ def _fmi_headers() -> Path:
 
 
 def build_fmu(name: str, n: int = 12, force: bool = False, extra_sources: tuple[Path, ...] = (),
-              extra_flags: tuple[str, ...] = ()) -> Path:
+              extra_flags: tuple[str, ...] = (), starts: dict | None = None) -> Path:
     """Build (or take from the cache) ``<name>`` with arrays of ``n`` elements; returns the .fmu path.
 
     ``extra_sources`` (C files and headers, e.g. generated controller code) are compiled in and shipped
-    in ``sources/``; they are part of the cache key."""
+    in ``sources/``; they are part of the cache key. ``starts`` gives array variables start values element
+    by element (e.g. the controller's default learning variables, which live in ``controllers``)."""
     if not (isinstance(n, int) and 1 <= n <= 64):
         raise ValueError(f"array size n = {n!r} must be an integer in 1..64")
     spec = load_spec(name)
@@ -259,8 +271,8 @@ def build_fmu(name: str, n: int = 12, force: bool = False, extra_sources: tuple[
     if missing:
         raise BuildError(f"FMU {name} needs generated source(s) {sorted(missing)} from its caller "
                          "(for controller_rcf: hyq_cosim.controller.build_controller_fmu)")
-    gen_src = vars_header(spec, n)
-    md = model_description(spec, n)
+    gen_src = vars_header(spec, n, starts)
+    md = model_description(spec, n, starts=starts)
     sources = [spec.folder / "model.c", *sorted(p for p in COMMON.iterdir() if p.suffix in (".c", ".h")),
                *map(Path, extra_sources)]
     h = hashlib.sha256(gen_src.encode() + md.encode() + "\0".join(extra_flags).encode())

@@ -263,7 +263,7 @@ def test_compiled_and_fmu_match_casadi(rcf, rng):
     compiled = compiled_controller()
     fmu = LoadedFMU(build_controller_fmu())
     p = default_params()
-    inst = fmu.instantiate("rcf_test", {"params": p, "v_des": 0.5})
+    inst = fmu.instantiate("rcf_test", {"params": p, "v_des": 0.5}, start_time=0.5)   # steps follow each other
     memory = rcf.initial_memory()                  # the FMU starts from it and advances its own
     for k in range(40):
         # random sensors, with the feet's estimated load swept through the hysteresis band

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from controllers.codegen import EXPORT_FLAG, CompiledRCF, generate_c
 from controllers.layout import c_header
-from controllers.rcf import RCF, RCFSettings
+from controllers.rcf import RCF, RCFSettings, default_params
 from fmus.cbuild import BuildError, build_shared_library
 from fmus.registry import build_fmu, load_spec
 
@@ -80,5 +80,7 @@ def build_controller_fmu(settings: RCFSettings = RCFSettings()) -> Path:
         src = generate_c(rcf.function, Path(tmp), "rcf_gen")
         sizes = Path(tmp) / "rcf_sizes.h"
         sizes.write_text(_fmu_sizes_header(rcf))
+        # the learning variables start at the controller's defaults: an FMU whose start values give a
+        # non-finite controller (step frequency 0) could not leave Initialization Mode
         return build_fmu("controller_rcf", 12, extra_sources=(src, Path(tmp) / "rcf_gen.h", sizes),
-                         extra_flags=(EXPORT_FLAG,))
+                         extra_flags=(EXPORT_FLAG,), starts={"params": default_params().tolist()})
