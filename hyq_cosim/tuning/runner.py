@@ -122,13 +122,15 @@ class RolloutRunner:
 
     def _terminate_pool(self) -> None:
         pool = self._pool
-        pool.shutdown(wait=False, cancel_futures=True)
+        # before shutdown: on Python < 3.14 shutdown() drops the pool's list of processes
+        processes = list((getattr(pool, "_processes", None) or {}).values())
         if hasattr(pool, "terminate_workers"):          # Python >= 3.14
             pool.terminate_workers()
         else:
-            for p in list((getattr(pool, "_processes", None) or {}).values()):
+            pool.shutdown(wait=False, cancel_futures=True)
+            for p in processes:
                 p.terminate()
-        for p in list((getattr(pool, "_processes", None) or {}).values()):
+        for p in processes:
             p.join(timeout=5)
 
     def close(self, terminate: bool = False) -> None:

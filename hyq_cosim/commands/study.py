@@ -1,0 +1,79 @@
+"""``python -m hyq_cosim.study``: the seed paper's study, side by side with its numbers, resumable.
+
+Example::
+
+    python -m hyq_cosim.study tables --workers 2 --out runs/tables     # Tables I-II, Figs. 2-5
+    python -m hyq_cosim.study all --quick --out /tmp/q                  # every study, tiny budgets (~2 min)
+    python -m hyq_cosim.study --resume runs/tables                      # continue an interrupted study
+
+Studies: tables, ablation, full-cycle, repeats, gsn, table3, transfer, all (docs/study.md). Each writes
+``report.md``, PNG figures and ``results.json`` into ``--out``. A thin wrapper over
+:func:`hyq_cosim.studies.seed.run_study` / :func:`~hyq_cosim.studies.seed.resume_study`: Ctrl-C or SIGTERM
+stops the workers, keeps every finished job and exits with 130; ``--resume`` continues to the result the
+uninterrupted study would have had.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from hyq_cosim.commands._common import EXIT_INTERRUPTED, EXIT_OK, error, setup_logging, sigterm_as_interrupt
+from hyq_cosim.studies import seed
+
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(prog="python -m hyq_cosim.study", description=__doc__.splitlines()[0])
+    ap.add_argument("name", nargs="?", help=f"one of {', '.join(seed.NAMES)}")
+    where = ap.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    where.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
+    ap.add_argument("--out", default=None, help="study directory (default runs/study-NAME[-quick])")
+    ap.add_argument("--resume", default=None, help="continue the study in this directory")
+    ap.add_argument("--quick", action="store_true", help="tiny budgets: checks the machinery, not the seed")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    ap.add_argument("--verbose", action="store_true", help="log every job")
+    return ap.parse_args(argv)
+
+
+def _print_estimate(name: str, quick: bool, workers: int | None) -> None:
+    e = seed.estimate_study(name, quick=quick, workers=workers)
+    print(f"study {name}{' (quick)' if quick else ''}: {e['learnings']} learnings and {e['evaluations']} evaluations, "
+          f"at most {e['sim_seconds'] / 3600:.2f} h simulated; at the measured real-time factor "
+          f"{e['realtime_factor']:.2f} on {e['workers']} workers about {e['wall_s'] / 60:.0f} min or less "
+          "(learnings that converge stop early)", file=sys.stderr)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    setup_logging(args.verbose)
+    if not args.resume and not args.name:
+        return error(f"give a study ({', '.join(seed.NAMES)}) or --resume DIR")
+    if args.resume and (args.name or args.quick or args.out):
+        return error("--resume DIR continues the study recorded there; give no name, --quick or --out with it")
+    if args.workers is not None and args.workers < 1:
+        return error(f"--workers {args.workers}: need at least 1")
+    progress = not args.quiet
+    with sigterm_as_interrupt():
+        try:
+            if args.resume:
+                result = seed.resume_study(args.resume, workers=args.workers, scheduler=args.scheduler,
+                                           progress=progress)
+            else:
+                seed.check_name(args.name)
+                _print_estimate(args.name, args.quick, args.workers)
+                result = seed.run_study(args.name, out=args.out, workers=args.workers, scheduler=args.scheduler,
+                                        quick=args.quick, progress=progress)
+        except ValueError as exc:
+            return error(str(exc))
+        except KeyboardInterrupt:
+            where = args.resume or args.out or "the study directory"
+            print(f"interrupted: workers stopped, every finished job is kept; continue with "
+                  f"python -m hyq_cosim.study --resume {where}", file=sys.stderr)
+            return EXIT_INTERRUPTED
+    print(f"report: {result.report}")
+    print(f"results: {result.out / 'results.json'}")
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

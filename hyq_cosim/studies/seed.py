@@ -1,0 +1,425 @@
+"""The seed paper's whole study, side by side with its numbers, in one resumable call.
+
+    from hyq_cosim.studies.seed import run_study, resume_study
+    result = run_study("tables", out="runs/tables", workers=2)      # -> StudyResult
+    result.results["table_ii"], result.report                       # results.json's data, report.md
+    resume_study("runs/tables")                                     # after an interrupt
+
+Studies (docs/study.md): ``tables`` (Tables I-II, Figs. 2-5), ``ablation`` (Fig. 6), ``full-cycle``,
+``repeats`` (Figs. 7-8), ``gsn`` (Gait Sensitivity Norm), ``table3`` (Table III and Fig. 9 in simulation),
+``transfer`` (every learned policy on every scenario, the uneven floor), and ``all``.
+
+A study is two stages of :class:`~hyq_cosim.studies.jobs.Job` s run by
+:func:`~hyq_cosim.studies.jobs.run_jobs` into one directory: the learnings, then the evaluations of the
+learned policies (which need the learned parameters). Jobs are named by what they compute, so studies
+share them (the flat-0.5 learning of ``tables`` is the "all groups" run of ``ablation``), and ``all`` runs
+each once. Every job is recorded as it finishes and a learning is resumable rollout by rollout, so an
+interrupted study continues where it stopped; the report is rebuilt from the records, and
+``results.json`` holds only what the records determine (no wall times: those are in ``timing.json``),
+so a resumed study writes the same ``results.json`` as an uninterrupted one.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from controllers.rcf import GROUPS
+
+from hyq_cosim.studies import paper
+from hyq_cosim.studies.jobs import Job, load_results, run_jobs
+
+log = logging.getLogger(__name__)
+
+STUDIES = ("tables", "ablation", "full-cycle", "repeats", "gsn", "table3", "transfer")
+NAMES = STUDIES + ("all",)
+STUDY_FILE = "study.json"
+STUDY_FORMAT, STUDY_VERSION = "hyq-cosim seed study", 1
+ALGORITHMS = ("pi2", "pi2-cma", "cma-es")
+# the learning-variable group the full-cycle variant adds (the stance impedance as a profile of its own);
+# the study runs once controllers.rcf defines it (see docs/study.md)
+FULL_CYCLE_GROUP = "stance_impedance"
+ALL_GROUPS = tuple(GROUPS)
+
+
+@dataclass(frozen=True)
+class Budget:
+    """How much each study runs: the seed's study (``FULL``) or a check of the machinery (``QUICK``)."""
+    quick: bool = False
+    max_rollouts: int = 120               # per learning (learn's default)
+    minor_max_rollouts: int | None = None  # every learning but the flat-0.5 all-groups one (None: max_rollouts)
+    rollout_duration: float | None = None  # None: the scenario's (7 s flat, 15 s cobblestones)
+    validation_terrains: int | None = None
+    heldout_terrains: int = 5
+    scenarios: tuple[str, ...] = paper.SCENARIOS
+    ablation_subsets: tuple[tuple[str, ...], ...] = (
+        ("gait",), ("impedance",), ("trunk",), ("gait", "impedance"), ("gait", "trunk"), ("impedance", "trunk"),
+        ALL_GROUPS)
+    repeats: int = 10
+    repeat_algorithms: tuple[str, ...] = ALGORITHMS
+    repeat_max_rollouts: int = 120
+    gsn_scenarios: tuple[str, ...] = paper.SCENARIOS
+    gsn_terrains: int = 5                 # terrain seeds per stochastic scenario
+    gsn_cycles_after: int = 8
+    transfer_scenarios: tuple[str, ...] = paper.SCENARIOS
+    transfer_terrains: int = 3
+    eval_duration: float | None = None    # None: the scenario's
+    fig9_duration: float | None = None    # the Fig. 9 runs (None: the scenario's; they need whole cycles)
+    uneven_amplitude: float = 0.005       # the lab floor's unevenness [m] (±)
+
+    def learn_kwargs(self) -> dict:
+        kw = {"max_rollouts": self.max_rollouts, "heldout_terrains": self.heldout_terrains}
+        if self.rollout_duration is not None:
+            kw["rollout_duration"] = self.rollout_duration
+        if self.validation_terrains is not None:
+            kw["validation_terrains"] = self.validation_terrains
+        return kw
+
+
+FULL = Budget()
+# every study once with the smallest budgets that still exercise it: rollouts of 2.5 s (0.5 s scored after
+# the 2 s acceleration phase); one PI² update (8 rollouts) for the flat-0.5 learning every study shares, the
+# initial policy only (no update) for the others; two of the three algorithms (PI²-CMA runs PI²'s code
+# path); one terrain per stochastic scenario. Checks the machinery, says nothing about the seed.
+QUICK = Budget(quick=True, max_rollouts=3, minor_max_rollouts=1, rollout_duration=2.5, validation_terrains=1,
+               heldout_terrains=1, scenarios=("flat-0.5", "cobblestones-0.5"),
+               ablation_subsets=(("impedance",), ("gait", "trunk"), ALL_GROUPS),
+               repeats=2, repeat_algorithms=("pi2", "cma-es"), repeat_max_rollouts=1,
+               gsn_scenarios=("flat-0.5", "cobblestones-0.5"), gsn_terrains=1, gsn_cycles_after=2,
+               transfer_scenarios=("flat-0.5", "cobblestones-0.5"), transfer_terrains=1, eval_duration=2.5,
+               fig9_duration=4.0)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """A stage-2 job: ``function`` (a study module's) run on the parameters of ``policy`` (None: the
+    scenario's baseline, else the key of the learning whose result it uses)."""
+    key: str
+    function: str
+    kwargs: dict
+    policy: str | None = None
+
+
+@dataclass
+class Plan:
+    learnings: list[Job] = field(default_factory=list)
+    evaluations: list[Evaluation] = field(default_factory=list)
+
+    def __iadd__(self, other: "Plan") -> "Plan":
+        for job in other.learnings:
+            _add_unique(self.learnings, job)
+        for ev in other.evaluations:
+            _add_unique(self.evaluations, ev)
+        return self
+
+
+def _add_unique(items: list, item) -> None:
+    for x in items:
+        if x.key == item.key:
+            if x != item:
+                raise ValueError(f"two different jobs are both named {item.key!r}")
+            return
+    items.append(item)
+
+
+# ---- the jobs ---------------------------------------------------------------------------------------
+def learn_key(scenario: str, algorithm: str = "pi2", groups=ALL_GROUPS, init: str = "baseline", seed: int = 1) -> str:
+    return f"learn_{scenario}_{algorithm}_{'+'.join(groups)}_{init}_s{seed}"
+
+
+def learn_job(budget: Budget, scenario: str, algorithm: str = "pi2", groups=ALL_GROUPS, init: str = "baseline",
+              seed: int = 1, max_rollouts: int | None = None) -> Job:
+    kw = {"scenario": scenario, "algorithm": algorithm, "groups": list(groups), "init": init, "seed": seed,
+          **budget.learn_kwargs()}
+    main = (scenario, algorithm, tuple(groups), init, seed) == ("flat-0.5", "pi2", ALL_GROUPS, "baseline", 1)
+    if budget.minor_max_rollouts is not None and not main:
+        kw["max_rollouts"] = budget.minor_max_rollouts
+    if max_rollouts is not None:
+        kw["max_rollouts"] = max_rollouts
+    return Job(learn_key(scenario, algorithm, groups, init, seed), "learn", kw)
+
+
+def _terrain_seeds(scenario: str, n: int) -> list[int | None]:
+    """Evaluation terrains: the scenario's own on flat ground; ``n`` seeds no learning uses otherwise."""
+    if scenario.startswith("flat"):
+        return [None]
+    return [990_000 + k for k in range(n)]
+
+
+def _evaluation(budget: Budget, key: str, scenario: str, policy: str | None, seed=None, **extra) -> Evaluation:
+    kw = {"scenario": scenario, "seed": seed, "duration": budget.eval_duration, **extra}
+    return Evaluation(key, "hyq_cosim.studies.evaluation:evaluate_policy", kw, policy)
+
+
+def _policy_label(policy: str | None) -> str:
+    return "baseline" if policy is None else policy.split("_")[1]
+
+
+def plan_tables(b: Budget) -> Plan:
+    return Plan([learn_job(b, s) for s in b.scenarios])
+
+
+def plan_ablation(b: Budget) -> Plan:
+    return Plan([learn_job(b, "flat-0.5", groups=g) for g in b.ablation_subsets])
+
+
+def full_cycle_available() -> bool:
+    return FULL_CYCLE_GROUP in GROUPS
+
+
+def plan_full_cycle(b: Budget) -> Plan:
+    jobs = [learn_job(b, "flat-0.5")]
+    if full_cycle_available():
+        jobs.append(learn_job(b, "flat-0.5", groups=ALL_GROUPS + (FULL_CYCLE_GROUP,)))
+    return Plan(jobs)
+
+
+def plan_repeats(b: Budget) -> Plan:
+    jobs = []
+    for algorithm in b.repeat_algorithms:
+        for init in ("baseline", "random"):
+            for seed in range(1, b.repeats + 1):
+                shared = algorithm == "pi2" and init == "baseline" and seed == 1   # the tables' flat-0.5 run
+                jobs.append(learn_job(b, "flat-0.5", algorithm, init=init, seed=seed,
+                                      max_rollouts=None if shared else b.repeat_max_rollouts))
+    return Plan(jobs)
+
+
+def gsn_evaluation(b: Budget, scenario: str, policy: str | None, seed) -> Evaluation:
+    key = f"gsn_{scenario}_{_policy_label(policy)}_t{seed if seed is not None else 'own'}"
+    kw = {"scenario": scenario, "seed": seed, "cycles_after": b.gsn_cycles_after}
+    return Evaluation(key, "hyq_cosim.studies.gsn:gsn_response", kw, policy)
+
+
+def plan_gsn(b: Budget) -> Plan:
+    plan = Plan([learn_job(b, s) for s in b.gsn_scenarios])
+    for s in b.gsn_scenarios:
+        for policy in (None, learn_key(s)):
+            for seed in _terrain_seeds(s, b.gsn_terrains):
+                plan.evaluations.append(gsn_evaluation(b, s, policy, seed))
+    return plan
+
+
+def plan_table3(b: Budget) -> Plan:
+    plan = Plan([learn_job(b, "flat-0.2")])
+    for policy in (None, learn_key("flat-0.2")):
+        plan.evaluations.append(_evaluation(replace(b, eval_duration=b.fig9_duration), f"fig9_flat-0.2_{_policy_label(policy)}",
+                                            "flat-0.2", policy, profiles=True))
+    return plan
+
+
+def plan_transfer(b: Budget) -> Plan:
+    plan = Plan([learn_job(b, s) for s in b.transfer_scenarios])
+    for source in (None, *[learn_key(s) for s in b.transfer_scenarios]):     # None: each target's baseline
+        for target in b.transfer_scenarios:
+            for seed in _terrain_seeds(target, b.transfer_terrains):
+                tag = f"t{seed}" if seed is not None else "own"
+                plan.evaluations.append(_evaluation(b, f"transfer_{_policy_label(source)}_on_{target}_{tag}",
+                                                    target, source, seed=seed, clearance=True))
+    # the step-height finding: the flat policies (and each flat scenario's baseline) on an uneven floor
+    from hyq_cosim.studies.evaluation import uneven_floor
+    floor = uneven_floor(b.uneven_amplitude)
+    for s in [s for s in b.transfer_scenarios if s.startswith("flat")]:
+        for policy in (None, learn_key(s)):
+            for seed in range(1, b.transfer_terrains + 1):
+                plan.evaluations.append(_evaluation(b, f"floor_{_policy_label(policy)}_on_{s}_t{seed}", s, policy,
+                                                    seed=seed, terrain=floor, clearance=True))
+    return plan
+
+
+PLANS = {"tables": plan_tables, "ablation": plan_ablation, "full-cycle": plan_full_cycle, "repeats": plan_repeats,
+         "gsn": plan_gsn, "table3": plan_table3, "transfer": plan_transfer}
+
+
+def study_plan(name: str, budget: Budget) -> Plan:
+    check_name(name)
+    plan = Plan()
+    for n in (STUDIES if name == "all" else (name,)):
+        plan += PLANS[n](budget)
+    return plan
+
+
+def check_name(name: str) -> None:
+    if name not in NAMES:
+        raise ValueError(f"study {name!r}: use one of {', '.join(NAMES)}")
+
+
+def materialise(evaluations: list[Evaluation], learned: dict[str, dict]) -> tuple[list[Job], dict[str, str]]:
+    """Stage-2 jobs with the learned parameters filled in; the evaluations whose learning failed are
+    left out, with the reason."""
+    jobs, skipped = [], {}
+    for ev in evaluations:
+        kwargs = dict(ev.kwargs)
+        if ev.policy is not None:
+            rec = learned.get(ev.policy, {})
+            if "learned_params" not in rec:
+                skipped[ev.key] = f"learning {ev.policy} has no result ({rec.get('cause', 'not run')})"
+                continue
+            kwargs["params"] = rec["learned_params"]
+        jobs.append(Job(ev.key, "call", {"function": ev.function, "kwargs": kwargs}))
+    return jobs, skipped
+
+
+# ---- how long -----------------------------------------------------------------------------------
+def _scenario_facts(name: str) -> tuple[float, bool, float]:
+    from hyq_cosim.cosim.scenario import load_scenario
+    s = load_scenario(name)
+    return s.duration, s.model.terrain.stochastic, s.discard_time
+
+
+def job_sim_seconds(job: Job | Evaluation, budget: Budget) -> float:
+    """An upper bound of the simulated seconds a job runs (a learning that converges early runs fewer)."""
+    kw = job.kwargs
+    duration, stochastic, discard = _scenario_facts(kw["scenario"])
+    if isinstance(job, Job) and job.kind == "learn":
+        d = kw.get("rollout_duration") or duration
+        per_update = 8 + (kw.get("validation_terrains") or (3 if stochastic else 1))
+        finish = 2 * (kw["heldout_terrains"] if stochastic else 1)
+        return (kw["max_rollouts"] + per_update + finish) * d
+    if job.function.endswith("gsn_response"):
+        return 2 * (discard + (2 + 1.5 + kw["cycles_after"]) / 1.4)       # two runs; f >= 1.4 Hz
+    return kw.get("duration") or duration
+
+
+def measure_realtime_factor(seconds: float = 1.0) -> float:
+    """Simulated seconds per wall second of one co-simulation on this machine now (flat-0.5)."""
+    from hyq_cosim.cosim.run import simulate
+    simulate("flat-0.5", duration=0.1)               # set-up and compilation caches out of the measurement
+    t0 = time.perf_counter()
+    simulate("flat-0.5", duration=seconds)
+    return seconds / (time.perf_counter() - t0)
+
+
+def estimate_study(name: str, *, quick: bool = False, workers: int | None = None,
+                   realtime_factor: float | None = None) -> dict:
+    """Jobs, simulated seconds (an upper bound) and the wall time they take at the measured real-time
+    factor on ``workers`` processes (default: all cores)."""
+    import os
+    budget = QUICK if quick else FULL
+    plan = study_plan(name, budget)
+    sim = sum(job_sim_seconds(j, budget) for j in plan.learnings + plan.evaluations)
+    rtf = realtime_factor or measure_realtime_factor(0.5 if quick else 2.0)
+    workers = workers or os.cpu_count() or 1
+    jobs = len(plan.learnings) + len(plan.evaluations)
+    return {"study": name, "quick": quick, "learnings": len(plan.learnings), "evaluations": len(plan.evaluations),
+            "jobs": jobs, "sim_seconds": sim, "realtime_factor": rtf, "workers": workers,
+            "wall_s": sim / rtf / min(workers, max(1, len(plan.learnings)))}
+
+
+# ---- running ------------------------------------------------------------------------------------
+@dataclass
+class StudyResult:
+    """What :func:`run_study` returns: the study's deterministic results (``results.json``), its report."""
+    name: str
+    out: Path
+    results: dict
+    report: Path
+    figures: list[Path]
+    timing: dict = field(repr=False, default_factory=dict)
+
+
+class _Progress:
+    """One bar (or callback) over both stages, in simulated seconds, so the ETA weighs a learning as the
+    many rollouts it is."""
+
+    def __init__(self, progress, total: float, done: float, jobs: int, jobs_done: int):
+        self.callback = progress if callable(progress) else None
+        self.total, self.done, self.jobs, self.jobs_done = total, done, jobs, jobs_done
+        self.bar = None
+        if progress is True:
+            from tqdm import tqdm
+            self.bar = tqdm(total=round(total), initial=round(done), unit="sim-s", desc="study", dynamic_ncols=True)
+            self.bar.set_postfix(jobs=f"{jobs_done}/{jobs}")
+
+    def __call__(self, weight: float) -> None:
+        self.done += weight
+        self.jobs_done += 1
+        if self.bar is not None:
+            self.bar.update(round(self.done) - self.bar.n)
+            self.bar.set_postfix(jobs=f"{self.jobs_done}/{self.jobs}")
+        if self.callback is not None:
+            self.callback(self.jobs_done, self.jobs)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _check_study_dir(out: Path, name: str, quick: bool) -> None:
+    path = out / STUDY_FILE
+    want = {"format": STUDY_FORMAT, "version": STUDY_VERSION, "name": name, "quick": quick}
+    if path.exists():
+        try:
+            have = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            raise ValueError(f"{path}: not valid JSON; not a study directory") from None
+        if {k: have.get(k) for k in want} != want:
+            raise ValueError(f"out = {out} holds the study {have.get('name')!r} (quick={have.get('quick')}); "
+                             f"resume that one or choose another directory for {name!r} (quick={quick})")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(want, indent=2))
+
+
+def run_study(name: str, *, out: str | Path | None = None, workers: int | None = None, scheduler: str | None = None,
+              quick: bool = False, progress=True) -> StudyResult:
+    """Run (or continue) the study ``name`` in ``out``; see the module docstring.
+
+    ``workers``: local processes (default: all cores); ``scheduler``: a Dask scheduler address instead.
+    ``progress``: True (a bar over simulated seconds with the ETA), False, or ``progress(jobs_done,
+    jobs_total)`` called after each job (an exception it raises stops the study; ``resume_study``
+    continues it). An existing ``out`` of the same study continues it; of another study is an error.
+    """
+    check_name(name)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
+    budget = QUICK if quick else FULL
+    out = Path(out or f"runs/study-{name}{'-quick' if quick else ''}")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out = {out} is an existing file; give a directory")
+    _check_study_dir(out, name, quick)
+    plan = study_plan(name, budget)
+    weight = {j.key: job_sim_seconds(j, budget) for j in plan.learnings + plan.evaluations}
+    recorded = load_results(out)
+    done_w = sum(w for k, w in weight.items() if k in recorded)
+    bar = _Progress(progress, sum(weight.values()), done_w, len(weight), sum(k in recorded for k in weight))
+    log.info("study %s%s: %d learnings, %d evaluations, %d recorded; directory %s", name, " (quick)" if quick else "",
+             len(plan.learnings), len(plan.evaluations), bar.jobs_done, out)
+    step = (lambda job, result: bar(weight[job.key])) if progress is not False else False
+    try:
+        learned = run_jobs(plan.learnings, out, workers=workers, scheduler=scheduler, progress=step,
+                           description=f"{name}: learnings")
+        eval_jobs, skipped = materialise(plan.evaluations, learned)
+        for key in skipped:
+            bar(weight[key])
+        evaluated = run_jobs(eval_jobs, out, workers=workers, scheduler=scheduler, progress=step,
+                             description=f"{name}: evaluations")
+    finally:
+        bar.close()
+    from hyq_cosim.studies.seed_report import write_reports
+    records = {**learned, **evaluated}
+    return write_reports(name, out, budget, records, skipped)
+
+
+def resume_study(out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
+                 progress=True) -> StudyResult:
+    """Continue the study in ``out`` (its ``study.json`` says which) to the result it would have had."""
+    path = Path(out) / STUDY_FILE
+    if not path.exists():
+        raise ValueError(f"resume {out}: no {STUDY_FILE} there; not a study directory")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        raise ValueError(f"{path}: not valid JSON; not a study directory") from None
+    if data.get("format") != STUDY_FORMAT or data.get("version") != STUDY_VERSION:
+        raise ValueError(f"{path}: not a {STUDY_FORMAT!r} version {STUDY_VERSION} record")
+    return run_study(data["name"], out=out, workers=workers, scheduler=scheduler, quick=bool(data["quick"]),
+                     progress=progress)
+
+
+def finite(x):
+    """JSON-safe: NaN and infinities as None."""
+    return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
