@@ -15,7 +15,10 @@ Dead bands follow the seed's wording "values below are ignored": a value under i
 value above it contributes in full. Energy (ours): the seed writes r_e with Σ|ω τ| / (m v*) but gives its
 dead band as 70 J/m; per unit mass HyQ's trot needs only ~2 J/(kg m), so every rollout would fall below
 the band and r_e would vanish. We keep the band's units, Σ|ω τ| / v* in J/m (a 0.5 m/s trot: ~200 J/m);
-``CostWeights.energy_per_mass = True`` restores the literal formula. The seed sums r per controller time step; we sample the signals at the
+``CostWeights.energy_per_mass = True`` restores the literal formula. ``CostWeights.energy = "hydraulic"``
+(ours) scores the power drawn from the supply instead, Σ_j (p_s Q_s − p_t Q_r) / v* (the recorded
+``RolloutSignals.hydraulic_power``), with the same weight and the dead band in the same units, J/m: a
+valve-controlled robot pays for flow at supply pressure, not for the work the actuators deliver. The seed sums r per controller time step; we sample the signals at the
 controller period (``CostWeights.sample_period``, default 4 ms = 250 Hz) so R does not depend on the
 simulator's step.
 """
@@ -24,6 +27,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+
+ENERGY_SOURCES = ("mechanical", "hydraulic")
 
 
 @dataclass(frozen=True)
@@ -43,6 +49,11 @@ class CostWeights:
     energy_per_mass: bool = False      # divide r_e by the mass as the seed's formula (see module doc)
     discard_time: float = 2.0          # s of acceleration phase dropped before scoring (ours)
     sample_period: float = 0.004       # s, the controller period the running cost is summed at
+    energy: str = "mechanical"         # r_e from Σ|ω τ| ("mechanical") or from the supply's power ("hydraulic")
+
+    def __post_init__(self):
+        if self.energy not in ENERGY_SOURCES:
+            raise ValueError(f"energy = {self.energy!r}: use one of {', '.join(ENERGY_SOURCES)}")
 
 
 @dataclass
@@ -63,6 +74,7 @@ class RolloutSignals:
     mass: float
     desired_speed: float
     failed: bool = False
+    hydraulic_power: np.ndarray | None = None   # (n, 12) W, p_s Q_s - p_t Q_r per joint (energy = "hydraulic")
 
 
 @dataclass
@@ -96,7 +108,7 @@ def running_cost_per_sample(sig: RolloutSignals, w: CostWeights = CostWeights())
     if not v_des > 0:
         raise ValueError(f"desired_speed = {v_des} must be > 0 m/s")
     speed_err = np.abs(1.0 - sig.forward_velocity / v_des)
-    power = np.abs(sig.joint_velocities * sig.joint_torques).sum(axis=1)
+    power = energy_power(sig, w)
     energy = power / v_des / (sig.mass if w.energy_per_mass else 1.0)   # J/m (or J/(kg m))
     dist = np.minimum(sig.joint_upper - sig.joint_angles, sig.joint_angles - sig.joint_lower)
     lim = np.exp(-(w.u_lim * dist) ** 2).sum(axis=1)
@@ -109,6 +121,24 @@ def running_cost_per_sample(sig: RolloutSignals, w: CostWeights = CostWeights())
         "r_tau": w.w_tau * tau,
         "r_ft": w.w_ft * _band(foot_err, w.band_foot).sum(axis=1),
     }
+
+
+def energy_power(sig: RolloutSignals, w: CostWeights = CostWeights()) -> np.ndarray:
+    """The power r_e scores, per sample [W]: Σ_j |ω_j τ_j| (mechanical) or Σ_j (p_s Q_s − p_t Q_r)_j
+    (hydraulic: drawn from the supply; negative where a chamber pushes oil back into it)."""
+    if w.energy == "mechanical":
+        return np.abs(sig.joint_velocities * sig.joint_torques).sum(axis=1)
+    p = sig.hydraulic_power
+    if p is None:
+        raise ValueError('energy = "hydraulic" needs RolloutSignals.hydraulic_power (n, joints) [W]')
+    p = np.asarray(p, float)
+    if p.shape != sig.joint_velocities.shape:
+        raise ValueError(f"hydraulic_power has shape {p.shape}; need {sig.joint_velocities.shape} (samples, joints)")
+    if not np.isfinite(p).all():
+        bad = sorted(set(np.flatnonzero(~np.isfinite(p).all(axis=0)).tolist()))
+        raise ValueError(f'energy = "hydraulic": hydraulic_power is not finite for joint(s) {bad} (no hydraulic '
+                         'supply there: an ideal or electric actuator); use energy = "mechanical" for such a set')
+    return p.sum(axis=1)
 
 
 def terminal_trunk_motion(cop: np.ndarray, com: np.ndarray, w: CostWeights = CostWeights()) -> float:

@@ -49,6 +49,8 @@ def parse_args(argv):
                     "(default 1 flat, 3 stochastic)")
     ap.add_argument("--heldout-terrains", type=int, default=5, help="unseen terrains of the final comparison "
                     "(stochastic scenarios; default 5)")
+    ap.add_argument("--energy", default="mechanical", help="the cost's energy term: mechanical (sum |w tau|, the "
+                    "seed's; default) or hydraulic (power drawn from the supply, p_s Q_s - p_t Q_r)")
     ap.add_argument("--out", default=None, help="run directory (default runs/learn-<scenario>-<algorithm>-<seed>)")
     ap.add_argument("--resume", default=None, help="continue the run in this directory from its checkpoint")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -73,7 +75,8 @@ def main(argv=None) -> int:
                                       rollout_duration=args.rollout_duration, terrain_noise=args.terrain_noise,
                                       elite_handling=args.elite_handling,
                                       validation_terrains=args.validation_terrains,
-                                      heldout_terrains=args.heldout_terrains, out=args.out, progress=progress,
+                                      heldout_terrains=args.heldout_terrains, energy=args.energy, out=args.out,
+                                      progress=progress,
                                       rollout=evaluate_rollout)
         except ValueError as exc:
             return error(str(exc))

@@ -31,7 +31,23 @@ def signals(rec: Recorder, sim, desired_speed: float, failed: bool, every: int =
         joint_torques=rec["tau"][sl], joint_angles=rec["q"][sl], foot_positions=rec["feet_base"][sl],
         foot_positions_desired=rec["feet_des"][sl], cop=rec["cop"][sl], com=rec["com"][sl],
         joint_lower=sim.robot.joint_lower, joint_upper=sim.robot.joint_upper,
-        torque_limits=sim.robot.joint_effort, mass=sim.mass, desired_speed=desired_speed, failed=failed)
+        torque_limits=sim.robot.joint_effort, mass=sim.mass, desired_speed=desired_speed, failed=failed,
+        hydraulic_power=rec["hydraulic_power"][sl])
+
+
+def check_energy_source(scenario, energy: str) -> None:
+    """``energy = "hydraulic"`` scores the supply's power: refuse, before any rollout, an actuator set that
+    has no hydraulic supply on every joint (ideal torque sources, an electric HAA)."""
+    if energy != "hydraulic":
+        return
+    from actuators.sets import ActuatorSet
+    from hyq_cosim.cosim.master import joint_infos
+    from hyq_cosim.robot.description import load_hyq
+    with ActuatorSet(scenario.actuators, joint_infos(load_hyq())) as s:
+        missing = [j.name for j, p in zip(s.joints, s.supply_pressure) if not np.isfinite(p)]
+    if missing:
+        raise ValueError(f'energy = "hydraulic": actuator set {scenario.actuators!r} has no hydraulic supply on '
+                         f'{", ".join(missing)}; learn with energy = "mechanical" or a fully hydraulic set')
 
 
 def failed_result(seed: int, status: str, traceback_text: str = "") -> dict:

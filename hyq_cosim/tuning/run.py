@@ -24,11 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from controllers.rcf import GROUPS, LEARNING_VARIABLES, bounds, params_to_dict
-from learning.cost import CostWeights
+from learning.cost import ENERGY_SOURCES, CostWeights
 
 from hyq_cosim.cosim.run import check_out_dir
 from hyq_cosim.cosim.scenario import Scenario, load_scenario, scenario_dict, scenario_from_dict, write_params
-from hyq_cosim.tuning.evaluate import evaluate_rollout
+from hyq_cosim.tuning.evaluate import check_energy_source, evaluate_rollout
 from hyq_cosim.tuning.runner import RolloutRunner
 
 log = logging.getLogger(__name__)
@@ -80,6 +80,7 @@ class LearnConfig:
     elite_handling: str = "auto"        # "best-ever" (the seed's), "reevaluate" or "ageing"
     validation_terrains: int | None = None   # fixed terrains of the learning curve (auto: 1 flat, 3 stochastic)
     heldout_terrains: int = 5           # unseen terrains of the final comparison (stochastic scenarios)
+    energy: str = "mechanical"          # the cost's r_e: Σ|ω τ| or the supply's power (learning.cost)
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -108,6 +109,8 @@ class LearnConfig:
             n = getattr(self, name)
             if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
                 raise ValueError(f"{name} = {n!r}: need an integer of at least 1")
+        if self.energy not in ENERGY_SOURCES:
+            raise ValueError(f"energy = {self.energy!r}: use one of {', '.join(ENERGY_SOURCES)}")
         if self.algorithm == "cma-es" and self.elite_handling not in ("auto", "best-ever"):
             raise ValueError(f"elite_handling = {self.elite_handling!r}: CMA-ES keeps no elites (every generation "
                              "is ranked afresh); use auto")
@@ -347,7 +350,7 @@ class LearningRun:
             "seed": c.seed, "rollouts": self.rollouts, "updates": len(self.history) - 1,
             "exploration_time_s": self.exploration_time, "wall_s": self.wall_before,
             "terrain_noise": c.terrain_noise, "elite_handling": c.elite_handling,
-            "validation_terrains": c.validation_terrains, "evaluation_terrain_seeds": seeds,
+            "validation_terrains": c.validation_terrains, "evaluation_terrain_seeds": seeds, "energy": c.energy,
             **_comparison(base, lrn),
             "baseline_terms": _mean_terms(base), "learned_terms": _mean_terms(lrn),
             "converged": bool(self.opt.converged), "learned_status": lrn[0]["status"],
@@ -404,6 +407,9 @@ class _ProgressBar:
 
 
 def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, progress: bool, rollout) -> LearnResult:
+    if run.config.energy != "mechanical":      # the default passes no weights: bit-identical to before
+        from functools import partial
+        rollout = partial(rollout, weights=CostWeights(energy=run.config.energy))
     bar = _ProgressBar(run) if progress else None
     try:
         with RolloutRunner(rollout, workers or os.cpu_count() or 1, scheduler) as runner:
@@ -419,8 +425,8 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
           init: str = "baseline", seed: int = 1, workers: int | None = None, scheduler: str | None = None,
           max_rollouts: int = 120, max_time: float | None = None, tol: float = 1e-2,
           rollout_duration: float | None = None, terrain_noise: str = "auto", elite_handling: str = "auto",
-          validation_terrains: int | None = None, heldout_terrains: int = 5, out: str | Path | None = None,
-          progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
+          validation_terrains: int | None = None, heldout_terrains: int = 5, energy: str = "mechanical",
+          out: str | Path | None = None, progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
     """Learn gait parameters, swing impedance and trunk gains on a scenario; see the module docstring.
 
     ``workers``: local processes (default: all cores); ``scheduler``: a Dask scheduler address instead.
@@ -429,10 +435,13 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     the co-simulated rollout (for analytic studies and tests; it must be picklable for a pool).
     Terrain noise (stochastic scenarios): ``terrain_noise``, ``elite_handling``, ``validation_terrains`` and
     ``heldout_terrains`` (see :meth:`LearnConfig.resolved`; ``auto`` keeps flat runs the seed's PI²).
+    ``energy``: the cost's r_e from Σ|ω τ| (``"mechanical"``, the seed's) or from the hydraulic power drawn
+    from the supply (``"hydraulic"``, needs a supply on every joint; a custom ``rollout`` then receives
+    ``weights=CostWeights(energy="hydraulic")``).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
-                         terrain_noise, elite_handling, validation_terrains, heldout_terrains)
+                         terrain_noise, elite_handling, validation_terrains, heldout_terrains, energy)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
@@ -443,6 +452,7 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
         scen = scen.with_overrides(duration=rollout_duration)
     from hyq_cosim.cosim.controller import hyq_rcf
     hyq_rcf().check_params(scen.baseline)
+    check_energy_source(scen, energy)
     out = Path(out or f"runs/learn-{scen.name}-{algorithm}-{seed}")
     if (out / CHECKPOINT).exists():
         raise ValueError(f"out = {out} already holds a learning run; resume it or choose another directory")
