@@ -4,7 +4,11 @@
 - mechanical cost of transport: sum_j int |w_j tau_j| dt / (m g d);
 - hydraulic cost of transport: int sum_j (p_s Q_s - p_t Q_r) dt / (m g d);
 - speed-tracking error |1 - v/v*|, foot-tracking error (base frame), variance of the horizontal
-  CoP-CoM distance (the seed's trunk-motion estimator), joint-limit and torque margins, per-cycle values.
+  CoP-CoM distance (the seed's trunk-motion estimator), joint-limit and torque margins, per-cycle values;
+- torque tracking: RMS of tau - tau_ref over all joints (absolute, and relative to the RMS of tau_ref);
+- over the joints with a hydraulic supply: the highest and lowest chamber pressure, the share of chamber
+  samples at or below 10 kPa (cavitating) and the valve saturation, the share of samples with the spool at
+  its stops (|xv| >= 0.99).
 """
 from __future__ import annotations
 
@@ -13,6 +17,9 @@ import math
 import numpy as np
 
 from hyq_cosim.cosim.master import Recorder
+
+VALVE_SATURATED = 0.99      # |xv| at or above: the spool at its stops
+CAVITATING = 1e4            # Pa: a chamber at or below (the actuator models clamp pressures at 0)
 
 
 def forward_velocity(rec: Recorder) -> np.ndarray:
@@ -41,6 +48,16 @@ def run_metrics(rec: Recorder, mass: float, desired_speed: float, discard_time: 
     margin = np.minimum(q - lo, hi - q)
     foot_err = np.linalg.norm(rec["feet_base"][keep] - rec["feet_des"][keep], axis=2)
     cop, com = rec["cop"][keep], rec["com"][keep]
+    tau_ref = rec["tau_ref"][keep]
+    torque_rms = float(np.sqrt(np.mean((rec["tau"][keep] - tau_ref) ** 2)))
+    hydraulic = np.isfinite(hyd_power).all(axis=0)        # joints with a supply (not ideal / electric)
+    if hydraulic.any():
+        pressures = np.concatenate([rec["p_A"][keep][:, hydraulic], rec["p_B"][keep][:, hydraulic]], axis=1)
+        p_max, p_min = float(pressures.max()), float(pressures.min())
+        saturation = float(np.mean(np.abs(rec["xv"][keep][:, hydraulic]) >= VALVE_SATURATED))
+        cavitation = float(np.mean(pressures <= CAVITATING))
+    else:
+        p_max = p_min = saturation = cavitation = math.nan
     dist = np.linalg.norm(cop[:, :2] - com[:, :2], axis=1)
     dist = dist[np.isfinite(dist)]
     out.update({
@@ -52,6 +69,12 @@ def run_metrics(rec: Recorder, mass: float, desired_speed: float, discard_time: 
         "cot_mech": mech / (weight * d_xy) if d_xy > 1e-3 else math.inf,
         "cot_hydraulic": hyd / (weight * d_xy) if d_xy > 1e-3 and math.isfinite(hyd) else math.nan,
         "foot_tracking_error_m": float(foot_err.mean()),
+        "torque_tracking_rms_Nm": torque_rms,
+        "torque_tracking_rel": torque_rms / float(np.sqrt(np.mean(tau_ref ** 2))) if np.any(tau_ref) else math.nan,
+        "max_chamber_pressure_Pa": p_max,
+        "min_chamber_pressure_Pa": p_min,
+        "valve_saturation_fraction": saturation,
+        "cavitation_fraction": cavitation,
         "cop_com_distance_variance_m2": float(np.var(dist)) if dist.size > 1 else math.nan,
         "min_joint_limit_margin_rad": float(margin.min()),
         "max_commanded_torque_ratio": float((np.abs(rec["tau_ref"][keep]) / torque_limit).max()),

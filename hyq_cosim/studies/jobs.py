@@ -17,6 +17,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from hyq_cosim.tuning.runner import RolloutRunner
 
 log = logging.getLogger(__name__)
@@ -24,14 +26,18 @@ log = logging.getLogger(__name__)
 KINDS = ("simulate", "learn")
 SUMMARY_KEYS = ("status", "cause", "mean_speed_mps", "speed_tracking_error", "cot_mech", "cot_hydraulic",
                 "foot_tracking_error_m", "cop_com_distance_variance_m2", "max_torque_Nm", "duration_s", "wall_s",
-                "realtime_factor")
+                "realtime_factor", "torque_tracking_rms_Nm", "torque_tracking_rel", "max_chamber_pressure_Pa",
+                "min_chamber_pressure_Pa", "cavitation_fraction", "valve_saturation_fraction")
 
 
 @dataclass(frozen=True)
 class Job:
+    """``save``: signals of a simulation's recording (``"t"``, ``"tau"``, ... see ``Recorder.SHAPES``) to
+    keep as ``out/recordings/<key>.npz``; its path is the result's ``recording``."""
     key: str
     kind: str
     kwargs: dict = field(default_factory=dict)
+    save: tuple[str, ...] = ()
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -48,6 +54,11 @@ def run_job(job: Job, out: str) -> dict:
             result = simulate(**job.kwargs, record=True)
             data = {k: result.summary.get(k) for k in SUMMARY_KEYS}
             data["cycles"] = result.summary.get("cycles", [])
+            if job.save:
+                path = Path(out) / "recordings" / f"{job.key}.npz"
+                path.parent.mkdir(parents=True, exist_ok=True)
+                np.savez(path, **{name: result.recording[name] for name in job.save})
+                data["recording"] = str(path)
         else:
             from hyq_cosim.tuning.run import CHECKPOINT, learn, resume
             run_dir = Path(out) / "learn" / job.key
