@@ -16,6 +16,7 @@ exchanged signal is held over the step (zero-order hold).
 from __future__ import annotations
 
 import ctypes
+import json
 import math
 import tomllib
 from dataclasses import dataclass
@@ -110,6 +111,78 @@ def load_set_spec(name_or_path: str | Path) -> tuple[dict, Path]:
         return tomllib.loads(path.read_text()), path.parent
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"actuator set {path}: not valid TOML ({exc})") from None
+
+
+def derive_set(base: str | Path, parameters: dict[str, dict], path: str | Path, description: str | None = None) -> Path:
+    """Write a variant of the set ``base`` to ``path``: ``parameters`` maps a role to parameter values set in
+    every group of the set that has that role (``{"cylinder": {"p_s": 12e6}}``), over the base's own values.
+
+    A role no group has, or a non-finite value, is an error (a typo would otherwise leave the base as it
+    is). File references of the base (third-party FMUs, port maps) are made absolute, so the variant loads
+    from anywhere. Returns ``path``."""
+    spec, base_dir = load_set_spec(base)
+    from fmus.registry import model_names
+    builtin = set(model_names())
+    groups = spec.get("group", [])
+    present = {role for g in groups for role in g if role in ROLES}
+    unknown = set(parameters) - present
+    if unknown:
+        raise ValueError(f"derive_set from {base}: role(s) {sorted(unknown)} are in no group of the set; "
+                         f"its roles: {', '.join(sorted(present))}")
+    for role, values in parameters.items():
+        for key, value in values.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"derive_set from {base}: {role}.{key} = {value!r} must be a finite number")
+    for g in groups:
+        for role in ROLES:
+            if role not in g:
+                continue
+            r = g[role]
+            if role in parameters:
+                r["parameters"] = {**r.get("parameters", {}), **parameters[role]}
+            if r.get("fmu") not in builtin and "fmu" in r and not Path(r["fmu"]).is_absolute():
+                r["fmu"] = str((base_dir / r["fmu"]).resolve())
+            if "port_map" in r and not Path(r["port_map"]).is_absolute():
+                r["port_map"] = str((base_dir / r["port_map"]).resolve())
+    if description is not None:
+        spec["description"] = description
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(_set_toml(spec))
+    return path
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        if not math.isfinite(v):
+            raise ValueError(f"{v!r}: TOML sets hold finite numbers only")
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)                      # a TOML basic string
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise ValueError(f"{v!r} ({type(v).__name__}) has no place in an actuator set")
+
+
+def _toml_key(k: str) -> str:
+    return k if k and all(c.isalnum() or c in "_-" for c in k) else json.dumps(k)
+
+
+def _set_toml(spec: dict) -> str:
+    """An actuator-set spec (top-level values, ``[[group]]`` with role tables) as TOML."""
+    lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in spec.items() if k != "group"]
+    for g in spec.get("group", []):
+        lines += ["", "[[group]]"] + [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in g.items()
+                                      if not isinstance(v, dict)]
+        for k, v in g.items():
+            if isinstance(v, dict):
+                lines += ["", f"[group.{_toml_key(k)}]"] + [f"{_toml_key(kk)} = {_toml_value(vv)}"
+                                                           for kk, vv in v.items()]
+    return "\n".join(lines) + "\n"
 
 
 class ActuatorSet:

@@ -131,7 +131,7 @@ def test_builtin_fmu_in_the_wrong_role_is_refused(tmp_path):
 
 
 def test_bad_set_files_are_clear_errors(tmp_path):
-    with pytest.raises(ValueError, match="shipped sets: hydraulic, ideal"):
+    with pytest.raises(ValueError, match="shipped sets: " + ", ".join(available_sets())):
         ActuatorSet("pneumatic", HYQ_JOINTS)
     p = tmp_path / "bad.toml"
     p.write_text('[[group]]\nname = "g"\njoints = ["haa"]\n[group.joint_controller]\nfmu = "joint_controller"\n')

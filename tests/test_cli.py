@@ -4,6 +4,7 @@ import sys
 
 import pytest
 
+from actuators.sets import available_sets
 from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.commands.simulate import main
 
@@ -28,7 +29,7 @@ def test_simulate_writes_summary_and_figures(tmp_path):
     (["--gait", "stand", "--step-size", "-0.001"], "--step-size"),
     (["--terrain", "flat"], "apply to the --gait test gaits"),
     (["--scenario", "mars-0.5"], "shipped: cobblestones-0.3"),
-    (["--actuators", "pneumatic"], "hydraulic, ideal"),
+    (["--actuators", "pneumatic"], ", ".join(available_sets())),      # every shipped set named
 ])
 def test_bad_arguments_are_clear_errors(args, message, capsys):
     assert main(args) == 2
