@@ -1,6 +1,7 @@
 """Actuator sets: which FMU fills which role for which joints, stepped together in one native call.
 
-A set is a TOML file (shipped: ``actuators/sets/hydraulic.toml`` and ``ideal.toml``) with one
+A set is a TOML file (shipped: ``actuators/sets/*.toml``, from ``ideal`` to ``hydraulic``; variants with
+other parameters through :func:`derive_set`) with one
 ``[[group]]`` per kind of joint. A group's roles decide its chain:
 
 - ``joint_controller`` -> ``valve`` -> ``cylinder`` (with HyQ's linkage: q -> piston x, v; tau = F dc/dq)

@@ -81,6 +81,7 @@ class LearnConfig:
     validation_terrains: int | None = None   # fixed terrains of the learning curve (auto: 1 flat, 3 stochastic)
     heldout_terrains: int = 5           # unseen terrains of the final comparison (stochastic scenarios)
     energy: str = "mechanical"          # the cost's r_e: Σ|ω τ| or the supply's power (learning.cost)
+    energy_weight: float | None = None  # w_e of r_e (None: CostWeights' 1e-4, the seed's)
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -111,6 +112,9 @@ class LearnConfig:
                 raise ValueError(f"{name} = {n!r}: need an integer of at least 1")
         if self.energy not in ENERGY_SOURCES:
             raise ValueError(f"energy = {self.energy!r}: use one of {', '.join(ENERGY_SOURCES)}")
+        if self.energy_weight is not None and not (isinstance(self.energy_weight, (int, float))
+                                                   and math.isfinite(self.energy_weight) and self.energy_weight > 0):
+            raise ValueError(f"energy_weight = {self.energy_weight!r}: must be a number > 0 (or None for the seed's)")
         if self.algorithm == "cma-es" and self.elite_handling not in ("auto", "best-ever"):
             raise ValueError(f"elite_handling = {self.elite_handling!r}: CMA-ES keeps no elites (every generation "
                              "is ranked afresh); use auto")
@@ -351,6 +355,7 @@ class LearningRun:
             "exploration_time_s": self.exploration_time, "wall_s": self.wall_before,
             "terrain_noise": c.terrain_noise, "elite_handling": c.elite_handling,
             "validation_terrains": c.validation_terrains, "evaluation_terrain_seeds": seeds, "energy": c.energy,
+            "energy_weight": c.energy_weight if c.energy_weight is not None else CostWeights().w_e,
             **_comparison(base, lrn),
             "baseline_terms": _mean_terms(base), "learned_terms": _mean_terms(lrn),
             "converged": bool(self.opt.converged), "learned_status": lrn[0]["status"],
@@ -407,9 +412,11 @@ class _ProgressBar:
 
 
 def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, progress: bool, rollout) -> LearnResult:
-    if run.config.energy != "mechanical":      # the default passes no weights: bit-identical to before
+    c = run.config
+    if c.energy != "mechanical" or c.energy_weight is not None:   # the default passes no weights, as before
         from functools import partial
-        rollout = partial(rollout, weights=CostWeights(energy=run.config.energy))
+        rollout = partial(rollout, weights=CostWeights(energy=c.energy, **(
+            {"w_e": float(c.energy_weight)} if c.energy_weight is not None else {})))
     bar = _ProgressBar(run) if progress else None
     try:
         with RolloutRunner(rollout, workers or os.cpu_count() or 1, scheduler) as runner:
@@ -426,7 +433,8 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
           max_rollouts: int = 120, max_time: float | None = None, tol: float = 1e-2,
           rollout_duration: float | None = None, terrain_noise: str = "auto", elite_handling: str = "auto",
           validation_terrains: int | None = None, heldout_terrains: int = 5, energy: str = "mechanical",
-          out: str | Path | None = None, progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
+          energy_weight: float | None = None, out: str | Path | None = None, progress: bool = True,
+          rollout=evaluate_rollout) -> LearnResult:
     """Learn gait parameters, swing impedance and trunk gains on a scenario; see the module docstring.
 
     ``workers``: local processes (default: all cores); ``scheduler``: a Dask scheduler address instead.
@@ -437,11 +445,13 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     ``heldout_terrains`` (see :meth:`LearnConfig.resolved`; ``auto`` keeps flat runs the seed's PI²).
     ``energy``: the cost's r_e from Σ|ω τ| (``"mechanical"``, the seed's) or from the hydraulic power drawn
     from the supply (``"hydraulic"``, needs a supply on every joint; a custom ``rollout`` then receives
-    ``weights=CostWeights(energy="hydraulic")``).
+    ``weights=CostWeights(energy="hydraulic")``); ``energy_weight`` replaces r_e's weight w_e (the
+    supply's power is ~13x the mechanical for HyQ's trot: with the seed's w_e it dominates the cost).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
-                         terrain_noise, elite_handling, validation_terrains, heldout_terrains, energy)
+                         terrain_noise, elite_handling, validation_terrains, heldout_terrains, energy,
+                         energy_weight)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
