@@ -13,15 +13,17 @@ Sub-packages: ``robot`` (URDF, description, the robot spec), ``multibody`` (the 
 kernel, terrain), ``cosim`` (master, scenarios, runs, metrics), ``tuning`` (learning runs), ``trials``
 (CAN trials and rehearsals), ``figures``, ``commands``. See docs/api.md.
 """
+from controllers.rcf import Params
+
 from hyq_cosim.cosim.master import CoSimulation
 from hyq_cosim.cosim.run import SimulationResult, simulate
 from hyq_cosim.cosim.scenario import Scenario, available_scenarios, load_params, load_scenario, write_params
 from hyq_cosim.robot.description import load_hyq
 from hyq_cosim.robot.spec import FailureCriteria, RunStatus
 from hyq_cosim.trials.trial import TrialResult, rehearse, trial
-from hyq_cosim.tuning.run import CheckpointError, LearnedParams, LearnResult, learn, resume
+from hyq_cosim.tuning.run import CheckpointError, LearnResult, learn, resume
 
 __version__ = "0.2.0"
 __all__ = ["CoSimulation", "SimulationResult", "simulate", "Scenario", "available_scenarios", "load_params",
            "load_scenario", "write_params", "load_hyq", "FailureCriteria", "RunStatus", "CheckpointError",
-           "LearnedParams", "LearnResult", "learn", "resume", "TrialResult", "rehearse", "trial"]
+           "Params", "LearnResult", "learn", "resume", "TrialResult", "rehearse", "trial"]

@@ -30,6 +30,10 @@ import numpy as np
 
 
 ENERGY_SOURCES = ("mechanical", "hydraulic")
+# r_e's metre: at the desired speed, Σ|ω τ| / v* (the seed's), or the one actually travelled, Σ|ω τ| / v̄
+# with v̄ the rollout's mean forward speed over the scored part (a true cost of transport: walking slower
+# than desired then saves no energy per metre, it only costs speed)
+ENERGY_PER = ("desired", "travelled")
 
 
 @dataclass(frozen=True)
@@ -50,10 +54,13 @@ class CostWeights:
     discard_time: float = 2.0          # s of acceleration phase dropped before scoring (ours)
     sample_period: float = 0.004       # s, the controller period the running cost is summed at
     energy: str = "mechanical"         # r_e from Σ|ω τ| ("mechanical") or from the supply's power ("hydraulic")
+    energy_per: str = "desired"        # r_e per metre at the desired speed (the seed's) or "travelled"
 
     def __post_init__(self):
         if self.energy not in ENERGY_SOURCES:
             raise ValueError(f"energy = {self.energy!r}: use one of {', '.join(ENERGY_SOURCES)}")
+        if self.energy_per not in ENERGY_PER:
+            raise ValueError(f"energy_per = {self.energy_per!r}: use one of {', '.join(ENERGY_PER)}")
 
 
 @dataclass
@@ -109,7 +116,7 @@ def running_cost_per_sample(sig: RolloutSignals, w: CostWeights = CostWeights())
         raise ValueError(f"desired_speed = {v_des} must be > 0 m/s")
     speed_err = np.abs(1.0 - sig.forward_velocity / v_des)
     power = energy_power(sig, w)
-    energy = power / v_des / (sig.mass if w.energy_per_mass else 1.0)   # J/m (or J/(kg m))
+    energy = power / metre_speed(sig, w) / (sig.mass if w.energy_per_mass else 1.0)   # J/m (or J/(kg m))
     dist = np.minimum(sig.joint_upper - sig.joint_angles, sig.joint_angles - sig.joint_lower)
     lim = np.exp(-(w.u_lim * dist) ** 2).sum(axis=1)
     tau = np.abs(1.0 - (sig.torque_limits - np.abs(sig.joint_torques)) / sig.torque_limits).sum(axis=1)
@@ -121,6 +128,17 @@ def running_cost_per_sample(sig: RolloutSignals, w: CostWeights = CostWeights())
         "r_tau": w.w_tau * tau,
         "r_ft": w.w_ft * _band(foot_err, w.band_foot).sum(axis=1),
     }
+
+
+def metre_speed(sig: RolloutSignals, w: CostWeights = CostWeights()) -> float:
+    """The speed that turns r_e's power into energy per metre: v* (``energy_per="desired"``) or the
+    rollout's mean forward speed over the scored samples (``"travelled"``; at least 0.1 v*, so a robot
+    that stands still is scored as very expensive rather than infinitely so)."""
+    if w.energy_per == "desired":
+        return sig.desired_speed
+    keep = sig.t >= w.discard_time
+    v = float(np.mean(sig.forward_velocity[keep])) if keep.any() else sig.desired_speed
+    return max(v, 0.1 * sig.desired_speed)
 
 
 def energy_power(sig: RolloutSignals, w: CostWeights = CostWeights()) -> np.ndarray:

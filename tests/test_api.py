@@ -200,7 +200,9 @@ def test_a_corrupt_or_foreign_checkpoint_is_a_clear_error(tmp_path, content, mes
 
 
 def test_learned_params_have_a_named_view():
-    p = hyq_cosim.LearnedParams(hyq_cosim.load_scenario("flat-0.5").baseline)
-    assert p.step_frequency == p[2] and p.duty_factor == p[3]
-    with pytest.raises(AttributeError, match="step_frequency"):
+    p = hyq_cosim.Params(hyq_cosim.load_scenario("flat-0.5").baseline.copy())
+    assert p.step_frequency == p.values[2] and p.duty_factor == p.values[3]
+    p.duty_factor = 0.6
+    assert p.values[3] == 0.6
+    with pytest.raises(AttributeError):
         p.stride_frequency

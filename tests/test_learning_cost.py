@@ -41,6 +41,27 @@ def test_energy_term_with_dead_band():
     assert rollout_cost(signals(n, joint_velocities=om, joint_torques=tq), literal).r_e == 0.0
 
 
+def test_energy_per_metre_travelled_does_not_reward_walking_slower():
+    n = 50
+    om, tq = np.zeros((n, 12)), np.zeros((n, 12))
+    om[:, 0], tq[:, 0] = 4.0, 20.0           # 80 W
+    per_desired = CostWeights(discard_time=0.0)
+    per_travelled = CostWeights(discard_time=0.0, energy_per="travelled")
+    at_speed = signals(n, v=0.5, joint_velocities=om, joint_torques=tq)
+    slower = signals(n, v=0.4, joint_velocities=om, joint_torques=tq)
+    # at the desired speed the two metres agree: 80 / 0.5 = 160 J/m
+    assert rollout_cost(at_speed, per_travelled).r_e == pytest.approx(rollout_cost(at_speed, per_desired).r_e)
+    assert rollout_cost(at_speed, per_travelled).r_e == pytest.approx(n * 1e-4 * 160.0)
+    # 20 % slower with the same power: the seed's metre sees no change, the travelled one 80 / 0.4 = 200 J/m
+    assert rollout_cost(slower, per_desired).r_e == pytest.approx(n * 1e-4 * 160.0)
+    assert rollout_cost(slower, per_travelled).r_e == pytest.approx(n * 1e-4 * 200.0)
+    # standing still is expensive, not infinite: the metre is at least 0.1 v*
+    still = signals(n, v=0.0, joint_velocities=om, joint_torques=tq)
+    assert rollout_cost(still, per_travelled).r_e == pytest.approx(n * 1e-4 * 80.0 / 0.05)
+    with pytest.raises(ValueError, match="energy_per"):
+        CostWeights(energy_per="actual")
+
+
 def test_joint_limit_term():
     n = 10
     q = np.zeros((n, 12))

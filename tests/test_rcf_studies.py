@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from hyq_cosim.cosim.scenario import load_scenario
+from hyq_cosim.robot.spec import FailureCriteria
 from hyq_cosim.studies import gaitmap as gm
 from hyq_cosim.studies.contact import ContactTrace, detection_stats, record_contacts
 
@@ -63,6 +64,10 @@ def test_failure_classification():
     assert gm.classify(ok) == ()
     assert gm.classify({**ok, "status": "fell"}) == ("fall",)
     assert gm.classify({**ok, "min_joint_limit_margin_rad": -0.05}) == ("joint_limit",)
+    assert gm.classify({**ok, "status": "failed", "cause": "joint lf_hfe_joint at 1.3 rad, past its range"}) == \
+        ("joint_limit",)
+    assert gm.classify({**ok, "status": "failed", "cause": "RF foot slipped 0.061 m"}) == ("damage",)
+    assert gm.classify({**ok, "status": "error", "cause": "actuators: ..."}) == ("error",)
     assert gm.classify({**ok, "speed_tracking_error": 0.2}) == ("speed",)
     assert gm.classify({**ok, "speed_tracking_error": math.nan}) == ("speed",)   # no speed measured: failed
 
@@ -93,4 +98,4 @@ def test_table_i_gaits_trot_without_failure_within_15_percent_of_the_speed():
     for r in rows:
         assert r["status"] == "ok", r
         assert r["speed_tracking_error"] < 0.15, r
-        assert r["min_joint_limit_margin_rad"] > -gm.JOINT_LIMIT_TOLERANCE, r
+        assert r["min_joint_limit_margin_rad"] > -FailureCriteria().joint_range_margin, r

@@ -53,6 +53,8 @@ def parse_args(argv):
                     "exploration, not beside the next one (the seed's order; one worker idles meanwhile)")
     ap.add_argument("--energy", default="mechanical", help="the cost's energy term: mechanical (sum |w tau|, the "
                     "seed's; default) or hydraulic (power drawn from the supply, p_s Q_s - p_t Q_r)")
+    ap.add_argument("--energy-per", default="desired", help="r_e per metre at the desired speed (the seed's; "
+                    "default) or per metre travelled (walking slower then saves no energy per metre)")
     ap.add_argument("--out", default=None, help="run directory (default runs/learn-<scenario>-<algorithm>-<seed>)")
     ap.add_argument("--resume", default=None, help="continue the run in this directory from its checkpoint")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -78,7 +80,8 @@ def main(argv=None) -> int:
                                       elite_handling=args.elite_handling,
                                       validation_terrains=args.validation_terrains,
                                       heldout_terrains=args.heldout_terrains, overlap=not args.no_overlap,
-                                      energy=args.energy, out=args.out, progress=progress,
+                                      energy=args.energy, energy_per=args.energy_per, out=args.out,
+                                      progress=progress,
                                       rollout=evaluate_rollout)
         except ValueError as exc:
             return error(str(exc))

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.rcf import LEARNING_VARIABLES, params_to_dict
+from controllers.rcf import LEARNING_VARIABLES, Params, params_to_dict
 
 from hyq_cosim.cosim.master import CoSimulation, Recorder
 from hyq_cosim.cosim.metrics import run_metrics
@@ -27,7 +27,7 @@ from hyq_cosim.robot.spec import RunStatus
 
 log = logging.getLogger(__name__)
 
-STEP_FREQUENCY = [v.name for v in LEARNING_VARIABLES].index("step_frequency")
+STEP_FREQUENCY = Params.index("step_frequency")
 
 
 @dataclass

@@ -33,7 +33,7 @@ class ContactTrace:
 def record_contacts(scenario, duration: float | None = None, seed: int | None = None,
                     params=None) -> tuple[dict, ContactTrace]:
     """Run ``scenario`` (optionally shorter, another terrain seed, other params); summary and trace."""
-    from hyq_cosim.cosim.run import run_scenario
+    from hyq_cosim.cosim.run import simulate
 
     s = scenario.with_overrides(duration=duration, seed=seed, params=params)
     if duration is not None:
@@ -51,7 +51,8 @@ def record_contacts(scenario, duration: float | None = None, seed: int | None = 
         ev[i] = c.t[0]
         return False
 
-    summary, rec, _ = run_scenario(s, stop=stop, on_start=on_start)
+    result = simulate(s, stop=stop, on_start=on_start)
+    summary, rec = result.summary, result.recording
     m = rec.size
     return summary, ContactTrace(rec["t"].copy(), rec["in_contact"].copy(), det[:m].copy(), ev[:m].copy())
 

@@ -8,7 +8,9 @@ is outside the admissible region, is ``unreachable`` and not run.
 
 Failures of a run cell (any of them makes the cell fail):
 - ``fall``: the run did not end "ok" (fell, or a component error);
-- ``joint_limit``: a joint went past its range by more than :data:`JOINT_LIMIT_TOLERANCE`;
+- ``joint_limit``: a joint went past its range by more than the robot spec's margin
+  (:class:`~hyq_cosim.robot.spec.FailureCriteria`, the one failure criterion of every run);
+- ``damage``: another failure of that criterion (a flipped knee, a slipping foot); ``error``: a component failed;
 - ``speed``: the mean speed misses the desired one by more than :data:`SPEED_TOLERANCE`.
 
 Cells run in parallel in a process pool that is always shut down (also on an exception or Ctrl-C:
@@ -19,10 +21,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
-import multiprocessing as mp
-import signal
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -30,11 +29,13 @@ import numpy as np
 
 from controllers.rcf import ParameterError, params_from_dict, params_to_dict
 
+from hyq_cosim.robot.spec import FailureCriteria
+from hyq_cosim.tuning.runner import RolloutRunner
+
 log = logging.getLogger(__name__)
 
 SPEED_TOLERANCE = 0.15            # |1 - v / v*| above this: the cell fails on speed
-JOINT_LIMIT_TOLERANCE = 0.02      # rad past a joint's range (into the stop): the cell fails
-FAILURES = ("fall", "joint_limit", "speed")
+FAILURES = ("fall", "joint_limit", "damage", "error", "speed")
 
 
 @dataclass(frozen=True)
@@ -95,9 +96,16 @@ def cell_params(scenario, duty: float, freq: float, height: float | None) -> np.
 
 def classify(summary: dict) -> tuple[str, ...]:
     failures = []
-    if summary["status"] != "ok":
+    status = summary["status"]
+    if status == "fell":
         failures.append("fall")
-    if not summary.get("min_joint_limit_margin_rad", math.nan) >= -JOINT_LIMIT_TOLERANCE:
+    elif status == "failed":
+        failures.append("joint_limit" if "past its range" in summary.get("cause", "") else "damage")
+    elif status != "ok":
+        failures.append("error")
+    # the run checks at 250 Hz; the recording's 1 kHz minimum also catches a shorter excursion
+    margin = FailureCriteria().joint_range_margin
+    if "joint_limit" not in failures and not summary.get("min_joint_limit_margin_rad", math.nan) >= -margin:
         failures.append("joint_limit")
     if not summary.get("speed_tracking_error", math.nan) <= SPEED_TOLERANCE:
         failures.append("speed")
@@ -107,17 +115,15 @@ def classify(summary: dict) -> tuple[str, ...]:
 def _run_cell(scenario_name: str, params, duration: float, discard: float | None, seed: int | None) -> dict:
     from dataclasses import replace
 
-    from hyq_cosim.cosim.run import run_scenario
+    from hyq_cosim.cosim.run import simulate
     from hyq_cosim.cosim.scenario import load_scenario
 
-    s = load_scenario(scenario_name).with_overrides(duration=duration, params=params, seed=seed)
-    s = replace(s, discard_time=min(s.discard_time, duration / 2) if discard is None else discard)
-    summary, _, _ = run_scenario(s, record=True)
-    return summary
-
-
-def _quiet_worker():
-    signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C is the parent's to handle
+    try:
+        s = load_scenario(scenario_name).with_overrides(duration=duration, params=params, seed=seed)
+        s = replace(s, discard_time=min(s.discard_time, duration / 2) if discard is None else discard)
+        return simulate(s).summary
+    except Exception as exc:          # a cell that cannot run is a failed cell, not a lost map
+        return {"status": "error", "cause": f"{type(exc).__name__}: {exc}"}
 
 
 def plan(spec: GaitMapSpec) -> list[Cell]:
@@ -151,30 +157,17 @@ def run_gait_map(spec: GaitMapSpec, workers: int = 2, progress=None) -> list[Cel
     todo = [c for c in cells if c.reachable]
     if not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"workers = {workers!r} must be an integer >= 1")
-    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_quiet_worker)
-    try:
-        futures = {}
-        for c in todo:
-            params = cell_params(scenario, c.duty_factor, c.step_frequency, c.step_height)
-            futures[pool.submit(_run_cell, spec.scenario, params, spec.duration, spec.discard_time,
-                                spec.terrain_seed)] = c
-        done_count, pending = 0, set(futures)
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                c = futures[fut]
-                try:
-                    s = fut.result()
-                except Exception as exc:          # a cell that crashes is a failed cell, not a lost map
-                    log.warning("cell D=%g f=%g failed to run: %s", c.duty_factor, c.step_frequency, exc)
-                    c.status, c.failures, c.note = "error", ("fall",), f"{type(exc).__name__}: {exc}"
-                else:
-                    _fill(c, s)
-                done_count += 1
-                if progress is not None:
-                    progress(done_count, len(todo), c)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    jobs = [(spec.scenario, cell_params(scenario, c.duty_factor, c.step_frequency, c.step_height), spec.duration,
+             spec.discard_time, spec.terrain_seed) for c in todo]
+    with RolloutRunner(_run_cell, workers) as runner:      # workers stopped on any exit
+        for done_count, (k, s) in enumerate(runner.as_completed(jobs), 1):
+            c = todo[k]
+            _fill(c, s)
+            if s["status"] == "error":
+                log.warning("cell D=%g f=%g failed to run: %s", c.duty_factor, c.step_frequency, s["cause"])
+                c.note = s["cause"]
+            if progress is not None:
+                progress(done_count, len(todo), c)
     return cells
 
 

@@ -6,9 +6,8 @@ is compared with the scenario's own baseline on the same terrain.
 """
 from __future__ import annotations
 
-import multiprocessing as mp
-import signal
-from concurrent.futures import ProcessPoolExecutor
+from hyq_cosim.tuning.runner import RolloutRunner
+
 
 # scenario: (step_frequency Hz, step_height m, step_length m, duty_factor)
 TABLE_I = {
@@ -30,17 +29,13 @@ def table_i_params(scenario):
 
 
 def _one(name: str, which: str, seed: int | None) -> dict:
-    from hyq_cosim.cosim.run import run_scenario
+    from hyq_cosim.cosim.run import simulate
     from hyq_cosim.cosim.scenario import load_scenario
     s = load_scenario(name)
     params = table_i_params(s) if which == "table_i" else s.baseline
-    summary, _, _ = run_scenario(s.with_overrides(params=params, seed=seed), record=True)
+    summary = simulate(s, params=params, seed=seed).summary
     return {"scenario": name, "gait": which, "seed": s.model.terrain.seed if seed is None else seed,
             **{k: summary.get(k) for k in KEYS}}
-
-
-def _quiet():
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def run_seed_gaits(seeds=(0, 1, 2, 3, 4), workers: int = 2, scenarios=tuple(TABLE_I)) -> list[dict]:
@@ -50,8 +45,5 @@ def run_seed_gaits(seeds=(0, 1, 2, 3, 4), workers: int = 2, scenarios=tuple(TABL
         for seed in (seeds if name.startswith("cobblestones") else (None,)):
             for which in ("table_i", "baseline"):
                 jobs.append((name, which, seed))
-    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_quiet)
-    try:
-        return list(pool.map(_one, *zip(*jobs)))
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    with RolloutRunner(_one, workers) as runner:           # workers stopped on any exit
+        return runner.run(jobs)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.rcf import GROUPS, LEARNING_VARIABLES, bounds, params_to_dict
+from controllers.rcf import GROUPS, LEARNING_VARIABLES, Params, bounds, params_to_dict
 from learning.cost import ENERGY_SOURCES, CostWeights
 
 from hyq_cosim.cosim.run import check_out_dir
@@ -39,7 +39,6 @@ EXPLORATION_UPDATE_SEEDS, VALIDATION_SEEDS, HELDOUT_SEEDS = 500_000, 900_000, 95
 CHECKPOINT = "checkpoint.json"
 CHECKPOINT_FORMAT = "hyq-cosim learning checkpoint"
 CHECKPOINT_VERSION = 1
-VARIABLE_NAMES = tuple(v.name for v in LEARNING_VARIABLES)
 # exploration noise (standard deviation) per variable, by name or group [documented in docs/learning.md]
 DEFAULT_SIGMA = {"step_height": 0.01, "step_length": 0.01, "step_frequency": 0.08, "duty_factor": 0.02,
                  "impedance": 250.0, "kp_roll": 100.0, "kd_roll": 15.0, "kp_pitch": 100.0, "kd_pitch": 15.0}
@@ -47,21 +46,6 @@ DEFAULT_SIGMA = {"step_height": 0.01, "step_length": 0.01, "step_frequency": 0.0
 
 class CheckpointError(ValueError):
     """A checkpoint that is corrupt, foreign or of another version; the message says which."""
-
-
-class LearnedParams(np.ndarray):
-    """The learning variables as a vector with a named view: ``p.step_frequency`` is ``p[2]``."""
-
-    def __new__(cls, values):
-        return np.asarray(values, float).reshape(len(VARIABLE_NAMES)).view(cls)
-
-    def __getattr__(self, name):
-        if name in VARIABLE_NAMES:
-            return float(self[VARIABLE_NAMES.index(name)])
-        raise AttributeError(f"no learning variable {name!r}; known: {', '.join(VARIABLE_NAMES)}")
-
-    def as_dict(self) -> dict[str, float]:
-        return params_to_dict(self)
 
 
 @dataclass(frozen=True)
@@ -83,6 +67,7 @@ class LearnConfig:
     overlap: bool = True                # policy evaluation in one batch with the next exploration (see run)
     energy: str = "mechanical"          # the cost's r_e: Σ|ω τ| or the supply's power (learning.cost)
     energy_weight: float | None = None  # w_e of r_e (None: CostWeights' 1e-4, the seed's)
+    energy_per: str = "desired"         # r_e per metre at v* (the seed's) or per metre travelled (learning.cost)
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -116,6 +101,8 @@ class LearnConfig:
         if self.energy_weight is not None and not (isinstance(self.energy_weight, (int, float))
                                                    and math.isfinite(self.energy_weight) and self.energy_weight > 0):
             raise ValueError(f"energy_weight = {self.energy_weight!r}: must be a number > 0 (or None for the seed's)")
+        if self.energy_per not in ("desired", "travelled"):
+            raise ValueError(f"energy_per = {self.energy_per!r}: use desired or travelled")
         if self.algorithm == "cma-es" and self.elite_handling not in ("auto", "best-ever"):
             raise ValueError(f"elite_handling = {self.elite_handling!r}: CMA-ES keeps no elites (every generation "
                              "is ranked afresh); use auto")
@@ -140,7 +127,7 @@ class LearnResult:
     out: Path
     summary: dict
     history: list[dict] = field(repr=False)
-    params: LearnedParams = field(repr=False)
+    params: Params = field(repr=False)          # the learned variables, by name: params.duty_factor
 
     @property
     def converged(self) -> bool:
@@ -407,11 +394,12 @@ class LearningRun:
             "terrain_noise": c.terrain_noise, "elite_handling": c.elite_handling,
             "validation_terrains": c.validation_terrains, "evaluation_terrain_seeds": seeds, "energy": c.energy,
             "energy_weight": c.energy_weight if c.energy_weight is not None else CostWeights().w_e,
+            "energy_per": c.energy_per,
             **_comparison(base, lrn), "early_abort": self._early_abort_savings(),
             "baseline_terms": _mean_terms(base), "learned_terms": _mean_terms(lrn),
             "converged": bool(self.opt.converged), "learned_status": lrn[0]["status"],
             "learned_statuses": [r["status"] for r in lrn],
-            "learned_gait": {name: float(learned[VARIABLE_NAMES.index(name)])
+            "learned_gait": {name: float(learned[Params.index(name)])
                              for name in ("step_height", "step_length", "step_frequency", "duty_factor")},
             "learned_params": params_to_dict(learned), "figures": [p.name for p in paths],
         }
@@ -472,9 +460,9 @@ class _ProgressBar:
 
 def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, progress: bool, rollout) -> LearnResult:
     c = run.config
-    if c.energy != "mechanical" or c.energy_weight is not None:   # the default passes no weights, as before
-        from functools import partial
-        rollout = partial(rollout, weights=CostWeights(energy=c.energy, **(
+    if c.energy != "mechanical" or c.energy_weight is not None or c.energy_per != "desired":
+        from functools import partial       # the default passes no weights, as before
+        rollout = partial(rollout, weights=CostWeights(energy=c.energy, energy_per=c.energy_per, **(
             {"w_e": float(c.energy_weight)} if c.energy_weight is not None else {})))
     bar = _ProgressBar(run) if progress else None
     try:
@@ -484,7 +472,7 @@ def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, pr
     finally:
         if bar is not None:
             bar.close()
-    return LearnResult(run.out, summary, run.history, LearnedParams(run.full(run.opt.mean)))
+    return LearnResult(run.out, summary, run.history, Params(run.full(run.opt.mean)))
 
 
 def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2", groups=GROUPS,
@@ -492,7 +480,8 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
           max_rollouts: int = 120, max_time: float | None = None, tol: float = 1e-2,
           rollout_duration: float | None = None, terrain_noise: str = "auto", elite_handling: str = "auto",
           validation_terrains: int | None = None, heldout_terrains: int = 5, overlap: bool = True,
-          energy: str = "mechanical", energy_weight: float | None = None, out: str | Path | None = None,
+          energy: str = "mechanical", energy_weight: float | None = None, energy_per: str = "desired",
+          out: str | Path | None = None,
           progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
     """Learn gait parameters, swing impedance and trunk gains on a scenario; see the module docstring.
 
@@ -506,12 +495,13 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     ``energy``: the cost's r_e from Σ|ω τ| (``"mechanical"``, the seed's) or from the hydraulic power drawn
     from the supply (``"hydraulic"``, needs a supply on every joint; a custom ``rollout`` then receives
     ``weights=CostWeights(energy="hydraulic")``); ``energy_weight`` replaces r_e's weight w_e (the
-    supply's power is ~13x the mechanical for HyQ's trot: with the seed's w_e it dominates the cost).
+    supply's power is ~13x the mechanical for HyQ's trot: with the seed's w_e it dominates the cost);
+    ``energy_per``: r_e per metre at the desired speed (the seed's) or per metre travelled (docs/learning.md).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
                          terrain_noise, elite_handling, validation_terrains, heldout_terrains, overlap=overlap,
-                         energy=energy, energy_weight=energy_weight)
+                         energy=energy, energy_weight=energy_weight, energy_per=energy_per)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
