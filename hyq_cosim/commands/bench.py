@@ -1,26 +1,36 @@
-"""``python -m hyq_cosim.bench``: how fast the multibody model runs on this machine.
+"""``python -m hyq_cosim.bench``: how fast the multibody model and the co-simulation run on this machine.
 
-Prints, as tables: wall seconds per simulated second and multibody steps per second for standing and the
-sine trot on both terrains (median of ``--repeats`` runs), where a step's time goes (Exudyn's solver
-timers plus the native kernel), and the cost of a state readout and of a torque update in microseconds.
-Then the actuator chains of all 12 joints per 1 ms step, native fast path vs fmpy's high-level calls.
-Targets: model wall <= 0.2 s per simulated second with contact (>= 5x real time on one core); the
-hydraulic actuator set <= 40 us per 1 ms step; the compiled RCF <= 10 us per call. Then the RCF per
-call (CasADi in Python, compiled fast path, FMU) and the full co-simulation (flat-0.5 and
-cobblestones-0.5, hydraulic and ideal sets) with the share of multibody, FMUs, controller and glue.
+First the floors, all at the scenario's multibody step and in one run, so their ratios are meaningful on
+a noisy machine: the bare Exudyn tree (no forces, no callback), the tree with a trivial Python force
+callback (what a callback-driven step would cost), the model with contact (standing), the model with the
+hydraulic actuators (boards holding the stance), and the full co-simulation with the hydraulic and the
+ideal set; each in us per simulated ms, x real time and as a multiple of the bare tree. Then the rollout
+set-up time (first and later in this process) and the peak memory of the process. ``--json FILE``
+writes these figures; ``--quick`` runs only them, a few tenths of a simulated second per case.
+
+Without ``--quick`` the rest follows: the test gaits (wall s per simulated s), where a model step's time
+goes, the actuator chains per 1 ms step (native vs fmpy), the RCF per call, the CAN bus master and the
+co-simulation's shares of multibody, FMUs, controller and glue.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import resource
 import statistics
+import sys
 import time
 
 import numpy as np
 
 from hyq_cosim.multibody.config import ModelConfig
+from hyq_cosim.multibody.kernel import ptr
 from hyq_cosim.robot.description import load_hyq
 from hyq_cosim.multibody.terrain import TerrainConfig
+
+
+FLOOR_SCENARIO = "flat-0.5"
 
 
 def _time_per_call(fn, n: int) -> float:
@@ -29,6 +39,149 @@ def _time_per_call(fn, n: int) -> float:
     for _ in range(n):
         fn()
     return (time.perf_counter() - t0) / n * 1e6
+
+
+class _Clock:
+    """Wall and CPU time of this process: on a shared machine the CPU time is the steadier figure."""
+
+    def __init__(self):
+        self.wall = self.cpu = 0.0
+
+    def __enter__(self):
+        self._w, self._c = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc):
+        self.wall += time.perf_counter() - self._w
+        self.cpu += time.process_time() - self._c
+
+
+def _rate(clock: _Clock, sim_time: float) -> dict:
+    return {"us_per_sim_ms": clock.cpu / sim_time * 1e3, "wall_us_per_sim_ms": clock.wall / sim_time * 1e3,
+            "realtime_factor": sim_time / clock.cpu if clock.cpu > 0 else float("inf")}
+
+
+def _bare_tree_steps(model, n_comm: int) -> _Clock:
+    """Time of ``n_comm`` communication steps of the model's Exudyn tree alone (forces held)."""
+    solver, mbs, ss, h = model.solver, model.mbs, model.sim_settings, model.config.step_size
+    it = solver.it
+    steps = 0
+    with _Clock() as clock:
+        for _ in range(n_comm):
+            steps += model.substeps
+            it.endTime = steps * h
+            solver.SolveSteps(mbs, ss)
+    return clock
+
+
+def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO) -> dict:
+    """The cost floors at the scenario's multibody step, each over ``sim_time`` simulated seconds.
+
+    Returns the settings used and {case: {"us_per_sim_ms" (CPU time), "wall_us_per_sim_ms",
+    "realtime_factor" (from CPU time), "x_bare_tree"}}, plus the rollout set-up times.
+    """
+    from actuators.sets import ActuatorSet
+
+    from hyq_cosim.cosim.master import CoSimulation, joint_infos
+    from hyq_cosim.cosim.scenario import load_scenario
+    from hyq_cosim.multibody.gaits import DEFAULT_KD, DEFAULT_KP, StandGait
+    from hyq_cosim.multibody.model import HyQModel
+
+    s = load_scenario(scenario).with_overrides(duration=sim_time)
+    cfg, comm = s.model, 1e-3
+    n = max(1, int(round(sim_time / comm)))
+    sim_time = n * comm
+    cases: dict[str, dict] = {}
+
+    model = HyQModel(cfg, comm_step=comm)
+    _bare_tree_steps(model, 20)                      # warm-up
+    model.reset()
+    cases["bare Exudyn tree (no forces, no callback)"] = _rate(_bare_tree_steps(model, n), sim_time)
+
+    zero = np.zeros(18)
+    model.mbs.SetObjectParameter(model.tree, "forceUserFunction", lambda mbs, t, item, q, qd: zero)
+    model.mbs.Assemble()
+    model.reset()
+    cases["tree + trivial Python force callback"] = _rate(_bare_tree_steps(model, n), sim_time)
+
+    model = HyQModel(cfg, comm_step=comm)            # the model as used: kernel forces, no callback
+    gait = StandGait(model.robot)
+    st = model.state()
+    for _ in range(200):                             # settle on the ground
+        model.step(gait.torques(model.time, st.joint_angles, st.joint_velocities))
+        st = model.state()
+    clock = _Clock()
+    for _ in range(n):
+        tau = gait.torques(model.time, st.joint_angles, st.joint_velocities)
+        with clock:
+            model.step(tau)
+            st = model.state()
+    cases["model with contact (standing)"] = _rate(clock, sim_time)
+
+    model = HyQModel(cfg, comm_step=comm)
+    acts = ActuatorSet("hydraulic", joint_infos(model.robot), step=comm)
+    try:
+        st = model.state()
+        z = np.zeros(12)
+        acts.set_setpoints(st.joint_angles.copy(), z, z, DEFAULT_KP, DEFAULT_KD)
+        for _ in range(200):
+            model.step(acts.step(st.joint_angles, st.joint_velocities))
+            st = model.state()
+        with _Clock() as clock:
+            for _ in range(n):
+                model.step(acts.step(st.joint_angles, st.joint_velocities))
+                st = model.state()
+        cases["model + hydraulic actuators (stance held)"] = _rate(clock, sim_time)
+    finally:
+        acts.close()
+
+    setup = {}
+    for acts_name in ("hydraulic", "ideal"):
+        with _Clock() as build:
+            sim = CoSimulation(s.params, s.desired_speed, s.model, acts_name, s.controller_period)
+        setup[acts_name] = build.wall
+        try:
+            with _Clock() as clock:
+                status, rec = sim.run(s.duration, record=True)
+        finally:
+            sim.close()
+        total = sum(sim.timing.values()) or 1.0
+        cases[f"full co-simulation, {acts_name} ({scenario})"] = {
+            **_rate(clock, rec.size * sim.actuator_step), "status": status,
+            "time_share": {k: v / total for k, v in sim.timing.items()}}
+    with _Clock() as later:                          # a later rollout's set-up in the same process
+        CoSimulation(s.params, s.desired_speed, s.model, "hydraulic", s.controller_period).close()
+    setup["later_hydraulic"] = later.wall
+
+    bare = cases["bare Exudyn tree (no forces, no callback)"]["us_per_sim_ms"]
+    for c in cases.values():
+        c["x_bare_tree"] = c["us_per_sim_ms"] / bare
+    return {"scenario": scenario, "step_size_s": cfg.step_size, "contact_integration": cfg.contact.integration,
+            "comm_step_s": comm, "sim_time_per_case_s": sim_time, "cases": cases,
+            "rollout_setup_wall_s": {"first_hydraulic": setup["hydraulic"], "first_ideal": setup["ideal"],
+                                     "later_hydraulic": setup["later_hydraulic"]}}
+
+
+def print_floors(f: dict) -> None:
+    print(f"Floors at the {f['scenario']} multibody step {f['step_size_s'] * 1e3:g} ms ({f['contact_integration']} "
+          f"contact), {f['sim_time_per_case_s']:g} simulated s per case, one run:")
+    print(f"{'case':<48} {'CPU us/sim ms':>14} {'x real time':>12} {'x bare tree':>12} {'wall us/sim ms':>15}")
+    for name, c in f["cases"].items():
+        print(f"{name:<48} {c['us_per_sim_ms']:>14.1f} {c['realtime_factor']:>12.2f} {c['x_bare_tree']:>12.2f} "
+              f"{c['wall_us_per_sim_ms']:>15.1f}")
+    r = f["rollout_setup_wall_s"]
+    print(f"rollout set-up (CoSimulation construction): first hydraulic {r['first_hydraulic']:.2f} s, first ideal "
+          f"{r['first_ideal']:.2f} s, later hydraulic {r['later_hydraulic']:.3f} s")
+
+
+def machine_info() -> dict:
+    return {"load_average": os.getloadavg(), "cpu_count": os.cpu_count(),
+            "exudyn_module": "fast" if os.environ.get("EXUDYN_MODULE", "").strip().lower() == "fast" else "default",
+            "python": sys.version.split()[0]}
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def bench_gaits(duration: float, repeats: int) -> list[tuple]:
@@ -56,13 +209,16 @@ def bench_parts() -> dict[str, float]:
         model.step(gait.torques(model.time, s.joint_angles, s.joint_velocities))
         s = model.state()
     n = 2000
+    k = model.kernel
+    f = np.zeros(18)
+    p_q, p_qd, p_tau, p_f = (ptr(x) for x in (s.q.copy(), s.qd.copy(), tau, f))
     res = {
-        "communication step (1 ms = 4 multibody steps)": _time_per_call(lambda: model.step(), n),
-        "state readout (RobotState)": _time_per_call(model.state, n),
+        f"communication step (1 ms = {model.substeps} multibody steps)": _time_per_call(lambda: model.step(), n),
         "torque update (set_joint_torques)": _time_per_call(lambda: model.set_joint_torques(tau), n),
-        "native kernel: contact + stops (one call)": _time_per_call(
-            lambda: model.kernel.forces(model.kernel.handle, model._p_q, model._p_qd, model._p_tau, model._p_f,
-                                        0, None, None, None, None, None), n),
+        "native kernel: contact + stops (read only)": _time_per_call(
+            lambda: k.forces(k.handle, p_q, p_qd, p_tau, p_f, 0, None, None, None, None, None), n),
+        "native kernel: contact + stops + snapshot (read only)": _time_per_call(
+            lambda: k.readout(k.handle, p_q, p_qd, p_tau, model._p_readout), n),
         "stand-gait PD law (Python)": _time_per_call(
             lambda: gait.torques(model.time, s.joint_angles, s.joint_velocities), n),
     }
@@ -158,12 +314,29 @@ def bench_can_master(cycles: int = 2000) -> dict[str, float]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run (default 3)")
-    ap.add_argument("--repeats", type=int, default=3, help="runs per case; the median is shown (default 3)")
+    ap.add_argument("--repeats", type=int, default=3, help="runs per gait case; the median is shown (default 3)")
+    ap.add_argument("--quick", action="store_true",
+                    help="only the floors and set-up figures, 0.3 simulated s per case (a smoke test, < 30 s)")
+    ap.add_argument("--json", metavar="FILE", help="write the floors, set-up and memory figures to FILE")
     args = ap.parse_args(argv)
     if args.duration <= 0 or args.repeats < 1:
         ap.error("--duration must be > 0 and --repeats >= 1")
-    print(f"Exudyn module: {os.environ.get('EXUDYN_MODULE', 'default')}; step 0.25 ms ExplicitEuler; "
-          f"median of {args.repeats} x {args.duration:g} s\n")
+    machine = machine_info()
+    print(f"Exudyn module: {machine['exudyn_module']}; load average {machine['load_average'][0]:.2f} "
+          f"({machine['cpu_count']} cores)\n")
+    floors = bench_floors(0.3 if args.quick else args.duration)
+    print_floors(floors)
+    print(f"peak memory of this process: {peak_rss_mb():.0f} MB")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"machine": machine, "floors": floors, "peak_rss_mb": peak_rss_mb(),
+                       # learning throughput (rollouts per second with 1 and 2 workers) is measured by the
+                       # learning benchmark; null until it is wired in here
+                       "learning_throughput": None}, fh, indent=2)
+    if args.quick:
+        return 0
+    cfg_step = ModelConfig().step_size
+    print(f"\nTest gaits: step {cfg_step * 1e3:g} ms ExplicitEuler; median of {args.repeats} x {args.duration:g} s")
     print(f"{'gait':<10} {'terrain':<13} {'wall s / sim s':>15} {'x real time':>12} {'steps / s':>10}")
     for gait, terrain, w, rt, sps in bench_gaits(args.duration, args.repeats):
         print(f"{gait:<10} {terrain:<13} {w:>15.3f} {rt:>12.2f} {sps:>10.0f}")

@@ -8,7 +8,11 @@ from typing import Any
 
 from hyq_cosim.multibody.terrain import TerrainConfig
 
-INTEGRATORS = ("ExplicitEuler", "ExplicitMidpoint", "RK44")
+# The native kernel evaluates contact once per step at the step's start, which is exactly explicit
+# Euler's single stage; a multi-stage method would hold that force over its stages (still first order,
+# at 2-4x the cost per step), so it is not offered.
+INTEGRATORS = ("ExplicitEuler",)
+CONTACT_INTEGRATIONS = ("implicit", "explicit")
 
 
 def _positive(section: str, name: str, value: float, unit: str) -> None:
@@ -25,15 +29,18 @@ def _non_negative(section: str, name: str, value: float, unit: str) -> None:
 class ContactConfig:
     """Foot-ground contact. Normal: clamped spring-damper; tangential: elastic anchor capped at mu*Fn.
 
-    Defaults are measured to be stable with ExplicitEuler at 0.25 ms (docs/model.md). HyQ's Gazebo model
-    uses stiffness 1e6 N/m, damping 100 N s/m and mu = 1 [C HYQ_FACTS]; we keep mu and use a softer,
-    better damped spring that the explicit step resolves (standing penetration about 1 mm).
+    HyQ's Gazebo model uses stiffness 1e6 N/m, damping 100 N s/m and mu = 1 [C HYQ_FACTS]; we keep mu
+    and use a softer, better damped spring (standing penetration about 1 mm). ``integration``:
+    ``"implicit"`` applies the law's linearly implicit force over each multibody step (stable at the
+    larger steps the light feet would otherwise forbid), ``"explicit"`` its value at the step's start
+    (stable up to 0.25 ms); docs/model.md has the measurements.
     """
     stiffness: float = 2.0e5             # [N/m]
     damping: float = 2.0e3               # [N s/m]
     tangential_stiffness: float = 1.0e5  # [N/m]
     tangential_damping: float = 1.0e3    # [N s/m]
     friction: float = 1.0                # Coulomb mu [-]
+    integration: str = "implicit"
 
     def __post_init__(self):
         for name in ("stiffness", "tangential_stiffness"):
@@ -41,11 +48,14 @@ class ContactConfig:
         for name in ("damping", "tangential_damping"):
             _non_negative("contact", name, getattr(self, name), "N s/m")
         _non_negative("contact", "friction", self.friction, "-")
+        if self.integration not in CONTACT_INTEGRATIONS:
+            raise ValueError(f"contact.integration = {self.integration!r} is unknown; allowed: "
+                             f"{', '.join(CONTACT_INTEGRATIONS)}")
 
 
 @dataclass(frozen=True)
 class ModelConfig:
-    step_size: float = 2.5e-4            # multibody step [s]
+    step_size: float = 5e-4              # multibody step [s]; docs/model.md: the largest that converges
     integrator: str = "ExplicitEuler"
     gravity: float = 9.81                # [m/s^2], along -z
     stop_stiffness: float = 1.0e4        # joint-range stops [N m/rad]
@@ -57,7 +67,7 @@ class ModelConfig:
         _positive("model", "step_size", self.step_size, "s")
         if self.step_size > 0.01:
             raise ValueError(f"model.step_size = {self.step_size} s is too large; use <= 0.01 s "
-                             "(0.25 ms is the measured stable default)")
+                             "(docs/model.md has the measured stable steps)")
         if self.integrator not in INTEGRATORS:
             raise ValueError(f"model.integrator = {self.integrator!r} is unknown; allowed: {', '.join(INTEGRATORS)}")
         _non_negative("model", "gravity", self.gravity, "m/s^2")

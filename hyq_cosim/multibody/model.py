@@ -5,9 +5,11 @@ RevoluteX`` (x, y, z, yaw, pitch, roll; the trunk's mass on link 5) and the 12 l
 lf, rf, lh, rh x (haa, hfe, kfe). Everything is built from :class:`QuadrupedDescription` (the URDF).
 
 Per multibody step the native kernel turns the state into generalized forces (foot contact, joint
-stops, the joint torques held over the communication step) and Exudyn takes one explicit step. With
-``ExplicitEuler`` the kernel's force is exactly the force Euler evaluates at the step's start, so the
-split loses nothing. Usage::
+stops) and Exudyn takes one explicit Euler step with them plus the joint torques held over the
+communication step. Explicit Euler evaluates forces only at the step's start, so handing Exudyn the
+force vector (``jointForceVector``) before the step gives the same step as a force callback would,
+without a Python call inside Exudyn's step. The kernel reads Exudyn's state in place and writes the
+state snapshot in the same call. Usage::
 
     model = HyQModel()
     model.reset()                       # standing on the home pose above the ground
@@ -52,8 +54,6 @@ class RobotState:
 
     def __init__(self):
         self.buffer = np.zeros(READOUT_SIZE)
-        self.q = np.zeros(N_COORD)
-        self.qd = np.zeros(N_COORD)
         self.joint_torques = np.zeros(N_JOINT)
         self.time = 0.0
         for name, (offset, shape) in READOUT_LAYOUT.items():
@@ -81,8 +81,6 @@ class RobotState:
     def copy(self) -> "RobotState":
         other = RobotState()
         other.buffer[:] = self.buffer
-        other.q[:] = self.q
-        other.qd[:] = self.qd
         other.joint_torques[:] = self.joint_torques
         other.time = self.time
         return other
@@ -108,17 +106,18 @@ class HyQModel:
             self.robot, self.terrain, gravity=c.gravity, contact_stiffness=c.contact.stiffness,
             contact_damping=c.contact.damping, tangential_stiffness=c.contact.tangential_stiffness,
             tangential_damping=c.contact.tangential_damping, friction=c.contact.friction,
-            stop_stiffness=c.stop_stiffness, stop_damping=c.stop_damping)
-        # preallocated buffers and the pointers the hot loop passes to the kernel
-        self._q, self._qd = np.zeros(N_COORD), np.zeros(N_COORD)
+            stop_stiffness=c.stop_stiffness, stop_damping=c.stop_damping, step_size=c.step_size,
+            implicit=c.contact.integration == "implicit")
+        # preallocated buffers: contact + stop forces of the coming step (from the kernel), the joint
+        # torques in tree coordinates (zero on the 6 base coordinates) and their sum handed to Exudyn
+        self._f_contact = np.zeros(N_COORD)
+        self._tau18 = np.zeros(N_COORD)
+        self._tau = self._tau18[6:]
         self._f = np.zeros(N_COORD)
-        self._tau = np.zeros(N_JOINT)
-        self._p_q, self._p_qd, self._p_f, self._p_tau = ptr(self._q), ptr(self._qd), ptr(self._f), ptr(self._tau)
+        self._p_f_contact = ptr(self._f_contact)
         self._state = RobotState()
         self._p_readout = ptr(self._state.buffer)
-        self._p_state_q, self._p_state_qd, self._p_state_tau = (ptr(self._state.q), ptr(self._state.qd),
-                                                                ptr(self._state.joint_torques))
-        self._kernel_forces, self._kernel_handle = self.kernel.forces, self.kernel.handle
+        self._kernel_step, self._kernel_handle = self.kernel.step, self.kernel.handle
         self._build_exudyn()
         self.reset()
 
@@ -154,7 +153,7 @@ class HyQModel:
             nodeNumber=self.node, jointTypes=joint_types, linkParents=parents,
             jointTransformations=exu.Matrix3DList(rotations), jointOffsets=exu.Vector3DList(offsets),
             linkInertiasCOM=exu.Matrix3DList(inertias), linkCOMs=exu.Vector3DList(coms), linkMasses=masses,
-            gravity=[0.0, 0.0, -self.config.gravity], forceUserFunction=self._generalized_forces,
+            gravity=[0.0, 0.0, -self.config.gravity], jointForceVector=[0.0] * N_COORD,
             visualization={"show": False, "showLinks": False, "showJoints": False, "color": [-1.0] * 4,
                            "graphicsDataList": []}))
         self.mbs.Assemble()
@@ -166,6 +165,7 @@ class HyQModel:
         ss.timeIntegration.verboseMode = 0
         ss.timeIntegration.automaticStepSize = False
         ss.timeIntegration.explicit.computeEndOfStepAccelerations = False
+        ss.linearSolver.solverType = exu.LinearSolverType.EigenDense  # faster factorisation, same result
         ss.solution.file.write = False
         self.sim_settings = ss
         self.solver = exu.MainSolverExplicit()
@@ -196,46 +196,55 @@ class HyQModel:
         self.mbs.SetNodeParameter(self.node, "initialCoordinates_t", qd.tolist())
         self.mbs.Assemble()
         self.solver.InitializeSolver(self.mbs, self.sim_settings)
+        # Exudyn's current coordinates, in place (copy=False): the kernel reads them through these
+        # pointers, so a step costs no Python-side copy of the state. Re-taken after every Assemble.
+        sd = self.mbs.systemData
+        self._q_view = sd.GetODE2Coordinates(copy=False)
+        self._qd_view = sd.GetODE2Coordinates_t(copy=False)
+        self._p_q, self._p_qd = ptr(self._q_view), ptr(self._qd_view)
         self.kernel.reset_contacts()
         self._tau[:] = 0.0
         self.time = 0.0
         self._steps = 0
-        self._sd = self.mbs.systemData
+        self._state.time = 0.0
+        self._state.joint_torques[:] = 0.0
+        if self._kernel_step(self._kernel_handle, self._p_q, self._p_qd, self._p_f_contact, self._p_readout):
+            raise ValueError("reset: q and qd must be finite")
 
     # ---- stepping ------------------------------------------------------------------------------
     def set_joint_torques(self, tau: np.ndarray) -> None:
         """Joint torques [N m] held (zero-order hold) over the following communication steps."""
         self._tau[:] = tau
 
-    def _generalized_forces(self, mbs, t, item, q, qd):
-        """Exudyn's force callback: one call per ExplicitEuler step (the kernel advances friction state)."""
-        self._q[:] = q
-        self._qd[:] = qd
-        self._kernel_forces(self._kernel_handle, self._p_q, self._p_qd, self._p_tau, self._p_f, 1,
-                            None, None, None, None, None)
-        return self._f
-
     def step(self, tau: np.ndarray | None = None) -> None:
-        """Advance one communication step (``substeps`` multibody steps) with the held joint torques."""
+        """Advance one communication step (``substeps`` multibody steps) with the held joint torques.
+
+        Each multibody step applies the contact and stop forces the kernel computed at its start (the
+        first one at the end of the previous communication step, together with the state snapshot).
+        """
         if tau is not None:
             self._tau[:] = tau
-        self._steps += self.substeps
-        self.solver.it.endTime = self._steps * self.config.step_size
-        try:
-            self.solver.SolveSteps(self.mbs, self.sim_settings)
-        except Exception as exc:  # Exudyn raises on a singular mass matrix, NaN, ...
-            raise SimulationError(f"multibody step failed at t = {self.time:.4f} s: {exc}") from exc
-        self.time = self._steps * self.config.step_size
-        if not math.isfinite(self._q[2]):
-            raise SimulationError(f"multibody state is not finite at t = {self.time:.4f} s")
+        h, mbs, ss, solver, it = self.config.step_size, self.mbs, self.sim_settings, self.solver, self.solver.it
+        last = self.substeps - 1
+        for k in range(self.substeps):
+            np.add(self._f_contact, self._tau18, out=self._f)
+            mbs.SetObjectParameter(self.tree, "jointForceVector", self._f)
+            self._steps += 1
+            it.endTime = self._steps * h
+            try:
+                solver.SolveSteps(mbs, ss)
+            except Exception as exc:  # Exudyn raises on a singular mass matrix, NaN, ...
+                raise SimulationError(f"multibody step failed at t = {self.time:.4f} s: {exc}") from exc
+            self.time = self._steps * h
+            # forces for the next step; the snapshot only after the communication step's last one
+            if self._kernel_step(self._kernel_handle, self._p_q, self._p_qd, self._p_f_contact,
+                                 self._p_readout if k == last else None):
+                raise SimulationError(f"multibody state is not finite at t = {self.time:.4f} s")
+        self._state.time = self.time
+        self._state.joint_torques[:] = self._tau
 
     def state(self) -> RobotState:
-        """Refresh and return the state snapshot (the same object every call: copy() to keep one)."""
-        s = self._state
-        s.q[:] = self._sd.GetODE2Coordinates()
-        s.qd[:] = self._sd.GetODE2Coordinates_t()
-        s.joint_torques[:] = self._tau
-        s.time = self.time
-        self.kernel.readout(self._kernel_handle, self._p_state_q, self._p_state_qd, self._p_state_tau,
-                            self._p_readout)
-        return s
+        """The state snapshot after the last step (the same object every call: copy() to keep one).
+
+        Contact forces are those the coming multibody step applies at this state."""
+        return self._state

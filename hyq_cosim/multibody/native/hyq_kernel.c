@@ -1,11 +1,16 @@
 /* hyq_kernel.c: per-step foot contact, joint-range stops and state readout for HyQ's Exudyn model.
  *
- * Exudyn integrates the kinematic tree; this kernel computes, once per multibody step, the generalized
- * forces that Exudyn's own contact would otherwise give, with a model chosen to have neither pitfall of
- * penalty contact under explicit integration (see docs/model.md):
+ * Exudyn integrates the kinematic tree with explicit Euler; this kernel computes, once per multibody
+ * step, the generalized forces of foot contact and joint stops (see docs/model.md):
  *   - normal force  Fn = max(0, kn*delta + dn*delta_dot)   (never pulls at lift-off)
  *   - friction: an elastic anchor (bristle) per foot, Ft = -kt*s - dt*v_t, capped at mu*Fn; the anchor
  *     slides only when the cap is reached, so a standing foot has true static friction (no creep).
+ * The contact law is stiff on the light feet (dn*h/m_foot ~ 1 at h = 0.5 ms), so with the 'implicit'
+ * integration the kernel applies, instead of the law's value at the step's start, the linearly
+ * implicit (backward Euler) force F+ = F(x + h u+, u+) of the step, with the foot point's end-of-step
+ * velocity u+ = u + h (a + L F+) from its exact mobility L = J M^-1 J^T (from the tree's mass matrix)
+ * and its free acceleration a estimated from the previous step. At rest F+ equals the law's static
+ * force, so penetration, force balance and static friction are those of the law itself.
  * Coordinates follow the Exudyn tree: q[0..2] base x,y,z; q[3..5] yaw, pitch, roll (Rz*Ry*Rx);
  * q[6..17] leg joints in the order lf, rf, lh, rh x (haa, hfe, kfe).
  * The kernel holds no global state; all state lives in the HyqKernel struct owned by the caller.
@@ -31,14 +36,24 @@ typedef struct {
     double foot[NLEG][3], radius, gravity;
     double kn, dn, kt, dt, mu;
     double qlo[NJ], qhi[NJ], kstop, dstop;
-    int nx, ny;
     double x0, y0, dx, dy;
+    double h;     /* multibody step [s] */
+    int implicit; /* 1: linearly implicit contact force over the step; 0: the law at the step's start */
+    int nx, ny;
     double *H; /* nx*ny heights, x-major; owned here */
+    /* contact state, advanced by committed calls (one per integration step) */
     double anchor[NLEG][3];
     int touching[NLEG];
+    int has_history;                       /* the previous step's values below are valid */
+    double prev_R[NLEG][9], prev_v[NLEG][3], prev_w[NLEG][3]; /* lower-leg body at the previous step */
+    double prev_F[NLEG][3];                /* contact force applied over the previous step */
     /* kinematics scratch, world frame */
     double R[NB][9], o[NB][3], w[NB][3], v[NB][3], jaxis[NJ][3];
     double base_axis[3][3];
+    /* mass-matrix blocks (see mass_blocks): legs D[l] (3x3) and Dinv, B[l] = D^-1 M_lb (3x6),
+     * the base's Schur complement S = M_bb - sum M_bl B (6x6) as its Cholesky factor */
+    double Mbb[6][6], Mlb[NLEG][3][6], D[NLEG][9], Dinv[NLEG][9], B[NLEG][3][6], Schol[6][6];
+    int mass_valid;
 } HyqKernel;
 
 /* ---- small vector helpers ---- */
@@ -65,7 +80,7 @@ static void axis_rot(const double *a, double t, double *M) {
 }
 
 /* ---- parameters: one flat array, layout documented in hyq_cosim/kernel.py ---- */
-EXPORT int hyq_kernel_param_count(void) { return NJ * 15 + NB * 13 + NLEG * 3 + 2 + 5 + 2 * NJ + 2 + 4; }
+EXPORT int hyq_kernel_param_count(void) { return NJ * 15 + NB * 13 + NLEG * 3 + 2 + 5 + 2 * NJ + 2 + 4 + 2; }
 
 EXPORT HyqKernel *hyq_kernel_create(const double *p, int np, const double *H, int nx, int ny) {
     if (np != hyq_kernel_param_count()) return NULL;
@@ -88,6 +103,8 @@ EXPORT HyqKernel *hyq_kernel_create(const double *p, int np, const double *H, in
     memcpy(k->qhi, p, NJ * sizeof(double)); p += NJ;
     k->kstop = *p++; k->dstop = *p++;
     k->x0 = *p++; k->y0 = *p++; k->dx = *p++; k->dy = *p++;
+    k->h = *p++; k->implicit = *p++ != 0.0;
+    if (!(k->h > 0)) { free(k); return NULL; }
     if (nx >= 2 && ny >= 2 && H) {
         k->H = (double *)malloc((size_t)nx * ny * sizeof(double));
         if (!k->H) { free(k); return NULL; }
@@ -103,7 +120,11 @@ EXPORT void hyq_kernel_free(HyqKernel *k) {
     free(k);
 }
 
-EXPORT void hyq_kernel_reset_contacts(HyqKernel *k) { memset(k->touching, 0, sizeof(k->touching)); }
+EXPORT void hyq_kernel_reset_contacts(HyqKernel *k) {
+    memset(k->touching, 0, sizeof(k->touching));
+    memset(k->prev_F, 0, sizeof(k->prev_F));
+    k->has_history = 0;
+}
 
 /* Forward kinematics and velocities of all bodies (world frame). */
 static void kinematics(HyqKernel *k, const double *q, const double *qd) {
@@ -241,15 +262,181 @@ static double terrain_distance(const HyqKernel *k, const double *p, double r, do
     return best;
 }
 
-/* Contact, stops and actuator torques -> generalized forces f[18].
- * commit != 0 advances the friction anchors (call once per integration step); commit == 0 only reads.
- * Per-foot outputs (world): foot centre pos/vel [12]/[12], contact force [12], contact point [12],
- * touching flag [4]. Returns the number of feet touching. */
-EXPORT int hyq_kernel_forces(HyqKernel *k, const double *q, const double *qd, const double *tau, double *f,
-                             int commit, double *foot_pos, double *foot_vel, double *foot_force,
-                             double *contact_point, double *touching) {
+/* ---- the tree's mass matrix in blocks, from composite inertias about the base origin o0 ----
+ * A body's spatial inertia about o0 is (m, hm = m (c - o0), J = Ic + m (|r|^2 I - r r^T)), additive
+ * over bodies. A coordinate's unit twist is (omega, v) with v the velocity of the point at o0; the
+ * momentum of a composite under it is p = m v + omega x hm, L = J omega + hm x v, and the mass-matrix
+ * entry of coordinates i, k is  omega_i . L_K(s_k) + v_i . p_K(s_k), K the subtree moved by both. */
+typedef struct { double m, hm[3], J[9]; } Composite;
+
+static void twist_of(const HyqKernel *k, int coord, double *omega, double *vel) {
+    memset(omega, 0, 3 * sizeof(double));
+    memset(vel, 0, 3 * sizeof(double));
+    if (coord < 3) { vel[coord] = 1.0; return; }
+    if (coord < 6) { memcpy(omega, k->base_axis[coord - 3], 3 * sizeof(double)); return; }
+    int j = coord - 6;
+    double d[3];
+    for (int i = 0; i < 3; i++) d[i] = k->o[0][i] - k->o[j + 1][i];
+    memcpy(omega, k->jaxis[j], 3 * sizeof(double));
+    cross(k->jaxis[j], d, vel);
+}
+
+static void momentum(const Composite *c, const double *omega, const double *vel, double *L, double *p) {
+    double t[3];
+    cross(omega, c->hm, t);
+    for (int i = 0; i < 3; i++) p[i] = c->m * vel[i] + t[i];
+    mv(c->J, omega, L);
+    cross(c->hm, vel, t);
+    for (int i = 0; i < 3; i++) L[i] += t[i];
+}
+
+static void body_composite(const HyqKernel *k, int b, Composite *c) {
+    double r[3], RI[9], RT[9];
+    mv(k->R[b], k->com[b], r);
+    for (int i = 0; i < 3; i++) r[i] += k->o[b][i] - k->o[0][i];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) RT[3 * i + j] = k->R[b][3 * j + i];
+    mm(k->R[b], k->inertia[b], RI);
+    mm(RI, RT, c->J);
+    double m = k->mass[b], rr = dot(r, r);
+    for (int i = 0; i < 3; i++) {
+        c->hm[i] = m * r[i];
+        for (int j = 0; j < 3; j++) c->J[3 * i + j] += m * ((i == j ? rr : 0.0) - r[i] * r[j]);
+    }
+    c->m = m;
+}
+
+static void composite_add(Composite *a, const Composite *b) {
+    a->m += b->m;
+    for (int i = 0; i < 3; i++) a->hm[i] += b->hm[i];
+    for (int i = 0; i < 9; i++) a->J[i] += b->J[i];
+}
+
+static int inverse3_sym(const double *A, double *Ai) {
+    double c00 = A[4] * A[8] - A[5] * A[7], c01 = A[5] * A[6] - A[3] * A[8], c02 = A[3] * A[7] - A[4] * A[6];
+    double det = A[0] * c00 + A[1] * c01 + A[2] * c02;
+    if (!(fabs(det) > 0)) return 0;
+    double id = 1.0 / det;
+    Ai[0] = c00 * id; Ai[1] = (A[2] * A[7] - A[1] * A[8]) * id; Ai[2] = (A[1] * A[5] - A[2] * A[4]) * id;
+    Ai[3] = c01 * id; Ai[4] = (A[0] * A[8] - A[2] * A[6]) * id; Ai[5] = (A[2] * A[3] - A[0] * A[5]) * id;
+    Ai[6] = c02 * id; Ai[7] = (A[1] * A[6] - A[0] * A[7]) * id; Ai[8] = (A[0] * A[4] - A[1] * A[3]) * id;
+    return 1;
+}
+
+/* Mass-matrix blocks at the current kinematics (call kinematics() first). Returns 0 if singular. */
+static int mass_blocks(HyqKernel *k) {
+    Composite all, leg[NLEG][3];
+    body_composite(k, 0, &all);
+    for (int l = 0; l < NLEG; l++) {
+        for (int s = 2; s >= 0; s--) { /* subtree of leg joint s: links s..2 */
+            body_composite(k, 3 * l + s + 1, &leg[l][s]);
+            if (s < 2) composite_add(&leg[l][s], &leg[l][s + 1]);
+        }
+        composite_add(&all, &leg[l][0]);
+    }
+    double om[6][3], ve[6][3], L[3], p[3];
+    for (int a = 0; a < 6; a++) twist_of(k, a, om[a], ve[a]);
+    for (int a = 0; a < 6; a++) {
+        momentum(&all, om[a], ve[a], L, p);
+        for (int b = 0; b < 6; b++) k->Mbb[b][a] = dot(om[b], L) + dot(ve[b], p);
+    }
+    for (int l = 0; l < NLEG; l++) {
+        double oj[3][3], vj[3][3];
+        for (int s = 0; s < 3; s++) twist_of(k, 6 + 3 * l + s, oj[s], vj[s]);
+        for (int s = 0; s < 3; s++) {
+            momentum(&leg[l][s], oj[s], vj[s], L, p);
+            for (int a = 0; a < 6; a++) k->Mlb[l][s][a] = dot(om[a], L) + dot(ve[a], p);
+            for (int i = 0; i <= s; i++) k->D[l][3 * i + s] = k->D[l][3 * s + i] = dot(oj[i], L) + dot(vj[i], p);
+        }
+        if (!inverse3_sym(k->D[l], k->Dinv[l])) return 0;
+        for (int r = 0; r < 3; r++)
+            for (int a = 0; a < 6; a++)
+                k->B[l][r][a] = k->Dinv[l][3 * r] * k->Mlb[l][0][a] + k->Dinv[l][3 * r + 1] * k->Mlb[l][1][a]
+                                + k->Dinv[l][3 * r + 2] * k->Mlb[l][2][a];
+    }
+    double S[6][6];
+    for (int a = 0; a < 6; a++)
+        for (int b = 0; b < 6; b++) {
+            double x = k->Mbb[a][b];
+            for (int l = 0; l < NLEG; l++)
+                for (int r = 0; r < 3; r++) x -= k->Mlb[l][r][a] * k->B[l][r][b];
+            S[a][b] = x;
+        }
+    for (int i = 0; i < 6; i++) /* Cholesky S = C C^T, C lower */
+        for (int j = 0; j <= i; j++) {
+            double x = S[i][j];
+            for (int m = 0; m < j; m++) x -= k->Schol[i][m] * k->Schol[j][m];
+            if (i == j) {
+                if (!(x > 0)) return 0;
+                k->Schol[i][i] = sqrt(x);
+            } else {
+                k->Schol[i][j] = x / k->Schol[j][j];
+            }
+        }
+    k->mass_valid = 1;
+    return 1;
+}
+
+/* Mobility (inverse effective mass, 3x3) of world point x on leg l's lower leg: J M^-1 J^T =
+ * Jl D^-1 Jl^T + W S^-1 W^T with W = Jb - Jl B (block inverse of M with the base eliminated last). */
+static void point_mobility(const HyqKernel *k, int l, const double *x, double *Lmob) {
+    double Jl[3][3], Jb[3][6], W[3][6], Y[3][6];
+    for (int s = 0; s < 3; s++) {
+        int j = 3 * l + s;
+        double r[3], c[3];
+        for (int i = 0; i < 3; i++) r[i] = x[i] - k->o[j + 1][i];
+        cross(k->jaxis[j], r, c);
+        for (int i = 0; i < 3; i++) Jl[i][s] = c[i];
+    }
+    double r0[3];
+    for (int i = 0; i < 3; i++) r0[i] = x[i] - k->o[0][i];
+    for (int a = 0; a < 3; a++) {
+        double c[3];
+        cross(k->base_axis[a], r0, c);
+        for (int i = 0; i < 3; i++) { Jb[i][a] = (i == a); Jb[i][3 + a] = c[i]; }
+    }
+    for (int i = 0; i < 3; i++)
+        for (int a = 0; a < 6; a++)
+            W[i][a] = Jb[i][a] - Jl[i][0] * k->B[l][0][a] - Jl[i][1] * k->B[l][1][a] - Jl[i][2] * k->B[l][2][a];
+    for (int i = 0; i < 3; i++) { /* Y = C^-1 W^T (rows i): forward substitution */
+        for (int a = 0; a < 6; a++) {
+            double y = W[i][a];
+            for (int m = 0; m < a; m++) y -= k->Schol[a][m] * Y[i][m];
+            Y[i][a] = y / k->Schol[a][a];
+        }
+    }
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            double x2 = 0;
+            for (int a = 0; a < 6; a++) x2 += Y[i][a] * Y[j][a];
+            for (int s = 0; s < 3; s++)
+                for (int t = 0; t < 3; t++) x2 += Jl[i][s] * k->Dinv[l][3 * s + t] * Jl[j][t];
+            Lmob[3 * i + j] = x2;
+        }
+}
+
+static int solve3(const double *A, const double *b, double *x) {
+    double c00 = A[4] * A[8] - A[5] * A[7], c01 = A[5] * A[6] - A[3] * A[8], c02 = A[3] * A[7] - A[4] * A[6];
+    double det = A[0] * c00 + A[1] * c01 + A[2] * c02;
+    if (!(fabs(det) > 0)) return 0;
+    double id = 1.0 / det;
+    x[0] = (c00 * b[0] + (A[2] * A[7] - A[1] * A[8]) * b[1] + (A[1] * A[5] - A[2] * A[4]) * b[2]) * id;
+    x[1] = (c01 * b[0] + (A[0] * A[8] - A[2] * A[6]) * b[1] + (A[2] * A[3] - A[0] * A[5]) * b[2]) * id;
+    x[2] = (c02 * b[0] + (A[1] * A[6] - A[0] * A[7]) * b[1] + (A[0] * A[4] - A[1] * A[3]) * b[2]) * id;
+    return 1;
+}
+
+/* Contact and stops -> generalized forces f[18] (actuator torques not included).
+ * commit != 0 advances the contact state (anchors, the previous step's values): call it exactly once
+ * per integration step, at the step's start; commit == 0 only reads. Per-foot outputs (world, may be
+ * NULL): foot centre pos/vel [12]/[12], contact force [12], contact point [12], touching flag [4].
+ * Returns the number of feet touching. */
+static int contact_forces(HyqKernel *k, const double *q, const double *qd, double *f, int commit,
+                          double *foot_pos, double *foot_vel, double *foot_force, double *contact_point,
+                          double *touching) {
     kinematics(k, q, qd);
     memset(f, 0, NQ * sizeof(double));
+    k->mass_valid = 0;
     int count = 0;
     for (int l = 0; l < NLEG; l++) {
         int b = 3 * l + 3; /* lower leg body */
@@ -268,16 +455,47 @@ EXPORT int hyq_kernel_forces(HyqKernel *k, const double *q, const double *qd, co
             cross(k->w[b], rc, t);
             for (int i = 0; i < 3; i++) vc[i] = k->v[b][i] + t[i];
             double vn = dot(vc, n);
-            double Fn = k->kn * delta - k->dn * vn;
-            if (Fn < 0) Fn = 0;
             double *anc = k->anchor[l], anchor_new[3];
             if (!k->touching[l]) memcpy(anchor_new, xc, sizeof(anchor_new));
             else memcpy(anchor_new, anc, sizeof(anchor_new));
-            double s[3], vt[3], Ft[3];
+            double s[3], vt[3];
             for (int i = 0; i < 3; i++) s[i] = xc[i] - anchor_new[i];
             double sn = dot(s, n);
             for (int i = 0; i < 3; i++) { s[i] -= sn * n[i]; vt[i] = vc[i] - vn * n[i]; }
-            for (int i = 0; i < 3; i++) Ft[i] = -k->kt * s[i] - k->dt * vt[i];
+            /* the law, linear in (delta, s, vc): F0 = (kn delta - dn vn) n - kt s - dt vt */
+            for (int i = 0; i < 3; i++) F[i] = (k->kn * delta - k->dn * vn) * n[i] - k->kt * s[i] - k->dt * vt[i];
+            if (k->implicit && (k->mass_valid || mass_blocks(k))) {
+                /* backward Euler: F+ = F0 - h K u+ - C (u+ - u), u+ = u + h (a + Lmob F+), G = h K + C:
+                 * (I + h G Lmob) F+ = F0 - h K u - h G a */
+                double Lmob[9], a[3], LF[3], gn = k->h * k->kn + k->dn, gt = k->h * k->kt + k->dt;
+                point_mobility(k, l, xc, Lmob);
+                if (k->has_history) { /* a = (u - u_prev) / h - Lmob F_prev, u_prev at the same material point */
+                    double rl[3], rp[3], up[3];
+                    for (int i = 0; i < 3; i++) /* rc in body coordinates, then in the previous world frame */
+                        rl[i] = k->R[b][i] * rc[0] + k->R[b][3 + i] * rc[1] + k->R[b][6 + i] * rc[2];
+                    mv(k->prev_R[l], rl, rp);
+                    cross(k->prev_w[l], rp, up);
+                    mv(Lmob, k->prev_F[l], LF);
+                    for (int i = 0; i < 3; i++) a[i] = (vc[i] - k->prev_v[l][i] - up[i]) / k->h - LF[i];
+                } else {
+                    a[0] = 0; a[1] = 0; a[2] = -k->gravity;
+                }
+                double an = dot(a, n), rhs[3], A[9], Fi[3];
+                for (int i = 0; i < 3; i++) {
+                    double Ku = k->kn * vn * n[i] + k->kt * vt[i];
+                    double Ga = gn * an * n[i] + gt * (a[i] - an * n[i]);
+                    rhs[i] = F[i] - k->h * Ku - k->h * Ga;
+                }
+                for (int j = 0; j < 3; j++) { /* A = I + h G Lmob, G = gn n n^T + gt (I - n n^T) */
+                    double nL = n[0] * Lmob[j] + n[1] * Lmob[3 + j] + n[2] * Lmob[6 + j];
+                    for (int i = 0; i < 3; i++)
+                        A[3 * i + j] = (i == j) + k->h * (gn * n[i] * nL + gt * (Lmob[3 * i + j] - n[i] * nL));
+                }
+                if (solve3(A, rhs, Fi)) memcpy(F, Fi, sizeof(F));
+            }
+            double Fn = dot(F, n), Ft[3];
+            if (Fn < 0) Fn = 0; /* never pull */
+            for (int i = 0; i < 3; i++) Ft[i] = F[i] - dot(F, n) * n[i];
             double ftn = sqrt(dot(Ft, Ft)), cap = k->mu * Fn;
             if (ftn > cap) { /* sliding: cap the force, move the anchor so the spring alone gives it */
                 double scale = ftn > 0 ? cap / ftn : 0;
@@ -291,26 +509,68 @@ EXPORT int hyq_kernel_forces(HyqKernel *k, const double *q, const double *qd, co
         } else if (commit) {
             k->touching[l] = 0;
         }
+        if (commit) {
+            memcpy(k->prev_F[l], F, sizeof(F));
+            memcpy(k->prev_R[l], k->R[b], 9 * sizeof(double));
+            memcpy(k->prev_v[l], k->v[b], 3 * sizeof(double));
+            memcpy(k->prev_w[l], k->w[b], 3 * sizeof(double));
+        }
         if (foot_pos) memcpy(foot_pos + 3 * l, p, 3 * sizeof(double));
         if (foot_vel) memcpy(foot_vel + 3 * l, vp, 3 * sizeof(double));
         if (foot_force) memcpy(foot_force + 3 * l, F, 3 * sizeof(double));
         if (contact_point) memcpy(contact_point + 3 * l, xc, 3 * sizeof(double));
         if (touching) touching[l] = touch;
     }
+    if (commit) k->has_history = 1;
     for (int j = 0; j < NJ; j++) { /* one-sided range stops: push back, never pull */
         double x = q[6 + j], xd = qd[6 + j], ts = 0;
         if (x > k->qhi[j]) { ts = -k->kstop * (x - k->qhi[j]) - k->dstop * xd; if (ts > 0) ts = 0; }
         else if (x < k->qlo[j]) { ts = -k->kstop * (x - k->qlo[j]) - k->dstop * xd; if (ts < 0) ts = 0; }
-        f[6 + j] += tau[j] + ts;
+        f[6 + j] += ts;
     }
     return count;
 }
 
-/* Whole-body readout: out[0] kinetic energy, out[1] potential energy (z = 0 reference),
- * out[2..4] centre of mass, out[5..7] its velocity, out[8..10] trunk angular velocity (world),
- * out[11..19] trunk rotation matrix (row-major, base -> world). */
-EXPORT void hyq_kernel_body_state(HyqKernel *k, const double *q, const double *qd, double *out) {
+/* Contact, stops and actuator torques -> generalized forces f[18]; see contact_forces for the rest. */
+EXPORT int hyq_kernel_forces(HyqKernel *k, const double *q, const double *qd, const double *tau, double *f,
+                             int commit, double *foot_pos, double *foot_vel, double *foot_force,
+                             double *contact_point, double *touching) {
+    int count = contact_forces(k, q, qd, f, commit, foot_pos, foot_vel, foot_force, contact_point, touching);
+    for (int j = 0; j < NJ; j++) f[6 + j] += tau[j];
+    return count;
+}
+
+/* The tree's 18x18 mass matrix (row-major) at q, from the kernel's own inertias (for tests). */
+EXPORT int hyq_kernel_mass_matrix(HyqKernel *k, const double *q, double *M) {
+    double qd[NQ] = {0};
     kinematics(k, q, qd);
+    if (!mass_blocks(k)) return 0;
+    memset(M, 0, NQ * NQ * sizeof(double));
+    for (int a = 0; a < 6; a++)
+        for (int b = 0; b < 6; b++) M[NQ * a + b] = k->Mbb[a][b];
+    for (int l = 0; l < NLEG; l++)
+        for (int r = 0; r < 3; r++) {
+            int j = 6 + 3 * l + r;
+            for (int a = 0; a < 6; a++) M[NQ * j + a] = M[NQ * a + j] = k->Mlb[l][r][a];
+            for (int c = 0; c < 3; c++) M[NQ * j + 6 + 3 * l + c] = k->D[l][3 * r + c];
+        }
+    return 1;
+}
+
+/* Mobility J M^-1 J^T (3x3, row-major) of world point x carried by leg l's lower leg, at q (for tests). */
+EXPORT int hyq_kernel_point_mobility(HyqKernel *k, const double *q, int leg, const double *x, double *out) {
+    double qd[NQ] = {0};
+    if (leg < 0 || leg >= NLEG) return 0;
+    kinematics(k, q, qd);
+    if (!mass_blocks(k)) return 0;
+    point_mobility(k, leg, x, out);
+    return 1;
+}
+
+/* Whole-body state from the current kinematics: out[0] kinetic energy, out[1] potential energy (z = 0
+ * reference), out[2..4] centre of mass, out[5..7] its velocity, out[8..10] trunk angular velocity
+ * (world), out[11..19] trunk rotation matrix (row-major, base -> world). */
+static void body_state(const HyqKernel *k, double *out) {
     double ke = 0, pe = 0, M = 0, c[3] = {0, 0, 0}, vc[3] = {0, 0, 0};
     for (int b = 0; b < NB; b++) {
         double m = k->mass[b], r[3], t[3], pc[3], vcom[3], Iw[9], tmp[9], RT[9], Iwv[3];
@@ -332,12 +592,15 @@ EXPORT void hyq_kernel_body_state(HyqKernel *k, const double *q, const double *q
     memcpy(out + 11, k->R[0], 9 * sizeof(double));
 }
 
-/* Complete state snapshot into one flat buffer (layout in hyq_cosim/kernel.py, READOUT_LAYOUT).
- * Reads the contact forces at the current state without advancing the friction anchors. */
-EXPORT void hyq_kernel_readout(HyqKernel *k, const double *q, const double *qd, const double *tau, double *out) {
-    double f[NQ];
-    hyq_kernel_forces(k, q, qd, tau, f, 0, out + 30, out + 54, out + 66, out + 78, out + 90);
-    hyq_kernel_body_state(k, q, qd, out);
+EXPORT void hyq_kernel_body_state(HyqKernel *k, const double *q, const double *qd, double *out) {
+    kinematics(k, q, qd);
+    body_state(k, out);
+}
+
+/* The rest of the snapshot once the per-foot block (out[30..41], [54..65], [66..77], [78..89],
+ * [90..93]) is filled and kinematics() is current. */
+static void fill_readout(const HyqKernel *k, const double *q, const double *qd, double *out) {
+    body_state(k, out);
     const double *R = out + 11;
     /* quaternion (w, x, y, z) from the rotation matrix (Shepperd's method) */
     double tr = R[0] + R[4] + R[8], *qt = out + 20;
@@ -371,4 +634,30 @@ EXPORT void hyq_kernel_readout(HyqKernel *k, const double *q, const double *qd, 
     }
     for (int i = 0; i < 3; i++) out[94 + i] = fz > 0 ? cop[i] / fz : NAN;
     out[97] = fz;
+    memcpy(out + 98, q, NQ * sizeof(double));
+    memcpy(out + 98 + NQ, qd, NQ * sizeof(double));
+}
+
+/* Complete state snapshot into one flat buffer (layout in multibody/kernel.py, READOUT_LAYOUT).
+ * Reads the contact forces at the current state without advancing the contact state. */
+EXPORT void hyq_kernel_readout(HyqKernel *k, const double *q, const double *qd, const double *tau, double *out) {
+    double f[NQ];
+    (void)tau;
+    contact_forces(k, q, qd, f, 0, out + 30, out + 54, out + 66, out + 78, out + 90);
+    fill_readout(k, q, qd, out);
+}
+
+/* One integration step's start: the contact and stop forces f[18] that the step applies (without the
+ * actuator torques), committing the contact state, and, if out != NULL, the snapshot of this state.
+ * Call exactly once per step. Returns 0, or -1 if q or qd is not finite (f and out are then not set). */
+EXPORT int hyq_kernel_step(HyqKernel *k, const double *q, const double *qd, double *f, double *out) {
+    for (int i = 0; i < NQ; i++)
+        if (!isfinite(q[i]) || !isfinite(qd[i])) return -1;
+    if (out) {
+        contact_forces(k, q, qd, f, 1, out + 30, out + 54, out + 66, out + 78, out + 90);
+        fill_readout(k, q, qd, out);
+    } else {
+        contact_forces(k, q, qd, f, 1, NULL, NULL, NULL, NULL, NULL);
+    }
+    return 0;
 }
