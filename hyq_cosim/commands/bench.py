@@ -110,12 +110,15 @@ def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO) -> dict:
     for _ in range(200):                             # settle on the ground
         model.step(gait.torques(model.time, st.joint_angles, st.joint_velocities))
         st = model.state()
-    clock = _Clock()
-    for _ in range(n):
-        tau = gait.torques(model.time, st.joint_angles, st.joint_velocities)
-        with clock:
-            model.step(tau)
+    with _Clock() as clock:
+        for _ in range(n):
+            model.step(gait.torques(model.time, st.joint_angles, st.joint_velocities))
             st = model.state()
+    with _Clock() as pd_only:                        # the Python PD alone, subtracted
+        for _ in range(n):
+            gait.torques(model.time, st.joint_angles, st.joint_velocities)
+    clock.wall -= pd_only.wall
+    clock.cpu -= pd_only.cpu
     cases["model with contact (standing)"] = _rate(clock, sim_time)
 
     model = HyQModel(cfg, comm_step=comm)
