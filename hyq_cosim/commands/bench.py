@@ -316,18 +316,21 @@ def bench_can_master(cycles: int = 2000) -> dict[str, float]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.bench", description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run (default 3)")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="simulated seconds per run (default 3; with --quick 0.3)")
     ap.add_argument("--repeats", type=int, default=3, help="runs per gait case; the median is shown (default 3)")
     ap.add_argument("--quick", action="store_true",
-                    help="only the floors and set-up figures, 0.3 simulated s per case (a smoke test, < 30 s)")
+                    help="only the floors and set-up figures (a smoke test: < 30 s with the default 0.3 s per case)")
     ap.add_argument("--json", metavar="FILE", help="write the floors, set-up and memory figures to FILE")
     args = ap.parse_args(argv)
+    if args.duration is None:
+        args.duration = 0.3 if args.quick else 3.0
     if args.duration <= 0 or args.repeats < 1:
         ap.error("--duration must be > 0 and --repeats >= 1")
     machine = machine_info()
     print(f"Exudyn module: {machine['exudyn_module']}; load average {machine['load_average'][0]:.2f} "
           f"({machine['cpu_count']} cores)\n")
-    floors = bench_floors(0.3 if args.quick else args.duration)
+    floors = bench_floors(args.duration)
     print_floors(floors)
     print(f"peak memory of this process: {peak_rss_mb():.0f} MB")
     if args.json:
