@@ -40,8 +40,36 @@ class SimulationError(RuntimeError):
     """The multibody step failed or produced a non-finite state."""
 
 
+# The snapshot buffer: the kernel's readout (READOUT_LAYOUT), then the joint torques applied over the last
+# communication step and the time, which the model writes. One row of SNAPSHOT_SIZE floats is a whole
+# state, so a recorder can keep states with one copy per step (see snapshot_fields).
+SNAPSHOT_LAYOUT = {**READOUT_LAYOUT, "joint_torques": (READOUT_SIZE, (N_JOINT,)), "time": (READOUT_SIZE + N_JOINT, ())}
+SNAPSHOT_SIZE = READOUT_SIZE + N_JOINT + 1
+# fields that are parts of q and qd
+_DERIVED = {"joint_angles": ("q", slice(6, None)), "joint_velocities": ("qd", slice(6, None)),
+            "base_position": ("q", slice(0, 3)), "base_euler": ("q", slice(3, 6)),
+            "linear_velocity_world": ("qd", slice(0, 3))}
+
+
+def snapshot_fields(rows: np.ndarray) -> dict[str, np.ndarray]:
+    """Views of every :class:`RobotState` field in snapshot rows: ``rows`` is (n, SNAPSHOT_SIZE) (or one
+    row, (SNAPSHOT_SIZE,)); each field gets the leading shape of ``rows`` (scalars: (n,))."""
+    rows = np.asarray(rows)
+    if rows.shape[-1] != SNAPSHOT_SIZE:
+        raise ValueError(f"snapshot rows must have {SNAPSHOT_SIZE} columns, got shape {rows.shape}")
+    lead = rows.shape[:-1]
+    out = {}
+    for name, (offset, shape) in SNAPSHOT_LAYOUT.items():
+        n = int(np.prod(shape)) if shape else 1
+        block = rows[..., offset:offset + n]
+        out[name] = block.reshape(*lead, *shape) if shape else block[..., 0]
+    for name, (base, sl) in _DERIVED.items():
+        out[name] = out[base][..., sl]
+    return out
+
+
 class RobotState:
-    """A state snapshot; every field is a view into one buffer that :meth:`HyQModel.state` refreshes.
+    """A state snapshot; every field is a view into one buffer that :meth:`HyQModel.step` refreshes.
 
     World frame: x forward, y left, z up. Base frame: the trunk frame. Forces in N, lengths in m.
     Fields: time, q (18), qd (18), joint_angles, joint_velocities, joint_torques (12, as applied by the
@@ -49,40 +77,40 @@ class RobotState:
     base_quaternion (w, x, y, z), linear_velocity_world/base, angular_velocity_world/base, com,
     com_velocity, foot_positions_world/base (4x3), foot_velocities_world, contact_forces (4x3, on the
     feet), contact_points, in_contact (4, 0/1), centre_of_pressure (NaN without contact),
-    total_normal_force, kinetic_energy, potential_energy.
+    total_normal_force, kinetic_energy, potential_energy. ``buffer`` (SNAPSHOT_SIZE floats) holds them all.
     """
 
+    _SCALARS = ("kinetic_energy", "potential_energy", "total_normal_force", "time")
+
     def __init__(self):
-        self.buffer = np.zeros(READOUT_SIZE)
-        self.joint_torques = np.zeros(N_JOINT)
-        self.time = 0.0
-        for name, (offset, shape) in READOUT_LAYOUT.items():
-            if shape:
-                n = int(np.prod(shape))
-                setattr(self, name, self.buffer[offset:offset + n].reshape(shape))
-        self.joint_angles = self.q[6:]
-        self.joint_velocities = self.qd[6:]
-        self.base_position = self.q[0:3]
-        self.base_euler = self.q[3:6]
-        self.linear_velocity_world = self.qd[0:3]
+        self.buffer = np.zeros(SNAPSHOT_SIZE)
+        for name, view in snapshot_fields(self.buffer).items():
+            if name not in self._SCALARS:
+                setattr(self, name, view)
 
     @property
     def kinetic_energy(self) -> float:
-        return float(self.buffer[READOUT_LAYOUT["kinetic_energy"][0]])
+        return float(self.buffer[SNAPSHOT_LAYOUT["kinetic_energy"][0]])
 
     @property
     def potential_energy(self) -> float:
-        return float(self.buffer[READOUT_LAYOUT["potential_energy"][0]])
+        return float(self.buffer[SNAPSHOT_LAYOUT["potential_energy"][0]])
 
     @property
     def total_normal_force(self) -> float:
-        return float(self.buffer[READOUT_LAYOUT["total_normal_force"][0]])
+        return float(self.buffer[SNAPSHOT_LAYOUT["total_normal_force"][0]])
+
+    @property
+    def time(self) -> float:
+        return float(self.buffer[SNAPSHOT_LAYOUT["time"][0]])
+
+    @time.setter
+    def time(self, value: float) -> None:
+        self.buffer[SNAPSHOT_LAYOUT["time"][0]] = value
 
     def copy(self) -> "RobotState":
         other = RobotState()
         other.buffer[:] = self.buffer
-        other.joint_torques[:] = self.joint_torques
-        other.time = self.time
         return other
 
 
