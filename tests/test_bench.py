@@ -26,6 +26,6 @@ def test_bench_quick_writes_the_floors(tmp_path, capsys):
     c = floors["cases"]
     assert c["model with contact (standing)"]["x_bare_tree"] > 1.0
     assert c[CASES[4]]["us_per_sim_ms"] > c["model with contact (standing)"]["us_per_sim_ms"]
-    assert floors["step_size_s"] == 5e-4 and floors["contact_integration"] == "implicit"
+    assert floors["step_size_s"] == 1e-3 and floors["contact_integration"] == "implicit"
     assert data["machine"]["load_average"] and data["peak_rss_mb"] > 0
     assert "bare Exudyn tree" in capsys.readouterr().out

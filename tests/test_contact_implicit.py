@@ -2,13 +2,16 @@
 the same contact law integrated with a step small enough for the explicit law (the converged reference).
 
 Before the implicit contact, 0.5 ms let the standing robot sink to 0.47 m and its feet slide by 3 cm,
-and the 0.25 ms default was itself 0.18 mm / 1 mm off the converged standing pose (touch-down slip).
+1 ms fell, and the 0.25 ms default was itself 0.18 mm / 1 mm off the converged standing pose (touch-down
+slip).
 """
 import numpy as np
 import pytest
 from dataclasses import replace
 
 from hyq_cosim.commands.simulate import run
+from hyq_cosim.cosim.run import run_scenario
+from hyq_cosim.cosim.scenario import load_scenario
 from hyq_cosim.multibody.config import ContactConfig, ModelConfig
 from hyq_cosim.multibody.gaits import StandGait
 from hyq_cosim.multibody.model import HyQModel
@@ -19,9 +22,21 @@ FINE = replace(DEFAULT, step_size=1e-4, contact=replace(DEFAULT.contact, integra
 
 
 def test_the_default_step_is_the_large_one():
-    # the point of the implicit contact: two multibody steps per 1 ms communication step, not four
-    assert DEFAULT.step_size >= 5e-4
+    # the point of the implicit contact: one multibody step per 1 ms communication step, not four
+    assert DEFAULT.step_size == 1e-3
     assert DEFAULT.contact.integration == "implicit"
+    assert load_scenario("flat-0.5").model.step_size == DEFAULT.step_size
+
+
+def test_halving_the_multibody_step_changes_the_gait_by_less_than_2_percent():
+    """flat-0.5 through run_scenario with only model.step_size halved (actuators at 1 ms)."""
+    s = load_scenario("flat-0.5").with_overrides(duration=4.0)
+    a, _, _ = run_scenario(s)
+    b, _, _ = run_scenario(replace(s, model=replace(s.model, step_size=s.model.step_size / 2)))
+    assert a["status"] == b["status"] == "ok"
+    assert b["cot_mech"] == pytest.approx(a["cot_mech"], rel=0.02)
+    assert b["mean_speed_mps"] == pytest.approx(a["mean_speed_mps"], rel=0.02)
+    assert b["cot_hydraulic"] == pytest.approx(a["cot_hydraulic"], rel=0.02)
 
 
 def test_kernel_mass_matrix_equals_exudyns(rng):
@@ -81,7 +96,8 @@ def test_standing_at_the_default_step_equals_the_converged_pose(standing_pair):
 
 def test_touch_down_at_the_default_step_follows_the_fine_step():
     """Dropped from 5 cm under the stand PD (feet hit at 1 m/s): the trunk's height over the impact and
-    the settling follows a 25 us explicit reference to 0.5 mm (the 0.25 ms explicit law: 1 mm)."""
+    the settling follows a 25 us explicit reference to 0.5 mm (the 0.25 ms explicit law: 1 mm; the
+    default 1 ms: 0.49 mm, 0.5 ms: 0.24 mm)."""
     def drop(config):
         model = HyQModel(config)
         model.reset(model.home_coordinates(clearance=0.05))

@@ -93,7 +93,8 @@ def test_same_scenario_and_seed_give_an_identical_summary():
 def test_results_converge_in_the_communication_and_multibody_steps():
     s = load_scenario("flat-0.5").with_overrides(duration=4.0)
     out = []
-    for act_step, mb_step in ((1e-3, 2.5e-4), (5e-4, 1.25e-4)):
+    h = s.model.step_size           # halve both from the shipped defaults (actuators 1 ms)
+    for act_step, mb_step in ((1e-3, h), (5e-4, h / 2)):
         sim = CoSimulation(s.params, s.desired_speed, dataclasses.replace(s.model, step_size=mb_step),
                            s.actuators, s.controller_period, actuator_step=act_step)
         status, rec = sim.run(s.duration)

@@ -220,8 +220,7 @@ def bench_parts() -> dict[str, float]:
         "torque update (set_joint_torques)": _time_per_call(lambda: model.set_joint_torques(tau), n),
         "native kernel: contact + stops (read only)": _time_per_call(
             lambda: k.forces(k.handle, p_q, p_qd, p_tau, p_f, 0, None, None, None, None, None), n),
-        "native kernel: contact + stops + snapshot (read only)": _time_per_call(
-            lambda: k.readout(k.handle, p_q, p_qd, p_tau, model._p_readout), n),
+        "native kernel: state snapshot": _time_per_call(lambda: k.readout(k.handle, p_q, p_qd, model._p_readout), n),
         "stand-gait PD law (Python)": _time_per_call(
             lambda: gait.torques(model.time, s.joint_angles, s.joint_velocities), n),
     }

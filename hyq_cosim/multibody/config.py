@@ -55,7 +55,7 @@ class ContactConfig:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    step_size: float = 5e-4              # multibody step [s]; docs/model.md: the largest that converges
+    step_size: float = 1e-3              # multibody step [s]; docs/model.md: the largest that converges
     integrator: str = "ExplicitEuler"
     gravity: float = 9.81                # [m/s^2], along -z
     stop_stiffness: float = 1.0e4        # joint-range stops [N m/rad]

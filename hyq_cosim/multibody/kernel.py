@@ -41,7 +41,8 @@ def _lib() -> ctypes.CDLL:
     lib.hyq_kernel_reset_contacts.argtypes = [ctypes.c_void_p]
     lib.hyq_kernel_forces.restype = ctypes.c_int
     lib.hyq_kernel_forces.argtypes = [ctypes.c_void_p, _P, _P, _P, _P, ctypes.c_int, _P, _P, _P, _P, _P]
-    lib.hyq_kernel_readout.argtypes = [ctypes.c_void_p, _P, _P, _P, _P]
+    lib.hyq_kernel_readout.restype = ctypes.c_int
+    lib.hyq_kernel_readout.argtypes = [ctypes.c_void_p, _P, _P, _P]
     lib.hyq_kernel_step.restype = ctypes.c_int
     lib.hyq_kernel_step.argtypes = [ctypes.c_void_p, _P, _P, _P, _P]
     lib.hyq_kernel_mass_matrix.restype = ctypes.c_int

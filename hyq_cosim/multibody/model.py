@@ -4,12 +4,12 @@ Coordinates (18): a virtual floating base ``PrismaticX, PrismaticY, PrismaticZ, 
 RevoluteX`` (x, y, z, yaw, pitch, roll; the trunk's mass on link 5) and the 12 leg joints in the order
 lf, rf, lh, rh x (haa, hfe, kfe). Everything is built from :class:`QuadrupedDescription` (the URDF).
 
-Per multibody step the native kernel turns the state into generalized forces (foot contact, joint
-stops) and Exudyn takes one explicit Euler step with them plus the joint torques held over the
-communication step. Explicit Euler evaluates forces only at the step's start, so handing Exudyn the
-force vector (``jointForceVector``) before the step gives the same step as a force callback would,
-without a Python call inside Exudyn's step. The kernel reads Exudyn's state in place and writes the
-state snapshot in the same call. Usage::
+Per multibody step the native kernel turns the state and the joint torques held over the
+communication step into generalized forces (foot contact, joint stops, torques) and Exudyn takes one
+explicit Euler step with them. Explicit Euler evaluates forces only at the step's start, so handing
+Exudyn the force vector (``jointForceVector``) before the step gives the same step as a force callback
+would, without a Python call inside Exudyn's step. The kernel reads Exudyn's state in place; after the
+communication step one more (cheap) kernel call writes the state snapshot. Usage::
 
     model = HyQModel()
     model.reset()                       # standing on the home pose above the ground
@@ -73,10 +73,11 @@ class RobotState:
 
     World frame: x forward, y left, z up. Base frame: the trunk frame. Forces in N, lengths in m.
     Fields: time, q (18), qd (18), joint_angles, joint_velocities, joint_torques (12, as applied by the
-    actuators), base_position, base_euler (yaw, pitch, roll), base_rotation (3x3, base to world),
+    actuators over the last step), base_position, base_euler (yaw, pitch, roll), base_rotation (3x3, base to world),
     base_quaternion (w, x, y, z), linear_velocity_world/base, angular_velocity_world/base, com,
     com_velocity, foot_positions_world/base (4x3), foot_velocities_world, contact_forces (4x3, on the
-    feet), contact_points, in_contact (4, 0/1), centre_of_pressure (NaN without contact),
+    feet, over the last multibody step), contact_points, in_contact (4, 0/1), centre_of_pressure (NaN
+    without contact),
     total_normal_force, kinetic_energy, potential_energy. ``buffer`` (SNAPSHOT_SIZE floats) holds them all.
     """
 
@@ -136,16 +137,14 @@ class HyQModel:
             tangential_damping=c.contact.tangential_damping, friction=c.contact.friction,
             stop_stiffness=c.stop_stiffness, stop_damping=c.stop_damping, step_size=c.step_size,
             implicit=c.contact.integration == "implicit")
-        # preallocated buffers: contact + stop forces of the coming step (from the kernel), the joint
-        # torques in tree coordinates (zero on the 6 base coordinates) and their sum handed to Exudyn
-        self._f_contact = np.zeros(N_COORD)
-        self._tau18 = np.zeros(N_COORD)
-        self._tau = self._tau18[6:]
+        # preallocated buffers: the held joint torques and the generalized force vector handed to Exudyn
+        self._tau = np.zeros(N_JOINT)
         self._f = np.zeros(N_COORD)
-        self._p_f_contact = ptr(self._f_contact)
+        self._p_tau, self._p_f = ptr(self._tau), ptr(self._f)
         self._state = RobotState()
         self._p_readout = ptr(self._state.buffer)
         self._kernel_step, self._kernel_handle = self.kernel.step, self.kernel.handle
+        self._readout = self.kernel.readout
         self._build_exudyn()
         self.reset()
 
@@ -236,7 +235,7 @@ class HyQModel:
         self._steps = 0
         self._state.time = 0.0
         self._state.joint_torques[:] = 0.0
-        if self._kernel_step(self._kernel_handle, self._p_q, self._p_qd, self._p_f_contact, self._p_readout):
+        if self._readout(self._kernel_handle, self._p_q, self._p_qd, self._p_readout):
             raise ValueError("reset: q and qd must be finite")
 
     # ---- stepping ------------------------------------------------------------------------------
@@ -247,15 +246,16 @@ class HyQModel:
     def step(self, tau: np.ndarray | None = None) -> None:
         """Advance one communication step (``substeps`` multibody steps) with the held joint torques.
 
-        Each multibody step applies the contact and stop forces the kernel computed at its start (the
-        first one at the end of the previous communication step, together with the state snapshot).
+        Each multibody step applies the contact, stop and joint forces the kernel computes at its start;
+        the snapshot is refreshed after the last one.
         """
         if tau is not None:
             self._tau[:] = tau
         h, mbs, ss, solver, it = self.config.step_size, self.mbs, self.sim_settings, self.solver, self.solver.it
-        last = self.substeps - 1
-        for k in range(self.substeps):
-            np.add(self._f_contact, self._tau18, out=self._f)
+        for _ in range(self.substeps):
+            # contact + stops + the held torques at the step's start (commits the contact state)
+            if self._kernel_step(self._kernel_handle, self._p_q, self._p_qd, self._p_tau, self._p_f):
+                raise SimulationError(f"multibody state is not finite at t = {self.time:.4f} s")
             mbs.SetObjectParameter(self.tree, "jointForceVector", self._f)
             self._steps += 1
             it.endTime = self._steps * h
@@ -264,15 +264,14 @@ class HyQModel:
             except Exception as exc:  # Exudyn raises on a singular mass matrix, NaN, ...
                 raise SimulationError(f"multibody step failed at t = {self.time:.4f} s: {exc}") from exc
             self.time = self._steps * h
-            # forces for the next step; the snapshot only after the communication step's last one
-            if self._kernel_step(self._kernel_handle, self._p_q, self._p_qd, self._p_f_contact,
-                                 self._p_readout if k == last else None):
-                raise SimulationError(f"multibody state is not finite at t = {self.time:.4f} s")
+        if self._readout(self._kernel_handle, self._p_q, self._p_qd, self._p_readout):
+            raise SimulationError(f"multibody state is not finite at t = {self.time:.4f} s")
         self._state.time = self.time
         self._state.joint_torques[:] = self._tau
 
     def state(self) -> RobotState:
         """The state snapshot after the last step (the same object every call: copy() to keep one).
 
-        Contact forces are those the coming multibody step applies at this state."""
+        Like the joint torques, the contact forces, points and flags are those that acted over the last
+        multibody step (zero before the first step)."""
         return self._state

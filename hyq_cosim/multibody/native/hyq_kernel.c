@@ -9,8 +9,9 @@
  * integration the kernel applies, instead of the law's value at the step's start, the linearly
  * implicit (backward Euler) force F+ = F(x + h u+, u+) of the step, with the foot point's end-of-step
  * velocity u+ = u + h (a + L F+) from its exact mobility L = J M^-1 J^T (from the tree's mass matrix)
- * and its free acceleration a estimated from the previous step. At rest F+ equals the law's static
- * force, so penetration, force balance and static friction are those of the law itself.
+ * and its free acceleration a: the previous step's, plus the effect J M^-1 of this step's change of the
+ * joint and stop torques (the actuators' torques change every communication step). At rest F+ equals
+ * the law's static force, so penetration, force balance and static friction are those of the law.
  * Coordinates follow the Exudyn tree: q[0..2] base x,y,z; q[3..5] yaw, pitch, roll (Rz*Ry*Rx);
  * q[6..17] leg joints in the order lf, rf, lh, rh x (haa, hfe, kfe).
  * The kernel holds no global state; all state lives in the HyqKernel struct owned by the caller.
@@ -47,6 +48,9 @@ typedef struct {
     int has_history;                       /* the previous step's values below are valid */
     double prev_R[NLEG][9], prev_v[NLEG][3], prev_w[NLEG][3]; /* lower-leg body at the previous step */
     double prev_F[NLEG][3];                /* contact force applied over the previous step */
+    double prev_xc[NLEG][3];               /* its point (the foot centre when not touching) */
+    double prev_gen[NJ];                   /* joint torques + stop torques applied over the previous step */
+    int has_prev_gen;
     /* kinematics scratch, world frame */
     double R[NB][9], o[NB][3], w[NB][3], v[NB][3], jaxis[NJ][3];
     double base_axis[3][3];
@@ -124,6 +128,7 @@ EXPORT void hyq_kernel_reset_contacts(HyqKernel *k) {
     memset(k->touching, 0, sizeof(k->touching));
     memset(k->prev_F, 0, sizeof(k->prev_F));
     k->has_history = 0;
+    k->has_prev_gen = 0;
 }
 
 /* Forward kinematics and velocities of all bodies (world frame). */
@@ -379,8 +384,9 @@ static int mass_blocks(HyqKernel *k) {
 
 /* Mobility (inverse effective mass, 3x3) of world point x on leg l's lower leg: J M^-1 J^T =
  * Jl D^-1 Jl^T + W S^-1 W^T with W = Jb - Jl B (block inverse of M with the base eliminated last). */
-static void point_mobility(const HyqKernel *k, int l, const double *x, double *Lmob) {
-    double Jl[3][3], Jb[3][6], W[3][6], Y[3][6];
+static void point_mobility_jw(const HyqKernel *k, int l, const double *x, double *Lmob, double Jl[3][3],
+                              double W[3][6]) {
+    double Jb[3][6], Y[3][6];
     for (int s = 0; s < 3; s++) {
         int j = 3 * l + s;
         double r[3], c[3];
@@ -415,6 +421,26 @@ static void point_mobility(const HyqKernel *k, int l, const double *x, double *L
         }
 }
 
+static void point_mobility(const HyqKernel *k, int l, const double *x, double *Lmob) {
+    double Jl[3][3], W[3][6];
+    point_mobility_jw(k, l, x, Lmob, Jl, W);
+}
+
+/* z = S^-1 y with the Cholesky factor of S */
+static void schur_solve(const HyqKernel *k, const double *y, double *z) {
+    double w[6];
+    for (int a = 0; a < 6; a++) {
+        double x = y[a];
+        for (int m = 0; m < a; m++) x -= k->Schol[a][m] * w[m];
+        w[a] = x / k->Schol[a][a];
+    }
+    for (int a = 5; a >= 0; a--) {
+        double x = w[a];
+        for (int m = a + 1; m < 6; m++) x -= k->Schol[m][a] * z[m];
+        z[a] = x / k->Schol[a][a];
+    }
+}
+
 static int solve3(const double *A, const double *b, double *x) {
     double c00 = A[4] * A[8] - A[5] * A[7], c01 = A[5] * A[6] - A[3] * A[8], c02 = A[3] * A[7] - A[4] * A[6];
     double det = A[0] * c00 + A[1] * c01 + A[2] * c02;
@@ -431,13 +457,23 @@ static int solve3(const double *A, const double *b, double *x) {
  * per integration step, at the step's start; commit == 0 only reads. Per-foot outputs (world, may be
  * NULL): foot centre pos/vel [12]/[12], contact force [12], contact point [12], touching flag [4].
  * Returns the number of feet touching. */
-static int contact_forces(HyqKernel *k, const double *q, const double *qd, double *f, int commit,
-                          double *foot_pos, double *foot_vel, double *foot_force, double *contact_point,
-                          double *touching) {
+static int contact_forces(HyqKernel *k, const double *q, const double *qd, const double *tau, double *f,
+                          int commit, double *foot_pos, double *foot_vel, double *foot_force,
+                          double *contact_point, double *touching) {
     kinematics(k, q, qd);
     memset(f, 0, NQ * sizeof(double));
     k->mass_valid = 0;
     int count = 0;
+    double ts[NJ], dgen[NJ], zb[6];
+    int use_dgen = 0;
+    for (int j = 0; j < NJ; j++) { /* one-sided range stops: push back, never pull */
+        double x = q[6 + j], xd = qd[6 + j], t = 0;
+        if (x > k->qhi[j]) { t = -k->kstop * (x - k->qhi[j]) - k->dstop * xd; if (t > 0) t = 0; }
+        else if (x < k->qlo[j]) { t = -k->kstop * (x - k->qlo[j]) - k->dstop * xd; if (t < 0) t = 0; }
+        ts[j] = t;
+        dgen[j] = (tau ? tau[j] : 0.0) + t - k->prev_gen[j];
+    }
+    use_dgen = k->implicit && tau && k->has_prev_gen;
     for (int l = 0; l < NLEG; l++) {
         int b = 3 * l + 3; /* lower leg body */
         double p[3], r[3], vp[3], n[3], t[3];
@@ -468,8 +504,18 @@ static int contact_forces(HyqKernel *k, const double *q, const double *qd, doubl
                 /* backward Euler: F+ = F0 - h K u+ - C (u+ - u), u+ = u + h (a + Lmob F+), G = h K + C:
                  * (I + h G Lmob) F+ = F0 - h K u - h G a */
                 double Lmob[9], a[3], LF[3], gn = k->h * k->kn + k->dn, gt = k->h * k->kt + k->dt;
-                point_mobility(k, l, xc, Lmob);
-                if (k->has_history) { /* a = (u - u_prev) / h - Lmob F_prev, u_prev at the same material point */
+                double Jl[3][3], W[3][6];
+                point_mobility_jw(k, l, xc, Lmob, Jl, W);
+                if (use_dgen == 1) { /* the base's share of the change of the non-contact forces, once */
+                    double y[6] = {0, 0, 0, 0, 0, 0};
+                    for (int m = 0; m < NLEG; m++)
+                        for (int r = 0; r < 3; r++)
+                            for (int c = 0; c < 6; c++) y[c] += k->B[m][r][c] * dgen[3 * m + r];
+                    schur_solve(k, y, zb);
+                    use_dgen = 2;
+                }
+                if (k->has_history) { /* a = (u - u_prev) / h - Lmob F_prev, u_prev at the same material point:
+                                       * the previous step's free acceleration */
                     double rl[3], rp[3], up[3];
                     for (int i = 0; i < 3; i++) /* rc in body coordinates, then in the previous world frame */
                         rl[i] = k->R[b][i] * rc[0] + k->R[b][3 + i] * rc[1] + k->R[b][6 + i] * rc[2];
@@ -479,6 +525,14 @@ static int contact_forces(HyqKernel *k, const double *q, const double *qd, doubl
                     for (int i = 0; i < 3; i++) a[i] = (vc[i] - k->prev_v[l][i] - up[i]) / k->h - LF[i];
                 } else {
                     a[0] = 0; a[1] = 0; a[2] = -k->gravity;
+                }
+                if (use_dgen && k->has_history) { /* this step's change of joint + stop torques: J M^-1 [0; dgen] */
+                    double Dd[3];
+                    mv(k->Dinv[l], dgen + 3 * l, Dd);
+                    for (int i = 0; i < 3; i++)
+                        a[i] += Jl[i][0] * Dd[0] + Jl[i][1] * Dd[1] + Jl[i][2] * Dd[2]
+                                - (W[i][0] * zb[0] + W[i][1] * zb[1] + W[i][2] * zb[2] + W[i][3] * zb[3]
+                                   + W[i][4] * zb[4] + W[i][5] * zb[5]);
                 }
                 double an = dot(a, n), rhs[3], A[9], Fi[3];
                 for (int i = 0; i < 3; i++) {
@@ -511,6 +565,7 @@ static int contact_forces(HyqKernel *k, const double *q, const double *qd, doubl
         }
         if (commit) {
             memcpy(k->prev_F[l], F, sizeof(F));
+            memcpy(k->prev_xc[l], xc, sizeof(xc));
             memcpy(k->prev_R[l], k->R[b], 9 * sizeof(double));
             memcpy(k->prev_v[l], k->v[b], 3 * sizeof(double));
             memcpy(k->prev_w[l], k->w[b], 3 * sizeof(double));
@@ -521,13 +576,16 @@ static int contact_forces(HyqKernel *k, const double *q, const double *qd, doubl
         if (contact_point) memcpy(contact_point + 3 * l, xc, 3 * sizeof(double));
         if (touching) touching[l] = touch;
     }
-    if (commit) k->has_history = 1;
-    for (int j = 0; j < NJ; j++) { /* one-sided range stops: push back, never pull */
-        double x = q[6 + j], xd = qd[6 + j], ts = 0;
-        if (x > k->qhi[j]) { ts = -k->kstop * (x - k->qhi[j]) - k->dstop * xd; if (ts > 0) ts = 0; }
-        else if (x < k->qlo[j]) { ts = -k->kstop * (x - k->qlo[j]) - k->dstop * xd; if (ts < 0) ts = 0; }
-        f[6 + j] += ts;
+    if (commit) {
+        k->has_history = 1;
+        if (tau) {
+            for (int j = 0; j < NJ; j++) k->prev_gen[j] = tau[j] + ts[j];
+            k->has_prev_gen = 1;
+        } else {
+            k->has_prev_gen = 0;
+        }
     }
+    for (int j = 0; j < NJ; j++) f[6 + j] += ts[j];
     return count;
 }
 
@@ -535,7 +593,7 @@ static int contact_forces(HyqKernel *k, const double *q, const double *qd, doubl
 EXPORT int hyq_kernel_forces(HyqKernel *k, const double *q, const double *qd, const double *tau, double *f,
                              int commit, double *foot_pos, double *foot_vel, double *foot_force,
                              double *contact_point, double *touching) {
-    int count = contact_forces(k, q, qd, f, commit, foot_pos, foot_vel, foot_force, contact_point, touching);
+    int count = contact_forces(k, q, qd, tau, f, commit, foot_pos, foot_vel, foot_force, contact_point, touching);
     for (int j = 0; j < NJ; j++) f[6 + j] += tau[j];
     return count;
 }
@@ -638,26 +696,41 @@ static void fill_readout(const HyqKernel *k, const double *q, const double *qd, 
     memcpy(out + 98 + NQ, qd, NQ * sizeof(double));
 }
 
-/* Complete state snapshot into one flat buffer (layout in multibody/kernel.py, READOUT_LAYOUT).
- * Reads the contact forces at the current state without advancing the contact state. */
-EXPORT void hyq_kernel_readout(HyqKernel *k, const double *q, const double *qd, const double *tau, double *out) {
-    double f[NQ];
-    (void)tau;
-    contact_forces(k, q, qd, f, 0, out + 30, out + 54, out + 66, out + 78, out + 90);
-    fill_readout(k, q, qd, out);
-}
-
-/* One integration step's start: the contact and stop forces f[18] that the step applies (without the
- * actuator torques), committing the contact state, and, if out != NULL, the snapshot of this state.
- * Call exactly once per step. Returns 0, or -1 if q or qd is not finite (f and out are then not set). */
-EXPORT int hyq_kernel_step(HyqKernel *k, const double *q, const double *qd, double *f, double *out) {
+/* Complete state snapshot into one flat buffer (layout in multibody/kernel.py, READOUT_LAYOUT): the
+ * state (q, qd) after a step, with the contact forces, points and flags applied over that step (like the
+ * joint torques: what acted over the step just taken; zero before the first step).
+ * Returns 0, or -1 if q or qd is not finite (out is then not set). */
+EXPORT int hyq_kernel_readout(HyqKernel *k, const double *q, const double *qd, double *out) {
     for (int i = 0; i < NQ; i++)
         if (!isfinite(q[i]) || !isfinite(qd[i])) return -1;
-    if (out) {
-        contact_forces(k, q, qd, f, 1, out + 30, out + 54, out + 66, out + 78, out + 90);
-        fill_readout(k, q, qd, out);
-    } else {
-        contact_forces(k, q, qd, f, 1, NULL, NULL, NULL, NULL, NULL);
+    kinematics(k, q, qd);
+    for (int l = 0; l < NLEG; l++) {
+        int b = 3 * l + 3;
+        double r[3], t[3], *p = out + 30 + 3 * l, *vp = out + 54 + 3 * l;
+        mv(k->R[b], k->foot[l], r);
+        cross(k->w[b], r, t);
+        for (int i = 0; i < 3; i++) { p[i] = k->o[b][i] + r[i]; vp[i] = k->v[b][i] + t[i]; }
+        if (k->has_history) {
+            memcpy(out + 66 + 3 * l, k->prev_F[l], 3 * sizeof(double));
+            memcpy(out + 78 + 3 * l, k->touching[l] ? k->prev_xc[l] : p, 3 * sizeof(double));
+        } else {
+            memset(out + 66 + 3 * l, 0, 3 * sizeof(double));
+            memcpy(out + 78 + 3 * l, p, 3 * sizeof(double));
+        }
+        out[90 + l] = k->has_history && k->touching[l];
     }
+    fill_readout(k, q, qd, out);
+    return 0;
+}
+
+/* One integration step's start: the generalized forces f[18] the step applies (contact, stops and, if
+ * tau != NULL, the joint torques tau[12] held over the step), committing the contact state. Call exactly
+ * once per step, with the step's torques. Returns 0, or -1 if q or qd is not finite (f is then not set). */
+EXPORT int hyq_kernel_step(HyqKernel *k, const double *q, const double *qd, const double *tau, double *f) {
+    for (int i = 0; i < NQ; i++)
+        if (!isfinite(q[i]) || !isfinite(qd[i])) return -1;
+    contact_forces(k, q, qd, tau, f, 1, NULL, NULL, NULL, NULL, NULL);
+    if (tau)
+        for (int j = 0; j < NJ; j++) f[6 + j] += tau[j];
     return 0;
 }
