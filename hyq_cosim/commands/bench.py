@@ -1,12 +1,13 @@
 """``python -m hyq_cosim.bench``: how fast the multibody model and the co-simulation run on this machine.
 
-First the floors, all at the scenario's multibody step and in one run, so their ratios are meaningful on
-a noisy machine: the bare Exudyn tree (no forces, no callback), the tree with a trivial Python force
-callback (what a callback-driven step would cost), the model with contact (standing), the model with the
-hydraulic actuators (boards holding the stance), and the full co-simulation with the hydraulic and the
-ideal set; each in us per simulated ms, x real time and as a multiple of the bare tree. Then the rollout
-set-up time (first and later in this process) and the peak memory of the process. ``--json FILE``
-writes these figures; ``--quick`` runs only them, a few tenths of a simulated second per case.
+First the floors, all at the scenario's multibody step and round-robin in one run (each case keeps its
+least disturbed round), so their ratios are meaningful on a noisy machine: the bare Exudyn tree (no
+forces, no callback), the tree with a trivial Python force callback (what a callback-driven step would
+cost), the model with contact (standing), the model with the hydraulic actuators (boards holding the
+stance), and the full co-simulation with the hydraulic and the ideal set; each in CPU us per simulated
+ms, x real time and as a multiple of the bare tree. Then the rollout set-up time (first and later in
+this process) and the peak memory of the process. ``--json FILE`` writes these figures; ``--quick`` runs
+only them, one round of a few tenths of a simulated second per case.
 
 Without ``--quick`` the rest follows: the test gaits (wall s per simulated s), where a model step's time
 goes, the actuator chains per 1 ms step (native vs fmpy), the RCF per call, the CAN bus master and the
@@ -74,11 +75,13 @@ def _bare_tree_steps(model, n_comm: int) -> _Clock:
     return clock
 
 
-def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO) -> dict:
+def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO, rounds: int = 3) -> dict:
     """The cost floors at the scenario's multibody step, each over ``sim_time`` simulated seconds.
 
-    Returns the settings used and {case: {"us_per_sim_ms" (CPU time), "wall_us_per_sim_ms",
-    "realtime_factor" (from CPU time), "x_bare_tree"}}, plus the rollout set-up times.
+    The cases run round-robin ``rounds`` times and each keeps its least disturbed round (the least CPU
+    time): the machine's slow phases then hit every case alike. Returns the settings used and
+    {case: {"us_per_sim_ms" (CPU time), "wall_us_per_sim_ms", "realtime_factor" (from CPU time),
+    "x_bare_tree"}}, plus the rollout set-up times.
     """
     from actuators.sets import ActuatorSet
 
@@ -91,83 +94,106 @@ def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO) -> dict:
     cfg, comm = s.model, 1e-3
     n = max(1, int(round(sim_time / comm)))
     sim_time = n * comm
-    cases: dict[str, dict] = {}
 
-    model = HyQModel(cfg, comm_step=comm)
-    _bare_tree_steps(model, 20)                      # warm-up
-    model.reset()
-    cases["bare Exudyn tree (no forces, no callback)"] = _rate(_bare_tree_steps(model, n), sim_time)
+    bare = HyQModel(cfg, comm_step=comm)
 
+    def run_bare(model=bare) -> _Clock:
+        model.reset()
+        return _bare_tree_steps(model, n)
+
+    with_callback = HyQModel(cfg, comm_step=comm)
     zero = np.zeros(18)
-    model.mbs.SetObjectParameter(model.tree, "forceUserFunction", lambda mbs, t, item, q, qd: zero)
-    model.mbs.Assemble()
-    model.reset()
-    cases["tree + trivial Python force callback"] = _rate(_bare_tree_steps(model, n), sim_time)
+    with_callback.mbs.SetObjectParameter(with_callback.tree, "forceUserFunction", lambda mbs, t, item, q, qd: zero)
+    with_callback.mbs.Assemble()
 
-    model = HyQModel(cfg, comm_step=comm)            # the model as used: kernel forces, no callback
-    gait = StandGait(model.robot)
-    st = model.state()
-    for _ in range(200):                             # settle on the ground
-        model.step(gait.torques(model.time, st.joint_angles, st.joint_velocities))
-        st = model.state()
-    with _Clock() as clock:
-        for _ in range(n):
-            model.step(gait.torques(model.time, st.joint_angles, st.joint_velocities))
-            st = model.state()
-    with _Clock() as pd_only:                        # the Python PD alone, subtracted
-        for _ in range(n):
-            gait.torques(model.time, st.joint_angles, st.joint_velocities)
-    clock.wall -= pd_only.wall
-    clock.cpu -= pd_only.cpu
-    cases["model with contact (standing)"] = _rate(clock, sim_time)
+    standing = HyQModel(cfg, comm_step=comm)         # the model as used: kernel forces, no callback
+    gait = StandGait(standing.robot)
 
-    model = HyQModel(cfg, comm_step=comm)
-    acts = ActuatorSet("hydraulic", joint_infos(model.robot), step=comm)
-    try:
-        st = model.state()
+    def stand_steps(k: int) -> None:
+        st = standing.state()
+        for _ in range(k):
+            standing.step(gait.torques(standing.time, st.joint_angles, st.joint_velocities))
+
+    def run_standing() -> _Clock:
+        standing.reset()
+        stand_steps(200)                             # settle on the ground
+        with _Clock() as clock:
+            stand_steps(n)
+        st = standing.state()
+        with _Clock() as pd_only:                    # the Python PD alone, subtracted
+            for _ in range(n):
+                gait.torques(standing.time, st.joint_angles, st.joint_velocities)
+        clock.wall -= pd_only.wall
+        clock.cpu -= pd_only.cpu
+        return clock
+
+    held = HyQModel(cfg, comm_step=comm)
+    acts = ActuatorSet("hydraulic", joint_infos(held.robot), step=comm)
+
+    def run_actuated() -> _Clock:
+        held.reset()
+        st = held.state()
         z = np.zeros(12)
         acts.set_setpoints(st.joint_angles.copy(), z, z, DEFAULT_KP, DEFAULT_KD)
         for _ in range(200):
-            model.step(acts.step(st.joint_angles, st.joint_velocities))
-            st = model.state()
+            held.step(acts.step(st.joint_angles, st.joint_velocities))
         with _Clock() as clock:
             for _ in range(n):
-                model.step(acts.step(st.joint_angles, st.joint_velocities))
-                st = model.state()
-        cases["model + hydraulic actuators (stance held)"] = _rate(clock, sim_time)
-    finally:
-        acts.close()
+                held.step(acts.step(st.joint_angles, st.joint_velocities))
+        return clock
 
-    setup = {}
-    for acts_name in ("hydraulic", "ideal"):
+    setup: dict[str, list[float]] = {"hydraulic": [], "ideal": []}
+    extra: dict[str, dict] = {}
+
+    def run_cosim(acts_name: str, name: str) -> _Clock:
         with _Clock() as build:
             sim = CoSimulation(s.params, s.desired_speed, s.model, acts_name, s.controller_period)
-        setup[acts_name] = build.wall
+        setup[acts_name].append(build.wall)
         try:
             with _Clock() as clock:
                 status, rec = sim.run(s.duration, record=True)
         finally:
             sim.close()
         total = sum(sim.timing.values()) or 1.0
-        cases[f"full co-simulation, {acts_name} ({scenario})"] = {
-            **_rate(clock, rec.size * sim.actuator_step), "status": status,
-            "time_share": {k: v / total for k, v in sim.timing.items()}}
+        extra.setdefault(name, {"status": status, "time_share": {k: v / total for k, v in sim.timing.items()}})
+        if status != "ok":
+            extra[name]["status"] = status
+        return clock
+
+    cases = {
+        "bare Exudyn tree (no forces, no callback)": run_bare,
+        "tree + trivial Python force callback": lambda: run_bare(with_callback),
+        "model with contact (standing)": run_standing,
+        "model + hydraulic actuators (stance held)": run_actuated,
+        f"full co-simulation, hydraulic ({scenario})": lambda: run_cosim("hydraulic", f"full co-simulation, hydraulic ({scenario})"),
+        f"full co-simulation, ideal ({scenario})": lambda: run_cosim("ideal", f"full co-simulation, ideal ({scenario})"),
+    }
+    _bare_tree_steps(bare, 20)                       # warm-up
+    best: dict[str, _Clock] = {}
+    try:
+        for _ in range(max(1, rounds)):
+            for name, run in cases.items():
+                clock = run()
+                if name not in best or clock.cpu < best[name].cpu:
+                    best[name] = clock
+    finally:
+        acts.close()
     with _Clock() as later:                          # a later rollout's set-up in the same process
         CoSimulation(s.params, s.desired_speed, s.model, "hydraulic", s.controller_period).close()
-    setup["later_hydraulic"] = later.wall
 
-    bare = cases["bare Exudyn tree (no forces, no callback)"]["us_per_sim_ms"]
-    for c in cases.values():
-        c["x_bare_tree"] = c["us_per_sim_ms"] / bare
+    out = {name: {**_rate(clock, sim_time), **extra.get(name, {})} for name, clock in best.items()}
+    floor = out["bare Exudyn tree (no forces, no callback)"]["us_per_sim_ms"]
+    for c in out.values():
+        c["x_bare_tree"] = c["us_per_sim_ms"] / floor
     return {"scenario": scenario, "step_size_s": cfg.step_size, "contact_integration": cfg.contact.integration,
-            "comm_step_s": comm, "sim_time_per_case_s": sim_time, "cases": cases,
-            "rollout_setup_wall_s": {"first_hydraulic": setup["hydraulic"], "first_ideal": setup["ideal"],
-                                     "later_hydraulic": setup["later_hydraulic"]}}
+            "comm_step_s": comm, "sim_time_per_case_s": sim_time, "rounds": max(1, rounds), "cases": out,
+            "rollout_setup_wall_s": {"first_hydraulic": setup["hydraulic"][0], "first_ideal": setup["ideal"][0],
+                                     "later_hydraulic": later.wall}}
 
 
 def print_floors(f: dict) -> None:
     print(f"Floors at the {f['scenario']} multibody step {f['step_size_s'] * 1e3:g} ms ({f['contact_integration']} "
-          f"contact), {f['sim_time_per_case_s']:g} simulated s per case, one run:")
+          f"contact), {f['sim_time_per_case_s']:g} simulated s per case, best of {f['rounds']} round-robin rounds:")
     print(f"{'case':<48} {'CPU us/sim ms':>14} {'x real time':>12} {'x bare tree':>12} {'wall us/sim ms':>15}")
     for name, c in f["cases"].items():
         print(f"{name:<48} {c['us_per_sim_ms']:>14.1f} {c['realtime_factor']:>12.2f} {c['x_bare_tree']:>12.2f} "
@@ -320,16 +346,20 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="runs per gait case; the median is shown (default 3)")
     ap.add_argument("--quick", action="store_true",
                     help="only the floors and set-up figures (a smoke test: < 30 s with the default 0.3 s per case)")
+    ap.add_argument("--rounds", type=int, default=None,
+                    help="round-robin rounds of the floors, best kept (default 3; with --quick 1)")
     ap.add_argument("--json", metavar="FILE", help="write the floors, set-up and memory figures to FILE")
     args = ap.parse_args(argv)
     if args.duration is None:
         args.duration = 0.3 if args.quick else 3.0
-    if args.duration <= 0 or args.repeats < 1:
-        ap.error("--duration must be > 0 and --repeats >= 1")
+    if args.rounds is None:
+        args.rounds = 1 if args.quick else 3
+    if args.duration <= 0 or args.repeats < 1 or args.rounds < 1:
+        ap.error("--duration must be > 0, --repeats >= 1 and --rounds >= 1")
     machine = machine_info()
     print(f"Exudyn module: {machine['exudyn_module']}; load average {machine['load_average'][0]:.2f} "
           f"({machine['cpu_count']} cores)\n")
-    floors = bench_floors(args.duration)
+    floors = bench_floors(args.duration, rounds=args.rounds)
     print_floors(floors)
     print(f"peak memory of this process: {peak_rss_mb():.0f} MB")
     if args.json:

@@ -218,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--terrain", default=None, help=f"test gaits: one of {', '.join(TERRAIN_KINDS)} (default flat)")
     ap.add_argument("--seed", type=int, default=None, help="terrain seed (cobblestones)")
     ap.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the scenario's, 5 s for gaits)")
-    ap.add_argument("--step-size", type=float, default=None, help="test gaits: multibody step [s] (default 0.00025)")
+    ap.add_argument("--step-size", type=float, default=None,
+                    help=f"test gaits: multibody step [s] (default {ModelConfig().step_size:g})")
     ap.add_argument("--config", default=None, help="test gaits: TOML file with a [model] table")
     ap.add_argument("--no-animation", action="store_true", help="skip animation.gif")
     ap.add_argument("--out", default=None, help="directory for summary.json and figures")
