@@ -4,10 +4,12 @@ Coordinates (18): a virtual floating base ``PrismaticX, PrismaticY, PrismaticZ, 
 RevoluteX`` (x, y, z, yaw, pitch, roll; the trunk's mass on link 5) and the 12 leg joints in the order
 lf, rf, lh, rh x (haa, hfe, kfe). Everything is built from :class:`QuadrupedDescription` (the URDF).
 
-Per multibody step the native kernel turns the state into generalized forces (foot contact, joint
-stops, the joint torques held over the communication step) and Exudyn takes one explicit step. With
-``ExplicitEuler`` the kernel's force is exactly the force Euler evaluates at the step's start, so the
-split loses nothing. Usage::
+Per multibody step the native kernel turns the state and the joint torques held over the
+communication step into generalized forces (foot contact, joint stops, torques) and Exudyn takes one
+explicit Euler step with them. Explicit Euler evaluates forces only at the step's start, so handing
+Exudyn the force vector (``jointForceVector``) before the step gives the same step as a force callback
+would, without a Python call inside Exudyn's step. The kernel reads Exudyn's state in place; after the
+communication step one more (cheap) kernel call writes the state snapshot. Usage::
 
     model = HyQModel()
     model.reset()                       # standing on the home pose above the ground
@@ -38,53 +40,78 @@ class SimulationError(RuntimeError):
     """The multibody step failed or produced a non-finite state."""
 
 
+# The snapshot buffer: the kernel's readout (READOUT_LAYOUT), then the joint torques applied over the last
+# communication step and the time, which the model writes. One row of SNAPSHOT_SIZE floats is a whole
+# state, so a recorder can keep states with one copy per step (see snapshot_fields).
+SNAPSHOT_LAYOUT = {**READOUT_LAYOUT, "joint_torques": (READOUT_SIZE, (N_JOINT,)), "time": (READOUT_SIZE + N_JOINT, ())}
+SNAPSHOT_SIZE = READOUT_SIZE + N_JOINT + 1
+# fields that are parts of q and qd
+_DERIVED = {"joint_angles": ("q", slice(6, None)), "joint_velocities": ("qd", slice(6, None)),
+            "base_position": ("q", slice(0, 3)), "base_euler": ("q", slice(3, 6)),
+            "linear_velocity_world": ("qd", slice(0, 3))}
+
+
+def snapshot_fields(rows: np.ndarray) -> dict[str, np.ndarray]:
+    """Views of every :class:`RobotState` field in snapshot rows: ``rows`` is (n, SNAPSHOT_SIZE) (or one
+    row, (SNAPSHOT_SIZE,)); each field gets the leading shape of ``rows`` (scalars: (n,))."""
+    rows = np.asarray(rows)
+    if rows.shape[-1] != SNAPSHOT_SIZE:
+        raise ValueError(f"snapshot rows must have {SNAPSHOT_SIZE} columns, got shape {rows.shape}")
+    lead = rows.shape[:-1]
+    out = {}
+    for name, (offset, shape) in SNAPSHOT_LAYOUT.items():
+        n = int(np.prod(shape)) if shape else 1
+        block = rows[..., offset:offset + n]
+        out[name] = block.reshape(*lead, *shape) if shape else block[..., 0]
+    for name, (base, sl) in _DERIVED.items():
+        out[name] = out[base][..., sl]
+    return out
+
+
 class RobotState:
-    """A state snapshot; every field is a view into one buffer that :meth:`HyQModel.state` refreshes.
+    """A state snapshot; every field is a view into one buffer that :meth:`HyQModel.step` refreshes.
 
     World frame: x forward, y left, z up. Base frame: the trunk frame. Forces in N, lengths in m.
     Fields: time, q (18), qd (18), joint_angles, joint_velocities, joint_torques (12, as applied by the
-    actuators), base_position, base_euler (yaw, pitch, roll), base_rotation (3x3, base to world),
+    actuators over the last step), base_position, base_euler (yaw, pitch, roll), base_rotation (3x3, base to world),
     base_quaternion (w, x, y, z), linear_velocity_world/base, angular_velocity_world/base, com,
     com_velocity, foot_positions_world/base (4x3), foot_velocities_world, contact_forces (4x3, on the
-    feet), contact_points, in_contact (4, 0/1), centre_of_pressure (NaN without contact),
-    total_normal_force, kinetic_energy, potential_energy.
+    feet, over the last multibody step), contact_points, in_contact (4, 0/1), centre_of_pressure (NaN
+    without contact),
+    total_normal_force, kinetic_energy, potential_energy. ``buffer`` (SNAPSHOT_SIZE floats) holds them all.
     """
 
+    _SCALARS = ("kinetic_energy", "potential_energy", "total_normal_force", "time")
+
     def __init__(self):
-        self.buffer = np.zeros(READOUT_SIZE)
-        self.q = np.zeros(N_COORD)
-        self.qd = np.zeros(N_COORD)
-        self.joint_torques = np.zeros(N_JOINT)
-        self.time = 0.0
-        for name, (offset, shape) in READOUT_LAYOUT.items():
-            if shape:
-                n = int(np.prod(shape))
-                setattr(self, name, self.buffer[offset:offset + n].reshape(shape))
-        self.joint_angles = self.q[6:]
-        self.joint_velocities = self.qd[6:]
-        self.base_position = self.q[0:3]
-        self.base_euler = self.q[3:6]
-        self.linear_velocity_world = self.qd[0:3]
+        self.buffer = np.zeros(SNAPSHOT_SIZE)
+        for name, view in snapshot_fields(self.buffer).items():
+            if name not in self._SCALARS:
+                setattr(self, name, view)
 
     @property
     def kinetic_energy(self) -> float:
-        return float(self.buffer[READOUT_LAYOUT["kinetic_energy"][0]])
+        return float(self.buffer[SNAPSHOT_LAYOUT["kinetic_energy"][0]])
 
     @property
     def potential_energy(self) -> float:
-        return float(self.buffer[READOUT_LAYOUT["potential_energy"][0]])
+        return float(self.buffer[SNAPSHOT_LAYOUT["potential_energy"][0]])
 
     @property
     def total_normal_force(self) -> float:
-        return float(self.buffer[READOUT_LAYOUT["total_normal_force"][0]])
+        return float(self.buffer[SNAPSHOT_LAYOUT["total_normal_force"][0]])
+
+    @property
+    def time(self) -> float:
+        return float(self.buffer[SNAPSHOT_LAYOUT["time"][0]])
+
+    @time.setter
+    def time(self, value: float) -> None:
+        self.buffer[SNAPSHOT_LAYOUT["time"][0]] = value
 
     def copy(self) -> "RobotState":
         other = RobotState()
         other.buffer[:] = self.buffer
-        other.q[:] = self.q
-        other.qd[:] = self.qd
-        other.joint_torques[:] = self.joint_torques
-        other.time = self.time
         return other
 
 
@@ -108,17 +135,16 @@ class HyQModel:
             self.robot, self.terrain, gravity=c.gravity, contact_stiffness=c.contact.stiffness,
             contact_damping=c.contact.damping, tangential_stiffness=c.contact.tangential_stiffness,
             tangential_damping=c.contact.tangential_damping, friction=c.contact.friction,
-            stop_stiffness=c.stop_stiffness, stop_damping=c.stop_damping)
-        # preallocated buffers and the pointers the hot loop passes to the kernel
-        self._q, self._qd = np.zeros(N_COORD), np.zeros(N_COORD)
-        self._f = np.zeros(N_COORD)
+            stop_stiffness=c.stop_stiffness, stop_damping=c.stop_damping, step_size=c.step_size,
+            implicit=c.contact.integration == "implicit")
+        # preallocated buffers: the held joint torques and the generalized force vector handed to Exudyn
         self._tau = np.zeros(N_JOINT)
-        self._p_q, self._p_qd, self._p_f, self._p_tau = ptr(self._q), ptr(self._qd), ptr(self._f), ptr(self._tau)
+        self._f = np.zeros(N_COORD)
+        self._p_tau, self._p_f = ptr(self._tau), ptr(self._f)
         self._state = RobotState()
         self._p_readout = ptr(self._state.buffer)
-        self._p_state_q, self._p_state_qd, self._p_state_tau = (ptr(self._state.q), ptr(self._state.qd),
-                                                                ptr(self._state.joint_torques))
-        self._kernel_forces, self._kernel_handle = self.kernel.forces, self.kernel.handle
+        self._kernel_step, self._kernel_handle = self.kernel.step, self.kernel.handle
+        self._readout = self.kernel.readout
         self._build_exudyn()
         self.reset()
 
@@ -154,7 +180,7 @@ class HyQModel:
             nodeNumber=self.node, jointTypes=joint_types, linkParents=parents,
             jointTransformations=exu.Matrix3DList(rotations), jointOffsets=exu.Vector3DList(offsets),
             linkInertiasCOM=exu.Matrix3DList(inertias), linkCOMs=exu.Vector3DList(coms), linkMasses=masses,
-            gravity=[0.0, 0.0, -self.config.gravity], forceUserFunction=self._generalized_forces,
+            gravity=[0.0, 0.0, -self.config.gravity], jointForceVector=[0.0] * N_COORD,
             visualization={"show": False, "showLinks": False, "showJoints": False, "color": [-1.0] * 4,
                            "graphicsDataList": []}))
         self.mbs.Assemble()
@@ -166,6 +192,7 @@ class HyQModel:
         ss.timeIntegration.verboseMode = 0
         ss.timeIntegration.automaticStepSize = False
         ss.timeIntegration.explicit.computeEndOfStepAccelerations = False
+        ss.linearSolver.solverType = exu.LinearSolverType.EigenDense  # faster factorisation, same result
         ss.solution.file.write = False
         self.sim_settings = ss
         self.solver = exu.MainSolverExplicit()
@@ -196,46 +223,55 @@ class HyQModel:
         self.mbs.SetNodeParameter(self.node, "initialCoordinates_t", qd.tolist())
         self.mbs.Assemble()
         self.solver.InitializeSolver(self.mbs, self.sim_settings)
+        # Exudyn's current coordinates, in place (copy=False): the kernel reads them through these
+        # pointers, so a step costs no Python-side copy of the state. Re-taken after every Assemble.
+        sd = self.mbs.systemData
+        self._q_view = sd.GetODE2Coordinates(copy=False)
+        self._qd_view = sd.GetODE2Coordinates_t(copy=False)
+        self._p_q, self._p_qd = ptr(self._q_view), ptr(self._qd_view)
         self.kernel.reset_contacts()
         self._tau[:] = 0.0
         self.time = 0.0
         self._steps = 0
-        self._sd = self.mbs.systemData
+        self._state.time = 0.0
+        self._state.joint_torques[:] = 0.0
+        if self._readout(self._kernel_handle, self._p_q, self._p_qd, self._p_readout):
+            raise ValueError("reset: q and qd must be finite")
 
     # ---- stepping ------------------------------------------------------------------------------
     def set_joint_torques(self, tau: np.ndarray) -> None:
         """Joint torques [N m] held (zero-order hold) over the following communication steps."""
         self._tau[:] = tau
 
-    def _generalized_forces(self, mbs, t, item, q, qd):
-        """Exudyn's force callback: one call per ExplicitEuler step (the kernel advances friction state)."""
-        self._q[:] = q
-        self._qd[:] = qd
-        self._kernel_forces(self._kernel_handle, self._p_q, self._p_qd, self._p_tau, self._p_f, 1,
-                            None, None, None, None, None)
-        return self._f
-
     def step(self, tau: np.ndarray | None = None) -> None:
-        """Advance one communication step (``substeps`` multibody steps) with the held joint torques."""
+        """Advance one communication step (``substeps`` multibody steps) with the held joint torques.
+
+        Each multibody step applies the contact, stop and joint forces the kernel computes at its start;
+        the snapshot is refreshed after the last one.
+        """
         if tau is not None:
             self._tau[:] = tau
-        self._steps += self.substeps
-        self.solver.it.endTime = self._steps * self.config.step_size
-        try:
-            self.solver.SolveSteps(self.mbs, self.sim_settings)
-        except Exception as exc:  # Exudyn raises on a singular mass matrix, NaN, ...
-            raise SimulationError(f"multibody step failed at t = {self.time:.4f} s: {exc}") from exc
-        self.time = self._steps * self.config.step_size
-        if not math.isfinite(self._q[2]):
+        h, mbs, ss, solver, it = self.config.step_size, self.mbs, self.sim_settings, self.solver, self.solver.it
+        for _ in range(self.substeps):
+            # contact + stops + the held torques at the step's start (commits the contact state)
+            if self._kernel_step(self._kernel_handle, self._p_q, self._p_qd, self._p_tau, self._p_f):
+                raise SimulationError(f"multibody state is not finite at t = {self.time:.4f} s")
+            mbs.SetObjectParameter(self.tree, "jointForceVector", self._f)
+            self._steps += 1
+            it.endTime = self._steps * h
+            try:
+                solver.SolveSteps(mbs, ss)
+            except Exception as exc:  # Exudyn raises on a singular mass matrix, NaN, ...
+                raise SimulationError(f"multibody step failed at t = {self.time:.4f} s: {exc}") from exc
+            self.time = self._steps * h
+        if self._readout(self._kernel_handle, self._p_q, self._p_qd, self._p_readout):
             raise SimulationError(f"multibody state is not finite at t = {self.time:.4f} s")
+        self._state.time = self.time
+        self._state.joint_torques[:] = self._tau
 
     def state(self) -> RobotState:
-        """Refresh and return the state snapshot (the same object every call: copy() to keep one)."""
-        s = self._state
-        s.q[:] = self._sd.GetODE2Coordinates()
-        s.qd[:] = self._sd.GetODE2Coordinates_t()
-        s.joint_torques[:] = self._tau
-        s.time = self.time
-        self.kernel.readout(self._kernel_handle, self._p_state_q, self._p_state_qd, self._p_state_tau,
-                            self._p_readout)
-        return s
+        """The state snapshot after the last step (the same object every call: copy() to keep one).
+
+        Like the joint torques, the contact forces, points and flags are those that acted over the last
+        multibody step (zero before the first step)."""
+        return self._state
