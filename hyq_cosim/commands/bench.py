@@ -22,6 +22,7 @@ import resource
 import statistics
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -262,25 +263,33 @@ def bench_controller() -> dict[str, float]:
     import ctypes
 
     from actuators.fmu import LoadedFMU
+    from controllers.layout import STATE
     from controllers.rcf import default_params
 
     from hyq_cosim.cosim.controller import build_controller_fmu, compiled_controller, hyq_rcf
     from hyq_cosim.robot.description import HOME_POSE
 
     rcf, fast = hyq_rcf(), compiled_controller()
-    state = np.r_[np.zeros(5), HOME_POSE, np.zeros(12)]
-    p = default_params()
-    fast(state, 2.0, p, 0.5)
-    inst = LoadedFMU(build_controller_fmu()).instantiate("bench", {"params": p, "v_des": 0.5})
+    state = np.zeros(STATE.size)
+    state[STATE.joint_angles] = HOME_POSE
+    p, memory = default_params(), rcf.initial_memory()
+    fast(state, 2.0, p, 0.5, memory)
+    t0, h = 2.0, 0.004
+    inst = LoadedFMU(build_controller_fmu()).instantiate("bench", {"params": p, "v_des": 0.5}, start_time=t0)
     do_step = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double, ctypes.c_double, ctypes.c_int,
                                ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p)(inst.ptr_do_step)
     flags = [ctypes.c_int() for _ in range(3)] + [ctypes.c_double()]
     refs = [ctypes.byref(f) for f in flags]
+    clock = [t0]
+
+    def fmu_step():                 # steps must follow each other (FMI 3.0): advance the time every call
+        if do_step(inst.ptr_instance, clock[0], h, 1, *refs) != 0:
+            raise RuntimeError(f"controller FMU doStep failed at t = {clock[0]}")
+        clock[0] += h
     res = {
-        "RCF: CasADi function called from Python": _time_per_call(lambda: rcf.function(state, 2.0, p, 0.5), 200),
+        "RCF: CasADi function called from Python": _time_per_call(lambda: rcf.function(state, 2.0, p, 0.5, memory), 200),
         "RCF: compiled, preallocated fast path": _time_per_call(fast.evaluate, 5000),
-        "RCF: FMU doStep through its function pointer": _time_per_call(
-            lambda: do_step(inst.ptr_instance, 2.0, 0.004, 1, *refs), 5000),
+        "RCF: FMU doStep through its function pointer": _time_per_call(fmu_step, 5000),
     }
     inst.close()
     return res
@@ -298,43 +307,50 @@ def bench_cosim(duration: float = 3.0) -> list[tuple]:
     return rows
 
 
-def bench_can_master(cycles: int = 2000) -> dict[str, float]:
-    """CPU time of the bus master per 1 kHz cycle (4 buses, 12 joints, python-can virtual buses)."""
-    import can
+def bench_can_master(duration: float = 10.0) -> dict[str, dict]:
+    """The real-time CAN loop at the chosen rates (hw.bench): master alone, and with the simulated boards
+    in another process; achieved rate, missed deadlines, p99 and max period."""
+    from hw.bench import measure_realtime
 
-    from actuators.sets import ActuatorSet
-    from hw import protocol as P
-    from hw.master import BusMaster
-    from hw.nodes import JointLoadPlant, SimulatedRobot
-    from hw.safety import Limits
+    from hyq_cosim.robot.description import HOME_POSE
+    from hyq_cosim.trials.trial import hw_layout, hw_limits
 
-    from hyq_cosim.cosim.master import joint_infos
-    from hyq_cosim.robot.description import HOME_POSE as HOME
+    limits, layout = hw_limits(load_hyq()), hw_layout()
+    return {mode: measure_realtime(duration, limits, layout, HOME_POSE, boards=boards)
+            for mode, boards in (("master alone", False), ("with boards in another process", True))}
 
-    robot_description = load_hyq()
-    joints = joint_infos(robot_description)
-    channels = [f"bench-leg{k}" for k in range(4)]
-    robot = SimulatedRobot(channels, JointLoadPlant(ActuatorSet("ideal", joints), HOME))
-    buses = [can.Bus(interface="virtual", channel=c, receive_own_messages=False) for c in channels]
-    nets = [P.canopen_network(interface="virtual", channel=c) for c in channels]
-    m = BusMaster(buses, Limits(robot_description.joint_lower, robot_description.joint_upper),
-                  idle=robot.process, networks=nets)
-    kp, kd, z = np.full(12, 300.0), np.full(12, 10.0), np.zeros(12)
-    try:
-        m.wait_heartbeats()
-        m.check_and_configure(P.Mode.IMPEDANCE, 150.0)
-        m.enable(kp, kd)
-        m.cycle_times.clear()
-        for i in range(cycles):
-            m.cycle((HOME, z, z, kp, kd) if i % 4 == 0 else None)
-        t = np.array(m.cycle_times)
-        tick = t[::4]
-    finally:
-        robot.close()
-        P.close_all(nets, buses)
-    return {"median_us": float(np.median(t) * 1e6), "p99_us": float(np.percentile(t, 99) * 1e6),
-            "setpoint_tick_median_us": float(np.median(tick) * 1e6),
-            "sustained_rate_hz": float(1.0 / t.mean())}
+
+def _throughput_rollout(scenario, params, seed, policy_cost=float("inf"), weights=None):
+    """A learning rollout that also reports the worker's peak memory (for the throughput bench)."""
+    import resource
+
+    from hyq_cosim.tuning.evaluate import evaluate_rollout
+    r = evaluate_rollout(scenario, params, seed, policy_cost)
+    r["worker_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return r
+
+
+def bench_learning(rollouts: int = 12, rollout_duration: float = 3.0) -> dict:
+    """Rollouts per second of the default learning (flat-0.5, PI²) with 1 and 2 local workers, from the
+    same start; and the workers' peak memory. Both runs do the same rollouts (results do not depend on
+    the number of workers), so the ratio is the parallel speed-up."""
+    import tempfile
+    import time as _time
+
+    from hyq_cosim.tuning.run import learn
+    out = {}
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = _time.perf_counter()
+            res = learn("flat-0.5", workers=workers, max_rollouts=rollouts, rollout_duration=rollout_duration,
+                        out=Path(tmp) / "run", progress=False, rollout=_throughput_rollout)
+            wall = _time.perf_counter() - t0
+            log = [json.loads(x) for x in (Path(tmp) / "run" / "rollouts.jsonl").read_text().splitlines()]
+        out[f"{workers} worker(s)"] = {"rollouts": res.summary["rollouts"], "wall_s": wall,
+                                      "rollouts_per_s": res.summary["rollouts"] / wall,
+                                      "worker_peak_rss_mb": max(r.get("worker_peak_rss_mb", 0.0) for r in log)}
+    out["speed_up_2_vs_1"] = out["2 worker(s)"]["rollouts_per_s"] / out["1 worker(s)"]["rollouts_per_s"]
+    return out
 
 
 def main(argv=None) -> int:
@@ -363,9 +379,7 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"machine": machine, "floors": floors, "peak_rss_mb": peak_rss_mb(),
-                       # learning throughput (rollouts per second with 1 and 2 workers) is measured by the
-                       # learning benchmark; null until it is wired in here
-                       "learning_throughput": None}, fh, indent=2)
+                       "learning_throughput": None}, fh, indent=2)     # filled below unless --quick
     if args.quick:
         return 0
     cfg_step = ModelConfig().step_size
@@ -385,10 +399,21 @@ def main(argv=None) -> int:
     print(f"\n{'controller':<52} {'us':>8}")
     for name, us in bench_controller().items():
         print(f"{name:<52} {us:>8.2f}")
-    hwb = bench_can_master()
-    print(f"\nCAN bus master, 4 buses x 3 boards, per 1 kHz cycle (virtual buses): median {hwb['median_us']:.0f} us, "
-          f"p99 {hwb['p99_us']:.0f} us, setpoint ticks {hwb['setpoint_tick_median_us']:.0f} us; "
-          f"sustains {hwb['sustained_rate_hz']:.0f} Hz of master CPU time")
+    print("\nreal-time CAN loop (250 Hz cycle, python-can virtual buses), 10 s each:")
+    for mode, r in bench_can_master().items():
+        print(f"  {mode:<32} {r['achieved_rate_hz']:7.2f} Hz, missed {100 * r['missed_fraction']:.2f} % of deadlines, "
+              f"period p99 {r['period_p99_ms']:.2f} ms, max {r['period_max_ms']:.2f} ms ({r['reason']})")
+    lt = bench_learning()
+    print("\nlearning throughput (flat-0.5, PI², 12 rollouts of 3 s):")
+    for k in ("1 worker(s)", "2 worker(s)"):
+        r = lt[k]
+        print(f"  {k:<12} {r['rollouts_per_s']:.2f} rollouts/s ({r['wall_s']:.1f} s wall), worker peak "
+              f"{r['worker_peak_rss_mb']:.0f} MB")
+    print(f"  speed-up 2 vs 1 worker: {lt['speed_up_2_vs_1']:.2f}x")
+    if args.json:
+        data = json.loads(Path(args.json).read_text())
+        data["learning_throughput"] = lt
+        Path(args.json).write_text(json.dumps(data, indent=2))
     print(f"\n{'co-simulation':<30} {'wall s / sim s':>15} {'x real time':>12}   share: multibody / FMUs / controller / glue")
     for name, acts, w, share in bench_cosim(args.duration):
         print(f"{name + ' ' + acts:<30} {w:>15.3f} {1 / w:>12.2f}   "
