@@ -2,7 +2,7 @@
 
 Rates (integer ratios): the whole-body controller every ``controller_period`` (default 4 ms, 250 Hz),
 the actuator chains (board firmware, valves, cylinders) every ``actuator_step`` (1 ms), the multibody
-every ``model.step_size`` (0.25 ms). Evaluation order of one actuator step [t, t + h]:
+every ``model.step_size`` (1 ms, the contact integrated implicitly over it: docs/model.md). Evaluation order of one actuator step [t, t + h]:
 
 1. read the robot state at t;
 2. on a controller tick: evaluate the RCF on that state (its setpoints are then held; the boards
@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -30,9 +29,13 @@ from actuators.sets import ActuatorError, ActuatorSet, JointInfo
 from controllers.layout import STATE
 
 from hyq_cosim.multibody.config import ModelConfig
-from hyq_cosim.multibody.model import HyQModel, SimulationError
+from hyq_cosim.multibody.model import SNAPSHOT_LAYOUT, SNAPSHOT_SIZE, HyQModel, SimulationError, snapshot_fields
 from hyq_cosim.robot.description import JOINT_KINDS, QuadrupedDescription, load_hyq
 from hyq_cosim.robot.spec import FailureCriteria, FailureMonitor, RunStatus, is_front
+
+
+ACTUATOR_SIGNALS = ("tau_ref", "p_A", "p_B", "xv", "Q_s", "Q_r")      # copied from the set every step
+Q_S, Q_R, POWER = 4, 5, 6          # rows of Recorder.actuator
 
 
 def joint_infos(robot: QuadrupedDescription) -> list[JointInfo]:
@@ -41,25 +44,45 @@ def joint_infos(robot: QuadrupedDescription) -> list[JointInfo]:
             for leg, front in zip(robot.legs, is_front(robot)) for j, kind in zip(leg.joints, JOINT_KINDS)]
 
 
-@dataclass
 class Recorder:
-    """Preallocated signals, one row per actuator step."""
-    n: int
-    t: np.ndarray = field(init=False)
-    data: dict = field(init=False)
+    """Preallocated rows, one per actuator step: the robot's state snapshot (``RobotState.buffer``, one
+    copy per step) and the controller's and actuators' signals. ``rec[name]`` is a view of one signal
+    over the recorded steps (``Recorder.SHAPES``); ``rec.t`` the time column."""
 
     SHAPES = {"base": (6,), "base_velocity": (3,), "angular_velocity_base": (3,), "q": (12,), "qd": (12,),
               "tau": (12,), "tau_ref": (12,), "feet_base": (4, 3), "feet_des": (4, 3), "contact_forces": (4, 3),
               "in_contact": (4,), "stance": (4,), "cop": (3,), "com": (3,), "p_A": (12,), "p_B": (12,),
               "xv": (12,), "Q_s": (12,), "Q_r": (12,), "hydraulic_power": (12,)}
+    # recorded names that are RobotState fields (the rest are signal columns)
+    FROM_STATE = {"base_velocity": "linear_velocity_world", "angular_velocity_base": "angular_velocity_base",
+                  "q": "joint_angles", "qd": "joint_velocities", "tau": "joint_torques",
+                  "feet_base": "foot_positions_base", "contact_forces": "contact_forces", "in_contact": "in_contact",
+                  "cop": "centre_of_pressure", "com": "com"}
+    ACTUATOR_SIGNALS = ("tau_ref", "p_A", "p_B", "xv", "Q_s", "Q_r", "hydraulic_power")   # 12 each, in this order
+    CONTROLLER_SIGNALS = ("feet_des", "stance")
 
-    def __post_init__(self):
-        self.t = np.zeros(self.n)
-        self.data = {k: np.zeros((self.n, *s)) for k, s in self.SHAPES.items()}
-        self.size = 0
+    def __init__(self, n: int):
+        self.n, self.size = n, 0
+        self.robot = np.zeros((n, SNAPSHOT_SIZE))
+        self.actuator = np.zeros((n, len(self.ACTUATOR_SIGNALS), 12))
+        self.controller = np.zeros((n, 16))              # feet_des (12), stance (4)
+        self.t = self.robot[:, SNAPSHOT_LAYOUT["time"][0]]
 
     def __getitem__(self, key):
-        return self.t[:self.size] if key == "t" else self.data[key][:self.size]
+        m = self.size
+        if key == "t":
+            return self.t[:m]
+        if key == "base":
+            return self.robot[:m, SNAPSHOT_LAYOUT["q"][0]:SNAPSHOT_LAYOUT["q"][0] + 6]
+        if key in self.FROM_STATE:
+            return snapshot_fields(self.robot[:m])[self.FROM_STATE[key]]
+        if key in self.ACTUATOR_SIGNALS:
+            return self.actuator[:m, self.ACTUATOR_SIGNALS.index(key)]
+        if key == "feet_des":
+            return self.controller[:m, :12].reshape(m, 4, 3)
+        if key == "stance":
+            return self.controller[:m, 12:]
+        raise KeyError(f"no recorded signal {key!r}; recorded: t, {', '.join(self.SHAPES)}")
 
 
 class CoSimulation:
@@ -125,7 +148,7 @@ class CoSimulation:
         status, self.cause = RunStatus.OK, ""
         clock = time.perf_counter
         tm = self.timing
-        data = rec.data
+        power_scratch = np.zeros(12)
         for i in range(n):
             t0 = clock()
             t = model.time
@@ -160,28 +183,15 @@ class CoSimulation:
                 status, self.cause = RunStatus.ERROR, f"multibody: {exc}"
                 break
             t3 = clock()
-            if not np.isfinite(state.q).all():
-                status, self.cause = RunStatus.ERROR, f"multibody: non-finite state at t = {model.time:.4f} s"
-                break
             if record:
-                rec.t[i] = model.time
-                data["base"][i] = state.q[:6]
-                data["base_velocity"][i] = state.linear_velocity_world
-                data["angular_velocity_base"][i] = state.angular_velocity_base
-                data["q"][i] = state.joint_angles
-                data["qd"][i] = state.joint_velocities
-                data["tau"][i] = tau
-                data["tau_ref"][i] = acts.signals["tau_ref"]
-                data["feet_base"][i] = state.foot_positions_base
-                data["feet_des"][i] = out.feet_des.reshape(4, 3)
-                data["contact_forces"][i] = state.contact_forces
-                data["in_contact"][i] = state.in_contact
-                data["stance"][i] = out.stance
-                data["cop"][i] = state.centre_of_pressure
-                data["com"][i] = state.com
-                for key in ("p_A", "p_B", "xv", "Q_s", "Q_r"):
-                    data[key][i] = acts.signals[key]
-                data["hydraulic_power"][i] = acts.hydraulic_power()
+                rec.robot[i] = state.buffer
+                sig = rec.actuator[i]
+                for k, key in enumerate(ACTUATOR_SIGNALS):
+                    sig[k] = acts.signals[key]
+                np.multiply(acts.supply_pressure, sig[Q_S], out=sig[POWER])       # p_s Q_s - p_t Q_r
+                sig[POWER] -= np.multiply(acts.tank_pressure, sig[Q_R], out=power_scratch)
+                rec.controller[i, :12] = out.feet_des
+                rec.controller[i, 12:] = out.stance
                 rec.size = i + 1
             t4 = clock()
             tm["controller"] += t1 - t0
@@ -189,8 +199,13 @@ class CoSimulation:
             tm["multibody"] += t3 - t2
             tm["glue"] += t4 - t3
             # failures are checked at the controller's rate: 4 ms resolves a fall or a joint past its range
-            failure = None if (i + 1) % self.ratio else self.monitor.check(
-                state, model.terrain.height_at(state.base_position[0], state.base_position[1]))
+            failure = None
+            if (i + 1) % self.ratio == 0:
+                if not (np.isfinite(state.q).all() and np.isfinite(state.qd).all()):
+                    status, self.cause = RunStatus.ERROR, f"multibody: non-finite state at t = {model.time:.4f} s"
+                    break
+                failure = self.monitor.check(state, model.terrain.height_at(state.base_position[0],
+                                                                            state.base_position[1]))
             if failure is not None:
                 status, cause = failure
                 self.cause = f"{cause} at t = {model.time:.3f} s"
