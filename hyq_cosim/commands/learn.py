@@ -37,7 +37,8 @@ def parse_args(argv):
     ap.add_argument("--seed", type=int, default=1, help="seed of exploration and terrains (default 1)")
     ap.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
     ap.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler (instead of --workers)")
-    ap.add_argument("--max-rollouts", type=int, default=120, help="rollout budget (default 120)")
+    ap.add_argument("--max-rollouts", type=int, default=None, help="rollout budget (default 120 on flat ground, "
+                    "500 on stochastic terrain, where an update costs 11 rollouts)")
     ap.add_argument("--max-time", type=float, default=None, help="wall-time budget [s] (default: none)")
     ap.add_argument("--tol", type=float, default=1e-2, help="convergence: relative policy-cost change (default 1e-2)")
     ap.add_argument("--rollout-duration", type=float, default=None, help="override the scenario's rollout time [s]")

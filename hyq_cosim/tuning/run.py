@@ -55,7 +55,7 @@ class LearnConfig:
     groups: tuple[str, ...] = GROUPS
     init: str = "baseline"
     seed: int = 1
-    max_rollouts: int = 120
+    max_rollouts: int | None = None     # budget (auto: 120 on deterministic ground, 500 stochastic)
     max_time: float | None = None       # wall-time budget [s]
     tol: float = 1e-2                   # convergence: relative change of the policy cost (the seed's 1e-2)
     rollout_duration: float | None = None
@@ -80,7 +80,8 @@ class LearnConfig:
             raise ValueError(f"init = {self.init!r}: use baseline or random")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)):
             raise ValueError(f"seed = {self.seed!r}: must be an integer")
-        if isinstance(self.max_rollouts, bool) or not isinstance(self.max_rollouts, int) or self.max_rollouts < 1:
+        if self.max_rollouts is not None and (isinstance(self.max_rollouts, bool) or not isinstance(self.max_rollouts, int)
+                                              or self.max_rollouts < 1):
             raise ValueError(f"max_rollouts = {self.max_rollouts!r}: need an integer of at least 1")
         if self.max_time is not None and not (self.max_time > 0):
             raise ValueError(f"max_time = {self.max_time!r}: must be > 0 s (or None for no budget)")
@@ -118,7 +119,9 @@ class LearnConfig:
                        elite_handling=(("reevaluate" if stochastic and self.algorithm != "cma-es" else "best-ever")
                                        if self.elite_handling == "auto" else self.elite_handling),
                        validation_terrains=(3 if stochastic else 1) if self.validation_terrains is None
-                       else self.validation_terrains)
+                       else self.validation_terrains,
+                       # an update costs 11 rollouts on stochastic ground (2 new, 6 re-evaluated, 3 validation)
+                       max_rollouts=(500 if stochastic else 120) if self.max_rollouts is None else self.max_rollouts)
 
 
 @dataclass
@@ -477,7 +480,7 @@ def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, pr
 
 def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2", groups=GROUPS,
           init: str = "baseline", seed: int = 1, workers: int | None = None, scheduler: str | None = None,
-          max_rollouts: int = 120, max_time: float | None = None, tol: float = 1e-2,
+          max_rollouts: int | None = None, max_time: float | None = None, tol: float = 1e-2,
           rollout_duration: float | None = None, terrain_noise: str = "auto", elite_handling: str = "auto",
           validation_terrains: int | None = None, heldout_terrains: int = 5, overlap: bool = True,
           energy: str = "mechanical", energy_weight: float | None = None, energy_per: str = "desired",
