@@ -206,3 +206,23 @@ def test_learned_params_have_a_named_view():
     assert p.values[3] == 0.6
     with pytest.raises(AttributeError):
         p.stride_frequency
+
+
+def test_the_learned_gait_is_kept_speed_consistent(tmp_path):
+    """The admissible region's speed constraint: a sampled gait whose nominal speed Ls f / D is outside
+    [1.0, 1.2] v* runs with its step length projected onto the boundary (None: the seed's literal set-up)."""
+    from hyq_cosim.tuning.run import LearnConfig, LearningRun
+    s = hyq_cosim.load_scenario("flat-0.5")
+    run = LearningRun(s, LearnConfig(groups=("gait",)), tmp_path)
+    x = run.opt.mean.copy()
+    names = ("step_height", "step_length", "step_frequency", "duty_factor")
+    x[names.index("step_length")], x[names.index("step_frequency")], x[names.index("duty_factor")] = 0.10, 1.6, 0.6
+    p = hyq_cosim.Params(run.full(x))
+    assert p.step_length * p.step_frequency / p.duty_factor == pytest.approx(1.0 * 0.5)   # raised to v*
+    x[names.index("step_length")] = 0.30
+    p = hyq_cosim.Params(run.full(x))
+    assert p.step_length * p.step_frequency / p.duty_factor == pytest.approx(1.2 * 0.5)   # lowered to 1.2 v*
+    literal = LearningRun(s, LearnConfig(groups=("gait",), nominal_speed_ratio=None), tmp_path)
+    assert hyq_cosim.Params(literal.full(x)).step_length == 0.30
+    with pytest.raises(ValueError, match="nominal_speed_ratio"):
+        LearnConfig(nominal_speed_ratio=(1.2, 1.0))

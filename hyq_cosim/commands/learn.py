@@ -56,11 +56,23 @@ def parse_args(argv):
                     "seed's; default) or hydraulic (power drawn from the supply, p_s Q_s - p_t Q_r)")
     ap.add_argument("--energy-per", default="desired", help="r_e per metre at the desired speed (the seed's; "
                     "default) or per metre travelled (walking slower then saves no energy per metre)")
+    ap.add_argument("--nominal-speed-ratio", default="1.0,1.2", help="keep the gait's nominal speed Ls f / D "
+                    "within LOW,HIGH x the desired speed (default 1.0,1.2; 'none': the seed's literal set-up)")
     ap.add_argument("--out", default=None, help="run directory (default runs/learn-<scenario>-<algorithm>-<seed>)")
     ap.add_argument("--resume", default=None, help="continue the run in this directory from its checkpoint")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--verbose", action="store_true", help="log every update")
     return ap.parse_args(argv)
+
+
+def _ratio(text: str):
+    if text.strip().lower() == "none":
+        return None
+    try:
+        low, high = (float(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"--nominal-speed-ratio {text!r}: give LOW,HIGH (e.g. 1.0,1.2) or none") from None
+    return low, high
 
 
 def main(argv=None) -> int:
@@ -81,7 +93,8 @@ def main(argv=None) -> int:
                                       elite_handling=args.elite_handling,
                                       validation_terrains=args.validation_terrains,
                                       heldout_terrains=args.heldout_terrains, overlap=not args.no_overlap,
-                                      energy=args.energy, energy_per=args.energy_per, out=args.out,
+                                      energy=args.energy, energy_per=args.energy_per,
+                                      nominal_speed_ratio=_ratio(args.nominal_speed_ratio), out=args.out,
                                       progress=progress,
                                       rollout=evaluate_rollout)
         except ValueError as exc:

@@ -65,6 +65,7 @@ class LearnConfig:
     validation_terrains: int | None = None   # fixed terrains of the learning curve (auto: 1 flat, 3 stochastic)
     heldout_terrains: int = 5           # unseen terrains of the final comparison (stochastic scenarios)
     overlap: bool = True                # policy evaluation in one batch with the next exploration (see run)
+    nominal_speed_ratio: tuple[float, float] | None = (1.0, 1.2)   # Ls f / (D v*) kept in this range (ours)
     energy: str = "mechanical"          # the cost's r_e: Σ|ω τ| or the supply's power (learning.cost)
     energy_weight: float | None = None  # w_e of r_e (None: CostWeights' 1e-4, the seed's)
     energy_per: str = "desired"         # r_e per metre at v* (the seed's) or per metre travelled (learning.cost)
@@ -104,6 +105,12 @@ class LearnConfig:
             raise ValueError(f"energy_weight = {self.energy_weight!r}: must be a number > 0 (or None for the seed's)")
         if self.energy_per not in ("desired", "travelled"):
             raise ValueError(f"energy_per = {self.energy_per!r}: use desired or travelled")
+        if self.nominal_speed_ratio is not None:
+            r = tuple(float(x) for x in self.nominal_speed_ratio)
+            if len(r) != 2 or not (0 < r[0] < r[1] < math.inf):
+                raise ValueError(f"nominal_speed_ratio = {self.nominal_speed_ratio!r}: need (low, high) with "
+                                 "0 < low < high, or None")
+            object.__setattr__(self, "nominal_speed_ratio", r)
         if self.algorithm == "cma-es" and self.elite_handling not in ("auto", "best-ever"):
             raise ValueError(f"elite_handling = {self.elite_handling!r}: CMA-ES keeps no elites (every generation "
                              "is ranked afresh); use auto")
@@ -190,8 +197,23 @@ class LearningRun:
 
     # --- parameters and seeds
     def full(self, x_free) -> np.ndarray:
+        """The rollout's learning variables: the learned ones set, the gait kept speed-consistent."""
         p = self.fixed.copy()
         p[self.free] = x_free
+        return self.speed_consistent(p)
+
+    def speed_consistent(self, p: np.ndarray) -> np.ndarray:
+        """The admissible region's speed constraint (ours, like the seed's exclusion of infeasible values):
+        the gait's nominal speed Ls f / D stays within ``nominal_speed_ratio`` x v*, enforced by projecting
+        the step length. Without it the energy term walks the learned trot to the edge of the speed dead
+        band and past it (measured: docs/learning.md)."""
+        ratio = self.config.nominal_speed_ratio
+        if ratio is None:
+            return p
+        P = Params(p)
+        v, lo_b, hi_b = self.scenario.desired_speed, *(b[Params.index("step_length")] for b in bounds())
+        per_ratio = v * P.duty_factor / P.step_frequency
+        P.step_length = float(np.clip(P.step_length, max(ratio[0] * per_ratio, lo_b), min(ratio[1] * per_ratio, hi_b)))
         return p
 
     def seed_of(self, index: int) -> int:
@@ -397,7 +419,7 @@ class LearningRun:
             "terrain_noise": c.terrain_noise, "elite_handling": c.elite_handling,
             "validation_terrains": c.validation_terrains, "evaluation_terrain_seeds": seeds, "energy": c.energy,
             "energy_weight": c.energy_weight if c.energy_weight is not None else CostWeights().w_e,
-            "energy_per": c.energy_per,
+            "energy_per": c.energy_per, "nominal_speed_ratio": c.nominal_speed_ratio,
             **_comparison(base, lrn), "early_abort": self._early_abort_savings(),
             "baseline_terms": _mean_terms(base), "learned_terms": _mean_terms(lrn),
             "converged": bool(self.opt.converged), "learned_status": lrn[0]["status"],
@@ -484,7 +506,7 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
           rollout_duration: float | None = None, terrain_noise: str = "auto", elite_handling: str = "auto",
           validation_terrains: int | None = None, heldout_terrains: int = 5, overlap: bool = True,
           energy: str = "mechanical", energy_weight: float | None = None, energy_per: str = "desired",
-          out: str | Path | None = None,
+          nominal_speed_ratio: tuple[float, float] | None = (1.0, 1.2), out: str | Path | None = None,
           progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
     """Learn gait parameters, swing impedance and trunk gains on a scenario; see the module docstring.
 
@@ -500,11 +522,14 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     ``weights=CostWeights(energy="hydraulic")``); ``energy_weight`` replaces r_e's weight w_e (the
     supply's power is ~13x the mechanical for HyQ's trot: with the seed's w_e it dominates the cost);
     ``energy_per``: r_e per metre at the desired speed (the seed's) or per metre travelled (docs/learning.md).
+    ``nominal_speed_ratio``: the gait's nominal speed Ls f / D kept within (low, high) x v* (None: off, the
+    seed's literal set-up; see :meth:`LearningRun.speed_consistent`).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
                          terrain_noise, elite_handling, validation_terrains, heldout_terrains, overlap=overlap,
-                         energy=energy, energy_weight=energy_weight, energy_per=energy_per)
+                         energy=energy, energy_weight=energy_weight, energy_per=energy_per,
+                         nominal_speed_ratio=nominal_speed_ratio)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
