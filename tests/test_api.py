@@ -222,6 +222,12 @@ def test_the_learned_gait_is_kept_speed_consistent(tmp_path):
     x[names.index("step_length")] = 0.30
     p = hyq_cosim.Params(run.full(x))
     assert p.step_length * p.step_frequency / p.duty_factor == pytest.approx(1.2 * 0.5)   # lowered to 1.2 v*
+    # at 0.8 m/s a slow trot needs more than the longest admissible step: the frequency makes up the rest
+    fast = LearningRun(hyq_cosim.load_scenario("flat-0.8"), LearnConfig(groups=("gait",)), tmp_path)
+    x[names.index("step_length")], x[names.index("step_frequency")], x[names.index("duty_factor")] = 0.30, 1.5, 0.6
+    p = hyq_cosim.Params(fast.full(x))
+    assert p.step_length == 0.30 and p.step_frequency == pytest.approx(0.8 * 0.6 / 0.30)
+    assert p.step_length * p.step_frequency / p.duty_factor == pytest.approx(0.8)
     literal = LearningRun(s, LearnConfig(groups=("gait",), nominal_speed_ratio=None), tmp_path)
     assert hyq_cosim.Params(literal.full(x)).step_length == 0.30
     with pytest.raises(ValueError, match="nominal_speed_ratio"):

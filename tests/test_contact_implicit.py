@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from dataclasses import replace
 
-from hyq_cosim.commands.simulate import run
-from hyq_cosim.cosim.run import run_scenario
+from hyq_cosim.multibody.testrun import run
+from hyq_cosim.cosim.run import simulate
 from hyq_cosim.cosim.scenario import load_scenario
 from hyq_cosim.multibody.config import ContactConfig, ModelConfig
 from hyq_cosim.multibody.gaits import StandGait
@@ -29,10 +29,10 @@ def test_the_default_step_is_the_large_one():
 
 
 def test_halving_the_multibody_step_changes_the_gait_by_less_than_2_percent():
-    """flat-0.5 through run_scenario with only model.step_size halved (actuators at 1 ms)."""
+    """flat-0.5 through simulate() with only model.step_size halved (actuators at 1 ms)."""
     s = load_scenario("flat-0.5").with_overrides(duration=4.0)
-    a, _, _ = run_scenario(s)
-    b, _, _ = run_scenario(replace(s, model=replace(s.model, step_size=s.model.step_size / 2)))
+    a = simulate(s).summary
+    b = simulate(replace(s, model=replace(s.model, step_size=s.model.step_size / 2))).summary
     assert a["status"] == b["status"] == "ok"
     assert b["cot_mech"] == pytest.approx(a["cot_mech"], rel=0.02)
     assert b["mean_speed_mps"] == pytest.approx(a["mean_speed_mps"], rel=0.02)

@@ -211,9 +211,15 @@ class LearningRun:
         if ratio is None:
             return p
         P = Params(p)
-        v, lo_b, hi_b = self.scenario.desired_speed, *(b[Params.index("step_length")] for b in bounds())
+        lo, hi = bounds()
+        v, L, F = self.scenario.desired_speed, Params.index("step_length"), Params.index("step_frequency")
         per_ratio = v * P.duty_factor / P.step_frequency
-        P.step_length = float(np.clip(P.step_length, max(ratio[0] * per_ratio, lo_b), min(ratio[1] * per_ratio, hi_b)))
+        P.step_length = float(np.clip(P.step_length, max(ratio[0] * per_ratio, lo[L]), min(ratio[1] * per_ratio, hi[L])))
+        # the step length at its own bound: the step frequency makes up the rest (f = ratio v D / Ls)
+        nominal = P.step_length * P.step_frequency / (P.duty_factor * v)
+        if not ratio[0] <= nominal <= ratio[1] and P.step_length > 0:
+            target = ratio[0] if nominal < ratio[0] else ratio[1]
+            P.step_frequency = float(np.clip(target * v * P.duty_factor / P.step_length, lo[F], hi[F]))
         return p
 
     def seed_of(self, index: int) -> int:
