@@ -27,46 +27,87 @@ def pythonfmu_or_skip():
         pytest.skip("pythonfmu (the independent FMI 2.0 exporter of the example) is not installed: pip install pythonfmu")
 
 
+# ---- the shipped example: a pythonfmu valve through a port map -----------------------------------
+# A pythonfmu FMU embeds a Python interpreter of its own making in the importing process; loaded into a
+# Python process (fmpy in-process, as here) it corrupts the host interpreter's objects when other Python
+# threads run (measured: this suite segfaulted in a later GC pass in 3 of 4 full runs with python-can's
+# receive threads; PythonFMU's GIL handling, upstream issues #52, #61, #68). So these tests run the example
+# in a fresh interpreter of their own; docs/actuators.md says the same to users.
+
+def in_subprocess(tmp_path, body: str) -> dict:
+    """Run ``body`` (which sets ``result``) in a fresh interpreter; return ``result``."""
+    import json
+    import os
+    import subprocess
+    import sys
+    import textwrap
+    script = tmp_path / "check.py"
+    script.write_text("import json, sys\nfrom pathlib import Path\nimport numpy as np\n"
+                      "from actuators.sets import ActuatorError, ActuatorSet\n"
+                      "from actuators.third_party import export_example\n"
+                      "from hyq_cosim.cosim.master import joint_infos\n"
+                      "from hyq_cosim.robot.description import HOME_POSE as HOME, load_hyq\n"
+                      "J = joint_infos(load_hyq()); Z = np.zeros(12); tmp = Path(sys.argv[1])\n"
+                      + textwrap.dedent(body) + "\nprint(json.dumps(result))\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    out = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, env=env,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+RUN = """
 def run(set_path, n=40):
-    with ActuatorSet(set_path, HYQ_JOINTS) as s:
+    with ActuatorSet(set_path, J) as s:
         rng = np.random.default_rng(3)
         out = []
         for _ in range(n):
             s.set_setpoints(HOME, Z, rng.uniform(-40, 40, 12), Z, Z)
             out.append(s.step(HOME, np.full(12, 0.1)).copy())
-        return np.array(out), {k: v.copy() for k, v in s.signals.items()}
+        return np.array(out), s.signals["xv"].copy()
+"""
 
-
-# ---- the shipped example: a pythonfmu valve through a port map -----------------------------------
 
 def test_pythonfmu_valve_example_set_matches_the_builtin_first_order_valve(tmp_path):
     pythonfmu_or_skip()
-    from actuators.third_party import export_example
-    set_file = export_example(tmp_path / "example")
-    from fmpy import read_model_description
-    md = read_model_description(str(tmp_path / "example" / "lagvalve_py.fmu"))
-    assert md.fmiVersion == "2.0" and md.generationTool.startswith("PythonFMU")
-    builtin = tmp_path / "builtin.toml"                   # the same set with the built-in valve of the same law
-    builtin.write_text(set_file.read_text().replace('fmu = "lagvalve_py.fmu"', 'fmu = "servovalve_first_order"')
-                       .replace('port_map = "portmap.toml"', ""))
-    third, sig3 = run(set_file)
-    ours, sig = run(builtin)
-    assert np.all(np.abs(third) > 0)
-    assert np.allclose(third, ours, rtol=1e-9, atol=1e-9)
-    assert np.allclose(sig3["xv"], sig["xv"], rtol=1e-9, atol=1e-12)
+    r = in_subprocess(tmp_path, RUN + """
+from fmpy import read_model_description
+set_file = export_example(tmp / "example")
+md = read_model_description(str(tmp / "example" / "lagvalve_py.fmu"))
+builtin = tmp / "builtin.toml"                   # the same set with the built-in valve of the same law
+builtin.write_text(set_file.read_text().replace('fmu = "lagvalve_py.fmu"', 'fmu = "servovalve_first_order"')
+                   .replace('port_map = "portmap.toml"', ""))
+third, xv3 = run(set_file)
+ours, xv = run(builtin)
+result = {"version": md.fmiVersion, "tool": md.generationTool, "nonzero": bool(np.all(np.abs(third) > 0)),
+          "torque_close": bool(np.allclose(third, ours, rtol=1e-9, atol=1e-9)),
+          "xv_close": bool(np.allclose(xv3, xv, rtol=1e-9, atol=1e-12)),
+          "max_torque_diff": float(np.max(np.abs(third - ours)))}
+""")
+    assert r["version"] == "2.0" and r["tool"].startswith("PythonFMU")
+    assert r["nonzero"]
+    assert r["torque_close"], r["max_torque_diff"]
+    assert r["xv_close"]
 
 
 def test_a_failing_third_party_fmu_is_reported_with_its_own_message(tmp_path):
     pythonfmu_or_skip()
-    from actuators.third_party import export_example
-    set_file = export_example(tmp_path / "example")
-    (tmp_path / "example" / "portmap.toml").write_text('[ports]\nu = "cmd"\nxv = "spool"\n[parameters]\nT = -1.0\n')
-    s = ActuatorSet(set_file, HYQ_JOINTS)
-    s.set_setpoints(HOME, Z, Z, Z, Z)
-    with pytest.raises(ActuatorError, match=r"(?s)lagvalve_py instance '.*set\.toml\.haa\.valve\[0\]'.*t = 0\.000000 s.*"
-                                            r"the FMU logged: .*T = -1\.0 s: the spool time constant must be > 0"):
-        s.step(HOME, Z)
-    s.close()
+    r = in_subprocess(tmp_path, """
+set_file = export_example(tmp / "example")
+(tmp / "example" / "portmap.toml").write_text('[ports]\\nu = "cmd"\\nxv = "spool"\\n[parameters]\\nT = -1.0\\n')
+s = ActuatorSet(set_file, J)
+s.set_setpoints(HOME, Z, Z, Z, Z)
+try:
+    s.step(HOME, Z)
+    result = {"raised": None}
+except ActuatorError as exc:
+    result = {"raised": str(exc)}
+s.close()
+""")
+    import re
+    assert r["raised"] is not None
+    assert re.search(r"(?s)lagvalve_py instance '.*set\.toml\.haa\.valve\[0\]'.*t = 0\.000000 s.*"
+                     r"the FMU logged: .*T = -1\.0 s: the spool time constant must be > 0", r["raised"]), r["raised"]
 
 
 # ---- port maps: types and units ------------------------------------------------------------------
