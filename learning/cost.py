@@ -182,13 +182,6 @@ def rollout_cost(sig: RolloutSignals, w: CostWeights = CostWeights()) -> CostTer
     return terms
 
 
-def mechanical_cost_of_transport(power_sum_J: float, mass: float, distance: float, g: float = 9.81) -> float:
-    """CoT = Σ_j ∫|ω_j τ_j| dt / (m g d)."""
-    if distance <= 0:
-        return float("inf")
-    return power_sum_J / (mass * g * distance)
-
-
 @dataclass
 class EarlyAbort:
     """Seed: after five gait cycles, estimate the rollout's cost; stop it if above 150 % of the policy's.

@@ -17,6 +17,10 @@ from fmus.cbuild import BuildError, build_shared_library
 from fmus.registry import build_fmu, load_spec
 
 from hyq_cosim.robot.description import load_hyq
+from hyq_cosim.robot.spec import GRAVITY
+
+# HyQ's controller settings: the library's defaults (HyQ's RCF options) with the robot spec's gravity
+HYQ_RCF = RCFSettings(gravity=GRAVITY)
 
 
 def _compile(name, sources, include_dirs, extra_flags):
@@ -24,7 +28,7 @@ def _compile(name, sources, include_dirs, extra_flags):
 
 
 @functools.lru_cache(maxsize=4)
-def hyq_rcf(settings: RCFSettings = RCFSettings()) -> RCF:
+def hyq_rcf(settings: RCFSettings = HYQ_RCF) -> RCF:
     return RCF(load_hyq(), settings)
 
 
@@ -36,7 +40,7 @@ def _controller_library(settings: RCFSettings) -> Path:
         return _compile("rcf_gen", [src], [Path(tmp)], (EXPORT_FLAG,))
 
 
-def compiled_controller(settings: RCFSettings = RCFSettings()) -> CompiledRCF:
+def compiled_controller(settings: RCFSettings = HYQ_RCF) -> CompiledRCF:
     """A compiled RCF for HyQ with its own input/output buffers (the library is built once per process)."""
     return CompiledRCF(_controller_library(settings), hyq_rcf(settings).function)
 
@@ -72,7 +76,7 @@ def check_fmu_variables(rcf: RCF) -> None:
         raise BuildError("the RCF must take memory last and return memory_next last (model.c relies on it)")
 
 
-def build_controller_fmu(settings: RCFSettings = RCFSettings()) -> Path:
+def build_controller_fmu(settings: RCFSettings = HYQ_RCF) -> Path:
     """The RCF as an FMI 3.0 Co-Simulation FMU (role: whole-body controller)."""
     rcf = hyq_rcf(settings)
     check_fmu_variables(rcf)

@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from hyq_cosim.robot.spec import LEG_NAMES
 from hyq_cosim.figures.canvas import save_figure, subplots
 
-LEGS = ("LF", "RF", "LH", "RH")
 JOINTS = ("HAA", "HFE", "KFE")
 TRACE_WINDOW = 0.6          # s at the end of the run: about one gait cycle at 1.7 Hz
 
@@ -66,7 +66,7 @@ def torque_traces(ladder: dict[str, dict], leg: int, out: Path) -> list[Path]:
             ax.plot(t[sel], ref[sel, j], "k--", lw=0.9, label="τ_ref")
             ax.plot(t[sel], tau[sel, j], "C0", lw=1.0, label="τ")
             err = np.sqrt(np.mean((tau[sel, j] - ref[sel, j]) ** 2))
-            ax.set_title(f"{r['name']}: {LEGS[leg]} {JOINTS[k]}, RMS error {err:.2f} N m", fontsize=8)
+            ax.set_title(f"{r['name']}: {LEG_NAMES[leg]} {JOINTS[k]}, RMS error {err:.2f} N m", fontsize=8)
             ax.grid(alpha=0.3)
             ax.tick_params(labelsize=7)
             if k == 0:
