@@ -169,11 +169,13 @@ class Terminated(BaseException):
 
 
 @contextlib.contextmanager
-def sigterm_as_exception():
-    """For commands: while inside, SIGTERM raises :class:`Terminated` in the main thread; the previous
-    handler is restored on exit."""
+def sigterm_as_exception(exception: type[BaseException] = None):
+    """For commands: while inside, SIGTERM raises ``exception`` (default :class:`Terminated`) in the main
+    thread; the previous handler is restored on exit."""
+    exception = exception or Terminated
+
     def handler(signum, frame):
-        raise Terminated(f"signal {signum}")
+        raise exception(f"signal {signum}")
 
     previous = signal.signal(signal.SIGTERM, handler)
     try:

@@ -26,7 +26,7 @@ import numpy as np
 
 from . import state as st
 from .convergence import WindowConvergence
-from .pi2 import Batch, same_params
+from .pi2 import Batch, checked_tell, same_params
 
 log = logging.getLogger(__name__)
 
@@ -78,14 +78,7 @@ class CMAES:
         return self.pending
 
     def tell(self, batch: Sequence, costs: Sequence[float]) -> None:
-        pending = self.pending
-        if pending is None:
-            raise RuntimeError("tell() without a pending batch: call ask() first")
-        if batch is not pending and not same_params(batch, pending):
-            raise ValueError("tell() got parameter vectors that are not the batch the last ask() returned")
-        costs = [float(c) for c in costs]
-        if len(costs) != len(pending):
-            raise ValueError(f"tell() needs one cost per vector of the batch: {len(pending)}, got {len(costs)}")
+        pending, costs = checked_tell(self.pending, batch, costs)
         if not np.all(np.isfinite(costs)):
             raise ValueError("costs must be finite (score failed rollouts with a large finite penalty)")
         params = [x.tolist() for x in pending]

@@ -45,6 +45,18 @@ log = logging.getLogger(__name__)
 ELITE_STRATEGIES = ("best-ever", "reevaluate", "ageing")
 
 
+def checked_tell(pending, batch, costs) -> tuple:
+    """The pending batch and the costs as floats, if ``tell(batch, costs)`` answers the last ``ask()``."""
+    if pending is None:
+        raise RuntimeError("tell() without a pending batch: call ask() first")
+    if batch is not pending and not same_params(batch, pending):
+        raise ValueError("tell() got parameter vectors that are not the batch the last ask() returned")
+    costs = [float(c) for c in costs]
+    if len(costs) != len(pending):
+        raise ValueError(f"tell() needs one cost per vector of the batch: {len(pending)}, got {len(costs)}")
+    return pending, costs
+
+
 def pi2_weights(costs: np.ndarray, h: float = 10.0) -> np.ndarray:
     """Normalised weights exp(−h (S − min S)/(max S − min S)); uniform when all costs are equal."""
     costs = np.asarray(costs, dtype=float)
@@ -229,14 +241,7 @@ class PI2:
     def tell(self, batch: Sequence, costs: Sequence[float]) -> np.ndarray:
         """Update the policy from the batch's costs (in the batch's order); returns the weights used, the
         reused elites' first, then the new samples'."""
-        pending = self.pending
-        if pending is None:
-            raise RuntimeError("tell() without a pending batch: call ask() first")
-        if batch is not pending and not same_params(batch, pending):
-            raise ValueError("tell() got parameter vectors that are not the batch the last ask() returned")
-        costs = [float(c) for c in costs]
-        if len(costs) != len(pending):
-            raise ValueError(f"tell() needs one cost per vector of the batch: {len(pending)}, got {len(costs)}")
+        pending, costs = checked_tell(self.pending, batch, costs)
         u = self.updates
         new = [Rollout(p, c, u) for p, c in zip(pending.new, costs[:len(pending.new)])]
         reused = self.elites()
