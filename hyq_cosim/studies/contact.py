@@ -90,7 +90,23 @@ def detection_stats(trace: ContactTrace, discard: float = 1.0, min_contact: floa
                 false_td += 1
     delays = np.array(delays)
     finite = delays[np.isfinite(delays)]
+    # where the missed contact samples are: after touch-down (the detection delay), before lift-off (the
+    # RCF unloads a leg before it leaves, so the estimate drops below its 25 N off-threshold while the foot
+    # still grazes the ground: by design), or inside a stance (a real dropout)
+    missed = {"touchdown": 0, "liftoff": 0, "inside": 0}
+    for k in range(true.shape[1]):
+        for a, b in _runs(true[:, k] & keep):
+            seg = det[a:b, k]
+            on = np.flatnonzero(seg)
+            if not on.size:
+                missed["inside"] += b - a
+                continue
+            missed["touchdown"] += int(on[0])
+            missed["liftoff"] += int(b - a - 1 - on[-1])
+            missed["inside"] += int((~seg[on[0]:on[-1] + 1]).sum())
+    n_true = max(int(true[keep].sum()), 1)
     return {"samples_precision": float(precision), "samples_recall": float(recall),
+            **{f"missed_share_{where}": n / n_true for where, n in missed.items()},
             "touchdowns": int(delays.size), "missed_touchdowns": int((~np.isfinite(delays)).sum()),
             "false_touchdowns": int(false_td),
             "share_within_10ms" if within == 0.01 else f"share_within_{within * 1e3:g}ms":
