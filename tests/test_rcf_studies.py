@@ -85,6 +85,15 @@ def test_gait_map_runs_in_parallel_and_writes_csv_and_figure(tmp_path):
     assert png.stat().st_size > 10_000
 
 
+def test_gait_map_figure_draws_every_failure_cause(tmp_path):
+    # classify() can return every cause in FAILURES (a slipping foot is "damage"); the figure must draw each
+    cells = [gm.Cell(0.6, 1.2 + 0.2 * k, 0.08, 0.2, status="failed", failures=(f,), cot_mech=0.3)
+             for k, f in enumerate(gm.FAILURES)]
+    cells.append(gm.Cell(0.6, 1.2 + 0.2 * len(cells), 0.08, 0.2, status="ok", cot_mech=0.25))
+    png = gm.heat_map(cells, tmp_path / "map.png", "every cause")
+    assert png.stat().st_size > 10_000
+
+
 def test_gait_map_refuses_an_empty_grid():
     with pytest.raises(ValueError, match="duty_factors is empty"):
         gm.GaitMapSpec("flat-0.5", (), (1.6,))

@@ -224,9 +224,11 @@ def heat_map(cells: list[Cell], path: Path, title: str = "") -> Path:
     fig = Figure(figsize=(10, 3.8 * len(heights)))
     FigureCanvasAgg(fig)
     axes = fig.subplots(len(heights), 2, squeeze=False)
-    codes = {"ok": 0, "unreachable": 1, "speed": 2, "joint_limit": 3, "fall": 4}
-    labels = ["ok", "unreachable", "speed error > 15 %", "joint past limit", "fall"]
-    cmap = ListedColormap(["#4caf50", "#dddddd", "#ffb300", "#8e24aa", "#d32f2f"])
+    # every cause classify() can report (FAILURES), ordered from mildest to worst; the letter is its initial
+    codes = {"ok": 0, "unreachable": 1, "speed": 2, "joint_limit": 3, "damage": 4, "error": 5, "fall": 6}
+    labels = ["ok", "unreachable", "S speed error > 15 %", "J joint past limit", "D damage (knee, slip)",
+              "E component error", "F fall"]
+    cmap = ListedColormap(["#4caf50", "#dddddd", "#ffb300", "#8e24aa", "#6d4c41", "#212121", "#d32f2f"])
     for row, h in zip(axes, heights):
         cot = np.full((len(duties), len(freqs)), np.nan)
         code = np.zeros((len(duties), len(freqs)))
@@ -253,9 +255,9 @@ def heat_map(cells: list[Cell], path: Path, title: str = "") -> Path:
             if c.step_height == h and c.reachable and np.isfinite(c.cot_mech):
                 ax.text(c.step_frequency, c.duty_factor, f"{c.cot_mech:.2f}" + ("\n" + "+".join(f[0].upper() for f in c.failures) if c.failures else ""),
                         ha="center", va="center", fontsize=6.5, color="w" if c.cot_mech < 0.6 * vmax else "k")
-        ax.set(xlabel="step frequency [Hz]", ylabel="duty factor", title=f"CoT (F fall, J joint limit, S speed), Hs {h:.3f} m")
+        ax.set(xlabel="step frequency [Hz]", ylabel="duty factor", title=f"CoT (letters: failures, see legend), Hs {h:.3f} m")
         ax = row[1]
-        ax.imshow(code, origin="lower", aspect="auto", extent=extent, cmap=cmap, vmin=-0.5, vmax=4.5)
+        ax.imshow(code, origin="lower", aspect="auto", extent=extent, cmap=cmap, vmin=-0.5, vmax=len(codes) - 0.5)
         for i, d in enumerate(duties):
             for j, f in enumerate(freqs):
                 if text[i][j]:
