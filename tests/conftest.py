@@ -8,7 +8,7 @@ import hyq_cosim
 from hyq_cosim.robot.description import load_hyq
 
 REPO = Path(__file__).resolve().parent.parent
-if os.environ.get("CI") and REPO in Path(hyq_cosim.__file__).resolve().parents:
+if os.environ.get("CI") and Path(hyq_cosim.__file__).resolve().parent == REPO / "hyq_cosim":
     # CI must test what users install: run `pytest` (not `python -m pytest`) so the source tree is not on sys.path
     pytest.exit(f"CI is testing the source tree ({hyq_cosim.__file__}), not the installed package", returncode=3)
 

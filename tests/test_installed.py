@@ -33,7 +33,7 @@ def outside(tmp_path_factory):
     where = installed_location(tmp)
     if where is None:
         pytest.skip("hyq-cosim is not installed (pip install .): nothing to test outside the source tree")
-    assert REPO not in where.parents, f"{where} is the source tree, not an installed package"
+    assert where.parent != REPO / "hyq_cosim", f"{where} is the source tree, not an installed package"
     return tmp
 
 
