@@ -117,7 +117,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
         specs = bus_config["bus"]
         clock = WallClock()
     rows, status, report, interrupt = [], "ok", None, None
-    cause_of_failure = [""]
+    cause = ""                    # why the rehearsed robot failed (the robot spec's criterion)
     buses, networks = [], []
     try:
         buses = [can.Bus(receive_own_messages=False, **{k: v for k, v in s.items()}) for s in specs]
@@ -179,7 +179,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
         status = f"startup failed: {exc}"
     except _Fell as exc:
         status = exc.args[0].value
-        cause_of_failure[0] = exc.args[1]
+        cause = exc.args[1]
     except (KeyboardInterrupt, Terminated) as exc:
         status = "interrupted" if isinstance(exc, KeyboardInterrupt) else "terminated"
         interrupt = exc
@@ -191,7 +191,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
             plant.cosim.close()
     summary = _summarise(rows, scenario, robot, master, status, rehearse, out, period,
                          report.stats if report else master.stats.summary())
-    summary["cause"] = cause_of_failure[0]
+    summary["cause"] = cause
     if interrupt is not None:
         raise interrupt
     return summary
