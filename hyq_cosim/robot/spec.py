@@ -76,10 +76,7 @@ class FailureCriteria:
 
 
 class FailureMonitor:
-    """Applies :class:`FailureCriteria` to a run's states; ``check`` returns (status, cause) or None.
-
-    Cheap enough to call every step: a few scalar comparisons and one vector test.
-    """
+    """Applies :class:`FailureCriteria` to a run's states; ``check`` returns (status, cause) or None."""
 
     def __init__(self, robot: QuadrupedDescription, criteria: FailureCriteria = FailureCriteria()):
         self.criteria = criteria
@@ -91,42 +88,47 @@ class FailureMonitor:
         # the sign a healthy knee keeps: front KFE < 0, hind KFE > 0
         self.knee_index = np.array([JOINTS_PER_LEG * k + KFE for k in range(N_LEGS)])
         self.knee_sign = np.array([-1.0 if f else 1.0 for f in front])
-        self.anchor = np.full((N_LEGS, 2), np.nan)     # where each foot touched down (world x, y)
+        self.reset()
 
     def reset(self) -> None:
-        self.anchor[:] = np.nan
+        self.anchor = [None] * N_LEGS              # where each foot touched down (world x, y)
 
     def check(self, state, terrain_height: float) -> tuple[RunStatus, str] | None:
+        # called at 250 Hz in the co-simulation: plain floats and two vector tests on the healthy path
         c = self.criteria
-        x, y, z = state.base_position
+        x, y, z = state.base_position.tolist()
         if z - terrain_height < c.min_height:
             return RunStatus.FELL, f"trunk {z - terrain_height:.3f} m above the terrain (< {c.min_height} m)"
-        yaw, pitch, roll = state.base_euler
+        yaw, pitch, roll = state.base_euler.tolist()
         if abs(pitch) > c.max_tilt or abs(roll) > c.max_tilt:
             return RunStatus.FELL, (f"trunk tilted (roll {math.degrees(roll):.0f}°, pitch {math.degrees(pitch):.0f}°;"
                                     f" limit {math.degrees(c.max_tilt):.0f}°)")
         q = state.joint_angles
-        bad = (q < self.lower) | (q > self.upper)
-        if bad.any():
-            j = int(np.flatnonzero(bad)[0])
+        if (q < self.lower).any() or (q > self.upper).any():
+            j = int(np.flatnonzero((q < self.lower) | (q > self.upper))[0])
             return RunStatus.FAILED, (f"joint {self.names[j]} at {q[j]:.3f} rad, past its range "
                                       f"[{self.lower[j] + c.joint_range_margin:.3f}, "
                                       f"{self.upper[j] - c.joint_range_margin:.3f}] by more than "
                                       f"{c.joint_range_margin} rad")
-        flipped = q[self.knee_index] * self.knee_sign < 0
-        if flipped.any():
-            k = int(np.flatnonzero(flipped)[0])
+        knees = q[self.knee_index] * self.knee_sign
+        if (knees < 0).any():
+            k = int(np.flatnonzero(knees < 0)[0])
             return RunStatus.FAILED, f"{LEG_NAMES[k]} knee flipped (KFE = {q[self.knee_index[k]]:.3f} rad)"
         return self._slip(state)
 
     def _slip(self, state) -> tuple[RunStatus, str] | None:
-        feet = state.foot_positions_world[:, :2]
-        contact = state.in_contact > 0.5
-        self.anchor[~contact] = np.nan
-        new = contact & np.isnan(self.anchor[:, 0])
-        self.anchor[new] = feet[new]
-        slip = np.linalg.norm(feet - self.anchor, axis=1)
-        worst = int(np.nanargmax(slip)) if contact.any() else -1
-        if worst >= 0 and slip[worst] > self.criteria.max_slip:
-            return RunStatus.FAILED, f"{LEG_NAMES[worst]} foot slipped {slip[worst]:.3f} m in one stance"
+        contact = state.in_contact.tolist()
+        feet = state.foot_positions_world[:, :2].tolist()
+        limit2 = self.criteria.max_slip ** 2
+        for k in range(N_LEGS):
+            if contact[k] <= 0.5:
+                self.anchor[k] = None
+                continue
+            a = self.anchor[k]
+            if a is None:
+                self.anchor[k] = feet[k]
+                continue
+            d2 = (feet[k][0] - a[0]) ** 2 + (feet[k][1] - a[1]) ** 2
+            if d2 > limit2:
+                return RunStatus.FAILED, f"{LEG_NAMES[k]} foot slipped {math.sqrt(d2):.3f} m in one stance"
         return None
