@@ -17,13 +17,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tomllib
 from dataclasses import asdict, replace
 from pathlib import Path
 
 from hyq_cosim.commands._common import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, error, setup_logging,
                                         sigterm_as_interrupt)
 from hyq_cosim.cosim.run import check_out_dir
+from hyq_cosim.cosim.scenario import read_toml
 from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.multibody.gaits import GAITS
 from hyq_cosim.multibody.terrain import TERRAIN_KINDS
@@ -39,15 +39,7 @@ def format_table(summary: dict) -> str:
 
 def load_model_config(path: str | None, terrain: str | None, seed: int | None,
                       step_size: float | None) -> ModelConfig:
-    data = {}
-    if path:
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh).get("model", {})
-        except FileNotFoundError:
-            raise ValueError(f"--config {path}: file not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"--config {path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "--config").get("model", {}) if path else {}
     cfg = ModelConfig.from_dict(data)
     terrain_cfg = cfg.terrain
     if terrain is not None:

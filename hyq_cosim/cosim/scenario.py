@@ -76,18 +76,24 @@ def _check_actuators(name: str) -> None:
         raise ValueError(f"scenario.actuators = {name!r}: file not found")
 
 
+def read_toml(path: str | Path, what: str) -> dict:
+    """A TOML file as a dict; a missing or malformed file is a ValueError naming ``what`` and the path."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except (FileNotFoundError, IsADirectoryError):
+        raise ValueError(f"{what} {path}: not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{what} {path}: not valid TOML ({exc})") from None
+
+
 def load_params(path: str | Path, base: np.ndarray | None = None) -> np.ndarray:
     """Learning variables from a params file (``[params]`` table); unknown names are an error.
 
     Variables the file does not set come from ``base`` (give the scenario's baseline: a file that tunes
     only the gait keeps the scenario's gains), else from the controller's defaults."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"params file {path}: not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"params file {path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "params file")
     if "params" not in data:
         raise ValueError(f"params file {path}: needs a [params] table of learning variables")
     return params_with(data["params"], base, f"params file {path}")
@@ -118,10 +124,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if path.suffix != ".toml" or not path.exists():
         raise ValueError(f"scenario {name_or_path!r} not found; shipped: {', '.join(available_scenarios())}, "
                          "or give a path to a .toml file")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"scenario {path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "scenario")
     unknown = set(data) - {"scenario", "baseline", "model"}
     if unknown:
         raise ValueError(f"scenario {path}: unknown table(s) {sorted(unknown)}; allowed: scenario, baseline, model")

@@ -26,7 +26,6 @@ import json
 import logging
 import math
 import time
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -37,7 +36,7 @@ from controllers.rcf import GROUPS, params_to_dict
 from learning.cost import CostWeights
 
 from hyq_cosim.cosim.run import check_out_dir
-from hyq_cosim.cosim.scenario import Scenario, load_scenario
+from hyq_cosim.cosim.scenario import Scenario, load_scenario, read_toml
 from hyq_cosim.studies.jobs import Job, run_jobs
 
 log = logging.getLogger(__name__)
@@ -75,12 +74,7 @@ class Rung:
 def load_ladder(path: str | Path = LADDER_FILE) -> list[Rung]:
     """The rungs of a ladder file (``[[rung]]`` tables: name, label, kind, set, parameters), checked."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"ladder file {path}: not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"ladder file {path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "ladder file")
     rungs = []
     for k, r in enumerate(data.get("rung", [])):
         where = f"ladder file {path}, rung {k + 1}"

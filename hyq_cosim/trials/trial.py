@@ -26,7 +26,6 @@ import csv
 import json
 import math
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,6 +40,7 @@ from hw.safety import Layout, Limits
 from learning.cost import CostWeights, RolloutSignals, rollout_cost
 
 from hyq_cosim.cosim.run import STEP_FREQUENCY, check_out_dir, prepare
+from hyq_cosim.cosim.scenario import read_toml
 from hyq_cosim.figures.canvas import save_figure, subplots
 from hyq_cosim.robot.description import JOINT_KINDS, load_hyq
 from hyq_cosim.robot.spec import HOLD_KD, HOLD_KP, LEG_NAMES, FailureMonitor, RunStatus
@@ -324,10 +324,7 @@ class TrialResult:
 
 def load_bus_config(path: str | Path, controller_period: float) -> dict:
     """Four ``[[bus]]`` tables (interface, channel, bitrate), each checked against the per-window budget."""
-    try:
-        data = tomllib.loads(Path(path).read_text())
-    except (OSError, tomllib.TOMLDecodeError) as exc:
-        raise ValueError(f"bus config {path}: {exc}") from None
+    data = read_toml(path, "bus config")
     buses = data.get("bus", [])
     if len(buses) != 4 or any("interface" not in b or "channel" not in b for b in buses):
         raise ValueError(f"bus config {path}: needs four [[bus]] tables with interface and channel (one per leg)")
