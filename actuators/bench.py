@@ -19,6 +19,16 @@ from .fmu import clear_fmu_cache
 from .sets import ActuatorSet, available_sets
 
 
+
+def _us_per_step(step, warmup: int, n: int) -> float:
+    """Microseconds per call of ``step(t)`` over ``n`` 1 ms steps, after ``warmup`` untimed ones."""
+    for k in range(warmup):
+        step(k * 1e-3)
+    t0 = time.perf_counter()
+    for k in range(n):
+        step((warmup + k) * 1e-3)
+    return (time.perf_counter() - t0) / n * 1e6
+
 def fast_path_us(set_name: str, joints, home, n: int = 3000) -> float:
     s = ActuatorSet(set_name, joints)
     nj = len(joints)
@@ -68,12 +78,7 @@ def fmpy_high_level_us(joints, home, n: int = 300) -> float:
             a.get("p_A"), a.get("p_B"), a.get("Q_s"), a.get("Q_r")
             a.get("F" if act == "cylinder" else "tau")
 
-    for k in range(20):
-        step(k * 1e-3)
-    t0 = time.perf_counter()
-    for k in range(n):
-        step((20 + k) * 1e-3)
-    us = (time.perf_counter() - t0) / n * 1e6
+    us = _us_per_step(step, warmup=20, n=n)
     s.close()
     return us
 
@@ -144,12 +149,7 @@ def fmpy_low_level_us(joints, home, n: int = 2000) -> float:
                 a.inp[2 * m:] = qd[idx]
             a.step(t, 1e-3)
 
-    for k in range(200):
-        step(k * 1e-3)
-    t0 = time.perf_counter()
-    for k in range(n):
-        step((200 + k) * 1e-3)
-    us = (time.perf_counter() - t0) / n * 1e6
+    us = _us_per_step(step, warmup=200, n=n)
     s.close()
     return us
 

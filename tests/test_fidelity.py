@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cost_helpers import signals
 from actuators.sets import ActuatorSet, available_sets, derive_set, load_set_spec
-from learning.cost import CostWeights, RolloutSignals, rollout_cost
+from learning.cost import CostWeights, rollout_cost
 from hyq_cosim.cosim.master import joint_infos
 from hyq_cosim.cosim.scenario import SCENARIO_DIR
 from hyq_cosim.robot.description import HOME_POSE, load_hyq
@@ -24,16 +25,6 @@ HYDRAULIC_ENERGY = CostWeights(discard_time=0.0, energy="hydraulic")
 
 
 # ---- the hydraulic-energy cost term -------------------------------------------------------------------------
-def signals(n=50, v_des=0.5, **kw):
-    base = dict(t=np.arange(n) * 0.004, forward_velocity=np.full(n, v_des), joint_velocities=np.zeros((n, 12)),
-                joint_torques=np.zeros((n, 12)), joint_angles=np.zeros((n, 12)),
-                foot_positions=np.zeros((n, 4, 3)), foot_positions_desired=np.zeros((n, 4, 3)),
-                cop=np.zeros((n, 3)), com=np.zeros((n, 3)), joint_lower=np.full(12, -1.0),
-                joint_upper=np.full(12, 1.0), torque_limits=np.full(12, 150.0), mass=80.0, desired_speed=v_des)
-    base.update(kw)
-    return RolloutSignals(**base)
-
-
 def test_hydraulic_energy_term_against_a_hand_computed_value():
     n = 50
     om, tq = np.zeros((n, 12)), np.zeros((n, 12))
