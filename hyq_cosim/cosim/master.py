@@ -149,6 +149,7 @@ class CoSimulation:
         clock = time.perf_counter
         tm = self.timing
         power_scratch = np.zeros(12)
+        signals = [acts.signals[key] for key in ACTUATOR_SIGNALS]    # the set's buffers, looked up once
         for i in range(n):
             t0 = clock()
             t = model.time
@@ -186,8 +187,8 @@ class CoSimulation:
             if record:
                 rec.robot[i] = state.buffer
                 sig = rec.actuator[i]
-                for k, key in enumerate(ACTUATOR_SIGNALS):
-                    sig[k] = acts.signals[key]
+                for k, values in enumerate(signals):
+                    sig[k] = values
                 np.multiply(acts.supply_pressure, sig[Q_S], out=sig[POWER])       # p_s Q_s - p_t Q_r
                 sig[POWER] -= np.multiply(acts.tank_pressure, sig[Q_R], out=power_scratch)
                 rec.controller[i, :12] = out.feet_des
