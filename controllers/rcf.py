@@ -34,8 +34,11 @@ the trunk controller asks of the feet in contact: the robot's weight and the rol
 PD, distributed over the feet by weighted least squares. A foot's weight (``stance``) is its detected
 contact times a ramp-in after its touch-down and a ramp-out before its lift-off: a foot in the air carries
 nothing, and a leg is unloaded onto the others before it leaves. The foot's Cartesian stiffness is a
-mixture of 10 von Mises basis functions over the swing phase, a constant in stance (blended by the
-weight), with critical damping D = 2 sqrt(k) Lambda^(1/2) from the leg's operational-space inertia
+mixture of 10 von Mises basis functions over the swing phase (with TD and LO) and, in stance, a second
+mixture of 10 over the stance phase (blended by the weight). The seed learns the swing profile only
+(``SEED_GROUPS``): the stance variables stay at their default, where the stance profile is the constant
+3000 N/m exactly; learning them too (group ``stance_impedance``) is the seed's full-cycle variant. With
+critical damping D = 2 sqrt(k) Lambda^(1/2) from the leg's operational-space inertia
 Lambda; joint gains Kp = J^T K J, Kd = J^T D J (positive semi-definite). The actuator boards take the
 diagonal; the full matrices come from :meth:`RCF.gain_matrices`.
 """
@@ -52,6 +55,7 @@ from .kinematics import LegKinematics, robot_kinematics
 from .layout import MEMORY, N_LEGS, STATE, initial_memory
 
 N_BASIS = 10
+STANCE_STIFFNESS = 3000.0   # N/m: the constant stance impedance (the stance profile's default)
 TROT_OFFSETS = (0.0, 0.5, 0.5, 0.0)     # LF, RF, LH, RH
 
 
@@ -71,6 +75,8 @@ def _learning_variables() -> tuple[Variable, ...]:
          Variable("step_frequency", "gait", 1.7, 0.8, 3.0, "Hz"),
          Variable("duty_factor", "gait", 0.6, 0.5, 0.9, "-")]
     v += [Variable(f"swing_stiffness_{k}", "impedance", 1500.0, 100.0, 6000.0, "N/m") for k in range(N_BASIS)]
+    v += [Variable(f"stance_stiffness_{k}", "stance_impedance", STANCE_STIFFNESS, 100.0, 6000.0, "N/m")
+          for k in range(N_BASIS)]
     v += [Variable("kp_roll", "trunk", 1000.0, 0.0, 3000.0, "N m/rad"),
           Variable("kd_roll", "trunk", 150.0, 0.0, 600.0, "N m s/rad"),
           Variable("kp_pitch", "trunk", 1000.0, 0.0, 3000.0, "N m/rad"),
@@ -81,7 +87,10 @@ def _learning_variables() -> tuple[Variable, ...]:
 # Defaults: gait and trunk gains from HYQ_FACTS' controller defaults and a feasible trot; the swing
 # stiffness gives joint gains of the order of the RCF's 150-250 N m/rad. Bounds: the admissible region.
 LEARNING_VARIABLES = _learning_variables()
-GROUPS = ("gait", "impedance", "trunk")
+GROUPS = ("gait", "impedance", "trunk", "stance_impedance")
+# what the seed learns: the impedance over the swing phase only (with TD and LO), the stance impedance a
+# constant; ``stance_impedance`` (its own von Mises profile over stance) is the seed's full-cycle variant
+SEED_GROUPS = ("gait", "impedance", "trunk")
 
 
 def group_slice(group: str) -> slice:
@@ -143,6 +152,10 @@ class Params:
     def trunk(self):
         return self.values[group_slice("trunk")]
 
+    @property
+    def stance_impedance(self):
+        return self.values[group_slice("stance_impedance")]
+
 
 def _named(i: int):
     def get(self):
@@ -166,7 +179,6 @@ class RCFSettings:
     """Fixed settings of the controller (not learned)."""
     nominal_feet: tuple = ((0.375, 0.28, -0.60), (0.375, -0.28, -0.60),
                            (-0.375, 0.28, -0.60), (-0.375, -0.28, -0.60))   # [C HYQ_FACTS: RCF options]
-    stance_stiffness: float = 3000.0     # N/m, the constant stance impedance
     touchdown_ramp: float = 0.03         # phase: a foot's weight ramps in over this after its detected touch-down
     liftoff_ramp: float = 0.05           # phase: ... and out over this before its lift-off (unloading)
     late_descent_speed: float = 0.3      # m/s: a foot that has not touched down at the nominal time keeps going down
@@ -199,7 +211,15 @@ def _sqrtm_spd(A, iterations: int = 10):
 
 def von_mises_basis(phase, duty, settings: RCFSettings = RCFSettings()):
     """The N_BASIS normalised von Mises activations over the swing phase (phase in [0, 1))."""
-    lo, hi = duty - settings.basis_margin, 1.0 + settings.basis_margin
+    return _von_mises(phase, duty - settings.basis_margin, 1.0 + settings.basis_margin)
+
+
+def stance_basis(phase, duty):
+    """The N_BASIS normalised von Mises activations over the stance phase, touch-down (0) to lift-off (D)."""
+    return _von_mises(phase, 0.0, duty)
+
+
+def _von_mises(phase, lo, hi):
     spacing = (hi - lo) / (N_BASIS - 1)
     kappa = 1.0 / (2 * math.pi * spacing) ** 2
     psi = [ca.exp(kappa * (ca.cos(2 * math.pi * (phase - (lo + k * spacing))) - 1)) for k in range(N_BASIS)]
@@ -375,10 +395,14 @@ class RCF:
             q_des, qd_des, qdd_des = q_des_all[j], qd_des_all[j], qdd_des_all[j]
             J = leg.jacobian(qk)
             tau_id = leg.rnea(q_des, qd_des, qdd_des, g_base, ca.DM.zeros(3)) - J.T @ ground[k]
-            # Cartesian impedance: swing profile from the von Mises mixture, constant in stance
+            # Cartesian impedance: a von Mises mixture over swing, another over stance
             basis = von_mises_basis(self.phases(t, params)[k], duty, s)
             k_swing = sum(w * phi for w, phi in zip(ca.vertsplit(weights), basis))
-            stiff = c[k] * s.stance_stiffness + (1 - c[k]) * k_swing
+            # the stance profile sum(w phi) written about its default so that, at the default, it is the
+            # constant exactly (a run that does not learn it is bit-identical to one without it)
+            k_stance = STANCE_STIFFNESS + sum((w - STANCE_STIFFNESS) * phi for w, phi in
+                                              zip(ca.vertsplit(p.stance_impedance), stance_basis(self.phases(t, params)[k], duty)))
+            stiff = c[k] * k_stance + (1 - c[k]) * k_swing
             M = leg.mass_matrix(qk)
             # damped inverse: bounded effective mass at kinematic singularities (a straight leg)
             Lam = ca.inv(J @ ca.solve(M, J.T) + s.inertia_regularisation * ca.SX.eye(3))

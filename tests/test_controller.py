@@ -205,6 +205,44 @@ def test_von_mises_mixture_fits_a_target_profile_by_least_squares():
     assert np.allclose(B.sum(axis=1), 1.0)                     # normalised mixture
 
 
+def _task_stiffness(rcf, state, t, p, memory):
+    """Each foot's isotropic Cartesian stiffness, read back from the joint gains (Kc = J^-T Kp J^-1)."""
+    Kp, _ = rcf.gain_matrices(state, t, p, 0.5, memory)
+    out = []
+    for k, leg in enumerate(rcf.legs):
+        Jinv = np.linalg.inv(np.array(leg.jacobian(state[STATE.joint_angles][3 * k:3 * k + 3])))
+        out.append((Jinv.T @ Kp[k] @ Jinv)[0, 0])
+    return np.array(out)
+
+
+def test_stance_profile_is_the_constant_at_its_default_and_a_von_mises_mixture_when_learned(rcf):
+    """The full-cycle variant's stance impedance: at its default the seed's constant exactly (so a run
+    that does not learn it is unchanged); set, the mixture sum(w phi) over the stance phase, in stance only."""
+    import casadi as ca
+    from controllers.rcf import STANCE_STIFFNESS, stance_basis
+    from rcf_helpers import loaded_memory, state_with_ground_forces
+    p = gait_params(duty=0.6)
+    f = Params(p).step_frequency
+    t = (5 + 0.15) / f                           # phases 0.15 (LF, RH: early stance) and 0.65 (RF, LH: swing)
+    state = state_with_ground_forces(rcf, np.zeros(2), HOME_POSE, [400.0, 0.0, 0.0, 400.0])
+    memory = loaded_memory(rcf, t, p, feet=(0, 3))
+    assert np.allclose(rcf(state, t, p, 0.5, memory)["stance"], [1, 0, 0, 1])
+    k_default = _task_stiffness(rcf, state, t, p, memory)
+    assert k_default[[0, 3]] == pytest.approx(STANCE_STIFFNESS, rel=1e-9)
+    # the stance weights as a ramp: the stance feet take the mixture at their phase, the swing feet nothing
+    q = p.copy()
+    weights = np.linspace(1000.0, 5000.0, N_BASIS)
+    q[group_slice("stance_impedance")] = weights
+    phi = ca.SX.sym("phi")
+    basis = ca.Function("b", [phi], [ca.vertcat(*stance_basis(phi, 0.6))])
+    expected = float(np.array(basis(0.15)).ravel() @ weights)
+    assert 1000 < expected < 5000 and abs(expected - STANCE_STIFFNESS) > 100   # a profile, not the constant
+    k_learned = _task_stiffness(rcf, state, t, q, memory)
+    assert k_learned[[0, 3]] == pytest.approx(expected, rel=1e-9)
+    assert k_learned[[1, 2]] == pytest.approx(k_default[[1, 2]], rel=1e-12)
+    assert float(np.array(basis(0.15)).ravel().sum()) == pytest.approx(1.0, abs=1e-12)
+
+
 def test_joint_gains_are_symmetric_psd_and_critically_damped(rcf, rng):
     p = default_params()
     p[group_slice("impedance")] = rng.uniform(500, 4000, N_BASIS)
@@ -289,7 +327,7 @@ def test_parameters_outside_the_admissible_region_are_refused(rcf):
     Params(p).step_height = np.nan
     with pytest.raises(ParameterError, match="step_height"):
         rcf.check_params(p)
-    with pytest.raises(ParameterError, match="18 values"):
+    with pytest.raises(ParameterError, match=f"{len(LEARNING_VARIABLES)} values"):
         rcf.check_params(p[:5])
 
 

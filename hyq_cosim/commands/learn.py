@@ -2,7 +2,7 @@
 
 Example::
 
-    python -m hyq_cosim.learn                                   # flat-0.5, PI², all groups, all cores
+    python -m hyq_cosim.learn                                   # flat-0.5, PI², the seed's groups, all cores
     python -m hyq_cosim.learn --scenario cobblestones-0.3 --algorithm pi2-cma --groups gait,trunk --out runs/c03
     python -m hyq_cosim.learn --resume runs/c03                 # continue an interrupted run
 
@@ -17,7 +17,7 @@ import json
 import os
 import sys
 
-from controllers.rcf import GROUPS
+from controllers.rcf import GROUPS, SEED_GROUPS
 
 from hyq_cosim.commands._common import (EXIT_INTERRUPTED, EXIT_OK, error, setup_logging,
                                         sigterm_as_interrupt)
@@ -32,7 +32,9 @@ def parse_args(argv):
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.learn", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="flat-0.5", help="scenario name or .toml (default flat-0.5)")
     ap.add_argument("--algorithm", default="pi2", help=f"one of {', '.join(tuning.ALGORITHMS)} (default pi2)")
-    ap.add_argument("--groups", default=",".join(GROUPS), help="comma-separated subset of gait, impedance, trunk")
+    ap.add_argument("--groups", default=",".join(SEED_GROUPS),
+                    help=f"comma-separated subset of {', '.join(GROUPS)} (default: the seed's {','.join(SEED_GROUPS)}; "
+                         "add stance_impedance for the full-cycle impedance)")
     ap.add_argument("--init", default="baseline", help="baseline or random (default baseline)")
     ap.add_argument("--seed", type=int, default=1, help="seed of exploration and terrains (default 1)")
     ap.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
@@ -48,6 +50,8 @@ def parse_args(argv):
                     "(default on stochastic terrain) or ageing")
     ap.add_argument("--validation-terrains", type=int, default=None, help="fixed terrains of the learning curve "
                     "(default 1 flat, 3 stochastic)")
+    ap.add_argument("--convergence-window", type=int, default=None, help="updates per window of the 1e-2 "
+                    "convergence test (default 5)")
     ap.add_argument("--heldout-terrains", type=int, default=5, help="unseen terrains of the final comparison "
                     "(stochastic scenarios; default 5)")
     ap.add_argument("--no-overlap", action="store_true", help="evaluate each policy after its update's "
@@ -94,7 +98,8 @@ def main(argv=None) -> int:
                                       validation_terrains=args.validation_terrains,
                                       heldout_terrains=args.heldout_terrains, overlap=not args.no_overlap,
                                       energy=args.energy, energy_per=args.energy_per,
-                                      nominal_speed_ratio=_ratio(args.nominal_speed_ratio), out=args.out,
+                                      nominal_speed_ratio=_ratio(args.nominal_speed_ratio),
+                                      convergence_window=args.convergence_window, out=args.out,
                                       progress=progress,
                                       rollout=evaluate_rollout)
         except ValueError as exc:

@@ -1,11 +1,12 @@
-"""Figures of a learning run: the learning curve, the swing impedance profile, the gait parameters."""
+"""Figures of a learning run: the learning curve, the impedance profile (swing; stance too when it is
+learned, the full-cycle variant), the gait parameters."""
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
 
-from controllers.rcf import LEARNING_VARIABLES, group_slice, von_mises_basis
+from controllers.rcf import LEARNING_VARIABLES, STANCE_STIFFNESS, group_slice, stance_basis, von_mises_basis
 
 from hyq_cosim.figures.canvas import save_figure, subplots
 
@@ -24,6 +25,18 @@ def impedance_profile(mean: np.ndarray, samples: int = 100) -> tuple[np.ndarray,
     return s, np.array([float(np.array(basis(duty + x * (1 - duty))).ravel() @ weights) for x in s])
 
 
+def stance_profile(mean: np.ndarray, samples: int = 100) -> tuple[np.ndarray, np.ndarray]:
+    """The stance stiffness [N/m] over the normalised stance phase (touch-down 0, lift-off 1)."""
+    import casadi as ca
+    duty = float(mean[NAMES.index("duty_factor")])
+    phi = ca.SX.sym("phi")
+    basis = ca.Function("b", [phi], [ca.vertcat(*stance_basis(phi, duty))])
+    s = np.linspace(0, 1, samples)
+    weights = np.asarray(mean)[group_slice("stance_impedance")]
+    return s, np.array([STANCE_STIFFNESS + float(np.array(basis(x * duty)).ravel() @ (weights - STANCE_STIFFNESS))
+                        for x in s])
+
+
 def learning_figures(history: list[dict], baseline: np.ndarray, title: str, out: Path) -> list[Path]:
     paths = []
     fig, axes = subplots(1, 2, figsize=(9, 3.4))
@@ -35,17 +48,22 @@ def learning_figures(history: list[dict], baseline: np.ndarray, title: str, out:
         ax.grid(alpha=0.3)
     paths.append(save_figure(fig, out / "learning_curve.png"))
 
-    fig, ax = subplots(figsize=(6, 3.6))
+    stance = group_slice("stance_impedance")
+    full_cycle = any(np.any(np.asarray(e["mean"])[stance] != STANCE_STIFFNESS) for e in history)
+    fig, axes = subplots(1, 2 if full_cycle else 1, figsize=(11 if full_cycle else 6, 3.6), squeeze=False)
     marks = [(0, "start", "k", 2.0, "-"), (5, "after 5 updates", "C0", 1.0, ":"),
              (10, "after 10 updates", "C0", 0.8, "-"), (len(history) - 1, "final", "C1", 2.5, "-")]
-    for idx, label, color, lw, ls in marks:
-        if idx < len(history):
-            s, k = impedance_profile(np.array(history[idx]["mean"]))
-            ax.plot(s, k, color=color, lw=lw, ls=ls, label=label)
-    ax.set(xlabel="normalised swing phase (LO = 0, TD = 1)", ylabel="foot stiffness [N/m]",
-           title="swing impedance profile")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3)
+    panels = [(impedance_profile, "normalised swing phase (LO = 0, TD = 1)", "swing impedance profile")]
+    if full_cycle:
+        panels.append((stance_profile, "normalised stance phase (TD = 0, LO = 1)", "stance impedance profile"))
+    for ax, (profile, xlabel, panel_title) in zip(axes[0], panels):
+        for idx, label, color, lw, ls in marks:
+            if idx < len(history):
+                s, k = profile(np.array(history[idx]["mean"]))
+                ax.plot(s, k, color=color, lw=lw, ls=ls, label=label)
+        ax.set(xlabel=xlabel, ylabel="foot stiffness [N/m]", title=panel_title)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
     paths.append(save_figure(fig, out / "impedance_profile.png"))
 
     fig, axes = subplots(1, 4, figsize=(10, 3))

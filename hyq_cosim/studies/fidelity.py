@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from actuators.sets import available_sets, derive_set, load_set_spec
-from controllers.rcf import GROUPS, params_to_dict
+from controllers.rcf import SEED_GROUPS, params_to_dict
 from learning.cost import CostWeights
 
 from hyq_cosim.cosim.run import check_out_dir
@@ -166,7 +166,7 @@ def _plain_result(result: dict) -> dict:
 
 def run_fidelity(scenario: Scenario | str | Path = "flat-0.5", *, gait: str | Path = "baseline",
                  ladder: str | Path | list[Rung] = LADDER_FILE, duration: float = 5.0,
-                 discard_time: float | None = None, learn_rollouts: int = 40, groups=GROUPS, seed: int = 1,
+                 discard_time: float | None = None, learn_rollouts: int = 40, groups=SEED_GROUPS, seed: int = 1,
                  transfer: bool = True, transfer_sets=TRANSFER_SETS, energy: bool = True, trace_leg: int = 0,
                  workers: int | None = None, scheduler: str | None = None, out: str | Path = "runs/fidelity",
                  progress: bool = True, command: str | None = None) -> FidelityResult:

@@ -27,7 +27,7 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from controllers.rcf import GROUPS
+from controllers.rcf import SEED_GROUPS
 
 from hyq_cosim.studies import paper
 from hyq_cosim.studies.jobs import Job, load_results, run_jobs
@@ -39,17 +39,17 @@ NAMES = STUDIES + ("all",)
 STUDY_FILE = "study.json"
 STUDY_FORMAT, STUDY_VERSION = "hyq-cosim seed study", 1
 ALGORITHMS = ("pi2", "pi2-cma", "cma-es")
-# the learning-variable group the full-cycle variant adds (the stance impedance as a profile of its own);
-# the study runs once controllers.rcf defines it (see docs/study.md)
+# the learning-variable group the full-cycle variant adds (the stance impedance as a profile of its own)
 FULL_CYCLE_GROUP = "stance_impedance"
-ALL_GROUPS = tuple(GROUPS)
+ALL_GROUPS = SEED_GROUPS    # the ablation's players and every other learning's groups
 
 
 @dataclass(frozen=True)
 class Budget:
     """How much each study runs: the seed's study (``FULL``) or a check of the machinery (``QUICK``)."""
     quick: bool = False
-    max_rollouts: int = 120               # per learning (learn's default)
+    # per learning; None: learn's default (120 on flat ground, 500 on cobblestones, where an update costs 11)
+    max_rollouts: int | None = None
     minor_max_rollouts: int | None = None  # every learning but the flat-0.5 all-groups one (None: max_rollouts)
     rollout_duration: float | None = None  # None: the scenario's (7 s flat, 15 s cobblestones)
     validation_terrains: int | None = None
@@ -61,6 +61,8 @@ class Budget:
     repeats: int = 10
     repeat_algorithms: tuple[str, ...] = ALGORITHMS
     repeat_max_rollouts: int = 120
+    # the full-cycle learning (28 variables): room for the seed's "up to double" the swing-only time and more
+    full_cycle_max_rollouts: int | None = 360
     gsn_scenarios: tuple[str, ...] = paper.SCENARIOS
     gsn_terrains: int = 5                 # terrain seeds per stochastic scenario
     gsn_cycles_after: int = 8
@@ -87,7 +89,7 @@ FULL = Budget()
 QUICK = Budget(quick=True, max_rollouts=3, minor_max_rollouts=1, rollout_duration=2.5, validation_terrains=1,
                heldout_terrains=1, scenarios=("flat-0.5", "cobblestones-0.5"),
                ablation_subsets=(("impedance",), ("gait", "trunk"), ALL_GROUPS),
-               repeats=2, repeat_algorithms=("pi2", "cma-es"), repeat_max_rollouts=1,
+               repeats=2, repeat_algorithms=("pi2", "cma-es"), repeat_max_rollouts=1, full_cycle_max_rollouts=1,
                gsn_scenarios=("flat-0.5", "cobblestones-0.5"), gsn_terrains=1, gsn_cycles_after=2,
                transfer_scenarios=("flat-0.5", "cobblestones-0.5"), transfer_terrains=1, eval_duration=2.5,
                fig9_duration=4.0)
@@ -166,15 +168,9 @@ def plan_ablation(b: Budget) -> Plan:
     return Plan([learn_job(b, "flat-0.5", groups=g) for g in b.ablation_subsets])
 
 
-def full_cycle_available() -> bool:
-    return FULL_CYCLE_GROUP in GROUPS
-
-
 def plan_full_cycle(b: Budget) -> Plan:
-    jobs = [learn_job(b, "flat-0.5")]
-    if full_cycle_available():
-        jobs.append(learn_job(b, "flat-0.5", groups=ALL_GROUPS + (FULL_CYCLE_GROUP,)))
-    return Plan(jobs)
+    return Plan([learn_job(b, "flat-0.5"),
+                 learn_job(b, "flat-0.5", groups=ALL_GROUPS + (FULL_CYCLE_GROUP,), max_rollouts=b.full_cycle_max_rollouts)])
 
 
 def plan_repeats(b: Budget) -> Plan:
@@ -278,7 +274,8 @@ def job_sim_seconds(job: Job | Evaluation, budget: Budget) -> float:
         d = kw.get("rollout_duration") or duration
         per_update = 8 + (kw.get("validation_terrains") or (3 if stochastic else 1))
         finish = 2 * (kw["heldout_terrains"] if stochastic else 1)
-        return (kw["max_rollouts"] + per_update + finish) * d
+        budget_rollouts = kw["max_rollouts"] or (500 if stochastic else 120)     # None: learn's default
+        return (budget_rollouts + per_update + finish) * d
     if job.function.endswith("gsn_response"):
         return 2 * (discard + (2 + 1.5 + kw["cycles_after"]) / 1.4)       # two runs; f >= 1.4 Hz
     return kw.get("duration") or duration

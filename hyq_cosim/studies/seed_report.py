@@ -21,7 +21,7 @@ from hyq_cosim.figures.canvas import save_figure, subplots
 from hyq_cosim.studies import paper
 from hyq_cosim.studies.gsn import gsn_of
 from hyq_cosim.studies.seed import (ALL_GROUPS, FULL_CYCLE_GROUP, STUDIES, Budget, StudyResult,
-                                    full_cycle_available, learn_key)
+                                    learn_key)
 
 GAIT = ("step_frequency", "step_height", "step_length", "duty_factor")
 UNITS = {v.name: v.unit for v in LEARNING_VARIABLES}
@@ -298,13 +298,10 @@ def _all_subsets():
 
 # ---- full cycle -----------------------------------------------------------------------------------
 def section_full_cycle(r: Report, rec: dict, b: Budget, figdir: Path, timing: dict) -> tuple[dict, list[Path]]:
-    r.add("## Full-cycle impedance vs swing only (flat-0.5)", "")
-    if not full_cycle_available():
-        need = (f"a learning-variable group `{FULL_CYCLE_GROUP}` in `controllers.rcf` (the stance phase's "
-                "stiffness as its own von Mises profile instead of the constant `RCFSettings.stance_stiffness`); "
-                "`learn(groups=...)` takes it as it is")
-        r.add(f"**Not run**: the controller has no full-cycle impedance yet. Needs {need}.", "")
-        return {"status": "unavailable", "needs": need, "seed": paper.FULL_CYCLE}, []
+    r.add("## Full-cycle impedance vs swing only (flat-0.5)", "",
+          f"Swing only: the seed's 18 variables (stance stiffness constant). Full cycle: also the stance "
+          f"stiffness as its own mixture of 10 von Mises basis functions over stance (group `{FULL_CYCLE_GROUP}`, "
+          "28 variables), from the same start.", "")
     swing = learn_record(rec.get(learn_key("flat-0.5")))
     full = learn_record(rec.get(learn_key("flat-0.5", groups=ALL_GROUPS + (FULL_CYCLE_GROUP,))))
     ratio = compare(full["exploration_time_s"] / swing["exploration_time_s"]
@@ -314,12 +311,47 @@ def section_full_cycle(r: Report, rec: dict, b: Budget, figdir: Path, timing: di
              if full.get("cot_improvement") and swing.get("cot_improvement") is not None else None)
     c_share = compare(share, paper.FULL_CYCLE["swing_share_min"])
     r.check("time_ratio", "learning time full cycle / swing", ratio)
+    r.check("swing_share", "share of the full-cycle CoT improvement that swing alone reaches", c_share)
+
+    def yes_no(x):
+        return "–" if x is None else ("yes" if x else "no")
     r.table(["", "swing only", "full cycle", "ours", "seed"],
             [["CoT improvement", _fmt(swing.get("cot_improvement"), pct=True), _fmt(full.get("cot_improvement"), pct=True),
               f"swing share {_fmt(share, pct=True)}", "> 80 %"],
              ["learning time [min]", _fmt(swing.get("exploration_time_s", 0) / 60), _fmt(full.get("exploration_time_s", 0) / 60),
-              f"ratio {_fmt(ratio['ours'])}", "up to 2"]])
-    return {"status": "ok", "swing": swing, "full_cycle": full, "time_ratio": ratio, "swing_share": c_share}, []
+              f"ratio {_fmt(ratio['ours'])}", "up to 2"],
+             ["rollouts (updates)", f"{swing.get('rollouts', '–')} ({swing.get('updates', '–')})",
+              f"{full.get('rollouts', '–')} ({full.get('updates', '–')})", "", ""],
+             ["converged", yes_no(swing.get("converged")), yes_no(full.get("converged")), "", ""],
+             ["learned speed [m/s]", _fmt(swing.get("learned_speed_mps")), _fmt(full.get("learned_speed_mps")), "", ""]])
+    figs = []
+    if swing.get("history") and full.get("history"):
+        figs.append(_full_cycle_figure(swing["history"][-1]["mean"], full["history"], figdir / "full_cycle_impedance.png"))
+        r.figure(figs[-1], "The impedance over the whole cycle: swing-only learning (stance constant) and the "
+                           "full-cycle learning (start, after 10 updates, final)")
+    return {"status": "ok", "swing": swing, "full_cycle": full, "time_ratio": ratio, "swing_share": c_share}, figs
+
+
+def _full_cycle_figure(swing_final, full_history: list, path: Path) -> Path:
+    """Stiffness over the cycle's phase: stance (TD 0 to LO D) then swing (D to 1)."""
+    from hyq_cosim.figures.learning import impedance_profile, stance_profile
+    fig, ax = subplots(figsize=(7, 3.6))
+
+    def cycle(mean):
+        mean = np.asarray(mean)
+        duty = float(mean[[v.name for v in LEARNING_VARIABLES].index("duty_factor")])
+        xs, ks = stance_profile(mean)
+        xw, kw = impedance_profile(mean)
+        return np.r_[xs * duty, duty + xw * (1 - duty)], np.r_[ks, kw]
+    ax.plot(*cycle(full_history[0]["mean"]), "k-", lw=1.5, label="start")
+    ax.plot(*cycle(swing_final), "C0-", lw=2.0, label="swing only, final")
+    for idx, ls, lw, label in ((10, ":", 1.0, "full cycle, after 10 updates"), (len(full_history) - 1, "-", 2.5, "full cycle, final")):
+        if idx < len(full_history):
+            ax.plot(*cycle(full_history[idx]["mean"]), color="C1", ls=ls, lw=lw, label=label)
+    ax.set(xlabel="cycle phase (TD = 0, LO = duty factor, TD = 1)", ylabel="foot stiffness [N/m]")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return save_figure(fig, path)
 
 
 # ---- repeats --------------------------------------------------------------------------------------

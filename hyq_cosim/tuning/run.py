@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.rcf import GROUPS, LEARNING_VARIABLES, Params, bounds, params_to_dict
+from controllers.rcf import GROUPS, LEARNING_VARIABLES, SEED_GROUPS, Params, bounds, params_to_dict
 from learning.cost import ENERGY_SOURCES, CostWeights
 
 from hyq_cosim.cosim.run import check_out_dir
@@ -41,7 +41,7 @@ CHECKPOINT_FORMAT = "hyq-cosim learning checkpoint"
 CHECKPOINT_VERSION = 1
 # exploration noise (standard deviation) per variable, by name or group [documented in docs/learning.md]
 DEFAULT_SIGMA = {"step_height": 0.01, "step_length": 0.01, "step_frequency": 0.08, "duty_factor": 0.02,
-                 "impedance": 250.0, "kp_roll": 100.0, "kd_roll": 15.0, "kp_pitch": 100.0, "kd_pitch": 15.0}
+                 "impedance": 250.0, "stance_impedance": 250.0, "kp_roll": 100.0, "kd_roll": 15.0, "kp_pitch": 100.0, "kd_pitch": 15.0}
 
 
 class CheckpointError(ValueError):
@@ -52,7 +52,7 @@ class CheckpointError(ValueError):
 class LearnConfig:
     """What a learning run is asked to do; checked on construction (errors name the field)."""
     algorithm: str = "pi2"
-    groups: tuple[str, ...] = GROUPS
+    groups: tuple[str, ...] = SEED_GROUPS   # the stance impedance constant, as the seed
     init: str = "baseline"
     seed: int = 1
     max_rollouts: int | None = None     # budget (auto: 120 on deterministic ground, 500 stochastic)
@@ -69,6 +69,8 @@ class LearnConfig:
     energy: str = "mechanical"          # the cost's r_e: Σ|ω τ| or the supply's power (learning.cost)
     energy_weight: float | None = None  # w_e of r_e (None: CostWeights' 1e-4, the seed's)
     energy_per: str = "desired"         # r_e per metre at v* (the seed's) or per metre travelled (learning.cost)
+    # updates per window of the convergence test (the seed's 1e-2 between two window means; auto: 5)
+    convergence_window: int | None = None
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -94,7 +96,7 @@ class LearnConfig:
             raise ValueError(f"terrain_noise = {self.terrain_noise!r}: use auto, per-rollout or common")
         if self.elite_handling not in ("auto", "best-ever", "reevaluate", "ageing"):
             raise ValueError(f"elite_handling = {self.elite_handling!r}: use auto, best-ever, reevaluate or ageing")
-        for name in ("validation_terrains", "heldout_terrains"):
+        for name in ("validation_terrains", "heldout_terrains", "convergence_window"):
             n = getattr(self, name)
             if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
                 raise ValueError(f"{name} = {n!r}: need an integer of at least 1")
@@ -128,7 +130,9 @@ class LearnConfig:
                        validation_terrains=(3 if stochastic else 1) if self.validation_terrains is None
                        else self.validation_terrains,
                        # an update costs 11 rollouts on stochastic ground (2 new, 6 re-evaluated, 3 validation)
-                       max_rollouts=(500 if stochastic else 120) if self.max_rollouts is None else self.max_rollouts)
+                       max_rollouts=(500 if stochastic else 120) if self.max_rollouts is None else self.max_rollouts,
+                       convergence_window=5 if self.convergence_window is None
+                       else self.convergence_window)
 
 
 @dataclass
@@ -153,10 +157,11 @@ def _optimiser(config: LearnConfig, x0, free):
     sigma = np.array([sigma_for(v) for v in LEARNING_VARIABLES])[free]
     if config.algorithm == "cma-es":
         from learning.cmaes import CMAES
-        return CMAES(x0[free], sigma, lo[free], hi[free], seed=config.seed, tol=config.tol)
+        return CMAES(x0[free], sigma, lo[free], hi[free], seed=config.seed, tol=config.tol,
+                     window=config.convergence_window)
     from learning.pi2 import PI2
     return PI2(x0[free], sigma, lo[free], hi[free], seed=config.seed, tol=config.tol,
-               adapt_covariance=config.algorithm == "pi2-cma", elite_handling=config.elite_handling)
+               window=config.convergence_window, adapt_covariance=config.algorithm == "pi2-cma", elite_handling=config.elite_handling)
 
 
 def _finite_or_none(x: float):
@@ -423,7 +428,8 @@ class LearningRun:
             "seed": c.seed, "rollouts": self.rollouts, "updates": len(self.history) - 1,
             "exploration_time_s": self.exploration_time, "wall_s": self.wall_before,
             "terrain_noise": c.terrain_noise, "elite_handling": c.elite_handling,
-            "validation_terrains": c.validation_terrains, "evaluation_terrain_seeds": seeds, "energy": c.energy,
+            "validation_terrains": c.validation_terrains, "convergence_window": c.convergence_window,
+            "evaluation_terrain_seeds": seeds, "energy": c.energy,
             "energy_weight": c.energy_weight if c.energy_weight is not None else CostWeights().w_e,
             "energy_per": c.energy_per, "nominal_speed_ratio": c.nominal_speed_ratio,
             **_comparison(base, lrn), "early_abort": self._early_abort_savings(),
@@ -506,13 +512,14 @@ def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, pr
     return LearnResult(run.out, summary, run.history, Params(run.full(run.opt.mean)))
 
 
-def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2", groups=GROUPS,
+def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2", groups=SEED_GROUPS,
           init: str = "baseline", seed: int = 1, workers: int | None = None, scheduler: str | None = None,
           max_rollouts: int | None = None, max_time: float | None = None, tol: float = 1e-2,
           rollout_duration: float | None = None, terrain_noise: str = "auto", elite_handling: str = "auto",
           validation_terrains: int | None = None, heldout_terrains: int = 5, overlap: bool = True,
           energy: str = "mechanical", energy_weight: float | None = None, energy_per: str = "desired",
-          nominal_speed_ratio: tuple[float, float] | None = (1.0, 1.2), out: str | Path | None = None,
+          nominal_speed_ratio: tuple[float, float] | None = (1.0, 1.2), convergence_window: int | None = None,
+          out: str | Path | None = None,
           progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
     """Learn gait parameters, swing impedance and trunk gains on a scenario; see the module docstring.
 
@@ -529,13 +536,14 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     supply's power is ~13x the mechanical for HyQ's trot: with the seed's w_e it dominates the cost);
     ``energy_per``: r_e per metre at the desired speed (the seed's) or per metre travelled (docs/learning.md).
     ``nominal_speed_ratio``: the gait's nominal speed Ls f / D kept within (low, high) x v* (None: off, the
-    seed's literal set-up; see :meth:`LearningRun.speed_consistent`).
+    seed's literal set-up; see :meth:`LearningRun.speed_consistent`). ``convergence_window``: updates per
+    window of the 1e-2 convergence test (None: 5).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
                          terrain_noise, elite_handling, validation_terrains, heldout_terrains, overlap=overlap,
                          energy=energy, energy_weight=energy_weight, energy_per=energy_per,
-                         nominal_speed_ratio=nominal_speed_ratio)
+                         nominal_speed_ratio=nominal_speed_ratio, convergence_window=convergence_window)
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
