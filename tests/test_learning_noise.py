@@ -56,3 +56,47 @@ def test_with_common_terrain_per_batch_the_update_is_blind_to_terrain_luck(algor
             run(c, quiet, BUDGET, "common", terrain_seed=s)
             run(d, noisy, BUDGET, "common", terrain_seed=s)
             assert np.max(np.abs(c.mean - d.mean)) > 0.1
+
+
+def _stopping_gaps(window, sigma, runs=300, c0=114.0, c_inf=84.0, tau=10.0, max_updates=45, seed=0):
+    """Where the seed's 1e-2 window test stops a learning curve that still falls: c(u) = c_inf +
+    (c0 - c_inf) exp(-u / tau) plus, per update, independent noise of std ``sigma`` (the policy evaluated
+    on fixed terrains still scatters: its gait changes, and cobblestone runs are chaotic). Returns the
+    cost still to gain at the stop, relative to c_inf, per run."""
+    from learning.convergence import WindowConvergence
+    rng = np.random.default_rng(seed)
+    gaps = []
+    for _ in range(runs):
+        conv = WindowConvergence(1e-2, window)
+        for u in range(max_updates):
+            true = c_inf + (c0 - c_inf) * np.exp(-u / tau)
+            if conv.add(true + sigma * rng.standard_normal()):
+                break
+        gaps.append((true - c_inf) / c_inf)
+    return np.array(gaps)
+
+
+def test_a_window_of_10_updates_does_not_stop_a_noisy_curve_that_still_falls():
+    """Why stochastic scenarios test convergence on windows of 10 updates, not 5: the learning curve on
+    cobblestones-0.3 (mean of 3 fixed validation terrains, ~90 ± 4.3 per update, measured on the
+    default run's curve, docs/learning.md) falls from 114 to about 84 over ~10 updates. With windows of 5
+    the two means differ by less than 1 % by chance while several per cent are still to gain; with 10 the
+    window means' noise is √2 smaller and the test waits for the plateau. Without noise both wait."""
+    for window in (5, 10):
+        assert (_stopping_gaps(window, sigma=0.0) > 0.05).mean() == 0.0
+    early5 = (_stopping_gaps(5, sigma=4.3) > 0.05).mean()
+    early10 = (_stopping_gaps(10, sigma=4.3) > 0.05).mean()
+    assert early5 > 0.25          # measured 0.34: a third of the runs stop with > 5 % still to gain
+    assert early10 < 0.02         # measured 0.00
+
+
+def test_the_learning_run_takes_the_noise_handling_on_stochastic_ground_and_the_seeds_pi2_on_flat():
+    from hyq_cosim.tuning.run import LearnConfig
+    rough, flat = LearnConfig().resolved(stochastic=True), LearnConfig().resolved(stochastic=False)
+    assert (rough.terrain_noise, rough.elite_handling, rough.validation_terrains, rough.convergence_window,
+            rough.max_rollouts) == ("common", "reevaluate", 3, 10, 500)
+    assert (flat.terrain_noise, flat.elite_handling, flat.validation_terrains, flat.convergence_window,
+            flat.max_rollouts) == ("per-rollout", "best-ever", 1, 5, 120)
+    assert LearnConfig(convergence_window=7).resolved(stochastic=True).convergence_window == 7
+    with pytest.raises(ValueError, match="convergence_window"):
+        LearnConfig(convergence_window=0)

@@ -51,7 +51,7 @@ def parse_args(argv):
     ap.add_argument("--validation-terrains", type=int, default=None, help="fixed terrains of the learning curve "
                     "(default 1 flat, 3 stochastic)")
     ap.add_argument("--convergence-window", type=int, default=None, help="updates per window of the 1e-2 "
-                    "convergence test (default 5)")
+                    "convergence test (default 5 flat, 10 stochastic)")
     ap.add_argument("--heldout-terrains", type=int, default=5, help="unseen terrains of the final comparison "
                     "(stochastic scenarios; default 5)")
     ap.add_argument("--no-overlap", action="store_true", help="evaluate each policy after its update's "

@@ -69,7 +69,8 @@ class LearnConfig:
     energy: str = "mechanical"          # the cost's r_e: Σ|ω τ| or the supply's power (learning.cost)
     energy_weight: float | None = None  # w_e of r_e (None: CostWeights' 1e-4, the seed's)
     energy_per: str = "desired"         # r_e per metre at v* (the seed's) or per metre travelled (learning.cost)
-    # updates per window of the convergence test (the seed's 1e-2 between two window means; auto: 5)
+    # updates per window of the convergence test (the seed's 1e-2 between two window means; auto: 5 on
+    # deterministic ground, 10 on stochastic, where windows of 5 end learning by chance: docs/learning.md)
     convergence_window: int | None = None
 
     def __post_init__(self):
@@ -120,7 +121,8 @@ class LearnConfig:
     def resolved(self, stochastic: bool) -> "LearnConfig":
         """``auto`` settings made concrete: on a stochastic terrain every rollout of an update shares its
         terrain (common random numbers), elites are re-evaluated on it, and the learning curve is the mean
-        over 3 fixed validation terrains; on flat ground the seed's PI² as it is (bit-identical)."""
+        over 3 fixed validation terrains, tested for convergence on windows of 10 updates; on flat ground
+        the seed's PI² as it is (bit-identical)."""
         from dataclasses import replace
         return replace(self,
                        terrain_noise=("common" if stochastic else "per-rollout") if self.terrain_noise == "auto"
@@ -131,7 +133,7 @@ class LearnConfig:
                        else self.validation_terrains,
                        # an update costs 11 rollouts on stochastic ground (2 new, 6 re-evaluated, 3 validation)
                        max_rollouts=(500 if stochastic else 120) if self.max_rollouts is None else self.max_rollouts,
-                       convergence_window=5 if self.convergence_window is None
+                       convergence_window=(10 if stochastic else 5) if self.convergence_window is None
                        else self.convergence_window)
 
 
@@ -537,7 +539,7 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     ``energy_per``: r_e per metre at the desired speed (the seed's) or per metre travelled (docs/learning.md).
     ``nominal_speed_ratio``: the gait's nominal speed Ls f / D kept within (low, high) x v* (None: off, the
     seed's literal set-up; see :meth:`LearningRun.speed_consistent`). ``convergence_window``: updates per
-    window of the 1e-2 convergence test (None: 5).
+    window of the 1e-2 convergence test (None: 5 on deterministic ground, 10 on stochastic).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
