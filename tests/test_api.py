@@ -232,3 +232,33 @@ def test_the_learned_gait_is_kept_speed_consistent(tmp_path):
     assert hyq_cosim.Params(literal.full(x)).step_length == 0.30
     with pytest.raises(ValueError, match="nominal_speed_ratio"):
         LearnConfig(nominal_speed_ratio=(1.2, 1.0))
+
+
+def noisy_quadratic_rollout(scenario, params, seed, policy_cost=math.inf, weights=None):
+    """The quadratic plus a terrain's own difficulty (the same for every policy on that terrain)."""
+    r = quadratic_rollout(scenario, params, seed, policy_cost, weights)
+    luck = 0.05 * ((seed * 7919) % 11) / 10
+    return {**r, "cot_mech": r["cot_mech"] + luck}
+
+
+def test_a_finished_stochastic_run_is_evaluated_on_further_terrains(tmp_path):
+    from hyq_cosim.tuning.run import evaluate_on_terrains
+    kw = dict(groups=["gait"], workers=1, progress=False, rollout=noisy_quadratic_rollout)
+    run = hyq_cosim.learn("cobblestones-0.5", max_rollouts=24, out=tmp_path / "c05", **kw)
+    ev = evaluate_on_terrains(tmp_path / "c05", terrains=6, first_seed=123, workers=1, rollout=noisy_quadratic_rollout)
+    assert ev["terrain_seeds"] == list(range(123, 129))
+    per = [1 - t["learned_cot"] / t["baseline_cot"] for t in ev["per_terrain"]]
+    assert ev["cot_improvement_stderr"] == pytest.approx(np.std(per, ddof=1) / math.sqrt(6))
+    base = [t["baseline_cot"] for t in ev["per_terrain"]]
+    assert ev["baseline_cot"] == pytest.approx(np.mean(base))
+    # the learned policy is the run's: its noise-free part is the same on every terrain
+    learned = [t["learned_cot"] - 0.05 * ((t["seed"] * 7919) % 11) / 10 for t in ev["per_terrain"]]
+    assert np.ptp(learned) < 1e-12 and learned[0] < run.summary["baseline_cot"]
+    assert json.loads((tmp_path / "c05" / "evaluation-123-6.json").read_text())["cot_improvement"] == ev["cot_improvement"]
+    flat = hyq_cosim.learn("flat-0.5", max_rollouts=8, out=tmp_path / "f05", **kw)
+    with pytest.raises(ValueError, match="deterministic ground"):
+        evaluate_on_terrains(flat.out, workers=1, rollout=noisy_quadratic_rollout)
+    with pytest.raises(ValueError, match="no summary.json"):
+        evaluate_on_terrains(tmp_path / "nothing")
+    with pytest.raises(ValueError, match="terrains = 0"):
+        evaluate_on_terrains(tmp_path / "c05", terrains=0)

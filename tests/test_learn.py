@@ -126,6 +126,8 @@ def test_failing_rollouts_are_retried_once_then_recorded_and_learning_goes_on(mo
     (["--scenario", "moon-0.1"], "shipped: cobblestones-0.3"),
     (["--workers", "0"], "at least 1"),
     (["--rollout-duration", "1.5"], "discarded acceleration phase"),
+    (["--convergence-window", "0"], "convergence_window = 0"),
+    (["--evaluate", "/nonexistent-run"], "no summary.json there"),
 ])
 def test_bad_input_is_refused_before_any_rollout(args, message, capsys, tmp_path):
     t0 = time.time()

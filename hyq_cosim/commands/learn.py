@@ -5,6 +5,7 @@ Example::
     python -m hyq_cosim.learn                                   # flat-0.5, PI², the seed's groups, all cores
     python -m hyq_cosim.learn --scenario cobblestones-0.3 --algorithm pi2-cma --groups gait,trunk --out runs/c03
     python -m hyq_cosim.learn --resume runs/c03                 # continue an interrupted run
+    python -m hyq_cosim.learn --evaluate runs/c03 --terrains 20  # the learned policy on 20 more terrains
 
 A thin wrapper over :func:`hyq_cosim.learn` / :func:`hyq_cosim.resume` (see
 :mod:`hyq_cosim.tuning.run`). Ctrl-C or SIGTERM stops the workers, keeps the last checkpoint and exits
@@ -64,6 +65,11 @@ def parse_args(argv):
                     "within LOW,HIGH x the desired speed (default 1.0,1.2; 'none': the seed's literal set-up)")
     ap.add_argument("--out", default=None, help="run directory (default runs/learn-<scenario>-<algorithm>-<seed>)")
     ap.add_argument("--resume", default=None, help="continue the run in this directory from its checkpoint")
+    ap.add_argument("--evaluate", default=None, metavar="RUN_DIR", help="evaluate a finished run's learned "
+                    "policy and its baseline on --terrains further terrains (stochastic scenarios)")
+    ap.add_argument("--terrains", type=int, default=20, help="--evaluate: how many terrains (default 20)")
+    ap.add_argument("--first-seed", type=int, default=tuning.EXTRA_TERRAIN_SEEDS,
+                    help=f"--evaluate: the first terrain seed (default {tuning.EXTRA_TERRAIN_SEEDS})")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--verbose", action="store_true", help="log every update")
     return ap.parse_args(argv)
@@ -85,6 +91,14 @@ def main(argv=None) -> int:
     progress = not args.quiet
     with sigterm_as_interrupt():
         try:
+            if args.evaluate:
+                ev = tuning.evaluate_on_terrains(args.evaluate, terrains=args.terrains, first_seed=args.first_seed,
+                                                 workers=args.workers, scheduler=args.scheduler)
+                print(json.dumps({k: v for k, v in ev.items() if k not in ("per_terrain", "terrain_seeds")},
+                                 indent=2, default=float))
+                print(f"written: {os.path.join(args.evaluate, f'evaluation-{args.first_seed}-{args.terrains}.json')}",
+                      file=sys.stderr)
+                return EXIT_OK
             if args.resume:
                 result = tuning.resume(args.resume, workers=args.workers, scheduler=args.scheduler,
                                        progress=progress, rollout=evaluate_rollout)

@@ -497,12 +497,17 @@ class _ProgressBar:
         self.bar.close()
 
 
-def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, progress: bool, rollout) -> LearnResult:
-    c = run.config
+def _scored_rollout(c: LearnConfig, rollout):
+    """The rollout with the run's cost weights (the default passes none, as before)."""
     if c.energy != "mechanical" or c.energy_weight is not None or c.energy_per != "desired":
-        from functools import partial       # the default passes no weights, as before
+        from functools import partial
         rollout = partial(rollout, weights=CostWeights(energy=c.energy, energy_per=c.energy_per, **(
             {"w_e": float(c.energy_weight)} if c.energy_weight is not None else {})))
+    return rollout
+
+
+def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, progress: bool, rollout) -> LearnResult:
+    rollout = _scored_rollout(run.config, rollout)
     bar = _ProgressBar(run) if progress else None
     try:
         with RolloutRunner(rollout, workers or os.cpu_count() or 1, scheduler) as runner:
@@ -575,3 +580,40 @@ def resume(run_dir: str | Path, *, workers: int | None = None, scheduler: str | 
     run = LearningRun.load(Path(run_dir))
     log.info("resuming %s: update %d, %d rollouts", run_dir, len(run.history) - 1, run.rollouts)
     return _run_to_end(run, workers, scheduler, progress, rollout)
+
+
+# terrain seeds of evaluate_on_terrains: above every seed a run with learning seed <= 6 uses
+# (seed * 1000003 + at most 950000 + a few)
+EXTRA_TERRAIN_SEEDS = 7_000_000
+
+
+def evaluate_on_terrains(run_dir: str | Path, *, terrains: int = 20, first_seed: int = EXTRA_TERRAIN_SEEDS,
+                         workers: int | None = None, scheduler: str | None = None, rollout=evaluate_rollout) -> dict:
+    """A finished run's learned policy and its baseline, once more, on ``terrains`` further terrains
+    (seeds ``first_seed`` ...): the comparison of ``summary.json`` (means, std, the paired improvement and
+    its standard error) plus the per-terrain figures, written to ``evaluation-<first_seed>-<terrains>.json``
+    in the run directory. Tightens the 5 held-out terrains' estimate on a stochastic scenario."""
+    run_dir = Path(run_dir)
+    if not (run_dir / "summary.json").exists():
+        raise ValueError(f"evaluate {run_dir}: no summary.json there; evaluate a finished learning run "
+                         "(resume an interrupted one first)")
+    for name, n in (("terrains", terrains), ("first_seed", first_seed)):
+        if isinstance(n, bool) or not isinstance(n, int) or n < (1 if name == "terrains" else 0):
+            raise ValueError(f"{name} = {n!r}: need an integer of at least {1 if name == 'terrains' else 0}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
+    run = LearningRun.load(run_dir)
+    if not run.stochastic:
+        raise ValueError(f"evaluate {run_dir}: {run.scenario.name} is deterministic ground; summary.json's "
+                         "comparison is already exact (one terrain)")
+    scen, learned = run.scenario, run.full(run.opt.mean)
+    seeds = list(range(first_seed, first_seed + terrains))
+    with RolloutRunner(_scored_rollout(run.config, rollout), workers or os.cpu_count() or 1, scheduler) as runner:
+        results = runner.run([(scen, p, seed, math.inf) for p in (scen.baseline, learned) for seed in seeds])
+    base, lrn = results[:terrains], results[terrains:]
+    out = {"run": str(run_dir), "scenario": scen.name, "terrain_seeds": seeds, **_comparison(base, lrn),
+           "per_terrain": [{"seed": sd, "baseline_cot": b["cot_mech"], "learned_cot": lv["cot_mech"],
+                            "baseline_status": b["status"], "learned_status": lv["status"],
+                            "learned_speed_mps": lv["mean_speed_mps"]} for sd, b, lv in zip(seeds, base, lrn)]}
+    (run_dir / f"evaluation-{first_seed}-{terrains}.json").write_text(json.dumps(out, indent=2, default=float))
+    return out
