@@ -75,12 +75,13 @@ def _learning_variables() -> tuple[Variable, ...]:
          Variable("step_frequency", "gait", 1.7, 0.8, 3.0, "Hz"),
          Variable("duty_factor", "gait", 0.6, 0.5, 0.9, "-")]
     v += [Variable(f"swing_stiffness_{k}", "impedance", 1500.0, 100.0, 6000.0, "N/m") for k in range(N_BASIS)]
-    v += [Variable(f"stance_stiffness_{k}", "stance_impedance", STANCE_STIFFNESS, 100.0, 6000.0, "N/m")
-          for k in range(N_BASIS)]
     v += [Variable("kp_roll", "trunk", 1000.0, 0.0, 3000.0, "N m/rad"),
           Variable("kd_roll", "trunk", 150.0, 0.0, 600.0, "N m s/rad"),
           Variable("kp_pitch", "trunk", 1000.0, 0.0, 3000.0, "N m/rad"),
           Variable("kd_pitch", "trunk", 150.0, 0.0, 600.0, "N m s/rad")]
+    # last, so that the seed's 18 keep their places (vectors recorded before it are its prefix)
+    v += [Variable(f"stance_stiffness_{k}", "stance_impedance", STANCE_STIFFNESS, 100.0, 6000.0, "N/m")
+          for k in range(N_BASIS)]
     return tuple(v)
 
 

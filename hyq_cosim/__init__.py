@@ -21,9 +21,9 @@ from hyq_cosim.cosim.scenario import Scenario, available_scenarios, load_params,
 from hyq_cosim.robot.description import load_hyq
 from hyq_cosim.robot.spec import FailureCriteria, RunStatus
 from hyq_cosim.trials.trial import TrialResult, rehearse, trial
-from hyq_cosim.tuning.run import CheckpointError, LearnResult, learn, resume
+from hyq_cosim.tuning.run import CheckpointError, LearnResult, evaluate_on_terrains, learn, resume
 
 __version__ = "0.2.0"
 __all__ = ["CoSimulation", "SimulationResult", "simulate", "Scenario", "available_scenarios", "load_params",
            "load_scenario", "write_params", "load_hyq", "FailureCriteria", "RunStatus", "CheckpointError",
-           "Params", "LearnResult", "learn", "resume", "TrialResult", "rehearse", "trial"]
+           "Params", "LearnResult", "learn", "resume", "evaluate_on_terrains", "TrialResult", "rehearse", "trial"]

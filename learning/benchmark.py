@@ -1,6 +1,6 @@
 """A cheap noisy analytic cost that behaves like learning on stochastic terrain, and a runner for it.
 
-``NoisyQuadratic``: an 18-variable quadratic (the number of learning variables), scaled so that the
+``NoisyQuadratic``: an 18-variable quadratic (the number of variables the seed learns), scaled so that the
 initial policy costs 1 and the optimum 0, plus terrain luck: every terrain seed adds an offset with zero
 mean, standard deviation ``noise`` and a heavy lower tail (a negated log-normal: most terrains cost a
 little more than average, a few are much cheaper), like a cobblestone field that happens to be flat.

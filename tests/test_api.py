@@ -117,7 +117,7 @@ def test_a_partial_params_file_takes_the_rest_from_the_scenarios_baseline(tmp_pa
     p = hyq_cosim.load_params(path, base=s.baseline)
     assert p[0] == 0.09 and np.array_equal(p[1:], s.baseline[1:])
     result = hyq_cosim.simulate(s, params=path, duration=0.2)
-    assert result.summary["params"]["kp_roll"] == s.baseline[-4]
+    assert result.summary["params"]["kp_roll"] == s.baseline[hyq_cosim.Params.index("kp_roll")]
     assert result.summary["params"]["step_height"] == 0.09
 
 
@@ -179,7 +179,7 @@ def test_an_interrupted_learning_resumes_to_the_identical_result(algorithm, over
     with pytest.raises(KeyboardInterrupt):
         hyq_cosim.learn("flat-0.5", max_rollouts=30, out=tmp_path / "cut", **{**kw, "rollout": interrupting})
     ck = json.loads((tmp_path / "cut" / "checkpoint.json").read_text())
-    assert ck["format"] == "hyq-cosim learning checkpoint" and ck["version"] == 1
+    assert ck["format"] == "hyq-cosim learning checkpoint" and ck["version"] == 2
     again = hyq_cosim.resume(tmp_path / "cut", workers=1, progress=False, rollout=quadratic_rollout)
     assert again.summary["learned_params"] == whole.summary["learned_params"]
     assert again.summary["rollouts"] == whole.summary["rollouts"]
@@ -187,11 +187,41 @@ def test_an_interrupted_learning_resumes_to_the_identical_result(algorithm, over
     assert [json.loads(x)["rollout"] for x in log] == list(range(again.summary["rollouts"]))
 
 
+def test_a_checkpoint_of_18_variables_resumes_to_the_result_it_would_have_had(tmp_path):
+    """Version 1 (before the stance group was appended, windows of 5): resumed with the stance variables at
+    their default; the result equals the uninterrupted run's."""
+    kw = dict(groups=["gait"], workers=1, progress=False, rollout=quadratic_rollout)
+    whole = hyq_cosim.learn("flat-0.5", max_rollouts=30, out=tmp_path / "whole", **kw)
+    calls = {"n": 0}
+
+    def interrupting(*args):
+        calls["n"] += 1
+        if calls["n"] == 12:
+            raise KeyboardInterrupt
+        return quadratic_rollout(*args)
+    with pytest.raises(KeyboardInterrupt):
+        hyq_cosim.learn("flat-0.5", max_rollouts=30, out=tmp_path / "cut", **{**kw, "rollout": interrupting})
+    path = tmp_path / "cut" / "checkpoint.json"
+    ck = json.loads(path.read_text())
+    ck["version"], ck["fixed"] = 1, ck["fixed"][:18]
+    ck["history"] = [{**e, "mean": e["mean"][:18]} for e in ck["history"]]
+    del ck["config"]["convergence_window"]
+    path.write_text(json.dumps(ck))
+    again = hyq_cosim.resume(tmp_path / "cut", workers=1, progress=False, rollout=quadratic_rollout)
+    assert again.summary["learned_params"] == whole.summary["learned_params"]
+    assert json.loads(path.read_text())["version"] == 2
+    ck["fixed"] = ck["fixed"][:17]
+    path.write_text(json.dumps(ck))
+    with pytest.raises(hyq_cosim.CheckpointError, match="expected 18"):
+        hyq_cosim.resume(tmp_path / "cut", workers=1, progress=False, rollout=quadratic_rollout)
+
+
 @pytest.mark.parametrize("content, message", [
     ("{not json", "not valid JSON"),
     ('{"format": "something else"}', "not a hyq-cosim learning checkpoint"),
     ('{"format": "hyq-cosim learning checkpoint", "version": 99}', "checkpoint version 99"),
     ('{"format": "hyq-cosim learning checkpoint", "version": 1, "config": {}}', "incomplete or malformed"),
+    ('{"format": "hyq-cosim learning checkpoint", "version": 2, "config": {}}', "incomplete or malformed"),
 ])
 def test_a_corrupt_or_foreign_checkpoint_is_a_clear_error(tmp_path, content, message):
     (tmp_path / "checkpoint.json").write_text(content)
@@ -253,7 +283,11 @@ def test_a_finished_stochastic_run_is_evaluated_on_further_terrains(tmp_path):
     assert ev["baseline_cot"] == pytest.approx(np.mean(base))
     # the learned policy is the run's: its noise-free part is the same on every terrain
     learned = [t["learned_cot"] - 0.05 * ((t["seed"] * 7919) % 11) / 10 for t in ev["per_terrain"]]
-    assert np.ptp(learned) < 1e-12 and learned[0] < run.summary["baseline_cot"]
+    assert np.ptp(learned) < 1e-12
+    assert learned[0] == pytest.approx(quadratic_rollout(None, run.params.values, 0)["cot_mech"], abs=1e-12)
+    # stochastic ground: the run tested convergence on windows of 10, and a resume keeps them
+    from hyq_cosim.tuning.run import LearningRun
+    assert LearningRun.load(tmp_path / "c05").opt.convergence.window == 10
     assert json.loads((tmp_path / "c05" / "evaluation-123-6.json").read_text())["cot_improvement"] == ev["cot_improvement"]
     flat = hyq_cosim.learn("flat-0.5", max_rollouts=8, out=tmp_path / "f05", **kw)
     with pytest.raises(ValueError, match="deterministic ground"):
@@ -262,3 +296,6 @@ def test_a_finished_stochastic_run_is_evaluated_on_further_terrains(tmp_path):
         evaluate_on_terrains(tmp_path / "nothing")
     with pytest.raises(ValueError, match="terrains = 0"):
         evaluate_on_terrains(tmp_path / "c05", terrains=0)
+    # the run's own terrains (seed 1: 1000003 + update/validation/held-out offsets) are not "further" ones
+    with pytest.raises(ValueError, match="overlap the run's own"):
+        evaluate_on_terrains(tmp_path / "c05", first_seed=1_000_003 + 950_000, terrains=3)

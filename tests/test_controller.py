@@ -236,7 +236,8 @@ def test_stance_profile_is_the_constant_at_its_default_and_a_von_mises_mixture_w
     phi = ca.SX.sym("phi")
     basis = ca.Function("b", [phi], [ca.vertcat(*stance_basis(phi, 0.6))])
     expected = float(np.array(basis(0.15)).ravel() @ weights)
-    assert 1000 < expected < 5000 and abs(expected - STANCE_STIFFNESS) > 100   # a profile, not the constant
+    # the centres span touch-down (0) to lift-off (D): at a quarter of the stance, a quarter up the ramp
+    assert expected == pytest.approx(1000 + 4000 * 0.25, abs=100)
     k_learned = _task_stiffness(rcf, state, t, q, memory)
     assert k_learned[[0, 3]] == pytest.approx(expected, rel=1e-9)
     assert k_learned[[1, 2]] == pytest.approx(k_default[[1, 2]], rel=1e-12)

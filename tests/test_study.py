@@ -61,6 +61,19 @@ def test_shapley_shares_of_an_additive_improvement_are_its_parts():
     assert _shapley(v) == pytest.approx(parts)
 
 
+def test_a_bound_the_seed_states_is_met_by_either_side_of_it():
+    """"Up to double the time", "over 80 % of the gain": a value on the stated side agrees (nothing to
+    explain), one past it differs by its excess."""
+    from hyq_cosim.studies.seed_report import compare
+    assert compare(1.3, 2.0, bound="at most")["rel"] == 0.0
+    assert compare(3.0, 2.0, bound="at most")["rel"] == pytest.approx(0.5)
+    assert compare(1.1, 0.8, bound="at least")["rel"] == 0.0
+    assert compare(0.4, 0.8, bound="at least")["rel"] == pytest.approx(-0.5)
+    assert compare(1.3, 2.0)["rel"] == pytest.approx(-0.35)          # a point value: both sides count
+    with pytest.raises(ValueError, match="at most"):
+        compare(1.0, 2.0, bound="below")
+
+
 def test_bad_input_is_named():
     from hyq_cosim.commands.study import main
     with pytest.raises(ValueError, match="study 'moon'"):

@@ -32,7 +32,7 @@ def parse_args(argv):
     ap.add_argument("--discard-time", type=float, default=None, help="override the scenario's discarded "
                     "acceleration phase [s]")
     ap.add_argument("--learn-rollouts", type=int, default=40, help="rollout budget of every learning (default 40)")
-    ap.add_argument("--groups", default="gait,impedance,trunk", help="learned groups (default all)")
+    ap.add_argument("--groups", default="gait,impedance,trunk", help="learned groups (default: the seed's gait,impedance,trunk)")
     ap.add_argument("--seed", type=int, default=1, help="seed of every learning (default 1)")
     ap.add_argument("--transfer-sets", default="ideal,hydraulic-first-order-valve,hydraulic",
                     help="sets of the transfer matrix (default ideal,hydraulic-first-order-valve,hydraulic)")

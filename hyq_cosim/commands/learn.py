@@ -92,8 +92,11 @@ def main(argv=None) -> int:
     with sigterm_as_interrupt():
         try:
             if args.evaluate:
+                if args.resume:
+                    raise ValueError("--evaluate and --resume: give one (evaluate a finished run, or finish it first)")
                 ev = tuning.evaluate_on_terrains(args.evaluate, terrains=args.terrains, first_seed=args.first_seed,
-                                                 workers=args.workers, scheduler=args.scheduler)
+                                                 workers=args.workers, scheduler=args.scheduler,
+                                                 rollout=evaluate_rollout)
                 print(json.dumps({k: v for k, v in ev.items() if k not in ("per_terrain", "terrain_seeds")},
                                  indent=2, default=float))
                 print(f"written: {os.path.join(args.evaluate, f'evaluation-{args.first_seed}-{args.terrains}.json')}",
@@ -119,6 +122,9 @@ def main(argv=None) -> int:
         except ValueError as exc:
             return error(str(exc))
         except KeyboardInterrupt:
+            if args.evaluate:
+                print("interrupted: workers stopped, nothing written; the run directory is unchanged", file=sys.stderr)
+                return EXIT_INTERRUPTED
             run_dir = args.resume or args.out or "the run directory"
             print(f"interrupted: workers stopped, the last checkpoint is kept; continue with "
                   f"python -m hyq_cosim.learn --resume {run_dir}", file=sys.stderr)

@@ -12,7 +12,8 @@ Studies (docs/study.md): ``tables`` (Tables I-II, Figs. 2-5), ``ablation`` (Fig.
 A study is two stages of :class:`~hyq_cosim.studies.jobs.Job` s run by
 :func:`~hyq_cosim.studies.jobs.run_jobs` into one directory: the learnings, then the evaluations of the
 learned policies (which need the learned parameters). Jobs are named by what they compute, so studies
-share them (the flat-0.5 learning of ``tables`` is the "all groups" run of ``ablation``), and ``all`` runs
+share them (the flat-0.5 learning of ``tables``, the seed's three groups, is the "all groups" run of
+``ablation`` and the swing-only run of ``full-cycle``), and ``all`` runs
 each once. Every job is recorded as it finishes and a learning is resumable rollout by rollout, so an
 interrupted study continues where it stopped; the report is rebuilt from the records, and
 ``results.json`` holds only what the records determine (no wall times: those are in ``timing.json``),

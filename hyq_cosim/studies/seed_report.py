@@ -56,11 +56,19 @@ def learn_record(rec: dict | None) -> dict:
     return _clean(out)
 
 
-def compare(ours, seed) -> dict:
-    """ours, seed, difference and the difference relative to the seed's value (None where undefined)."""
+def compare(ours, seed, bound: str | None = None) -> dict:
+    """ours, seed, difference and the difference relative to the seed's value (None where undefined).
+    ``bound`` "at most" / "at least": the seed states a limit ("up to 2", "over 80 %"), so a value on its
+    side of it agrees (rel 0) and only the excess past it counts."""
     if ours is None or seed is None or (isinstance(ours, float) and not math.isfinite(ours)):
-        return {"ours": _clean(ours), "seed": seed, "diff": None, "rel": None}
+        return {"ours": _clean(ours), "seed": seed, "diff": None, "rel": None, **({"bound": bound} if bound else {})}
     diff = float(ours) - float(seed)
+    if bound is not None:
+        if bound not in ("at most", "at least"):
+            raise ValueError(f"bound = {bound!r}: use 'at most' or 'at least'")
+        within = diff <= 0 if bound == "at most" else diff >= 0
+        return {"ours": float(ours), "seed": seed, "diff": diff, "bound": bound,
+                "rel": 0.0 if within else (diff / abs(seed) if seed else None)}
     return {"ours": float(ours), "seed": seed, "diff": diff, "rel": diff / abs(seed) if seed else None}
 
 
@@ -306,10 +314,10 @@ def section_full_cycle(r: Report, rec: dict, b: Budget, figdir: Path, timing: di
     full = learn_record(rec.get(learn_key("flat-0.5", groups=ALL_GROUPS + (FULL_CYCLE_GROUP,))))
     ratio = compare(full["exploration_time_s"] / swing["exploration_time_s"]
                     if swing.get("exploration_time_s") and full.get("exploration_time_s") else None,
-                    paper.FULL_CYCLE["time_ratio"])
+                    paper.FULL_CYCLE["time_ratio"], bound="at most")
     share = (swing["cot_improvement"] / full["cot_improvement"]
              if full.get("cot_improvement") and swing.get("cot_improvement") is not None else None)
-    c_share = compare(share, paper.FULL_CYCLE["swing_share_min"])
+    c_share = compare(share, paper.FULL_CYCLE["swing_share_min"], bound="at least")
     r.check("time_ratio", "learning time full cycle / swing", ratio)
     r.check("swing_share", "share of the full-cycle CoT improvement that swing alone reaches", c_share)
 
@@ -329,7 +337,9 @@ def section_full_cycle(r: Report, rec: dict, b: Budget, figdir: Path, timing: di
         figs.append(_full_cycle_figure(swing["history"][-1]["mean"], full["history"], figdir / "full_cycle_impedance.png"))
         r.figure(figs[-1], "The impedance over the whole cycle: swing-only learning (stance constant) and the "
                            "full-cycle learning (start, after 10 updates, final)")
-    return {"status": "ok", "swing": swing, "full_cycle": full, "time_ratio": ratio, "swing_share": c_share}, figs
+    status = "ok" if swing.get("status") == "ok" and full.get("status") == "ok" else \
+        f"incomplete (swing only: {swing.get('status')}, full cycle: {full.get('status')})"
+    return {"status": status, "swing": swing, "full_cycle": full, "time_ratio": ratio, "swing_share": c_share}, figs
 
 
 def _full_cycle_figure(swing_final, full_history: list, path: Path) -> Path:

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.rcf import GROUPS, LEARNING_VARIABLES, SEED_GROUPS, Params, bounds, params_to_dict
+from controllers.rcf import (GROUPS, LEARNING_VARIABLES, SEED_GROUPS, Params, bounds, default_params, group_slice,
+                             params_to_dict)
 from learning.cost import ENERGY_SOURCES, CostWeights
 
 from hyq_cosim.cosim.run import check_out_dir
@@ -38,7 +39,7 @@ ALGORITHMS = ("pi2", "pi2-cma", "cma-es")
 EXPLORATION_UPDATE_SEEDS, VALIDATION_SEEDS, HELDOUT_SEEDS = 500_000, 900_000, 950_000
 CHECKPOINT = "checkpoint.json"
 CHECKPOINT_FORMAT = "hyq-cosim learning checkpoint"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2     # 2: 28 learning variables (the stance group appended), convergence_window
 # exploration noise (standard deviation) per variable, by name or group [documented in docs/learning.md]
 DEFAULT_SIGMA = {"step_height": 0.01, "step_length": 0.01, "step_frequency": 0.08, "duty_factor": 0.02,
                  "impedance": 250.0, "stance_impedance": 250.0, "kp_roll": 100.0, "kd_roll": 15.0, "kp_pitch": 100.0, "kd_pitch": 15.0}
@@ -375,13 +376,17 @@ class LearningRun:
         if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
             raise CheckpointError(f"{path}: not a hyq-cosim learning checkpoint (no format "
                                   f"{CHECKPOINT_FORMAT!r})")
-        if data.get("version") != CHECKPOINT_VERSION:
+        if data.get("version") not in (1, CHECKPOINT_VERSION):
             raise CheckpointError(f"{path}: checkpoint version {data.get('version')!r}; this hyq-cosim reads "
-                                  f"version {CHECKPOINT_VERSION}")
+                                  f"versions 1 and {CHECKPOINT_VERSION}")
         try:
+            if data["version"] == 1:
+                data = _upgrade_checkpoint_v1(data)
             run = cls(scenario_from_dict(data["scenario"]), LearnConfig(**{**data["config"],
                       "groups": tuple(data["config"]["groups"])}), Path(out))
             run.fixed = np.array(data["fixed"], float)
+            if run.fixed.shape != (len(LEARNING_VARIABLES),):
+                raise ValueError(f"fixed has shape {run.fixed.shape}, expected ({len(LEARNING_VARIABLES)},)")
             run.opt = type(run.opt).from_state(data["optimiser"])
             run.rollouts = int(data["rollouts"])
             run.exploration_time = float(data["exploration_time_s"])
@@ -444,6 +449,22 @@ class LearningRun:
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
         return summary
+
+
+def _upgrade_checkpoint_v1(data: dict) -> dict:
+    """Version 1 (18 learning variables, windows of 5): the stance variables appended at their default
+    (the constant stance impedance those runs had) and the window they used; the run continues as it was."""
+    seed_vars = group_slice("stance_impedance").start          # the appended group
+    pad = default_params()[seed_vars:].tolist()
+
+    def upgraded(vector):
+        if len(vector) != seed_vars:
+            raise ValueError(f"a version-1 vector has {len(vector)} values, expected {seed_vars}")
+        return list(vector) + pad
+    out = {**data, "version": CHECKPOINT_VERSION, "fixed": upgraded(data["fixed"]),
+           "config": {"convergence_window": 5, **data["config"]},
+           "history": [{**e, "mean": upgraded(e["mean"])} for e in data["history"]]}
+    return out
 
 
 def _early_abort_figures(log_lines: list[dict], duration: float) -> dict:
@@ -583,7 +604,7 @@ def resume(run_dir: str | Path, *, workers: int | None = None, scheduler: str | 
 
 
 # terrain seeds of evaluate_on_terrains: above every seed a run with learning seed <= 6 uses
-# (seed * 1000003 + at most 950000 + a few)
+# (seed * 1000003 + at most 950000 + a few); a run with another seed is checked
 EXTRA_TERRAIN_SEEDS = 7_000_000
 
 
@@ -603,6 +624,10 @@ def evaluate_on_terrains(run_dir: str | Path, *, terrains: int = 20, first_seed:
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
     run = LearningRun.load(run_dir)
+    used = (run.seed_of(0), run.seed_of(HELDOUT_SEEDS + run.config.heldout_terrains))   # every seed the run drew
+    if first_seed < used[1] and first_seed + terrains > used[0]:
+        raise ValueError(f"terrain seeds {first_seed}..{first_seed + terrains - 1} overlap the run's own "
+                         f"({used[0]}..{used[1] - 1}); choose first_seed >= {used[1]}")
     if not run.stochastic:
         raise ValueError(f"evaluate {run_dir}: {run.scenario.name} is deterministic ground; summary.json's "
                          "comparison is already exact (one terrain)")
