@@ -163,12 +163,8 @@ def quadratic_rollout(scenario, params, seed, policy_cost=math.inf, weights=None
             "wall_s": 0.0, "cot_mech": 0.2 + cost, "cot_hydraulic": 1.0, "mean_speed_mps": 0.5}
 
 
-@pytest.mark.parametrize("algorithm, overlap", [("pi2", True), ("pi2", False), ("pi2-cma", True), ("cma-es", True)])
-def test_an_interrupted_learning_resumes_to_the_identical_result(algorithm, overlap, tmp_path):
-    kw = dict(algorithm=algorithm, groups=["gait"], workers=1, progress=False, rollout=quadratic_rollout,
-              overlap=overlap)
-    whole = hyq_cosim.learn("flat-0.5", max_rollouts=30, out=tmp_path / "whole", **kw)
-
+def _learn_interrupted_at_rollout_12(out, kw):
+    """The learning of ``kw`` on flat-0.5, interrupted (KeyboardInterrupt) in its 12th rollout."""
     calls = {"n": 0}
 
     def interrupting(*args):
@@ -177,7 +173,15 @@ def test_an_interrupted_learning_resumes_to_the_identical_result(algorithm, over
             raise KeyboardInterrupt
         return quadratic_rollout(*args)
     with pytest.raises(KeyboardInterrupt):
-        hyq_cosim.learn("flat-0.5", max_rollouts=30, out=tmp_path / "cut", **{**kw, "rollout": interrupting})
+        hyq_cosim.learn("flat-0.5", max_rollouts=30, out=out, **{**kw, "rollout": interrupting})
+
+
+@pytest.mark.parametrize("algorithm, overlap", [("pi2", True), ("pi2", False), ("pi2-cma", True), ("cma-es", True)])
+def test_an_interrupted_learning_resumes_to_the_identical_result(algorithm, overlap, tmp_path):
+    kw = dict(algorithm=algorithm, groups=["gait"], workers=1, progress=False, rollout=quadratic_rollout,
+              overlap=overlap)
+    whole = hyq_cosim.learn("flat-0.5", max_rollouts=30, out=tmp_path / "whole", **kw)
+    _learn_interrupted_at_rollout_12(tmp_path / "cut", kw)
     ck = json.loads((tmp_path / "cut" / "checkpoint.json").read_text())
     assert ck["format"] == "hyq-cosim learning checkpoint" and ck["version"] == 2
     again = hyq_cosim.resume(tmp_path / "cut", workers=1, progress=False, rollout=quadratic_rollout)
@@ -192,15 +196,7 @@ def test_a_checkpoint_of_18_variables_resumes_to_the_result_it_would_have_had(tm
     their default; the result equals the uninterrupted run's."""
     kw = dict(groups=["gait"], workers=1, progress=False, rollout=quadratic_rollout)
     whole = hyq_cosim.learn("flat-0.5", max_rollouts=30, out=tmp_path / "whole", **kw)
-    calls = {"n": 0}
-
-    def interrupting(*args):
-        calls["n"] += 1
-        if calls["n"] == 12:
-            raise KeyboardInterrupt
-        return quadratic_rollout(*args)
-    with pytest.raises(KeyboardInterrupt):
-        hyq_cosim.learn("flat-0.5", max_rollouts=30, out=tmp_path / "cut", **{**kw, "rollout": interrupting})
+    _learn_interrupted_at_rollout_12(tmp_path / "cut", kw)
     path = tmp_path / "cut" / "checkpoint.json"
     ck = json.loads(path.read_text())
     ck["version"], ck["fixed"] = 1, ck["fixed"][:18]

@@ -16,25 +16,25 @@ GAIT = ("step_height", "step_length", "step_frequency", "duty_factor")
 
 def impedance_profile(mean: np.ndarray, samples: int = 100) -> tuple[np.ndarray, np.ndarray]:
     """The swing stiffness [N/m] over the normalised swing phase (lift-off 0, touch-down 1)."""
-    import casadi as ca
     duty = float(mean[NAMES.index("duty_factor")])
-    phi = ca.SX.sym("phi")
-    basis = ca.Function("b", [phi], [ca.vertcat(*von_mises_basis(phi, duty))])
-    s = np.linspace(0, 1, samples)
-    weights = np.asarray(mean)[group_slice("impedance")]
-    return s, np.array([float(np.array(basis(duty + x * (1 - duty))).ravel() @ weights) for x in s])
+    return _profile(mean, "impedance", von_mises_basis, lambda x: duty + x * (1 - duty), 0.0, samples)
 
 
 def stance_profile(mean: np.ndarray, samples: int = 100) -> tuple[np.ndarray, np.ndarray]:
     """The stance stiffness [N/m] over the normalised stance phase (touch-down 0, lift-off 1)."""
+    duty = float(mean[NAMES.index("duty_factor")])
+    # about the default, as the controller computes it
+    return _profile(mean, "stance_impedance", stance_basis, lambda x: x * duty, STANCE_STIFFNESS, samples)
+
+
+def _profile(mean, group: str, basis_of, phase_of, centre: float, samples: int):
     import casadi as ca
     duty = float(mean[NAMES.index("duty_factor")])
     phi = ca.SX.sym("phi")
-    basis = ca.Function("b", [phi], [ca.vertcat(*stance_basis(phi, duty))])
+    basis = ca.Function("b", [phi], [ca.vertcat(*basis_of(phi, duty))])
     s = np.linspace(0, 1, samples)
-    weights = np.asarray(mean)[group_slice("stance_impedance")]
-    return s, np.array([STANCE_STIFFNESS + float(np.array(basis(x * duty)).ravel() @ (weights - STANCE_STIFFNESS))
-                        for x in s])
+    weights = np.asarray(mean)[group_slice(group)] - centre
+    return s, np.array([centre + float(np.array(basis(phase_of(x))).ravel() @ weights) for x in s])
 
 
 def learning_figures(history: list[dict], baseline: np.ndarray, title: str, out: Path) -> list[Path]:
