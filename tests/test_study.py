@@ -137,6 +137,12 @@ def test_quick_all_reports_and_resumes_to_the_identical_result(tmp_path):
     assert res["table3"]["terms"]["r_e"]["seed_baseline"]["seed"] == paper.TABLE_III["baseline_sim"]["r_e"]
     assert res["gsn"]["gsn"]["flat-0.5"]["learned"]["terrains"] == 1
     assert set(res["transfer"]["matrix"]) == {"baseline", "flat-0.5", "cobblestones-0.5"}
+    # the full cycle ran: its learning has the stance group, the swing-only one does not
+    fc = res["full-cycle"]
+    assert fc["status"] == "ok", fc["status"]
+    assert fc["full_cycle"]["groups"] == ["gait", "impedance", "trunk", "stance_impedance"]
+    assert fc["swing"]["groups"] == ["gait", "impedance", "trunk"]
+    assert (interrupted / "full-cycle" / "full_cycle_impedance.png").exists()
     for study in seed.STUDIES:
         assert (interrupted / study / "report.md").exists()
         assert json.loads((interrupted / study / "results.json").read_text()) == res[study]

@@ -33,7 +33,9 @@ ABLATION = {"gait+trunk_share": (0.68, 0.75), "impedance_share": (0.24, 0.31),
                      "and the controller gains, with 24 % to 31 % coming from the variable impedance strategy"}
 
 # Sec. IV-C: full-cycle impedance vs swing (with TD and LO) only
-FULL_CYCLE = {"time_ratio": 2.0, "swing_share_min": 0.80,
+# swing_share_max: the sentence's "over 80 % of the overall improvement" is of the full cycle's, which
+# learns the swing too, so swing alone reaches at most all of it
+FULL_CYCLE = {"time_ratio": 2.0, "swing_share_min": 0.80, "swing_share_max": 1.0,
               "claim": "learning the full cycle leads up to a doubling of the computation time; over 80 % of the "
                        "overall energy efficiency improvement can be achieved just by learning the impedance "
                        "during the swing phase including TD and LO"}

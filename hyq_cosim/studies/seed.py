@@ -62,8 +62,11 @@ class Budget:
     repeats: int = 10
     repeat_algorithms: tuple[str, ...] = ALGORITHMS
     repeat_max_rollouts: int = 120
-    # the full-cycle learning (28 variables): room for the seed's "up to double" the swing-only time and more
+    # the full-cycle study (28 variables against 18): windows of 10 updates for both learnings, since the
+    # 28-variable curve falls more slowly per update and windows of 5 stopped it at 14 % where it goes on
+    # to 41 % (docs/study.md), and a budget with room for the seed's "up to double" the time and more
     full_cycle_max_rollouts: int | None = 360
+    full_cycle_window: int | None = 10
     gsn_scenarios: tuple[str, ...] = paper.SCENARIOS
     gsn_terrains: int = 5                 # terrain seeds per stochastic scenario
     gsn_cycles_after: int = 8
@@ -91,6 +94,7 @@ QUICK = Budget(quick=True, max_rollouts=3, minor_max_rollouts=1, rollout_duratio
                heldout_terrains=1, scenarios=("flat-0.5", "cobblestones-0.5"),
                ablation_subsets=(("impedance",), ("gait", "trunk"), ALL_GROUPS),
                repeats=2, repeat_algorithms=("pi2", "cma-es"), repeat_max_rollouts=1, full_cycle_max_rollouts=1,
+               full_cycle_window=None,
                gsn_scenarios=("flat-0.5", "cobblestones-0.5"), gsn_terrains=1, gsn_cycles_after=2,
                transfer_scenarios=("flat-0.5", "cobblestones-0.5"), transfer_terrains=1, eval_duration=2.5,
                fig9_duration=4.0)
@@ -129,20 +133,22 @@ def _add_unique(items: list, item) -> None:
 
 
 # ---- the jobs ---------------------------------------------------------------------------------------
-def learn_key(scenario: str, algorithm: str = "pi2", groups=ALL_GROUPS, init: str = "baseline", seed: int = 1) -> str:
-    return f"learn_{scenario}_{algorithm}_{'+'.join(groups)}_{init}_s{seed}"
+def learn_key(scenario: str, algorithm: str = "pi2", groups=ALL_GROUPS, init: str = "baseline", seed: int = 1,
+              window: int | None = None) -> str:
+    """``window``: a convergence window other than learn's default (its own job)."""
+    return f"learn_{scenario}_{algorithm}_{'+'.join(groups)}_{init}_s{seed}" + (f"_w{window}" if window else "")
 
 
 def learn_job(budget: Budget, scenario: str, algorithm: str = "pi2", groups=ALL_GROUPS, init: str = "baseline",
-              seed: int = 1, max_rollouts: int | None = None) -> Job:
+              seed: int = 1, max_rollouts: int | None = None, window: int | None = None) -> Job:
     kw = {"scenario": scenario, "algorithm": algorithm, "groups": list(groups), "init": init, "seed": seed,
-          **budget.learn_kwargs()}
-    main = (scenario, algorithm, tuple(groups), init, seed) == ("flat-0.5", "pi2", ALL_GROUPS, "baseline", 1)
+          **budget.learn_kwargs(), **({"convergence_window": window} if window else {})}
+    main = (scenario, algorithm, tuple(groups), init, seed, window) == ("flat-0.5", "pi2", ALL_GROUPS, "baseline", 1, None)
     if budget.minor_max_rollouts is not None and not main:
         kw["max_rollouts"] = budget.minor_max_rollouts
     if max_rollouts is not None:
         kw["max_rollouts"] = max_rollouts
-    return Job(learn_key(scenario, algorithm, groups, init, seed), "learn", kw)
+    return Job(learn_key(scenario, algorithm, groups, init, seed, window), "learn", kw)
 
 
 def _terrain_seeds(scenario: str, n: int) -> list[int | None]:
@@ -169,9 +175,17 @@ def plan_ablation(b: Budget) -> Plan:
     return Plan([learn_job(b, "flat-0.5", groups=g) for g in b.ablation_subsets])
 
 
+def full_cycle_keys(b: Budget) -> tuple[str, str]:
+    """The swing-only and the full-cycle learnings the full-cycle study compares."""
+    return (learn_key("flat-0.5", window=b.full_cycle_window),
+            learn_key("flat-0.5", groups=ALL_GROUPS + (FULL_CYCLE_GROUP,), window=b.full_cycle_window))
+
+
 def plan_full_cycle(b: Budget) -> Plan:
-    return Plan([learn_job(b, "flat-0.5"),
-                 learn_job(b, "flat-0.5", groups=ALL_GROUPS + (FULL_CYCLE_GROUP,), max_rollouts=b.full_cycle_max_rollouts)])
+    # both with the same budget and convergence test, so that their learning times compare
+    kw = {"max_rollouts": b.full_cycle_max_rollouts, "window": b.full_cycle_window}
+    return Plan([learn_job(b, "flat-0.5", **(kw if b.full_cycle_window else {})),
+                 learn_job(b, "flat-0.5", groups=ALL_GROUPS + (FULL_CYCLE_GROUP,), **kw)])
 
 
 def plan_repeats(b: Budget) -> Plan:

@@ -21,7 +21,7 @@ from hyq_cosim.figures.canvas import save_figure, subplots
 from hyq_cosim.studies import paper
 from hyq_cosim.studies.gsn import gsn_of
 from hyq_cosim.studies.seed import (ALL_GROUPS, FULL_CYCLE_GROUP, STUDIES, Budget, StudyResult,
-                                    learn_key)
+                                    full_cycle_keys, learn_key)
 
 GAIT = ("step_frequency", "step_height", "step_length", "duty_factor")
 UNITS = {v.name: v.unit for v in LEARNING_VARIABLES}
@@ -309,9 +309,11 @@ def section_full_cycle(r: Report, rec: dict, b: Budget, figdir: Path, timing: di
     r.add("## Full-cycle impedance vs swing only (flat-0.5)", "",
           f"Swing only: the seed's 18 variables (stance stiffness constant). Full cycle: also the stance "
           f"stiffness as its own mixture of 10 von Mises basis functions over stance (group `{FULL_CYCLE_GROUP}`, "
-          "28 variables), from the same start.", "")
-    swing = learn_record(rec.get(learn_key("flat-0.5")))
-    full = learn_record(rec.get(learn_key("flat-0.5", groups=ALL_GROUPS + (FULL_CYCLE_GROUP,))))
+          "28 variables), from the same start; both with "
+          + (f"windows of {b.full_cycle_window} updates in the convergence test and " if b.full_cycle_window else "")
+          + f"a budget of {b.full_cycle_max_rollouts} rollouts.", "")
+    swing_key, full_key = full_cycle_keys(b)
+    swing, full = learn_record(rec.get(swing_key)), learn_record(rec.get(full_key))
     ratio = compare(full["exploration_time_s"] / swing["exploration_time_s"]
                     if swing.get("exploration_time_s") and full.get("exploration_time_s") else None,
                     paper.FULL_CYCLE["time_ratio"], bound="at most")
@@ -320,12 +322,15 @@ def section_full_cycle(r: Report, rec: dict, b: Budget, figdir: Path, timing: di
     c_share = compare(share, paper.FULL_CYCLE["swing_share_min"], bound="at least")
     r.check("time_ratio", "learning time full cycle / swing", ratio)
     r.check("swing_share", "share of the full-cycle CoT improvement that swing alone reaches", c_share)
+    c_share_max = compare(share, paper.FULL_CYCLE["swing_share_max"], bound="at most")
+    r.check("swing_share_max", "swing-only CoT improvement / full-cycle (the full cycle learns the swing too)",
+            c_share_max)
 
     def yes_no(x):
         return "–" if x is None else ("yes" if x else "no")
     r.table(["", "swing only", "full cycle", "ours", "seed"],
             [["CoT improvement", _fmt(swing.get("cot_improvement"), pct=True), _fmt(full.get("cot_improvement"), pct=True),
-              f"swing share {_fmt(share, pct=True)}", "> 80 %"],
+              f"swing share {_fmt(share, pct=True)}", "80–100 %"],
              ["learning time [min]", _fmt(swing.get("exploration_time_s", 0) / 60), _fmt(full.get("exploration_time_s", 0) / 60),
               f"ratio {_fmt(ratio['ours'])}", "up to 2"],
              ["rollouts (updates)", f"{swing.get('rollouts', '–')} ({swing.get('updates', '–')})",
@@ -339,7 +344,8 @@ def section_full_cycle(r: Report, rec: dict, b: Budget, figdir: Path, timing: di
                            "full-cycle learning (start, after 10 updates, final)")
     status = "ok" if swing.get("status") == "ok" and full.get("status") == "ok" else \
         f"incomplete (swing only: {swing.get('status')}, full cycle: {full.get('status')})"
-    return {"status": status, "swing": swing, "full_cycle": full, "time_ratio": ratio, "swing_share": c_share}, figs
+    return {"status": status, "swing": swing, "full_cycle": full, "time_ratio": ratio, "swing_share": c_share,
+            "swing_share_max": c_share_max}, figs
 
 
 def _full_cycle_figure(swing_final, full_history: list, path: Path) -> Path:
