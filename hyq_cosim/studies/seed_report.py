@@ -142,7 +142,8 @@ def _baseline(scenario: str):
 # ---- tables ---------------------------------------------------------------------------------------
 def section_tables(r: Report, rec: dict, b: Budget, figdir: Path, timing: dict) -> tuple[dict, list[Path]]:
     r.add("## Tables I and II: learning on the five scenarios", "",
-          "PI², all groups (gait, impedance, trunk), from the hand-tuned baseline, seed 1.", "")
+          "PI², the seed's groups (gait, impedance, trunk; the stance impedance constant), from the hand-tuned "
+          "baseline, seed 1, with learn's default budget and convergence test.", "")
     learnings = {s: learn_record(rec.get(learn_key(s))) for s in b.scenarios}
     t1, t2 = {}, {}
     rows = []
