@@ -141,21 +141,6 @@ class Params:
                 return i
         raise KeyError(f"unknown learning variable {name!r}; known: {', '.join(v.name for v in LEARNING_VARIABLES)}")
 
-    @property
-    def gait(self):
-        return self.values[group_slice("gait")]
-
-    @property
-    def impedance(self):
-        return self.values[group_slice("impedance")]
-
-    @property
-    def trunk(self):
-        return self.values[group_slice("trunk")]
-
-    @property
-    def stance_impedance(self):
-        return self.values[group_slice("stance_impedance")]
 
 
 def _named(i: int):
@@ -169,6 +154,8 @@ def _named(i: int):
 
 for _i, _v in enumerate(LEARNING_VARIABLES):
     setattr(Params, _v.name, _named(_i))
+for _g in GROUPS:               # p.gait, p.impedance, p.trunk, p.stance_impedance: the group's slice
+    setattr(Params, _g, property(lambda self, g=_g: self.values[group_slice(g)]))
 
 
 class ParameterError(ValueError):
@@ -372,7 +359,8 @@ class RCF:
         # weights of the feet in the force distribution: stance x ramp-in after the detected touch-down x
         # ramp-out before lift-off (the ramps' widths are shares of the cycle)
         c = []
-        for k, phase in enumerate(self.phases(t, params)):
+        phases = self.phases(t, params)
+        for k, phase in enumerate(phases):
             since_td = _wrap(phase - latched[MEMORY.touchdown_phase][k])
             to_lo = _wrap(duty - phase)
             ramp_in = _smoothstep(since_td / s.touchdown_ramp)
@@ -397,12 +385,11 @@ class RCF:
             J = leg.jacobian(qk)
             tau_id = leg.rnea(q_des, qd_des, qdd_des, g_base, ca.DM.zeros(3)) - J.T @ ground[k]
             # Cartesian impedance: a von Mises mixture over swing, another over stance
-            basis = von_mises_basis(self.phases(t, params)[k], duty, s)
-            k_swing = sum(w * phi for w, phi in zip(ca.vertsplit(weights), basis))
+            k_swing = sum(w * phi for w, phi in zip(ca.vertsplit(weights), von_mises_basis(phases[k], duty, s)))
             # the stance profile sum(w phi) written about its default so that, at the default, it is the
             # constant exactly (a run that does not learn it is bit-identical to one without it)
             k_stance = STANCE_STIFFNESS + sum((w - STANCE_STIFFNESS) * phi for w, phi in
-                                              zip(ca.vertsplit(p.stance_impedance), stance_basis(self.phases(t, params)[k], duty)))
+                                              zip(ca.vertsplit(p.stance_impedance), stance_basis(phases[k], duty)))
             stiff = c[k] * k_stance + (1 - c[k]) * k_swing
             M = leg.mass_matrix(qk)
             # damped inverse: bounded effective mass at kinematic singularities (a straight leg)

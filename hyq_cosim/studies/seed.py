@@ -32,6 +32,7 @@ from controllers.rcf import SEED_GROUPS
 
 from hyq_cosim.studies import paper
 from hyq_cosim.studies.jobs import Job, load_results, run_jobs
+from hyq_cosim.tuning.runner import check_workers
 
 log = logging.getLogger(__name__)
 
@@ -386,8 +387,7 @@ def run_study(name: str, *, out: str | Path | None = None, workers: int | None =
     continues it). An existing ``out`` of the same study continues it; of another study is an error.
     """
     check_name(name)
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
+    check_workers(workers)
     budget = QUICK if quick else FULL
     out = Path(out or f"runs/study-{name}{'-quick' if quick else ''}")
     if out.exists() and not out.is_dir():

@@ -30,7 +30,7 @@ from learning.cost import ENERGY_SOURCES, CostWeights
 from hyq_cosim.cosim.run import check_out_dir
 from hyq_cosim.cosim.scenario import Scenario, load_scenario, scenario_dict, scenario_from_dict, write_params
 from hyq_cosim.tuning.evaluate import check_energy_source, evaluate_rollout
-from hyq_cosim.tuning.runner import RolloutRunner
+from hyq_cosim.tuning.runner import RolloutRunner, check_workers
 
 log = logging.getLogger(__name__)
 
@@ -572,8 +572,7 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
                          terrain_noise, elite_handling, validation_terrains, heldout_terrains, overlap=overlap,
                          energy=energy, energy_weight=energy_weight, energy_per=energy_per,
                          nominal_speed_ratio=nominal_speed_ratio, convergence_window=convergence_window)
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
+    check_workers(workers)
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if rollout_duration is not None:
         if scen.discard_time >= rollout_duration:
@@ -621,8 +620,7 @@ def evaluate_on_terrains(run_dir: str | Path, *, terrains: int = 20, first_seed:
     for name, n in (("terrains", terrains), ("first_seed", first_seed)):
         if isinstance(n, bool) or not isinstance(n, int) or n < (1 if name == "terrains" else 0):
             raise ValueError(f"{name} = {n!r}: need an integer of at least {1 if name == 'terrains' else 0}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
+    check_workers(workers)
     run = LearningRun.load(run_dir)
     used = (run.seed_of(0), run.seed_of(HELDOUT_SEEDS + run.config.heldout_terrains))   # every seed the run drew
     if first_seed < used[1] and first_seed + terrains > used[0]:

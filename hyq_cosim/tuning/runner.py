@@ -23,6 +23,12 @@ def _worker_init() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
+def check_workers(workers) -> None:
+    """``workers``: None (all cores) or a count of local processes, at least 1."""
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
+
+
 class RolloutRunner:
     """``run(jobs)`` evaluates ``rollout(*job)`` for every job. Use as a context manager."""
 
