@@ -158,11 +158,16 @@ def test_full_study(tmp_path, name):
     assert result.report.exists()
 
 
-def _sleep_and_record(seconds: float, pid_dir: str) -> dict:
+def _sleep_and_record(seconds: float, pid_dir: str, workers_started: int = 1) -> dict:
+    """Record the worker's pid, wait until ``workers_started`` workers have (a loaded machine may start the
+    second one late), then sleep."""
     import os
     import time
     from pathlib import Path
     Path(pid_dir, str(os.getpid())).touch()
+    deadline = time.monotonic() + 30
+    while len(list(Path(pid_dir).iterdir())) < workers_started and time.monotonic() < deadline:
+        time.sleep(0.02)
     time.sleep(seconds)
     return {"status": "ok"}
 
@@ -181,7 +186,7 @@ def test_an_interrupt_stops_the_pool_workers_at_once(tmp_path):
     went on in the background and raced the resumed study for its run directory)."""
     import time
     from hyq_cosim.tuning.runner import RolloutRunner
-    jobs = [(0.2, str(tmp_path)), (60.0, str(tmp_path))]
+    jobs = [(0.2, str(tmp_path), 2), (60.0, str(tmp_path))]
     t0 = time.monotonic()
     with pytest.raises(KeyboardInterrupt):
         with RolloutRunner(_sleep_and_record, workers=2) as runner:
