@@ -9,6 +9,12 @@ the process, so a worker that builds an actuator set for every rollout reads and
 Instances are independent, so any number of them can come from one cached FMU. Instances are created
 with ``loggingOn = True``: what the FMU logs is kept in :attr:`FMUInstance.messages`, logged at debug
 level, and quoted in every :class:`FMUError`.
+
+After an instance returns Error or Fatal, :meth:`FMUInstance.close` makes only the calls the FMI standard
+still allows (FMI 2.0 and 3.0 alike): after Error only ``freeInstance`` (no ``terminate``); after Fatal
+none at all, for any instance of that FMU, which are left allocated until the process ends. Calling more
+is not harmless: pythonfmu 0.7 releases its Python objects when it reports Fatal and releases them again
+in ``terminate``/``freeInstance``, a double free that crashed the host in a later garbage collection.
 """
 from __future__ import annotations
 
@@ -27,6 +33,7 @@ from fmpy import extract, read_model_description
 
 log = logging.getLogger(__name__)
 STATUS = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+ERROR, FATAL = 3, 4           # fmi2Status / fmi3Status values
 
 
 class FMUError(RuntimeError):
@@ -66,6 +73,7 @@ class LoadedFMU:
     def __init__(self, path: str | Path, *, shared: bool = False):
         self.path = Path(path)
         self.shared = shared
+        self.fatal: str | None = None      # what returned Fatal: then no call to any instance is allowed
         if not self.path.exists():
             raise FMUError(f"FMU {self.path} does not exist")
         try:
@@ -107,6 +115,9 @@ class LoadedFMU:
                     start_values: dict[str, object] | None = None, start_time: float = 0.0) -> "FMUInstance":
         if getattr(self, "_unzip", None) is None:
             raise FMUError(f"FMU {self.path} was closed")
+        if self.fatal:
+            raise FMUError(f"FMU {self.path}: {self.fatal} returned Fatal, after which FMI allows no call to any "
+                           "instance of this FMU in this process; run it again in a new process")
         return FMUInstance(self, instance_name, parameters or {}, start_values or {}, start_time)
 
     def close(self) -> None:
@@ -178,6 +189,7 @@ class FMUInstance:
         self.fmu, self.name = fmu, name
         self.messages: list[str] = []
         self.slave = None
+        self.status = 0            # the worst status an FMI call of this instance returned (see close)
         kw = dict(guid=fmu.md.guid, unzipDirectory=fmu._unzip, modelIdentifier=fmu.model_identifier,
                   instanceName=name)
         try:
@@ -208,6 +220,7 @@ class FMUInstance:
                 self.slave.enterInitializationMode()
             self.slave.exitInitializationMode()
         except Exception as exc:
+            self.record_status(getattr(exc, "status", 0), "initialisation")
             error = exc if isinstance(exc, FMUError) else FMUError(
                 f"FMU {fmu.model_identifier} instance {name!r}: initialisation failed: {exc}{self.quote_messages()}")
             self.close()
@@ -233,6 +246,14 @@ class FMUInstance:
     def _log2(self, env, instance_name, status, category, message):
         self._record(status, category, message)
 
+    def record_status(self, status: int, function: str) -> None:
+        """Note the status an FMI call returned (by fmpy or the native chain): Error and Fatal restrict
+        what :meth:`close` may still call; Fatal does so for every instance of the FMU."""
+        status = int(status or 0)
+        self.status = max(self.status, status)
+        if status == FATAL and not self.fmu.fatal:
+            self.fmu.fatal = f"{function} of instance {self.name!r}"
+
     def quote_messages(self, last: int = 5) -> str:
         """The FMU's last messages, for an error text ("" when it logged nothing)."""
         if not self.messages:
@@ -256,6 +277,7 @@ class FMUInstance:
             else:
                 self.slave.setReal([info.vr], values)
         except Exception as exc:
+            self.record_status(getattr(exc, "status", 0), f"setting {name}")
             raise FMUError(f"FMU {self.fmu.model_identifier} instance {self.name!r}: setting {name} = {value!r} "
                            f"failed: {exc}{self.quote_messages()}") from None
 
@@ -266,6 +288,7 @@ class FMUInstance:
                 return np.array(self.slave.getFloat64([info.vr], nValues=info.size))
             return np.array(self.slave.getReal([info.vr]))
         except Exception as exc:
+            self.record_status(getattr(exc, "status", 0), f"getting {name}")
             raise FMUError(f"FMU {self.fmu.model_identifier} instance {self.name!r}: getting {name} failed: "
                            f"{exc}{self.quote_messages()}") from None
 
@@ -273,6 +296,7 @@ class FMUInstance:
         try:
             self.slave.doStep(t, h)
         except Exception as exc:
+            self.record_status(getattr(exc, "status", 0), f"doStep at t = {t:.6f} s")
             raise FMUError(f"FMU {self.fmu.model_identifier} instance {self.name!r} failed at t = {t:.6f} s: "
                            f"{exc}{self.quote_messages()}") from None
 
@@ -280,20 +304,33 @@ class FMUInstance:
         return self.slave.getFMUState()
 
     def set_state(self, state) -> None:
+        """Restore a state (FMI allows it after an Error too: the instance is then usable again)."""
+        if self.fmu.fatal:
+            raise FMUError(f"FMU {self.fmu.model_identifier}: {self.fmu.fatal} returned Fatal; no state can be restored")
         self.slave.setFMUState(state)
+        self.status = 0
 
     def free_state(self, state) -> None:
         self.slave.freeFMUState(state)
 
     def close(self) -> None:
-        """Terminate and free the instance (idempotent)."""
+        """Terminate and free the instance (idempotent), as far as FMI allows: after an Error of this
+        instance only free it, after a Fatal of any instance of its FMU call nothing (it stays allocated)."""
         slave, self.slave = getattr(self, "slave", None), None
-        if slave is not None:
+        if slave is None:
+            return
+        if self.fmu.fatal:
+            log.debug("FMU %s instance %r left allocated: %s returned Fatal", self.fmu.model_identifier,
+                      self.name, self.fmu.fatal)
+            return
+        if self.status < ERROR:
             try:
                 slave.terminate()
-            except Exception:
-                pass            # already terminated, e.g. after an error: freeing is all that is left
-            slave.freeInstance()
+            except Exception as exc:
+                self.record_status(getattr(exc, "status", ERROR), "terminate")
+                if self.fmu.fatal:
+                    return
+        slave.freeInstance()
 
     def __enter__(self) -> "FMUInstance":
         return self

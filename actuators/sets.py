@@ -398,6 +398,9 @@ class ActuatorSet:
         rc = self._step(self._chain, self.time, self.step_size)
         if rc:
             status = self._lib.chain_failed_status(self._chain)
+            inst = self._stage_instances[rc - 1]
+            if inst is not None:         # so that close() makes only the calls FMI still allows
+                inst.record_status(status, f"a step at t = {self.time:.6f} s")
             raise ActuatorError(self._describe_failure(rc - 1, status))
         self.time += self.step_size
         return self.tau

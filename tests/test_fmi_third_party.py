@@ -110,6 +110,84 @@ s.close()
                      r"the FMU logged: .*T = -1\.0 s: the spool time constant must be > 0", r["raised"]), r["raised"]
 
 
+# ---- a pythonfmu FMU that raises mid-run: an ERROR result, then a clean exit ----------------------
+# pythonfmu 0.7 answers a Python exception with fmi2Fatal after releasing its Python objects, and releases
+# them again in fmi2Terminate / fmi2FreeInstance; calling those after Fatal (which FMI forbids) corrupted
+# the host interpreter, which segfaulted in a later garbage collection in about 1 of 3 runs.
+
+DIVIDING_VALVE = """
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+class divvalve(Fmi2Slave):
+    description = "a valve whose model raises ZeroDivisionError from t = 0.5 s"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.cmd = 0.0
+        self.spool = 0.0
+        self.register_variable(Real("cmd", causality=Fmi2Causality.input))
+        self.register_variable(Real("spool", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        if current_time >= 0.5 - 1e-9:
+            1 / 0
+        self.spool = max(-1.0, min(1.0, self.cmd))
+        return True
+"""
+
+# One run as a CLI run or a pool worker does it: the set steps until the FMU fails, the error is
+# reported, the set is closed, and the process goes on allocating and collecting garbage.
+FAILING_RUN = """
+import gc, json, pickle, sys
+import numpy as np
+from actuators.sets import ActuatorError, ActuatorSet
+joints, home = pickle.loads(open(sys.argv[2], "rb").read())
+z = np.zeros(12)
+s = ActuatorSet(sys.argv[1], joints)
+error = None
+try:
+    for _ in range(1000):
+        s.set_setpoints(home, z, np.full(12, 5.0), z, z)
+        s.step(home, z)
+except ActuatorError as exc:
+    error = str(exc)
+s.close()
+for _ in range(3):
+    garbage = [{"a": [i]} for i in range(100000)]
+    gc.collect()
+print(json.dumps([s.time, error]))
+"""
+
+
+def test_a_pythonfmu_fmu_that_raises_mid_run_fails_cleanly_50_runs_in_a_row(tmp_path):
+    """The failing run gives the ERROR result (FMI status 4 at t = 0.5 s with the Python exception) and
+    the process then exits cleanly, 50 runs in a row, each in its own interpreter so that a segfault is a
+    failure here. Catches close() calling terminate/freeInstance after fmi2Fatal (crashed ~1 run in 3)."""
+    pythonfmu_or_skip()
+    import json
+    import os
+    import pickle
+    import subprocess
+    import sys
+    from actuators.third_party import export_pythonfmu
+    (tmp_path / "divvalve.py").write_text(DIVIDING_VALVE)
+    export_pythonfmu(tmp_path / "divvalve.py", tmp_path)
+    example = Path(__file__).parents[1] / "actuators" / "examples" / "pythonfmu_valve"
+    set_file = tmp_path / "set.toml"
+    set_file.write_text((example / "set.toml").read_text().replace("lagvalve_py.fmu", "divvalve.fmu"))
+    (tmp_path / "portmap.toml").write_text('[ports]\nu = "cmd"\nxv = "spool"\n')
+    (tmp_path / "joints.pickle").write_bytes(pickle.dumps((HYQ_JOINTS, HOME)))
+    (tmp_path / "run.py").write_text(FAILING_RUN)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    for run in range(50):
+        out = subprocess.run([sys.executable, str(tmp_path / "run.py"), str(set_file), str(tmp_path / "joints.pickle")],
+                             capture_output=True, text=True, env=env, timeout=300)
+        assert out.returncode == 0, f"run {run + 1} of 50 exited with {out.returncode}: {out.stderr[-2000:]}"
+        t, error = json.loads(out.stdout.strip().splitlines()[-1])
+        assert t == pytest.approx(0.5, abs=1e-9), (run, out.stdout)
+        assert "divvalve instance" in error and "(FMI status 4)" in error and "division by zero" in error, error
+
+
 # ---- port maps: types and units ------------------------------------------------------------------
 
 def fake_fmu(tmp_path, variables, units="", name="thirdparty") -> Path:
@@ -246,3 +324,35 @@ def test_fmus_are_extracted_once_per_process_and_shared_safely(monkeypatch):
     b.set_setpoints(HOME, Z, np.full(12, -10.0), Z, Z)
     assert np.all(np.isfinite(b.step(HOME, Z)))          # closing one set leaves the other working
     b.close()
+
+
+class CallRecorder:
+    """Wraps an fmpy slave and records which FMI functions are called through it."""
+
+    def __init__(self, slave, calls: list):
+        self._slave, self._calls = slave, calls
+
+    def __getattr__(self, name):
+        self._calls.append(name)
+        return getattr(self._slave, name)
+
+
+def test_close_makes_only_the_calls_fmi_allows_after_an_error_or_a_fatal():
+    """FMI 2.0/3.0: after Error only freeInstance (or reset / set state) is allowed, after Fatal no call to
+    any instance of that FMU. Catches close() calling terminate after Error, or anything after Fatal."""
+    with LoadedFMU(build_fmu("servovalve_ideal", 1)) as fmu:
+        healthy, failed, fatal, sibling = (fmu.instantiate(n) for n in ("healthy", "failed", "fatal", "sibling"))
+        calls = {i.name: [] for i in (healthy, failed, fatal, sibling)}
+        for inst in (healthy, failed, fatal, sibling):
+            inst.slave = CallRecorder(inst.slave, calls[inst.name])
+        healthy.close()
+        assert calls["healthy"] == ["terminate", "freeInstance"]
+        failed.record_status(3, "doStep")
+        failed.close()
+        assert calls["failed"] == ["freeInstance"]
+        fatal.record_status(4, "doStep at t = 0.5 s")
+        fatal.close()
+        sibling.close()
+        assert calls["fatal"] == [] and calls["sibling"] == []
+        with pytest.raises(FMUError, match=r"doStep at t = 0.5 s of instance 'fatal' returned Fatal.*new process"):
+            fmu.instantiate("after the fatal")
