@@ -146,6 +146,50 @@ def test_state_machine_is_enforced(raw):
     assert status_of(e.slave.doStep, 0.0, 1e-3) == 0
 
 
+def _every_fmu():
+    """(name, path) of every model with arrays of 2, the controller (generated C) included."""
+    from hyq_cosim.cosim.controller import build_controller_fmu
+    return [(name, build_fmu(name, 2)) for name in model_names()] + [("controller_rcf", build_controller_fmu())]
+
+
+def test_getters_before_initialization_mode_are_refused_by_every_fmu(raw):
+    """FMI 3.0 Co-Simulation: fmi3Get{VariableType} is not allowed in Instantiated (values exist from
+    Initialization Mode on); the refusal returns fmi3Error and logs why, for every FMU. Catches a getter
+    that answers zeros with fmi3OK before initialisation."""
+    from fmpy.fmi3 import fmi3Float32, fmi3ValueReference
+    for name, path in _every_fmu():
+        r = raw(name, path=path)
+        output = next(v for v in r.md.modelVariables if v.causality == "output")
+        assert status_of(r.slave.getFloat64, [output.valueReference], nValues=r.size[output.name]) == 3, name
+        assert f"fmi3GetFloat64 must not be called in state Instantiated" in r.messages[-1], (name, r.messages)
+        t = raw(name, path=path)                                         # time too, and the typed getters
+        assert status_of(t.slave.getFloat64, [0], nValues=1) == 3, name
+        u = raw(name, path=path)
+        assert status_of(u.slave.fmi3GetFloat32, u.slave.component, (fmi3ValueReference * 0)(), 0,
+                         (fmi3Float32 * 0)(), 0) == 3, name
+        assert "fmi3GetFloat32 must not be called in state Instantiated" in u.messages[-1], (name, u.messages)
+        ok = raw(name, path=path)                                        # from Initialization Mode on: allowed
+        ok.slave.enterInitializationMode(startTime=0.0)
+        assert np.all(np.isfinite(ok.get(output.name))), name
+        ok.slave.exitInitializationMode()
+        ok.get(output.name)
+        ok.slave.terminate()
+        ok.get(output.name)
+
+
+def test_setters_of_any_type_are_refused_after_terminate(raw):
+    """FMI 3.0: no fmi3Set{VariableType} in Terminated, even for no variables of a type the FMU lacks."""
+    from fmpy.fmi3 import fmi3Int32, fmi3ValueReference
+    r = raw("servovalve_ideal")
+    r.to_step_mode()
+    r.slave.terminate()
+    assert status_of(r.slave.fmi3SetInt32, r.slave.component, (fmi3ValueReference * 0)(), 0, (fmi3Int32 * 0)(), 0) == 3
+    assert "fmi3SetInt32 must not be called in state Terminated" in r.messages[-1]
+    s = raw("servovalve_ideal")                                         # in Step Mode the empty call is fine
+    s.to_step_mode()
+    assert status_of(s.slave.fmi3SetInt32, s.slave.component, (fmi3ValueReference * 0)(), 0, (fmi3Int32 * 0)(), 0) == 0
+
+
 def test_nvalues_must_be_exactly_the_number_of_values(raw):
     v = raw("servovalve_ideal", 3)
     v.to_step_mode()
@@ -154,15 +198,21 @@ def test_nvalues_must_be_exactly_the_number_of_values(raw):
                      (fmpy.fmi3.fmi3Float64 * 4)(0.1, 0.2, 0.3, 0.4), 4) == 3
     assert "nValues = 4, but the 1 variable(s) referenced have 3 value(s)" in v.messages[-1]
     w = raw("servovalve_ideal", 3)
+    w.to_step_mode()                                     # getters are allowed from Initialization Mode on
     assert status_of(w.slave.getFloat64, [w.vr["xv"]], nValues=2) == 3
+    assert "nValues = 2, but the 1 variable(s) referenced have 3 value(s)" in w.messages[-1]
     x = raw("servovalve_ideal", 3)
+    x.to_step_mode()
     assert status_of(x.slave.getFloat64, [x.vr["xv"]], nValues=4) == 3
-    assert np.array_equal(raw("servovalve_ideal", 3).get("xv"), np.zeros(3))   # the exact count works
+    exact = raw("servovalve_ideal", 3)
+    exact.to_step_mode()
+    assert np.array_equal(exact.get("xv"), np.zeros(3))   # the exact count works
 
 
 def test_unsupported_functions_return_error_and_log_why(raw):
     from fmpy.fmi3 import fmi3Int32, fmi3ValueReference
     v = raw("servovalve_ideal")
+    v.to_step_mode()                                     # a getter's state is allowed: the type is not
     assert status_of(v.slave.fmi3GetInt32, v.slave.component, (fmi3ValueReference * 1)(1), 1,
                      (fmi3Int32 * 1)(), 1) == 3
     assert "fmi3GetInt32 is not supported: every variable of this FMU is Float64" in v.messages[-1]
@@ -248,6 +298,36 @@ def test_foreign_or_garbage_fmu_states_are_refused(raw):
     garbage = bytes(np.random.default_rng(0).integers(0, 256, len(blob), dtype=np.uint8))
     assert status_of(g.slave.deserializeFMUState, garbage) == 3
     assert "not an FMU state of a hyq-cosim FMU" in g.messages[-1]
+
+
+def _state_blob(r):
+    state = r.slave.getFMUState()
+    blob = bytearray(r.slave.serializeFMUState(state))
+    r.slave.freeFMUState(state)
+    return blob
+
+
+def test_a_deserialized_state_with_a_nan_is_refused_at_deserialize(raw):
+    """A serialised state whose values hold a NaN or inf (corrupted in storage or transport) is refused by
+    fmi3DeserializeFMUState, naming the variable, instead of being accepted and failing the next doStep."""
+    import struct
+    c = raw("cylinder_hydraulic", 2)
+    c.to_step_mode()
+    c.slave.doStep(0.0, 1e-3)
+    blob = _state_blob(c)
+    p_a = struct.pack("<2d", *c.get("p_A"))
+    assert blob.count(p_a) == 1
+    at = blob.index(p_a) + 8                                  # p_A[1] in the serialised values
+    for bad in (math.nan, math.inf):
+        corrupt = bytearray(blob)
+        corrupt[at:at + 8] = struct.pack("<d", bad)
+        r = raw("cylinder_hydraulic", 2)
+        assert status_of(r.slave.deserializeFMUState, bytes(corrupt)) == 3
+        assert re.search(r"the state is corrupt: p_A\[1\] = -?(nan|inf) is not a finite number", r.messages[-1]), r.messages
+    good = raw("cylinder_hydraulic", 2)                       # the intact state is accepted and steps on
+    good.slave.setFMUState(good.slave.deserializeFMUState(bytes(blob)))
+    assert np.array_equal(good.get("p_A"), c.get("p_A"))
+    good.slave.doStep(1e-3, 1e-3)
 
 
 # ---- model description -------------------------------------------------------------------------

@@ -6,8 +6,8 @@
  * and report that they are not supported. No global state: any number of instances per process.
  *
  * The FMI 3.0 state machine is enforced (Instantiated -> Initialization Mode -> Step Mode -> Terminated;
- * a call in the wrong state, or any call that returns fmi3Error, is logged and the instance enters
- * Terminated). Outputs are computed in Initialization Mode on every get, from the parameters and inputs
+ * a call in the wrong state, getters in Instantiated and setters in Terminated included, or any call that
+ * returns fmi3Error, is logged and the instance enters Terminated). Outputs are computed in Initialization Mode on every get, from the parameters and inputs
  * set so far. Non-finite values are refused at fmi3SetFloat64. The log callback is only called while
  * logging is on (loggingOn at instantiation, fmi3SetDebugLogging).
  */
@@ -68,7 +68,10 @@ static int in_phase(ModelInstance *m, const char *fn, unsigned allowed) {
     return 0;
 }
 #define BIT(p) (1u << (p))
-#define ANY_PHASE (BIT(PHASE_INSTANTIATED) | BIT(PHASE_INITIALIZATION) | BIT(PHASE_STEP) | BIT(PHASE_TERMINATED))
+/* FMI 3.0 Co-Simulation: getters need values to exist (Initialization Mode on; not in Instantiated),
+ * setters end with Terminated. */
+#define GET_PHASES (BIT(PHASE_INITIALIZATION) | BIT(PHASE_STEP) | BIT(PHASE_TERMINATED))
+#define SET_PHASES (BIT(PHASE_INSTANTIATED) | BIT(PHASE_INITIALIZATION) | BIT(PHASE_STEP))
 
 int model_substeps(ModelInstance *m, double h, double dt_sub, long *ns) {
     if (!(isfinite(dt_sub) && dt_sub > 0)) {
@@ -233,7 +236,7 @@ static int check_refs(ModelInstance *m, const char *fn, const fmi3ValueReference
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 values[],
                           size_t nValues) {
     ModelInstance *m = (ModelInstance *)instance;
-    if (!in_phase(m, "fmi3GetFloat64", ANY_PHASE)) return fmi3Error;
+    if (!in_phase(m, "fmi3GetFloat64", GET_PHASES)) return fmi3Error;
     if (!check_refs(m, "fmi3GetFloat64", vr, nvr, nValues, 1)) return fmi3Error;
     /* Initialization Mode: outputs and states from the parameters and inputs set so far */
     if (m->phase == PHASE_INITIALIZATION && model_initialize(m) != 0)
@@ -262,8 +265,7 @@ static int settable(const VarInfo *info, int phase) {
 fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
                           const fmi3Float64 values[], size_t nValues) {
     ModelInstance *m = (ModelInstance *)instance;
-    if (!in_phase(m, "fmi3SetFloat64", BIT(PHASE_INSTANTIATED) | BIT(PHASE_INITIALIZATION) | BIT(PHASE_STEP)))
-        return fmi3Error;
+    if (!in_phase(m, "fmi3SetFloat64", SET_PHASES)) return fmi3Error;
     if (!check_refs(m, "fmi3SetFloat64", vr, nvr, nValues, 0)) return fmi3Error;
     /* check everything first: a refused call changes nothing */
     size_t k = 0;
@@ -406,6 +408,19 @@ fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte seriali
     SavedState tmp;
     memcpy(&tmp, serializedState, sizeof tmp);
     if (!check_state(m, "fmi3DeserializeFMUState", &tmp)) return fmi3Error;
+    /* every value a state can hold is finite (fmi3SetFloat64 refuses others, a model step that produces
+     * one fails): a NaN or inf here is a corrupt state, refused now rather than at the next doStep */
+    if (tmp.failed != (tmp.failed != 0) || tmp.stop_time_defined != (tmp.stop_time_defined != 0) ||
+        (tmp.stop_time_defined && !isfinite(tmp.stop_time)))
+        return fail(m, "fmi3DeserializeFMUState: the state is corrupt (flags %d, %d, stopTime %g)", tmp.failed,
+                    tmp.stop_time_defined, tmp.stop_time);
+    for (unsigned k = 0; k < NV; k++)
+        if (!isfinite(tmp.v[k])) {
+            const VarInfo *info = VARS;
+            while (k >= info->offset + info->count) info++;
+            return fail(m, "fmi3DeserializeFMUState: the state is corrupt: %s[%u] = %g is not a finite number",
+                        info->name, k - info->offset, tmp.v[k]);
+        }
     SavedState *s = (SavedState *)*FMUState;
     if (s && !check_state(m, "fmi3DeserializeFMUState (target FMUState)", s)) return fmi3Error;
     if (!s && !(s = (SavedState *)malloc(sizeof(SavedState)))) return fail(m, "fmi3DeserializeFMUState: out of memory");
@@ -418,18 +433,23 @@ fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte seriali
 static fmi3Status unsupported(fmi3Instance instance, const char *fn, const char *why) {
     return fail((ModelInstance *)instance, "%s is not supported: %s", fn, why);
 }
+/* A getter or setter of a type this FMU has no variables of: OK for no variables, if its state allows it. */
+static fmi3Status no_vars(fmi3Instance instance, const char *fn, unsigned allowed, size_t nvr, const char *why) {
+    if (!in_phase((ModelInstance *)instance, fn, allowed)) return fmi3Error;
+    return nvr ? unsupported(instance, fn, why) : fmi3OK;
+}
 #define NOT_FLOAT64 "every variable of this FMU is Float64"
 #define NO_VARS_GET(Name, T)                                                                                   \
     fmi3Status fmi3Get##Name(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, T values[],     \
                              size_t nValues) {                                                                 \
         (void)vr; (void)values; (void)nValues;                                                                 \
-        return nvr ? unsupported(instance, __func__, NOT_FLOAT64) : fmi3OK;                                    \
+        return no_vars(instance, __func__, GET_PHASES, nvr, NOT_FLOAT64);                                      \
     }
 #define NO_VARS_SET(Name, T)                                                                                   \
     fmi3Status fmi3Set##Name(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, const T values[], \
                              size_t nValues) {                                                                 \
         (void)vr; (void)values; (void)nValues;                                                                 \
-        return nvr ? unsupported(instance, __func__, NOT_FLOAT64) : fmi3OK;                                    \
+        return no_vars(instance, __func__, SET_PHASES, nvr, NOT_FLOAT64);                                      \
     }
 #define NO_VARS(Name, T) NO_VARS_GET(Name, T) NO_VARS_SET(Name, T)
 NO_VARS(Float32, fmi3Float32)
@@ -447,12 +467,12 @@ NO_VARS(String, fmi3String)
 fmi3Status fmi3GetBinary(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, size_t valueSizes[],
                          fmi3Binary values[], size_t nValues) {
     (void)vr; (void)valueSizes; (void)values; (void)nValues;
-    return nvr ? unsupported(instance, __func__, NOT_FLOAT64) : fmi3OK;
+    return no_vars(instance, __func__, GET_PHASES, nvr, NOT_FLOAT64);
 }
 fmi3Status fmi3SetBinary(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, const size_t valueSizes[],
                          const fmi3Binary values[], size_t nValues) {
     (void)vr; (void)valueSizes; (void)values; (void)nValues;
-    return nvr ? unsupported(instance, __func__, NOT_FLOAT64) : fmi3OK;
+    return no_vars(instance, __func__, SET_PHASES, nvr, NOT_FLOAT64);
 }
 fmi3Status fmi3GetClock(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Clock values[]) {
     (void)vr; (void)values;
