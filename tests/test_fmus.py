@@ -212,3 +212,22 @@ def test_missing_compiler_is_a_clear_error(tmp_path, monkeypatch):
     monkeypatch.setenv("CC", "/nonexistent/cc")
     with pytest.raises(BuildError, match="install"):
         build_shared_library("x", [src], out_dir=tmp_path)
+
+
+def test_the_command_line_lists_builds_and_validates_every_model_folder(capsys):
+    """`python -m fmus list|build|validate` cover every folder with a variables.toml, the controller whose
+    C is generated (controller_rcf) included. Catches the CLI skipping models with generated sources."""
+    from fmus.__main__ import main
+    folders = sorted(p.parent.name for p in (Path(__file__).parents[1] / "fmus").glob("*/variables.toml"))
+    assert "controller_rcf" in folders
+    assert main(["list"]) == 0
+    listed = [line.split(":")[0] for line in capsys.readouterr().out.splitlines() if not line.startswith(" ")]
+    assert listed == folders
+    assert main(["validate", "--n", "1"]) == 0
+    validated = [line.split()[1] for line in capsys.readouterr().out.splitlines() if line.startswith("OK ")]
+    assert validated == folders
+    assert main(["build", "controller_rcf"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("built controller_rcf") and out.strip().endswith("controller_rcf.fmu"), out
+    assert main(["build", "no_such_model"]) == 2
+    assert "unknown model(s) ['no_such_model']; available: actuator_ideal_torque, controller_rcf" in capsys.readouterr().err
