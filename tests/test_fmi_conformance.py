@@ -438,18 +438,52 @@ def _ecospy():
         pytest.skip(f"ecospy cannot load its native library ({exc}): apt-get install libtbb12")
 
 
+# typical magnitude of an input by unit, for input histories that exercise each model
+INPUT_SCALE = {"rad": 0.3, "rad/s": 1.0, "N.m": 20.0, "N.m/rad": 200.0, "N.m.s/rad": 5.0, "Pa": 4e6, "m": 0.01,
+               "m/s": 0.05, "1": 0.5}
+
+
+def _input_history(spec, steps):
+    """Input values per step: start + scale * sin(...) (pressures about 8 MPa), distinct per input."""
+    inputs = [v for v in spec.variables if v.causality == "input"]
+    return [{v.name: (8e6 if v.unit == "Pa" else v.start) + INPUT_SCALE[v.unit] * math.sin(0.9 * k + 1.3 * i)
+             for i, v in enumerate(inputs)} for k in range(steps)]
+
+
 @pytest.mark.parametrize("name", model_names())
-def test_every_fmu_steps_in_a_second_importer(name):
-    """ecospy (another FMI 3.0 importer) initialises and steps every FMU and reads its scalars; it has
-    no array support, so array variables are not read through it."""
+def test_every_fmu_steps_in_a_second_importer(name, raw):
+    """ecospy (another FMI 3.0 importer, with its own loader, instantiation and step loop) gives the outputs
+    fmpy gives for the same input history, step by step, and the parameters' start values. Its arrays are
+    limited to one element, so the n = 1 builds are compared. Catches results that depend on the importer
+    (call order, time passed to doStep, values set or read in the wrong state)."""
     eco = _ecospy()
     spec = load_spec(name)
+    steps, h = 20, 1e-3
+    history = _input_history(spec, steps)
+    outputs = [v.name for v in spec.variables if v.causality == "output"]
     structure = eco.EcosSimulationStructure()
     structure.add_model("m", str(build_fmu(name, 1)))
-    with eco.EcosSimulation(structure=structure, step_size=1e-3) as sim:
+    by_ecospy = []
+    with eco.EcosSimulation(structure=structure, step_size=h) as sim:
         assert sim.init()
-        assert sim.step(10) == pytest.approx(0.01)
         for v in spec.variables:
             if v.causality == "parameter" and not v.array:
                 assert sim.get_real(f"m::{v.name}") == v.start, v.name
+        for values in history:
+            for var, value in values.items():
+                sim.set_real(f"m::{var}", value)
+            sim.step(1)
+            by_ecospy.append([sim.get_real(f"m::{o}") for o in outputs])
         sim.terminate()
+    f = raw(name, 1)
+    f.to_step_mode()
+    by_fmpy = []
+    for k, values in enumerate(history):
+        for var, value in values.items():
+            assert f.set(var, value) == 0
+        f.slave.doStep(k * h, h)
+        by_fmpy.append([f.get(o)[0] for o in outputs])
+    by_ecospy, by_fmpy = np.array(by_ecospy), np.array(by_fmpy)
+    assert np.all(np.isfinite(by_fmpy))
+    assert np.any(np.ptp(by_fmpy, axis=0) > 0), "the input history must move some output"
+    np.testing.assert_allclose(by_ecospy, by_fmpy, rtol=1e-12, atol=1e-300, err_msg=f"{name}: {outputs}")
