@@ -16,6 +16,7 @@ from functools import lru_cache
 from pathlib import Path
 
 DEFAULT_FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden")
+EXTRA_FLAGS_ENV = "HYQ_COSIM_EXTRA_CFLAGS"    # e.g. "--coverage -O0" for a gcov build (use its own cache)
 
 
 class BuildError(RuntimeError):
@@ -27,6 +28,12 @@ def cache_dir() -> Path:
     path = Path(root) if root else Path.home() / ".cache" / "hyq-cosim"
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def env_flags() -> tuple[str, ...]:
+    """Flags from $HYQ_COSIM_EXTRA_CFLAGS, appended to every build and part of every cache key (unset: none,
+    so default builds are unchanged). For measurements such as coverage; set HYQ_COSIM_CACHE apart too."""
+    return tuple(os.environ.get(EXTRA_FLAGS_ENV, "").split())
 
 
 def find_compiler() -> str:
@@ -75,7 +82,7 @@ def build_shared_library(name: str, sources: list[Path | str], include_dirs: lis
         if not src.is_file():
             raise BuildError(f"C source {src} does not exist")
     compiler = find_compiler()
-    flags = DEFAULT_FLAGS + tuple(extra_flags)
+    flags = DEFAULT_FLAGS + tuple(extra_flags) + env_flags()
     key = build_key(sources, include_dirs, flags + tuple(libs), compiler)
     target_dir = out_dir if out_dir is not None else cache_dir() / f"{name}-{key}"
     target_dir.mkdir(parents=True, exist_ok=True)

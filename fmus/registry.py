@@ -19,7 +19,7 @@ from functools import lru_cache
 from pathlib import Path
 from xml.sax.saxutils import escape, quoteattr
 
-from .cbuild import BuildError, build_shared_library, cache_dir
+from .cbuild import BuildError, build_shared_library, cache_dir, env_flags
 
 ROOT = Path(__file__).parent
 COMMON = ROOT / "common"
@@ -295,7 +295,8 @@ def build_fmu(name: str, n: int = 12, force: bool = False, extra_sources: tuple[
     md = model_description(spec, n, starts=starts)
     sources = [spec.folder / "model.c", *sorted(p for p in COMMON.iterdir() if p.suffix in (".c", ".h")),
                *map(Path, extra_sources)]
-    h = hashlib.sha256(gen_src.encode() + md.encode() + "\0".join(extra_flags).encode())
+    h = hashlib.sha256(gen_src.encode() + md.encode() + "\0".join(extra_flags).encode()
+                       + "\0".join(env_flags()).encode())
     for s in sources:
         h.update(s.read_bytes())
     key = h.hexdigest()[:16]

@@ -330,6 +330,177 @@ def test_a_deserialized_state_with_a_nan_is_refused_at_deserialize(raw):
     good.slave.doStep(1e-3, 1e-3)
 
 
+# ---- refusals of the C layer: each one returns fmi3Error (or NULL) and logs why ---------------------
+
+def _loaded(name="servovalve_ideal"):
+    path = build_fmu(name, 1)
+    md = read_model_description(str(path))
+    return md, extract(str(path))
+
+
+@pytest.mark.parametrize("kwargs,guid,why", [
+    ({}, "{00000000-0000-0000-0000-000000000000}", "wrong instantiationToken: the binary does not belong"),
+    ({"eventModeUsed": True}, None, "eventModeUsed = true, but this FMU has no event mode"),
+    ({"requiredIntermediateVariables": [1]}, None, "intermediate variables requested, but this FMU provides no"),
+])
+def test_instantiation_refuses_what_the_fmu_cannot_do_and_says_why(kwargs, guid, why):
+    """fmi3InstantiateCoSimulation returns NULL for a foreign token, event mode or intermediate
+    variables, logging the reason when logging is on and staying silent when it is off."""
+    md, unzip = _loaded()
+    for logging in (True, False):
+        messages = []
+        slave = FMU3Slave(guid=guid or md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                          instanceName="refused")
+        with pytest.raises(Exception, match="Failed to instantiate"):
+            slave.instantiate(loggingOn=logging, logMessage=lambda env, st, cat, msg: messages.append(msg.decode()),
+                              **kwargs)
+        assert (any(why in m for m in messages) if logging else messages == []), messages
+        slave.freeLibrary()
+    shutil.rmtree(unzip, ignore_errors=True)
+
+
+def test_model_exchange_and_scheduled_execution_instantiation_are_refused():
+    from fmpy.fmi3 import FMU3Model, FMU3ScheduledExecution
+    md, unzip = _loaded()
+    for cls, why in ((FMU3Model, "not Model Exchange"), (FMU3ScheduledExecution, "not Scheduled Execution")):
+        messages = []
+        fmu = cls(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName="refused")
+        with pytest.raises(Exception, match="Failed to instantiate"):
+            fmu.instantiate(loggingOn=True, logMessage=lambda env, st, cat, msg: messages.append(msg.decode()))
+        assert any(f"this FMU implements only Co-Simulation, {why}" in m for m in messages), messages
+        fmu.freeLibrary()
+    shutil.rmtree(unzip, ignore_errors=True)
+
+
+def test_start_and_stop_time_are_checked_and_kept(raw):
+    """stopTime before startTime and a non-finite startTime are refused; a step past stopTime is refused
+    while the steps up to it run (FMI 3.0 fmi3EnterInitializationMode / fmi3DoStep)."""
+    early = raw("servovalve_first_order")
+    assert status_of(early.slave.enterInitializationMode, startTime=0.0, stopTime=-1.0) == 3
+    assert "stopTime = -1 must be >= startTime = 0" in early.messages[-1]
+    nan_start = raw("servovalve_first_order")
+    assert status_of(nan_start.slave.enterInitializationMode, startTime=math.nan) == 3
+    assert "startTime = nan is not finite" in nan_start.messages[-1]
+    r = raw("servovalve_first_order")
+    r.slave.enterInitializationMode(startTime=1.0, stopTime=1.0025)
+    r.slave.exitInitializationMode()
+    assert r.slave.getFloat64([0], nValues=1) == [1.0]                 # time starts at startTime
+    r.slave.doStep(1.0, 1e-3)
+    r.slave.doStep(1.001, 1e-3)
+    assert status_of(r.slave.doStep, 1.002, 1e-3) == 3
+    assert re.search(r"t \+ h = 1\.00(3|29+)\d* s is past stopTime = 1\.0024999", r.messages[-1]), r.messages
+
+
+def test_unknown_value_references_and_setting_time_are_refused(raw):
+    r = raw("servovalve_ideal")
+    r.to_step_mode()
+    assert status_of(r.slave.getFloat64, [999], nValues=1) == 3
+    assert "fmi3GetFloat64: no Float64 variable has value reference 999" in r.messages[-1]
+    t = raw("servovalve_ideal")
+    t.to_step_mode()
+    assert status_of(t.slave.setFloat64, [0], [1.0]) == 3
+    assert "no Float64 variable has value reference 0 that can be set (0 is the independent variable time)" \
+        in t.messages[-1]
+    u = raw("servovalve_ideal")
+    u.to_step_mode()
+    assert status_of(u.slave.setFloat64, [u.vr["xv"]], [0.5]) == 3   # an output
+    assert "xv (value reference 3, an output) cannot be set in Step Mode" in u.messages[-1], u.messages
+
+
+def test_debug_logging_with_an_unknown_category_is_refused_and_said_even_when_logging_is_off(raw):
+    r = raw("servovalve_ideal", logging=False)
+    assert status_of(r.slave.setDebugLogging, True, ["logEverything"]) == 3
+    assert "unknown log category 'logEverything' (this FMU has: logStatusError)" in r.messages[-1]
+    ok = raw("servovalve_ideal", logging=False)
+    assert status_of(ok.slave.setDebugLogging, True, ["logStatusError"]) == 0
+
+
+SAVED_STATE_PHASE, SAVED_STATE_FAILED, SAVED_STATE_TIME = 60, 64, 72    # offsets in fmi3_cs.c's SavedState
+
+
+def test_corrupt_states_and_a_too_small_buffer_are_refused(raw):
+    """A state whose header is intact but whose phase, flags or time are impossible is refused at
+    deserialize; serialising into a buffer smaller than the state is refused; so are null states and
+    getting a state into a buffer that is not one of this FMU's states."""
+    import ctypes
+    import struct
+    from fmpy.fmi3 import fmi3Byte, fmi3FMUState
+    c = raw("servovalve_first_order")
+    c.to_step_mode()
+    state = c.slave.getFMUState()
+    blob = bytearray(c.slave.serializeFMUState(state))
+    assert struct.unpack_from("<i", blob, SAVED_STATE_PHASE)[0] == 2                # Step Mode
+    assert struct.unpack_from("<d", blob, SAVED_STATE_TIME)[0] == 0.0
+    for offset, fmt, value, why in ((SAVED_STATE_PHASE, "<i", 7, r"the state is corrupt \(state 7, time 0\)"),
+                                    (SAVED_STATE_TIME, "<d", math.nan, r"the state is corrupt \(state 2, time nan\)"),
+                                    (SAVED_STATE_FAILED, "<i", 2, r"the state is corrupt \(flags 2, 0")):
+        bad = bytearray(blob)
+        struct.pack_into(fmt, bad, offset, value)
+        r = raw("servovalve_first_order")
+        assert status_of(r.slave.deserializeFMUState, bytes(bad)) == 3
+        assert re.search(why, r.messages[-1]), r.messages
+    small = (fmi3Byte * (len(blob) - 1))()
+    assert status_of(c.slave.fmi3SerializeFMUState, c.slave.component, state,
+                     ctypes.cast(small, ctypes.POINTER(fmi3Byte)), len(blob) - 1) == 3
+    assert f"buffer of {len(blob) - 1} bytes, the state needs {len(blob)}" in c.messages[-1]
+    n = raw("servovalve_first_order")
+    assert status_of(n.slave.fmi3SetFMUState, n.slave.component, fmi3FMUState()) == 3
+    assert "fmi3SetFMUState: FMUState is a null pointer" in n.messages[-1]
+    foreign = (ctypes.c_char * len(blob))(*b"x" * len(blob))
+    g = raw("servovalve_first_order")
+    handle = fmi3FMUState(ctypes.addressof(foreign))
+    assert status_of(g.slave.fmi3GetFMUState, g.slave.component, ctypes.byref(handle)) == 3
+    assert "not an FMU state of a hyq-cosim FMU" in g.messages[-1]
+    assert bytes(foreign) == b"x" * len(blob)                        # never written
+    size = raw("servovalve_first_order")
+    assert status_of(size.slave.fmi3SerializedFMUStateSize, size.slave.component, fmi3FMUState(),
+                     ctypes.byref(ctypes.c_size_t())) == 3
+    c.slave.freeFMUState(state)
+
+
+UNSUPPORTED = ["fmi3GetNumberOfVariableDependencies", "fmi3GetVariableDependencies", "fmi3GetDirectionalDerivative",
+               "fmi3GetAdjointDerivative", "fmi3EnterConfigurationMode", "fmi3ExitConfigurationMode",
+               "fmi3GetIntervalDecimal", "fmi3GetIntervalFraction", "fmi3GetShiftDecimal", "fmi3GetShiftFraction",
+               "fmi3SetIntervalDecimal", "fmi3SetIntervalFraction", "fmi3SetShiftDecimal", "fmi3SetShiftFraction",
+               "fmi3EvaluateDiscreteStates", "fmi3UpdateDiscreteStates", "fmi3EnterContinuousTimeMode",
+               "fmi3CompletedIntegratorStep", "fmi3SetTime", "fmi3SetContinuousStates",
+               "fmi3GetContinuousStateDerivatives", "fmi3GetEventIndicators", "fmi3GetContinuousStates",
+               "fmi3GetNominalsOfContinuousStates", "fmi3GetNumberOfEventIndicators", "fmi3GetNumberOfContinuousStates",
+               "fmi3EnterStepMode", "fmi3GetOutputDerivatives", "fmi3ActivateModelPartition"]
+TYPED = ["Float32", "Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64", "Boolean", "String",
+         "Binary", "Clock"]
+
+
+def test_every_function_the_fmu_does_not_implement_returns_error_and_says_why(raw):
+    """Model Exchange, clocks, dependencies, derivatives, configuration: each such function returns
+    fmi3Error and logs "<function> is not supported: <why>"; getters and setters of the types the FMUs
+    lack do the same for one variable (and accept none). Arguments are null: none is read."""
+    import ctypes
+    r = raw("servovalve_ideal")
+    r.to_step_mode()
+    dll = ctypes.CDLL(str(Path(r.dir) / "binaries" / "x86_64-linux" / "servovalve_ideal.so"))  # no argtypes
+    for name in UNSUPPORTED:
+        f = getattr(dll, name)
+        assert f(ctypes_instance(r), *[None] * 9) == 3, name
+        assert f"{name} is not supported: " in r.messages[-1], (name, r.messages[-1])
+    for kind in TYPED:
+        for verb in ("Get", "Set"):
+            name = f"fmi3{verb}{kind}"
+            empty = raw("servovalve_ideal")
+            empty.to_step_mode()
+            f = getattr(dll, name)
+            assert f(ctypes_instance(empty), None, 0, None, None, 0) == 0, name      # no variables: fine
+            assert f(ctypes_instance(empty), None, 1, None, None, 1) == 3, name
+            assert f"{name} is not supported: " in empty.messages[-1], (name, empty.messages[-1])
+            empty.close()
+
+
+def ctypes_instance(r):
+    import ctypes
+    return ctypes.c_void_p(r.slave.component)
+
+
 # ---- model description -------------------------------------------------------------------------
 
 @pytest.mark.parametrize("name", model_names())
