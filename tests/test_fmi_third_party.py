@@ -2,6 +2,7 @@
 example set, the FMU's own messages in errors, port-map checks by type and unit, chain limits, context
 managers and the per-process FMU cache."""
 import math
+import re
 import zipfile
 from pathlib import Path
 
@@ -259,6 +260,105 @@ def test_a_scale_that_contradicts_a_declared_unit_stops_the_set(tmp_path):
                             '[group.joint_controller]\nfmu = "joint_controller"\n'
                             '[group.ideal_actuator]\nfmu = "actuator_ideal_torque"\nport_map = "half.toml"\n')
         ActuatorSet(set_file, HYQ_JOINTS)
+
+
+# ---- loading refuses what the chain cannot run, before any instance ------------------------------
+
+def md_only_fmu(tmp_path, name: str, model_description: str) -> Path:
+    path = tmp_path / f"{name}.fmu"
+    with zipfile.ZipFile(path, "w") as z:
+        z.writestr("modelDescription.xml", model_description)
+    return path
+
+
+ONE_VARIABLE = ('<ModelVariables><ScalarVariable name="x" valueReference="0" causality="output" '
+                'variability="continuous"><Real/></ScalarVariable></ModelVariables>')
+
+
+def test_loading_refuses_a_missing_fmu_an_invalid_description_model_exchange_only_and_fmi1(tmp_path):
+    """Each refusal names the file and what is wrong (and what is supported), for LoadedFMU and load_fmu."""
+    missing = tmp_path / "nowhere.fmu"
+    for load in (LoadedFMU, load_fmu):
+        with pytest.raises(FMUError, match=r"FMU .*nowhere\.fmu does not exist"):
+            load(missing)
+    broken = md_only_fmu(tmp_path, "broken", '<fmiModelDescription fmiVersion="2.0"><oops')
+    with pytest.raises(FMUError, match=r"broken\.fmu: invalid model description: .*oops"):
+        LoadedFMU(broken)
+    me_only = md_only_fmu(tmp_path, "me_only", '<?xml version="1.0" encoding="UTF-8"?><fmiModelDescription '
+                          'fmiVersion="2.0" modelName="me" guid="{00000000-0000-0000-0000-000000000000}">'
+                          f'<ModelExchange modelIdentifier="me"/>{ONE_VARIABLE}<ModelStructure><Outputs>'
+                          '<Unknown index="1"/></Outputs></ModelStructure></fmiModelDescription>')
+    with pytest.raises(FMUError, match=r"me_only\.fmu has no Co-Simulation interface \(only Co-Simulation FMUs"):
+        LoadedFMU(me_only)
+    fmi1 = md_only_fmu(tmp_path, "old", '<?xml version="1.0" encoding="UTF-8"?><fmiModelDescription fmiVersion="1.0" '
+                       'modelName="old" modelIdentifier="old" guid="{00000000-0000-0000-0000-000000000000}" '
+                       'numberOfContinuousStates="0" numberOfEventIndicators="0"><ModelVariables/><Implementation>'
+                       '<CoSimulation_StandAlone><Capabilities/></CoSimulation_StandAlone></Implementation>'
+                       '</fmiModelDescription>')
+    with pytest.raises(FMUError, match=r"old\.fmu: FMI 1\.0 is not supported \(use 2\.0 or 3\.0\)"):
+        LoadedFMU(fmi1)
+
+
+def test_port_maps_missing_invalid_or_with_unknown_tables_are_refused(tmp_path):
+    with pytest.raises(ContractError, match=r"port map .*absent\.toml: file not found"):
+        PortMap.load(tmp_path / "absent.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[ports\nu = 'cmd'\n")
+    with pytest.raises(ContractError, match=r"port map .*bad\.toml: not valid TOML"):
+        PortMap.load(bad)
+    extra = tmp_path / "extra.toml"
+    extra.write_text("[ports]\nu = 'cmd'\n[units]\nu = 'mA'\n")
+    with pytest.raises(ContractError, match=r"unknown table\(s\) \['units'\]; allowed: ports, scale, parameters"):
+        PortMap.load(extra)
+    ok = tmp_path / "ok.toml"
+    ok.write_text("[ports]\nu = 'cmd'\n[scale]\nu = 10.0\n[parameters]\nT = 0.001\n")
+    pm = PortMap.load(ok)
+    assert (pm.name("u"), pm.name("xv"), pm.scale, pm.parameters) == ("cmd", "xv", {"u": 10.0}, {"T": 0.001})
+
+
+def test_a_unit_with_an_offset_is_refused(tmp_path):
+    """value_SI = factor * value + offset cannot be a pure scale: such a unit (like degC) is refused."""
+    shifted = '<Unit name="Nm_shifted"><BaseUnit kg="1" m="2" s="-2" offset="5"/></Unit>'
+    problems = check_role(ideal(tmp_path, "Nm_shifted", "Nm_shifted", units=shifted), "ideal_actuator", 1)
+    assert any("unit 'Nm_shifted' with an offset (5)" in p for p in problems), problems
+
+
+def ncm_ideal_torque(tmp_path) -> Path:
+    """The built actuator_ideal_torque with its torque ports declared in N.cm (factor 0.01): the binary is
+    the same, so the FMU now computes in N.cm and the chain has to convert at both ports."""
+    src = build_fmu("actuator_ideal_torque", 12)
+    out = tmp_path / "ideal_ncm.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(out, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                md = data.decode()
+                md = md.replace("<UnitDefinitions>", '<UnitDefinitions>\n    <Unit name="N.cm"><BaseUnit kg="1" m="2" '
+                                's="-2" factor="0.01"/></Unit>', 1)
+                for port in ("tau_ref", "tau"):
+                    md, n = re.subn(rf'(name="{port}" [^>]*?)unit="N.m"', r'\1unit="N.cm"', md)
+                    assert n == 1, port
+                data = md.encode()
+            zout.writestr(item, data)
+    return out
+
+
+def test_the_chain_converts_port_units_by_their_factor_in_both_directions(tmp_path):
+    """Torques through an ideal actuator whose ports are in N.cm: a command of c N.m reaches the FMU as
+    100 c (its saturation tau_max = 150 is in the FMU's numbers, so 1.5 N.m), and its output comes back
+    times 0.01. Catches a factor applied in one direction only, inverted, or not at all."""
+    fmu = ncm_ideal_torque(tmp_path)
+    with LoadedFMU(fmu) as f:
+        assert port_scales(f, "ideal_actuator") == {"tau_ref": 0.01, "tau": 0.01}
+    set_file = tmp_path / "ncm.toml"
+    set_file.write_text('[[group]]\nname = "all"\njoints = ["haa", "hfe", "kfe"]\n'
+                        '[group.joint_controller]\nfmu = "joint_controller"\n'
+                        '[group.ideal_actuator]\nfmu = "ideal_ncm.fmu"\nparameters = { tau_max = 150.0, lag = 0.0 }\n')
+    commanded = np.array([0.3, -0.7, 1.2, 1.49, -1.2, 0.05, 2.0, -3.0, 0.0, 1.0, -1.0, 10.0])
+    with ActuatorSet(set_file, HYQ_JOINTS) as s:
+        s.set_setpoints(HOME, Z, commanded, Z, Z)          # feed-forward only: tau_ref = tau_ff
+        tau = s.step(HOME, Z).copy()
+    np.testing.assert_allclose(tau, np.clip(commanded, -1.5, 1.5), rtol=1e-12, atol=1e-15)
 
 
 # ---- the native chain's limits -------------------------------------------------------------------
