@@ -267,6 +267,27 @@ def test_infinite_dt_sub_is_refused(raw):
     assert r.set("dt_sub", math.inf) == 3
 
 
+@pytest.mark.parametrize("dt_sub", [0.0, -1e-5])
+def test_a_substep_that_is_not_positive_is_refused_at_the_step(raw, dt_sub):
+    """dt_sub <= 0 is a finite value (so fmi3SetFloat64 takes it), but no step can be cut into such
+    substeps: leaving Initialization Mode refuses it and says why, before any step could loop or divide
+    by zero."""
+    r = raw("cylinder_hydraulic")
+    assert r.set("dt_sub", dt_sub) == 0
+    r.slave.enterInitializationMode(startTime=0.0)
+    assert status_of(r.slave.exitInitializationMode) == 3
+    assert any("dt_sub must be > 0" in m for m in r.messages), r.messages
+
+
+def test_the_fmu_reports_fmi_version_3():
+    import ctypes
+    md, unzip = _loaded()
+    dll = ctypes.CDLL(str(Path(unzip) / "binaries" / "x86_64-linux" / f"{md.coSimulation.modelIdentifier}.so"))
+    dll.fmi3GetVersion.restype = ctypes.c_char_p
+    assert dll.fmi3GetVersion() == b"3.0"
+    shutil.rmtree(unzip, ignore_errors=True)
+
+
 def test_do_step_at_a_time_other_than_the_fmus_own_is_refused(raw):
     r = raw("servovalve_first_order")
     r.to_step_mode()
