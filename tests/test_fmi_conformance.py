@@ -277,6 +277,11 @@ def test_a_substep_that_is_not_positive_is_refused_at_the_step(raw, dt_sub):
     r.slave.enterInitializationMode(startTime=0.0)
     assert status_of(r.slave.exitInitializationMode) == 3
     assert any("dt_sub must be > 0" in m for m in r.messages), r.messages
+    g = raw("cylinder_hydraulic")                     # a get in Initialization Mode computes them: refused too
+    assert g.set("dt_sub", dt_sub) == 0
+    g.slave.enterInitializationMode(startTime=0.0)
+    assert status_of(g.slave.getFloat64, [g.vr["p_A"]], nValues=1) == 3
+    assert "fmi3GetFloat64: the initial values cannot be computed" in g.messages[-1], g.messages
 
 
 def test_the_fmu_reports_fmi_version_3():
