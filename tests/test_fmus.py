@@ -231,3 +231,22 @@ def test_the_command_line_lists_builds_and_validates_every_model_folder(capsys):
     assert out.startswith("built controller_rcf") and out.strip().endswith("controller_rcf.fmu"), out
     assert main(["build", "no_such_model"]) == 2
     assert "unknown model(s) ['no_such_model']; available: actuator_ideal_torque, controller_rcf" in capsys.readouterr().err
+
+
+def test_a_generated_model_whose_builder_cannot_be_loaded_is_a_clear_build_error(monkeypatch):
+    """The builder named in variables.toml is imported on request only; a missing one names itself and
+    what to install, and a model without one says what to add."""
+    import fmus.registry as registry
+    from fmus.registry import build_generated_fmu
+    real = registry._read_toml
+    spec = real(registry.ROOT / "controller_rcf" / "variables.toml")
+    for builder, why in (("no_such_package.codegen:build", r"built by no_such_package\.codegen:build, which cannot "
+                                                           r"be loaded .*install the package"),
+                         (None, r"names no builder = \"module:function\"")):
+        model = {k: v for k, v in spec["model"].items() if k != "builder"} | ({"builder": builder} if builder else {})
+        monkeypatch.setattr(registry, "_read_toml", lambda path: {**spec, "model": model})
+        with pytest.raises(BuildError, match=why):
+            build_generated_fmu("controller_rcf")
+    monkeypatch.setattr(registry, "_read_toml", real)
+    with pytest.raises(KeyError, match="no FMU model 'nothing'"):
+        build_generated_fmu("nothing")
