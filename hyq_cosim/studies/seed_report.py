@@ -20,8 +20,8 @@ from controllers.rcf import LEARNING_VARIABLES
 from hyq_cosim.figures.canvas import save_figure, subplots
 from hyq_cosim.studies import paper
 from hyq_cosim.studies.gsn import gsn_of
-from hyq_cosim.studies.seed import (ALL_GROUPS, FULL_CYCLE_GROUP, STUDIES, Budget, StudyResult,
-                                    full_cycle_keys, learn_key)
+from hyq_cosim.studies.seed_plan import (ALL_GROUPS, FULL_CYCLE_GROUP, STUDIES, Budget, StudyResult,
+                                         _terrain_seeds, full_cycle_keys, gsn_evaluation, learn_key)
 
 GAIT = ("step_frequency", "step_height", "step_length", "duty_factor")
 UNITS = {v.name: v.unit for v in LEARNING_VARIABLES}
@@ -459,7 +459,6 @@ def section_repeats(r: Report, rec: dict, b: Budget, figdir: Path, timing: dict)
 
 # ---- GSN ------------------------------------------------------------------------------------------
 def section_gsn(r: Report, rec: dict, b: Budget, figdir: Path, timing: dict) -> tuple[dict, list[Path]]:
-    from hyq_cosim.studies.seed import _terrain_seeds, gsn_evaluation
     r.add("## Gait Sensitivity Norm (Hobbelen & Wisse 2007)", "",
           "A push of 0.2 v* along the heading at the left-front foot's planned touch-down, 2 cycles after the "
           f"acceleration phase; gait indicators (speed, stride time, stride length) over {b.gsn_cycles_after} "
@@ -575,7 +574,6 @@ def section_table3(r: Report, rec: dict, b: Budget, figdir: Path, timing: dict) 
 
 # ---- transfer -------------------------------------------------------------------------------------
 def section_transfer(r: Report, rec: dict, b: Budget, figdir: Path, timing: dict) -> tuple[dict, list[Path]]:
-    from hyq_cosim.studies.seed import _terrain_seeds
     r.add("## Transfer: every learned policy on every scenario (beyond the seed)", "",
           "Rows: the policy (baseline: each column's own hand-tuned values; else learned on that scenario); "
           "columns: where it runs. Mean over the evaluation terrains; ✗ = a fall or damage.", "")
