@@ -31,6 +31,11 @@ def _rot_axis(axis, angle):
         ca.horzcat(z * x * C - y * s, z * y * C + x * s, c + z * z * C))
 
 
+# how far inside the workspace boundary (full stretch, full fold) the IK's targets are kept [m]; the blend
+# towards that shell starts one more margin inside
+REACH_MARGIN = 1e-3
+
+
 @dataclass
 class LegKinematics:
     """Symbolic kinematics and dynamics of one leg, plus its identified analytic IK geometry."""
@@ -63,13 +68,36 @@ class LegKinematics:
         q0 = beta / self.haa_sign
         # in the plane: the HFE is `offset` below the HAA axis; foot at (x, -r) relative to HAA
         x, z = d[0], -r + self.offset
-        c2 = (x ** 2 + z ** 2 - self.l1 ** 2 - self.l2 ** 2) / (2 * self.l1 * self.l2)
-        c2 = lib.fmin(lib.fmax(c2, -1.0), 1.0) if lib is ca else np.clip(c2, -1.0, 1.0)
+        c2 = self._knee_cosine(lib, x, z)
         a2 = self.knee * lib.arccos(c2)               # relative knee angle in the planar convention
         # planar: foot = l1 u(a1) + l2 u(a1 + a2), u(a) = (-sin a, -cos a)
         a1 = lib.arctan2(-x, -z) - lib.arctan2(self.l2 * lib.sin(a2), self.l1 + self.l2 * lib.cos(a2))
         q1, q2 = a1 / self.hfe_sign, a2 / self.kfe_sign
         return (ca.vertcat(q0, q1, q2) if lib is ca else np.array([q0, q1, q2]))
+
+
+    def _knee_cosine(self, lib, x, z):
+        """cos of the knee angle for the foot at (x, z) from the HFE in the leg plane, by the law of cosines.
+
+        A target beyond the workspace shell (|l1 - l2| <= distance <= l1 + l2), or within ``REACH_MARGIN``
+        of it, is first moved along its ray towards a shell ``REACH_MARGIN`` inside the boundary, smoothly
+        (C2: tanh about the start of the blend), so the cosine never reaches +-1, where arccos' derivative
+        is infinite and the clipped cosine's time derivative was 0 * inf = NaN. A target deeper inside
+        takes the plain formula, so its angles and their derivatives are exactly those of the unblended IK.
+        """
+        l1, l2 = self.l1, self.l2
+        squared = x ** 2 + z ** 2
+        plain = (squared - l1 ** 2 - l2 ** 2) / (2 * l1 * l2)
+        distance = lib.sqrt(squared)
+        m = REACH_MARGIN
+        outer_start, inner_start = l1 + l2 - 2 * m, abs(l1 - l2) + 2 * m    # where the blends begin
+        # on the far side of each start, the distance approaches the start -+ m (never the boundary)
+        blended = lib.tanh((distance - outer_start) / m) * m + outer_start
+        blended_inner = lib.tanh((distance - inner_start) / m) * m + inner_start
+        soft = (blended ** 2 - l1 ** 2 - l2 ** 2) / (2 * l1 * l2)
+        soft_inner = (blended_inner ** 2 - l1 ** 2 - l2 ** 2) / (2 * l1 * l2)
+        where = ca.if_else if lib is ca else np.where
+        return where(distance > outer_start, soft, where(distance < inner_start, soft_inner, plain))
 
 
 def _chain(leg, q, qd=None, qdd=None, g=None, f_foot=None):
