@@ -1,9 +1,12 @@
-"""The cluster recipe of docs/cluster.md, on this machine: a scheduler and workers started with Dask's own
-command-line tools as separate processes (as they would be on other machines, here on 127.0.0.1), a
-learning run submitted with scheduler=ADDRESS, the same result as the local run, nothing left running."""
+"""The cluster recipe of docs/cluster.md, on this machine: credentials from ``python -m hyq_cosim.cluster
+certs``, a scheduler and a worker started with Dask's own command-line tools as separate processes (as they
+would be on other machines, here on 127.0.0.1) with ``DASK_CONFIG`` pointing at the credentials, a
+learning run submitted with scheduler=tls://..., the same result as the local run; a client without the
+credentials cannot submit anything; nothing is left running."""
+import json
 import os
 import shutil
-import signal
+import ssl
 import subprocess
 import sys
 import time
@@ -14,46 +17,145 @@ import pytest
 import hyq_cosim
 
 pytest.importorskip("distributed")
+pytest.importorskip("cryptography")
+psutil = pytest.importorskip("psutil")
+
+import dask.config  # noqa: E402
+from distributed import Client  # noqa: E402
+from distributed.security import Security  # noqa: E402
+
+from hyq_cosim.tuning.cluster import CA_FILE, CERT_FILE, KEY_FILE, security, tls_config  # noqa: E402
 
 
-@pytest.fixture
-def cluster(tmp_path):
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}     # workers import what this process does
-    scheduler_file = tmp_path / "scheduler.json"
+def _dask_command() -> str:
+    return shutil.which("dask", path=str(Path(sys.executable).parent)) or "dask"
+
+
+def _wait_for(condition, what: str, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} within {timeout:g} s")
+        time.sleep(0.2)
+
+
+@pytest.fixture(scope="module")
+def credentials(tmp_path_factory):
+    """The documented way: the command writes the directory DASK_CONFIG points at."""
+    d = tmp_path_factory.mktemp("cluster-credentials")
+    done = subprocess.run([sys.executable, "-m", "hyq_cosim.cluster", "certs", str(d), "--host", "127.0.0.1"],
+                          env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert (d / KEY_FILE).stat().st_mode & 0o077 == 0, "the private key is readable by others"
+    return d
+
+
+@pytest.fixture(scope="module")
+def cluster(credentials, tmp_path_factory):
+    """``dask scheduler`` and one ``dask worker`` (nanny and worker process) with DASK_CONFIG set, as
+    the recipe has it; yields the scheduler's tls:// address. Every process of the tree, the nanny's
+    worker included, is gone afterwards."""
+    tmp = tmp_path_factory.mktemp("cluster")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path), "DASK_CONFIG": str(credentials)}
+    scheduler_file = tmp / "scheduler.json"
+    dask = _dask_command()
     procs = []
     try:
-        dask = shutil.which("dask", path=str(Path(sys.executable).parent)) or "dask"
-        procs.append(subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
-                                       "--no-dashboard", "--scheduler-file", str(scheduler_file)],
+        procs.append(subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+                                       "--scheduler-file", str(scheduler_file)],
                                       env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        deadline = time.time() + 60
-        while not scheduler_file.exists() and time.time() < deadline:
-            time.sleep(0.2)
-        assert scheduler_file.exists(), "the scheduler did not start"
-        import json
+        _wait_for(lambda: scheduler_file.exists() or procs[0].poll() is not None, "the scheduler wrote its file")
+        assert procs[0].poll() is None, "the scheduler exited"
         address = json.loads(scheduler_file.read_text())["address"]
-        for k in range(2):      # one single-threaded worker per "machine"
-            procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard",
-                                           "--local-directory", str(tmp_path / f"w{k}")],
-                                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        from distributed import Client
-        with Client(address) as client:
-            client.wait_for_workers(2, timeout=60)
+        assert address.startswith("tls://127.0.0.1:"), address
+        procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard", "--host",
+                                       "127.0.0.1", "--local-directory", str(tmp / "w0")],
+                                      env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        with Client(address, security=security(credentials), timeout=120) as client:
+            client.wait_for_workers(1, timeout=120)
         yield address
     finally:
-        for p in reversed(procs):
-            p.send_signal(signal.SIGTERM)
+        tree = []
         for p in procs:
             try:
-                p.wait(timeout=30)
+                tree += [p.pid] + [c.pid for c in psutil.Process(p.pid).children(recursive=True)]
+            except psutil.NoSuchProcess:
+                pass
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=60)
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+        _wait_for(lambda: not [pid for pid in tree if psutil.pid_exists(pid)
+                               and psutil.Process(pid).status() != psutil.STATUS_ZOMBIE],
+                  "every scheduler and worker process ended", timeout=60)
 
 
-def test_learning_on_a_cluster_of_separate_worker_processes_matches_the_local_run(cluster, tmp_path):
+def _write_marker(path):
+    """What an intruder submits: proof that it ran on a worker."""
+    Path(path).write_text("ran")
+    return "ran"
+
+
+def _other_authority(tmp_path):
+    """Credentials of another cluster (a self-made CA and member): signed, but not by this cluster."""
+    other = tmp_path / "other"
+    subprocess.run([sys.executable, "-m", "hyq_cosim.cluster", "certs", str(other)], check=True, timeout=300,
+                   env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}, capture_output=True)
+    return other
+
+
+def test_only_a_client_with_the_cluster_credentials_can_submit_work(cluster, credentials, tmp_path):
+    """A scheduler started the documented way refuses (at the TLS handshake) every client without the
+    member certificate: plain tcp:// to its port, TLS trusting the cluster's public CA but presenting no
+    certificate, and a certificate from another authority. Catches a recipe that listens on tcp://, or TLS
+    without client authentication (then anyone who has ca.pem is in)."""
+    marker = tmp_path / "intruder-ran"
+    with Client(cluster, security=security(credentials), timeout=120) as client:      # the cluster's own
+        assert client.submit(_write_marker, str(tmp_path / "member-ran"), pure=False).result(timeout=120) == "ran"
+    assert (tmp_path / "member-ran").read_text() == "ran"
+
+    host, port = cluster.removeprefix("tls://").rsplit(":", 1)
+    with dask.config.set({"distributed.comm.timeouts.connect": "5s"}):
+        # plain TCP to the TLS port
+        with pytest.raises((OSError, TimeoutError)):
+            with Client(f"tcp://{host}:{port}", timeout=10) as client:
+                client.submit(_write_marker, str(marker), pure=False).result(timeout=30)
+        # TLS that trusts the cluster's CA but presents another authority's certificate
+        other = _other_authority(tmp_path)
+        intruder = Security(tls_ca_file=str(credentials / CA_FILE), tls_client_cert=str(other / CERT_FILE),
+                            tls_client_key=str(other / KEY_FILE), require_encryption=True)
+        with pytest.raises((OSError, TimeoutError)):
+            with Client(cluster, security=intruder, timeout=10) as client:
+                client.submit(_write_marker, str(marker), pure=False).result(timeout=30)
+    # TLS trusting the cluster's CA, no client certificate at all: the server ends the handshake
+    context = ssl.create_default_context(cafile=str(credentials / CA_FILE))
+    context.check_hostname = False
+    import socket
+    with socket.create_connection((host, int(port)), timeout=30) as raw:
+        with pytest.raises((ssl.SSLError, ConnectionError)):
+            with context.wrap_socket(raw) as tls:
+                tls.sendall(b"\0" * 64)     # TLS 1.3: the server's refusal arrives on the first read
+                if not tls.recv(1):
+                    raise ConnectionError("closed by the scheduler")
+    assert not marker.exists(), "a client without the credentials ran code on a worker"
+
+
+def test_a_tls_scheduler_without_credentials_is_a_clear_error_before_connecting(tmp_path):
+    """Without DASK_CONFIG, tls:// would fail deep in Dask's TLS code; the runner says what to do."""
+    from hyq_cosim.tuning.runner import RolloutRunner
+    with pytest.raises(ValueError, match="credentials.*hyq_cosim.cluster certs"):
+        RolloutRunner(_write_marker, scheduler="tls://127.0.0.1:1")
+
+
+def test_learning_on_a_cluster_of_separate_worker_processes_matches_the_local_run(cluster, credentials, tmp_path):
     kw = dict(groups=["gait"], max_rollouts=6, rollout_duration=2.5, seed=3, progress=False)
-    remote = hyq_cosim.learn("flat-0.5", scheduler=cluster, out=tmp_path / "remote", **kw)
+    with dask.config.set(tls_config(credentials)):          # what DASK_CONFIG gives the submitting process
+        remote = hyq_cosim.learn("flat-0.5", scheduler=cluster, out=tmp_path / "remote", **kw)
     local = hyq_cosim.learn("flat-0.5", workers=1, out=tmp_path / "local", **kw)
     assert remote.summary["learned_params"] == local.summary["learned_params"]
     assert remote.summary["rollouts"] == local.summary["rollouts"]

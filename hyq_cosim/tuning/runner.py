@@ -44,6 +44,8 @@ class RolloutRunner:
             except ImportError:
                 raise ValueError("scheduler: rollouts on a Dask cluster need dask.distributed: "
                                  "pip install 'hyq-cosim[cluster]'") from None
+            from hyq_cosim.tuning.cluster import check_scheduler_address
+            check_scheduler_address(scheduler)      # tls:// without credentials: a clear error
             self._client = Client(scheduler)
             log.info("rollouts on the Dask cluster at %s", scheduler)
 
