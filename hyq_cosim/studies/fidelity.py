@@ -455,10 +455,28 @@ def _fmt(x, scale: float = 1.0, digits: int = 3) -> str:
     return f"{x * scale:.{digits}g}" if abs(x * scale) < 1e4 else f"{x * scale:.4g}"
 
 
+# a relative difference below this rounds to "±0.0 %" in the report: it is no difference
+ROUNDS_TO_ZERO = 5e-4
+
+
+def lower_of(a: float, b: float, names: tuple[str, str], stderr_a: float | None = None,
+             stderr_b: float | None = None) -> str | None:
+    """The name of the clearly lower value, or None for no difference: one that rounds to 0.0 % of the
+    larger, or lies within two standard errors of the difference (where the values have them)."""
+    diff = a - b
+    tolerance = ROUNDS_TO_ZERO * max(abs(a), abs(b))
+    errors = [x for x in (stderr_a, stderr_b) if isinstance(x, (int, float)) and math.isfinite(x)]
+    if errors:
+        tolerance = max(tolerance, 2 * math.sqrt(sum(x * x for x in errors)))
+    if abs(diff) <= tolerance:
+        return None
+    return names[0] if diff < 0 else names[1]
+
+
 def _pct(x) -> str:
     if x is None or not math.isfinite(x):
         return "–"
-    return "±0.0 %" if abs(x) < 5e-4 else f"{100 * x:+.1f} %"
+    return "±0.0 %" if abs(x) < ROUNDS_TO_ZERO else f"{100 * x:+.1f} %"
 
 
 def write_report(result: FidelityResult) -> list[Path]:
@@ -595,15 +613,22 @@ def _energy_section(e: dict) -> list[str]:
                      f"{_fmt(lr.get('wall_s'), 1, 4)} |")
     m, h = e["mechanical"]["evaluation"], e["hydraulic-rescaled"]["evaluation"]
     if all(isinstance(x.get(k), (int, float)) for x in (m, h) for k in ("cot_mech", "cot_hydraulic")):
-        def lower(key):
-            return None if m[key] == h[key] else ("mechanical" if m[key] < h[key] else "hydraulic (rescaled)")
-        better_mech, better_hyd = lower("cot_mech"), lower("cot_hydraulic")
-        lines += ["", f"Of the two comparable learnings (mechanical, and hydraulic with w_e rescaled): lower "
-                  f"mechanical CoT with the gait learned on {better_mech or 'either'} energy, lower hydraulic CoT "
-                  f"with the gait learned on {better_hyd or 'either'} energy."
+        names = ("mechanical", "hydraulic (rescaled)")
+        better_mech = lower_of(m["cot_mech"], h["cot_mech"], names, m.get("cot_mech_stderr"), h.get("cot_mech_stderr"))
+        better_hyd = lower_of(m["cot_hydraulic"], h["cot_hydraulic"], names, m.get("cot_hydraulic_stderr"),
+                              h.get("cot_hydraulic_stderr"))
+
+        def phrase(quantity, better, a, b):
+            if better is None:
+                return f"no difference in {quantity} CoT ({_fmt(a)} and {_fmt(b)})"
+            return f"lower {quantity} CoT with the gait learned on {better} energy ({_fmt(a)} against {_fmt(b)})"
+        lines += ["", "Of the two comparable learnings (mechanical, and hydraulic with w_e rescaled): "
+                  + phrase("mechanical", better_mech, m["cot_mech"], h["cot_mech"]) + "; "
+                  + phrase("hydraulic", better_hyd, m["cot_hydraulic"], h["cot_hydraulic"]) + "."
                   + (" The mechanically efficient gait is not the hydraulically efficient one here."
                      if better_mech and better_hyd and better_mech != better_hyd else
-                     " One gait is at least as good on both here: within this budget the two costs do not "
+                     " Within this budget the two costs lead to gaits of the same CoTs." if not (better_mech or better_hyd)
+                     else " One gait is at least as good on both here: within this budget the two costs do not "
                      "pull the gait apart.")]
     lines += ["", "![energy](energy.png)", ""]
     return lines
