@@ -4,7 +4,7 @@ Example::
 
     python -m hyq_cosim.fidelity --out runs/fidelity                       # baseline gait, 5 s runs, 40-rollout learnings
     python -m hyq_cosim.fidelity --gait learn --no-transfer --out runs/f2  # a gait learned on the spot, ladder only
-    python -m hyq_cosim.fidelity --quick --out /tmp/fid                    # a smoke run: tiny durations and budgets
+    python -m hyq_cosim.fidelity --quick                                   # a smoke run into runs/fidelity-quick
 
 A thin wrapper over :func:`hyq_cosim.studies.fidelity.run_fidelity`: the ladder of actuator sets
 (``hyq_cosim/studies/fidelity_ladder.toml``), the transfer matrix (learn on A, evaluate on B) and the
@@ -42,11 +42,15 @@ def parse_args(argv):
                     "2 LH, 3 RH (default 0)")
     ap.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
     ap.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
-    ap.add_argument("--out", default="runs/fidelity", help="output directory (default runs/fidelity)")
+    ap.add_argument("--out", default=None, help="output directory (default runs/fidelity, with --quick "
+                    "runs/fidelity-quick: a smoke run never mixes its jobs into the full study's directory)")
     ap.add_argument("--quick", action="store_true", help="smoke run: %s" % ", ".join(f"{k} {v}" for k, v in QUICK.items()))
     ap.add_argument("--quiet", action="store_true", help="no progress bars")
     ap.add_argument("--verbose", action="store_true", help="log what runs")
-    return ap.parse_args(argv)
+    args = ap.parse_args(argv)
+    if args.out is None:
+        args.out = "runs/fidelity-quick" if args.quick else "runs/fidelity"
+    return args
 
 
 def main(argv=None) -> int:

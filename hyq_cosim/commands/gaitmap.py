@@ -63,8 +63,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
 
     def progress(done, total, c):
-        print(f"[{done}/{total}] D {c.duty_factor:.2f} f {c.step_frequency:.2f} Hz: {c.status} "
-              f"{'+'.join(c.failures) or 'ok'} CoT {c.cot_mech:.3f} v {c.mean_speed_mps:.3f}", flush=True)
+        print(f"[{done}/{total}] {gm.describe_cell(c)}", flush=True)
 
     t0 = time.perf_counter()
     try:

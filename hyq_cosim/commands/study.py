@@ -15,6 +15,7 @@ uninterrupted study would have had.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from hyq_cosim.commands._common import EXIT_INTERRUPTED, EXIT_OK, error, setup_logging, sigterm_as_interrupt
@@ -35,11 +36,25 @@ def parse_args(argv):
     return ap.parse_args(argv)
 
 
-def _print_estimate(name: str, quick: bool, workers: int | None) -> None:
-    e = seed.estimate_study(name, quick=quick, workers=workers)
-    print(f"study {name}{' (quick)' if quick else ''}: {e['learnings']} learnings and {e['evaluations']} evaluations, "
-          f"at most {e['sim_seconds'] / 3600:.2f} h simulated; at the measured real-time factor "
-          f"{e['realtime_factor']:.2f} on {e['workers']} workers about {e['wall_s'] / 60:.0f} min or less "
+def wall_time_words(seconds: float) -> str:
+    """An upper bound of a wall time in words: "under a minute", "at most 12 min", "at most 2.5 h"."""
+    if seconds < 60:
+        return "under a minute"
+    if seconds < 5400:
+        return f"at most {math.ceil(seconds / 60):.0f} min"
+    return f"at most {math.ceil(seconds / 360) / 10:.1f} h"
+
+
+def _print_estimate(name: str, quick: bool, workers: int | None, out: str | None = None) -> None:
+    where = seed.study_dir(name, quick, out)
+    e = seed.estimate_study(name, quick=quick, workers=workers, out=where)
+    head = f"study {name}{' (quick)' if quick else ''}: {e['learnings']} learnings and {e['evaluations']} evaluations"
+    if e["remaining_jobs"] == 0:
+        print(f"{head}, all recorded in {where}: nothing left to run (the report is rebuilt)", file=sys.stderr)
+        return
+    left = "" if e["remaining_jobs"] == e["jobs"] else f", {e['remaining_jobs']} of them still to run"
+    print(f"{head}{left}: at most {e['sim_seconds'] / 3600:.2f} h simulated; at the measured real-time factor "
+          f"{e['realtime_factor']:.2f} on {e['workers']} workers {wall_time_words(e['wall_s'])} "
           "(learnings that converge stop early)", file=sys.stderr)
 
 
@@ -60,7 +75,7 @@ def main(argv=None) -> int:
                                            progress=progress)
             else:
                 seed.check_name(args.name)
-                _print_estimate(args.name, args.quick, args.workers)
+                _print_estimate(args.name, args.quick, args.workers, args.out)
                 result = seed.run_study(args.name, out=args.out, workers=args.workers, scheduler=args.scheduler,
                                         quick=args.quick, progress=progress)
         except ValueError as exc:

@@ -171,9 +171,26 @@ def run_gait_map(spec: GaitMapSpec, workers: int = 2, progress=None) -> list[Cel
     return cells
 
 
+FAILURE_WORDS = {"fall": "fell", "joint_limit": "a joint past its range", "damage": "damage", "error": "did not run",
+                 "speed": f"speed error over {100 * SPEED_TOLERANCE:.0f} %"}
+
+
+def describe_cell(c: Cell) -> str:
+    """One line for a finished cell: which cell, its run's status, its failures with their cause, its CoT."""
+    where = (f"cell duty {c.duty_factor:.2f} x {c.step_frequency:.2f} Hz (step height {c.step_height:.3f} m, "
+             f"length {c.step_length:.3f} m)")
+    if not c.reachable:
+        return f"{where}: not run, unreachable ({c.note})"
+    failures = [FAILURE_WORDS.get(f, f) + (f" ({100 * c.speed_error:.0f} %)" if f == "speed" else "") for f in c.failures]
+    verdict = "no failure" if not failures else "failed: " + ", ".join(failures)
+    cause = f"; cause: {c.note}" if c.note else ""
+    return (f"{where}: run {c.status}, {verdict}{cause}; CoT {c.cot_mech:.3f}, speed {c.mean_speed_mps:.3f} m/s")
+
+
 def _fill(c: Cell, s: dict) -> None:
     c.status = s["status"]
     c.failures = classify(s)
+    c.note = s.get("cause", "") or ""
     c.mean_speed_mps = s.get("mean_speed_mps", math.nan)
     c.speed_error = s.get("speed_tracking_error", math.nan)
     c.cot_mech = s.get("cot_mech", math.nan)

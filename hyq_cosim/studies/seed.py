@@ -70,20 +70,29 @@ def measure_realtime_factor(seconds: float = 1.0) -> float:
     return seconds / (time.perf_counter() - t0)
 
 
+def study_dir(name: str, quick: bool = False, out: str | Path | None = None) -> Path:
+    """Where :func:`run_study` puts (or continues) the study: ``out``, or runs/study-NAME[-quick]."""
+    return Path(out or f"runs/study-{name}{'-quick' if quick else ''}")
+
+
 def estimate_study(name: str, *, quick: bool = False, workers: int | None = None,
-                   realtime_factor: float | None = None) -> dict:
+                   realtime_factor: float | None = None, out: str | Path | None = None) -> dict:
     """Jobs, simulated seconds (an upper bound) and the wall time they take at the measured real-time
-    factor on ``workers`` processes (default: all cores)."""
+    factor on ``workers`` processes (default: all cores). With ``out``, the jobs already recorded there
+    are not counted (``remaining_jobs``); with none left, nothing is measured and ``wall_s`` is 0."""
     import os
     budget = QUICK if quick else FULL
     plan = study_plan(name, budget)
-    sim = sum(job_sim_seconds(j, budget) for j in plan.learnings + plan.evaluations)
-    rtf = realtime_factor or measure_realtime_factor(0.5 if quick else 2.0)
+    recorded = load_results(Path(out)) if out is not None and Path(out).is_dir() else {}
+    learnings = [j for j in plan.learnings if j.key not in recorded]
+    remaining = learnings + [j for j in plan.evaluations if j.key not in recorded]
+    sim = sum(job_sim_seconds(j, budget) for j in remaining)
+    rtf = realtime_factor or (measure_realtime_factor(0.5 if quick else 2.0) if remaining else None)
     workers = workers or os.cpu_count() or 1
     jobs = len(plan.learnings) + len(plan.evaluations)
     return {"study": name, "quick": quick, "learnings": len(plan.learnings), "evaluations": len(plan.evaluations),
-            "jobs": jobs, "sim_seconds": sim, "realtime_factor": rtf, "workers": workers,
-            "wall_s": sim / rtf / min(workers, max(1, len(plan.learnings)))}
+            "jobs": jobs, "remaining_jobs": len(remaining), "sim_seconds": sim, "realtime_factor": rtf,
+            "workers": workers, "wall_s": sim / rtf / min(workers, max(1, len(learnings))) if remaining else 0.0}
 
 
 # ---- running ------------------------------------------------------------------------------------
@@ -142,7 +151,7 @@ def run_study(name: str, *, out: str | Path | None = None, workers: int | None =
     check_name(name)
     check_workers(workers)
     budget = QUICK if quick else FULL
-    out = Path(out or f"runs/study-{name}{'-quick' if quick else ''}")
+    out = study_dir(name, quick, out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out = {out} is an existing file; give a directory")
     _check_study_dir(out, name, quick)
