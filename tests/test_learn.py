@@ -15,8 +15,9 @@ import hyq_cosim.commands.learn as learn_module
 from hyq_cosim.commands.learn import main
 
 SMOKE = ["--rollout-duration", "3.5", "--max-rollouts", "14", "--groups", "gait", "--seed", "3"]
+# the smoke run learns the gait only: no impedance profile figure (tests/test_learning_figures.py)
 ARTEFACTS = ("config.json", "rollouts.jsonl", "checkpoint.json", "learned_params.toml", "learning_curve.png",
-             "impedance_profile.png", "gait_parameters.png", "summary.json")
+             "gait_parameters.png", "summary.json")
 SUMMARY_KEYS = ("scenario", "algorithm", "rollouts", "updates", "exploration_time_s", "wall_s", "baseline_cot",
                 "learned_cot", "cot_improvement", "baseline_cost", "learned_cost", "converged")
 
@@ -31,6 +32,7 @@ def smoke_run(tmp_path_factory):
 def test_smoke_run_improves_the_policy_and_writes_every_artefact(smoke_run):
     for name in ARTEFACTS:
         assert (smoke_run / name).exists(), name
+    assert not (smoke_run / "impedance_profile.png").exists(), "a flat profile of a group not learned"
     summary = json.loads((smoke_run / "summary.json").read_text())
     for key in SUMMARY_KEYS:
         assert key in summary, key
