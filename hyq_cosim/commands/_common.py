@@ -20,6 +20,18 @@ def sigterm_as_interrupt():
     return sigterm_as_exception(KeyboardInterrupt)
 
 
+def run(main) -> int:
+    """The ``python -m`` entry points: ``main()``'s exit code, or 130 when it was interrupted.
+
+    The commands print what an interrupt leaves behind and re-raise it: only the process boundary turns
+    KeyboardInterrupt into an exit code, so a ``main()`` called inside another program (a test suite, a
+    notebook) does not swallow that program's Ctrl-C."""
+    try:
+        return main()
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+
+
 def error(message: str) -> int:
     print(f"error: {message}", file=sys.stderr)
     return EXIT_USAGE

@@ -17,7 +17,7 @@ import argparse
 import shlex
 import sys
 
-from hyq_cosim.commands._common import EXIT_INTERRUPTED, EXIT_OK, error, setup_logging, sigterm_as_interrupt
+from hyq_cosim.commands._common import EXIT_OK, error, setup_logging, sigterm_as_interrupt
 
 QUICK = {"duration": 1.2, "discard_time": 0.6, "learn_rollouts": 1}
 
@@ -76,7 +76,7 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             print(f"interrupted: finished jobs are recorded in {args.out}/jobs.jsonl; the same command runs "
                   "only what is missing", file=sys.stderr)
-            return EXIT_INTERRUPTED
+            raise                   # the entry point exits with 130 (commands._common.run)
     print(f"report: {result.report} ({result.wall_s:.0f} s)")
     return EXIT_OK
 

@@ -70,7 +70,7 @@ def main(argv=None) -> int:
         cells = gm.run_gait_map(spec, args.workers, progress)
     except KeyboardInterrupt:
         print("interrupted: the pool is shut down", file=sys.stderr)
-        return 130
+        raise                       # the entry point exits with 130 (commands._common.run)
     wall = time.perf_counter() - t0
     gm.write_csv(cells, out / "gaitmap.csv")
     gm.heat_map(cells, out / "gaitmap.png", args.title or f"{args.scenario}: {args.duration:g} s per cell")

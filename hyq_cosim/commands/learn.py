@@ -20,7 +20,7 @@ import sys
 
 from controllers.rcf import GROUPS, SEED_GROUPS
 
-from hyq_cosim.commands._common import (EXIT_INTERRUPTED, EXIT_OK, error, setup_logging,
+from hyq_cosim.commands._common import (EXIT_OK, error, setup_logging,
                                         sigterm_as_interrupt)
 from hyq_cosim.tuning import run as tuning
 from hyq_cosim.tuning.evaluate import evaluate_rollout
@@ -124,11 +124,11 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             if args.evaluate:
                 print("interrupted: workers stopped, nothing written; the run directory is unchanged", file=sys.stderr)
-                return EXIT_INTERRUPTED
+                raise
             run_dir = args.resume or args.out or "the run directory"
             print(f"interrupted: workers stopped, the last checkpoint is kept; continue with "
                   f"python -m hyq_cosim.learn --resume {run_dir}", file=sys.stderr)
-            return EXIT_INTERRUPTED
+            raise                   # the entry point exits with 130 (commands._common.run)
     print(json.dumps({k: result.summary[k] for k in SHOWN}, indent=2, default=float))
     print(f"run directory: {os.fspath(result.out)}", file=sys.stderr)
     return EXIT_OK

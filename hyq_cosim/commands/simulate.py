@@ -20,7 +20,7 @@ import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from hyq_cosim.commands._common import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, error, setup_logging,
+from hyq_cosim.commands._common import (EXIT_FAILED, EXIT_OK, error, setup_logging,
                                         sigterm_as_interrupt)
 from hyq_cosim.cosim.run import check_out_dir
 from hyq_cosim.cosim.scenario import read_toml
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
             return _main_gait(args) if args.gait is not None else _main_scenario(args)
         except KeyboardInterrupt:
             print("interrupted", file=sys.stderr)
-            return EXIT_INTERRUPTED
+            raise                   # the entry point exits with 130 (commands._common.run)
 
 
 def _main_scenario(args) -> int:

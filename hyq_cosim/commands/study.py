@@ -18,7 +18,7 @@ import argparse
 import math
 import sys
 
-from hyq_cosim.commands._common import EXIT_INTERRUPTED, EXIT_OK, error, setup_logging, sigterm_as_interrupt
+from hyq_cosim.commands._common import EXIT_OK, error, setup_logging, sigterm_as_interrupt
 from hyq_cosim.studies import seed
 
 
@@ -84,7 +84,7 @@ def main(argv=None) -> int:
             where = args.resume or args.out or "the study directory"
             print(f"interrupted: workers stopped, every finished job is kept; continue with "
                   f"python -m hyq_cosim.study --resume {where}", file=sys.stderr)
-            return EXIT_INTERRUPTED
+            raise                   # the entry point exits with 130 (commands._common.run)
     print(f"report: {result.report}")
     print(f"results: {result.out / 'results.json'}")
     return EXIT_OK

@@ -17,7 +17,7 @@ import sys
 
 from hw.realtime import Terminated, sigterm_as_exception
 
-from hyq_cosim.commands._common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, error
+from hyq_cosim.commands._common import EXIT_FAILED, EXIT_OK, error
 from hyq_cosim.trials import trial as trials
 
 
@@ -55,7 +55,7 @@ def main(argv=None) -> int:
         return error(str(exc))
     except KeyboardInterrupt:
         print("interrupted: the boards were sent HOLD and shut down", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        raise                       # the entry point exits with 130 (commands._common.run)
     except Terminated:
         print("terminated: the boards were sent HOLD and shut down", file=sys.stderr)
         return 143

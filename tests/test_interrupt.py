@@ -1,0 +1,104 @@
+"""Ctrl-C stops the test suite (issue 21 item 10).
+
+The suite ignored Ctrl-C because the tests call the commands' ``main()`` in-process, and every ``main()``
+caught KeyboardInterrupt and returned 130: the interrupt became one failed test and the session went on
+(two SIGINTs 35 s apart did nothing visible). The commands now re-raise it after their message, and only the
+``python -m`` entry points turn it into exit code 130.
+
+Each case runs a small pytest session in a subprocess of its own process group (as a terminal's Ctrl-C
+reaches the foreground group): its first test calls a command's ``main()`` whose long work is replaced by a
+wait, the session is sent SIGINT once that wait has begun, and it must end as interrupted, without starting
+its second test.
+"""
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+# command, argv, the library function its main() calls (replaced by a long wait), extra stand-ins
+CASES = {
+    "learn": (["--max-rollouts", "3", "--out", "{out}"], "hyq_cosim.tuning.run:learn", {}),
+    "simulate": (["--scenario", "flat-0.5", "--out", "{out}"], "hyq_cosim.commands.simulate:_main_scenario", {}),
+    "study": (["tables", "--quick", "--out", "{out}"], "hyq_cosim.studies.seed:run_study",
+              {"hyq_cosim.studies.seed:estimate_study": "estimate"}),
+    "fidelity": (["--quick", "--no-transfer", "--out", "{out}"], "hyq_cosim.studies.fidelity:run_fidelity", {}),
+    "gaitmap": (["--duty", "0.6", "--freq", "1.6", "--workers", "1", "--out", "{out}"],
+                "hyq_cosim.studies.gaitmap:run_gait_map", {}),
+    "trial": (["--rehearse", "--out", "{out}"], "hyq_cosim.trials.trial:rehearse", {}),
+}
+
+SESSION = '''
+import importlib
+import time
+from pathlib import Path
+
+INSIDE, SECOND, OUT = {inside!r}, {second!r}, {out!r}
+
+
+def _patch(monkeypatch, target, replacement):
+    module, name = target.split(":")
+    monkeypatch.setattr(importlib.import_module(module), name, replacement)
+
+
+def long_work(*args, **kwargs):
+    Path(INSIDE).write_text("inside")       # the command's try block is running
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline:
+        time.sleep(0.05)
+    raise AssertionError("never interrupted")
+
+
+def estimate(*args, **kwargs):
+    return {{"study": "tables", "quick": True, "learnings": 1, "evaluations": 0, "jobs": 1, "remaining_jobs": 1,
+             "sim_seconds": 1.0, "realtime_factor": 1.0, "workers": 1, "wall_s": 1.0}}
+
+
+def test_the_command_is_interrupted(monkeypatch):
+    _patch(monkeypatch, {target!r}, long_work)
+    for target, name in {extra!r}.items():
+        _patch(monkeypatch, target, globals()[name])
+    from hyq_cosim.commands import {command} as command
+    command.main([a.format(out=OUT) for a in {argv!r}])
+
+
+def test_after_the_interrupt():
+    Path(SECOND).write_text("ran")
+'''
+
+
+def _wait_for(condition, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.1)
+    return condition()
+
+
+@pytest.mark.parametrize("command", list(CASES))
+def test_ctrl_c_stops_a_test_session_that_runs_a_command_in_process(command, tmp_path):
+    """Catches a main() (or anything under it) that turns KeyboardInterrupt into a return value."""
+    argv, target, extra = CASES[command]
+    inside, second = tmp_path / "inside", tmp_path / "second"
+    session = tmp_path / f"test_session_{command}.py"
+    session.write_text(textwrap.dedent(SESSION.format(inside=str(inside), second=str(second), out=str(tmp_path / "out"),
+                                                      target=target, extra=extra, command=command, argv=argv)))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.Popen([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(session)],
+                            cwd=tmp_path, env=env, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        started = _wait_for(lambda: inside.exists() or proc.poll() is not None, 300)
+        assert started and inside.exists(), f"the session did not reach the command: {proc.communicate()[0][-2000:]}"
+        os.killpg(proc.pid, signal.SIGINT)                        # Ctrl-C at the terminal
+        output, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == pytest.ExitCode.INTERRUPTED, output[-2000:]
+    assert not second.exists(), "the session went on after Ctrl-C"
