@@ -132,3 +132,27 @@ def reference_foot_plane(leg, p):
     """The target's (x, z) from the HFE in the leg plane."""
     d = p - leg.hip
     return np.array([d[0], -np.hypot(d[1], d[2]) + leg.offset])
+
+
+# rollout 207 of the study's cobblestones-0.5 learning (docs/study, PI², seed 1), recorded as
+# "error: controller: RCF produced non-finite qd_d, tau_ff at t = 14.4760 s (state finite: True)"
+ROLLOUT_207 = {"step_height": 0.06053698687204728, "step_length": 0.19166237151351137,
+               "step_frequency": 1.6563971833950526, "duty_factor": 0.6349380246755928,
+               **{f"swing_stiffness_{k}": w for k, w in enumerate(
+                   (1945.8409500018236, 1728.4257599435475, 834.3034770077115, 1436.1181965279598,
+                    1203.091298401538, 1103.2442667729113, 2043.277328473585, 1565.8460375126624,
+                    1629.1098767668336, 1215.4601648902487))},
+               "kp_roll": 965.1991003876816, "kd_roll": 139.45565398939394, "kp_pitch": 1145.2300012832857,
+               "kd_pitch": 144.6707772172748}
+ROLLOUT_207_TERRAIN_SEED = 1500021
+
+
+def test_the_recorded_cobblestones_rollout_that_ended_as_a_controller_error_ends_as_the_robots_outcome():
+    """The issue's failure in a whole co-simulation: the same parameters and terrain now run to the robot's
+    own outcome (it falls at 14.6 s) instead of a component error from a NaN reference."""
+    import hyq_cosim
+    from controllers.rcf import LEARNING_VARIABLES
+    params = np.array([ROLLOUT_207.get(v.name, v.default) for v in LEARNING_VARIABLES])
+    result = hyq_cosim.simulate("cobblestones-0.5", params=params, seed=ROLLOUT_207_TERRAIN_SEED, record=False)
+    assert result.status.value != "error", result.cause
+    assert "non-finite" not in result.cause, result.cause
