@@ -79,3 +79,8 @@ def test_quick_fidelity_has_its_own_default_directory():
     assert full.out == "runs/fidelity" and quick.out != full.out and "quick" in quick.out
     assert fidelity_command.parse_args(["--quick", "--out", "x"]).out == "x"
     assert math.isfinite(fidelity_command.QUICK["duration"])
+
+
+def test_every_failure_cause_has_words():
+    """A new cause without words would print as its code name."""
+    assert set(gm.FAILURE_WORDS) == set(gm.FAILURES)
