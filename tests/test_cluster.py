@@ -159,3 +159,14 @@ def test_learning_on_a_cluster_of_separate_worker_processes_matches_the_local_ru
     local = hyq_cosim.learn("flat-0.5", workers=1, out=tmp_path / "local", **kw)
     assert remote.summary["learned_params"] == local.summary["learned_params"]
     assert remote.summary["rollouts"] == local.summary["rollouts"]
+
+
+def test_plain_tcp_beyond_this_machine_is_warned_about(caplog):
+    """tcp:// to another host lets anyone on the way run code on the workers: say so; loopback is fine."""
+    from hyq_cosim.tuning.cluster import check_scheduler_address
+    with caplog.at_level("WARNING", logger="hyq_cosim.tuning.cluster"):
+        check_scheduler_address("tcp://127.0.0.1:8786")
+        check_scheduler_address("tcp://localhost:8786")
+        assert not caplog.records
+        check_scheduler_address("tcp://10.0.0.7:8786")
+    assert len(caplog.records) == 1 and "tls://" in caplog.records[0].getMessage()
