@@ -75,7 +75,6 @@ class LegKinematics:
         q1, q2 = a1 / self.hfe_sign, a2 / self.kfe_sign
         return (ca.vertcat(q0, q1, q2) if lib is ca else np.array([q0, q1, q2]))
 
-
     def _knee_cosine(self, lib, x, z):
         """cos of the knee angle for the foot at (x, z) from the HFE in the leg plane, by the law of cosines.
 
