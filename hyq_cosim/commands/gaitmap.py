@@ -63,15 +63,14 @@ def main(argv=None) -> int:
     out = Path(args.out)
 
     def progress(done, total, c):
-        print(f"[{done}/{total}] D {c.duty_factor:.2f} f {c.step_frequency:.2f} Hz: {c.status} "
-              f"{'+'.join(c.failures) or 'ok'} CoT {c.cot_mech:.3f} v {c.mean_speed_mps:.3f}", flush=True)
+        print(f"[{done}/{total}] {gm.describe_cell(c)}", flush=True)
 
     t0 = time.perf_counter()
     try:
         cells = gm.run_gait_map(spec, args.workers, progress)
     except KeyboardInterrupt:
         print("interrupted: the pool is shut down", file=sys.stderr)
-        return 130
+        raise                       # the entry point exits with 130 (commands._common.run)
     wall = time.perf_counter() - t0
     gm.write_csv(cells, out / "gaitmap.csv")
     gm.heat_map(cells, out / "gaitmap.png", args.title or f"{args.scenario}: {args.duration:g} s per cell")
