@@ -218,12 +218,15 @@ class BusMaster:
             q, qd, tau, counter, status = P.unpack("FB", data)
             self._answers[j] += 1
             if self._answers[j] > 1:
-                if int(counter) == self.fb.counter[j]:
+                # Two answers in one window are a clone unless one of them answers the previous SYNC late:
+                # it echoes older setpoints, or the board missed the previous window (a stalled board
+                # answering two SYNCs back to back, both echoing the same setpoints when none came between).
+                if int(counter) == self.fb.counter[j] and self.missed[j] == 0:
                     sup.trip(t, "duplicate_node", f"two FB frames from {self.layout.joint_name(j)} (node {node}) "
                                                   "answering one SYNC: a second node with the same id")
-                else:                           # echoes of different setpoints: one answered the last SYNC late
+                else:
                     self.late_feedback += 1
-                    if self.fb.counter[j] == self.counter:
+                    if self.fb.counter[j] == self.counter and int(counter) != self.counter:
                         return                  # the one already taken is the current answer
             fb = self.fb
             fb.q[j], fb.qd[j], fb.tau[j] = q, qd, tau
@@ -559,8 +562,10 @@ class BusMaster:
             sup.trip(t, "heartbeat_lost", f"no heartbeat from {self.layout.names(np.flatnonzero(lost))} for "
                                           f"{1e3 * L.heartbeat_timeout:.0f} ms")
         if self.setpoints_sent >= 2:
+            # the FB of this SYNC must echo the setpoints sent after the previous one: any lag, even one
+            # cycle (an echo of what the board saw before the last frames, not of what it applied), is stale
             lag = (self.counter - fb.counter) % 256
-            self._stale = np.where(fb.fresh & (lag > 1), self._stale + 1, np.where(fb.fresh, 0, self._stale))
+            self._stale = np.where(fb.fresh & (lag > 0), self._stale + 1, np.where(fb.fresh, 0, self._stale))
             stale = self._stale >= L.missed_feedback
             if np.any(stale):
                 sup.trip(t, "stale_feedback", f"the counter echo of {self.layout.names(np.flatnonzero(stale))} "

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from hw import protocol as P
-from test_hw_rig import HOME, assert_boards_hold, assert_safe_after, rig  # noqa: F401
+from test_hw_rig import HOME, assert_boards_hold, assert_safe_after, home_setpoints, rig  # noqa: F401
 
 
 def fb_frame(node, q, tau=0.0, counter=0, status=int(P.State.ACTIVE)):
@@ -144,3 +144,80 @@ def test_master_killed_mid_trial_boards_hold_within_their_deadline_in_board_time
     assert P.EMCY_RPDO_TIMEOUT in codes
     assert report.reason in ("fault: node_emcy", "fault: deadline_missed")
     assert_safe_after(rig, rig.master.supervisor.faults[0].time)
+
+
+def _inject_after_the_board_took_its_setpoints(rig, at_cycle, inject):
+    """Call ``inject()`` right after the boards have handled cycle ``at_cycle``'s setpoints: the worst
+    instant for a counter fault, a whole cycle before the next SYNC's answer can show it."""
+    real_send = rig.master._send_setpoints
+    t_inject = []
+
+    def send_setpoints(*args, **kwargs):
+        real_send(*args, **kwargs)
+        if rig.master.stats.cycles == at_cycle + 1 and not t_inject:
+            rig.robot.process()                      # the boards take the frames now, at this master time
+            t_inject.append(rig.clock.now())
+            inject()
+    rig.master._send_setpoints = send_setpoints
+    return t_inject
+
+
+def test_a_frozen_counter_latches_within_16_ms_from_the_worst_instant(rig):
+    """Issue 20 item 6: the stale latch took 19 ms from injection (docs: 16 ms) because a lag of one
+    cycle was not counted. Frozen right after the board took cycle 9's setpoints, the echo lags from
+    the answer to SYNC 11 on: the third lagging answer (SYNC 13) latches, 16 ms after injection."""
+    t_inject = _inject_after_the_board_took_its_setpoints(rig, 9, lambda: rig.robot.stale.add((2, 2)))
+    report = rig.run(60)
+    f = rig.master.supervisor.faults[0]
+    assert report.reason == "fault: stale_feedback" and "LH HFE" in f.detail
+    assert 0 < 1e3 * (f.time - t_inject[0]) <= 16 + 1e-6
+    assert_safe_after(rig, f.time)
+
+
+def test_a_counter_echoed_one_cycle_late_is_stale(rig):
+    """Issue 20 item 3: a board (or a clone) that echoes the counter of the setpoints before the last
+    ones answers every SYNC and looks alive, but does not show what it applied; only a lag of 2 or
+    more used to be flagged."""
+    real_on_sync = rig.robot._on_sync
+    board = rig.robot.boards[1][0]                   # RF HAA
+
+    def on_sync(leg):
+        if leg == 1 and rig.master.stats.cycles > 10:   # the answers to SYNC 10, 11, 12, ...
+            board.counter_echo = (rig.master.counter - 1) % 256
+        real_on_sync(leg)
+    rig.robot._on_sync = on_sync
+    report = rig.run(60)
+    f = rig.master.supervisor.faults[0]
+    assert report.reason == "fault: stale_feedback" and "RF HAA" in f.detail, rig.master.supervisor.faults
+    assert report.cycles == 12                       # the third lagging answer latches
+    assert_safe_after(rig, f.time)
+
+
+def test_a_stalled_board_answering_two_syncs_back_to_back_is_late_feedback_not_a_clone(rig):
+    """Issue 20 item 6: a boards' process that stalls for a cycle (as the loaded machine also delays the
+    master's setpoints) answers the queued SYNC and the current one back to back, both with the same
+    echo. That is late feedback (and, if the stall lasts, missing_feedback), not a duplicate node."""
+    real_process = rig.robot.process
+    stall = {}
+
+    def process():
+        if stall and rig.robot.now <= stall["until_ms"]:
+            buses = rig.robot.buses
+            rig.robot.buses = [None] + buses[1:]     # leg 0's frames wait in its queue
+            try:
+                for leg in (1, 2, 3):
+                    while (msg := buses[leg].recv(timeout=0)) is not None:
+                        rig.robot._handle(leg, msg)
+            finally:
+                rig.robot.buses = buses
+            return
+        real_process()
+    rig.robot.process = process
+
+    def setpoints(k, fb):
+        if k == 10:                                   # the stall starts after cycle 10's setpoints went out
+            stall["until_ms"] = round(1e3 * rig.clock.now()) - 1 + 2 * 4
+        return None if k == 11 else home_setpoints()  # cycle 11's setpoints come too late to be sent
+    report = rig.run(30, setpoints=setpoints)
+    assert report.reason == "completed", rig.master.supervisor.faults
+    assert report.stats["late_feedback"] == 3         # the three boards of leg 0, once each
