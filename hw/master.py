@@ -96,6 +96,13 @@ class BusMaster:
         z = lambda: np.zeros(n)
         self.fb = Feedback(z(), z(), z(), z(), z(), z(), np.zeros(n, int), np.zeros(n, int), np.zeros(n, bool))
         self.missed = np.zeros(n, int)
+        self.last_hydraulic = np.full(n, -np.inf)
+        # frozen feedback: answers in a row with the FB values unchanged, and the commanded torque
+        # (kp q_d + tau_ff, what the board's law adds at a fixed state) when they last changed
+        self._frozen = np.zeros(n, int)
+        self._fb_prev = np.full((3, n), np.nan)
+        self._command_torque = np.zeros(n)
+        self._command_at_change = np.zeros(n)
         self._stale = np.zeros(n, int)
         self._answers = np.zeros(n, int)          # FB frames per joint this cycle (duplicate detection)
         self.last_heartbeat = np.full(n, -np.inf)
@@ -234,6 +241,7 @@ class BusMaster:
             fb.fresh[j] = True
         elif base == P.COB_FB_HYD:
             self.fb.p_a[j], self.fb.p_b[j], self.fb.xv[j], _ = P.unpack("FB_HYD", data)
+            self.last_hydraulic[j] = t
         elif cid == P.COB_IMU:
             self.imu[:] = P.unpack("IMU", data)
             self.last_imu = t
@@ -421,6 +429,7 @@ class BusMaster:
                     raise StartupError(message)
         self.control_word = int(steps[-1][0])
         self._startup = False
+        self.last_hydraulic[:] = self.t           # FB_HYD is watched from here on
         self._expected = [P.expected_frames(leg, False) for leg in range(len(self.buses))]
         now = self.t
         self.last_heartbeat[np.isfinite(self.last_heartbeat)] = np.maximum(
@@ -533,6 +542,7 @@ class BusMaster:
                         q_d, qd_d, tau, kp, kd = (np.asarray(a, float) for a in setpoints)
                         if sup.check_setpoints(self.t, q_d, qd_d, tau, kp, kd):
                             self._send_setpoints(q_d, qd_d, tau, kp, kd, control=self.control_word)
+                            self._command_torque = tau if self.mode == P.Mode.TORQUE else kp * q_d + tau
                 stats.work[k] = time.monotonic() - stats.t_mono[k]
                 if sup.latched:
                     break
@@ -547,6 +557,26 @@ class BusMaster:
         summary = stats.summary()
         summary["late_feedback"] = self.late_feedback
         return RunReport(reason, k, summary, list(sup.faults))
+
+    def _check_frozen(self) -> None:
+        """A joint that answers with bit-identical q, qd and tau for ``frozen_cycles`` answers while the
+        setpoints changed the torque its impedance law asks for by ``frozen_torque`` cannot be a board
+        driving a hydraulic joint (the joint moves, or the measured torque changes when it cannot): a node
+        answering in a silent board's place, or a frozen encoder and torque sensor."""
+        fb, L = self.fb, self.limits
+        now = np.vstack([fb.q, fb.qd, fb.tau])
+        changed = fb.fresh & np.any(now != self._fb_prev, axis=0)
+        self._command_at_change = np.where(changed, self._command_torque, self._command_at_change)
+        self._frozen = np.where(changed, 0, np.where(fb.fresh, self._frozen + 1, self._frozen))
+        self._fb_prev = np.where(fb.fresh, now, self._fb_prev)
+        asked = np.abs(self._command_torque - self._command_at_change)
+        frozen = (self._frozen >= L.frozen_cycles) & (asked > L.frozen_torque)
+        if np.any(frozen):
+            joints = np.flatnonzero(frozen)
+            self.supervisor.trip(self.t, "frozen_feedback",
+                                 f"{self.layout.names(joints)} answered {L.frozen_cycles} times with identical q, qd "
+                                 f"and tau while the setpoints changed the commanded torque by "
+                                 f"{asked[joints].round(1).tolist()} N m: not a board driving the joint")
 
     def _check_cycle(self) -> None:
         sup, fb, L, t = self.supervisor, self.fb, self.limits, self.t
@@ -570,6 +600,12 @@ class BusMaster:
             if np.any(stale):
                 sup.trip(t, "stale_feedback", f"the counter echo of {self.layout.names(np.flatnonzero(stale))} "
                                               "stopped following the setpoints")
+        no_hydraulic = t - self.last_hydraulic > L.hydraulic_timeout
+        if np.any(no_hydraulic):
+            sup.trip(t, "missing_hydraulic", f"no FB_HYD from {self.layout.names(np.flatnonzero(no_hydraulic))} for "
+                                             f"{1e3 * L.hydraulic_timeout:.0f} ms (every 5th SYNC expected): a silent "
+                                             "board, or a node answering in its place")
+        self._check_frozen()
         sup.check_feedback(t, fb.q, fb.qd, fb.tau, fb.fresh, fb.p_a, fb.p_b)
         state = fb.status & 0x03
         for wanted_not, cause in ((P.State.FAULT, "board_fault"), (P.State.DISABLED, "board_disabled"),

@@ -66,6 +66,9 @@ class Limits:
     missed_feedback: int = 3             # consecutive cycles without the joint's feedback: trip
     heartbeat_timeout: float = 0.06      # 3x the boards' 20 ms heartbeat [s]
     imu_timeout: float = 0.02            # 5 IMU periods [s]
+    hydraulic_timeout: float = 0.05      # no FB_HYD from a board for 2.5 of its 20 ms periods [s]
+    frozen_cycles: int = 5               # bit-identical FB answers in a row ...
+    frozen_torque: float = 2.0           # ... while the setpoints asked this much more or less torque [N m]
 
     def __post_init__(self):
         lo, hi = np.asarray(self.lower, float), np.asarray(self.upper, float)

@@ -221,3 +221,76 @@ def test_a_stalled_board_answering_two_syncs_back_to_back_is_late_feedback_not_a
     report = rig.run(30, setpoints=setpoints)
     assert report.reason == "completed", rig.master.supervisor.faults
     assert report.stats["late_feedback"] == 3         # the three boards of leg 0, once each
+
+
+def moving_setpoints(k, fb):
+    """Every joint swings +-0.1 rad about HOME at 2 Hz: the commanded torque (kp 300) changes by up to
+    1.5 N m per cycle, so a board that drives its joint cannot answer with the same values for long."""
+    z = np.zeros(12)
+    return HOME + 0.1 * np.sin(2 * np.pi * 2.0 * k * P.CYCLE_PERIOD), z, z.copy(), np.full(12, 300.0), np.full(12, 10.0)
+
+
+def silent_board_replaced_by_a_clone(rig, other, leg, node, hydraulic):
+    """The real board goes silent (it still receives and stays ACTIVE); a clone answers every SYNC in its
+    place, echoing the master's counter, with heartbeats every 20 ms. With ``hydraulic`` it also sends
+    FB_HYD every 5th SYNC and answers with the last values it saw (a replay); without, it answers with
+    the position the setpoints on the bus ask for (feedback that moves as commanded)."""
+    j = 3 * leg + node - 1
+    m = rig.master
+    q, qd, tau = m.fb.q[j], m.fb.qd[j], m.fb.tau[j]
+    pressures = [m.fb.p_a[j], m.fb.p_b[j], m.fb.xv[j], 0]
+    rig.robot.silent.add((leg, node))
+    real_on_sync = rig.robot._on_sync
+    syncs = []
+
+    def on_sync(bus):
+        real_on_sync(bus)
+        if bus != leg:
+            return
+        syncs.append(bus)
+        answer = q
+        while (msg := other.recv(timeout=0)) is not None:        # what the clone sees on the bus
+            if msg.arbitration_id == P.COB_SP_POS and not hydraulic:
+                answer = P.unpack("SP_POS", msg.data)[node - 1]
+        other.send(can.Message(arbitration_id=P.COB_FB + node, is_extended_id=False,
+                               data=P.pack("FB", [answer, qd, tau, m.counter, int(P.State.ACTIVE)])))
+        if len(syncs) % 5 == 0:
+            other.send(can.Message(arbitration_id=P.COB_HEARTBEAT + node, is_extended_id=False,
+                                   data=bytes([int(P.NMTState.OPERATIONAL)])))
+            if hydraulic:
+                other.send(can.Message(arbitration_id=P.COB_FB_HYD + node, is_extended_id=False,
+                                       data=P.pack("FB_HYD", pressures)))
+    rig.robot._on_sync = on_sync
+
+
+@pytest.mark.parametrize("hydraulic, cause, bound_ms", [(True, "frozen_feedback", 24), (False, "missing_hydraulic", 56)],
+                         ids=["replaying clone with FB_HYD", "moving clone without FB_HYD"])
+def test_a_clone_answering_for_a_silent_board_is_detected(rig, hydraulic, cause, bound_ms):
+    """Issue 20 item 2: a silent board replaced by a clone that sends feedback (echoing the counter) and
+    heartbeats was never detected: the real board stayed ACTIVE while the master saw frozen values.
+    A replaying clone's feedback does not move while the commanded motion does (frozen_feedback: 5
+    identical answers, 20 ms, plus the cycle in which it took over); a clone whose feedback moves as
+    commanded but sends no FB_HYD is found by the hydraulic frames it does not send (50 ms, then the
+    next check). A clone that does both is beyond an unauthenticated bus (docs/hw.md)."""
+    other = rig.client(1)
+    t_inject = []
+
+    def setpoints(k, fb):
+        if k == 10:
+            t_inject.append(rig.clock.now())
+            silent_board_replaced_by_a_clone(rig, other, 1, 2, hydraulic)
+        return moving_setpoints(k, fb)
+    report = rig.run(60, setpoints=setpoints)
+    f = rig.master.supervisor.faults[0]
+    assert report.reason == f"fault: {cause}", rig.master.supervisor.faults
+    assert "RF HFE" in f.detail and "RF HAA" not in f.detail and "RF KFE" not in f.detail
+    assert 0 < 1e3 * (f.time - t_inject[0]) <= bound_ms + 1e-6
+    assert_safe_after(rig, f.time)
+
+
+def test_still_feedback_of_a_joint_commanded_still_is_not_frozen(rig):
+    """The counterpart: boards holding HOME answer with identical values (the joint is at rest and
+    quantised), which is no fault while the commanded torque does not change."""
+    report = rig.run(60)
+    assert report.reason == "completed", rig.master.supervisor.faults
+    assert rig.master._frozen.max() >= 5            # identical answers did happen
