@@ -98,9 +98,10 @@ class _TimingOnlyMaster(BusMaster):
     def _check_cycle(self) -> None:
         pass
 
-    def shutdown(self, confirm_timeout: float = 0.0) -> bool:
+    def shutdown(self, confirm_timeout: float = 0.0, held: bool = False) -> bool:
         self.active = False
-        self.send_hold()
+        if not held:
+            self.hold_at_once()
         self.nmt(P.NMT.PRE_OPERATIONAL)
         self._leave_realtime()
         return True

@@ -120,6 +120,7 @@ class BusMaster:
         self._startup = True
         self._expected = [P.expected_frames(leg, True) for leg in range(len(self.buses))]
         self._next_heartbeat = -np.inf
+        self._next_sync = -np.inf                 # one SYNC (and one setpoint train) per period, never more
         self._closed = False
         self._realtime_stack = None
         self.realtime_granted: dict = {}
@@ -271,6 +272,7 @@ class BusMaster:
         # SDO (start-up only) is canopen's business; nothing to decode here
 
     def _sync_all(self) -> None:
+        self._next_sync = self.t + self.period
         for leg in range(len(self.buses)):
             self._send(leg, P.COB_SYNC, b"")
         t = self.t
@@ -293,10 +295,26 @@ class BusMaster:
         self.setpoints_sent += 1
 
     def send_hold(self) -> None:
-        """HOLD to every board on every bus, now: the last plausible measured position, zero velocity and
-        feed-forward, the hold gains. Never raises (a failing bus is recorded and the others still get it)."""
+        """The HOLD train to every board on every bus, now: the last plausible measured position, zero
+        velocity and feed-forward, the hold gains. Never raises (a failing bus is recorded and the others
+        still get it)."""
         try:
             self._send_setpoints(*self.supervisor.hold_setpoints(), control=int(P.Control.HOLD))
+        except Exception as exc:                  # pragma: no cover - the frames are checked data
+            log.exception("sending HOLD failed: %s", exc)
+
+    def hold_at_once(self) -> None:
+        """HOLD at the instant of a fault, wherever in the cycle it falls: one SP_POS frame with the HOLD
+        word on every bus (its control word alone holds a board at the position it measures). One 8-byte
+        frame is the event frame every 1 ms window of the bus budget reserves; the full HOLD train (gains,
+        zero velocity and feed-forward) follows in the setpoint windows of the shutdown's cycles. Sending
+        the train here instead put two trains and a SYNC in one window (issue 20). Never raises."""
+        try:
+            q_hold = self.supervisor.hold_setpoints()[0]
+            self.counter = (self.counter + 1) % 256
+            for leg in range(len(self.buses)):
+                self._send(leg, P.COB_SP_POS, P.pack("SP_POS", [*q_hold[3 * leg:3 * leg + 3], self.counter,
+                                                                int(P.Control.HOLD)]))
         except Exception as exc:                  # pragma: no cover - the frames are checked data
             log.exception("sending HOLD failed: %s", exc)
 
@@ -311,11 +329,12 @@ class BusMaster:
 
     def _exchange(self, control: int | None, wait_feedback: bool = True) -> None:
         """One start-up/shutdown cycle on the master's clock: SYNC, feedback window, collect, then hold
-        setpoints with ``control`` (None: none)."""
-        t_k = self.clock.now()
+        setpoints with ``control`` (None: none). Starts at the next tick if this period had its SYNC."""
+        t_k = max(self.clock.now(), self._next_sync)
+        self.clock.wait_until(t_k)
         self._begin_collect()
         if self.supervisor.latched and control != int(P.Control.HOLD):
-            self.send_hold()                       # a fault that arrived since the last cycle: HOLD first
+            self.hold_at_once()                    # a fault that arrived since the last cycle: HOLD first
             control = int(P.Control.HOLD)
         self._sync_all()
         if wait_feedback:
@@ -451,13 +470,15 @@ class BusMaster:
         if np.any(fault):
             self.supervisor.trip(self.t, "board_fault", f"{self.layout.names(np.flatnonzero(fault))} report FAULT")
 
-    def shutdown(self, confirm_timeout: float = 0.04) -> bool:
-        """The documented shutdown: HOLD now; keep sending HOLD with SYNC until every answering board
-        reports HOLD (or FAULT/DISABLED) or ``confirm_timeout`` s pass; then NMT pre-operational (the
-        boards keep holding and accept no setpoints). The boards are left holding position: lowering the
-        robot and removing hydraulic pressure is the operator's. Returns True if every board confirmed."""
+    def shutdown(self, confirm_timeout: float = 0.04, held: bool = False) -> bool:
+        """The documented shutdown: HOLD now (unless ``held``: the caller just did); from the next tick,
+        cycles of SYNC and the HOLD train until every answering board reports HOLD (or FAULT/DISABLED) or
+        ``confirm_timeout`` s pass; then NMT pre-operational (the boards keep holding and accept no
+        setpoints). The boards are left holding position: lowering the robot and removing hydraulic
+        pressure is the operator's. Returns True if every board confirmed."""
         self.active = False
-        self.send_hold()
+        if not held:
+            self.hold_at_once()
         confirmed = False
         t_end = self.t + confirm_timeout
         try:
@@ -485,9 +506,9 @@ class BusMaster:
             cause = "interrupted" if isinstance(exc, KeyboardInterrupt) else \
                 "terminated" if isinstance(exc, Terminated) else "exception"
             self.supervisor.trip(self.t, cause, f"{type(exc).__name__}: {exc}")
-        self.send_hold()
+        self.hold_at_once()
         try:
-            self.shutdown()
+            self.shutdown(held=True)
         except BaseException as exc2:            # the HOLD frames are out; report and go on unwinding
             log.exception("shutdown after %s failed: %s", type(exc).__name__ if exc else "fault", exc2)
 

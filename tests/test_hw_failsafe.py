@@ -1,6 +1,7 @@
 """Fail-safe by construction (issue 15, Deliver 1): every way out of the master's loop sends HOLD to
 every board on every bus at once, then the documented shutdown; start-up honours E-STOP and EMCY;
 frames that do not belong trip with a named cause. Each test decodes the frames actually sent."""
+import contextlib
 import os
 import signal
 
@@ -232,3 +233,52 @@ def test_a_late_answer_inside_the_next_window_is_not_a_clone(rig):
     rig.robot._on_sync = on_sync
     report = rig.run(20)
     assert report.reason == "completed" and report.stats["late_feedback"] == 1
+
+
+def _pc_bits_per_window(rig, after):
+    """Bits (worst-case stuffing) the master sent on each bus in each 1 ms window of master time."""
+    bits = {}
+    for t, msg in rig.sent(after - 4e-3):
+        key = (msg.channel, int(np.floor(t * 1e3 + 1e-6)))
+        bits[key] = bits.get(key, 0) + P.frame_bits(len(msg.data))
+    return bits
+
+
+@pytest.mark.parametrize("fault", ["feedback check", "setpoint check", "controller exception", "cycle start"])
+def test_the_fail_safe_exit_keeps_the_bus_budget(rig, fault):
+    """Issue 20 item 5: the fail-safe exit sent the HOLD train twice and a third time with an immediate
+    SYNC (2500 bit-times in one 4 ms cycle on leg 0). The budget gives the PC at most one SYNC, its
+    heartbeat and one setpoint train per cycle, and every 1 ms window one 8-byte event frame: the HOLD at
+    the fault's instant is that one frame, the trains follow one per cycle."""
+    other = rig.client(0)
+    bad = HOME.copy()
+    bad[4] = np.nan
+
+    def controller(k, fb):
+        if k == 8 and fault == "feedback check":
+            other.send(can.Message(arbitration_id=P.COB_ESTOP, data=bytes([P.ESTOP_MAGIC, 9]), is_extended_id=False))
+        if k == 8 and fault == "cycle start":
+            rig.clock.wait_until(rig.clock.now() + 0.008)        # the next cycle starts 6 ms late
+        if k == 9 and fault == "controller exception":
+            raise Boom("controller bug")
+        return (bad if k == 9 and fault == "setpoint check" else HOME), np.zeros(12), np.zeros(12), KP, KD
+
+    if fault == "cycle start":
+        rig.master.realtime = RealTimeConfig(max_lateness=5e-3)
+    with pytest.raises(Boom) if fault == "controller exception" else contextlib.nullcontext():
+        rig.master.run(controller, 40)
+    t_fault = rig.master.supervisor.faults[0].time
+    train = sum(P.frame_bits(8 if f in ("SP_POS", "SP_VEL", "SP_TAU") else 6) for f in
+                ("SP_POS", "SP_VEL", "SP_TAU", "SP_KP", "SP_KD"))
+    event = P.frame_bits(8)
+    sync_and_heartbeat = P.frame_bits(0) + P.frame_bits(1)
+    assert train == 635
+    bits = _pc_bits_per_window(rig, t_fault)
+    assert max(bits.values()) <= train + event, sorted(bits.items())
+    for leg in range(4):                          # and per 4 ms from every SYNC: one train, one event frame
+        syncs = [t for t, m in rig.sent(t_fault - 8e-3) if m.channel == leg and m.arbitration_id == P.COB_SYNC]
+        for t0 in syncs:
+            cycle = sum(P.frame_bits(len(m.data)) for t, m in rig.sent(t0) if m.channel == leg and t < t0 + 4e-3 - 1e-9)
+            assert cycle <= sync_and_heartbeat + train + event, (leg, t0, cycle)
+    assert_safe_after(rig, t_fault)
+    assert_boards_hold(rig)
