@@ -636,7 +636,7 @@ class BusMaster:
                 sup.trip(t, cause, f"{self.layout.names(np.flatnonzero(bad))} report {wanted_not.name} "
                                    f"(status words {[int(s) for s in fb.status[bad]]})")
         flagged = fb.fresh & ((fb.status & (P.STATUS_FAULT | P.STATUS_RPDO_TIMEOUT | P.STATUS_MASTER_LOST
-                                            | P.STATUS_SYNC_LOST)) != 0)
+                                            | P.STATUS_SYNC_LOST | P.STATUS_NMT_FORCED)) != 0)
         if np.any(flagged):
             sup.trip(t, "board_flag", f"{self.layout.names(np.flatnonzero(flagged))} report fault flags "
                                       f"{[hex(int(s)) for s in fb.status[flagged]]}")

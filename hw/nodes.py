@@ -45,7 +45,7 @@ log = logging.getLogger(__name__)
 
 # kept for callers of the previous module
 EMCY_RPDO_TIMEOUT, EMCY_HEARTBEAT, EMCY_ESTOP = P.EMCY_RPDO_TIMEOUT, P.EMCY_HEARTBEAT, P.EMCY_GENERIC
-_LATCHING = P.STATUS_FAULT | P.STATUS_RPDO_TIMEOUT | P.STATUS_MASTER_LOST | P.STATUS_SYNC_LOST
+_LATCHING = P.STATUS_FAULT | P.STATUS_RPDO_TIMEOUT | P.STATUS_MASTER_LOST | P.STATUS_SYNC_LOST | P.STATUS_NMT_FORCED
 _SETPOINT_FRAMES = {P.COB_SP_POS: ("SP_POS", 0), P.COB_SP_VEL: ("SP_VEL", 1), P.COB_SP_TAU: ("SP_TAU", 2),
                     P.COB_SP_KP: ("SP_KP", 3), P.COB_SP_KD: ("SP_KD", 4)}
 
@@ -349,13 +349,28 @@ class SimulatedRobot:
                     self._control(b, int(values[4]), q_now[b.joint])
 
     def _nmt(self, b: Board, cmd: int, q_now: float) -> None:
+        """NMT from anyone on the bus (CAN does not say who sent it). What it may force on an enabled
+        board is a latched HOLD: the servo keeps the joint where it is, under pressure, with the hold gains,
+        and STATUS_NMT_FORCED blocks ACTIVATE until FAULT_RESET."""
+        enabled = b.state != P.State.DISABLED
         if cmd == P.NMT.START:
             b.nmt = P.NMTState.OPERATIONAL
         elif cmd in (P.NMT.STOP, P.NMT.PRE_OPERATIONAL):
-            if b.state == P.State.ACTIVE:               # leaving OPERATIONAL: an active board holds
-                self._enter_hold(b, q_now)
+            if b.state == P.State.ACTIVE:               # leaving OPERATIONAL: an active board holds, latched
+                self._fault(b, P.STATUS_NMT_FORCED, P.EMCY_NMT_FORCED, 8, q_now, P.ERR_COMMUNICATION)
             b.nmt = P.NMTState.STOPPED if cmd == P.NMT.STOP else P.NMTState.PRE_OPERATIONAL
-        elif cmd == P.NMT.RESET:                        # the application restarts: DISABLED, defaults
+        elif cmd in (P.NMT.RESET, P.NMT.RESET_COMMUNICATION) and enabled:
+            # A reset of a board that holds or drives its joint: the communication restarts, the device
+            # does not. Erasing the joint range and the hold gains (reset node) would leave the joint
+            # DISABLED -- valve at null, the load on the trapped oil -- with no way to hold it again.
+            node = self._sdo_node(b)
+            if node is not None:
+                node.reset_data(communication_only=True)
+            b.cfg.restore(communication_only=True)
+            b.t_master_heartbeat = None
+            self._boot(b)
+            self._fault(b, P.STATUS_NMT_FORCED, P.EMCY_NMT_FORCED, 9, q_now, P.ERR_COMMUNICATION)
+        elif cmd == P.NMT.RESET:                        # a DISABLED board's application restarts: defaults
             node = self._sdo_node(b)
             if node is not None:
                 node.reset_data()
@@ -363,13 +378,11 @@ class SimulatedRobot:
             self._disable(b)
             b.power_on(self.now)
             self._boot(b)
-        elif cmd == P.NMT.RESET_COMMUNICATION:          # communication objects only; the device state stays
+        elif cmd == P.NMT.RESET_COMMUNICATION:          # communication objects only (a DISABLED board)
             node = self._sdo_node(b)
             if node is not None:
                 node.reset_data(communication_only=True)
             b.cfg.restore(communication_only=True)
-            if b.state == P.State.ACTIVE:
-                self._enter_hold(b, q_now)
             b.t_master_heartbeat = None
             self._boot(b)
 
@@ -534,4 +547,8 @@ class _SdoNode(canopen.LocalNode):
 
     def _on_write(self, index, subindex, od, data):
         if (index, subindex) in BoardConfig.OBJECTS:
+            if self.board.state != P.State.DISABLED:
+                # the configuration of a board that holds or drives its joint is not changed under it
+                # (by anyone: CAN does not say who asks): 0x08000022, not in the present device state
+                raise canopen.sdo.SdoAbortedError(0x08000022)
             self.board.cfg.set_raw(index, subindex, od.decode_raw(data))

@@ -103,6 +103,7 @@ class Mode(IntEnum):
 
 
 # status word bits 2..7
+STATUS_NMT_FORCED = 0x04     # an NMT command took an enabled board out of OPERATIONAL or reset it: held
 STATUS_FAULT = 0x08
 STATUS_RPDO_TIMEOUT = 0x10
 STATUS_MASTER_LOST = 0x20
@@ -118,6 +119,7 @@ EMCY_PROTOCOL = 0x8200         # a setpoint frame disagrees with the configurati
 EMCY_LENGTH = 0x8210           # a setpoint frame with the wrong length was not processed
 EMCY_RPDO_TIMEOUT = 0x8250     # setpoint deadline missed
 EMCY_PARAMETER = 0x6320        # ENABLE refused: joint range or hold gains not configured
+EMCY_NMT_FORCED = 0xFF01       # device specific: NMT stop, pre-operational or a reset while enabled (held)
 ERR_GENERIC, ERR_COMMUNICATION, ERR_MANUFACTURER = 0x01, 0x10, 0x80
 
 

@@ -1,8 +1,12 @@
 """The board specification (issue 15, Deliver 2), driven from outside: the ``canopen`` library as an
 independent master (RemoteNode on the shipped EDS: SDO, NMT, heartbeat and EMCY consumers) and raw
 frames encoded with cantools from the shipped DBC. The board under test is leg 0's HFE board (node 2);
-its clock is advanced in lock-step (``run_until``), and no SYNC is sent unless a test says so."""
-import time
+its clock is advanced in lock-step (``run_until``), and no SYNC is sent unless a test says so.
+
+Nothing here waits on the wall clock: what the board sent reaches canopen's notifier thread in order,
+so :meth:`Bench.settle` sends a marker frame after it and waits (generous deadline) until the marker has
+come through; the SDO timeout is generous too (a loaded machine delays answers, never loses them)."""
+import threading
 
 import can
 import canopen
@@ -15,6 +19,8 @@ from hw.nodes import JointLoadPlant, SimulatedRobot
 from test_hw_rig import DB, HOME, JOINTS, LOWER, UPPER, _ids
 
 NODE, J = 2, 1                      # leg 0's HFE board, joint 1
+SDO_TIMEOUT = 10.0                  # [s] generous: under load an answer is late, not lost
+MARKER_ID = 0x3FF                   # a COB-ID nobody uses on a leg bus: the end of what was sent before it
 
 
 class Bench:
@@ -24,7 +30,9 @@ class Bench:
         self.sim = SimulatedRobot(self.channels, JointLoadPlant(ActuatorSet("ideal", JOINTS), HOME))
         self.net = P.canopen_network(interface="virtual", channel=self.channels[0])
         self.node = self.net.add_node(canopen.RemoteNode(NODE, str(P.EDS_PATH)))
-        self.node.sdo.RESPONSE_TIMEOUT = 0.2
+        self.node.sdo.RESPONSE_TIMEOUT = SDO_TIMEOUT
+        self._marker = threading.Event()
+        self.net.subscribe(MARKER_ID, lambda *args: self._marker.set())
         self.heartbeats: list[int] = []
         self.node.nmt.add_heartbeat_callback(self.heartbeats.append)
         self.raw = can.Bus(interface="virtual", channel=self.channels[0], receive_own_messages=False)
@@ -48,9 +56,12 @@ class Bench:
     def advance(self, ms):
         self.sim.run_until((self.sim.now + ms) * 1e-3)
 
-    def settle(self):
-        """Give canopen's notifier thread (50 ms cycle) time to deliver what the board sent."""
-        time.sleep(0.15)
+    def settle(self, deadline: float = 30.0):
+        """Wait until canopen's notifier thread has delivered everything the board sent so far: a marker
+        frame sent after it arrives after it (the bus keeps the order)."""
+        self._marker.clear()
+        self.raw.send(can.Message(arbitration_id=MARKER_ID, data=b"", is_extended_id=False))
+        assert self._marker.wait(deadline), f"canopen's notifier delivered nothing within {deadline} s"
 
     def send(self, name, **signals):
         self.net.send_message(DB.get_message_by_name(name).frame_id, DB.encode_message(name, signals))
@@ -164,6 +175,14 @@ def test_leaving_operational_puts_an_active_board_in_hold(bench, state):
     bench.advance(5)
     applied = bench.sim._applied_setpoints(bench.now)[:, J]
     assert applied[2] == 0.0 and applied[1] == 0.0        # no feed-forward, no velocity while holding
+    # latched (issue 20 item 4): back in OPERATIONAL, ACTIVATE is refused until FAULT_RESET
+    assert bench.board.status & P.STATUS_NMT_FORCED
+    bench.node.nmt.state = "OPERATIONAL"
+    bench.sim.process()
+    bench.setpoints(P.Control.ACTIVATE)
+    assert bench.board.state == P.State.HOLD
+    bench.settle()
+    assert [e.code for e in bench.node.emcy.log] == [P.EMCY_NMT_FORCED]
 
 
 def test_sdo_configuration_takes_effect(bench):
@@ -181,6 +200,7 @@ def test_sdo_configuration_takes_effect(bench):
     assert fb["status"] & P.STATUS_LIMIT and fb["status"] & 0x03 == P.State.ACTIVE
     # impedance mode, a range of HOME +- 0.1 rad: a setpoint 0.5 rad beyond is held at the range's end
     bench.setpoints(P.Control.HOLD, mode=P.Mode.TORQUE)
+    bench.setpoints(0, mode=P.Mode.TORQUE)                   # DISABLED: the configuration may change
     sdo[0x2001].raw = int(P.Mode.IMPEDANCE)
     sdo[0x2000][1].raw = 15000
     sdo[0x2000][3].raw = int(round((HOME[J] - 0.1) * 1e4))
@@ -209,8 +229,10 @@ def test_no_sdo_in_stopped(bench):
     assert bench.node.sdo[0x1000].raw == 0x198
     bench.node.nmt.state = "STOPPED"
     bench.sim.process()
+    bench.node.sdo.RESPONSE_TIMEOUT = 1.0        # waiting for an answer that must not come
     with pytest.raises(canopen.SdoCommunicationError):
         bench.node.sdo[0x1000].raw
+    bench.node.sdo.RESPONSE_TIMEOUT = SDO_TIMEOUT
     bench.node.nmt.state = "PRE-OPERATIONAL"
     bench.sim.process()
     assert bench.node.sdo[0x1000].raw == 0x198
@@ -299,3 +321,59 @@ def test_the_eds_says_what_the_board_does(bench):
     assert od[0x1017].default == cfg.heartbeat_ms == P.HEARTBEAT_MS
     assert od[0x1016][1].default == (P.PC_NODE << 16) | 60 and cfg.consumer_ms == 60
     assert od[0x2000][2].default == cfg.deadline_ms == 12 and od[0x2000][6].default == cfg.sync_timeout_ms == 12
+
+
+@pytest.mark.parametrize("command", ["RESET", "RESET COMMUNICATION"])
+@pytest.mark.parametrize("enabled", ["ACTIVE", "HOLD"])
+def test_a_reset_of_an_enabled_board_keeps_it_holding_with_its_configuration(bench, command, enabled):
+    """Issue 20 item 4: an NMT reset node from any client left the boards DISABLED with their joint range
+    and hold gains erased (the valve at null, the load on the trapped oil, and ENABLE refused). Now the
+    communication restarts (boot-up, PRE-OPERATIONAL, 0x1000-0x1FFF defaults) and the device keeps
+    holding where it is, with its configuration, latched until FAULT_RESET."""
+    bench.node.sdo[0x1017].raw = 50                       # a communication object, written before
+    bench.activate()
+    if enabled == "HOLD":
+        bench.setpoints(P.Control.HOLD)
+    q_before = bench.sim.feedback[0][J]
+    bench.heartbeats.clear()
+    bench.node.nmt.state = command                        # canopen, a second master
+    bench.sim.process()
+    bench.advance(50)
+    b = bench.board
+    assert b.state == P.State.HOLD and b.status & P.STATUS_NMT_FORCED
+    assert b.hold_q == pytest.approx(q_before, abs=1e-3) and bench.sim.feedback[0][J] == pytest.approx(q_before, abs=2e-3)
+    applied = bench.sim._applied_setpoints(bench.now)[:, J]
+    assert applied[3] >= 300.0 and applied[4] >= 10.0     # held with the hold gains, not limp
+    sdo = bench.node.sdo
+    assert sdo[0x2000][1].raw == 15000 and sdo[0x2002][1].raw == 3000 and b.cfg.configured   # kept
+    assert sdo[0x1017].raw == 20                          # the communication objects did reset
+    bench.settle()
+    assert bench.heartbeats[0] == 0                       # boot-up, then PRE-OPERATIONAL heartbeats
+    assert [e.code for e in bench.node.emcy.log] == [P.EMCY_NMT_FORCED]
+    # latched: OPERATIONAL and ACTIVATE do not release it; FAULT_RESET, then ACTIVATE, does
+    bench.node.nmt.state = "OPERATIONAL"
+    bench.sim.process()
+    bench.setpoints(P.Control.ACTIVATE)
+    assert b.state == P.State.HOLD
+    bench.setpoints(P.Control.FAULT_RESET | P.Control.HOLD)
+    bench.setpoints(P.Control.ACTIVATE)
+    assert b.state == P.State.ACTIVE
+
+
+@pytest.mark.parametrize("index, sub, value", [(0x2000, 1, 100), (0x2000, 3, 0), (0x2002, 1, 1), (0x2001, None, 2),
+                                               (0x1016, 1, 0)])
+def test_the_configuration_of_an_enabled_board_cannot_be_changed(bench, index, sub, value):
+    """An SDO client (anyone: CAN does not say who) cannot lower the torque limit, move the joint range,
+    soften the hold gains, switch the mode or disarm the heartbeat consumer under a board that holds or
+    drives its joint: aborted with 0x08000022 (not in the present device state), the value unchanged."""
+    var = bench.node.sdo[index] if sub is None else bench.node.sdo[index][sub]
+    before = var.raw
+    bench.activate()
+    with pytest.raises(canopen.SdoAbortedError) as err:
+        var.raw = value
+    assert err.value.code == 0x08000022
+    assert var.raw == before
+    bench.setpoints(P.Control.HOLD)
+    bench.setpoints(0)                                     # DISABLED: now it may
+    var.raw = value
+    assert var.raw == value

@@ -294,3 +294,28 @@ def test_still_feedback_of_a_joint_commanded_still_is_not_frozen(rig):
     report = rig.run(60)
     assert report.reason == "completed", rig.master.supervisor.faults
     assert rig.master._frozen.max() >= 5            # identical answers did happen
+
+
+@pytest.mark.parametrize("command", [P.NMT.STOP, P.NMT.PRE_OPERATIONAL, P.NMT.RESET, P.NMT.RESET_COMMUNICATION],
+                         ids=lambda c: c.name)
+def test_an_nmt_command_from_another_client_leaves_a_latched_hold_the_master_reports(rig, command):
+    """Issue 20 item 4: whatever NMT command another client sends, the leg's boards end in a latched
+    HOLD (under pressure, where they were, with their configuration) and the master reports the foreign
+    frame within a cycle; a reset node used to leave them DISABLED with the configuration erased."""
+    other = rig.client(2)
+    t_inject = []
+
+    def injector(k):
+        if k == 10:
+            t_inject.append(rig.clock.now())
+            other.send(can.Message(arbitration_id=P.COB_NMT, data=bytes([int(command), 0]), is_extended_id=False))
+    report = rig.run(40, inject=injector)
+    f = rig.master.supervisor.faults[0]
+    assert report.reason == "fault: foreign_frame" and "0x000" in f.detail
+    assert 0 <= 1e3 * (f.time - t_inject[0]) <= 4 + 1e-6
+    rig.robot.run_until(rig.clock.now() + 0.2)            # and it stays so on the boards' own clock
+    for b in rig.robot.boards[2]:
+        assert b.state == P.State.HOLD and b.flags & P.STATUS_NMT_FORCED, (b.node, b.state, hex(b.flags))
+        assert b.cfg.configured and b.cfg.hold_kp == pytest.approx(300.0)
+    assert_safe_after(rig, f.time)
+    assert_boards_hold(rig)
