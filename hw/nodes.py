@@ -8,9 +8,14 @@ What a board does (the firmware must do the same; ``hyq_joint_board.eds`` lists 
   loss (0x2000:6). An expired watchdog puts an ACTIVE board in HOLD, latches a status flag and sends one
   EMCY (0x8250, 0x8130, 0x8100).
 - **NMT** (CiA 301): boot-up message (heartbeat with state 0) on power-up and after reset node / reset
-  communication, then PRE-OPERATIONAL; reset node restores every object to its default, reset
-  communication the objects 0x1000-0x1FFF; SDO is not answered in STOPPED; leaving OPERATIONAL puts
-  an ACTIVE board in HOLD. Heartbeat producer every 0x1017 ms of the board clock (0 = off).
+  communication, then PRE-OPERATIONAL; a DISABLED board's reset node restores every object to its
+  default, reset communication the objects 0x1000-0x1FFF; SDO is not answered in STOPPED. Whatever an
+  NMT command (from anyone) does to an enabled board ends in a latched HOLD (STATUS_NMT_FORCED, EMCY
+  0xFF01, ACTIVATE refused until FAULT_RESET): leaving OPERATIONAL while ACTIVE, and a reset node or
+  reset communication while HOLD, ACTIVE or FAULT, which restarts the communication only and keeps
+  the device state and its configuration. Heartbeat producer every 0x1017 ms of the board clock (0 = off).
+- **Configuration** (SDO writes to the objects of :class:`BoardConfig`) only while DISABLED; aborted
+  with 0x08000022 otherwise.
 - **Device control** (CiA 408 style): DISABLED -ENABLE-> HOLD -ACTIVATE-> ACTIVE; the HOLD bit -> HOLD;
   control word 0 -> DISABLED; FAULT_RESET clears the latched flags and the error register (EMCY 0x0000)
   and takes FAULT to DISABLED. ENABLE is refused (EMCY 0x6320) until the torque limit, the joint range
