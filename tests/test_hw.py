@@ -190,18 +190,69 @@ def test_rehearsal_trots_through_can_like_the_direct_cosimulation(rehearsal):
         assert (out / name).exists()
 
 
-def test_fig9_and_table3_compare_two_trials(rehearsal, tmp_path):
+@pytest.fixture(scope="module")
+def second_rehearsal(tmp_path_factory):
+    """A different trial: the same scenario with a lower step (5 cm instead of the baseline's 8)."""
+    import hyq_cosim
+    out = tmp_path_factory.mktemp("trial_low_step")
+    result = hyq_cosim.rehearse("flat-0.5", params={"step_height": 0.05}, duration=4.0, out=out)
+    return out, result.summary
+
+
+def _telemetry_foot_error_and_cot(out, summary):
+    """From telemetry.csv, independently of the trial's statistics: per kept row the mean foot-tracking
+    error over the four feet (forward kinematics of the logged q against the logged foot targets) and
+    the mechanical CoT sum|qd tau| / (m g v)."""
+    import csv
+    from hyq_cosim.cosim.scenario import load_scenario
+    from hyq_cosim.robot.description import leg_forward_kinematics, load_hyq
+    robot, s = load_hyq(), load_scenario("flat-0.5")
+    rows = list(csv.DictReader(open(out / "telemetry.csv")))
+    t = np.array([float(r["t"]) for r in rows])
+    keep = t >= min(s.discard_time, t[-1] / 2)
+    err, cot = [], []
+    for r, kept in zip(rows, keep):
+        if not kept:
+            continue
+        q = np.array([float(r[f"q{j}"]) for j in range(12)])
+        feet = np.array([leg_forward_kinematics(leg, q[3 * k:3 * k + 3]) for k, leg in enumerate(robot.legs)])
+        target = np.array([float(r[f"foot_des{k}"]) for k in range(12)]).reshape(4, 3)
+        err.append(np.linalg.norm(feet - target, axis=1).mean())
+        power = sum(abs(float(r[f"qd{j}"]) * float(r[f"tau{j}"])) for j in range(12))
+        yaw = float(r["yaw"])
+        v = float(r["vx"]) * np.cos(yaw) + float(r["vy"]) * np.sin(yaw)
+        cot.append(power / (robot.total_mass * s.model.gravity * max(abs(v), 1e-3)))
+    return np.array(err), np.array(cot)
+
+
+def test_fig9_and_table3_compare_two_trials(rehearsal, second_rehearsal, tmp_path):
+    """Two different trials (the baseline and a lower step). The per-phase statistics are checked against
+    the telemetry: with nearly equal samples per phase bin, the bin means average back to the run's mean
+    (within 2 %) and, by the law of total variance, the mean within-bin variance plus the variance of the
+    bin means is the run's variance (within 5 %). Catches bins that drop or double-count samples, a
+    variance that is a standard deviation, a cycle computed over the discarded start, and a table that
+    shows one trial's numbers in both columns."""
     from hyq_cosim.trials.trial import compare
-    out, summary = rehearsal
-    cycle = summary["cycle"]
-    assert len(cycle["phase"]) == 25 and {"cot", "foot_tracking_error_m", "speed_error"} <= set(cycle)
-    # the cycle means average back to the run's mean foot-tracking error (equal samples per bin, within 2 %)
-    err = np.nanmean(cycle["foot_tracking_error_m"]["mean"])
-    assert err > 0 and all(v >= 0 for v in cycle["cot"]["variance"])
-    path = compare({"standard": out, "again": out}, tmp_path)
+    runs = {"standard": rehearsal, "low step": second_rehearsal}
+    for name, (out, summary) in runs.items():
+        cycle = summary["cycle"]
+        assert len(cycle["phase"]) == 25 and {"cot", "foot_tracking_error_m", "speed_error"} <= set(cycle)
+        err, cot = _telemetry_foot_error_and_cot(out, summary)
+        for key, x in (("foot_tracking_error_m", err), ("cot", cot)):
+            means, variances = np.array(cycle[key]["mean"]), np.array(cycle[key]["variance"])
+            assert np.all(np.isfinite(means)), (name, key)                 # every bin has samples
+            assert means.mean() == pytest.approx(x.mean(), rel=0.02), (name, key)
+            assert variances.mean() + means.var() == pytest.approx(x.var(), rel=0.05), (name, key)
+    a, b = rehearsal[1], second_rehearsal[1]
+    assert a["cost_terms"]["r_e"] != pytest.approx(b["cost_terms"]["r_e"], rel=1e-3)   # really two trials
+    path = compare({"standard": rehearsal[0], "low step": second_rehearsal[0]}, tmp_path)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    table = (tmp_path / "table3.md").read_text()
-    assert "| r_e |" in table and "| CoT |" in table
+    table = (tmp_path / "table3.md").read_text().splitlines()
+    assert table[0] == "| term | standard | low step |"
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:4]] for line in table[2:]}
+    for term in ("r_e", "r_tau", "total"):
+        assert rows[term] == [f"{a['cost_terms'][term]:.3f}", f"{b['cost_terms'][term]:.3f}"], term
+    assert rows["CoT"] == [f"{a['cot_mech']:.3f}", f"{b['cot_mech']:.3f}"]
 
 
 def test_blf_log_opens_with_python_can_and_decodes_with_the_dbc(rehearsal):
