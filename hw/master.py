@@ -79,7 +79,7 @@ class BusMaster:
 
     def __init__(self, buses: list[can.BusABC], limits: Limits, layout: Layout, *, clock=None, log=None,
                  networks=None, mode: P.Mode = P.Mode.IMPEDANCE, realtime: RealTimeConfig | None = None,
-                 period: float = P.CYCLE_PERIOD):
+                 period: float = P.CYCLE_PERIOD, sdo_timeout: float = 0.3):
         if len(buses) != len(layout.legs):
             raise ValueError(f"one bus per leg: {len(layout.legs)} legs {layout.legs} but {len(buses)} buses")
         if limits.n_joints != layout.n_joints:
@@ -92,6 +92,7 @@ class BusMaster:
         self.mode = P.Mode(mode)
         self.realtime = realtime or RealTimeConfig()
         self.period = period
+        self.sdo_timeout = sdo_timeout            # [s] per SDO answer at start-up (canopen's default)
         n = self.n = layout.n_joints
         z = lambda: np.zeros(n)
         self.fb = Feedback(z(), z(), z(), z(), z(), z(), np.zeros(n, int), np.zeros(n, int), np.zeros(n, bool))
@@ -380,6 +381,7 @@ class BusMaster:
                 j = 3 * leg + n - 1
                 name = self.layout.joint_name(j)
                 node = net.add_node(canopen.RemoteNode(n, str(P.EDS_PATH))) if n not in net else net[n]
+                node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
                 try:
                     device, product, index = node.sdo[0x1000].raw, node.sdo[0x1018][2].raw, node.sdo[0x2000][5].raw
                 except Exception as exc:

@@ -1,6 +1,10 @@
 """A test rig for ``hw``: HyQ's 12 simulated boards on four python-can virtual buses, the bus master in
 lock-step with them, a second bus client for fault injection, and a decoder of what the master sent
-(cantools on the shipped DBC, independent of the struct codec). Imported by the other test_hw_* files."""
+(cantools on the shipped DBC, independent of the struct codec). Imported by the other test_hw_* files.
+
+The master's clock is lock-step with the boards (no test here depends on the machine's speed); the SDO
+start-up runs through canopen's notifier threads on the wall clock, so its timeout is generous: on a
+loaded machine an answer comes late, never not at all."""
 import itertools
 
 import can
@@ -27,6 +31,7 @@ LIMITS = Limits(LOWER, UPPER, torque=float(ROBOT.joint_effort.max()), hold_kp=HO
 LAYOUT = Layout(tuple(leg.name.upper() for leg in ROBOT.legs), ("HAA", "HFE", "KFE"))
 DB = cantools.database.load_file(str(P.DBC_PATH))
 _ids = itertools.count()
+SDO_TIMEOUT = 10.0                      # [s] per SDO answer (canopen's default 0.3 s is a wall-clock bet)
 
 
 def home_setpoints(k=0, fb=None):
@@ -48,7 +53,7 @@ class Rig:
         nets = [P.canopen_network(interface="virtual", channel=c) for c in self.channels]
         self.clock = LockStepClock(self.robot.run_until)
         self.log: list[tuple[float, can.Message]] = []
-        self.master = BusMaster(buses, LIMITS, LAYOUT, clock=self.clock, networks=nets,
+        self.master = BusMaster(buses, LIMITS, LAYOUT, clock=self.clock, networks=nets, sdo_timeout=SDO_TIMEOUT,
                                 log=lambda msg: self.log.append((self.clock.now(), msg)))
         if start:
             self.master.wait_heartbeats()
@@ -135,8 +140,22 @@ def assert_boards_hold(rig):
     assert all(s == "HOLD" for _, _, s in states), states
 
 
-def test_rig_runs_and_tracks(rig):
-    target = HOME + 0.05
-    report = rig.run(80, setpoints=lambda k, fb: (target, np.zeros(12), np.zeros(12), KP, KD))
-    assert report.reason == "completed" and report.cycles == 80 and not report.faults
-    assert np.abs(rig.master.fb.q - target).max() < 0.01
+def test_the_rig_logs_every_frame_and_decodes_them_like_the_master(rig):
+    """What every other hw test relies on: the rig's log holds each frame the master counted, in both
+    directions, and its cantools decoder (the shipped DBC) reads the feedback the master's struct codec
+    read. Catches a log callback that misses one direction or a decoder that disagrees with the codec."""
+    rig.log.clear()
+    sent_before, received_before = rig.master.frames_sent, rig.master.frames_received
+    report = rig.run(10, setpoints=lambda k, fb: (HOME + 0.01, np.zeros(12), np.zeros(12), KP, KD))
+    assert report.reason == "completed"
+    sent = [m for _, m in rig.log if not m.is_rx]
+    received = [m for _, m in rig.log if m.is_rx]
+    assert len(sent) == rig.master.frames_sent - sent_before and sent
+    assert len(received) == rig.master.frames_received - received_before and received
+    last_fb = {}
+    for t, m in rig.log:
+        if m.is_rx and P.COB_FB < m.arbitration_id <= P.COB_FB + 3:
+            last_fb[(m.channel, m.arbitration_id - P.COB_FB)] = decode(m)[1]
+    assert len(last_fb) == 12
+    for (leg, node), v in last_fb.items():
+        assert v["q"] == pytest.approx(rig.master.fb.q[3 * leg + node - 1], abs=1e-9)
