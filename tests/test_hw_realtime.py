@@ -58,12 +58,19 @@ def test_frame_logs_carry_wall_clock_time_and_the_stats_the_nominal_cycle(rig):
 def test_bench_runs_the_real_loop_on_the_wall_clock_and_leaves_no_process():
     from hw.bench import measure_realtime
     from hw.realtime import RealTimeConfig
-    # no trip on lateness here: this shared machine stalls for milliseconds; the figure is measured, not asserted
+    # No figure of the machine's speed is asserted (it is shared and loaded: docs/hw.md has the measured
+    # ones). What holds at any load: the loop sleeps to absolute ticks, so it never runs faster than its
+    # period, and every tick it did not run is counted as missed, not caught up in a burst.
     alone = measure_realtime(1.0, LIMITS, LAYOUT, HOME, boards=False, realtime=RealTimeConfig(max_lateness=1.0))
     assert alone["reason"] == "completed" and alone["mode"] == "master alone"
-    assert alone["cycles"] == 250 and 150 < alone["achieved_rate_hz"] < 260
-    for key in ("missed_ticks", "late_setpoints", "period_p99_ms", "period_max_ms", "missed_fraction"):
-        assert key in alone
+    n, missed = alone["cycles"], alone["missed_ticks"]
+    assert n == 250
+    assert alone["achieved_rate_hz"] <= 250 * 1.01
+    span = (n - 1) / alone["achieved_rate_hz"]                       # first SYNC to last [s]
+    assert span >= (n - 1 + missed) * P.CYCLE_PERIOD - alone["lateness_max_ms"] * 1e-3
+    assert alone["missed_deadlines"] == missed + alone["late_setpoints"]
+    assert alone["missed_fraction"] == pytest.approx(alone["missed_deadlines"] / (n + missed))
+    assert 0 <= alone["period_p99_ms"] <= alone["period_max_ms"]
     with_boards = measure_realtime(1.0, LIMITS, LAYOUT, HOME, boards=True)
     assert with_boards["mode"] == "master + boards in another process"
     assert with_boards["cycles"] > 0 and with_boards["board_ticks"]["ticks"] > 0
