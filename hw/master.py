@@ -11,7 +11,8 @@ Use it as a context manager and run the cyclic phase with :meth:`BusMaster.run`:
 **Fail-safe by construction.** Every way out of :meth:`run` -- the end, a supervisor trip (any fault
 below, a bus error, a missed deadline beyond the bound), an exception or KeyboardInterrupt in the
 controller, SIGTERM turned into :class:`hw.realtime.Terminated` by the command -- sends HOLD to every
-board on every bus at once (not at the next tick), then the documented shutdown (:meth:`shutdown`).
+board on every bus at once (not at the next tick; one SP_POS frame per bus, :meth:`hold_at_once`), then
+the documented shutdown (:meth:`shutdown`), one SYNC and one HOLD train per cycle.
 Leaving the ``with`` block does the same if the boards may still be active, then closes the buses.
 Start-up honours E-STOP and EMCY in every state: they end :meth:`enable` with HOLD and a
 :class:`StartupError`; nothing discards them.
