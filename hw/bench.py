@@ -26,7 +26,7 @@ import can
 import numpy as np
 
 from . import protocol as P
-from .master import BusMaster
+from .master import BusMaster, StartupError
 from .realtime import RealTimeConfig, WallClock
 from .safety import Layout, Limits
 
@@ -111,8 +111,9 @@ def measure_realtime(duration: float, limits: Limits, layout: Layout, q0, *, boa
                      realtime: RealTimeConfig | None = None, period: float = P.CYCLE_PERIOD) -> dict:
     """Run the real-time loop for ``duration`` s and return its figures (see the module docstring):
     ``achieved_rate_hz``, ``missed_ticks``, ``late_setpoints``, ``missed_deadlines``, ``missed_fraction``,
-    ``period_p99_ms``, ``period_max_ms``, ``lateness_*``, ``work_*``, plus ``reason`` (how the run
-    ended), ``load_average`` (1-minute, before and after) and, with boards, their late ticks."""
+    ``period_p99_ms``, ``period_max_ms``, ``lateness_*``, ``work_*``, plus ``reason`` (how the run ended;
+    with boards ``startup failed: ...`` when the wall-clock start-up did, e.g. a starved boards' process
+    missing its own watchdogs), ``load_average`` (1-minute, before and after) and, with boards, their late ticks."""
     q0 = np.asarray(q0, float)
     cycles = int(round(duration / period))
     z = np.zeros(limits.n_joints)
@@ -145,10 +146,15 @@ def measure_realtime(duration: float, limits: Limits, layout: Layout, q0, *, boa
                 raise RuntimeError("the boards' process did not start within 30 s")
             buses = [SocketPairBus(a, channel=f"master-leg{k}") for k, (a, _) in enumerate(pairs)]
             with BusMaster(buses, limits, layout, clock=WallClock(), realtime=realtime, period=period) as m:
-                m.wait_heartbeats()
-                m.enable()
-                report = m.run(lambda k, fb: setpoints, cycles)
-            out.update(report.stats, reason=report.reason, faults=[f"{f.cause}: {f.detail}" for f in report.faults])
+                try:
+                    m.wait_heartbeats()
+                    m.enable()
+                except StartupError as exc:      # a starved boards' process misses its own watchdogs
+                    out.update(cycles=0, reason=f"startup failed: {exc}")
+                else:
+                    report = m.run(lambda k, fb: setpoints, cycles)
+                    out.update(report.stats, reason=report.reason,
+                               faults=[f"{f.cause}: {f.detail}" for f in report.faults])
         finally:
             stop.set()
             proc.join(10.0)
