@@ -11,7 +11,8 @@ Use it as a context manager and run the cyclic phase with :meth:`BusMaster.run`:
 **Fail-safe by construction.** Every way out of :meth:`run` -- the end, a supervisor trip (any fault
 below, a bus error, a missed deadline beyond the bound), an exception or KeyboardInterrupt in the
 controller, SIGTERM turned into :class:`hw.realtime.Terminated` by the command -- sends HOLD to every
-board on every bus at once (not at the next tick), then the documented shutdown (:meth:`shutdown`).
+board on every bus at once (not at the next tick; one SP_POS frame per bus, :meth:`hold_at_once`), then
+the documented shutdown (:meth:`shutdown`), one SYNC and one HOLD train per cycle.
 Leaving the ``with`` block does the same if the boards may still be active, then closes the buses.
 Start-up honours E-STOP and EMCY in every state: they end :meth:`enable` with HOLD and a
 :class:`StartupError`; nothing discards them.
@@ -79,7 +80,7 @@ class BusMaster:
 
     def __init__(self, buses: list[can.BusABC], limits: Limits, layout: Layout, *, clock=None, log=None,
                  networks=None, mode: P.Mode = P.Mode.IMPEDANCE, realtime: RealTimeConfig | None = None,
-                 period: float = P.CYCLE_PERIOD):
+                 period: float = P.CYCLE_PERIOD, sdo_timeout: float = 0.3):
         if len(buses) != len(layout.legs):
             raise ValueError(f"one bus per leg: {len(layout.legs)} legs {layout.legs} but {len(buses)} buses")
         if limits.n_joints != layout.n_joints:
@@ -92,10 +93,18 @@ class BusMaster:
         self.mode = P.Mode(mode)
         self.realtime = realtime or RealTimeConfig()
         self.period = period
+        self.sdo_timeout = sdo_timeout            # [s] per SDO answer at start-up (canopen's default)
         n = self.n = layout.n_joints
         z = lambda: np.zeros(n)
         self.fb = Feedback(z(), z(), z(), z(), z(), z(), np.zeros(n, int), np.zeros(n, int), np.zeros(n, bool))
         self.missed = np.zeros(n, int)
+        self.last_hydraulic = np.full(n, -np.inf)
+        # frozen feedback: answers in a row with the FB values unchanged, and the commanded torque
+        # (kp q_d + tau_ff, what the board's law adds at a fixed state) when they last changed
+        self._frozen = np.zeros(n, int)
+        self._fb_prev = np.full((3, n), np.nan)
+        self._command_torque = np.zeros(n)
+        self._command_at_change = np.zeros(n)
         self._stale = np.zeros(n, int)
         self._answers = np.zeros(n, int)          # FB frames per joint this cycle (duplicate detection)
         self.last_heartbeat = np.full(n, -np.inf)
@@ -113,6 +122,7 @@ class BusMaster:
         self._startup = True
         self._expected = [P.expected_frames(leg, True) for leg in range(len(self.buses))]
         self._next_heartbeat = -np.inf
+        self._next_sync = -np.inf                 # one SYNC (and one setpoint train) per period, never more
         self._closed = False
         self._realtime_stack = None
         self.realtime_granted: dict = {}
@@ -218,12 +228,15 @@ class BusMaster:
             q, qd, tau, counter, status = P.unpack("FB", data)
             self._answers[j] += 1
             if self._answers[j] > 1:
-                if int(counter) == self.fb.counter[j]:
+                # Two answers in one window are a clone unless one of them answers the previous SYNC late:
+                # it echoes older setpoints, or the board missed the previous window (a stalled board
+                # answering two SYNCs back to back, both echoing the same setpoints when none came between).
+                if int(counter) == self.fb.counter[j] and self.missed[j] == 0:
                     sup.trip(t, "duplicate_node", f"two FB frames from {self.layout.joint_name(j)} (node {node}) "
                                                   "answering one SYNC: a second node with the same id")
-                else:                           # echoes of different setpoints: one answered the last SYNC late
+                else:
                     self.late_feedback += 1
-                    if self.fb.counter[j] == self.counter:
+                    if self.fb.counter[j] == self.counter and int(counter) != self.counter:
                         return                  # the one already taken is the current answer
             fb = self.fb
             fb.q[j], fb.qd[j], fb.tau[j] = q, qd, tau
@@ -231,6 +244,7 @@ class BusMaster:
             fb.fresh[j] = True
         elif base == P.COB_FB_HYD:
             self.fb.p_a[j], self.fb.p_b[j], self.fb.xv[j], _ = P.unpack("FB_HYD", data)
+            self.last_hydraulic[j] = t
         elif cid == P.COB_IMU:
             self.imu[:] = P.unpack("IMU", data)
             self.last_imu = t
@@ -260,6 +274,7 @@ class BusMaster:
         # SDO (start-up only) is canopen's business; nothing to decode here
 
     def _sync_all(self) -> None:
+        self._next_sync = self.t + self.period
         for leg in range(len(self.buses)):
             self._send(leg, P.COB_SYNC, b"")
         t = self.t
@@ -282,10 +297,26 @@ class BusMaster:
         self.setpoints_sent += 1
 
     def send_hold(self) -> None:
-        """HOLD to every board on every bus, now: the last plausible measured position, zero velocity and
-        feed-forward, the hold gains. Never raises (a failing bus is recorded and the others still get it)."""
+        """The HOLD train to every board on every bus, now: the last plausible measured position, zero
+        velocity and feed-forward, the hold gains. Never raises (a failing bus is recorded and the others
+        still get it)."""
         try:
             self._send_setpoints(*self.supervisor.hold_setpoints(), control=int(P.Control.HOLD))
+        except Exception as exc:                  # pragma: no cover - the frames are checked data
+            log.exception("sending HOLD failed: %s", exc)
+
+    def hold_at_once(self) -> None:
+        """HOLD at the instant of a fault, wherever in the cycle it falls: one SP_POS frame with the HOLD
+        word on every bus (its control word alone holds a board at the position it measures). One 8-byte
+        frame is the event frame every 1 ms window of the bus budget reserves; the full HOLD train (gains,
+        zero velocity and feed-forward) follows in the setpoint windows of the shutdown's cycles. Sending
+        the train here instead put two trains and a SYNC in one window (issue 20). Never raises."""
+        try:
+            q_hold = self.supervisor.hold_setpoints()[0]
+            self.counter = (self.counter + 1) % 256
+            for leg in range(len(self.buses)):
+                self._send(leg, P.COB_SP_POS, P.pack("SP_POS", [*q_hold[3 * leg:3 * leg + 3], self.counter,
+                                                                int(P.Control.HOLD)]))
         except Exception as exc:                  # pragma: no cover - the frames are checked data
             log.exception("sending HOLD failed: %s", exc)
 
@@ -300,11 +331,12 @@ class BusMaster:
 
     def _exchange(self, control: int | None, wait_feedback: bool = True) -> None:
         """One start-up/shutdown cycle on the master's clock: SYNC, feedback window, collect, then hold
-        setpoints with ``control`` (None: none)."""
-        t_k = self.clock.now()
+        setpoints with ``control`` (None: none). Starts at the next tick if this period had its SYNC."""
+        t_k = max(self.clock.now(), self._next_sync)
+        self.clock.wait_until(t_k)
         self._begin_collect()
         if self.supervisor.latched and control != int(P.Control.HOLD):
-            self.send_hold()                       # a fault that arrived since the last cycle: HOLD first
+            self.hold_at_once()                    # a fault that arrived since the last cycle: HOLD first
             control = int(P.Control.HOLD)
         self._sync_all()
         if wait_feedback:
@@ -350,6 +382,7 @@ class BusMaster:
                 j = 3 * leg + n - 1
                 name = self.layout.joint_name(j)
                 node = net.add_node(canopen.RemoteNode(n, str(P.EDS_PATH))) if n not in net else net[n]
+                node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
                 try:
                     device, product, index = node.sdo[0x1000].raw, node.sdo[0x1018][2].raw, node.sdo[0x2000][5].raw
                 except Exception as exc:
@@ -418,6 +451,7 @@ class BusMaster:
                     raise StartupError(message)
         self.control_word = int(steps[-1][0])
         self._startup = False
+        self.last_hydraulic[:] = self.t           # FB_HYD is watched from here on
         self._expected = [P.expected_frames(leg, False) for leg in range(len(self.buses))]
         now = self.t
         self.last_heartbeat[np.isfinite(self.last_heartbeat)] = np.maximum(
@@ -439,13 +473,15 @@ class BusMaster:
         if np.any(fault):
             self.supervisor.trip(self.t, "board_fault", f"{self.layout.names(np.flatnonzero(fault))} report FAULT")
 
-    def shutdown(self, confirm_timeout: float = 0.04) -> bool:
-        """The documented shutdown: HOLD now; keep sending HOLD with SYNC until every answering board
-        reports HOLD (or FAULT/DISABLED) or ``confirm_timeout`` s pass; then NMT pre-operational (the
-        boards keep holding and accept no setpoints). The boards are left holding position: lowering the
-        robot and removing hydraulic pressure is the operator's. Returns True if every board confirmed."""
+    def shutdown(self, confirm_timeout: float = 0.04, held: bool = False) -> bool:
+        """The documented shutdown: HOLD now (unless ``held``: the caller just did); from the next tick,
+        cycles of SYNC and the HOLD train until every answering board reports HOLD (or FAULT/DISABLED) or
+        ``confirm_timeout`` s pass; then NMT pre-operational (the boards keep holding and accept no
+        setpoints). The boards are left holding position: lowering the robot and removing hydraulic
+        pressure is the operator's. Returns True if every board confirmed."""
         self.active = False
-        self.send_hold()
+        if not held:
+            self.hold_at_once()
         confirmed = False
         t_end = self.t + confirm_timeout
         try:
@@ -473,9 +509,9 @@ class BusMaster:
             cause = "interrupted" if isinstance(exc, KeyboardInterrupt) else \
                 "terminated" if isinstance(exc, Terminated) else "exception"
             self.supervisor.trip(self.t, cause, f"{type(exc).__name__}: {exc}")
-        self.send_hold()
+        self.hold_at_once()
         try:
-            self.shutdown()
+            self.shutdown(held=True)
         except BaseException as exc2:            # the HOLD frames are out; report and go on unwinding
             log.exception("shutdown after %s failed: %s", type(exc).__name__ if exc else "fault", exc2)
 
@@ -530,6 +566,7 @@ class BusMaster:
                         q_d, qd_d, tau, kp, kd = (np.asarray(a, float) for a in setpoints)
                         if sup.check_setpoints(self.t, q_d, qd_d, tau, kp, kd):
                             self._send_setpoints(q_d, qd_d, tau, kp, kd, control=self.control_word)
+                            self._command_torque = tau if self.mode == P.Mode.TORQUE else kp * q_d + tau
                 stats.work[k] = time.monotonic() - stats.t_mono[k]
                 if sup.latched:
                     break
@@ -545,6 +582,26 @@ class BusMaster:
         summary["late_feedback"] = self.late_feedback
         return RunReport(reason, k, summary, list(sup.faults))
 
+    def _check_frozen(self) -> None:
+        """A joint that answers with bit-identical q, qd and tau for ``frozen_cycles`` answers while the
+        setpoints changed the torque its impedance law asks for by ``frozen_torque`` cannot be a board
+        driving a hydraulic joint (the joint moves, or the measured torque changes when it cannot): a node
+        answering in a silent board's place, or a frozen encoder and torque sensor."""
+        fb, L = self.fb, self.limits
+        now = np.vstack([fb.q, fb.qd, fb.tau])
+        changed = fb.fresh & np.any(now != self._fb_prev, axis=0)
+        self._command_at_change = np.where(changed, self._command_torque, self._command_at_change)
+        self._frozen = np.where(changed, 0, np.where(fb.fresh, self._frozen + 1, self._frozen))
+        self._fb_prev = np.where(fb.fresh, now, self._fb_prev)
+        asked = np.abs(self._command_torque - self._command_at_change)
+        frozen = (self._frozen >= L.frozen_cycles) & (asked > L.frozen_torque)
+        if np.any(frozen):
+            joints = np.flatnonzero(frozen)
+            self.supervisor.trip(self.t, "frozen_feedback",
+                                 f"{self.layout.names(joints)} answered {L.frozen_cycles} times with identical q, qd "
+                                 f"and tau while the setpoints changed the commanded torque by "
+                                 f"{asked[joints].round(1).tolist()} N m: not a board driving the joint")
+
     def _check_cycle(self) -> None:
         sup, fb, L, t = self.supervisor, self.fb, self.limits, self.t
         self.missed = np.where(fb.fresh, 0, self.missed + 1)
@@ -559,12 +616,20 @@ class BusMaster:
             sup.trip(t, "heartbeat_lost", f"no heartbeat from {self.layout.names(np.flatnonzero(lost))} for "
                                           f"{1e3 * L.heartbeat_timeout:.0f} ms")
         if self.setpoints_sent >= 2:
+            # the FB of this SYNC must echo the setpoints sent after the previous one: any lag, even one
+            # cycle (an echo of what the board saw before the last frames, not of what it applied), is stale
             lag = (self.counter - fb.counter) % 256
-            self._stale = np.where(fb.fresh & (lag > 1), self._stale + 1, np.where(fb.fresh, 0, self._stale))
+            self._stale = np.where(fb.fresh & (lag > 0), self._stale + 1, np.where(fb.fresh, 0, self._stale))
             stale = self._stale >= L.missed_feedback
             if np.any(stale):
                 sup.trip(t, "stale_feedback", f"the counter echo of {self.layout.names(np.flatnonzero(stale))} "
                                               "stopped following the setpoints")
+        no_hydraulic = t - self.last_hydraulic > L.hydraulic_timeout
+        if np.any(no_hydraulic):
+            sup.trip(t, "missing_hydraulic", f"no FB_HYD from {self.layout.names(np.flatnonzero(no_hydraulic))} for "
+                                             f"{1e3 * L.hydraulic_timeout:.0f} ms (every 5th SYNC expected): a silent "
+                                             "board, or a node answering in its place")
+        self._check_frozen()
         sup.check_feedback(t, fb.q, fb.qd, fb.tau, fb.fresh, fb.p_a, fb.p_b)
         state = fb.status & 0x03
         for wanted_not, cause in ((P.State.FAULT, "board_fault"), (P.State.DISABLED, "board_disabled"),
@@ -574,7 +639,7 @@ class BusMaster:
                 sup.trip(t, cause, f"{self.layout.names(np.flatnonzero(bad))} report {wanted_not.name} "
                                    f"(status words {[int(s) for s in fb.status[bad]]})")
         flagged = fb.fresh & ((fb.status & (P.STATUS_FAULT | P.STATUS_RPDO_TIMEOUT | P.STATUS_MASTER_LOST
-                                            | P.STATUS_SYNC_LOST)) != 0)
+                                            | P.STATUS_SYNC_LOST | P.STATUS_NMT_FORCED)) != 0)
         if np.any(flagged):
             sup.trip(t, "board_flag", f"{self.layout.names(np.flatnonzero(flagged))} report fault flags "
                                       f"{[hex(int(s)) for s in fb.status[flagged]]}")

@@ -8,9 +8,14 @@ What a board does (the firmware must do the same; ``hyq_joint_board.eds`` lists 
   loss (0x2000:6). An expired watchdog puts an ACTIVE board in HOLD, latches a status flag and sends one
   EMCY (0x8250, 0x8130, 0x8100).
 - **NMT** (CiA 301): boot-up message (heartbeat with state 0) on power-up and after reset node / reset
-  communication, then PRE-OPERATIONAL; reset node restores every object to its default, reset
-  communication the objects 0x1000-0x1FFF; SDO is not answered in STOPPED; leaving OPERATIONAL puts
-  an ACTIVE board in HOLD. Heartbeat producer every 0x1017 ms of the board clock (0 = off).
+  communication, then PRE-OPERATIONAL; a DISABLED board's reset node restores every object to its
+  default, reset communication the objects 0x1000-0x1FFF; SDO is not answered in STOPPED. Whatever an
+  NMT command (from anyone) does to an enabled board ends in a latched HOLD (STATUS_NMT_FORCED, EMCY
+  0xFF01, ACTIVATE refused until FAULT_RESET): leaving OPERATIONAL while ACTIVE, and a reset node or
+  reset communication while HOLD, ACTIVE or FAULT, which restarts the communication only and keeps
+  the device state and its configuration. Heartbeat producer every 0x1017 ms of the board clock (0 = off).
+- **Configuration** (SDO writes to the objects of :class:`BoardConfig`) only while DISABLED; aborted
+  with 0x08000022 otherwise.
 - **Device control** (CiA 408 style): DISABLED -ENABLE-> HOLD -ACTIVATE-> ACTIVE; the HOLD bit -> HOLD;
   control word 0 -> DISABLED; FAULT_RESET clears the latched flags and the error register (EMCY 0x0000)
   and takes FAULT to DISABLED. ENABLE is refused (EMCY 0x6320) until the torque limit, the joint range
@@ -45,7 +50,7 @@ log = logging.getLogger(__name__)
 
 # kept for callers of the previous module
 EMCY_RPDO_TIMEOUT, EMCY_HEARTBEAT, EMCY_ESTOP = P.EMCY_RPDO_TIMEOUT, P.EMCY_HEARTBEAT, P.EMCY_GENERIC
-_LATCHING = P.STATUS_FAULT | P.STATUS_RPDO_TIMEOUT | P.STATUS_MASTER_LOST | P.STATUS_SYNC_LOST
+_LATCHING = P.STATUS_FAULT | P.STATUS_RPDO_TIMEOUT | P.STATUS_MASTER_LOST | P.STATUS_SYNC_LOST | P.STATUS_NMT_FORCED
 _SETPOINT_FRAMES = {P.COB_SP_POS: ("SP_POS", 0), P.COB_SP_VEL: ("SP_VEL", 1), P.COB_SP_TAU: ("SP_TAU", 2),
                     P.COB_SP_KP: ("SP_KP", 3), P.COB_SP_KD: ("SP_KD", 4)}
 
@@ -349,13 +354,28 @@ class SimulatedRobot:
                     self._control(b, int(values[4]), q_now[b.joint])
 
     def _nmt(self, b: Board, cmd: int, q_now: float) -> None:
+        """NMT from anyone on the bus (CAN does not say who sent it). What it may force on an enabled
+        board is a latched HOLD: the servo keeps the joint where it is, under pressure, with the hold gains,
+        and STATUS_NMT_FORCED blocks ACTIVATE until FAULT_RESET."""
+        enabled = b.state != P.State.DISABLED
         if cmd == P.NMT.START:
             b.nmt = P.NMTState.OPERATIONAL
         elif cmd in (P.NMT.STOP, P.NMT.PRE_OPERATIONAL):
-            if b.state == P.State.ACTIVE:               # leaving OPERATIONAL: an active board holds
-                self._enter_hold(b, q_now)
+            if b.state == P.State.ACTIVE:               # leaving OPERATIONAL: an active board holds, latched
+                self._fault(b, P.STATUS_NMT_FORCED, P.EMCY_NMT_FORCED, 8, q_now, P.ERR_COMMUNICATION)
             b.nmt = P.NMTState.STOPPED if cmd == P.NMT.STOP else P.NMTState.PRE_OPERATIONAL
-        elif cmd == P.NMT.RESET:                        # the application restarts: DISABLED, defaults
+        elif cmd in (P.NMT.RESET, P.NMT.RESET_COMMUNICATION) and enabled:
+            # A reset of a board that holds or drives its joint: the communication restarts, the device
+            # does not. Erasing the joint range and the hold gains (reset node) would leave the joint
+            # DISABLED -- valve at null, the load on the trapped oil -- with no way to hold it again.
+            node = self._sdo_node(b)
+            if node is not None:
+                node.reset_data(communication_only=True)
+            b.cfg.restore(communication_only=True)
+            b.t_master_heartbeat = None
+            self._boot(b)
+            self._fault(b, P.STATUS_NMT_FORCED, P.EMCY_NMT_FORCED, 9, q_now, P.ERR_COMMUNICATION)
+        elif cmd == P.NMT.RESET:                        # a DISABLED board's application restarts: defaults
             node = self._sdo_node(b)
             if node is not None:
                 node.reset_data()
@@ -363,13 +383,11 @@ class SimulatedRobot:
             self._disable(b)
             b.power_on(self.now)
             self._boot(b)
-        elif cmd == P.NMT.RESET_COMMUNICATION:          # communication objects only; the device state stays
+        elif cmd == P.NMT.RESET_COMMUNICATION:          # communication objects only (a DISABLED board)
             node = self._sdo_node(b)
             if node is not None:
                 node.reset_data(communication_only=True)
             b.cfg.restore(communication_only=True)
-            if b.state == P.State.ACTIVE:
-                self._enter_hold(b, q_now)
             b.t_master_heartbeat = None
             self._boot(b)
 
@@ -534,4 +552,8 @@ class _SdoNode(canopen.LocalNode):
 
     def _on_write(self, index, subindex, od, data):
         if (index, subindex) in BoardConfig.OBJECTS:
+            if self.board.state != P.State.DISABLED:
+                # the configuration of a board that holds or drives its joint is not changed under it
+                # (by anyone: CAN does not say who asks): 0x08000022, not in the present device state
+                raise canopen.sdo.SdoAbortedError(0x08000022)
             self.board.cfg.set_raw(index, subindex, od.decode_raw(data))
