@@ -13,6 +13,27 @@ if os.environ.get("CI") and Path(hyq_cosim.__file__).resolve().parent == REPO / 
     pytest.exit(f"CI is testing the source tree ({hyq_cosim.__file__}), not the installed package", returncode=3)
 
 
+SLOW_ENV = "HYQ_COSIM_SLOW"      # set to 1 to run the hour-long `slow` studies without -m
+
+
+def pytest_configure(config):
+    # registered here too, so a run with another rootdir/ini (pytest /path/to/tests) knows the marker
+    config.addinivalue_line("markers", "slow: long studies, skipped by default (run with -m slow)")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Deselect `slow` tests unless a -m expression or HYQ_COSIM_SLOW=1 asks for them.
+
+    pyproject's addopts already pass -m 'not slow'; this keeps the hour-long studies out of a run that
+    does not read that ini (another rootdir, -c /dev/null, an IDE runner)."""
+    if config.getoption("markexpr") or os.environ.get(SLOW_ENV) == "1":
+        return
+    slow = [item for item in items if item.get_closest_marker("slow")]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [item for item in items if not item.get_closest_marker("slow")]
+
+
 @pytest.fixture(scope="session")
 def hyq():
     return load_hyq()
