@@ -1,7 +1,10 @@
+import inspect
+
 import numpy as np
 import pytest
 
 from hyq_cosim.multibody.config import ModelConfig
+from hyq_cosim.multibody.gaits import SineTrotGait
 from hyq_cosim.multibody.testrun import run
 from hyq_cosim.multibody.terrain import TerrainConfig, make_terrain
 
@@ -42,9 +45,24 @@ def test_bad_terrain_names_allowed_values():
 
 @pytest.mark.parametrize("terrain", ["flat", "cobblestones"])
 def test_sine_trot_moves_forward_without_falling(terrain):
-    summary, rec = run("sine-trot", 10.0, ModelConfig(terrain=TerrainConfig(kind=terrain, seed=3)))
-    # the open-loop test gait does not fall; on stones it may slide a foot past the robot spec's 5 cm per
-    # stance (a "failed" run by the one criterion of every run: measured 5.1 cm at 9.1 s on seed 3)
+    """Catches a test gait or model that falls or fails early (a foot slipping from the start, a joint past
+    its range) and one that walks in place or slides: the distance must be what the feet's stride gives.
+
+    Independent estimate: feet that do not slip carry the trunk L*f per second (L = 0.12 m, f = 1.6 Hz,
+    0.192 m/s), less half the 1 s amplitude ramp. On flat ground the run is clean; on stones seed 3 slides
+    one foot just past the spec's 5 cm per stance near the end (measured 5.1 cm at 9.08 s), so there a slip,
+    and only a late one, is accepted."""
+    duration = 10.0
+    summary, rec = run("sine-trot", duration, ModelConfig(terrain=TerrainConfig(kind=terrain, seed=3)))
+    gait = {name: p.default for name, p in inspect.signature(SineTrotGait).parameters.items()}
     assert summary["status"] != "fell", summary["cause"]
-    assert summary["status"] == "ok" or "slipped" in summary["cause"], summary["cause"]
-    assert summary["distance_m"] > 0.5
+    if terrain == "flat":
+        assert summary["status"] == "ok", summary["cause"]
+        assert summary["duration_s"] == pytest.approx(duration)
+    else:
+        assert summary["status"] == "ok" or "slipped" in summary["cause"], summary["cause"]
+        assert summary["duration_s"] > 0.85 * duration, summary      # a late slip, not an early failure
+    stride_distance = gait["step_length"] * gait["frequency"] * (summary["duration_s"] - gait["ramp_time"] / 2)
+    # measured 1.05 of the estimate on flat, 0.93 on stones: the margin covers the sinusoid's stance path
+    assert summary["distance_m"] == pytest.approx(stride_distance, rel=0.2), summary["distance_m"]
+    assert abs(rec.base[-1, 1] - rec.base[0, 1]) < 0.25 * summary["distance_m"]     # forward, not sideways
