@@ -97,10 +97,16 @@ def test_standing_normal_forces_carry_the_weight(standing):
 
 
 def test_standing_trunk_steady_and_feet_do_not_creep(standing):
+    """Catches a contact that bounces or limit-cycles while standing, or feet that drift under a held pose
+    (a tangential spring without its anchor, a force applied in the wrong frame).
+
+    Scale: each foot's static deflection is m g / (4 k) = 831 N / (4 * 2e5 N/m) = 1.0 mm, so an oscillating
+    contact moves the trunk by a sizeable part of a millimetre. Measured after 1 s: z range 3e-8 m, creep
+    1.2e-6 m; the bounds, 10 um each, are the converged-step references of test_contact_implicit."""
     summary, rec = standing
     z = rec.base[rec.t > 1.0, 2]
-    assert z.max() - z.min() < 0.01
-    assert summary["max_foot_creep_m"] < 0.002
+    assert z.max() - z.min() < 1e-5
+    assert summary["max_foot_creep_m"] < 1e-5
     assert not summary["fell"]
 
 
@@ -117,11 +123,13 @@ def test_standing_centre_of_pressure_under_centre_of_mass():
 
 
 def test_contact_never_pulls(standing):
+    """Catches a spring-damper contact without its unilateral clamp: at lift-off the damping term
+    (2e3 N s/m times the foot's upward speed) would pull the foot down. The clamp makes the force exactly
+    zero, never negative, so no tolerance is needed."""
     _, rec = standing
     summary, trot = run("sine-trot", 3.0)
-    weight = summary["mass_kg"] * G
     for r in (rec, trot):
-        assert r.contact_forces[:, :, 2].min() >= -0.01 * weight
+        assert r.contact_forces[:, :, 2].min() >= 0.0
     # the trot really lifts feet: each foot leaves the ground
     assert np.all(trot.in_contact.min(axis=0) == 0)
 
