@@ -7,18 +7,31 @@ import pytest
 from actuators.sets import available_sets
 from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.commands.simulate import main
+from hyq_cosim.multibody.testrun import run
+from output_checks import check_image, figure_pixels
 
 
 def test_simulate_writes_summary_and_figures(tmp_path):
+    """Catches a command whose summary.json differs from the library's run of the same gait (another
+    config, a unit converted on the way), a standing robot that does not stand, and truncated, blank or
+    wrongly sized figures."""
     rc = main(["--gait", "stand", "--duration", "1.5", "--out", str(tmp_path)])
     assert rc == 0
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    for key in ("mass_kg", "duration_s", "wall_s", "realtime_factor", "mean_trunk_height_m", "distance_m",
-                "fell", "min_normal_force_N", "max_foot_creep_m"):
-        assert key in summary
-    assert summary["duration_s"] == pytest.approx(1.5)
-    for name in ("trunk_height.png", "normal_forces.png", "joint_angles.png"):
-        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    written = json.loads((tmp_path / "summary.json").read_text())
+    library, _ = run("stand", 1.5, ModelConfig())
+    timing = ("wall_s", "realtime_factor", "wall_per_sim_s")
+    assert {k: v for k, v in written.items() if k not in timing + ("config",)} == \
+        {k: v for k, v in library.items() if k not in timing}
+    assert written["config"]["step_size"] == ModelConfig().step_size
+    assert written["duration_s"] == pytest.approx(1.5) and written["status"] == "ok" and not written["fell"]
+    # statics: the feet carry the weight (84.8 kg, docs/robot.md), none pulls, the trunk does not walk off
+    assert written["mass_kg"] == pytest.approx(84.756, abs=1e-9)
+    assert written["mean_normal_force_over_weight"] == pytest.approx(1.0, abs=0.01)
+    assert written["min_normal_force_N"] >= 0.0
+    assert abs(written["distance_m"]) < 1e-3 and written["max_foot_creep_m"] < 1e-5
+    for name, figsize in (("trunk_height.png", (7, 3.2)), ("normal_forces.png", (7, 6.5)),
+                          ("joint_angles.png", (7, 6.5))):
+        check_image(tmp_path / name, figure_pixels(figsize, 120))
 
 
 @pytest.mark.parametrize("args, message", [

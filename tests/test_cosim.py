@@ -10,6 +10,7 @@ from hyq_cosim.cosim.metrics import run_metrics
 from hyq_cosim.cosim.run import simulate
 from hyq_cosim.cosim.scenario import available_scenarios, load_scenario
 from hyq_cosim.commands.simulate import main
+from output_checks import check_image, figure_pixels
 
 def run_scenario(scenario):
     r = simulate(scenario)
@@ -27,31 +28,50 @@ def test_the_seed_scenarios_are_shipped():
         assert s.desired_speed == float(name.split("-")[1])
 
 
-def check_sound_trot(summary):
+# home-pose feet at (+-0.367, +-0.323) m in the base frame [docs/robot.md]: the lever arms of a stone's height
+FOOT_X, FOOT_Y = 0.367, 0.323
+TILT_MARGIN = np.radians(2.0)        # a trot's own sway (measured <= 1.2 deg on flat ground)
+
+
+def check_sound_trot(summary, scenario):
+    """Catches a trot that stumbles or wobbles: a trunk controller with a wrong sign or a weak gain rocks the
+    trunk by many degrees long before it falls (the fall criterion is 40 deg).
+
+    Tilt bound, an independent estimate: the trunk tilts as far as the terrain under its feet, at most one
+    stone of max_height under one side, atan(h / 2y) in roll and atan(h / 2x) in pitch (2.7 and 2.3 deg for
+    the seed's 3 cm stones, 0 on flat ground), plus 2 deg of the trot's own sway. Measured at 6 s: roll at
+    most 0.8 deg on flat ground and 1.6 deg on stones, pitch 1.2 and 1.4 deg."""
+    terrain = scenario.model.terrain
+    stone = terrain.max_height if terrain.kind == "cobblestones" else 0.0
     assert summary["status"] == "ok", summary["status"]
     assert summary["speed_tracking_error"] < 0.10, summary["mean_speed_mps"]
     assert summary["max_commanded_torque_ratio"] <= 1.0
     assert summary["min_joint_limit_margin_rad"] > 0
-    assert summary["max_roll_rad"] < 0.25 and summary["max_pitch_rad"] < 0.25
+    assert summary["max_roll_rad"] < np.arctan(stone / (2 * FOOT_Y)) + TILT_MARGIN, np.degrees(summary["max_roll_rad"])
+    assert summary["max_pitch_rad"] < np.arctan(stone / (2 * FOOT_X)) + TILT_MARGIN, \
+        np.degrees(summary["max_pitch_rad"])
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_baseline_trots_every_scenario_short(name):
-    summary, _, _ = run_scenario(load_scenario(name).with_overrides(duration=6.0))
-    check_sound_trot(summary)
+    scenario = load_scenario(name).with_overrides(duration=6.0)
+    summary, _, _ = run_scenario(scenario)
+    check_sound_trot(summary, scenario)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_baseline_trots_every_scenario_full_15_s(name):
-    summary, _, _ = run_scenario(load_scenario(name).with_overrides(duration=15.0))
-    check_sound_trot(summary)
+    scenario = load_scenario(name).with_overrides(duration=15.0)
+    summary, _, _ = run_scenario(scenario)
+    check_sound_trot(summary, scenario)
 
 
 @pytest.mark.parametrize("name", ["flat-0.5", "cobblestones-0.5"])
 def test_ideal_actuators_trot_too(name):
-    summary, _, _ = run_scenario(load_scenario(name).with_overrides(duration=6.0, actuators="ideal"))
-    check_sound_trot(summary)
+    scenario = load_scenario(name).with_overrides(duration=6.0, actuators="ideal")
+    summary, _, _ = run_scenario(scenario)
+    check_sound_trot(summary, scenario)
 
 
 @pytest.fixture(scope="module")
@@ -160,16 +180,33 @@ def test_a_collapse_ends_the_run_as_a_robot_failure(tmp_path):
 
 
 def test_simulate_scenario_writes_summary_figures_and_animation(tmp_path):
+    """Catches a command that writes other numbers than the library computes (a stale or differently
+    configured run, a unit converted on the way), inconsistent units in summary.json, and figures that are
+    truncated, blank or of the wrong size."""
     rc = main(["--scenario", "flat-0.5", "--duration", "2.5", "--out", str(tmp_path)])
     assert rc == 0
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    for key in ("scenario", "desired_speed_mps", "mean_speed_mps", "cot_mech", "cot_hydraulic", "fell",
-                "realtime_factor"):
-        assert key in summary
-    for name in ("trunk_speed.png", "footfall.png", "joint_torques.png", "chamber_pressures.png",
-                 "foot_trajectories.png"):
-        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert (tmp_path / "animation.gif").read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    written = json.loads((tmp_path / "summary.json").read_text())
+    library = simulate(load_scenario("flat-0.5").with_overrides(duration=2.5)).summary
+    timing = ("wall_s", "realtime_factor", "time_share")
+    same_run = json.loads(json.dumps({k: v for k, v in library.items() if k not in timing}, default=str))
+    assert {k: v for k, v in written.items() if k not in timing + ("scenario_config",)} == same_run
+    assert written["scenario"] == "flat-0.5" and written["desired_speed_mps"] == 0.5
+    assert written["duration_s"] == pytest.approx(2.5) and written["scenario_config"]["duration"] == 2.5
+    # units: metres, seconds, joules, m/s agree with each other
+    scored_s = written["samples_scored"] * 1e-3
+    assert written["distance_m"] == pytest.approx(written["mean_speed_mps"] * scored_s, rel=0.02)
+    assert written["speed_tracking_error"] == pytest.approx(abs(1 - written["mean_speed_mps"] / 0.5))
+    weight = 84.756 * 9.81                                    # [docs/robot.md] 84.8 kg
+    assert written["cot_mech"] == pytest.approx(written["mechanical_work_J"] / (weight * written["distance_m"]),
+                                                rel=1e-3)
+    assert written["hydraulic_energy_J"] > written["mechanical_work_J"] > 0     # the valves throttle
+    assert 0 < written["max_roll_rad"] < 0.1 and 10e6 < written["max_chamber_pressure_Pa"] < 30e6  # 16 MPa supply
+    for name, figsize in (("trunk_speed.png", (7, 3.2)), ("footfall.png", (7, 2.6)),
+                          ("joint_torques.png", (7, 6.5)), ("chamber_pressures.png", (7, 6.5)),
+                          ("foot_trajectories.png", (7, 5))):
+        check_image(tmp_path / name, figure_pixels(figsize, 110))
+    # 20 frames per second over the 2.5 s run (the animation shows at most 4 s)
+    check_image(tmp_path / "animation.gif", figure_pixels((6.4, 3.2), 100), kind="GIF", min_frames=50)
 
 
 def test_simulate_params_file_round_trip(tmp_path):
