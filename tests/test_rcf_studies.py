@@ -4,11 +4,13 @@ import math
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from hyq_cosim.cosim.scenario import load_scenario
 from hyq_cosim.robot.spec import FailureCriteria
 from hyq_cosim.studies import gaitmap as gm
 from hyq_cosim.studies.contact import ContactTrace, detection_stats, record_contacts
+from output_checks import check_image, figure_pixels
 
 
 def test_detection_stats_on_a_synthetic_trace():
@@ -79,25 +81,53 @@ def test_failure_classification():
 
 
 def test_gait_map_runs_in_parallel_and_writes_csv_and_figure(tmp_path):
+    """Catches results filed under the wrong cell (the pool returns them out of order), cells run with
+    other gait parameters than their own, a CSV that loses values and a figure that is truncated or blank."""
     spec = gm.GaitMapSpec("flat-0.5", (0.6,), (1.6, 2.0), duration=1.5)
     cells = gm.run_gait_map(spec, workers=2)
-    assert [c.status for c in cells] == ["ok", "ok"]
-    assert all(np.isfinite(c.cot_mech) for c in cells)
+    assert [(c.duty_factor, c.step_frequency) for c in cells] == [(0.6, 1.6), (0.6, 2.0)]
+    assert [c.status for c in cells] == ["ok", "ok"] and [c.failures for c in cells] == [(), ()]
+    scenario = load_scenario("flat-0.5")
+    for c in cells:
+        assert c.duration_s == pytest.approx(1.5)
+        assert c.mean_speed_mps == pytest.approx(scenario.desired_speed, rel=gm.SPEED_TOLERANCE)
+        assert c.step_length * c.step_frequency / c.duty_factor == pytest.approx(
+            cells[0].step_length * cells[0].step_frequency / cells[0].duty_factor)   # the same stance speed
+        assert 0 < c.cot_mech < 2 and c.cot_hydraulic > c.cot_mech
+    # the second cell's numbers are those of its own run, started here on its own
+    alone = gm._run_cell("flat-0.5", gm.cell_params(scenario, 0.6, 2.0, None), 1.5, None, None)
+    assert (cells[1].cot_mech, cells[1].mean_speed_mps) == (alone["cot_mech"], alone["mean_speed_mps"])
+    assert cells[0].cot_mech != cells[1].cot_mech
     path = gm.write_csv(cells, tmp_path / "map.csv")
     back = gm.read_csv(path)
-    assert [(c.duty_factor, c.step_frequency, c.status, c.failures) for c in back] == \
-        [(c.duty_factor, c.step_frequency, c.status, c.failures) for c in cells]
+    fields = ("duty_factor", "step_frequency", "status", "failures", "cot_mech", "mean_speed_mps", "step_length")
+    assert [[getattr(c, f) for f in fields] for c in back] == [[getattr(c, f) for f in fields] for c in cells]
     png = gm.heat_map(cells, tmp_path / "map.png", "smoke")
-    assert png.stat().st_size > 10_000
+    check_image(png, figure_pixels((10, 3.8), 100))
+
+
+# the failure panel's colours (heat_map's colour map), by cause
+CAUSE_COLOURS = {"ok": "#4caf50", "speed": "#ffb300", "joint_limit": "#8e24aa", "damage": "#6d4c41",
+                 "error": "#212121", "fall": "#d32f2f"}
 
 
 def test_gait_map_figure_draws_every_failure_cause(tmp_path):
-    # classify() can return every cause in FAILURES (a slipping foot is "damage"); the figure must draw each
+    """Catches a cause classify() reports that the figure does not draw, or draws in another cause's
+    colour (a slipping foot, "damage", was once missing). Each cell of the failure panel is a block of
+    thousands of pixels of its cause's colour; the legend's patches, which show every colour anyway, are
+    about a hundred."""
     cells = [gm.Cell(0.6, 1.2 + 0.2 * k, 0.08, 0.2, status="failed", failures=(f,), cot_mech=0.3)
              for k, f in enumerate(gm.FAILURES)]
     cells.append(gm.Cell(0.6, 1.2 + 0.2 * len(cells), 0.08, 0.2, status="ok", cot_mech=0.25))
+    assert set(CAUSE_COLOURS) == set(gm.FAILURES) | {"ok"}
     png = gm.heat_map(cells, tmp_path / "map.png", "every cause")
-    assert png.stat().st_size > 10_000
+    check_image(png, figure_pixels((10, 3.8), 100))
+    pixels = np.asarray(Image.open(png).convert("RGB")).reshape(-1, 3)
+    colours, counts = np.unique(pixels, axis=0, return_counts=True)
+    area = {tuple(c): n for c, n in zip(colours, counts)}
+    for cause, colour in CAUSE_COLOURS.items():
+        rgb = tuple(int(colour[i:i + 2], 16) for i in (1, 3, 5))
+        assert area.get(rgb, 0) > 2000, (cause, area.get(rgb, 0))
 
 
 def test_gait_map_refuses_an_empty_grid():
