@@ -1,6 +1,7 @@
 """The bench's quick mode: the floors from one run, written as JSON (a smoke test, not a timed test)."""
 import json
 import math
+import time
 
 import pytest
 
@@ -12,14 +13,23 @@ CASES = ("bare Exudyn tree (no forces, no callback)", "tree + trivial Python for
 
 
 def test_bench_quick_writes_the_floors(tmp_path, capsys):
+    """Catches floors in the wrong unit or scale (ns or ms for us, per step for per simulated ms), a case
+    left out, and a co-simulation case that did not run. No speed is asserted: only that the floors account
+    for no more CPU time than the bench's process really spent (the test's own process_time)."""
     out = tmp_path / "bench.json"
+    cpu_before = time.process_time()
     assert main(["--quick", "--json", str(out)]) == 0
+    cpu_spent_s = time.process_time() - cpu_before
     data = json.loads(out.read_text())
     floors = data["floors"]
     assert set(floors["cases"]) == set(CASES)
     for name, case in floors["cases"].items():
         assert math.isfinite(case["us_per_sim_ms"]) and case["us_per_sim_ms"] > 0, name
-        assert case["realtime_factor"] * case["us_per_sim_ms"] == pytest.approx(1e3)
+    # every case ran sim_time_per_case_s once per round; its CPU time is part of what the process spent
+    sim_ms = floors["sim_time_per_case_s"] * 1e3
+    accounted_s = sum(case["us_per_sim_ms"] * 1e-6 * sim_ms for case in floors["cases"].values()) * floors["rounds"]
+    assert 0 < accounted_s <= cpu_spent_s, (accounted_s, cpu_spent_s)
+    assert floors["sim_time_per_case_s"] == pytest.approx(0.3) and floors["rounds"] == 1     # --quick
     for name in CASES[4:]:
         assert floors["cases"][name]["status"] == "ok"
     # the model does the tree's work and more; the co-simulation does the model's and more
