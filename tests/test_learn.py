@@ -68,7 +68,9 @@ def test_killed_run_resumes_and_matches_an_uninterrupted_run(smoke_run, tmp_path
     assert proc.wait(timeout=60) == 130                      # the exit code says: interrupted
     assert "interrupted" in proc.stderr.read()
     assert not (out / "summary.json").exists()
-    time.sleep(1.0)
+    gone_by = time.monotonic() + 30            # the command has exited: its workers follow within moments
+    while [pid for pid in workers if alive(pid)] and time.monotonic() < gone_by:
+        time.sleep(0.1)
     assert not [pid for pid in workers if alive(pid)], "pool workers outlived the killed command"
     json.loads((out / "checkpoint.json").read_text())        # the last checkpoint is intact
     assert main(["--resume", str(out)]) == 0
@@ -129,11 +131,27 @@ def test_failing_rollouts_are_retried_once_then_recorded_and_learning_goes_on(mo
     (["--convergence-window", "0"], "convergence_window = 0"),
     (["--evaluate", "/nonexistent-run"], "no summary.json there"),
 ])
-def test_bad_input_is_refused_before_any_rollout(args, message, capsys, tmp_path):
-    t0 = time.time()
-    assert main(args + ["--out", str(tmp_path / "x")]) == 2
+def test_bad_input_is_refused_before_any_rollout(args, message, capsys, tmp_path, monkeypatch):
+    """Catches input checked only after the pool started or a rollout ran (minutes of work before the
+    error): starting a pool or a rollout here fails the test, whatever the machine's speed."""
+    import hyq_cosim.tuning.run as tuning_run
+    started = []
+
+    class NoPool:
+        def __init__(self, *args, **kwargs):
+            started.append("pool")
+            raise AssertionError("a rollout pool was started before the input was checked")
+
+    def no_rollout(*args, **kwargs):
+        started.append("rollout")
+        raise AssertionError("a rollout ran before the input was checked")
+
+    monkeypatch.setattr(tuning_run, "RolloutRunner", NoPool)
+    monkeypatch.setattr(learn_module, "evaluate_rollout", no_rollout)
+    out = tmp_path / "x"
+    assert main(args + ["--out", str(out)]) == 2
     assert message in capsys.readouterr().err
-    assert time.time() - t0 < 10
+    assert started == [] and not (out / "rollouts.jsonl").exists()
 
 
 def test_resume_without_a_checkpoint_and_reuse_of_a_run_directory_are_refused(smoke_run, tmp_path, capsys):
