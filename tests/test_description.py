@@ -1,30 +1,30 @@
-"""The URDF is the single source of HyQ's numbers: check it against HYQ_FACTS and check the reader."""
+"""The URDF is the single source of HyQ's numbers: check it against the sources in docs/robot.md and check the reader."""
 import numpy as np
 import pytest
 
 from hyq_cosim.robot.description import (HOME_POSE, HYQ_URDF, JOINT_NAMES, DescriptionError, leg_forward_kinematics,
                                    load_hyq)
 
-# HYQ_FACTS: home-pose feet at (+-0.367, +-0.323, -0.574) m in the base frame [D]
+# docs/robot.md: home-pose feet at (+-0.367, +-0.323, -0.574) m in the base frame [D]
 FACTS_HOME_FEET = {"lf": (0.367, 0.323), "rf": (0.367, -0.323), "lh": (-0.367, 0.323), "rh": (-0.367, -0.323)}
 
 
-def test_total_and_link_masses_match_hyq_facts(hyq):
+def test_total_and_link_masses_match_the_sources(hyq):
     # HEAD variant: trunk 58.96 kg, hip assembly 2.93, upper leg 2.638, lower leg 0.881 [C URDF]
     assert hyq.trunk.inertial.mass == pytest.approx(58.96)
     for leg in hyq.legs:
         assert [l.inertial.mass for l in leg.links] == pytest.approx([2.93, 2.638, 0.881])
-    assert hyq.total_mass == pytest.approx(84.756, abs=1e-9)   # HYQ_FACTS: 84.8 kg (HEAD)
+    assert hyq.total_mass == pytest.approx(84.756, abs=1e-9)   # docs/robot.md: 84.8 kg (HEAD)
 
 
-def test_home_pose_feet_where_hyq_facts_says(hyq):
+def test_home_pose_feet_where_the_forward_kinematics_of_the_sources_put_them(hyq):
     for i, leg in enumerate(hyq.legs):
         p = leg_forward_kinematics(leg, HOME_POSE[3 * i:3 * i + 3])
         x, y = FACTS_HOME_FEET[leg.name]
         assert np.allclose(p, [x, y, -0.574], atol=5e-3), (leg.name, p)
 
 
-def test_joint_ranges_and_limits_match_hyq_facts(hyq):
+def test_joint_ranges_and_limits_match_the_manual(hyq):
     deg = np.degrees
     for leg in hyq.legs:
         haa, hfe, kfe = leg.joints
