@@ -29,6 +29,10 @@ def smoke_run(tmp_path_factory):
 
 
 def test_smoke_run_improves_the_policy_and_writes_every_artefact(smoke_run):
+    """Catches an update that ignores or inverts the costs (PI2's weights favour the cheap samples, so each
+    new policy costs less than its update's samples on average; a random walk or a flipped sign does not),
+    a summary that reports another rollout than the learned policy's, and a CoT improvement computed
+    from the wrong pair of runs."""
     for name in ARTEFACTS:
         assert (smoke_run / name).exists(), name
     summary = json.loads((smoke_run / "summary.json").read_text())
@@ -41,6 +45,16 @@ def test_smoke_run_improves_the_policy_and_writes_every_artefact(smoke_run):
     log = [json.loads(line) for line in (smoke_run / "rollouts.jsonl").read_text().splitlines()]
     assert len(log) == summary["rollouts"]
     assert {"params", "terms", "status", "seed", "cost"} <= set(log[0])
+    policies = [r for r in log if r["kind"] == "policy"]
+    assert policies[0] is log[0] and summary["baseline_cost"] == log[0]["cost"]
+    assert summary["learned_cost"] == policies[-1]["cost"] and summary["learned_params"] == policies[-1]["params"]
+    assert summary["cot_improvement"] == pytest.approx(1 - summary["learned_cot"] / summary["baseline_cot"])
+    assert summary["updates"] == len(policies) - 1 >= 2
+    for policy in policies[1:]:
+        samples = [r["cost"] for r in log if r["kind"] == "exploration" and r["update"] == policy["update"]]
+        assert samples and policy["cost"] < np.mean(samples), (policy["update"], policy["cost"], samples)
+    # regression guard, not a reference: measured 12.5 % lower cost (8.59 -> 7.51) after 3 updates
+    assert summary["learned_cost"] < 0.95 * summary["baseline_cost"]
     # the learned parameters are a file simulate accepts
     from hyq_cosim.cosim.scenario import load_params
     p = load_params(smoke_run / "learned_params.toml")

@@ -24,14 +24,19 @@ def final_costs(algorithm, terrains, noise=0.5, **kw):
 def test_reevaluation_learns_where_best_ever_stalls_with_a_new_terrain_every_rollout():
     """Today's run loop: every rollout on its own terrain, so each cost carries its own luck."""
     stalled, stalled_dist = final_costs("pi2", "fresh")
-    # best-ever: the pool fills with lucky draws and the mean is pulled towards them, not the optimum;
-    # less than a fifth of the initial gap is closed (measured: it ends above the start, 1.17 ± 0.34)
+    # best-ever: the pool fills with lucky draws and the mean is pulled towards them, not the optimum.
+    # Reference (the problem's definition): noise-free cost 1 at the start, 0 at the optimum; a learner
+    # that stalls closes less than a fifth of that gap.
     assert stalled.mean() > 0.8
+    # regression guard, not a reference: this code's measured 1.17 +- 0.34 (it ends above the start)
+    assert stalled.mean() > 1.0
     for kw in ({}, {"reevaluations": 2}):
         learned, dist = final_costs("pi2", "fresh", elite_handling="reevaluate", **kw)
-        # at least 40 % of the gap closed, and less than half the stalled cost (measured: 0.41, 0.39)
+        # reference: at least 40 % of the start's gap of 1 closed, and less than half the stalled cost
         assert learned.mean() < 0.6, kw
         assert learned.mean() < 0.5 * stalled.mean(), kw
+        # regression guard, not a reference: measured 0.41 (one evaluation), 0.39 (two)
+        assert learned.mean() < 0.5, kw
         assert dist.mean() < stalled_dist.mean(), kw
 
 
@@ -86,8 +91,12 @@ def test_a_window_of_10_updates_does_not_stop_a_noisy_curve_that_still_falls():
         assert (_stopping_gaps(window, sigma=0.0) > 0.05).mean() == 0.0
     early5 = (_stopping_gaps(5, sigma=4.3) > 0.05).mean()
     early10 = (_stopping_gaps(10, sigma=4.3) > 0.05).mean()
-    assert early5 > 0.25          # measured 0.34: a third of the runs stop with > 5 % still to gain
-    assert early10 < 0.02         # measured 0.00
+    # reference: the difference of two window means scatters by sigma * sqrt(2 / w), 2.7 for w = 5 and 1.9
+    # for w = 10, against a 1 % threshold of about 0.9: the shorter window stops by chance more often
+    assert early5 > early10
+    # regression guards, not references: measured 0.34 (a third stop with > 5 % to gain) and 0.00
+    assert early5 > 0.25
+    assert early10 < 0.02
 
 
 def test_the_learning_run_takes_the_noise_handling_on_stochastic_ground_and_the_seeds_pi2_on_flat():
