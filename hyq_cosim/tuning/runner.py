@@ -74,23 +74,31 @@ class RolloutRunner:
                                              initializer=_worker_init)
         return list(self._pool.map(self.rollout, *zip(*jobs)))
 
-    def run(self, jobs: list[tuple]) -> list[dict]:
-        if not jobs:
-            return []
+    def _submit_on_a_live_pool(self, jobs) -> tuple[list[dict], bool]:
+        """The jobs' results and whether their workers died twice (then every result is a failure)."""
         try:
-            results = self._submit_all(jobs)
+            return self._submit_all(jobs), False
         except BrokenProcessPool:          # a worker died: a fresh pool, and every job of the batch again
             log.warning("a rollout worker died; running the batch of %d again on a fresh pool", len(jobs))
             self._discard_pool()
             try:
-                results = self._submit_all(jobs)
+                return self._submit_all(jobs), False
             except BrokenProcessPool:
                 self._discard_pool()
-                return [failed_result(job[2], "error: the worker running this rollout died twice") for job in jobs]
+                return [failed_result(job[2], "error: the worker running this rollout died twice")
+                        for job in jobs], True
+
+    def run(self, jobs: list[tuple]) -> list[dict]:
+        if not jobs:
+            return []
+        results, died_twice = self._submit_on_a_live_pool(jobs)
+        if died_twice:                     # already run twice: no error retry on top
+            return results
         retry = [k for k, r in enumerate(results) if r["status"].startswith("error")]
         if retry:
             log.info("retrying %d failed rollout(s) once", len(retry))
-            again = self._submit_all([jobs[k] for k in retry])
+            # the retry's worker may die too (an FMU that failed, then crashed): recorded, never raised
+            again, _ = self._submit_on_a_live_pool([jobs[k] for k in retry])
             for k, r in zip(retry, again):
                 r["retried"] = True
                 results[k] = r
