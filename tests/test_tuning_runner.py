@@ -101,9 +101,10 @@ def test_a_worker_killed_while_retrying_a_failed_rollout_is_recorded_not_raised(
 
 
 def test_an_interrupt_cancels_the_rollouts_queued_on_a_dask_cluster(tmp_path):
-    """Catches an interrupted run whose queued rollouts go on on the cluster (no cancel): with one worker
-    thread, the first rollout blocks until released; the interrupt arrives while it runs; the two queued
-    behind it must never start, and the scheduler must forget all three."""
+    """Catches an interrupted run whose queued rollouts go on on the cluster (neither cancelled nor freed
+    by closing the client; fails when both are removed): with one worker thread, the first rollout blocks
+    until released; the interrupt arrives while it runs; the two queued behind it must never start, and
+    the scheduler must forget all three."""
     distributed = pytest.importorskip("distributed")
     started, release = tmp_path / "started", tmp_path / "release"
     started.mkdir()
@@ -128,11 +129,14 @@ def test_an_interrupt_cancels_the_rollouts_queued_on_a_dask_cluster(tmp_path):
         interrupter = threading.Thread(target=interrupt_once_started, daemon=True)
         interrupter.start()
         try:
-            with pytest.raises(KeyboardInterrupt):
+            # the interrupt's traceback (kept here) holds the runner's futures: only a cancel or the
+            # client's close, not garbage collection, can free their tasks while it lives
+            with pytest.raises(KeyboardInterrupt) as interrupted:
                 with runner:
                     runner.run([("flat-0.5", None, seed) for seed in (0, 1, 2)])
             interrupter.join(timeout=120)
             assert _wait_until(lambda: not cluster.scheduler.tasks), list(cluster.scheduler.tasks)
+            del interrupted
             release.touch()                              # the running rollout ends; nothing follows it
             with distributed.Client(cluster.scheduler_address) as client:
                 assert client.submit(lambda: 42).result(timeout=120) == 42     # the worker is free again
