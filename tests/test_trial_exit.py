@@ -1,0 +1,102 @@
+"""A trial's ways out besides the end: a set-up that fails releases what it had opened, and Ctrl-C /
+SIGTERM during a rehearsal end the command through the fail-safe exit with 130 / 143 and no process left."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+import hyq_cosim.trials.trial as trial_module
+from hyq_cosim.cosim.master import CoSimulation
+from hw.nodes import SimulatedRobot
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_a_failing_set_up_closes_the_buses_the_simulated_robot_and_the_log(monkeypatch, tmp_path):
+    """Catches a set-up failure (here the bus master refusing to start) that leaves the CAN buses open,
+    the simulated boards and the co-simulation's FMU instances alive, or the BLF log unfinished."""
+    opened_buses, closed = [], []
+    real_bus = can.Bus
+
+    def recorded_bus(*args, **kwargs):
+        bus = real_bus(*args, **kwargs)
+        opened_buses.append(bus)
+        return bus
+
+    def refusing_master(*args, **kwargs):
+        raise RuntimeError("bus master refused to start")
+
+    for cls, name in ((SimulatedRobot, "simulated robot"), (CoSimulation, "co-simulation"),
+                      (can.BLFWriter, "BLF log")):
+        method = "stop" if cls is can.BLFWriter else "close"
+        original = getattr(cls, method)
+
+        def spy(self, *args, _original=original, _name=name, **kwargs):
+            closed.append(_name)
+            return _original(self, *args, **kwargs)
+        monkeypatch.setattr(cls, method, spy)
+    monkeypatch.setattr(trial_module.can, "Bus", recorded_bus)
+    monkeypatch.setattr(trial_module, "BusMaster", refusing_master)
+    with pytest.raises(RuntimeError, match="bus master refused"):
+        trial_module.rehearse("flat-0.5", duration=0.5, out=tmp_path / "trial")
+    # the trial's four buses, the simulated boards' and the CANopen networks': every one shut down
+    assert len(opened_buses) >= 4 and [bus.channel_info for bus in opened_buses if not bus._is_shutdown] == []
+    assert {"simulated robot", "co-simulation", "BLF log"} <= set(closed), closed
+    list(can.BLFReader(str(tmp_path / "trial" / "frames.blf")))      # a finished, readable log
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            kids += [int(c) for c in (task / "children").read_text().split()]
+        except FileNotFoundError:
+            continue
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.parametrize("sig, code, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
+def test_a_signal_ends_a_rehearsal_through_the_fail_safe_exit(tmp_path, sig, code, word):
+    """Catches a signal that kills the trial mid-loop (no HOLD, no summary, exit -2 / -15), a wrong exit
+    code, and helper processes that outlive it. The signal is sent once the cyclic loop logs frames."""
+    out = tmp_path / "trial"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), *sys.path])}
+    proc = subprocess.Popen([sys.executable, "-m", "hyq_cosim.trial", "--rehearse", "--duration", "60",
+                             "--out", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        log = out / "frames.blf"
+        deadline = time.monotonic() + 300
+        while proc.poll() is None and time.monotonic() < deadline:
+            # beyond its header, the BLF log holds a first container of frames: the boards are talking
+            if log.exists() and log.stat().st_size > 4096:
+                break
+            time.sleep(0.1)
+        assert proc.poll() is None, proc.communicate()
+        helpers = _children(proc.pid)
+        proc.send_signal(sig)
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == code, stderr
+    assert f"{word}: the boards were sent HOLD and shut down" in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == word and 0 < summary["duration_s"] < 60
+    gone_by = time.monotonic() + 30
+    while any(_alive(p) for p in helpers) and time.monotonic() < gone_by:
+        time.sleep(0.1)
+    assert not [p for p in helpers if _alive(p)], "processes outlived the trial"
