@@ -167,6 +167,36 @@ def test_a_nan_in_the_state_ends_the_run_with_a_clear_status(monkeypatch):
     assert summary["cause"] == "multibody: non-finite state at t = 0.5000 s"
 
 
+def test_a_failing_multibody_step_ends_the_run_with_a_clear_status(monkeypatch):
+    """Catches an Exudyn step error (a singular mass matrix, a solver that raises) that escapes the run as
+    an exception, is scored as the robot's fall, or loses the time and the solver's message."""
+    import hyq_cosim.multibody.model as model_module
+    original_init = model_module.HyQModel.__init__
+
+    class FailingSolver:
+        def __init__(self, solver, model):
+            self._solver, self._model = solver, model
+
+        def __getattr__(self, name):
+            return getattr(self._solver, name)
+
+        def SolveSteps(self, mbs, settings):
+            if self._model.time >= 0.5:
+                raise RuntimeError("injected: the mass matrix is singular")
+            return self._solver.SolveSteps(mbs, settings)
+
+    def with_failing_solver(self, *args, **kwargs):
+        original_init(self, *args, **kwargs)
+        self.solver = FailingSolver(self.solver, self)
+
+    monkeypatch.setattr(model_module.HyQModel, "__init__", with_failing_solver)
+    summary, rec, _ = run_scenario(load_scenario("flat-0.5").with_overrides(duration=2.0))
+    assert summary["status"] == "error" and summary["fell"] is False
+    assert summary["cause"].startswith("multibody: multibody step failed at t = 0.5000 s")
+    assert "injected: the mass matrix is singular" in summary["cause"]
+    assert rec["t"][-1] <= 0.5                     # stopped at the failing step, not run on
+
+
 def test_a_collapse_ends_the_run_as_a_robot_failure(tmp_path):
     weak = tmp_path / "weak.toml"
     weak.write_text('[[group]]\nname = "all"\njoints = ["haa", "hfe", "kfe"]\n[group.joint_controller]\n'
