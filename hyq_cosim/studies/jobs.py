@@ -111,6 +111,25 @@ def load_results(out: Path) -> dict[str, dict]:
     return done
 
 
+def _end_on_a_complete_line(path: Path) -> None:
+    """A study killed while writing leaves a last line without its newline: cut it if it is torn (the job
+    runs again), end it if it is whole, so the next record starts a line of its own."""
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    if not data or data.endswith(b"\n"):
+        return
+    start = data.rfind(b"\n") + 1
+    try:
+        json.loads(data[start:])
+    except json.JSONDecodeError:
+        with open(path, "r+b") as fh:
+            fh.truncate(start)
+    else:
+        with open(path, "ab") as fh:
+            fh.write(b"\n")
+
+
 def run_jobs(jobs: list[Job], out: str | Path, *, workers: int | None = None, scheduler: str | None = None,
              progress=True, description: str = "study") -> dict[str, dict]:
     """Run the jobs not yet recorded in ``out/jobs.jsonl``; returns every job's result by key.
@@ -124,6 +143,7 @@ def run_jobs(jobs: list[Job], out: str | Path, *, workers: int | None = None, sc
     if len(set(keys)) != len(keys):
         raise ValueError(f"{description}: job keys must be unique")
     done = load_results(out)
+    _end_on_a_complete_line(out / "jobs.jsonl")
     todo = [j for j in jobs if j.key not in done]
     log.info("%s: %d jobs, %d done, %d to run", description, len(jobs), len(jobs) - len(todo), len(todo))
     bar = None
