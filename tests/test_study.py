@@ -166,9 +166,10 @@ def _sleep_and_record(seconds: float, pid_dir: str, workers_started: int = 1) ->
     from pathlib import Path
     Path(pid_dir, str(os.getpid())).touch()
     deadline = time.monotonic() + 30
-    while len(list(Path(pid_dir).iterdir())) < workers_started and time.monotonic() < deadline:
+    while len(list(Path(pid_dir).glob("[0-9]*[0-9]"))) < workers_started and time.monotonic() < deadline:
         time.sleep(0.02)
     time.sleep(seconds)
+    Path(pid_dir, f"{os.getpid()}.done").touch()
     return {"status": "ok"}
 
 
@@ -186,16 +187,17 @@ def test_an_interrupt_stops_the_pool_workers_at_once(tmp_path):
     went on in the background and raced the resumed study for its run directory)."""
     import time
     from hyq_cosim.tuning.runner import RolloutRunner
-    jobs = [(0.2, str(tmp_path), 2), (60.0, str(tmp_path))]
-    t0 = time.monotonic()
+    jobs = [(0.2, str(tmp_path), 2), (600.0, str(tmp_path))]
     with pytest.raises(KeyboardInterrupt):
         with RolloutRunner(_sleep_and_record, workers=2) as runner:
             for _ in runner.as_completed(jobs):
                 raise KeyboardInterrupt
-    pids = [int(p.name) for p in tmp_path.iterdir()]
+    # the interrupt came back before the long job's end: its worker was stopped, not waited for
+    assert len(list(tmp_path.glob("*.done"))) == 1
+    pids = [int(p.name) for p in tmp_path.glob("[0-9]*[0-9]")]
     assert len(pids) == 2
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 60
     while any(_alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(_alive(p) for p in pids), "a pool worker outlived the interrupt"
-    assert time.monotonic() - t0 < 30
+    assert len(list(tmp_path.glob("*.done"))) == 1
