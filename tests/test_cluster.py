@@ -1,6 +1,7 @@
 """The cluster recipe of docs/cluster.md, on this machine: a scheduler and workers started with Dask's own
 command-line tools as separate processes (as they would be on other machines, here on 127.0.0.1), a
 learning run submitted with scheduler=ADDRESS, the same result as the local run, nothing left running."""
+import json
 import os
 import shutil
 import signal
@@ -26,19 +27,23 @@ def cluster(tmp_path):
         procs.append(subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
                                        "--no-dashboard", "--scheduler-file", str(scheduler_file)],
                                       env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        deadline = time.time() + 60
-        while not scheduler_file.exists() and time.time() < deadline:
-            time.sleep(0.2)
-        assert scheduler_file.exists(), "the scheduler did not start"
-        import json
-        address = json.loads(scheduler_file.read_text())["address"]
+        # generous deadlines (a loaded machine starts Python processes slowly); the file counts once it
+        # parses: the scheduler may be caught half-way through writing it
+        address = None
+        deadline = time.monotonic() + 300
+        while address is None and time.monotonic() < deadline:
+            try:
+                address = json.loads(scheduler_file.read_text())["address"]
+            except (FileNotFoundError, ValueError, KeyError):
+                time.sleep(0.2)
+        assert address, "the scheduler did not start"
         for k in range(2):      # one single-threaded worker per "machine"
             procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard",
                                            "--local-directory", str(tmp_path / f"w{k}")],
                                           env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         from distributed import Client
         with Client(address) as client:
-            client.wait_for_workers(2, timeout=60)
+            client.wait_for_workers(2, timeout=300)
         yield address
     finally:
         for p in reversed(procs):

@@ -79,7 +79,7 @@ def test_killed_run_resumes_and_matches_an_uninterrupted_run(smoke_run, tmp_path
     workers = children_of(proc.pid)
     assert workers, "the run should have started its pool workers"
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=60) == 130                      # the exit code says: interrupted
+    assert proc.wait(timeout=300) == 130                     # the exit code says: interrupted
     assert "interrupted" in proc.stderr.read()
     assert not (out / "summary.json").exists()
     gone_by = time.monotonic() + 30            # the command has exited: its workers follow within moments
