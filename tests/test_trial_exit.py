@@ -61,6 +61,19 @@ def _children(pid: int) -> list[int]:
     return kids
 
 
+def _group_members(pgid: int) -> list[int]:
+    """Live processes of a process group (a child the trial started stays in it, even once re-parented)."""
+    members = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+        if fields[0] != "Z" and int(fields[2]) == pgid:
+            members.append(int(stat.parent.name))
+    return members
+
+
 def _alive(pid: int) -> bool:
     try:
         return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
@@ -75,7 +88,8 @@ def test_a_signal_ends_a_rehearsal_through_the_fail_safe_exit(tmp_path, sig, cod
     out = tmp_path / "trial"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), *sys.path])}
     proc = subprocess.Popen([sys.executable, "-m", "hyq_cosim.trial", "--rehearse", "--duration", "60",
-                             "--out", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--out", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)            # its own process group: leftovers can be found
     try:
         log = out / "frames.blf"
         deadline = time.monotonic() + 300
@@ -89,14 +103,14 @@ def test_a_signal_ends_a_rehearsal_through_the_fail_safe_exit(tmp_path, sig, cod
         proc.send_signal(sig)
         stdout, stderr = proc.communicate(timeout=300)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        if proc.poll() is None:                  # the test failed before the trial ended: end its group
+            os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert proc.returncode == code, stderr
     assert f"{word}: the boards were sent HOLD and shut down" in stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == word and 0 < summary["duration_s"] < 60
     gone_by = time.monotonic() + 30
-    while any(_alive(p) for p in helpers) and time.monotonic() < gone_by:
+    while (any(_alive(p) for p in helpers) or _group_members(proc.pid)) and time.monotonic() < gone_by:
         time.sleep(0.1)
-    assert not [p for p in helpers if _alive(p)], "processes outlived the trial"
+    assert not [p for p in helpers if _alive(p)] and not _group_members(proc.pid), "processes outlived the trial"
