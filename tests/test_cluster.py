@@ -65,15 +65,22 @@ def cluster(credentials, tmp_path_factory):
         procs.append(subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
                                        "--scheduler-file", str(scheduler_file)],
                                       env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        _wait_for(lambda: scheduler_file.exists() or procs[0].poll() is not None, "the scheduler wrote its file")
+        # generous deadlines (a loaded machine starts Python processes slowly); the file counts once it
+        # parses: the scheduler may be caught half-way through writing it
+        def scheduler_address():
+            try:
+                return json.loads(scheduler_file.read_text())["address"]
+            except (FileNotFoundError, ValueError, KeyError):
+                return None
+        _wait_for(lambda: scheduler_address() or procs[0].poll() is not None, "the scheduler wrote its file", 300)
         assert procs[0].poll() is None, "the scheduler exited"
-        address = json.loads(scheduler_file.read_text())["address"]
+        address = scheduler_address()
         assert address.startswith("tls://127.0.0.1:"), address
         procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-dashboard", "--host",
                                        "127.0.0.1", "--local-directory", str(tmp / "w0")],
                                       env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        with Client(address, security=security(credentials), timeout=120) as client:
-            client.wait_for_workers(1, timeout=120)
+        with Client(address, security=security(credentials), timeout=300) as client:
+            client.wait_for_workers(1, timeout=300)
         yield address
     finally:
         tree = []

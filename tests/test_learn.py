@@ -30,6 +30,10 @@ def smoke_run(tmp_path_factory):
 
 
 def test_smoke_run_improves_the_policy_and_writes_every_artefact(smoke_run):
+    """Catches an update that ignores or inverts the costs (PI2's weights favour the cheap samples, so each
+    new policy costs less than its update's samples on average; a random walk or a flipped sign does not),
+    a summary that reports another rollout than the learned policy's, and a CoT improvement computed
+    from the wrong pair of runs."""
     for name in ARTEFACTS:
         assert (smoke_run / name).exists(), name
     assert not (smoke_run / "impedance_profile.png").exists(), "a flat profile of a group not learned"
@@ -43,6 +47,16 @@ def test_smoke_run_improves_the_policy_and_writes_every_artefact(smoke_run):
     log = [json.loads(line) for line in (smoke_run / "rollouts.jsonl").read_text().splitlines()]
     assert len(log) == summary["rollouts"]
     assert {"params", "terms", "status", "seed", "cost"} <= set(log[0])
+    policies = [r for r in log if r["kind"] == "policy"]
+    assert policies[0] is log[0] and summary["baseline_cost"] == log[0]["cost"]
+    assert summary["learned_cost"] == policies[-1]["cost"] and summary["learned_params"] == policies[-1]["params"]
+    assert summary["cot_improvement"] == pytest.approx(1 - summary["learned_cot"] / summary["baseline_cot"])
+    assert summary["updates"] == len(policies) - 1 >= 2
+    for policy in policies[1:]:
+        samples = [r["cost"] for r in log if r["kind"] == "exploration" and r["update"] == policy["update"]]
+        assert samples and policy["cost"] < np.mean(samples), (policy["update"], policy["cost"], samples)
+    # regression guard, not a reference: measured 12.5 % lower cost (8.59 -> 7.51) after 3 updates
+    assert summary["learned_cost"] < 0.95 * summary["baseline_cost"]
     # the learned parameters are a file simulate accepts
     from hyq_cosim.cosim.scenario import load_params
     p = load_params(smoke_run / "learned_params.toml")
@@ -67,10 +81,12 @@ def test_killed_run_resumes_and_matches_an_uninterrupted_run(smoke_run, tmp_path
     workers = children_of(proc.pid)
     assert workers, "the run should have started its pool workers"
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=60) == 130                      # the exit code says: interrupted
+    assert proc.wait(timeout=300) == 130                     # the exit code says: interrupted
     assert "interrupted" in proc.stderr.read()
     assert not (out / "summary.json").exists()
-    time.sleep(1.0)
+    gone_by = time.monotonic() + 30            # the command has exited: its workers follow within moments
+    while [pid for pid in workers if alive(pid)] and time.monotonic() < gone_by:
+        time.sleep(0.1)
     assert not [pid for pid in workers if alive(pid)], "pool workers outlived the killed command"
     json.loads((out / "checkpoint.json").read_text())        # the last checkpoint is intact
     assert main(["--resume", str(out)]) == 0
@@ -131,11 +147,27 @@ def test_failing_rollouts_are_retried_once_then_recorded_and_learning_goes_on(mo
     (["--convergence-window", "0"], "convergence_window = 0"),
     (["--evaluate", "/nonexistent-run"], "no summary.json there"),
 ])
-def test_bad_input_is_refused_before_any_rollout(args, message, capsys, tmp_path):
-    t0 = time.time()
-    assert main(args + ["--out", str(tmp_path / "x")]) == 2
+def test_bad_input_is_refused_before_any_rollout(args, message, capsys, tmp_path, monkeypatch):
+    """Catches input checked only after the pool started or a rollout ran (minutes of work before the
+    error): starting a pool or a rollout here fails the test, whatever the machine's speed."""
+    import hyq_cosim.tuning.run as tuning_run
+    started = []
+
+    class NoPool:
+        def __init__(self, *args, **kwargs):
+            started.append("pool")
+            raise AssertionError("a rollout pool was started before the input was checked")
+
+    def no_rollout(*args, **kwargs):
+        started.append("rollout")
+        raise AssertionError("a rollout ran before the input was checked")
+
+    monkeypatch.setattr(tuning_run, "RolloutRunner", NoPool)
+    monkeypatch.setattr(learn_module, "evaluate_rollout", no_rollout)
+    out = tmp_path / "x"
+    assert main(args + ["--out", str(out)]) == 2
     assert message in capsys.readouterr().err
-    assert time.time() - t0 < 10
+    assert started == [] and not (out / "rollouts.jsonl").exists()
 
 
 def test_resume_without_a_checkpoint_and_reuse_of_a_run_directory_are_refused(smoke_run, tmp_path, capsys):
