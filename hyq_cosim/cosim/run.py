@@ -9,7 +9,6 @@ Modelled on FMPy's ``simulate_fmu``: one call with typed keywords, a result obje
 """
 from __future__ import annotations
 
-import json
 import logging
 import math
 import time
@@ -23,6 +22,8 @@ from controllers.rcf import LEARNING_VARIABLES, Params, params_to_dict
 from hyq_cosim.cosim.master import CoSimulation, Recorder
 from hyq_cosim.cosim.metrics import run_metrics
 from hyq_cosim.cosim.scenario import Scenario, load_params, load_scenario, params_with, scenario_dict
+from hyq_cosim.processes import refuse_in_worker_bootstrap
+from hyq_cosim.rundir import check_output_dir, claim_run_dir, write_json
 from hyq_cosim.robot.spec import RunStatus
 
 log = logging.getLogger(__name__)
@@ -64,10 +65,11 @@ class SimulationResult:
         return animation(self.recording, self.simulation, out, seconds=seconds)
 
     def write(self, out: str | Path, figures: bool = True, animation: bool = True) -> list[Path]:
-        """``summary.json`` (with the resolved scenario), figures and the animation into ``out``."""
-        out = check_out_dir(out)
+        """``summary.json`` (strict JSON, with the resolved scenario), figures and the animation into
+        ``out``: a new directory or one a simulation wrote (never a learning's or a trial's)."""
+        out = claim_run_dir(out, "simulate")
         summary = {**self.summary, "scenario_config": scenario_dict(self.scenario)}
-        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+        write_json(out / "summary.json", summary)
         paths = [out / "summary.json"]
         if figures:
             paths += self.figures(out)
@@ -78,12 +80,17 @@ class SimulationResult:
 
 
 def check_out_dir(out: str | Path) -> Path:
-    """An output directory, created if needed; an existing file there is a clear error."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"output directory {out} is an existing file; give a directory path")
-    out.mkdir(parents=True, exist_ok=True)
-    return out
+    """An output directory, created if needed and writable; else a clear ``ValueError``."""
+    return check_output_dir(out)
+
+
+def check_covers_discard(scenario: Scenario) -> None:
+    """The run must last longer than the scenario's discarded acceleration phase, or every metric is
+    empty (NaN): refused before the run."""
+    if scenario.duration <= scenario.discard_time:
+        raise ValueError(f"duration {scenario.duration:g} s: the metrics of {scenario.name} start after its "
+                         f"{scenario.discard_time:g} s acceleration phase; give a duration above "
+                         f"{scenario.discard_time:g} s (e.g. {scenario.discard_time + 2:g})")
 
 
 def resolve_params(scenario: Scenario, params) -> np.ndarray:
@@ -92,7 +99,7 @@ def resolve_params(scenario: Scenario, params) -> np.ndarray:
     if params is None:
         return scenario.params
     if isinstance(params, (str, Path)):
-        return load_params(params, base=scenario.baseline)
+        return load_params(params_file(params), base=scenario.baseline)
     if isinstance(params, dict):
         return params_with(params, scenario.baseline, "params")
     p = np.asarray(params, float)
@@ -100,6 +107,18 @@ def resolve_params(scenario: Scenario, params) -> np.ndarray:
         raise ValueError(f"params: a vector of {len(LEARNING_VARIABLES)} learning variables "
                          f"({', '.join(v.name for v in LEARNING_VARIABLES)}), got shape {p.shape}")
     return p
+
+
+def params_file(path: str | Path) -> Path:
+    """A params file, or a learning run's directory (its ``learned_params.toml``)."""
+    path = Path(path)
+    if path.is_dir():
+        learned = path / "learned_params.toml"
+        if not learned.is_file():
+            raise ValueError(f"params = {path}: a directory without learned_params.toml; give a finished "
+                             "learning run's directory or a params .toml")
+        return learned
+    return path
 
 
 def prepare(scenario: Scenario | str | Path, *, params=None, actuators: str | None = None,
@@ -127,6 +146,7 @@ def simulate(scenario: Scenario | str | Path, *, params=None, actuators: str | N
     ``stop(i, rec)`` may end the run early (the learning's early abort); ``on_start(sim)`` sees the
     simulation before it runs.
     """
+    refuse_in_worker_bootstrap("hyq_cosim.simulate")
     s = prepare(scenario, params=params, actuators=actuators, duration=duration, seed=seed)
     log.info("simulating %s: %g s, actuators %s, v* = %g m/s", s.name, s.duration, s.actuators, s.desired_speed)
     with CoSimulation(s.params, s.desired_speed, s.model, s.actuators, s.controller_period) as sim:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,10 +26,12 @@ from controllers.rcf import (GROUPS, LEARNING_VARIABLES, SEED_GROUPS, Params, bo
                              params_to_dict)
 from learning.cost import ENERGY_SOURCES, CostWeights
 
-from hyq_cosim.cosim.run import check_out_dir
 from hyq_cosim.cosim.scenario import Scenario, load_scenario, scenario_dict, scenario_from_dict, write_params
+from hyq_cosim.processes import refuse_in_worker_bootstrap
+from hyq_cosim.rundir import (RunDirError, RunLock, append_line, atomic_write, claim_run_dir, dumps, next_free_dir,
+                              read_jsonl, run_kind, write_json)
 from hyq_cosim.tuning.evaluate import check_energy_source, evaluate_rollout
-from hyq_cosim.tuning.runner import RolloutRunner, check_workers
+from hyq_cosim.tuning.runner import RolloutRunner, check_workers, local_workers
 
 log = logging.getLogger(__name__)
 
@@ -171,13 +172,7 @@ def _finite_or_none(x: float):
     return float(x) if math.isfinite(x) else None
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+_atomic_write = atomic_write      # a failed write (full disk) keeps the old file and says so
 
 
 class LearningRun:
@@ -239,8 +234,8 @@ class LearningRun:
 
     # --- the loop
     def _log(self, record: dict) -> None:
-        with open(self.out / "rollouts.jsonl", "a") as fh:
-            fh.write(json.dumps(record, default=float) + "\n")
+        # one whole line or nothing: a failed write (full disk) leaves the log as the checkpoint knows it
+        append_line(self.out / "rollouts.jsonl", dumps(record, default=float))
 
     def validation_seeds(self) -> list[int]:
         """The policy's terrains: fixed for the whole run on stochastic ground, so that its learning curve
@@ -361,7 +356,7 @@ class LearningRun:
                 "wall_s": self.wall_before, "history": self.history}
 
     def save(self) -> None:
-        _atomic_write(self.out / CHECKPOINT, json.dumps(self.state(), indent=1, default=float))
+        _atomic_write(self.out / CHECKPOINT, dumps(self.state(), indent=1, default=float))
 
     @classmethod
     def load(cls, out: Path) -> "LearningRun":
@@ -393,16 +388,44 @@ class LearningRun:
             run.policy_cost = math.inf if data["policy_cost"] is None else float(data["policy_cost"])
             run.best_cost = math.inf if data["best_cost"] is None else float(data["best_cost"])
             run.wall_before = float(data["wall_s"])
-            run.history = list(data["history"])
+            # strict JSON wrote a missing number (a failed policy's CoT) as null
+            run.history = [{k: math.nan if v is None else v for k, v in e.items()} for e in data["history"]]
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"{path}: checkpoint incomplete or malformed ({type(exc).__name__}: {exc})") from None
+        run._check_same_run(data)
         run._truncate_log()
         return run
+
+    def _check_same_run(self, checkpoint: dict) -> None:
+        """The checkpoint belongs to the run that ``config.json`` describes (not one copied in from another
+        run): same scenario and same configuration, else :class:`CheckpointError` before anything changes."""
+        path = self.out / "config.json"
+        if not path.exists():
+            return                       # a run directory from before config.json was checked
+        try:
+            written = json.loads(path.read_text())
+            run_scenario, run_config = written["scenario"], written["config"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise CheckpointError(f"{path}: unreadable ({exc}); cannot tell whether {CHECKPOINT} belongs to "
+                                  "this run") from None
+        ours = json.loads(dumps(checkpoint["scenario"]))
+        if json.loads(dumps(run_scenario)) != ours:
+            what = (f"scenario {ours.get('name')!r} but {path} says {run_scenario.get('name')!r}"
+                    if ours.get("name") != run_scenario.get("name") else
+                    f"another definition of scenario {ours.get('name')!r} than {path}")
+            raise CheckpointError(f"{self.out / CHECKPOINT} is of {what}: the checkpoint was copied from another "
+                                  "run; nothing was changed")
+        # what makes a run this run; budgets and the like may be changed between sessions
+        differ = [k for k in ("algorithm", "groups", "init", "seed") if k in run_config
+                  and json.loads(dumps(run_config[k])) != json.loads(dumps(getattr(self.config, k)))]
+        if differ:
+            raise CheckpointError(f"{self.out / CHECKPOINT} differs from {path} in {', '.join(differ)}: the "
+                                  "checkpoint was copied from another run; nothing was changed")
 
     def _early_abort_savings(self) -> dict:
         """How much simulated time the seed's early abort saved in this run (from rollouts.jsonl)."""
         path = self.out / "rollouts.jsonl"
-        lines = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
+        lines = read_jsonl(path) if path.exists() else []
         return _early_abort_figures(lines, self.scenario.duration)
 
     def _truncate_log(self) -> None:
@@ -410,10 +433,16 @@ class LearningRun:
         path = self.out / "rollouts.jsonl"
         if not path.exists():
             return
-        lines = path.read_text().splitlines()
-        keep = [line for line in lines if line.strip() and json.loads(line)["rollout"] < self.rollouts]
-        if len(keep) != len(lines):
-            _atomic_write(path, "".join(line + "\n" for line in keep))
+        try:
+            records = read_jsonl(path)       # a torn last line (a write cut short) is dropped, with a warning
+            keep = [r for r in records if r["rollout"] < self.rollouts]
+        except (ValueError, KeyError, TypeError) as exc:
+            raise CheckpointError(f"{path}: {exc}") from None
+        if len(keep) < self.rollouts:
+            raise CheckpointError(f"{path} holds {len(keep)} rollouts before the checkpoint's {self.rollouts}: "
+                                  f"the log and {CHECKPOINT} are not of the same run")
+        if len(keep) != len(records) or not path.read_text().endswith("\n") and path.stat().st_size:
+            _atomic_write(path, "".join(dumps(r, default=float) + "\n" for r in keep))
 
     # --- the end
     def finish(self, runner: RolloutRunner) -> dict:
@@ -447,8 +476,23 @@ class LearningRun:
                              for name in ("step_height", "step_length", "step_frequency", "duty_factor")},
             "learned_params": params_to_dict(learned), "figures": [p.name for p in paths],
         }
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+        summary.update(self._outcome(base + lrn))
+        write_json(self.out / "summary.json", summary, default=float)
         return summary
+
+    def _outcome(self, final: list[dict]) -> dict:
+        """``status`` "ok", or "failed" when no rollout of the run produced a cost (every one an error, a
+        lost worker): such a run learned nothing and is never "converged"."""
+        path = self.out / "rollouts.jsonl"
+        records = (read_jsonl(path) if path.exists() else []) + final
+        errors = [r for r in records if str(r.get("status", "")).startswith("error")]
+        if records and len(errors) == len(records):
+            first = errors[0]
+            return {"status": "failed", "converged": False,
+                    "cause": f"every one of the {len(records)} rollouts failed ({first['status']}); nothing was "
+                             "learned" + (f" — first traceback: {first['traceback'].strip().splitlines()[-1]}"
+                                          if first.get("traceback") else "")}
+        return {"status": "ok"}
 
 
 def _upgrade_checkpoint_v1(data: dict) -> dict:
@@ -502,15 +546,19 @@ def _comparison(base: list[dict], learned: list[dict]) -> dict:
 
 
 class _ProgressBar:
-    """A tqdm bar over the rollout budget (stderr), updated after every policy update."""
+    """A tqdm bar over the rollout budget (stderr), updated after every policy update. The last update
+    may pass the budget (updates are whole): then the total grows to the rollouts run, never sits at 100 %
+    while work goes on."""
 
     def __init__(self, run: LearningRun):
         from tqdm import tqdm
-        self.bar = tqdm(total=run.config.max_rollouts, initial=min(run.rollouts, run.config.max_rollouts),
+        self.bar = tqdm(total=max(run.config.max_rollouts, run.rollouts), initial=run.rollouts,
                         unit="rollout", desc=f"learning {run.scenario.name}", dynamic_ncols=True)
 
     def __call__(self, run: LearningRun, res: dict) -> None:
-        self.bar.update(max(0, min(run.rollouts, self.bar.total) - self.bar.n))
+        if run.rollouts > self.bar.total:
+            self.bar.total = run.rollouts
+        self.bar.update(run.rollouts - self.bar.n)
         self.bar.set_postfix(update=len(run.history) - 1, policy=f"{run.policy_cost:.2f}",
                              CoT=f"{res['cot_mech']:.3f}")
 
@@ -527,17 +575,43 @@ def _scored_rollout(c: LearnConfig, rollout):
     return rollout
 
 
-def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, progress: bool, rollout) -> LearnResult:
+def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, progress: bool, rollout,
+                lock: RunLock | None = None) -> LearnResult:
     rollout = _scored_rollout(run.config, rollout)
-    bar = _ProgressBar(run) if progress else None
-    try:
-        with RolloutRunner(rollout, workers or os.cpu_count() or 1, scheduler) as runner:
-            run.run(runner, progress=bar)
-            summary = run.finish(runner)
-    finally:
-        if bar is not None:
-            bar.close()
+    with lock or RunLock(run.out):
+        bar = _ProgressBar(run) if progress else None
+        try:
+            with RolloutRunner(rollout, local_workers(workers), scheduler) as runner:
+                run.run(runner, progress=bar)
+                summary = run.finish(runner)
+        finally:
+            if bar is not None:
+                bar.close()
     return LearnResult(run.out, summary, run.history, Params(run.full(run.opt.mean)))
+
+
+def default_run_dir(scenario_name: str, algorithm: str, seed: int) -> Path:
+    """``runs/learn-<scenario>-<algorithm>-<seed>``, or, when a run is there already, the first free
+    ``...-2``, ``...-3`` (logged: the earlier run stays as it is)."""
+    base = Path(f"runs/learn-{scenario_name}-{algorithm}-{seed}")
+    out = next_free_dir(base)
+    if out != base:
+        done = (base / "summary.json").exists()
+        log.warning("%s holds %s run; this run goes to %s%s", base, "a finished" if done else "an unfinished", out,
+                    "" if done else f" (continue the earlier one with --resume {base})")
+    return out
+
+
+def check_budget(config: LearnConfig, stochastic: bool) -> None:
+    """The rollout budget covers at least the first update (its policy, samples and the new policy).
+    Updates are whole: exploration stops at the first update that reaches the budget, and the last
+    policy's evaluation (its validation terrains) comes on top (docs/api.md)."""
+    c = config.resolved(stochastic)
+    first = c.validation_terrains * 2 + 8 if c.algorithm != "cma-es" else None     # PI²'s Q = 8 samples
+    if first is not None and c.max_rollouts < first:
+        raise ValueError(f"max_rollouts = {c.max_rollouts}: the first update alone takes {first} rollouts "
+                         f"({c.validation_terrains} of the initial policy, 8 samples, {c.validation_terrains} of "
+                         f"the updated policy); give at least {first}")
 
 
 def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2", groups=SEED_GROUPS,
@@ -572,8 +646,10 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
                          terrain_noise, elite_handling, validation_terrains, heldout_terrains, overlap=overlap,
                          energy=energy, energy_weight=energy_weight, energy_per=energy_per,
                          nominal_speed_ratio=nominal_speed_ratio, convergence_window=convergence_window)
+    refuse_in_worker_bootstrap("hyq_cosim.learn")
     check_workers(workers)
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    check_budget(config, scen.model.terrain.stochastic)
     if rollout_duration is not None:
         if scen.discard_time >= rollout_duration:
             raise ValueError(f"rollout_duration = {rollout_duration} s must exceed the scenario's discarded "
@@ -582,24 +658,55 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     from hyq_cosim.cosim.controller import hyq_rcf
     hyq_rcf().check_params(scen.baseline)
     check_energy_source(scen, energy)
-    out = Path(out or f"runs/learn-{scen.name}-{algorithm}-{seed}")
+    out = Path(out) if out is not None else default_run_dir(scen.name, algorithm, seed)
     if (out / CHECKPOINT).exists():
-        raise ValueError(f"out = {out} already holds a learning run; resume it or choose another directory")
-    check_out_dir(out)
-    run = LearningRun(scen, config, out)
-    (out / "config.json").write_text(json.dumps({"config": asdict(config), "scenario": scenario_dict(scen),
-                                                 "workers": workers, "scheduler": scheduler}, indent=2, default=str))
-    log.info("learning %s with %s over %s (%d variables); run directory %s", scen.name, algorithm,
-             ", ".join(config.groups), int(run.free.sum()), out)
-    return _run_to_end(run, workers, scheduler, progress, rollout)
+        raise RunDirError(f"out = {out} already holds a learning run; resume it or choose another directory")
+    claim_run_dir(out, "learn")
+    lock = RunLock(out).__enter__()         # held from here to the end of the run
+    try:
+        if (out / CHECKPOINT).exists():     # another learn got here first
+            raise RunDirError(f"out = {out} already holds a learning run; resume it or choose another directory")
+        _set_aside_unfinished_start(out)
+        run = LearningRun(scen, config, out)
+        write_json(out / "config.json", {"config": asdict(config), "scenario": scenario_dict(scen),
+                                         "workers": workers, "scheduler": scheduler})
+        log.info("learning %s with %s over %s (%d variables); run directory %s", scen.name, algorithm,
+                 ", ".join(config.groups), int(run.free.sum()), out)
+    except BaseException:
+        lock.__exit__(None, None, None)
+        raise
+    return _run_to_end(run, workers, scheduler, progress, rollout, lock=lock)
+
+
+def _set_aside_unfinished_start(out: Path) -> None:
+    """A start interrupted before its first checkpoint left rollouts but nothing to resume from: keep
+    them aside (never deleted) and begin afresh."""
+    log_path = out / "rollouts.jsonl"
+    if log_path.exists():
+        aside = next_free_dir(out / "rollouts-unfinished-start.jsonl")
+        log_path.rename(aside)
+        log.warning("%s: a start without a checkpoint; its rollouts are kept as %s and the run begins afresh",
+                    out, aside.name)
 
 
 def resume(run_dir: str | Path, *, workers: int | None = None, scheduler: str | None = None,
            progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
     """Continue the learning run in ``run_dir`` from its checkpoint, to the result it would have had."""
-    run = LearningRun.load(Path(run_dir))
+    refuse_in_worker_bootstrap("hyq_cosim.resume")
+    kind = run_kind(run_dir)
+    if kind not in (None, "learn"):
+        raise RunDirError(f"resume {run_dir}: a {kind} run directory, not a learning run")
+    check_workers(workers)
+    if not (Path(run_dir) / CHECKPOINT).is_file():
+        raise CheckpointError(f"resume {run_dir}: no {CHECKPOINT} there (was the run started with out={run_dir}?)")
+    lock = RunLock(run_dir).__enter__()      # no second writer from here to the end of the run
+    try:
+        run = LearningRun.load(Path(run_dir))
+    except BaseException:
+        lock.__exit__(None, None, None)
+        raise
     log.info("resuming %s: update %d, %d rollouts", run_dir, len(run.history) - 1, run.rollouts)
-    return _run_to_end(run, workers, scheduler, progress, rollout)
+    return _run_to_end(run, workers, scheduler, progress, rollout, lock=lock)
 
 
 # terrain seeds of evaluate_on_terrains: above every seed a run with learning seed <= 6 uses
@@ -613,6 +720,7 @@ def evaluate_on_terrains(run_dir: str | Path, *, terrains: int = 20, first_seed:
     (seeds ``first_seed`` ...): the comparison of ``summary.json`` (means, std, the paired improvement and
     its standard error) plus the per-terrain figures, written to ``evaluation-<first_seed>-<terrains>.json``
     in the run directory. Tightens the 5 held-out terrains' estimate on a stochastic scenario."""
+    refuse_in_worker_bootstrap("hyq_cosim.evaluate_on_terrains")
     run_dir = Path(run_dir)
     if not (run_dir / "summary.json").exists():
         raise ValueError(f"evaluate {run_dir}: no summary.json there; evaluate a finished learning run "
@@ -631,12 +739,12 @@ def evaluate_on_terrains(run_dir: str | Path, *, terrains: int = 20, first_seed:
                          "comparison is already exact (one terrain)")
     scen, learned = run.scenario, run.full(run.opt.mean)
     seeds = list(range(first_seed, first_seed + terrains))
-    with RolloutRunner(_scored_rollout(run.config, rollout), workers or os.cpu_count() or 1, scheduler) as runner:
+    with RolloutRunner(_scored_rollout(run.config, rollout), local_workers(workers), scheduler) as runner:
         results = runner.run([(scen, p, seed, math.inf) for p in (scen.baseline, learned) for seed in seeds])
     base, lrn = results[:terrains], results[terrains:]
     out = {"run": str(run_dir), "scenario": scen.name, "terrain_seeds": seeds, **_comparison(base, lrn),
            "per_terrain": [{"seed": sd, "baseline_cot": b["cot_mech"], "learned_cot": lv["cot_mech"],
                             "baseline_status": b["status"], "learned_status": lv["status"],
                             "learned_speed_mps": lv["mean_speed_mps"]} for sd, b, lv in zip(seeds, base, lrn)]}
-    (run_dir / f"evaluation-{first_seed}-{terrains}.json").write_text(json.dumps(out, indent=2, default=float))
+    write_json(run_dir / f"evaluation-{first_seed}-{terrains}.json", out, default=float)
     return out

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import os
 import signal
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
+from hyq_cosim.processes import check_main_importable, raise_if_bootstrap_failed
 from hyq_cosim.tuning.evaluate import failed_result
 
 log = logging.getLogger(__name__)
@@ -27,6 +29,19 @@ def check_workers(workers) -> None:
     """``workers``: None (all cores) or a count of local processes, at least 1."""
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers = {workers!r}: need an integer of at least 1")
+
+
+def local_workers(workers: int | None) -> int:
+    """The local processes to start for ``workers`` (checked): all cores for None, and never more than
+    the cores (more processes than cores only slow every rollout down), with a warning when capped."""
+    check_workers(workers)
+    cores = os.cpu_count() or 1
+    if workers is None:
+        return cores
+    if workers > cores:
+        log.warning("workers = %d: this machine has %d cores; using %d worker processes", workers, cores, cores)
+        return cores
+    return workers
 
 
 class RolloutRunner:
@@ -69,10 +84,20 @@ class RolloutRunner:
                 raise
         if self.workers <= 1:
             return [self.rollout(*job) for job in jobs]
+        return list(self._local_pool().map(self.rollout, *zip(*jobs)))
+
+    def _local_pool(self) -> ProcessPoolExecutor:
         if self._pool is None:
+            check_main_importable()
             self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
                                              initializer=_worker_init)
-        return list(self._pool.map(self.rollout, *zip(*jobs)))
+        return self._pool
+
+    def _worker_died(self) -> None:
+        """A worker died: a clear error if the workers could not start at all, else a fresh pool next."""
+        processes = list((getattr(self._pool, "_processes", None) or {}).values())
+        self._discard_pool()
+        raise_if_bootstrap_failed(processes)
 
     def run(self, jobs: list[tuple]) -> list[dict]:
         if not jobs:
@@ -80,12 +105,12 @@ class RolloutRunner:
         try:
             results = self._submit_all(jobs)
         except BrokenProcessPool:          # a worker died: a fresh pool, and every job of the batch again
+            self._worker_died()
             log.warning("a rollout worker died; running the batch of %d again on a fresh pool", len(jobs))
-            self._discard_pool()
             try:
                 results = self._submit_all(jobs)
             except BrokenProcessPool:
-                self._discard_pool()
+                self._worker_died()
                 return [failed_result(job[2], "error: the worker running this rollout died twice") for job in jobs]
         retry = [k for k, r in enumerate(results) if r["status"].startswith("error")]
         if retry:
@@ -114,12 +139,14 @@ class RolloutRunner:
                 yield k, self.rollout(*job)
             return
         from concurrent.futures import as_completed
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
-                                             initializer=_worker_init)
-        futures = {self._pool.submit(self.rollout, *job): k for k, job in enumerate(jobs)}
-        for f in as_completed(futures):
-            yield futures[f], f.result()
+        pool = self._local_pool()
+        futures = {pool.submit(self.rollout, *job): k for k, job in enumerate(jobs)}
+        try:
+            for f in as_completed(futures):
+                yield futures[f], f.result()
+        except BrokenProcessPool:
+            self._worker_died()
+            raise
 
     def _discard_pool(self) -> None:
         if self._pool is not None:
