@@ -23,3 +23,18 @@ def sigterm_as_interrupt():
 def error(message: str) -> int:
     print(f"error: {message}", file=sys.stderr)
     return EXIT_USAGE
+
+
+# the native parts every run needs, by their build-cache prefixes (fmus.cbuild)
+NATIVE_PARTS = ("hyq_kernel-", "rcf_gen-", "actuator_chain-", "fmus")
+
+
+def announce_native_build() -> None:
+    """Say so before the one-time build of the native parts (C kernel, controller, FMUs), which would
+    otherwise look like a run stuck at its first step."""
+    from fmus.cbuild import cache_dir
+    cache = cache_dir()
+    missing = [p for p in NATIVE_PARTS if not any(cache.glob(p + "*"))]
+    if missing:
+        print(f"building native parts into {cache} (one time, ~1-2 min on 2 cores; later runs start at once)",
+              file=sys.stderr, flush=True)

@@ -7,12 +7,14 @@ joint, and writes ``torque_bode.png`` and ``torque_step.png`` to ``--out``.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from actuators.bandwidth import study, write_figures
 
 from hyq_cosim.cosim.master import joint_infos
 from hyq_cosim.robot.description import HOME_POSE, load_hyq
+from hyq_cosim.rundir import claim_run_dir
 
 
 def main(argv=None) -> int:
@@ -20,6 +22,12 @@ def main(argv=None) -> int:
     ap.add_argument("--set", default="hydraulic", help="actuator set (name or TOML path)")
     ap.add_argument("--out", default=None, help="directory for torque_bode.png and torque_step.png")
     args = ap.parse_args(argv)
+    if args.out:
+        try:
+            claim_run_dir(args.out, "bandwidth")       # before the study, not after it
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     result = study(joint_infos(load_hyq()), HOME_POSE, args.set,
                    {"HAA (vane)": 0, "HFE (cylinder)": 1, "KFE (cylinder)": 2})
     print(f"{'joint':<16} {'overshoot':>10} {'rise 10-90 [ms]':>16} {'-3 dB [Hz]':>11}")

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hyq_cosim.rundir import write_json
 from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.multibody.kernel import ptr
 from hyq_cosim.robot.description import load_hyq
@@ -377,9 +378,8 @@ def main(argv=None) -> int:
     print_floors(floors)
     print(f"peak memory of this process: {peak_rss_mb():.0f} MB")
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"machine": machine, "floors": floors, "peak_rss_mb": peak_rss_mb(),
-                       "learning_throughput": None}, fh, indent=2)     # filled below unless --quick
+        write_json(args.json, {"machine": machine, "floors": floors, "peak_rss_mb": peak_rss_mb(),
+                               "learning_throughput": None})     # filled below unless --quick
     if args.quick:
         return 0
     cfg_step = ModelConfig().step_size
@@ -413,7 +413,7 @@ def main(argv=None) -> int:
     if args.json:
         data = json.loads(Path(args.json).read_text())
         data["learning_throughput"] = lt
-        Path(args.json).write_text(json.dumps(data, indent=2))
+        write_json(args.json, data)
     print(f"\n{'co-simulation':<30} {'wall s / sim s':>15} {'x real time':>12}   share: multibody / FMUs / controller / glue")
     for name, acts, w, share in bench_cosim(args.duration):
         print(f"{name + ' ' + acts:<30} {w:>15.3f} {1 / w:>12.2f}   "

@@ -17,6 +17,7 @@ import argparse
 import shlex
 import sys
 
+from hyq_cosim.rundir import check_output_dir
 from hyq_cosim.commands._common import EXIT_INTERRUPTED, EXIT_OK, error, setup_logging, sigterm_as_interrupt
 
 QUICK = {"duration": 1.2, "discard_time": 0.6, "learn_rollouts": 1}
@@ -59,6 +60,7 @@ def main(argv=None) -> int:
         kw.update(QUICK)
     with sigterm_as_interrupt():
         try:
+            check_output_dir(args.out)               # before any job, like every command
             result = run_fidelity(
                 args.scenario, gait=args.gait, ladder=args.ladder or LADDER_FILE, **kw,
                 groups=[g.strip() for g in args.groups.split(",") if g.strip()], seed=args.seed,

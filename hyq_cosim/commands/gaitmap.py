@@ -12,14 +12,15 @@ CoT and the failure causes: fall, joint past its limit, speed error > 15 %) and 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import sys
 import time
-from pathlib import Path
+
 
 import numpy as np
+
+from hyq_cosim.rundir import claim_run_dir, dumps, write_json
 
 
 def _grid(text: str, name: str) -> tuple[float, ...]:
@@ -57,10 +58,10 @@ def main(argv=None) -> int:
             raise ValueError(f"--workers {args.workers} must be >= 1")
         from hyq_cosim.cosim.scenario import load_scenario
         load_scenario(args.scenario)
+        out = claim_run_dir(args.out, "gaitmap")
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out)
 
     def progress(done, total, c):
         print(f"[{done}/{total}] D {c.duty_factor:.2f} f {c.step_frequency:.2f} Hz: {c.status} "
@@ -77,8 +78,8 @@ def main(argv=None) -> int:
     gm.heat_map(cells, out / "gaitmap.png", args.title or f"{args.scenario}: {args.duration:g} s per cell")
     summary = {"scenario": args.scenario, "duration_s": args.duration, "workers": args.workers,
                "wall_s": wall, **gm.summary_counts(cells)}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    print(json.dumps(summary, indent=2))
+    write_json(out / "summary.json", summary)
+    print(dumps(summary, indent=2))
     return 0
 
 

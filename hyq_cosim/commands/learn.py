@@ -14,19 +14,26 @@ with 130; ``--resume`` continues from there to the result the uninterrupted run 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
 from controllers.rcf import GROUPS, SEED_GROUPS
 
-from hyq_cosim.commands._common import (EXIT_INTERRUPTED, EXIT_OK, error, setup_logging,
-                                        sigterm_as_interrupt)
+from hyq_cosim.commands._common import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, announce_native_build, error,
+                                        setup_logging, sigterm_as_interrupt)
+from hyq_cosim.cosim.scenario import load_scenario
+from hyq_cosim.processes import WorkerStartError
+from hyq_cosim.rundir import RunWriteError, dumps
 from hyq_cosim.tuning import run as tuning
 from hyq_cosim.tuning.evaluate import evaluate_rollout
 
 SHOWN = ("scenario", "algorithm", "rollouts", "updates", "exploration_time_s", "wall_s", "baseline_cot",
-         "learned_cot", "cot_improvement", "converged")
+         "learned_cot", "cot_improvement", "converged", "status")
+# options of a new run, refused with --resume (the run's own settings are in its checkpoint)
+NEW_RUN_OPTIONS = ("scenario", "algorithm", "groups", "init", "seed", "max_rollouts", "max_time", "tol",
+                   "rollout_duration", "terrain_noise", "elite_handling", "validation_terrains",
+                   "convergence_window", "heldout_terrains", "no_overlap", "energy", "energy_per",
+                   "nominal_speed_ratio", "out")
 
 
 def parse_args(argv):
@@ -41,7 +48,9 @@ def parse_args(argv):
     ap.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
     ap.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler (instead of --workers)")
     ap.add_argument("--max-rollouts", type=int, default=None, help="rollout budget (default 120 on flat ground, "
-                    "500 on stochastic terrain, where an update costs 11 rollouts)")
+                    "500 on stochastic terrain, where an update costs 11 rollouts); updates are whole: "
+                    "exploration stops at the first update that reaches it and the last policy's evaluation "
+                    "comes on top; at least one update (10 rollouts on flat ground)")
     ap.add_argument("--max-time", type=float, default=None, help="wall-time budget [s] (default: none)")
     ap.add_argument("--tol", type=float, default=1e-2, help="convergence: relative policy-cost change (default 1e-2)")
     ap.add_argument("--rollout-duration", type=float, default=None, help="override the scenario's rollout time [s]")
@@ -85,10 +94,27 @@ def _ratio(text: str):
     return low, high
 
 
+def _refuse_new_run_options_with_resume(args, argv) -> None:
+    defaults = vars(parse_args([]))
+    given = [name for name in NEW_RUN_OPTIONS if getattr(args, name) != defaults[name]]
+    if given:
+        flags = ", ".join("--" + name.replace("_", "-") for name in given)
+        raise ValueError(f"--resume {args.resume} continues that run with its own settings (its checkpoint); "
+                         f"{flags} cannot change them — drop {flags}, or start a new run without --resume")
+
+
+def _next_steps(out) -> str:
+    params = os.path.join(os.fspath(out), "learned_params.toml")
+    return (f"run directory: {os.fspath(out)}\nnext:\n"
+            f"  python -m hyq_cosim.simulate --params {params} --out {os.fspath(out)}-simulate\n"
+            f"  python -m hyq_cosim.trial --rehearse --params {params}")
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     setup_logging(args.verbose)
     progress = not args.quiet
+    run_dir = args.resume or args.out or "the run directory"
     with sigterm_as_interrupt():
         try:
             if args.evaluate:
@@ -97,16 +123,21 @@ def main(argv=None) -> int:
                 ev = tuning.evaluate_on_terrains(args.evaluate, terrains=args.terrains, first_seed=args.first_seed,
                                                  workers=args.workers, scheduler=args.scheduler,
                                                  rollout=evaluate_rollout)
-                print(json.dumps({k: v for k, v in ev.items() if k not in ("per_terrain", "terrain_seeds")},
-                                 indent=2, default=float))
+                print(dumps({k: v for k, v in ev.items() if k not in ("per_terrain", "terrain_seeds")},
+                            indent=2, default=float))
                 print(f"written: {os.path.join(args.evaluate, f'evaluation-{args.first_seed}-{args.terrains}.json')}",
                       file=sys.stderr)
                 return EXIT_OK
+            if args.resume:
+                _refuse_new_run_options_with_resume(args, argv)
+            announce_native_build()
             if args.resume:
                 result = tuning.resume(args.resume, workers=args.workers, scheduler=args.scheduler,
                                        progress=progress, rollout=evaluate_rollout)
             else:
                 groups = [g.strip() for g in args.groups.split(",") if g.strip()]
+                out = args.out or tuning.default_run_dir(load_scenario(args.scenario).name, args.algorithm, args.seed)
+                run_dir = out
                 result = tuning.learn(args.scenario, algorithm=args.algorithm, groups=groups, init=args.init,
                                       seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                                       max_rollouts=args.max_rollouts, max_time=args.max_time, tol=args.tol,
@@ -116,21 +147,29 @@ def main(argv=None) -> int:
                                       heldout_terrains=args.heldout_terrains, overlap=not args.no_overlap,
                                       energy=args.energy, energy_per=args.energy_per,
                                       nominal_speed_ratio=_ratio(args.nominal_speed_ratio),
-                                      convergence_window=args.convergence_window, out=args.out,
+                                      convergence_window=args.convergence_window, out=out,
                                       progress=progress,
                                       rollout=evaluate_rollout)
         except ValueError as exc:
             return error(str(exc))
+        except (WorkerStartError, RunWriteError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            if isinstance(exc, RunWriteError):
+                print(f"the last checkpoint is intact; continue with python -m hyq_cosim.learn --resume {run_dir}",
+                      file=sys.stderr)
+            return EXIT_FAILED
         except KeyboardInterrupt:
             if args.evaluate:
                 print("interrupted: workers stopped, nothing written; the run directory is unchanged", file=sys.stderr)
                 return EXIT_INTERRUPTED
-            run_dir = args.resume or args.out or "the run directory"
             print(f"interrupted: workers stopped, the last checkpoint is kept; continue with "
                   f"python -m hyq_cosim.learn --resume {run_dir}", file=sys.stderr)
             return EXIT_INTERRUPTED
-    print(json.dumps({k: result.summary[k] for k in SHOWN}, indent=2, default=float))
-    print(f"run directory: {os.fspath(result.out)}", file=sys.stderr)
+    print(dumps({k: result.summary.get(k) for k in SHOWN}, indent=2, default=float))
+    if result.summary.get("status") == "failed":
+        print(f"error: {result.summary['cause']}; run directory: {os.fspath(result.out)}", file=sys.stderr)
+        return EXIT_FAILED
+    print(_next_steps(result.out), file=sys.stderr)
     return EXIT_OK
 
 

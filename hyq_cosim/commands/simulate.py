@@ -15,19 +15,18 @@ Exit code: 0 ran to the end, 1 the robot fell or failed or a component failed, 2
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from dataclasses import asdict, replace
-from pathlib import Path
 
-from hyq_cosim.commands._common import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, error, setup_logging,
-                                        sigterm_as_interrupt)
-from hyq_cosim.cosim.run import check_out_dir
+from hyq_cosim.commands._common import (EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, announce_native_build, error,
+                                        setup_logging, sigterm_as_interrupt)
+from hyq_cosim.cosim.run import check_covers_discard
 from hyq_cosim.cosim.scenario import read_toml
 from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.multibody.gaits import GAITS
 from hyq_cosim.multibody.terrain import TERRAIN_KINDS
 from hyq_cosim.robot.description import DescriptionError
+from hyq_cosim.rundir import claim_run_dir, write_json
 
 
 def format_table(summary: dict) -> str:
@@ -53,8 +52,8 @@ def parse_args(argv):
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.simulate", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=None, help="a shipped scenario (flat-0.2, flat-0.5, flat-0.8, "
                     "cobblestones-0.3, cobblestones-0.5) or a scenario .toml (default flat-0.5)")
-    ap.add_argument("--params", default=None, help="learning-variable file ([params] table); unset variables "
-                    "take the scenario's baseline")
+    ap.add_argument("--params", default=None, help="learning-variable file ([params] table; a learning run's "
+                    "learned_params.toml) or a learning run's directory; unset variables take the scenario's baseline")
     ap.add_argument("--actuators", default=None, help="actuator set: hydraulic, ideal or a set .toml")
     ap.add_argument("--gait", default=None, help=f"bare-model test gait instead of a scenario: {', '.join(GAITS)}")
     ap.add_argument("--terrain", default=None, help=f"test gaits: one of {', '.join(TERRAIN_KINDS)} (default flat)")
@@ -90,12 +89,14 @@ def _main_scenario(args) -> int:
                              "and model in its .toml (give --scenario FILE)")
         if args.duration is not None and not (0 < args.duration < float("inf")):
             raise ValueError(f"--duration {args.duration} must be > 0 seconds")
-        if args.out:
-            check_out_dir(args.out)
         scen = prepare(args.scenario or "flat-0.5", params=args.params, actuators=args.actuators,
                        duration=args.duration, seed=args.seed)
+        check_covers_discard(scen)
+        if args.out:
+            claim_run_dir(args.out, "simulate")
     except (ValueError, DescriptionError) as exc:
         return error(str(exc))
+    announce_native_build()
     print(f"running {scen.name}: {scen.duration:g} s, actuators {scen.actuators}, v* = {scen.desired_speed} m/s",
           file=sys.stderr)
     result = simulate(scen)
@@ -120,7 +121,7 @@ def _main_gait(args) -> int:
         if args.step_size is not None and not args.step_size > 0:
             raise ValueError(f"--step-size {args.step_size} must be > 0 seconds")
         cfg = load_model_config(args.config, args.terrain, args.seed, args.step_size)
-        out = check_out_dir(args.out) if args.out else None
+        out = claim_run_dir(args.out, "simulate") if args.out else None
     except (ValueError, DescriptionError) as exc:
         return error(str(exc))
 
@@ -130,7 +131,7 @@ def _main_gait(args) -> int:
     print(file=sys.stderr)
     print(format_table(summary))
     if out is not None:
-        (out / "summary.json").write_text(json.dumps({**summary, "config": asdict(cfg)}, indent=2, default=str))
+        write_json(out / "summary.json", {**summary, "config": asdict(cfg)})
         paths = model_figures(rec, out, f"{args.gait} on {cfg.terrain.kind}")
         print(f"wrote summary.json, {', '.join(p.name for p in paths)} to {out}")
     return EXIT_FAILED if summary["fell"] else EXIT_OK

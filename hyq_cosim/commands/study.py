@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from hyq_cosim.rundir import check_output_dir
 from hyq_cosim.commands._common import EXIT_INTERRUPTED, EXIT_OK, error, setup_logging, sigterm_as_interrupt
 from hyq_cosim.studies import seed
 
@@ -60,6 +61,8 @@ def main(argv=None) -> int:
                                            progress=progress)
             else:
                 seed.check_name(args.name)
+                if args.out:
+                    check_output_dir(args.out)       # before any job, like every command
                 _print_estimate(args.name, args.quick, args.workers)
                 result = seed.run_study(args.name, out=args.out, workers=args.workers, scheduler=args.scheduler,
                                         quick=args.quick, progress=progress)

@@ -12,13 +12,16 @@ A hard-wired e-stop remains mandatory on the robot: the software supervisor is a
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from hw.realtime import Terminated, sigterm_as_exception
 
-from hyq_cosim.commands._common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, error
+from hyq_cosim.commands._common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, announce_native_build, error
+from hyq_cosim.commands.simulate import format_table
 from hyq_cosim.trials import trial as trials
+
+SHOWN = ("mode", "scenario", "status", "cause", "duration_s", "frames_sent", "frames_received", "mean_speed_mps",
+         "cot_mech", "params_source")
 
 
 def main(argv=None) -> int:
@@ -27,15 +30,17 @@ def main(argv=None) -> int:
     ap.add_argument("--bus-config", default=None, help="TOML with four [[bus]] tables (interface, channel, bitrate)")
     ap.add_argument("--compare", nargs="+", default=None, metavar="DIR",
                     help="Fig. 9 and Table III of earlier trial directories (e.g. standard and learned)")
-    ap.add_argument("--params", default=None, help="learned values (unset ones: the scenario's hand-tuned baseline)")
+    ap.add_argument("--params", default=None, help="learned values: a learning run's learned_params.toml or its "
+                    "directory (unset ones: the scenario's hand-tuned baseline)")
     ap.add_argument("--scenario", default="flat-0.5")
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--dry-run", action="store_true", help="everything but enabling the boards")
-    ap.add_argument("--out", default="runs/trial")
+    ap.add_argument("--out", default=None, help="a new directory (default: the first free runs/trial, runs/trial-2, "
+                    "...; --compare: runs/compare)")
     args = ap.parse_args(argv)
     if args.compare:
         try:
-            path = trials.compare({d: d for d in args.compare}, args.out)
+            path = trials.compare({d: d for d in args.compare}, args.out or "runs/compare")
         except (OSError, KeyError, ValueError) as exc:
             return error(f"--compare: {exc}")
         print(f"wrote {path} and {path.with_name('table3.md')}")
@@ -45,6 +50,7 @@ def main(argv=None) -> int:
             raise ValueError("give exactly one of --rehearse or --bus-config FILE")
         if not (0 < args.duration < float("inf")):
             raise ValueError(f"--duration {args.duration} must be > 0 s")
+        announce_native_build()
         with sigterm_as_exception():              # SIGTERM ends the loop through the fail-safe exit too
             if args.rehearse:
                 result = trials.rehearse(args.scenario, params=args.params, duration=args.duration, out=args.out)
@@ -59,7 +65,14 @@ def main(argv=None) -> int:
     except Terminated:
         print("terminated: the boards were sent HOLD and shut down", file=sys.stderr)
         return 143
-    print(json.dumps({k: v for k, v in result.summary.items() if k not in ("faults", "cycle")}, indent=2, default=float))
+    shown = {k: result.summary[k] for k in SHOWN if k in result.summary}
+    realtime = result.summary.get("realtime", {})
+    shown.update({f"realtime.{k}": v for k, v in realtime.items() if not isinstance(v, (dict, list)) and k != "clock"})
+    shown["faults"] = len(result.summary.get("faults", []))
+    print(format_table({k: "null" if v is None else v for k, v in shown.items()}))
+    if "clock" in realtime:
+        print(f"note: {realtime['clock']}")
+    print(f"wrote frames.blf, telemetry.csv, summary.json and figures to {result.out}")
     return EXIT_OK if result.ok else EXIT_FAILED
 
 

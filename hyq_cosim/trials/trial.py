@@ -23,6 +23,7 @@ A hard-wired e-stop remains mandatory on the robot: the software supervisor is a
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import time
@@ -39,7 +40,11 @@ from hw.realtime import LockStepClock, RealTimeConfig, Terminated, WallClock, si
 from hw.safety import Layout, Limits
 from learning.cost import CostWeights, RolloutSignals, rollout_cost
 
-from hyq_cosim.cosim.run import STEP_FREQUENCY, check_out_dir, prepare
+from controllers.rcf import params_to_dict
+
+from hyq_cosim.cosim.run import STEP_FREQUENCY, params_file, prepare
+from hyq_cosim.processes import refuse_in_worker_bootstrap
+from hyq_cosim.rundir import RunDirError, claim_run_dir, next_free_dir, write_json
 from hyq_cosim.cosim.scenario import read_toml
 from hyq_cosim.figures.canvas import save_figure, subplots
 from hyq_cosim.robot.description import JOINT_KINDS, load_hyq
@@ -89,7 +94,7 @@ class _Fell(Exception):
 
 
 def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_config: dict | None = None,
-              dry_run: bool = False, inject=None) -> dict:
+              dry_run: bool = False, inject=None, params_info: dict | None = None) -> dict:
     """A trial (or its rehearsal). ``inject(k, master, sim)`` is called before the controller of cycle k
     (fault injection in tests). Every way out of the cyclic loop holds the boards and shuts down
     (``hw.master``); KeyboardInterrupt and ``hw.realtime.Terminated`` are re-raised after the summary."""
@@ -190,14 +195,16 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
         if plant:
             plant.cosim.close()
     summary = _summarise(rows, scenario, robot, master, status, rehearse, out, period,
-                         report.stats if report else master.stats.summary())
+                         report.stats if report else master.stats.summary(),
+                         {**(params_info or {}), "params": params_to_dict(scenario.params)})
     summary["cause"] = cause
     if interrupt is not None:
         raise interrupt
     return summary
 
 
-def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, period: float, realtime: dict) -> dict:
+def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, period: float, realtime: dict,
+               params_info: dict) -> dict:
     header = (["t"] + [f"q{j}" for j in range(12)] + [f"qd{j}" for j in range(12)] + [f"tau{j}" for j in range(12)]
               + [f"tau_cmd{j}" for j in range(12)] + [f"foot_des{k}" for k in range(12)] + ["vx", "vy", "vz"]
               + ["yaw", "pitch", "roll"] + ["cop_x", "cop_y", "cop_z", "com_x", "com_y", "com_z"]
@@ -211,7 +218,7 @@ def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, perio
                "frames_received": master.frames_received,
                "faults": [{"t": f.time, "t_wall": f.wall, "cause": f.cause, "detail": f.detail}
                           for f in master.supervisor.faults],
-               "realtime": realtime}
+               "realtime": realtime, **params_info}
     if len(rows) > 10:
         a = np.array(rows)
         t, q, qd, tau, tau_cmd = a[:, 0], a[:, 1:13], a[:, 13:25], a[:, 25:37], a[:, 37:49]
@@ -245,7 +252,11 @@ def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, perio
                                             scenario.desired_speed, robot.total_mass * scenario.model.gravity,
                                             measured)
         _figures(out, t, tau, tau_cmd, summary["cycle"])
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    if rehearse:
+        summary["realtime"]["clock"] = ("lock-step: every cycle waits for the simulated robot, so achieved_rate_hz "
+                                        "is the simulation's speed and missed deadlines cannot occur; only a "
+                                        "hardware trial measures real-time behaviour")
+    write_json(out / "summary.json", summary, default=float)
     return summary
 
 
@@ -334,29 +345,66 @@ def load_bus_config(path: str | Path, controller_period: float) -> dict:
     return data
 
 
-def rehearse(scenario="flat-0.5", *, params=None, duration: float = 5.0, out="runs/rehearsal",
+def trial_dir(out: str | Path | None, default: str) -> Path:
+    """A trial's directory: a new one (``out`` None: the first free ``default``, ``default-2`` ...), never
+    one holding another kind of run or an earlier trial's ``frames.blf`` (a hardware log is kept)."""
+    out = next_free_dir(default) if out is None else Path(out)
+    if (out / "frames.blf").exists():
+        raise RunDirError(f"output directory {out} holds an earlier trial's frames.blf; a trial never replaces a "
+                          "CAN log — give a new --out")
+    return claim_run_dir(out, "trial")
+
+
+def params_record(params) -> dict:
+    """Which learning variables a trial ran: their source (a file with its SHA-256, given values, or the
+    scenario's baseline); the values themselves are in ``params``."""
+    if params is None:
+        return {"params_source": "the scenario's baseline"}
+    if isinstance(params, (str, Path)):
+        path = params_file(params)
+        return {"params_source": str(path), "params_sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+    return {"params_source": "values given to the call"}
+
+
+def rehearse(scenario="flat-0.5", *, params=None, duration: float = 5.0, out=None,
              inject=None) -> TrialResult:
     """A trial's rehearsal: the same code path as :func:`trial`, against the simulated boards and robot.
-    ``params`` as in :func:`hyq_cosim.simulate` (unset variables from the scenario's baseline)."""
+    ``params`` as in :func:`hyq_cosim.simulate` (unset variables from the scenario's baseline; a learning
+    run's directory means its ``learned_params.toml``). ``out``: a new directory (None: the first free
+    ``runs/rehearsal``, ``runs/rehearsal-2`` ...)."""
+    refuse_in_worker_bootstrap("hyq_cosim.rehearse")
     s = prepare(scenario, params=params, duration=duration)
-    summary = run_trial(s, s.duration, check_out_dir(out), rehearse=True, inject=inject)
-    return TrialResult(summary["status"], summary, Path(out))
+    record = params_record(params)
+    out = trial_dir(out, "runs/rehearsal")
+    summary = run_trial(s, s.duration, out, rehearse=True, inject=inject, params_info=record)
+    return TrialResult(summary["status"], summary, out)
 
 
-def trial(scenario="flat-0.5", *, bus_config, params=None, duration: float = 5.0, out="runs/trial",
+def trial(scenario="flat-0.5", *, bus_config, params=None, duration: float = 5.0, out=None,
           dry_run: bool = False) -> TrialResult:
     """A trial on the robot's four CAN buses (``bus_config``: a TOML path or its dict). A hard-wired e-stop
-    remains mandatory: the software supervisor is a second line of defence (docs/hw.md)."""
+    remains mandatory: the software supervisor is a second line of defence (docs/hw.md). ``out``: a new
+    directory (None: the first free ``runs/trial``, ``runs/trial-2`` ...)."""
+    refuse_in_worker_bootstrap("hyq_cosim.trial")
     s = prepare(scenario, params=params, duration=duration)
     config = bus_config if isinstance(bus_config, dict) else load_bus_config(bus_config, s.controller_period)
-    summary = run_trial(s, s.duration, check_out_dir(out), rehearse=False, bus_config=config, dry_run=dry_run)
-    return TrialResult(summary["status"], summary, Path(out))
+    record = params_record(params)
+    out = trial_dir(out, "runs/trial")
+    summary = run_trial(s, s.duration, out, rehearse=False, bus_config=config, dry_run=dry_run, params_info=record)
+    return TrialResult(summary["status"], summary, out)
 
 
 def compare(runs: dict[str, str | Path], out: str | Path) -> Path:
     """The seed's Fig. 9 and Table III for several trials (e.g. ``{"standard": A, "learned": B}``)."""
-    out = check_out_dir(out)
-    summaries = {name: json.loads((Path(d) / "summary.json").read_text()) for name, d in runs.items()}
+    summaries = {}
+    for name, d in runs.items():
+        path = Path(d) / "summary.json"
+        summary = json.loads(path.read_text()) if path.is_file() else {}
+        if "cycle" not in summary:
+            raise ValueError(f"{d} is not a trial directory (no summary.json with a trial's gait cycle); give "
+                             "directories written by python -m hyq_cosim.trial --rehearse or a hardware trial")
+        summaries[name] = summary
+    out = claim_run_dir(out, "compare")
     path = fig9({n: s["cycle"] for n, s in summaries.items()}, out / "fig9_compare.png", "standard vs learned")
     terms = ("r_s", "r_e", "r_tau", "r_lim", "r_ft", "phi_tm", "total")
     lines = ["| term | " + " | ".join(summaries) + " |", "|---|" + "---|" * len(summaries)]
