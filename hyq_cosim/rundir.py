@@ -198,17 +198,12 @@ def next_free_dir(base: str | Path) -> Path:
     """``base`` if it does not exist yet, else the first of ``base-2``, ``base-3`` ... that does not
     (for default run directories: a second run never lands in the first one's directory)."""
     base = Path(base)
-    if not base.exists():
-        return base
-    stem, number = base.name, 1
-    head, _, tail = stem.rpartition("-")
-    if head and tail.isdigit():
-        stem, number = head, int(tail)
-    while True:
+    number = 1
+    candidate = base
+    while candidate.exists():        # base-2 even if base ends in a number (a seed): never ambiguous
         number += 1
-        candidate = base.with_name(f"{stem}-{number}")
-        if not candidate.exists():
-            return candidate
+        candidate = base.with_name(f"{base.name}-{number}")
+    return candidate
 
 
 # --- one writer per run directory
