@@ -18,6 +18,7 @@ from hw.realtime import Terminated, sigterm_as_exception
 
 from hyq_cosim.commands._common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, announce_native_build, error
 from hyq_cosim.commands.simulate import format_table
+from hyq_cosim.rundir import next_free_dir
 from hyq_cosim.trials import trial as trials
 
 SHOWN = ("mode", "scenario", "status", "cause", "duration_s", "frames_sent", "frames_received", "mean_speed_mps",
@@ -50,13 +51,14 @@ def main(argv=None) -> int:
             raise ValueError("give exactly one of --rehearse or --bus-config FILE")
         if not (0 < args.duration < float("inf")):
             raise ValueError(f"--duration {args.duration} must be > 0 s")
+        out = args.out or next_free_dir("runs/trial")       # a new directory for every trial
         announce_native_build()
         with sigterm_as_exception():              # SIGTERM ends the loop through the fail-safe exit too
             if args.rehearse:
-                result = trials.rehearse(args.scenario, params=args.params, duration=args.duration, out=args.out)
+                result = trials.rehearse(args.scenario, params=args.params, duration=args.duration, out=out)
             else:
                 result = trials.trial(args.scenario, bus_config=args.bus_config, params=args.params,
-                                      duration=args.duration, out=args.out, dry_run=args.dry_run)
+                                      duration=args.duration, out=out, dry_run=args.dry_run)
     except ValueError as exc:
         return error(str(exc))
     except KeyboardInterrupt:
