@@ -3,7 +3,6 @@
 Most tests drive the commands with an analytic stand-in for the co-simulated rollout (milliseconds per
 rollout), so they exercise the run directory's handling, not the physics.
 """
-import errno
 import json
 import math
 import os
@@ -148,51 +147,66 @@ def test_a_directory_of_foreign_files_is_refused(tmp_path, capsys):
 
 
 @pytest.mark.timeout(900)
-def test_a_trial_never_replaces_a_hardware_log_and_each_trial_gets_a_new_directory(tmp_path, monkeypatch, capsys):
-    """Catches: a second trial into the same --out silently overwriting frames.blf, and every trial
-    without --out going to runs/trial (issue 21.2); the printout says where it wrote and that a
-    rehearsal's clock is lock-step (21.8)."""
+def test_a_trial_never_replaces_a_hardware_log(tmp_path, capsys):
+    """Catches: a second trial into the same --out silently overwriting frames.blf (issue 21.2)."""
+    from hyq_cosim.commands.trial import main as trial_main
+    out = tmp_path / "trial"
+    assert trial_main(["--rehearse", "--duration", "0.2", "--out", str(out)]) == 0
+    log = (out / "frames.blf").read_bytes()
+    capsys.readouterr()
+    assert trial_main(["--rehearse", "--duration", "0.2", "--out", str(out)]) == 2
+    assert "frames.blf" in capsys.readouterr().err
+    assert (out / "frames.blf").read_bytes() == log
+
+
+@pytest.mark.timeout(900)
+def test_every_trial_without_out_gets_a_new_directory_and_says_where(tmp_path, monkeypatch, capsys):
+    """Catches: every trial without --out going to runs/trial (issue 21.2), and `trial --rehearse`
+    printing raw JSON, not where it wrote, nor that a rehearsal's clock is lock-step (21.8)."""
     from hyq_cosim.commands.trial import main as trial_main
     monkeypatch.chdir(tmp_path)
     assert trial_main(["--rehearse", "--duration", "0.2"]) == 0
     first = capsys.readouterr().out
-    assert "runs/trial" in first and "lock-step" in first
+    assert "to runs/trial\n" in first and "lock-step" in first
     assert trial_main(["--rehearse", "--duration", "0.2"]) == 0
-    assert "runs/trial-2" in capsys.readouterr().out
-    log = (tmp_path / "runs" / "trial" / "frames.blf").read_bytes()
-    assert (tmp_path / "runs" / "trial-2" / "frames.blf").exists()
-    assert trial_main(["--rehearse", "--duration", "0.2", "--out", "runs/trial"]) == 2
-    assert "frames.blf" in capsys.readouterr().err
-    assert (tmp_path / "runs" / "trial" / "frames.blf").read_bytes() == log
+    assert "to runs/trial-2\n" in capsys.readouterr().out
+    assert (tmp_path / "runs" / "trial" / "frames.blf").exists() and (tmp_path / "runs" / "trial-2" / "frames.blf").exists()
 
 
 # --- 3. a full disk
-def test_a_full_disk_is_a_clear_error_and_the_run_resumes_to_the_uninterrupted_result(fast_rollouts, tmp_path,
-                                                                                    monkeypatch, capsys):
-    """Catches: a torn last line of rollouts.jsonl after ENOSPC, and --resume then failing with
-    'Unterminated string' (issue 21.3). The write fails half-way (as on a full disk); the command says
-    so, and the resumed run ends exactly where an uninterrupted one does."""
-    reference = tmp_path / "reference"
-    assert learn_main(FAST + ["--max-rollouts", "30", "--out", str(reference)]) == 0
-    out = tmp_path / "full"
-    real_write = os.write
-    appends = {"n": 0}
+LEARN_WITH_FAKE_ROLLOUTS = SCRIPT + """
+import sys
+import hyq_cosim.commands.learn as learn_module
+learn_module.evaluate_rollout = rollout
+sys.exit(learn_module.main(sys.argv[1:]))
+"""
 
-    def write_until_full(fd, data):
-        if os.readlink(f"/proc/self/fd/{fd}").endswith("rollouts.jsonl"):
-            appends["n"] += 1
-            if appends["n"] == 15:               # mid-run: half the line reaches the disk, then ENOSPC
-                real_write(fd, data[:len(data) // 2])
-                raise OSError(errno.ENOSPC, "No space left on device")
-        return real_write(fd, data)
-    monkeypatch.setattr(os, "write", write_until_full)
-    capsys.readouterr()
-    assert learn_main(FAST + ["--max-rollouts", "30", "--out", str(out)]) == 1
-    err = capsys.readouterr().err
-    assert "No space left on device" in err and "rollouts.jsonl" in err and "--resume" in err
+
+@pytest.mark.timeout(600)
+def test_a_full_disk_is_a_clear_error_and_the_run_resumes_to_the_uninterrupted_result(tmp_path):
+    """Catches: a torn last line of rollouts.jsonl after a failed write, and --resume then failing with
+    'Unterminated string' (issue 21.3). The disk fills up for real, as far as the process can tell: a
+    file-size limit (RLIMIT_FSIZE) makes the kernel write the part of the line that fits, then fail the
+    write. The command must say so and exit 1, leave no torn line, and the resumed run must end exactly
+    where an uninterrupted one does."""
+    import resource
+    script = tmp_path / "learn_fake.py"
+    script.write_text(LEARN_WITH_FAKE_ROLLOUTS)
+    args = ["--groups", "gait", "--workers", "1", "--quiet", "--max-rollouts", "30", "--out"]
+    run = lambda out, limit=None: subprocess.run(
+        [sys.executable, str(script), *args, str(out)], env=env_with_sources(), capture_output=True, text=True,
+        timeout=300, preexec_fn=(lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))) if limit else None)
+    reference, out = tmp_path / "reference", tmp_path / "full"
+    assert run(reference).returncode == 0
+    assert (reference / "rollouts.jsonl").stat().st_size > 30_000       # 31 rollouts: the limit is reached mid-run
+    full = run(out, limit=20_000)
+    assert full.returncode == 1, full.stderr[-2000:]
+    assert "File too large" in full.stderr and "rollouts.jsonl" in full.stderr and "--resume" in full.stderr
+    assert "Traceback" not in full.stderr
     assert (out / "rollouts.jsonl").read_text().endswith("\n")          # no torn line
-    monkeypatch.setattr(os, "write", real_write)
-    assert learn_main(["--resume", str(out), "--workers", "1", "--quiet"]) == 0
+    proc = subprocess.run([sys.executable, str(script), "--resume", str(out), "--workers", "1", "--quiet"],
+                          env=env_with_sources(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
     a, b = strict_json(reference / "summary.json"), strict_json(out / "summary.json")
     assert b["learned_params"] == a["learned_params"] and b["rollouts"] == a["rollouts"]
     rows = lambda d: [{k: v for k, v in r.items() if k != "wall_s"}
@@ -317,19 +331,29 @@ def test_the_progress_bar_total_grows_with_the_rollouts_run(fast_rollouts, tmp_p
 # --- 8. what a trial ran
 @pytest.mark.timeout(900)
 def test_a_rehearsal_records_its_params_file_and_digest_and_the_lock_step_clock(tmp_path):
-    """Catches: a trial's summary.json not saying which params it ran (issue 21.8); --params RUNDIR
-    accepted (21.12)."""
+    """Catches: a trial's summary.json not saying which params it ran, nor their file and digest, and
+    a rehearsal's rate reported without saying its clock is lock-step (issue 21.8)."""
     import hashlib
-    run = tmp_path / "learned"
-    run.mkdir()
-    (run / "learned_params.toml").write_text("[params]\nstep_height = 0.07\n")
-    trial = hyq_cosim.rehearse("flat-0.5", params=run, duration=0.2, out=tmp_path / "rehearsal")
-    summary = strict_json(tmp_path / "rehearsal" / "summary.json")
-    assert summary["params_source"] == str(run / "learned_params.toml")
-    assert summary["params_sha256"] == hashlib.sha256((run / "learned_params.toml").read_bytes()).hexdigest()
+    params = tmp_path / "learned_params.toml"
+    params.write_text("[params]\nstep_height = 0.07\n")
+    hyq_cosim.rehearse("flat-0.5", params=params, duration=0.2, out=tmp_path / "rehearsal")
+    summary = json.loads((tmp_path / "rehearsal" / "summary.json").read_text())
+    assert summary["params_source"] == str(params)
+    assert summary["params_sha256"] == hashlib.sha256(params.read_bytes()).hexdigest()
     assert summary["params"]["step_height"] == 0.07
     assert "lock-step" in summary["realtime"]["clock"]
-    assert trial.out == tmp_path / "rehearsal"
+
+
+def test_params_may_be_a_learning_run_directory(tmp_path):
+    """Catches: `--params RUNDIR` refused as "not found" (issue 21.12): a learning's directory means its
+    learned_params.toml; a directory without one is a clear error."""
+    from controllers.rcf import Params
+    from hyq_cosim.cosim.run import prepare
+    (tmp_path / "learned_params.toml").write_text("[params]\nstep_height = 0.07\n")
+    assert Params(prepare("flat-0.5", params=tmp_path).params).step_height == 0.07
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="without learned_params.toml"):
+        prepare("flat-0.5", params=tmp_path / "empty")
 
 
 # --- 9. workers
