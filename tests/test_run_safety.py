@@ -308,14 +308,29 @@ def test_every_command_checks_its_output_before_the_work(command, tmp_path, caps
 
 
 # --- 7. the budget
-def test_a_budget_below_one_update_is_refused_before_the_run(fast_rollouts, tmp_path, capsys):
-    """Catches: max_rollouts=3 silently running 10 rollouts (issue 21.7)."""
-    assert learn_main(FAST + ["--max-rollouts", "3", "--out", str(tmp_path / "r")]) == 2
-    err = capsys.readouterr().err
-    assert "max_rollouts = 3" in err and "at least 10" in err
-    assert not (tmp_path / "r" / "rollouts.jsonl").exists()
-    assert learn_main(FAST + ["--max-rollouts", "10", "--out", str(tmp_path / "ok")]) == 0
-    assert strict_json(tmp_path / "ok" / "summary.json")["rollouts"] == 10
+def test_a_budget_below_one_update_is_said_before_the_run(fast_rollouts, tmp_path, capsys):
+    """Catches: max_rollouts=3 silently running 10 rollouts (issue 21.7): a warning before the first
+    rollout says that the first update runs whole, and how many rollouts that is."""
+    events = []
+
+    def logging_rollout(*args, **kwargs):
+        events.append("rollout")
+        return quadratic_rollout(*args, **kwargs)
+    import logging
+
+    class Recorder(logging.Handler):
+        def emit(self, record):
+            events.append(record.getMessage())
+    handler = Recorder(logging.WARNING)
+    logging.getLogger("hyq_cosim").addHandler(handler)
+    try:
+        hyq_cosim.learn("flat-0.5", groups=["gait"], max_rollouts=3, workers=1, progress=False,
+                        out=tmp_path / "r", rollout=logging_rollout)
+    finally:
+        logging.getLogger("hyq_cosim").removeHandler(handler)
+    warning = next(k for k, e in enumerate(events) if "max_rollouts = 3" in e)
+    assert "10 rollouts" in events[warning] and warning < events.index("rollout")
+    assert strict_json(tmp_path / "r" / "summary.json")["rollouts"] == 10
 
 
 def test_the_progress_bar_total_grows_with_the_rollouts_run(fast_rollouts, tmp_path, capsys):

@@ -50,7 +50,7 @@ def parse_args(argv):
     ap.add_argument("--max-rollouts", type=int, default=None, help="rollout budget (default 120 on flat ground, "
                     "500 on stochastic terrain, where an update costs 11 rollouts); updates are whole: "
                     "exploration stops at the first update that reaches it and the last policy's evaluation "
-                    "comes on top; at least one update (10 rollouts on flat ground)")
+                    "comes on top; at least one update, 10 rollouts on flat ground, is run whole, with a warning)")
     ap.add_argument("--max-time", type=float, default=None, help="wall-time budget [s] (default: none)")
     ap.add_argument("--tol", type=float, default=1e-2, help="convergence: relative policy-cost change (default 1e-2)")
     ap.add_argument("--rollout-duration", type=float, default=None, help="override the scenario's rollout time [s]")

@@ -89,11 +89,11 @@ def _main_scenario(args) -> int:
                              "and model in its .toml (give --scenario FILE)")
         if args.duration is not None and not (0 < args.duration < float("inf")):
             raise ValueError(f"--duration {args.duration} must be > 0 seconds")
+        if args.out:
+            claim_run_dir(args.out, "simulate")
         scen = prepare(args.scenario or "flat-0.5", params=args.params, actuators=args.actuators,
                        duration=args.duration, seed=args.seed)
         check_covers_discard(scen)
-        if args.out:
-            claim_run_dir(args.out, "simulate")
     except (ValueError, DescriptionError) as exc:
         return error(str(exc))
     announce_native_build()

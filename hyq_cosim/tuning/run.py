@@ -603,15 +603,15 @@ def default_run_dir(scenario_name: str, algorithm: str, seed: int) -> Path:
 
 
 def check_budget(config: LearnConfig, stochastic: bool) -> None:
-    """The rollout budget covers at least the first update (its policy, samples and the new policy).
-    Updates are whole: exploration stops at the first update that reaches the budget, and the last
-    policy's evaluation (its validation terrains) comes on top (docs/api.md)."""
+    """Updates are whole: exploration stops at the first update that reaches the budget and the last
+    policy's evaluation (its validation terrains) comes on top (docs/api.md). A budget below the first
+    update (2 x validation terrains + PI²'s 8 samples) still runs that update, said before the run."""
     c = config.resolved(stochastic)
-    first = c.validation_terrains * 2 + 8 if c.algorithm != "cma-es" else None     # PI²'s Q = 8 samples
+    first = c.validation_terrains * 2 + 8 if c.algorithm != "cma-es" else None
     if first is not None and c.max_rollouts < first:
-        raise ValueError(f"max_rollouts = {c.max_rollouts}: the first update alone takes {first} rollouts "
-                         f"({c.validation_terrains} of the initial policy, 8 samples, {c.validation_terrains} of "
-                         f"the updated policy); give at least {first}")
+        log.warning("max_rollouts = %d is less than one update: the run does its first update whole, %d rollouts "
+                    "(%d of the initial policy, 8 samples, %d of the updated policy)", c.max_rollouts, first,
+                    c.validation_terrains, c.validation_terrains)
 
 
 def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2", groups=SEED_GROUPS,
