@@ -437,3 +437,20 @@ def test_run_files_are_strict_json_with_null_for_a_missing_number(tmp_path):
     summary = strict_json(tmp_path / "short" / "summary.json")
     assert any(v is None for v in summary.values())
     assert summary["duration_s"] == result.summary["duration_s"]     # finite numbers written exactly
+
+
+def test_a_negative_vertical_contact_force_is_explained_in_the_output(tmp_path, capsys, monkeypatch):
+    """Catches: `simulate` of the bare model reporting min_normal_force_N < 0 unexplained (issue 21.13).
+    The contact law never pulls along its normal; what goes negative is the world-z component of a foot
+    pressing sideways on a stone with friction acting down along it. The output must say so."""
+    import hyq_cosim.commands.simulate as simulate_module
+    real_run = __import__("hyq_cosim.multibody.testrun", fromlist=["run"]).run
+
+    def run_with_a_sideways_push(*args, **kwargs):
+        summary, rec = real_run(*args, **kwargs)
+        return {**summary, "min_normal_force_N": -70.9}, rec       # the measured cobblestone figure
+    monkeypatch.setattr("hyq_cosim.multibody.testrun.run", run_with_a_sideways_push)
+    assert simulate_module.main(["--gait", "stand", "--duration", "0.05", "--out", str(tmp_path / "s")]) == 0
+    out = capsys.readouterr().out
+    assert "note: min_normal_force_N is the smallest world-vertical component" in out
+    assert "never pulls" in strict_json(tmp_path / "s" / "summary.json")["min_normal_force_note"]

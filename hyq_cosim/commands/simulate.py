@@ -29,6 +29,13 @@ from hyq_cosim.robot.description import DescriptionError
 from hyq_cosim.rundir import claim_run_dir, write_json
 
 
+# measured: sine-trot on cobblestones, a hind foot at 1.13 s: force (-703, 654, -71) N, ~960 N sideways
+VERTICAL_FORCE_NOTE = ("min_normal_force_N is the smallest world-vertical component of a foot's contact force, "
+                       "friction included; it is negative when a foot pushes against the steep side of a stone "
+                       "and friction acts down along it. The contact's normal force itself never pulls "
+                       "(Fn = max(0, kn delta + dn delta_dot), docs/model.md)")
+
+
 def format_table(summary: dict) -> str:
     rows = [(k, f"{v:.4g}" if isinstance(v, float) else str(v)) for k, v in summary.items()
             if not isinstance(v, (dict, list))]
@@ -129,7 +136,11 @@ def _main_gait(args) -> int:
         print(f"\r  t = {t:5.1f} / {total:.1f} s", end="", file=sys.stderr, flush=True)
     summary, rec = run(args.gait, duration, cfg, progress=progress)
     print(file=sys.stderr)
-    print(format_table(summary))
+    if summary.get("min_normal_force_N", 0.0) < 0:
+        summary["min_normal_force_note"] = VERTICAL_FORCE_NOTE
+    print(format_table({k: v for k, v in summary.items() if k != "min_normal_force_note"}))
+    if "min_normal_force_note" in summary:
+        print(f"note: {VERTICAL_FORCE_NOTE}")
     if out is not None:
         write_json(out / "summary.json", {**summary, "config": asdict(cfg)})
         paths = model_figures(rec, out, f"{args.gait} on {cfg.terrain.kind}")
