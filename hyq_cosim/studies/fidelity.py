@@ -35,6 +35,7 @@ from actuators.sets import available_sets, derive_set, load_set_spec
 from controllers.rcf import SEED_GROUPS, params_to_dict
 from learning.cost import CostWeights
 
+from hyq_cosim.rundir import dumps as strict_dumps     # results.json: strict JSON, null for NaN
 from hyq_cosim.cosim.run import check_out_dir
 from hyq_cosim.cosim.scenario import Scenario, load_scenario, read_toml
 from hyq_cosim.studies.jobs import Job, run_jobs
@@ -307,7 +308,7 @@ def run_fidelity(scenario: Scenario | str | Path = "flat-0.5", *, gait: str | Pa
     config["invocations"] = [json.loads(x) for x in (out / "invocations.jsonl").read_text().splitlines() if x.strip()]
     result = FidelityResult(out, config, ladder_results, transfer_results, energy_results,
                             {"measured_hz": bandwidths, "lag_check": lag_check}, wall, full_check)
-    (out / "results.json").write_text(json.dumps(
+    (out / "results.json").write_text(strict_dumps(
         {"config": config, "wall_s": wall, "bandwidths": result.bandwidths, "full_rung_check": full_check,
          "ladder": ladder_results,
          "transfer": transfer_results, "energy": energy_results}, indent=1, default=_json_default))

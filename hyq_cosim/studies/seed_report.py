@@ -8,7 +8,6 @@ records determine (no wall times), so a resumed study writes the same file; wall
 """
 from __future__ import annotations
 
-import json
 import math
 import tomllib
 from pathlib import Path
@@ -17,6 +16,7 @@ import numpy as np
 
 from controllers.rcf import LEARNING_VARIABLES
 
+from hyq_cosim.rundir import dumps as strict_dumps     # results.json: strict JSON, null for NaN
 from hyq_cosim.figures.canvas import save_figure, subplots
 from hyq_cosim.studies import paper
 from hyq_cosim.studies.gsn import gsn_of
@@ -700,15 +700,15 @@ def write_reports(name: str, out: Path, budget: Budget, records: dict[str, dict]
             solo = Report(n, explanations)
             solo.lines, solo.flagged = rep.lines, rep.flagged
             (sub / "report.md").write_text("\n".join(_header(n, budget)) + solo.text().replace(f"]({n}/", "]("))
-            (sub / "results.json").write_text(json.dumps(results[n], indent=1, sort_keys=True))
+            (sub / "results.json").write_text(strict_dumps(results[n], indent=1, sort_keys=True))
         texts.append(rep.text())
     if skipped:
         texts.append("## Not run\n\n" + "\n".join(f"- `{k}`: {v}" for k, v in sorted(skipped.items())) + "\n")
     results_all = results if name == "all" else results[name]
     results_all = {"study": name, "quick": budget.quick, "results": results_all, "skipped": dict(sorted(skipped.items()))}
-    (out / "results.json").write_text(json.dumps(results_all, indent=1, sort_keys=True))
+    (out / "results.json").write_text(strict_dumps(results_all, indent=1, sort_keys=True))
     total_wall = sum(v for v in timing.values() if v)
-    (out / "timing.json").write_text(json.dumps({"job_wall_s": timing, "sum_job_wall_s": total_wall}, indent=1,
+    (out / "timing.json").write_text(strict_dumps({"job_wall_s": timing, "sum_job_wall_s": total_wall}, indent=1,
                                                 sort_keys=True))
     report = out / "report.md"
     report.write_text("\n".join(_header(name, budget))
