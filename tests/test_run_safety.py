@@ -454,3 +454,42 @@ def test_a_negative_vertical_contact_force_is_explained_in_the_output(tmp_path, 
     out = capsys.readouterr().out
     assert "note: min_normal_force_N is the smallest world-vertical component" in out
     assert "never pulls" in strict_json(tmp_path / "s" / "summary.json")["min_normal_force_note"]
+
+
+@pytest.mark.timeout(2400)
+def test_the_bad_inputs_script_loses_nothing():
+    """tests/bad_inputs.sh: every bad input of issue 21 through the real commands, from a scratch
+    directory outside the repository; each refused (or capped and warned), no run's file changed."""
+    proc = subprocess.run(["bash", str(REPO / "tests" / "bad_inputs.sh")], env={**env_with_sources(), "PYTHON": sys.executable},
+                          capture_output=True, text=True, timeout=2300)
+    assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
+    assert "0 failure(s)" in proc.stdout
+
+
+def test_the_one_time_native_build_is_announced_before_the_run(fast_rollouts, tmp_path, monkeypatch, capsys):
+    """Catches: the first run sitting at 0/120 for 94 s with no word that something builds (issue 21.11):
+    with an empty build cache, learn says 'building native parts' before its first rollout; with the
+    parts built it says nothing."""
+    events = []
+
+    def recording_rollout(*args, **kwargs):
+        events.append("rollout")
+        return quadratic_rollout(*args, **kwargs)
+    monkeypatch.setattr(learn_module, "evaluate_rollout", recording_rollout)
+    real_print = print
+
+    def recording_print(*args, **kwargs):
+        if args and "building native parts" in str(args[0]):
+            events.append("announced")
+        real_print(*args, **kwargs)
+    monkeypatch.setattr("builtins.print", recording_print)
+    monkeypatch.setenv("HYQ_COSIM_CACHE", str(tmp_path / "empty-cache"))
+    assert learn_main(FAST + ["--max-rollouts", "10", "--out", str(tmp_path / "r")]) == 0
+    assert events[0] == "announced" and events.count("announced") == 1 and "rollout" in events
+    events.clear()
+    monkeypatch.delenv("HYQ_COSIM_CACHE")
+    from fmus.cbuild import cache_dir
+    if not all(any(cache_dir().glob(p + "*")) for p in ("hyq_kernel-", "rcf_gen-", "fmus")):
+        pytest.skip("the shared build cache is not populated on this machine")
+    assert learn_main(FAST + ["--max-rollouts", "10", "--out", str(tmp_path / "r2")]) == 0
+    assert "announced" not in events
