@@ -577,8 +577,8 @@ def _scored_rollout(c: LearnConfig, rollout):
 
 def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, progress: bool, rollout,
                 lock: RunLock | None = None) -> LearnResult:
-    rollout = _scored_rollout(run.config, rollout)
-    with lock or RunLock(run.out):
+    with lock or RunLock(run.out):             # released however the run ends
+        rollout = _scored_rollout(run.config, rollout)
         bar = _ProgressBar(run) if progress else None
         try:
             with RolloutRunner(rollout, local_workers(workers), scheduler) as runner:
