@@ -493,3 +493,18 @@ def test_the_one_time_native_build_is_announced_before_the_run(fast_rollouts, tm
         pytest.skip("the shared build cache is not populated on this machine")
     assert learn_main(FAST + ["--max-rollouts", "10", "--out", str(tmp_path / "r2")]) == 0
     assert "announced" not in events
+
+
+def test_the_params_of_a_failed_learning_are_refused(monkeypatch, tmp_path):
+    """Catches: `rehearse` running the params of a learning in which every rollout failed through CAN
+    (issue 21.1): its run directory or its learned_params.toml is refused, naming the failure."""
+    from hyq_cosim.cosim.run import prepare
+    monkeypatch.setattr(learn_module, "evaluate_rollout", failing_rollout)
+    out = tmp_path / "run"
+    assert learn_main(FAST + ["--max-rollouts", "10", "--out", str(out)]) == 1
+    for given in (out, out / "learned_params.toml"):
+        with pytest.raises(ValueError, match="failed"):
+            prepare("flat-0.5", params=given)
+        with pytest.raises(ValueError, match="failed"):
+            hyq_cosim.rehearse("flat-0.5", params=given, duration=0.2, out=tmp_path / "never")
+    assert not (tmp_path / "never").exists()

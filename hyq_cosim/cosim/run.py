@@ -9,6 +9,7 @@ Modelled on FMPy's ``simulate_fmu``: one call with typed keywords, a result obje
 """
 from __future__ import annotations
 
+import json
 import logging
 import math
 import time
@@ -110,14 +111,24 @@ def resolve_params(scenario: Scenario, params) -> np.ndarray:
 
 
 def params_file(path: str | Path) -> Path:
-    """A params file, or a learning run's directory (its ``learned_params.toml``)."""
+    """A params file, or a learning run's directory (its ``learned_params.toml``). A learning that
+    failed (every rollout an error: its summary says ``status: failed``) learned nothing: refused."""
     path = Path(path)
+    run_dir = path if path.is_dir() else path.parent
     if path.is_dir():
-        learned = path / "learned_params.toml"
-        if not learned.is_file():
-            raise ValueError(f"params = {path}: a directory without learned_params.toml; give a finished "
+        path = path / "learned_params.toml"
+        if not path.is_file():
+            raise ValueError(f"params = {run_dir}: a directory without learned_params.toml; give a finished "
                              "learning run's directory or a params .toml")
-        return learned
+    summary = run_dir / "summary.json"
+    if path.name == "learned_params.toml" and summary.is_file():
+        try:
+            failed = json.loads(summary.read_text()).get("status") == "failed"
+        except (OSError, ValueError, AttributeError):
+            failed = False
+        if failed:
+            raise ValueError(f"params = {path}: the learning in {run_dir} failed (summary.json: status failed), "
+                             "so these are not learned values; fix the cause and learn again")
     return path
 
 
