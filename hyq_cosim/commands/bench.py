@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hyq_cosim.rundir import write_json
 from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.multibody.kernel import ptr
 from hyq_cosim.robot.description import load_hyq
+from hyq_cosim.rundir import write_json
 from hyq_cosim.multibody.terrain import TerrainConfig
 
 

@@ -94,7 +94,7 @@ def _ratio(text: str):
     return low, high
 
 
-def _refuse_new_run_options_with_resume(args, argv) -> None:
+def _refuse_new_run_options_with_resume(args) -> None:
     defaults = vars(parse_args([]))
     given = [name for name in NEW_RUN_OPTIONS if getattr(args, name) != defaults[name]]
     if given:
@@ -129,7 +129,7 @@ def main(argv=None) -> int:
                       file=sys.stderr)
                 return EXIT_OK
             if args.resume:
-                _refuse_new_run_options_with_resume(args, argv)
+                _refuse_new_run_options_with_resume(args)
             announce_native_build()
             if args.resume:
                 result = tuning.resume(args.resume, workers=args.workers, scheduler=args.scheduler,
