@@ -229,7 +229,8 @@ def test_a_torn_last_line_is_dropped_with_a_warning_and_the_run_resumes(monkeypa
         return quadratic_rollout(*args, **kwargs)
     monkeypatch.setattr(learn_module, "evaluate_rollout", interrupted_rollout)
     out = tmp_path / "crashed"
-    assert learn_main(FAST + ["--max-rollouts", "25", "--out", str(out)]) == 130
+    with pytest.raises(KeyboardInterrupt):           # main() re-raises; the entry point exits with 130
+        learn_main(FAST + ["--max-rollouts", "25", "--out", str(out)])
     with open(out / "rollouts.jsonl", "a") as fh:
         fh.write('{"update": 3, "rollout": 16, "kind": "explo')          # the crash cut this append
     with caplog.at_level("WARNING"):
