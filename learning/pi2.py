@@ -32,6 +32,7 @@ hold everything (the pending batch too), so a run resumed from a checkpoint cont
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -67,8 +68,23 @@ def pi2_weights(costs: np.ndarray, h: float = 10.0) -> np.ndarray:
     span = costs.max() - costs.min()
     if span <= 0:
         return np.full(costs.size, 1.0 / costs.size)
-    w = np.exp(-h * (costs - costs.min()) / span)
-    return w / w.sum()
+    # math.exp and math.fsum, not np.exp / ndarray.sum: numpy's exp is SIMD code chosen per CPU, so the
+    # last bit of a weight would depend on the machine (and a cobblestone learning diverges from it)
+    w = np.array([math.exp(x) for x in -h * (costs - costs.min()) / span])
+    return w / math.fsum(w)
+
+
+def weighted_mean(w: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """sum_k w_k theta_k for every variable, correctly rounded (math.fsum of the products).
+
+    Not ``w @ theta``: numpy's matmul calls the BLAS, whose kernel (picked per CPU by OpenBLAS) and version
+    decide the summation order, so the update's last bit moved between machines (issue 27)."""
+    return np.array([math.fsum(column) for column in (w[:, None] * theta).T])
+
+
+def fixed_order_matvec(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``a @ x`` correctly rounded per row (math.fsum), the same on every BLAS and CPU."""
+    return np.array([math.fsum(row) for row in a * x])
 
 
 def sample_in_box(rng: np.random.Generator, mean: np.ndarray, cov: np.ndarray, lower: np.ndarray,
@@ -76,10 +92,10 @@ def sample_in_box(rng: np.random.Generator, mean: np.ndarray, cov: np.ndarray, l
     """A Gaussian sample inside [lower, upper]: rejection first; reflection at the bounds as a fallback."""
     L = np.linalg.cholesky(cov)
     for _ in range(tries):
-        x = mean + L @ rng.standard_normal(mean.size)
+        x = mean + fixed_order_matvec(L, rng.standard_normal(mean.size))
         if np.all(x >= lower) and np.all(x <= upper):
             return x
-    x = mean + L @ rng.standard_normal(mean.size)
+    x = mean + fixed_order_matvec(L, rng.standard_normal(mean.size))
     width = upper - lower
     # reflect into the box (a triangle wave of period 2*width)
     y = np.mod(x - lower, 2 * width)
@@ -252,7 +268,7 @@ class PI2:
         theta = np.array([r.params for r in batch_rollouts])
         w = pi2_weights(np.array([r.cost for r in batch_rollouts]), self.h)
         old_mean = self.mean
-        self.mean = w @ theta
+        self.mean = weighted_mean(w, theta)
         if self.adapt_covariance:
             self._adapt_covariance(theta - old_mean, w)
         self._update_pool(new, reused)

@@ -1,4 +1,7 @@
 """PI² and PI²-CMA on analytic costs, and the seed's specifics (weights, elite reuse, admissible region)."""
+import math
+from fractions import Fraction
+
 import numpy as np
 import pytest
 
@@ -109,8 +112,12 @@ def reference_pi2_means(f, mean, sigma, lower, upper, seed, updates):
         new = [(x, f(x)) for x in xs]
         used = (pool if u else []) + new
         costs = np.array([c for _, c in used])
-        w = np.exp(-10 * (costs - costs.min()) / (costs.max() - costs.min()))
-        mean = (w / w.sum()) @ np.array([x for x, _ in used])
+        # every sum correctly rounded (exact rational arithmetic, then one rounding): the arithmetic PI2
+        # promises on every machine, whatever the BLAS's summation order
+        e = [math.exp(v) for v in -10 * (costs - costs.min()) / (costs.max() - costs.min())]
+        w = np.array(e) / float(sum(Fraction(v) for v in e))
+        theta = np.array([x for x, _ in used])
+        mean = np.array([float(sum(Fraction(p) for p in w * theta[:, j])) for j in range(mean.size)])
         pool = sorted(pool + new, key=lambda r: r[1])[:6]
         means.append(mean)
     return means
