@@ -63,6 +63,10 @@ def parse_args(argv):
                     "default) or per metre travelled (walking slower then saves no energy per metre)")
     ap.add_argument("--nominal-speed-ratio", default="1.0,1.2", help="keep the gait's nominal speed Ls f / D "
                     "within LOW,HIGH x the desired speed (default 1.0,1.2; 'none': the seed's literal set-up)")
+    ap.add_argument("--reject-falls", default="auto", choices=("auto", "yes", "no"), help="reject an update whose "
+                    "policy falls on a validation terrain (default auto: yes on stochastic terrain, no on flat)")
+    ap.add_argument("--clearance-margin", type=float, default=None, help="step height kept this far [m] above "
+                    f"the highest stone (default {tuning.DEFAULT_CLEARANCE_MARGIN} on stochastic terrain; 0: off)")
     ap.add_argument("--out", default=None, help="run directory (default runs/learn-<scenario>-<algorithm>-<seed>)")
     ap.add_argument("--resume", default=None, help="continue the run in this directory from its checkpoint")
     ap.add_argument("--evaluate", default=None, metavar="RUN_DIR", help="evaluate a finished run's learned "
@@ -116,7 +120,9 @@ def main(argv=None) -> int:
                                       heldout_terrains=args.heldout_terrains, overlap=not args.no_overlap,
                                       energy=args.energy, energy_per=args.energy_per,
                                       nominal_speed_ratio=_ratio(args.nominal_speed_ratio),
-                                      convergence_window=args.convergence_window, out=args.out,
+                                      convergence_window=args.convergence_window,
+                                      reject_falls={"auto": None, "yes": True, "no": False}[args.reject_falls],
+                                      clearance_margin=args.clearance_margin, out=args.out,
                                       progress=progress,
                                       rollout=evaluate_rollout)
         except ValueError as exc:

@@ -30,6 +30,7 @@ from learning.cost import ENERGY_SOURCES, CostWeights
 from hyq_cosim.cosim.run import check_out_dir
 from hyq_cosim.cosim.scenario import Scenario, load_scenario, scenario_dict, scenario_from_dict, write_params
 from hyq_cosim.tuning.evaluate import check_energy_source, evaluate_rollout
+from hyq_cosim.tuning.provenance import environment
 from hyq_cosim.tuning.runner import RolloutRunner, check_workers
 
 log = logging.getLogger(__name__)
@@ -43,6 +44,13 @@ CHECKPOINT_VERSION = 2     # 2: 28 learning variables (the stance group appended
 # exploration noise (standard deviation) per variable, by name or group [documented in docs/learning.md]
 DEFAULT_SIGMA = {"step_height": 0.01, "step_length": 0.01, "step_frequency": 0.08, "duty_factor": 0.02,
                  "impedance": 250.0, "stance_impedance": 250.0, "kp_roll": 100.0, "kd_roll": 15.0, "kp_pitch": 100.0, "kd_pitch": 15.0}
+
+
+FALL_STATUSES = ("fell", "failed")
+# the step height's floor above the highest stone on stochastic ground: the issue-27 learning fell at
+# 5.5 cm over 3 cm stones (1 of 5 terrains), 5 cm fell on 1 of 3, 4 cm on 2 of 3, 6.2 cm on none of 25;
+# 3.5 cm puts the floor (6.5 cm) one exploration sigma (1 cm) above the highest that fell
+DEFAULT_CLEARANCE_MARGIN = 0.035
 
 
 class CheckpointError(ValueError):
@@ -73,6 +81,11 @@ class LearnConfig:
     # updates per window of the convergence test (the seed's 1e-2 between two window means; auto: 5 on
     # deterministic ground, 10 on stochastic, where windows of 5 end learning by chance: docs/learning.md)
     convergence_window: int | None = None
+    # falls on stochastic ground (docs/learning.md, "Not learning to the edge of a fall"): a policy that
+    # falls on a validation terrain is rejected (the policy in force stays the last accepted one), and the
+    # step height keeps clearance_margin above the highest stone (auto: both on with stones, off on flat)
+    reject_falls: bool | None = None
+    clearance_margin: float | None = None   # [m]
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -115,6 +128,16 @@ class LearnConfig:
                 raise ValueError(f"nominal_speed_ratio = {self.nominal_speed_ratio!r}: need (low, high) with "
                                  "0 < low < high, or None")
             object.__setattr__(self, "nominal_speed_ratio", r)
+        if self.reject_falls is not None and not isinstance(self.reject_falls, bool):
+            raise ValueError(f"reject_falls = {self.reject_falls!r}: use True, False or None (auto)")
+        if self.reject_falls and self.algorithm == "cma-es":
+            raise ValueError("reject_falls = True: CMA-ES's mean lives in pycma and cannot revert; use pi2 or "
+                             "pi2-cma, or reject_falls=None")
+        if self.clearance_margin is not None and not (isinstance(self.clearance_margin, (int, float))
+                                                      and not isinstance(self.clearance_margin, bool)
+                                                      and 0 <= self.clearance_margin < 0.15):
+            raise ValueError(f"clearance_margin = {self.clearance_margin!r}: need a height in [0, 0.15) m "
+                             "(or None for the default)")
         if self.algorithm == "cma-es" and self.elite_handling not in ("auto", "best-ever"):
             raise ValueError(f"elite_handling = {self.elite_handling!r}: CMA-ES keeps no elites (every generation "
                              "is ranked afresh); use auto")
@@ -135,7 +158,11 @@ class LearnConfig:
                        # an update costs 11 rollouts on stochastic ground (2 new, 6 re-evaluated, 3 validation)
                        max_rollouts=(500 if stochastic else 120) if self.max_rollouts is None else self.max_rollouts,
                        convergence_window=(10 if stochastic else 5) if self.convergence_window is None
-                       else self.convergence_window)
+                       else self.convergence_window,
+                       reject_falls=(stochastic and self.algorithm != "cma-es") if self.reject_falls is None
+                       else self.reject_falls,
+                       clearance_margin=(DEFAULT_CLEARANCE_MARGIN if stochastic else 0.0)
+                       if self.clearance_margin is None else float(self.clearance_margin))
 
 
 @dataclass
@@ -155,8 +182,21 @@ def sigma_for(var) -> float:
     return DEFAULT_SIGMA.get(var.name, DEFAULT_SIGMA.get(var.group))
 
 
-def _optimiser(config: LearnConfig, x0, free):
+def learning_bounds(scenario: Scenario, config: LearnConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The admissible region of a (resolved) run: the variables' bounds, the step height's lower bound
+    raised to ``clearance_margin`` above the terrain's highest stone (a foot-clearance margin)."""
     lo, hi = bounds()
+    terrain = scenario.model.terrain
+    if terrain.stochastic and config.clearance_margin:
+        h = Params.index("step_height")
+        lo[h] = max(lo[h], terrain.max_height + config.clearance_margin)
+        if lo[h] >= hi[h]:
+            raise ValueError(f"clearance_margin = {config.clearance_margin} m over stones of {terrain.max_height} m "
+                             f"leaves no step height below its upper bound {hi[h]} m; choose a smaller margin")
+    return lo, hi
+
+
+def _optimiser(config: LearnConfig, x0, free, lo, hi):
     sigma = np.array([sigma_for(v) for v in LEARNING_VARIABLES])[free]
     if config.algorithm == "cma-es":
         from learning.cmaes import CMAES
@@ -188,13 +228,18 @@ class LearningRun:
         config = config.resolved(self.stochastic)
         self.scenario, self.config, self.out = scenario, config, out
         self.free = np.array([v.group in config.groups for v in LEARNING_VARIABLES])
+        lo, hi = learning_bounds(scenario, config)
         x0 = scenario.baseline.copy()
         if config.init == "random":
-            lo, hi = bounds()
             rng = np.random.default_rng(config.seed)
             x0[self.free] = rng.uniform(lo[self.free], hi[self.free])
+        below = [v.name for v, x, low, f in zip(LEARNING_VARIABLES, x0, lo, self.free) if f and x < low]
+        if below:
+            raise ValueError(f"the initial policy's {', '.join(below)} lies below the admissible region's floor "
+                             f"({', '.join(f'{lo[Params.index(n)]:g}' for n in below)}: clearance_margin "
+                             f"{config.clearance_margin} m over the stones); raise it or set clearance_margin=0")
         self.fixed = x0
-        self.opt = _optimiser(config, x0, self.free)
+        self.opt = _optimiser(config, x0, self.free, lo, hi)
         self.rollouts = 0
         self.exploration_time = 0.0
         self.policy_cost = math.inf
@@ -265,14 +310,31 @@ class LearningRun:
             self._log({"update": update, "rollout": self.rollouts, "kind": "policy", **r, "params": params_to_dict(mean)})
             self.rollouts += 1
             self.exploration_time += r["sim_time_s"]
-        self.policy_cost = float(np.mean([self._score(r) for r in results]))
-        self.opt.record_policy_cost(self.policy_cost)
-        self.best_cost = min(self.best_cost, self.policy_cost) if update == 0 else self.best_cost
+        cost = float(np.mean([self._score(r) for r in results]))
+        falls = sum(r["status"] in FALL_STATUSES for r in results)
         cot = float(np.mean([r["cot_mech"] for r in results]))
-        self.history.append({"update": update, "policy_cost": self.policy_cost, "mean": mean.tolist(),
-                             "best_cost": self.best_cost, "exploration_time_s": self.exploration_time,
+        entry = {"update": update, "policy_cost": cost, "mean": mean.tolist(), "free_mean": self.opt.mean.tolist(),
+                 "validation_falls": falls}
+        if self.config.reject_falls and falls and update > 0:
+            # the update is rejected: the policy in force (next exploration's centre, early-abort threshold,
+            # learning curve, final policy) stays the last accepted one
+            accepted = self.accepted_policy()
+            self.opt.mean = np.array(accepted["free_mean"], float)
+            self.policy_cost = accepted["policy_cost"]
+            entry["rejected"] = True
+            log.info("update %d rejected: the policy fell on %d of %d validation terrains; back to update %d's",
+                     update, falls, len(results), accepted["update"])
+        else:
+            self.policy_cost = cost
+            self.opt.record_policy_cost(cost)
+        self.best_cost = min(self.best_cost, self.policy_cost) if update == 0 else self.best_cost
+        self.history.append({**entry, "best_cost": self.best_cost, "exploration_time_s": self.exploration_time,
                              "cot_mech": cot, "rollouts": self.rollouts})
         return {**results[0], "cot_mech": cot}
+
+    def accepted_policy(self) -> dict:
+        """The history entry of the policy in force: the last update not rejected for a fall."""
+        return next(e for e in reversed(self.history) if not e.get("rejected"))
 
     def _exploration_jobs(self, batch, abort_cost: float, first: int) -> list[tuple]:
         return [(self.scenario, self.full(x), seed, abort_cost)
@@ -382,8 +444,9 @@ class LearningRun:
         try:
             if data["version"] == 1:
                 data = _upgrade_checkpoint_v1(data)
-            run = cls(scenario_from_dict(data["scenario"]), LearnConfig(**{**data["config"],
-                      "groups": tuple(data["config"]["groups"])}), Path(out))
+            # a checkpoint from before the fall guard continues without it, as it began
+            run = cls(scenario_from_dict(data["scenario"]), LearnConfig(**{"reject_falls": False, "clearance_margin": 0.0,
+                      **data["config"], "groups": tuple(data["config"]["groups"])}), Path(out))
             run.fixed = np.array(data["fixed"], float)
             if run.fixed.shape != (len(LEARNING_VARIABLES),):
                 raise ValueError(f"fixed has shape {run.fixed.shape}, expected ({len(LEARNING_VARIABLES)},)")
@@ -439,6 +502,11 @@ class LearningRun:
             "evaluation_terrain_seeds": seeds, "energy": c.energy,
             "energy_weight": c.energy_weight if c.energy_weight is not None else CostWeights().w_e,
             "energy_per": c.energy_per, "nominal_speed_ratio": c.nominal_speed_ratio,
+            "reject_falls": c.reject_falls, "clearance_margin": c.clearance_margin,
+            "step_height_floor": float(learning_bounds(scen, c)[0][Params.index("step_height")]),
+            "rejected_updates": [e["update"] for e in self.history if e.get("rejected")],
+            "validation_falls": sum(e.get("validation_falls", 0) for e in self.history),
+            "final_policy_update": self.accepted_policy()["update"] if c.reject_falls else len(self.history) - 1,
             **_comparison(base, lrn), "early_abort": self._early_abort_savings(),
             "baseline_terms": _mean_terms(base), "learned_terms": _mean_terms(lrn),
             "converged": bool(self.opt.converged), "learned_status": lrn[0]["status"],
@@ -446,6 +514,7 @@ class LearningRun:
             "learned_gait": {name: float(learned[Params.index(name)])
                              for name in ("step_height", "step_length", "step_frequency", "duty_factor")},
             "learned_params": params_to_dict(learned), "figures": [p.name for p in paths],
+            "environment": environment(),
         }
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
         return summary
@@ -496,8 +565,8 @@ def _comparison(base: list[dict], learned: list[dict]) -> dict:
     if len(base) > 1:      # paired per terrain: the terrain's own difficulty cancels
         per = 1 - lv / b
         out["cot_improvement_stderr"] = float(np.std(per, ddof=1) / math.sqrt(len(per)))
-    out["learned_failures"] = sum(r["status"] in ("fell", "failed") for r in learned)
-    out["baseline_failures"] = sum(r["status"] in ("fell", "failed") for r in base)
+    out["learned_failures"] = sum(r["status"] in FALL_STATUSES for r in learned)
+    out["baseline_failures"] = sum(r["status"] in FALL_STATUSES for r in base)
     return out
 
 
@@ -547,7 +616,7 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
           validation_terrains: int | None = None, heldout_terrains: int = 5, overlap: bool = True,
           energy: str = "mechanical", energy_weight: float | None = None, energy_per: str = "desired",
           nominal_speed_ratio: tuple[float, float] | None = (1.0, 1.2), convergence_window: int | None = None,
-          out: str | Path | None = None,
+          reject_falls: bool | None = None, clearance_margin: float | None = None, out: str | Path | None = None,
           progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
     """Learn gait parameters, swing impedance and trunk gains on a scenario; see the module docstring.
 
@@ -566,12 +635,16 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     ``nominal_speed_ratio``: the gait's nominal speed Ls f / D kept within (low, high) x v* (None: off, the
     seed's literal set-up; see :meth:`LearningRun.speed_consistent`). ``convergence_window``: updates per
     window of the 1e-2 convergence test (None: 5 on deterministic ground, 10 on stochastic).
+    ``reject_falls``: a policy that falls on a validation terrain is rejected, the last accepted one stays
+    in force; ``clearance_margin``: the step height's floor above the highest stone [m] (None: on stochastic
+    ground True and ``DEFAULT_CLEARANCE_MARGIN``, on flat ground off; docs/learning.md).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
                          terrain_noise, elite_handling, validation_terrains, heldout_terrains, overlap=overlap,
                          energy=energy, energy_weight=energy_weight, energy_per=energy_per,
-                         nominal_speed_ratio=nominal_speed_ratio, convergence_window=convergence_window)
+                         nominal_speed_ratio=nominal_speed_ratio, convergence_window=convergence_window,
+                         reject_falls=reject_falls, clearance_margin=clearance_margin)
     check_workers(workers)
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if rollout_duration is not None:
@@ -588,7 +661,8 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     check_out_dir(out)
     run = LearningRun(scen, config, out)
     (out / "config.json").write_text(json.dumps({"config": asdict(config), "scenario": scenario_dict(scen),
-                                                 "workers": workers, "scheduler": scheduler}, indent=2, default=str))
+                                                 "workers": workers, "scheduler": scheduler,
+                                                 "environment": environment()}, indent=2, default=str))
     log.info("learning %s with %s over %s (%d variables); run directory %s", scen.name, algorithm,
              ", ".join(config.groups), int(run.free.sum()), out)
     return _run_to_end(run, workers, scheduler, progress, rollout)

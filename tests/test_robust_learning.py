@@ -1,0 +1,94 @@
+"""Learning on stochastic ground that does not settle on the edge of a fall (issue 27): the fall guard
+(a policy that falls on a validation terrain is rejected) and the step height's clearance floor.
+
+The rollout here is analytic (a cliff in the step height, a cost falling towards it), so the tests check
+the learning logic itself, in seconds, with no co-simulation."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from controllers.rcf import Params
+from hyq_cosim.cosim.scenario import load_scenario
+from hyq_cosim.tuning.run import DEFAULT_CLEARANCE_MARGIN, LearnConfig, learn, learning_bounds
+
+def cliff(seed: int) -> float:
+    """[m] the analytic gait falls below this step height; it varies with the terrain (6-8 cm)."""
+    return 0.06 + 0.02 * float(np.random.default_rng(seed).uniform())
+
+
+def cliff_rollout(scenario, params, seed, policy_cost):
+    """A cost that keeps falling with the step height (the energy term's pull) until the gait falls, at a
+    height that depends on the terrain: the situation of issue 27 without the simulator."""
+    p = Params(np.asarray(params))
+    fell = p.step_height < cliff(seed)
+    cost = 1000.0 if fell else 100.0 * p.step_height / 0.1 + 10.0 * (p.duty_factor - 0.6) ** 2
+    return {"cost": cost, "status": "fell" if fell else "ok", "cot_mech": cost / 300.0, "sim_time_s": 1.0,
+            "mean_speed_mps": 0.5, "seed": seed, "terms": {"phi": 1000.0 if fell else 0.0}, "cot_hydraulic": 0.0}
+
+
+def _learn(tmp_path, name, **kw):
+    return learn("cobblestones-0.5", groups=("gait",), workers=1, out=tmp_path / name, progress=False,
+                 rollout=cliff_rollout, max_rollouts=kw.pop("max_rollouts", 200), **kw)
+
+
+def test_a_policy_that_falls_on_validation_is_never_the_policy_in_force(tmp_path):
+    """Without the floor the analytic learning walks down to the cliff; every update whose policy falls
+    on a validation terrain must be rejected (the final policy, the learning curve and the early-abort
+    threshold stay on the last accepted one). Catches a guard that logs the fall but keeps the mean."""
+    run = _learn(tmp_path, "guard", clearance_margin=0.0)
+    hist = run.history
+    rejected = [e for e in hist if e.get("rejected")]
+    assert rejected, "the analytic cost must drive some policy over the cliff (else the test proves nothing)"
+    assert all(e["validation_falls"] > 0 for e in rejected)
+    validation = {r["seed"] for r in map(json.loads, (run.out / "rollouts.jsonl").read_text().splitlines())
+                  if r["kind"] == "policy"}
+    assert Params(run.params.values).step_height >= max(cliff(s) for s in validation)
+    assert run.summary["rejected_updates"] == [e["update"] for e in rejected]
+    accepted = [e["policy_cost"] for e in hist if not e.get("rejected")]
+    assert max(accepted) < 1000.0                        # no failed policy in the learning curve
+
+
+def test_without_the_guard_the_same_learning_ends_on_a_falling_policy_or_over_the_edge(tmp_path):
+    """The comparison: the same run with the guard off lets falling policies into the learning curve."""
+    run = _learn(tmp_path, "off", clearance_margin=0.0, reject_falls=False)
+    assert any(e["policy_cost"] >= 1000.0 - 1e-9 or e["validation_falls"] for e in run.history)
+    assert not any(e.get("rejected") for e in run.history)
+
+
+def test_the_clearance_floor_keeps_every_rollout_above_the_stones_plus_the_margin(tmp_path):
+    """Default on stochastic ground: the step height's lower bound is the highest stone plus the margin;
+    no rollout (exploration or policy) may sample below it. Catches a floor applied to the policy only."""
+    scen = load_scenario("cobblestones-0.5")
+    floor = scen.model.terrain.max_height + DEFAULT_CLEARANCE_MARGIN
+    lo, _ = learning_bounds(scen, LearnConfig().resolved(True))
+    assert lo[Params.index("step_height")] == pytest.approx(floor)
+    run = _learn(tmp_path, "floor", max_rollouts=120)
+    rows = [json.loads(line) for line in (run.out / "rollouts.jsonl").read_text().splitlines()]
+    assert min(r["params"]["step_height"] for r in rows) >= floor
+    assert run.summary["step_height_floor"] == pytest.approx(floor)
+
+
+def test_flat_ground_keeps_the_seeds_pi2_without_guard_or_floor():
+    """Flat ground has no stones: no floor, no rejection (its runs stay the seed's PI²)."""
+    flat = LearnConfig().resolved(False)
+    assert flat.reject_falls is False and flat.clearance_margin == 0.0
+    lo, _ = learning_bounds(load_scenario("flat-0.5"), flat)
+    assert lo[Params.index("step_height")] == 0.02
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"reject_falls": "yes"}, "reject_falls = 'yes'"),
+    ({"clearance_margin": -0.01}, "clearance_margin = -0.01"),
+    ({"algorithm": "cma-es", "reject_falls": True}, "CMA-ES's mean"),
+])
+def test_bad_guard_settings_are_refused_with_what_is_allowed(kw, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(")):
+        LearnConfig(**kw)
+
+
+def test_a_baseline_below_the_floor_is_refused_before_any_rollout(tmp_path):
+    """A margin that puts the floor above the initial step height (10 cm) is a clear error."""
+    with pytest.raises(ValueError, match="step_height lies below"):
+        _learn(tmp_path, "high", clearance_margin=0.09)
