@@ -92,3 +92,35 @@ def test_a_baseline_below_the_floor_is_refused_before_any_rollout(tmp_path):
     """A margin that puts the floor above the initial step height (10 cm) is a clear error."""
     with pytest.raises(ValueError, match="step_height lies below"):
         _learn(tmp_path, "high", clearance_margin=0.09)
+
+
+def test_repeats_report_the_distribution_of_every_seeds_outcome(tmp_path):
+    """learn --repeat: K seeds, each final policy on the same further terrains; the median, quartiles and
+    worst in repeats.json are those of the per-seed summaries (numpy's percentiles, computed here from the
+    run directories), the falls are each final policy's. A second call reuses the finished runs."""
+    from hyq_cosim.tuning.repeat import learn_repeats
+    kw = dict(repeats=3, out=tmp_path / "rep", evaluation_terrains=4, workers=1, progress=False,
+              rollout=cliff_rollout, groups=("gait",), max_rollouts=40)
+    res = learn_repeats("cobblestones-0.5", **kw)
+    summaries = [json.loads((tmp_path / "rep" / f"seed-{s}" / "summary.json").read_text()) for s in (1, 2, 3)]
+    gains = [s["cot_improvement"] for s in summaries]
+    assert len({s["learned_params"]["step_height"] for s in summaries}) == 3       # three different learnings
+    assert res["heldout_gain"]["median"] == np.median(gains)
+    assert res["heldout_gain"]["q1"] == np.percentile(gains, 25) and res["heldout_gain"]["worst"] == min(gains)
+    evaluations = [json.loads((tmp_path / "rep" / f"seed-{s}" / "evaluation-7000000-4.json").read_text())
+                   for s in (1, 2, 3)]
+    assert res["falls_on_evaluation_terrains"] == [sum(t["learned_status"] == "fell" for t in e["per_terrain"])
+                                                   for e in evaluations]
+    assert res["robot_time_s"]["values"] == [s["exploration_time_s"] for s in summaries]
+    stamp = (tmp_path / "rep" / "seed-2" / "summary.json").stat().st_mtime_ns
+    assert learn_repeats("cobblestones-0.5", **kw)["heldout_gain"] == res["heldout_gain"]
+    assert (tmp_path / "rep" / "seed-2" / "summary.json").stat().st_mtime_ns == stamp
+
+
+@pytest.mark.parametrize("kw, message", [({"repeats": 0}, "repeats = 0"), ({"seed": 3}, "seed: learn_repeats"),
+                                         ({"evaluation_terrains": -1}, "evaluation_terrains = -1")])
+def test_bad_repeat_settings_are_refused_before_any_rollout(kw, message, tmp_path):
+    from hyq_cosim.tuning.repeat import learn_repeats
+    with pytest.raises(ValueError, match=message):
+        learn_repeats("cobblestones-0.5", out=tmp_path / "r", rollout=cliff_rollout, **kw)
+    assert not list((tmp_path / "r").glob("seed-*"))

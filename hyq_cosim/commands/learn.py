@@ -71,9 +71,13 @@ def parse_args(argv):
     ap.add_argument("--resume", default=None, help="continue the run in this directory from its checkpoint")
     ap.add_argument("--evaluate", default=None, metavar="RUN_DIR", help="evaluate a finished run's learned "
                     "policy and its baseline on --terrains further terrains (stochastic scenarios)")
-    ap.add_argument("--terrains", type=int, default=20, help="--evaluate: how many terrains (default 20)")
+    ap.add_argument("--terrains", type=int, default=20, help="--evaluate, --repeat: how many further terrains "
+                    "(default 20)")
     ap.add_argument("--first-seed", type=int, default=tuning.EXTRA_TERRAIN_SEEDS,
                     help=f"--evaluate: the first terrain seed (default {tuning.EXTRA_TERRAIN_SEEDS})")
+    ap.add_argument("--repeat", type=int, default=None, metavar="K", help="learn K times, learning seeds "
+                    "--seed ... --seed+K-1, into --out/seed-N, each final policy also on --terrains further "
+                    "terrains (stochastic); writes repeats.json: median, quartiles, worst gain, falls")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--verbose", action="store_true", help="log every update")
     return ap.parse_args(argv)
@@ -87,6 +91,32 @@ def _ratio(text: str):
     except ValueError:
         raise ValueError(f"--nominal-speed-ratio {text!r}: give LOW,HIGH (e.g. 1.0,1.2) or none") from None
     return low, high
+
+
+def _learn_options(args) -> dict:
+    """The learning's options (everything but seed, workers, output and progress)."""
+    return dict(algorithm=args.algorithm, groups=[g.strip() for g in args.groups.split(",") if g.strip()],
+                init=args.init, max_rollouts=args.max_rollouts, max_time=args.max_time, tol=args.tol,
+                rollout_duration=args.rollout_duration, terrain_noise=args.terrain_noise,
+                elite_handling=args.elite_handling, validation_terrains=args.validation_terrains,
+                heldout_terrains=args.heldout_terrains, overlap=not args.no_overlap, energy=args.energy,
+                energy_per=args.energy_per, nominal_speed_ratio=_ratio(args.nominal_speed_ratio),
+                convergence_window=args.convergence_window,
+                reject_falls={"auto": None, "yes": True, "no": False}[args.reject_falls],
+                clearance_margin=args.clearance_margin)
+
+
+def _repeat(args, progress: bool) -> int:
+    from hyq_cosim.tuning.repeat import learn_repeats
+    out = args.out or f"runs/repeats-{os.path.splitext(os.path.basename(args.scenario))[0]}"
+    res = learn_repeats(args.scenario, repeats=args.repeat, first_seed=args.seed, out=out,
+                        evaluation_terrains=args.terrains, workers=args.workers, scheduler=args.scheduler,
+                        progress=progress, rollout=evaluate_rollout, **_learn_options(args))
+    print(json.dumps({k: res[k] for k in ("scenario", "seeds", "heldout_gain", "evaluation_gain",
+                                          "falls_on_heldout_terrains", "falls_on_evaluation_terrains",
+                                          "converged", "rollouts", "robot_time_s")}, indent=2, default=float))
+    print(f"written: {os.path.join(out, 'repeats.json')}", file=sys.stderr)
+    return EXIT_OK
 
 
 def main(argv=None) -> int:
@@ -106,25 +136,16 @@ def main(argv=None) -> int:
                 print(f"written: {os.path.join(args.evaluate, f'evaluation-{args.first_seed}-{args.terrains}.json')}",
                       file=sys.stderr)
                 return EXIT_OK
+            if args.repeat is not None:
+                if args.resume:
+                    raise ValueError("--repeat and --resume: give one (--repeat resumes its own runs in --out)")
+                return _repeat(args, progress)
             if args.resume:
                 result = tuning.resume(args.resume, workers=args.workers, scheduler=args.scheduler,
                                        progress=progress, rollout=evaluate_rollout)
             else:
-                groups = [g.strip() for g in args.groups.split(",") if g.strip()]
-                result = tuning.learn(args.scenario, algorithm=args.algorithm, groups=groups, init=args.init,
-                                      seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-                                      max_rollouts=args.max_rollouts, max_time=args.max_time, tol=args.tol,
-                                      rollout_duration=args.rollout_duration, terrain_noise=args.terrain_noise,
-                                      elite_handling=args.elite_handling,
-                                      validation_terrains=args.validation_terrains,
-                                      heldout_terrains=args.heldout_terrains, overlap=not args.no_overlap,
-                                      energy=args.energy, energy_per=args.energy_per,
-                                      nominal_speed_ratio=_ratio(args.nominal_speed_ratio),
-                                      convergence_window=args.convergence_window,
-                                      reject_falls={"auto": None, "yes": True, "no": False}[args.reject_falls],
-                                      clearance_margin=args.clearance_margin, out=args.out,
-                                      progress=progress,
-                                      rollout=evaluate_rollout)
+                result = tuning.learn(args.scenario, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                                      out=args.out, progress=progress, rollout=evaluate_rollout, **_learn_options(args))
         except ValueError as exc:
             return error(str(exc))
         except KeyboardInterrupt:
