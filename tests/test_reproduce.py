@@ -37,3 +37,82 @@ def test_the_pi2_update_is_the_correctly_rounded_weighted_mean():
     theta = np.array(list(batch))
     want = np.array([exact_sum(w * theta[:, j]) for j in range(n)])
     assert np.array_equal(opt.mean, want), f"{np.count_nonzero(opt.mean != want)} of {n} variables differ"
+
+
+# ---- committed learnings rerun ------------------------------------------------------------------------
+import json                                                           # noqa: E402
+from pathlib import Path                                              # noqa: E402
+
+import pytest                                                         # noqa: E402
+
+from hyq_cosim.tuning.reproduce import PREFIX_FILE, committed_rollouts, differences, rerun_prefix  # noqa: E402
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+def committed_learnings() -> list[Path]:
+    """Every learning run directory committed under docs/ (a config.json beside a rollout log)."""
+    return sorted(p.parent for p in DOCS.glob("**/config.json")
+                  if (p.parent / PREFIX_FILE).exists() or (p.parent / "rollouts.jsonl").exists())
+
+
+def _recorded(run_dir: Path) -> bool:
+    """Made by code that records its environment (issue 27 on); older results are marked slow: they were
+    made before the PI² update's fixed-order arithmetic and fail until the study is regenerated."""
+    return "environment" in json.loads((run_dir / "config.json").read_text())
+
+
+def _first_updates(run_dir: Path) -> int:
+    """Rollouts of the policy's first evaluation, update 1's exploration and update 1's policy evaluation
+    (where issue 27's 1-ulp change appeared): 3 + 8 + 3 on stochastic ground, 1 + 8 + 1 on flat."""
+    policy = sum(r["kind"] == "policy" and r["update"] == 0 for r in committed_rollouts(run_dir))
+    return 2 * policy + 8
+
+
+@pytest.mark.parametrize("run_dir", [pytest.param(d, id=str(d.relative_to(DOCS)),
+                                                  marks=() if _recorded(d) else pytest.mark.slow)
+                                     for d in committed_learnings()])
+def test_a_committed_learning_reruns_bit_for_bit(run_dir):
+    """The run's first updates again, from its config.json, against its committed rollouts: parameters,
+    costs, terms, statuses, seeds identical to the bit (wall time aside). Catches any commit (or package
+    version, see constraints.txt) that changes a learning's numbers without regenerating its docs."""
+    committed = committed_rollouts(run_dir)
+    n = _first_updates(run_dir)
+    assert len(committed) >= n, f"{run_dir}: the committed prefix has {len(committed)} rollouts, need {n}"
+    found = differences(committed[:n], rerun_prefix(run_dir, n, workers=2))
+    assert not found, (f"{run_dir.relative_to(DOCS)} no longer reproduces (regenerate it with the command in "
+                       f"its config.json; constraints.txt pins the versions):\n" + "\n".join(found))
+
+
+def test_the_flagship_learnings_are_committed_with_their_environment():
+    """The learnings the docs quote must be reproducible: committed with their prefix and environment
+    record (else the rerun test above would silently skip them into the slow set)."""
+    flagship = DOCS / "study" / "learn" / "learn_cobblestones-0.5_pi2_gait+impedance+trunk_baseline_s1"
+    assert (flagship / PREFIX_FILE).exists() and _recorded(flagship)
+    env = json.loads((flagship / "summary.json").read_text())["environment"]
+    assert {"numpy", "scipy", "exudyn", "casadi", "fmpy"} <= set(env["packages"])
+    assert env["git_commit"] and env["compiler"] and env["python"]
+
+
+# ---- the same rollouts with 1 or 2 workers and through Dask (cobblestones) --------------------------
+def _rows(out: Path) -> list[dict]:
+    return [{k: v for k, v in json.loads(line).items() if k != "wall_s"}
+            for line in (out / "rollouts.jsonl").read_text().splitlines()]
+
+
+def test_cobblestone_rollouts_are_identical_with_one_two_workers_and_a_dask_cluster(tmp_path):
+    """A short cobblestones-0.5 learning (3 s rollouts; update 0, update 1's exploration and policy: 14
+    rollouts) with 1 worker, 2 workers and a local Dask cluster of 2: every rollout identical to the bit,
+    and the learned policy. Catches results that depend on completion order or on the executor (a
+    terrain seed drawn per worker, results gathered as completed)."""
+    from hyq_cosim.tuning.run import learn
+    distributed = pytest.importorskip("distributed")
+    kw = dict(rollout_duration=3.0, max_rollouts=14, heldout_terrains=1, progress=False)
+    one = learn("cobblestones-0.5", workers=1, out=tmp_path / "one", **kw)
+    two = learn("cobblestones-0.5", workers=2, out=tmp_path / "two", **kw)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        dask = learn("cobblestones-0.5", scheduler=cluster.scheduler_address, out=tmp_path / "dask", **kw)
+    rows = _rows(tmp_path / "one")
+    assert len(rows) == 14 and {r["seed"] for r in rows if r["kind"] == "exploration"} == {rows[3]["seed"]}
+    assert _rows(tmp_path / "two") == rows and _rows(tmp_path / "dask") == rows
+    assert one.summary["learned_params"] == two.summary["learned_params"] == dask.summary["learned_params"]
