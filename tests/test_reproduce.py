@@ -45,7 +45,8 @@ from pathlib import Path                                              # noqa: E4
 
 import pytest                                                         # noqa: E402
 
-from hyq_cosim.tuning.reproduce import PREFIX_FILE, committed_rollouts, differences, rerun_prefix  # noqa: E402
+from hyq_cosim.tuning.reproduce import (PREFIX_FILE, committed_rollouts, differences, first_updates,  # noqa: E402
+                                        rerun_prefix)
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
@@ -62,13 +63,6 @@ def _recorded(run_dir: Path) -> bool:
     return "environment" in json.loads((run_dir / "config.json").read_text())
 
 
-def _first_updates(run_dir: Path) -> int:
-    """Rollouts of the policy's first evaluation, update 1's exploration and update 1's policy evaluation
-    (where issue 27's 1-ulp change appeared): 3 + 8 + 3 on stochastic ground, 1 + 8 + 1 on flat."""
-    policy = sum(r["kind"] == "policy" and r["update"] == 0 for r in committed_rollouts(run_dir))
-    return 2 * policy + 8
-
-
 @pytest.mark.parametrize("run_dir", [pytest.param(d, id=str(d.relative_to(DOCS)),
                                                   marks=() if _recorded(d) else pytest.mark.slow)
                                      for d in committed_learnings()])
@@ -77,7 +71,7 @@ def test_a_committed_learning_reruns_bit_for_bit(run_dir):
     costs, terms, statuses, seeds identical to the bit (wall time aside). Catches any commit (or package
     version, see constraints.txt) that changes a learning's numbers without regenerating its docs."""
     committed = committed_rollouts(run_dir)
-    n = _first_updates(run_dir)
+    n = first_updates(committed)
     assert len(committed) >= n, f"{run_dir}: the committed prefix has {len(committed)} rollouts, need {n}"
     found = differences(committed[:n], rerun_prefix(run_dir, n, workers=2))
     assert not found, (f"{run_dir.relative_to(DOCS)} no longer reproduces (regenerate it with the command in "

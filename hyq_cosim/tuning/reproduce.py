@@ -1,7 +1,7 @@
 """Does a committed learning still come out of the code? Rerun its first updates and compare every
 rollout, bit for bit, with the committed log (issue 27).
 
-A committed run directory keeps ``rollouts.prefix.jsonl`` (its first ``PREFIX_ROLLOUTS`` rollouts) in place
+A committed run directory keeps ``rollouts.prefix.jsonl`` (its first rollouts, :func:`first_updates`) in place
 of the full ``rollouts.jsonl``, which ``python -m hyq_cosim.learn`` / ``study`` regenerate::
 
     from hyq_cosim.tuning.reproduce import rerun_prefix, differences
@@ -22,9 +22,6 @@ from hyq_cosim.tuning.run import LearnConfig, LearningRun, _scored_rollout
 from hyq_cosim.tuning.runner import RolloutRunner
 
 PREFIX_FILE = "rollouts.prefix.jsonl"
-# rollouts of a committed prefix: the first two updates and the policy after update 2 (3 validation
-# terrains: 3 + 8 + 3 + 8 + 3 = 25 on stochastic ground; flat: 1 + 8 + 1 + 2 + 1 = 13 and more)
-PREFIX_ROLLOUTS = 25
 VOLATILE = ("wall_s",)      # measured wall time: the only field of a rollout that may differ
 
 
@@ -37,10 +34,20 @@ def committed_rollouts(run_dir: str | Path) -> list[dict]:
     raise ValueError(f"{run_dir}: neither rollouts.jsonl nor {PREFIX_FILE}; not a learning run directory")
 
 
-def write_prefix(run_dir: str | Path, rollouts: int = PREFIX_ROLLOUTS) -> Path:
-    """``rollouts.prefix.jsonl``: the first ``rollouts`` lines of the run's ``rollouts.jsonl``."""
+def first_updates(rows: list[dict]) -> int:
+    """Rollouts up to update 1's policy evaluation (where issue 27's 1-ulp change appeared): the initial
+    policy's evaluation, update 1's 8 explorations, its policy evaluation (3 + 8 + 3 on stochastic
+    ground, 1 + 8 + 1 on flat)."""
+    policy = sum(r["kind"] == "policy" and r["update"] == 0 for r in rows)
+    return 2 * policy + 8
+
+
+def write_prefix(run_dir: str | Path, rollouts: int | None = None) -> Path:
+    """``rollouts.prefix.jsonl``: the first ``rollouts`` (default :func:`first_updates`) lines of the
+    run's ``rollouts.jsonl``."""
     run_dir = Path(run_dir)
-    lines = (run_dir / "rollouts.jsonl").read_text().splitlines(keepends=True)[:rollouts]
+    lines = (run_dir / "rollouts.jsonl").read_text().splitlines(keepends=True)
+    lines = lines[:rollouts or first_updates([json.loads(line) for line in lines if line.strip()])]
     path = run_dir / PREFIX_FILE
     path.write_text("".join(lines))
     return path
