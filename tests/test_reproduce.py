@@ -78,14 +78,19 @@ def test_a_committed_learning_reruns_bit_for_bit(run_dir):
                        f"its config.json; constraints.txt pins the versions):\n" + "\n".join(found))
 
 
-def test_the_flagship_learnings_are_committed_with_their_environment():
-    """The learnings the docs quote must be reproducible: committed with their prefix and environment
-    record (else the rerun test above would silently skip them into the slow set)."""
-    flagship = DOCS / "study" / "learn" / "learn_cobblestones-0.5_pi2_gait+impedance+trunk_baseline_s1"
-    assert (flagship / PREFIX_FILE).exists() and _recorded(flagship)
-    env = json.loads((flagship / "summary.json").read_text())["environment"]
+# the learnings docs/learning.md quotes from runs of the current code (docs/study/regenerated/)
+FLAGSHIP = ("learn-flat-0.5-pi2-1",)
+
+
+@pytest.mark.parametrize("name", FLAGSHIP)
+def test_the_quoted_learnings_are_committed_with_their_prefix_and_environment(name):
+    """A learning the docs quote must be reproducible: committed with its rollout prefix and the record of
+    what it was made with (else the rerun test above would move it to the slow set unnoticed)."""
+    run_dir = DOCS / "study" / "regenerated" / name
+    assert (run_dir / PREFIX_FILE).exists() and _recorded(run_dir)
+    env = json.loads((run_dir / "summary.json").read_text())["environment"]
     assert {"numpy", "scipy", "exudyn", "casadi", "fmpy"} <= set(env["packages"])
-    assert env["git_commit"] and env["compiler"] and env["python"]
+    assert env["git_commit"] and not env["git_commit"].endswith("-dirty") and env["compiler"] and env["python"]
 
 
 # ---- the same rollouts with 1 or 2 workers and through Dask (cobblestones) --------------------------

@@ -8,6 +8,8 @@ builds the native parts. ``environment()`` records all of it in a run's ``config
 """
 from __future__ import annotations
 
+import copy
+import functools
 import platform
 import subprocess
 import sys
@@ -77,7 +79,14 @@ def _git_commit() -> str | None:
 
 
 def environment() -> dict:
-    """Versions, machine and commit a result was made with (plain data for JSON)."""
+    """Versions, machine and commit a result was made with (plain data for JSON). Taken once per process,
+    when first asked (a run asks as it starts): the code a process runs is the code it imported, whatever
+    the checkout holds by the time the run ends."""
+    return copy.deepcopy(_environment())
+
+
+@functools.lru_cache(maxsize=1)
+def _environment() -> dict:
     return {"python": sys.version.split()[0], "implementation": platform.python_implementation(),
             "packages": {name: _version(name) for name in PACKAGES}, "blas": _blas(),
             "libc": " ".join(platform.libc_ver()).strip() or None, "cpu": _cpu(), "compiler": _compiler(),

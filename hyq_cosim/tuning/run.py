@@ -597,6 +597,7 @@ def _scored_rollout(c: LearnConfig, rollout):
 
 
 def _run_to_end(run: LearningRun, workers: int | None, scheduler: str | None, progress: bool, rollout) -> LearnResult:
+    environment()       # taken now, as the run (re)starts: summary.json records the code that ran
     rollout = _scored_rollout(run.config, rollout)
     bar = _ProgressBar(run) if progress else None
     try:
