@@ -50,11 +50,14 @@ def test_a_policy_that_falls_on_validation_is_never_the_policy_in_force(tmp_path
     assert max(accepted) < 1000.0                        # no failed policy in the learning curve
 
 
-def test_without_the_guard_the_same_learning_ends_on_a_falling_policy_or_over_the_edge(tmp_path):
-    """The comparison: the same run with the guard off lets falling policies into the learning curve."""
+def test_without_the_guard_the_same_learning_ends_on_a_policy_that_falls_on_validation(tmp_path):
+    """The comparison (issue 27's behaviour): the same run with the guard off settles below the cliff of
+    some validation terrain, and nothing is rejected."""
     run = _learn(tmp_path, "off", clearance_margin=0.0, reject_falls=False)
-    assert any(e["policy_cost"] >= 1000.0 - 1e-9 or e["validation_falls"] for e in run.history)
     assert not any(e.get("rejected") for e in run.history)
+    validation = {r["seed"] for r in map(json.loads, (run.out / "rollouts.jsonl").read_text().splitlines())
+                  if r["kind"] == "policy"}
+    assert Params(run.params.values).step_height < max(cliff(s) for s in validation)
 
 
 def test_the_clearance_floor_keeps_every_rollout_above_the_stones_plus_the_margin(tmp_path):
