@@ -127,3 +127,18 @@ def test_bad_repeat_settings_are_refused_before_any_rollout(kw, message, tmp_pat
     with pytest.raises(ValueError, match=message):
         learn_repeats("cobblestones-0.5", out=tmp_path / "r", rollout=cliff_rollout, **kw)
     assert not list((tmp_path / "r").glob("seed-*"))
+
+
+def test_learn_repeat_through_the_command(monkeypatch, tmp_path, capsys):
+    """python -m hyq_cosim.learn --repeat 2 --seed 4: seeds 4 and 5, repeats.json beside their runs."""
+    import hyq_cosim.commands.learn as learn_module
+    monkeypatch.setattr(learn_module, "evaluate_rollout", cliff_rollout)
+    out = tmp_path / "rep"
+    assert learn_module.main(["--scenario", "cobblestones-0.5", "--repeat", "2", "--seed", "4", "--groups", "gait",
+                              "--max-rollouts", "25", "--terrains", "2", "--workers", "1", "--quiet",
+                              "--out", str(out)]) == 0
+    res = json.loads((out / "repeats.json").read_text())
+    assert res["seeds"] == [4, 5] and res["evaluation_terrains"] == 2
+    assert json.loads((out / "seed-5" / "summary.json").read_text())["seed"] == 5
+    assert learn_module.main(["--repeat", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "repeats = 0" in capsys.readouterr().err
