@@ -142,3 +142,17 @@ def test_learn_repeat_through_the_command(monkeypatch, tmp_path, capsys):
     assert json.loads((out / "seed-5" / "summary.json").read_text())["seed"] == 5
     assert learn_module.main(["--repeat", "0", "--out", str(tmp_path / "x")]) == 2
     assert "repeats = 0" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_default_cobblestone_learning_converges_gains_and_does_not_fall(tmp_path):
+    """Issue 27's acceptance, the real co-simulation (~200 s quiet with 2 workers, plus 40 rollouts for the
+    20 further terrains): the default cobblestones-0.5 learning converges, beats the seed's 14 % on its 5
+    held-out terrains and its final policy falls on none of them nor on 20 more. Catches a learning that
+    settles on the edge of a fall (issue 27: 1 of 5 held-out terrains)."""
+    from hyq_cosim.tuning.run import evaluate_on_terrains
+    run = learn("cobblestones-0.5", workers=2, out=tmp_path / "c05", progress=False)
+    assert run.converged
+    assert run.summary["cot_improvement"] >= 0.14
+    assert run.summary["learned_failures"] == 0
+    assert evaluate_on_terrains(run.out, terrains=20, workers=2)["learned_failures"] == 0
