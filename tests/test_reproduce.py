@@ -79,7 +79,7 @@ def test_a_committed_learning_reruns_bit_for_bit(run_dir):
 
 
 # the learnings docs/learning.md quotes from runs of the current code (docs/study/regenerated/)
-FLAGSHIP = ("learn-flat-0.5-pi2-1",)
+FLAGSHIP = ("learn-flat-0.5-pi2-1", "learn-cobblestones-0.5-pi2-1")
 
 
 @pytest.mark.parametrize("name", FLAGSHIP)
