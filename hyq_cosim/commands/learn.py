@@ -33,7 +33,7 @@ SHOWN = ("scenario", "algorithm", "rollouts", "updates", "exploration_time_s", "
 NEW_RUN_OPTIONS = ("scenario", "algorithm", "groups", "init", "seed", "max_rollouts", "max_time", "tol",
                    "rollout_duration", "terrain_noise", "elite_handling", "validation_terrains",
                    "convergence_window", "heldout_terrains", "no_overlap", "energy", "energy_per",
-                   "nominal_speed_ratio", "out")
+                   "nominal_speed_ratio", "reject_falls", "clearance_margin", "out")
 
 
 def parse_args(argv):
@@ -72,13 +72,21 @@ def parse_args(argv):
                     "default) or per metre travelled (walking slower then saves no energy per metre)")
     ap.add_argument("--nominal-speed-ratio", default="1.0,1.2", help="keep the gait's nominal speed Ls f / D "
                     "within LOW,HIGH x the desired speed (default 1.0,1.2; 'none': the seed's literal set-up)")
+    ap.add_argument("--reject-falls", default="auto", choices=("auto", "yes", "no"), help="reject an update whose "
+                    "policy falls on a validation terrain (default auto: yes on stochastic terrain, no on flat)")
+    ap.add_argument("--clearance-margin", type=float, default=None, help="step height kept this far [m] above "
+                    f"the highest stone (default {tuning.DEFAULT_CLEARANCE_MARGIN} on stochastic terrain; 0: off)")
     ap.add_argument("--out", default=None, help="run directory (default runs/learn-<scenario>-<algorithm>-<seed>)")
     ap.add_argument("--resume", default=None, help="continue the run in this directory from its checkpoint")
     ap.add_argument("--evaluate", default=None, metavar="RUN_DIR", help="evaluate a finished run's learned "
                     "policy and its baseline on --terrains further terrains (stochastic scenarios)")
-    ap.add_argument("--terrains", type=int, default=20, help="--evaluate: how many terrains (default 20)")
+    ap.add_argument("--terrains", type=int, default=20, help="--evaluate, --repeat: how many further terrains "
+                    "(default 20)")
     ap.add_argument("--first-seed", type=int, default=tuning.EXTRA_TERRAIN_SEEDS,
                     help=f"--evaluate: the first terrain seed (default {tuning.EXTRA_TERRAIN_SEEDS})")
+    ap.add_argument("--repeat", type=int, default=None, metavar="K", help="learn K times, learning seeds "
+                    "--seed ... --seed+K-1, into --out/seed-N, each final policy also on --terrains further "
+                    "terrains (stochastic); writes repeats.json: median, quartiles, worst gain, falls")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--verbose", action="store_true", help="log every update")
     return ap.parse_args(argv)
@@ -110,6 +118,32 @@ def _next_steps(out) -> str:
             f"  python -m hyq_cosim.trial --rehearse --params {params}")
 
 
+def _learn_options(args) -> dict:
+    """The learning's options (everything but seed, workers, output and progress)."""
+    return dict(algorithm=args.algorithm, groups=[g.strip() for g in args.groups.split(",") if g.strip()],
+                init=args.init, max_rollouts=args.max_rollouts, max_time=args.max_time, tol=args.tol,
+                rollout_duration=args.rollout_duration, terrain_noise=args.terrain_noise,
+                elite_handling=args.elite_handling, validation_terrains=args.validation_terrains,
+                heldout_terrains=args.heldout_terrains, overlap=not args.no_overlap, energy=args.energy,
+                energy_per=args.energy_per, nominal_speed_ratio=_ratio(args.nominal_speed_ratio),
+                convergence_window=args.convergence_window,
+                reject_falls={"auto": None, "yes": True, "no": False}[args.reject_falls],
+                clearance_margin=args.clearance_margin)
+
+
+def _repeat(args, progress: bool) -> int:
+    from hyq_cosim.tuning.repeat import learn_repeats
+    out = args.out or f"runs/repeats-{os.path.splitext(os.path.basename(args.scenario))[0]}"
+    res = learn_repeats(args.scenario, repeats=args.repeat, first_seed=args.seed, out=out,
+                        evaluation_terrains=args.terrains, workers=args.workers, scheduler=args.scheduler,
+                        progress=progress, rollout=evaluate_rollout, **_learn_options(args))
+    print(dumps({k: res[k] for k in ("scenario", "seeds", "heldout_gain", "evaluation_gain",
+                                          "falls_on_heldout_terrains", "falls_on_evaluation_terrains",
+                                          "converged", "rollouts", "robot_time_s")}, indent=2, default=float))
+    print(f"written: {os.path.join(out, 'repeats.json')}", file=sys.stderr)
+    return EXIT_OK
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     setup_logging(args.verbose)
@@ -128,6 +162,10 @@ def main(argv=None) -> int:
                 print(f"written: {os.path.join(args.evaluate, f'evaluation-{args.first_seed}-{args.terrains}.json')}",
                       file=sys.stderr)
                 return EXIT_OK
+            if args.repeat is not None:
+                if args.resume:
+                    raise ValueError("--repeat and --resume: give one (--repeat resumes its own runs in --out)")
+                return _repeat(args, progress)
             if args.resume:
                 _refuse_new_run_options_with_resume(args)
             announce_native_build()
@@ -135,21 +173,10 @@ def main(argv=None) -> int:
                 result = tuning.resume(args.resume, workers=args.workers, scheduler=args.scheduler,
                                        progress=progress, rollout=evaluate_rollout)
             else:
-                groups = [g.strip() for g in args.groups.split(",") if g.strip()]
                 out = args.out or tuning.default_run_dir(load_scenario(args.scenario).name, args.algorithm, args.seed)
                 run_dir = out
-                result = tuning.learn(args.scenario, algorithm=args.algorithm, groups=groups, init=args.init,
-                                      seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-                                      max_rollouts=args.max_rollouts, max_time=args.max_time, tol=args.tol,
-                                      rollout_duration=args.rollout_duration, terrain_noise=args.terrain_noise,
-                                      elite_handling=args.elite_handling,
-                                      validation_terrains=args.validation_terrains,
-                                      heldout_terrains=args.heldout_terrains, overlap=not args.no_overlap,
-                                      energy=args.energy, energy_per=args.energy_per,
-                                      nominal_speed_ratio=_ratio(args.nominal_speed_ratio),
-                                      convergence_window=args.convergence_window, out=out,
-                                      progress=progress,
-                                      rollout=evaluate_rollout)
+                result = tuning.learn(args.scenario, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
+                                      out=out, progress=progress, rollout=evaluate_rollout, **_learn_options(args))
         except ValueError as exc:
             return error(str(exc))
         except (WorkerStartError, RunWriteError) as exc:

@@ -1,0 +1,117 @@
+"""Committed results reproduce (issue 27): the PI² update's arithmetic does not depend on the machine's
+BLAS or SIMD kernels, and every committed learning's first updates rerun bit for bit against its
+committed rollouts."""
+import math
+from fractions import Fraction
+
+import numpy as np
+
+from learning.pi2 import PI2, pi2_weights
+
+
+def exact_sum(values) -> float:
+    """The correctly rounded sum: exact rational arithmetic, one rounding at the end."""
+    return float(sum(Fraction(float(v)) for v in values))
+
+
+def test_pi2_weights_are_the_correctly_rounded_normalised_exponentials():
+    """The weights are exp(-h (S - min S)/span) / their correctly rounded sum. Catches a normalisation
+    by numpy's pairwise (or a BLAS's) summation, whose last bit depends on the order."""
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        costs = rng.uniform(80.0, 130.0, size=8)
+        e = [math.exp(v) for v in -10.0 * (costs - costs.min()) / (costs.max() - costs.min())]
+        assert np.array_equal(pi2_weights(costs), np.array(e) / exact_sum(e))
+
+
+def test_the_pi2_update_is_the_correctly_rounded_weighted_mean():
+    """The new mean is, per variable, the correctly rounded sum of the rounded products w_k theta_k: one
+    answer on every machine. Catches ``w @ theta`` (the BLAS: FMA and a CPU-chosen summation order, which
+    moved update 1 of the committed cobblestone learning by 1-3 ulp, issue 27)."""
+    rng = np.random.default_rng(3)
+    n = 300
+    scale = 10.0 ** rng.integers(-3, 4, size=n)          # the learning variables' spread of magnitudes
+    opt = PI2(mean=np.zeros(n), sigma=0.3 * scale, lower=-10 * scale, upper=10 * scale, seed=5)
+    batch = opt.ask()                                       # update 0: 8 new samples, no elites
+    w = opt.tell(batch, [float(np.sum((np.asarray(x) / scale - 0.2) ** 2)) for x in batch])
+    theta = np.array(list(batch))
+    want = np.array([exact_sum(w * theta[:, j]) for j in range(n)])
+    assert np.array_equal(opt.mean, want), f"{np.count_nonzero(opt.mean != want)} of {n} variables differ"
+
+
+# ---- committed learnings rerun ------------------------------------------------------------------------
+import json                                                           # noqa: E402
+from pathlib import Path                                              # noqa: E402
+
+import pytest                                                         # noqa: E402
+
+from hyq_cosim.tuning.reproduce import (PREFIX_FILE, committed_rollouts, differences, first_updates,  # noqa: E402
+                                        rerun_prefix)
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+def committed_learnings() -> list[Path]:
+    """Every learning run directory committed under docs/ (a config.json beside a rollout log)."""
+    return sorted(p.parent for p in DOCS.glob("**/config.json")
+                  if (p.parent / PREFIX_FILE).exists() or (p.parent / "rollouts.jsonl").exists())
+
+
+def _recorded(run_dir: Path) -> bool:
+    """Made by code that records its environment (issue 27 on); older results are marked slow: they were
+    made before the PI² update's fixed-order arithmetic and fail until the study is regenerated."""
+    return "environment" in json.loads((run_dir / "config.json").read_text())
+
+
+@pytest.mark.parametrize("run_dir", [pytest.param(d, id=str(d.relative_to(DOCS)),
+                                                  marks=() if _recorded(d) else pytest.mark.slow)
+                                     for d in committed_learnings()])
+def test_a_committed_learning_reruns_bit_for_bit(run_dir):
+    """The run's first updates again, from its config.json, against its committed rollouts: parameters,
+    costs, terms, statuses, seeds identical to the bit (wall time aside). Catches any commit (or package
+    version, see constraints.txt) that changes a learning's numbers without regenerating its docs."""
+    committed = committed_rollouts(run_dir)
+    n = first_updates(committed)
+    assert len(committed) >= n, f"{run_dir}: the committed prefix has {len(committed)} rollouts, need {n}"
+    found = differences(committed[:n], rerun_prefix(run_dir, n, workers=2))
+    assert not found, (f"{run_dir.relative_to(DOCS)} no longer reproduces (regenerate it with the command in "
+                       f"its config.json; constraints.txt pins the versions):\n" + "\n".join(found))
+
+
+# the learnings docs/learning.md quotes from runs of the current code (docs/study/regenerated/)
+FLAGSHIP = ("learn-flat-0.5-pi2-1", "learn-cobblestones-0.5-pi2-1")
+
+
+@pytest.mark.parametrize("name", FLAGSHIP)
+def test_the_quoted_learnings_are_committed_with_their_prefix_and_environment(name):
+    """A learning the docs quote must be reproducible: committed with its rollout prefix and the record of
+    what it was made with (else the rerun test above would move it to the slow set unnoticed)."""
+    run_dir = DOCS / "study" / "regenerated" / name
+    assert (run_dir / PREFIX_FILE).exists() and _recorded(run_dir)
+    env = json.loads((run_dir / "summary.json").read_text())["environment"]
+    assert {"numpy", "scipy", "exudyn", "casadi", "fmpy"} <= set(env["packages"])
+    assert env["git_commit"] and not env["git_commit"].endswith("-dirty") and env["compiler"] and env["python"]
+
+
+# ---- the same rollouts with 1 or 2 workers and through Dask (cobblestones) --------------------------
+def _rows(out: Path) -> list[dict]:
+    return [{k: v for k, v in json.loads(line).items() if k != "wall_s"}
+            for line in (out / "rollouts.jsonl").read_text().splitlines()]
+
+
+def test_cobblestone_rollouts_are_identical_with_one_two_workers_and_a_dask_cluster(tmp_path):
+    """A short cobblestones-0.5 learning (3 s rollouts; update 0, update 1's exploration and policy: 14
+    rollouts) with 1 worker, 2 workers and a local Dask cluster of 2: every rollout identical to the bit,
+    and the learned policy. Catches results that depend on completion order or on the executor (a
+    terrain seed drawn per worker, results gathered as completed)."""
+    from hyq_cosim.tuning.run import learn
+    distributed = pytest.importorskip("distributed")
+    kw = dict(rollout_duration=3.0, max_rollouts=14, heldout_terrains=1, progress=False)
+    one = learn("cobblestones-0.5", workers=1, out=tmp_path / "one", **kw)
+    two = learn("cobblestones-0.5", workers=2, out=tmp_path / "two", **kw)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        dask = learn("cobblestones-0.5", scheduler=cluster.scheduler_address, out=tmp_path / "dask", **kw)
+    rows = _rows(tmp_path / "one")
+    assert len(rows) == 14 and {r["seed"] for r in rows if r["kind"] == "exploration"} == {rows[3]["seed"]}
+    assert _rows(tmp_path / "two") == rows and _rows(tmp_path / "dask") == rows
+    assert one.summary["learned_params"] == two.summary["learned_params"] == dask.summary["learned_params"]
