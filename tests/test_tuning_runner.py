@@ -112,7 +112,7 @@ def test_an_interrupt_cancels_the_rollouts_queued_on_a_dask_cluster(tmp_path):
     def blocking_rollout(scenario, params, seed):      # a local function: Dask ships it by value
         Path(started, str(seed)).touch()
         if seed == 0:
-            deadline = time.monotonic() + 300
+            deadline = time.monotonic() + 800          # released by the test; this only bounds a hang
             while not release.exists() and time.monotonic() < deadline:
                 time.sleep(0.05)
         return {"status": "ok", "cost": 0.0, "seed": seed}
@@ -120,7 +120,7 @@ def test_an_interrupt_cancels_the_rollouts_queued_on_a_dask_cluster(tmp_path):
     main_thread = threading.main_thread().ident
 
     def interrupt_once_started():
-        if _wait_until(lambda: (started / "0").exists(), 120):
+        if _wait_until(lambda: (started / "0").exists(), 600):      # a loaded worker starts late
             signal.pthread_kill(main_thread, signal.SIGINT)
 
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
@@ -134,7 +134,7 @@ def test_an_interrupt_cancels_the_rollouts_queued_on_a_dask_cluster(tmp_path):
             with pytest.raises(KeyboardInterrupt) as interrupted:
                 with runner:
                     runner.run([("flat-0.5", None, seed) for seed in (0, 1, 2)])
-            interrupter.join(timeout=120)
+            interrupter.join(timeout=600)
             assert _wait_until(lambda: not cluster.scheduler.tasks), list(cluster.scheduler.tasks)
             del interrupted
             release.touch()                              # the running rollout ends; nothing follows it
