@@ -368,12 +368,7 @@ class SimulatedRobot:
             # A reset of a board that holds or drives its joint: the communication restarts, the device
             # does not. Erasing the joint range and the hold gains (reset node) would leave the joint
             # DISABLED -- valve at null, the load on the trapped oil -- with no way to hold it again.
-            node = self._sdo_node(b)
-            if node is not None:
-                node.reset_data(communication_only=True)
-            b.cfg.restore(communication_only=True)
-            b.t_master_heartbeat = None
-            self._boot(b)
+            self._restart_communication(b)
             self._fault(b, P.STATUS_NMT_FORCED, P.EMCY_NMT_FORCED, 9, q_now, P.ERR_COMMUNICATION)
         elif cmd == P.NMT.RESET:                        # a DISABLED board's application restarts: defaults
             node = self._sdo_node(b)
@@ -384,12 +379,17 @@ class SimulatedRobot:
             b.power_on(self.now)
             self._boot(b)
         elif cmd == P.NMT.RESET_COMMUNICATION:          # communication objects only (a DISABLED board)
-            node = self._sdo_node(b)
-            if node is not None:
-                node.reset_data(communication_only=True)
-            b.cfg.restore(communication_only=True)
-            b.t_master_heartbeat = None
-            self._boot(b)
+            self._restart_communication(b)
+
+    def _restart_communication(self, b: Board) -> None:
+        """Reset communication: the communication objects to their defaults, a new boot-up; the device
+        state and the joint's configuration stay."""
+        node = self._sdo_node(b)
+        if node is not None:
+            node.reset_data(communication_only=True)
+        b.cfg.restore(communication_only=True)
+        b.t_master_heartbeat = None
+        self._boot(b)
 
     def _boot(self, b: Board) -> None:
         """Boot-up message, then PRE-OPERATIONAL; the heartbeat producer starts one period later."""

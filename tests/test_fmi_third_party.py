@@ -180,9 +180,14 @@ def test_a_pythonfmu_fmu_that_raises_mid_run_fails_cleanly_50_runs_in_a_row(tmp_
     (tmp_path / "joints.pickle").write_bytes(pickle.dumps((HYQ_JOINTS, HOME)))
     (tmp_path / "run.py").write_text(FAILING_RUN)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    for run in range(50):
-        out = subprocess.run([sys.executable, str(tmp_path / "run.py"), str(set_file), str(tmp_path / "joints.pickle")],
-                             capture_output=True, text=True, env=env, timeout=300)
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one_run(_):
+        return subprocess.run([sys.executable, str(tmp_path / "run.py"), str(set_file), str(tmp_path / "joints.pickle")],
+                              capture_output=True, text=True, env=env, timeout=300)
+    with ThreadPoolExecutor(2) as pool:         # two interpreters at a time: 50 separate processes either way
+        outs = list(pool.map(one_run, range(50)))
+    for run, out in enumerate(outs):
         assert out.returncode == 0, f"run {run + 1} of 50 exited with {out.returncode}: {out.stderr[-2000:]}"
         t, error = json.loads(out.stdout.strip().splitlines()[-1])
         assert t == pytest.approx(0.5, abs=1e-9), (run, out.stdout)

@@ -46,13 +46,14 @@ def run(args, cwd, timeout=600):
 
 def test_simulate_from_outside(outside):
     """Catches an installed package that runs but lacks its data (the cobblestone scenario, the URDF's
-    numbers) or writes figures that do not decode, and a test gait that stands badly."""
-    p = run(["hyq_cosim.simulate", "--scenario", "cobblestones-0.5", "--duration", "1.0", "--no-animation",
+    numbers) or writes figures that do not decode, and a test gait that stands badly. 2.5 s: a duration
+    inside the scenario's 2 s acceleration phase is refused (it would have no metrics)."""
+    p = run(["hyq_cosim.simulate", "--scenario", "cobblestones-0.5", "--duration", "2.5", "--no-animation",
              "--out", "sim"], outside)
     assert p.returncode == 0, p.stderr
     summary = json.loads((outside / "sim" / "summary.json").read_text())
     assert summary["status"] == "ok" and summary["scenario"] == "cobblestones-0.5"
-    assert summary["terrain"] == "cobblestones" and summary["duration_s"] == pytest.approx(1.0)
+    assert summary["terrain"] == "cobblestones" and summary["duration_s"] == pytest.approx(2.5)
     assert summary["scenario_config"]["model"]["terrain"]["max_height"] == 0.03     # the seed's stones
     check_image(outside / "sim" / "trunk_speed.png", figure_pixels((7, 3.2), 110))
     assert not (outside / "sim" / "animation.gif").exists()
