@@ -24,7 +24,7 @@ from hyq_cosim.cosim.master import CoSimulation, Recorder
 from hyq_cosim.cosim.metrics import run_metrics
 from hyq_cosim.cosim.scenario import Scenario, load_params, load_scenario, params_with, scenario_dict
 from hyq_cosim.processes import refuse_in_worker_bootstrap
-from hyq_cosim.rundir import check_output_dir, claim_run_dir, write_json
+from hyq_cosim.rundir import claim_run_dir, write_json
 from hyq_cosim.robot.spec import RunStatus
 
 log = logging.getLogger(__name__)
@@ -78,11 +78,6 @@ class SimulationResult:
             gif = self.animation(out)
             paths += [gif] if gif else []
         return paths
-
-
-def check_out_dir(out: str | Path) -> Path:
-    """An output directory, created if needed and writable; else a clear ``ValueError``."""
-    return check_output_dir(out)
 
 
 def check_covers_discard(scenario: Scenario) -> None:
