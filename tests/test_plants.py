@@ -13,7 +13,7 @@ import pytest
 from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.multibody.gaits import make_gait
 from hyq_cosim.multibody.model import HyQModel
-from hyq_cosim.plants import SHIPPED, Plant, load_plant, parameters
+from hyq_cosim.plants import SHIPPED, Plant, load_plant, parameters, plant_from_dict
 from hyq_cosim.plants.apply import combine_point_mass, plant_actuator_spec, plant_model_config, plant_robot, \
     plant_terrain
 from hyq_cosim.robot.description import Inertial, load_hyq
@@ -590,3 +590,43 @@ def test_the_nominal_plant_reruns_the_committed_learnings_first_rollouts_bit_for
     committed = committed_rollouts(run_dir)[:len(rerun)]
     assert rerun and all(r["kind"] == "policy" and r["update"] == 0 for r in rerun)
     assert not differences(committed, rerun)
+
+
+def test_per_joint_values_reach_exactly_that_joint_over_its_kind_and_the_robot_wide_value(tmp_path):
+    """A per-joint key wins over its kind's, which wins over the robot-wide one; the built actuator set has
+    the per-joint supply pressure on exactly that joint, the kind's on the other joints of its kind and the
+    robot-wide value elsewhere. Catches a per-joint key applied to its whole kind or group, or lost (the
+    joint would keep the kind's value)."""
+    from actuators.sets import ActuatorSet, load_set_spec, write_set
+    from hyq_cosim.cosim.master import joint_infos
+    plant = plant_from_dict({"actuators": {"supply_pressure": 15e6, "kfe": {"supply_pressure": 14e6},
+                                           "lf_kfe": {"supply_pressure": 12e6}}})
+    assert plant.get("actuators.lf_kfe.supply_pressure") == 12e6
+    assert plant.get("actuators.rh_kfe.supply_pressure") == 14e6
+    assert plant.get("actuators.rh_hfe.supply_pressure") == 15e6
+    assert plant.get("actuators.lf_kfe.bulk_modulus") == parameters()["actuators.bulk_modulus"]["nominal"]
+    (spec, base), unapplied = plant_actuator_spec(plant, "hydraulic")
+    assert unapplied == []
+    path = write_set(spec, base, tmp_path / "set.toml")
+    assert load_set_spec(path)[0]["group"] == spec["group"]
+    joints = joint_infos(load_hyq())
+    with ActuatorSet(path, joints) as s:
+        want = [12e6 if j.name == "lf_kfe_joint" else 14e6 if j.kind == "kfe" else 15e6 for j in joints]
+        np.testing.assert_array_equal(s.supply_pressure, want)
+    with pytest.raises(ValueError, match="did you mean actuators.lf_kfe.supply_pressure"):
+        Plant("typo", {"actuators.lf_kef.supply_pressure": 12e6})
+
+
+def test_a_per_joint_valve_bandwidth_changes_only_that_joints_valve():
+    """valve-100hz on the LF knee alone: that joint's valve gets omega_n = 2 pi 100 rad/s, every other
+    valve keeps the set's own; the bandwidth check of test_valve_100hz (the -3 dB point) applies to it.
+    Catches per-joint values that split the group but put the value on the wrong part."""
+    plant = Plant("lf-knee-slow", {"actuators.lf_kfe.valve_bandwidth_hz": 100.0})
+    (spec, _), _ = plant_actuator_spec(plant, "hydraulic")
+    by_joint = {j: g for g in spec["group"] for j in g["joints"]}
+    assert by_joint["lf_kfe_joint"]["valve"]["parameters"]["omega_n"] == pytest.approx(2 * math.pi * 100.0)
+    others = [g for g in spec["group"] if "lf_kfe_joint" not in g["joints"]]
+    assert sorted(j for g in others for j in g["joints"]) == sorted(
+        ["haa"] + [f"{leg}_{k}_joint" for leg in ("lf", "rf", "lh", "rh") for k in ("hfe", "kfe")
+                   if (leg, k) != ("lf", "kfe")])
+    assert all("omega_n" not in g["valve"].get("parameters", {}) for g in others)

@@ -413,9 +413,9 @@ def test_the_sensitivity_sweep_ranks_the_parameter_that_costs_the_most_gain_firs
     res = transfer(policy_file, scenario="cobblestones-0.5", plants=["nominal"], terrains=1, sensitivity=True,
                    workers=1, out=tmp_path / "s", progress=False, rollout=analytic_rollout)
     rows = res.data["sensitivity"]
-    from hyq_cosim.studies.transfer import _INERT_ALONE      # their own test: they change nothing alone
+    from hyq_cosim.studies.transfer import _INERT_ALONE, is_per_joint   # inert keys: their own test
     ends = sum(sum(v != spec["nominal"] for v in spec["range"]) for key, spec in parameters().items()
-               if key not in _INERT_ALONE)
+               if key not in _INERT_ALONE and not is_per_joint(key))
     assert len(rows) == ends and len(CALLS) == 2 * (ends + 1)
     top = rows[0]
     assert (top["parameter"], top["value"]) == ("robot.payload_mass", parameters()["robot.payload_mass"]["range"][1])

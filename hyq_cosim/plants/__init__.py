@@ -13,7 +13,8 @@ build, IK and gait generator), the boards' firmware and the learner keep the nom
 
 A plant file is TOML: optional ``name``, ``description``, ``source`` and tables ``[robot]``, ``[ground]``,
 ``[actuators]`` (robot-wide), ``[actuators.haa]`` / ``[actuators.hfe]`` / ``[actuators.kfe]`` (per joint
-kind, over the robot-wide value), ``[sensing]`` and ``[can]``. A plant stores only the values it sets;
+kind, over the robot-wide value), ``[actuators.lf_kfe]`` and the like (per joint, over the kind's value),
+``[sensing]`` and ``[can]``. A plant stores only the values it sets;
 every other parameter keeps the scenario's (nominal) value, so ``nominal`` changes nothing at all.
 """
 from __future__ import annotations
@@ -31,6 +32,7 @@ PLANT_DIR = Path(__file__).parent
 SHIPPED = ("nominal", "hyq-2017", "payload-5kg", "valve-100hz", "friction-x2", "supply-14mpa", "latency-4ms",
            "sensor-noise", "ground-soft", "floor-1cm", "robot-like")
 ACTUATOR_KINDS = ("haa", "hfe", "kfe")
+ACTUATOR_JOINTS = tuple(f"{leg}_{kind}" for leg in ("lf", "rf", "lh", "rh") for kind in ACTUATOR_KINDS)  # lf_haa ...
 _META = ("name", "description", "source")
 ACTUATOR_STEP = 1e-3              # [s] the co-simulation's and the boards' step: delays are whole steps of it
 _DELAYS = ("sensing.latency", "can.latency", "can.jitter")
@@ -67,7 +69,7 @@ class Parameter:
 
 
 # Robot-wide actuator parameters; each may also be given per joint kind (actuators.hfe.<name>), which then
-# wins over the robot-wide value for that kind. Nominal values are the FMUs' own (fmus/*/variables.toml).
+# wins over the robot-wide value for that kind, and per joint (actuators.lf_kfe.<name>), which wins over both. Nominal values are the FMUs' own (fmus/*/variables.toml).
 _ACTUATOR_PARAMETERS = (
     ("valve_bandwidth_hz", 250.0, "Hz", 20.0, 1000.0,
      "servovalve bandwidth: the second-order valve's natural frequency omega_n = 2 pi f, the first-order "
@@ -127,6 +129,9 @@ def _table() -> dict[str, Parameter]:
         for kind in ACTUATOR_KINDS:
             rows.append((f"actuators.{kind}.{name}", nominal, unit, low, high,
                          what + f", {kind.upper()} joints (over the robot-wide value)"))
+        for joint in ACTUATOR_JOINTS:
+            rows.append((f"actuators.{joint}.{name}", nominal, unit, low, high,
+                         what + f", the {joint.upper()} joint only (over its kind's value)"))
     rows += [
         ("sensing.encoder_resolution", 0.0, "rad", 0.0, 0.01, "joint-angle quantisation step (0: continuous)"),
         ("sensing.encoder_noise", 0.0, "rad", 0.0, 0.01, "joint-angle white noise, standard deviation"),
@@ -190,13 +195,16 @@ class Plant:
         return (Plant, (self.name, dict(self.values), self.description, self.source))
 
     def get(self, key: str) -> float:
-        """The value of ``key``: set by this plant, else nominal. Per-kind actuator keys fall back on the
-        robot-wide one (``actuators.hfe.supply_pressure`` -> ``actuators.supply_pressure``)."""
+        """The value of ``key``: set by this plant, else nominal. Per-joint actuator keys fall back on their
+        kind's, per-kind ones on the robot-wide one (``actuators.lf_hfe.supply_pressure`` ->
+        ``actuators.hfe.supply_pressure`` -> ``actuators.supply_pressure``)."""
         parameter(key)
         if key in self.values:
             return self.values[key]
         parts = key.split(".")
         if len(parts) == 3 and parts[0] == "actuators":
+            if parts[1] in ACTUATOR_JOINTS:
+                return self.get(f"actuators.{parts[1].split('_')[1]}.{parts[2]}")
             return self.get(f"actuators.{parts[2]}")
         return _table()[key].nominal
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.multibody.terrain import HeightField, make_terrain
-from hyq_cosim.plants import ACTUATOR_KINDS, Plant, _ACTUATOR_PARAMETERS
+from hyq_cosim.plants import ACTUATOR_JOINTS, ACTUATOR_KINDS, Plant, _ACTUATOR_PARAMETERS
 from hyq_cosim.robot.description import Inertial, QuadrupedDescription, RobotDescription, load_hyq
 
 LEG_LINK_SCALES = ("robot.hip_mass_scale", "robot.upper_leg_mass_scale", "robot.lower_leg_mass_scale")
@@ -130,19 +130,24 @@ def _kind_of(entry: str) -> str | None:
     return m.group(1) if m else None
 
 
+def _joints_of(entries: list[str]) -> list[str]:
+    """The joints (``lf_haa`` ...) a group's ``joints`` entries (kinds or joint names) drive, in robot order."""
+    return [j for j in ACTUATOR_JOINTS if j.split("_")[1] in entries or f"{j}_joint" in entries]
+
+
 def _start(model: str, name: str) -> float:
     from fmus.registry import load_spec
     return load_spec(model).variable(name).start
 
 
-def _role_values(plant: Plant, kind: str, role: dict, applied: set) -> dict[str, float]:
-    """The FMU parameters of one role for joints of ``kind`` under the plant (only those it changes)."""
+def _role_values(plant: Plant, joint: str, role: dict, applied: set) -> dict[str, float]:
+    """The FMU parameters of one role for ``joint`` (``lf_kfe``) under the plant (only those it changes)."""
     model = role.get("fmu")
     table = _BY_MODEL.get(model, {})
     out = {}
     for name in ACTUATOR_NAMES:
-        value = plant.get(f"actuators.{kind}.{name}")
-        if value == _nominal(name) and not _set_for(plant, kind, name):
+        value = plant.get(f"actuators.{joint}.{name}")
+        if value == _nominal(name) and not _set_for(plant, joint, name):
             continue
         for fmu_param, how in table.get(name, []):
             current = role.get("parameters", {}).get(fmu_param, _start(model, fmu_param))
@@ -179,13 +184,38 @@ def _nominal(name: str) -> float:
     return parameter(f"actuators.{name}").nominal
 
 
-def _set_for(plant: Plant, kind: str, name: str) -> bool:
-    return f"actuators.{kind}.{name}" in plant.values or f"actuators.{name}" in plant.values
+def _set_for(plant: Plant, joint: str, name: str) -> bool:
+    keys = (f"actuators.{joint}.{name}", f"actuators.{joint.split('_')[1]}.{name}", f"actuators.{name}")
+    return any(k in plant.values for k in keys)
+
+
+def _split(g: dict, entries: list[str], per_joint: dict[str, dict]) -> list[tuple[dict, list[str], dict]]:
+    """A group as (group, its joints entries, role values) parts: whole when every joint gets the same values;
+    per kind when the values differ only between kinds (``hfe_kfe-hfe``); else one part per set of joints
+    with equal values, named by its joints (``hfe_kfe-lf_kfe``), so the plant's value reaches exactly them."""
+    values = list(per_joint.values())
+    if all(v == values[0] for v in values):
+        return [(g, entries, values[0])]
+    name = g.get("name", "group")
+    kinds = [k for k in ACTUATOR_KINDS if any(j.endswith(k) for j in per_joint)]
+    by_kind = {k: [v for j, v in per_joint.items() if j.endswith(k)] for k in kinds}
+    if all(all(v == vs[0] for v in vs) for vs in by_kind.values()):
+        return [({**g, "name": f"{name}-{k}"}, [e for e in entries if _kind_of(e) == k], vs[0])
+                for k, vs in by_kind.items()]
+    buckets: list[tuple[list[str], dict]] = []
+    for joint, v in per_joint.items():
+        same = next((b for b in buckets if b[1] == v), None)
+        if same:
+            same[0].append(joint)
+        else:
+            buckets.append(([joint], v))
+    return [({**g, "name": f"{name}-{'-'.join(js) if len(js) <= 3 else js[0] + '+' + str(len(js) - 1)}"},
+             [f"{j}_joint" for j in js], v) for js, v in buckets]
 
 
 def plant_actuator_spec(plant: Plant, set_name: str | Path) -> tuple[tuple[dict, Path] | None, list[str]]:
     """The actuator set's spec with the plant's physical values in its valve, cylinder and vane roles
-    (a group whose joint kinds get different values is split per kind). Returns (spec and its folder, or
+    (a group whose joints get different values is split: per kind, or per set of joints for per-joint keys). Returns (spec and its folder, or
     None when the plant changes no actuator value; the plant's actuator parameters this set has no model
     for, e.g. the valve's damping on a first-order valve or anything on ideal torque sources)."""
     from actuators.sets import load_set_spec
@@ -196,14 +226,9 @@ def plant_actuator_spec(plant: Plant, set_name: str | Path) -> tuple[tuple[dict,
     applied: set[str] = set()
     for g in spec.get("group", []):
         entries = list(g.get("joints", []))
-        kinds = sorted({k for k in map(_kind_of, entries) if k is not None}) or list(ACTUATOR_KINDS)
-        per_kind = {}
-        for kind in kinds:
-            per_kind[kind] = {r: _role_values(plant, kind, g[r], applied) for r in _PHYSICAL_ROLES if r in g}
-        first = next(iter(per_kind.values()))
-        parts = [(g, entries, first)] if all(v == first for v in per_kind.values()) else [
-            ({**g, "name": f"{g.get('name', 'group')}-{kind}"}, [e for e in entries if _kind_of(e) == kind], values)
-            for kind, values in per_kind.items()]
+        joints = _joints_of(entries) or list(ACTUATOR_JOINTS)
+        per_joint = {j: {r: _role_values(plant, j, g[r], applied) for r in _PHYSICAL_ROLES if r in g} for j in joints}
+        parts = _split(g, entries, per_joint)
         for group, joints, values in parts:
             new = {**group, "joints": joints}
             for role, params in values.items():
@@ -211,5 +236,5 @@ def plant_actuator_spec(plant: Plant, set_name: str | Path) -> tuple[tuple[dict,
                     new[role] = {**group[role], "parameters": {**group[role].get("parameters", {}), **params}}
             groups.append(new)
     changed = {name for name in ACTUATOR_NAMES
-               if any(plant.get(f"actuators.{k}.{name}") != _nominal(name) for k in ACTUATOR_KINDS)}
+               if any(plant.get(f"actuators.{j}.{name}") != _nominal(name) for j in ACTUATOR_JOINTS)}
     return ({**spec, "group": groups}, base), sorted(changed - applied)

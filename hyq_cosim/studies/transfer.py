@@ -108,13 +108,22 @@ def _plant_seeds(scen: Scenario, plant, seeds: list[int]) -> list[int]:
 _INERT_ALONE = ("robot.payload_x", "robot.payload_y", "robot.payload_z", "ground.patch_size")
 
 
+def is_per_joint(key: str) -> bool:
+    """``actuators.lf_kfe.supply_pressure`` and the like."""
+    from hyq_cosim.plants import ACTUATOR_JOINTS
+    parts = key.split(".")
+    return len(parts) == 3 and parts[1] in ACTUATOR_JOINTS
+
+
 def _parameter_ends() -> list[tuple[str, float]]:
     """(dotted key, value) of the one-at-a-time sweep: every plant parameter at each end of its range
-    that differs from its nominal value, but for those that change nothing alone (``_INERT_ALONE``)."""
+    that differs from its nominal value, but for those that change nothing alone (``_INERT_ALONE``) and the
+    per-joint actuator keys (the per-kind ones already sweep each kind; one joint of four would add 240
+    rollouts per terrain for a quarter of the effect)."""
     from hyq_cosim.plants import parameters
     ends = []
     for key, spec in parameters().items():
-        if key in _INERT_ALONE:
+        if key in _INERT_ALONE or is_per_joint(key):
             continue
         low, high = spec["range"]
         ends += [(key, float(v)) for v in (low, high) if v != spec["nominal"] and math.isfinite(v)]
