@@ -630,3 +630,18 @@ def test_a_per_joint_valve_bandwidth_changes_only_that_joints_valve():
         ["haa"] + [f"{leg}_{k}_joint" for leg in ("lf", "rf", "lh", "rh") for k in ("hfe", "kfe")
                    if (leg, k) != ("lf", "kfe")])
     assert all("omega_n" not in g["valve"].get("parameters", {}) for g in others)
+
+
+@pytest.mark.parametrize("name", ["sensor-noise", "robot-like"])
+def test_the_shipped_velocity_noise_is_that_of_a_quantised_encoder_differenced_over_1_ms(name):
+    """The plant's joint-velocity noise is what its own encoder gives: a joint turning at a few rad/s,
+    quantised at the plant's resolution and differenced over the 1 ms step, has a velocity error whose
+    standard deviation is the plant's value within 3 %. Catches the one-count-per-ms figure (7.85e-5 / 1e-3
+    / sqrt(12) = 0.023 rad/s, 1/sqrt(2) of the truth: the difference of two independent errors)."""
+    plant = load_plant(name)
+    res, dt = plant.get("sensing.encoder_resolution"), 1e-3
+    t = np.arange(200_000) * dt
+    q = 0.7 * np.sin(2.3 * t) + 0.31 * np.sin(5.1 * t + 0.4)         # up to ~2.5 rad/s, not locked to the grid
+    measured = np.diff(np.round(q / res) * res) / dt
+    true = np.diff(q) / dt
+    assert (measured - true).std() == pytest.approx(plant.get("sensing.joint_velocity_noise"), rel=0.03)
