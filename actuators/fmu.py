@@ -22,6 +22,7 @@ import atexit
 import ctypes
 import hashlib
 import logging
+import os
 import shutil
 import tempfile
 import threading
@@ -68,9 +69,10 @@ class LoadedFMU:
     """An FMU file read, validated and extracted once; ``instantiate`` makes independent instances.
 
     A context manager: leaving the block closes it (its extraction is deleted). FMUs from
-    :func:`load_fmu` are shared and stay until the process ends (their ``close`` does nothing)."""
+    :func:`load_fmu` are shared: unpacked once per machine and content (:func:`unpacked_dir`), their
+    ``close`` does nothing."""
 
-    def __init__(self, path: str | Path, *, shared: bool = False):
+    def __init__(self, path: str | Path, *, shared: bool = False, digest: str | None = None):
         self.path = Path(path)
         self.shared = shared
         self.fatal: str | None = None      # what returned Fatal: then no call to any instance is allowed
@@ -86,8 +88,11 @@ class LoadedFMU:
         if not (self.fmi_version.startswith("2.") or self.fmi_version.startswith("3.")):
             raise FMUError(f"FMU {self.path}: FMI {self.fmi_version} is not supported (use 2.0 or 3.0)")
         self.model_identifier = self.md.coSimulation.modelIdentifier
-        self._unzip = tempfile.mkdtemp(prefix=f"hyq_fmu_{self.model_identifier}_")
-        extract(str(self.path), self._unzip)
+        if shared:
+            self._unzip = unpacked_dir(self.path, digest or file_digest(self.path))
+        else:
+            self._unzip = tempfile.mkdtemp(prefix=f"hyq_fmu_{self.model_identifier}_")
+            extract(str(self.path), self._unzip)
         self.units: dict[str, UnitInfo] = {}
         for u in self.md.unitDefinitions:
             b = u.baseUnit
@@ -127,7 +132,7 @@ class LoadedFMU:
 
     def _remove(self) -> None:
         unzip, self._unzip = getattr(self, "_unzip", None), None
-        if unzip:
+        if unzip and not self.shared:          # a shared FMU's unpacked copy belongs to the machine's cache
             shutil.rmtree(unzip, ignore_errors=True)
 
     def __enter__(self) -> "LoadedFMU":
@@ -153,9 +158,55 @@ def file_digest(path: str | Path) -> str:
     return h.hexdigest()
 
 
+def unpacked_root() -> Path:
+    from fmus.cbuild import cache_dir
+    return cache_dir() / "unpacked"
+
+
+def unpacked_dir(path: Path, digest: str) -> str:
+    """The FMU unpacked under the build cache, once per content (``$HYQ_COSIM_CACHE/unpacked/<sha256>``):
+    a pool worker that is terminated or crashes leaves nothing behind, where a per-process temporary
+    extraction stayed in /tmp for ever (one per FMU and worker, a few hundred a day of learning). Unpacked
+    into a temporary sibling and renamed into place, so concurrent processes never see a partial copy."""
+    root = unpacked_root()
+    final = root / digest
+    if final.is_dir():
+        os.utime(final)                        # in use: kept by the pruning below
+        return str(final)
+    root.mkdir(parents=True, exist_ok=True)
+    _prune(root)
+    partial = tempfile.mkdtemp(prefix=f".{digest[:16]}-", dir=root)
+    try:
+        extract(str(path), partial)
+        try:
+            os.rename(partial, final)          # atomic; fails when another process got there first
+        except OSError:
+            if not final.is_dir():
+                raise
+    finally:
+        shutil.rmtree(partial, ignore_errors=True)
+    return str(final)
+
+
+UNPACKED_KEEP_DAYS = 14
+
+
+def _prune(root: Path) -> None:
+    """Delete unpacked FMUs no process has loaded for UNPACKED_KEEP_DAYS (rebuilt FMUs and the tests'
+    exported ones would otherwise pile up)."""
+    import time
+    old = time.time() - UNPACKED_KEEP_DAYS * 86400
+    for entry in root.iterdir():
+        try:
+            if entry.stat().st_mtime < old:
+                shutil.rmtree(entry, ignore_errors=True)
+        except OSError:
+            pass                               # removed meanwhile by another process
+
+
 def load_fmu(path: str | Path) -> LoadedFMU:
-    """The FMU at ``path``, read and extracted once per process and content (thread-safe); instances
-    made from it are independent. Use :class:`LoadedFMU` directly for an FMU of your own lifetime."""
+    """The FMU at ``path``, read once per process and content (thread-safe) and unpacked once per machine
+    and content; instances made from it are independent. Use :class:`LoadedFMU` directly for an FMU of your own lifetime."""
     path = Path(path)
     if not path.exists():
         raise FMUError(f"FMU {path} does not exist")
@@ -163,14 +214,14 @@ def load_fmu(path: str | Path) -> LoadedFMU:
     with _CACHE_LOCK:
         fmu = _CACHE.get(key)
         if fmu is None:
-            fmu = _CACHE[key] = LoadedFMU(path, shared=True)
+            fmu = _CACHE[key] = LoadedFMU(path, shared=True, digest=key)
             log.debug("extracted %s (sha256 %s) to %s", path, key[:12], fmu._unzip)
         return fmu
 
 
 def clear_fmu_cache() -> None:
-    """Forget (and delete the extractions of) every FMU :func:`load_fmu` loaded. Live instances keep
-    working: their shared libraries stay mapped."""
+    """Forget every FMU :func:`load_fmu` loaded (their unpacked copies stay in the cache for the next
+    process). Live instances keep working: their shared libraries stay mapped."""
     with _CACHE_LOCK:
         for fmu in _CACHE.values():
             fmu._remove()

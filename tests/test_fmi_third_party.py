@@ -423,16 +423,30 @@ def test_actuator_sets_instances_and_loaded_fmus_are_context_managers():
         fmu.instantiate("again")
 
 
-def test_fmus_are_extracted_once_per_process_and_shared_safely(monkeypatch):
+def test_fmus_are_unpacked_once_per_machine_and_shared_safely(monkeypatch, tmp_path):
+    """Shared FMUs are unpacked once per content into the cache (not once per process into /tmp): a new
+    process (here: a cleared FMU cache) unpacks nothing again, and instances stay independent."""
     clear_fmu_cache()
+    monkeypatch.setattr(fmu_module, "unpacked_root", lambda: tmp_path / "unpacked")
     calls = []
     real = fmu_module.extract
     monkeypatch.setattr(fmu_module, "extract", lambda *a, **k: calls.append(a[0]) or real(*a, **k))
     a = ActuatorSet("hydraulic", HYQ_JOINTS)
     first = len(calls)
     assert first == 6                                    # 2 groups x (controller, valve, actuator)
+    assert len(list((tmp_path / "unpacked").iterdir())) == 6     # no partial copy left beside them
     b = ActuatorSet("hydraulic", HYQ_JOINTS)             # a second rollout's set: nothing unzipped again
     assert len(calls) == first
+    clear_fmu_cache()                                    # as a new process would start
+    ActuatorSet("hydraulic", HYQ_JOINTS).close()
+    assert len(calls) == first
+    import os
+    stale = tmp_path / "unpacked" / ("0" * 64)           # unused for longer than the cache keeps copies
+    stale.mkdir()
+    os.utime(stale, (0, 0))
+    clear_fmu_cache()
+    fmu_module.unpacked_dir(build_fmu("servovalve_ideal", 1), "f" * 64)
+    assert not stale.exists() and len(list((tmp_path / "unpacked").iterdir())) == 7
     assert load_fmu(build_fmu("cylinder_hydraulic", 8)) is load_fmu(build_fmu("cylinder_hydraulic", 8))
     for s in (a, b):
         s.set_setpoints(HOME, Z, np.full(12, 10.0), Z, Z)
@@ -443,6 +457,44 @@ def test_fmus_are_extracted_once_per_process_and_shared_safely(monkeypatch):
     b.set_setpoints(HOME, Z, np.full(12, -10.0), Z, Z)
     assert np.all(np.isfinite(b.step(HOME, Z)))          # closing one set leaves the other working
     b.close()
+    clear_fmu_cache()                                    # the next test's FMUs come from the real cache
+
+
+KILLED_WORKER = """
+import sys, time
+from actuators.sets import ActuatorSet
+import pickle
+joints = pickle.loads(open(sys.argv[1], "rb").read())
+s = ActuatorSet("hydraulic", joints)
+print("ready", flush=True)
+time.sleep(600)
+"""
+
+
+def test_a_worker_killed_by_sigterm_leaves_no_unpacked_fmu_behind(tmp_path):
+    """A pool worker ended by SIGTERM (Pool.terminate, a Dask worker's nanny) runs no clean-up: its FMUs'
+    unpacked copies must not be per-process temporary directories. Catches the leak that left one
+    /tmp/hyq_fmu_* directory per FMU and worker behind every learning (hundreds a day)."""
+    import os
+    import pickle
+    import signal
+    import subprocess
+    import sys
+    (tmp_path / "joints.pickle").write_bytes(pickle.dumps(HYQ_JOINTS))
+    (tmp_path / "worker.py").write_text(KILLED_WORKER)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path), "TMPDIR": str(tmp)}
+    child = subprocess.Popen([sys.executable, str(tmp_path / "worker.py"), str(tmp_path / "joints.pickle")],
+                             stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert child.stdout.readline().strip() == "ready"
+        child.send_signal(signal.SIGTERM)
+        assert child.wait(timeout=120) == -signal.SIGTERM
+    finally:
+        child.kill()
+        child.wait()
+    assert not [p.name for p in tmp.iterdir() if p.name.startswith("hyq_fmu_")]
 
 
 class CallRecorder:
