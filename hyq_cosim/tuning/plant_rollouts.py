@@ -79,16 +79,31 @@ class OnPlant:
 _SEVERITY = {"ok": 0, "aborted": 1, "fell": 2, "failed": 3}
 
 
+def plant_abort_costs(policy_cost, plants) -> list[float]:
+    """The early-abort reference of each plant: ``policy_cost`` itself (a number: every plant alike), or
+    a mapping plant name -> the policy's cost on that plant (a plant it lacks: no abort on it)."""
+    if isinstance(policy_cost, dict):
+        return [float(policy_cost.get(plant_name(p), math.inf)) for p in plants]
+    return [float(policy_cost)] * len(plants)
+
+
 @dataclass(frozen=True)
 class OnPlantSet:
     """``rollout`` on every plant of ``plants`` (same terrain seed): one candidate's result, its cost,
-    CoT and speed the means over the plants, its status the worst, ``plants`` the per-plant records."""
+    CoT and speed the means over the plants, its status the worst, ``plants`` the per-plant records
+    (with their cost terms).
+
+    ``policy_cost`` (the seed's early abort: stop a rollout estimated above 150 % of the policy's cost)
+    is best given per plant, as a mapping plant name -> the policy's cost there (the learning does): the
+    plants' cost levels differ (flat-0.5's baseline: 28.6 on nominal, 41.4 on ground-soft), so one mean
+    reference aborts the dearer plants early and the cheaper ones never."""
     rollout: Callable
     plants: tuple
 
     def __call__(self, scenario, params, seed, policy_cost=math.inf) -> dict:
         one = OnPlant(self.rollout)
-        results = [one(scenario, params, seed, policy_cost, plant) for plant in self.plants]
+        results = [one(scenario, params, seed, abort_cost, plant)
+                   for plant, abort_cost in zip(self.plants, plant_abort_costs(policy_cost, self.plants))]
         errors = [r for r in results if r["status"].startswith("error")]
         if errors:
             status = f"{errors[0]['status']} (on plant {errors[0]['plant']})"
@@ -103,6 +118,6 @@ class OnPlantSet:
         for key in ("cot_mech", "cot_hydraulic", "mean_speed_mps"):
             out[key] = float(np.mean([r[key] for r in results]))
         out["plants"] = [{"plant": r["plant"], "seed": r["seed"], "status": r["status"], "cost": r["cost"],
-                          "cot_mech": r["cot_mech"], "mean_speed_mps": r["mean_speed_mps"],
+                          "terms": r["terms"], "cot_mech": r["cot_mech"], "mean_speed_mps": r["mean_speed_mps"],
                           "sim_time_s": r["sim_time_s"]} for r in results]
         return out

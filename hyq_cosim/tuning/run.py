@@ -216,6 +216,16 @@ def _optimiser(config: LearnConfig, x0, free, lo, hi):
                window=config.convergence_window, adapt_covariance=config.algorithm == "pi2-cma", elite_handling=config.elite_handling)
 
 
+def _plant_policy_costs(results: list[dict]) -> dict:
+    """The policy's cost on each plant, the mean over its validation terrains (a plant whose rollout gave
+    no finite cost is left out: no early abort on it)."""
+    costs: dict[str, list[float]] = {}
+    for r in results:
+        for p in r.get("plants", ()):
+            costs.setdefault(p["plant"], []).append(p["cost"])
+    return {name: float(np.mean(c)) for name, c in costs.items() if all(math.isfinite(x) for x in c)}
+
+
 def _finite_or_none(x: float):
     return float(x) if math.isfinite(x) else None
 
@@ -318,6 +328,8 @@ class LearningRun:
         cot = float(np.mean([r["cot_mech"] for r in results]))
         entry = {"update": update, "policy_cost": cost, "mean": mean.tolist(), "free_mean": self.opt.mean.tolist(),
                  "validation_falls": falls}
+        if self.config.plants:
+            entry["plant_policy_costs"] = _plant_policy_costs(results)
         if self.config.reject_falls and falls and update > 0:
             # the update is rejected: the policy in force (next exploration's centre, early-abort threshold,
             # learning curve, final policy) stays the last accepted one
@@ -339,7 +351,17 @@ class LearningRun:
         """The history entry of the policy in force: the last update not rejected for a fall."""
         return next(e for e in reversed(self.history) if not e.get("rejected"))
 
-    def _exploration_jobs(self, batch, abort_cost: float, first: int) -> list[tuple]:
+    def abort_reference(self):
+        """What an exploration rollout's early abort compares with: the policy's cost, and on a plant set
+        the policy's cost on each plant (plant_rollouts.OnPlantSet; the mean would abort the dearer plants
+        at a fraction of the seed's 150 %)."""
+        if self.config.plants and self.history:
+            per_plant = self.accepted_policy().get("plant_policy_costs")
+            if per_plant:
+                return dict(per_plant)
+        return self.policy_cost
+
+    def _exploration_jobs(self, batch, abort_cost, first: int) -> list[tuple]:
         return [(self.scenario, self.full(x), seed, abort_cost)
                 for x, seed in zip(batch, self.exploration_seeds(batch, first))]
 
@@ -387,7 +409,7 @@ class LearningRun:
             while not self.done(self.wall_before + time.time() - wall0):
                 update = len(self.history)
                 batch = self.opt.ask()
-                results = runner.run(self._exploration_jobs(batch, self.policy_cost, self.rollouts))
+                results = runner.run(self._exploration_jobs(batch, self.abort_reference(), self.rollouts))
                 self.opt.tell(batch, self._record_exploration(update, batch, results))
                 res = self._record_policy(update, runner.run(self._policy_jobs()))
                 tick(res)
@@ -403,7 +425,7 @@ class LearningRun:
                            or (self.config.max_time and wall >= self.config.max_time))
             batch = self.opt.ask() if explore else ()
             # the policy's rollouts come first in the run's numbering, then the exploration's
-            explore_jobs = self._exploration_jobs(batch, self.policy_cost, self.rollouts + len(policy)) if explore else []
+            explore_jobs = self._exploration_jobs(batch, self.abort_reference(), self.rollouts + len(policy)) if explore else []
             results = runner.run(policy + explore_jobs)
             res = self._record_policy(update, results[:len(policy)])
             if explore and not self.opt.converged:
