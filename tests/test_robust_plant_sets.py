@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from controllers.rcf import Params
+from hyq_cosim.cosim.scenario import load_scenario
 from hyq_cosim.rundir import read_jsonl
 from hyq_cosim.tuning.run import learn
 
@@ -73,3 +74,50 @@ def test_every_plants_cost_terms_are_in_the_rollout_log(plant_run):
             assert p["terms"]["r_s"] == pytest.approx(0.25 * p["cost"], rel=1e-12)
         for term in ("r_e", "r_s"):
             assert r["terms"][term] == pytest.approx(np.mean([p["terms"][term] for p in r["plants"]]), rel=1e-12)
+
+
+def tradeoff_cost(plant: str, f: float) -> float:
+    """Two plants that want the step frequency f on opposite sides of the baseline's 1.7: nominal
+    100 (1 + 40 (f - 1.5)^2), falling fast as f drops; payload-5kg 200 (1 + 10 (f - 1.75)^2), rising.
+    Their mean is lowest at f = 1.583, where payload-5kg costs 25 % more than at the baseline; no f
+    lowers both, so the worst relative cost is lowest at the baseline's f."""
+    return 100.0 * (1 + 40 * (f - 1.5) ** 2) if plant == "nominal" else 200.0 * (1 + 10 * (f - 1.75) ** 2)
+
+
+def tradeoff_rollout(scenario, params, seed, policy_cost, plant=None):
+    cost = tradeoff_cost("nominal" if plant is None else plant.name, Params(np.asarray(params)).step_frequency)
+    return {"status": "ok", "cause": "", "cost": cost, "seed": int(seed), "terms": {"r_e": cost},
+            "sim_time_s": 1.0, "wall_s": 0.0, "cot_mech": cost / 300.0, "cot_hydraulic": math.nan,
+            "mean_speed_mps": 0.5}
+
+
+def _final_plant_costs(run):
+    f_learned = run.summary["learned_params"]["step_frequency"]
+    f_baseline = Params(load_scenario("flat-0.5").baseline).step_frequency
+    return ({p: tradeoff_cost(p, f_learned) for p in ("nominal", "payload-5kg")},
+            {p: tradeoff_cost(p, f_baseline) for p in ("nominal", "payload-5kg")})
+
+
+@pytest.mark.parametrize("plant_cost", ["mean", "worst"])
+def test_the_worst_plant_score_keeps_every_plant_at_least_as_good_as_the_baseline(tmp_path, plant_cost):
+    """plant_cost="worst" scores a candidate by its worst cost relative to the baseline's on the same
+    plant: on two plants that pull the step frequency apart it keeps both at the baseline's cost or
+    below, while the mean (the default) trades one plant for the other (payload-5kg > 10 % worse).
+    Catches a worst score that is not relative to each plant's baseline (then the dearer plant alone is
+    optimised) and a score the learner does not use (then both variants learn the mean's trade)."""
+    run = learn("flat-0.5", groups=("gait",), workers=1, max_rollouts=60, out=tmp_path / plant_cost,
+                progress=False, rollout=tradeoff_rollout, plants=["nominal", "payload-5kg"], plant_cost=plant_cost)
+    cost, base = _final_plant_costs(run)
+    if plant_cost == "worst":
+        assert cost["payload-5kg"] <= 1.02 * base["payload-5kg"] and cost["nominal"] <= 1.02 * base["nominal"]
+    else:
+        assert cost["payload-5kg"] > 1.10 * base["payload-5kg"] and cost["nominal"] < base["nominal"]
+
+
+def test_a_worst_plant_score_without_plants_is_refused_before_any_rollout(tmp_path):
+    with pytest.raises(ValueError, match=r"plant_cost = 'worst' scores a set of plants: give plants too"):
+        learn("flat-0.5", workers=1, out=tmp_path / "r", progress=False, rollout=tradeoff_rollout, plant_cost="worst")
+    with pytest.raises(ValueError, match=r"plant_cost = 'max': use one of mean, worst"):
+        learn("flat-0.5", workers=1, out=tmp_path / "s", progress=False, rollout=tradeoff_rollout,
+              plants=["nominal"], plant_cost="max")
+    assert not (tmp_path / "r").exists() and not (tmp_path / "s").exists()

@@ -34,7 +34,7 @@ SHOWN = ("scenario", "algorithm", "rollouts", "updates", "exploration_time_s", "
 NEW_RUN_OPTIONS = ("scenario", "algorithm", "groups", "init", "seed", "max_rollouts", "max_time", "tol",
                    "rollout_duration", "terrain_noise", "elite_handling", "validation_terrains",
                    "convergence_window", "heldout_terrains", "no_overlap", "energy", "energy_per",
-                   "nominal_speed_ratio", "reject_falls", "clearance_margin", "plants", "out")
+                   "nominal_speed_ratio", "reject_falls", "clearance_margin", "plants", "plant_cost", "out")
 
 
 def parse_args(argv):
@@ -80,6 +80,9 @@ def parse_args(argv):
     ap.add_argument("--plants", nargs="+", default=None, metavar="NAME", help="robust learning: every rollout on "
                     "each of these plants (shipped names or plant .toml files), its cost the mean; the learner keeps "
                     "the nominal model (docs/transfer.md; default: the model itself)")
+    ap.add_argument("--plant-cost", default=None, choices=("mean", "worst"), help="with --plants: a candidate "
+                    "scores the plants' mean cost (default) or its worst cost relative to the baseline's on the same "
+                    "plant (docs/transfer.md)")
     ap.add_argument("--out", default=None, help="run directory (default runs/learn-<scenario>-<algorithm>-<seed>)")
     ap.add_argument("--resume", default=None, help="continue the run in this directory from its checkpoint")
     ap.add_argument("--evaluate", default=None, metavar="RUN_DIR", help="evaluate a finished run's learned "
@@ -132,7 +135,8 @@ def _learn_options(args) -> dict:
                 energy_per=args.energy_per, nominal_speed_ratio=_ratio(args.nominal_speed_ratio),
                 convergence_window=args.convergence_window,
                 reject_falls={"auto": None, "yes": True, "no": False}[args.reject_falls],
-                clearance_margin=args.clearance_margin, plants=args.plants)
+                clearance_margin=args.clearance_margin, plants=args.plants,
+                **({"plant_cost": args.plant_cost} if args.plant_cost else {}))
 
 
 def _repeat(args, progress: bool, argv) -> int:

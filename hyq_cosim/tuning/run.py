@@ -37,6 +37,7 @@ from hyq_cosim.tuning.runner import RolloutRunner, check_workers, local_workers
 log = logging.getLogger(__name__)
 
 ALGORITHMS = ("pi2", "pi2-cma", "cma-es")
+PLANT_COSTS = ("mean", "worst")
 # terrain seeds: seed * 1000003 + index; the index ranges keep exploration, validation and held-out apart
 EXPLORATION_UPDATE_SEEDS, VALIDATION_SEEDS, HELDOUT_SEEDS = 500_000, 900_000, 950_000
 CHECKPOINT = "checkpoint.json"
@@ -90,6 +91,9 @@ class LearnConfig:
     # robust learning (docs/transfer.md): every rollout on each of these plants (their definitions:
     # plant_rollouts.plant_definition), its cost the mean; () learns on the model itself, as before
     plants: tuple[dict, ...] = ()
+    # what a candidate on a plant set scores: "mean" (the plants' mean cost) or "worst" (the highest of its
+    # plants' costs, each over the baseline's cost on that plant, times the baseline's mean: docs/transfer.md)
+    plant_cost: str = "mean"
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -146,6 +150,10 @@ class LearnConfig:
             raise ValueError(f"plants = {self.plants!r}: need a sequence of plant definitions (dicts; learn() "
                              "takes names and files)")
         object.__setattr__(self, "plants", tuple(self.plants))
+        if self.plant_cost not in PLANT_COSTS:
+            raise ValueError(f"plant_cost = {self.plant_cost!r}: use one of {', '.join(PLANT_COSTS)}")
+        if self.plant_cost != "mean" and not self.plants:
+            raise ValueError(f"plant_cost = {self.plant_cost!r} scores a set of plants: give plants too")
         if self.algorithm == "cma-es" and self.elite_handling not in ("auto", "best-ever"):
             raise ValueError(f"elite_handling = {self.elite_handling!r}: CMA-ES keeps no elites (every generation "
                              "is ranked afresh); use auto")
@@ -293,7 +301,19 @@ class LearningRun:
 
     def _score(self, result: dict) -> float:
         c = result["cost"]
+        if self.config.plant_cost == "worst" and result.get("plants"):
+            c = self._worst_plant_cost(result["plants"])
         return c if math.isfinite(c) else self.fail_penalty
+
+    def _worst_plant_cost(self, plants: list[dict]) -> float:
+        """max over the plants of cost / the baseline's cost there, times the baseline's mean cost (so the
+        baseline scores its mean, and the early abort and the 1e-2 test keep their scale); NaN when a plant
+        has no finite cost. The baseline's costs: the update-0 policy's per plant (its own while it runs)."""
+        reference = self.history[0]["plant_policy_costs"] if self.history else {p["plant"]: p["cost"] for p in plants}
+        if any(p["plant"] not in reference or not math.isfinite(p["cost"]) for p in plants):
+            return math.nan
+        level = float(np.mean([reference[p["plant"]] for p in plants]))
+        return level * max(p["cost"] / reference[p["plant"]] for p in plants)
 
     # --- the loop
     def _log(self, record: dict) -> None:
@@ -727,7 +747,7 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
           validation_terrains: int | None = None, heldout_terrains: int = 5, overlap: bool = True,
           energy: str = "mechanical", energy_weight: float | None = None, energy_per: str = "desired",
           nominal_speed_ratio: tuple[float, float] | None = (1.0, 1.2), convergence_window: int | None = None,
-          reject_falls: bool | None = None, clearance_margin: float | None = None, plants=None,
+          reject_falls: bool | None = None, clearance_margin: float | None = None, plants=None, plant_cost="mean",
           out: str | Path | None = None, progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
     """Learn gait parameters, swing impedance and trunk gains on a scenario; see the module docstring.
 
@@ -751,7 +771,9 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     ground True and ``DEFAULT_CLEARANCE_MARGIN``, on flat ground off; docs/learning.md).
     ``plants``: robust learning (names, plant files or dicts; docs/transfer.md): every rollout runs on each
     plant, on the same terrain, and scores the mean cost; the learner and the controller keep the nominal
-    model. None (default): the model itself, today's learning bit for bit.
+    model. None (default): the model itself, today's learning bit for bit. ``plant_cost``: a candidate's
+    score on the plants, ``"mean"`` (default) or ``"worst"`` (its worst cost relative to the baseline's on
+    the same plant; docs/transfer.md compares them).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
@@ -759,7 +781,7 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
                          energy=energy, energy_weight=energy_weight, energy_per=energy_per,
                          nominal_speed_ratio=nominal_speed_ratio, convergence_window=convergence_window,
                          reject_falls=reject_falls, clearance_margin=clearance_margin,
-                         plants=_plant_definitions(plants))
+                         plants=_plant_definitions(plants), plant_cost=plant_cost)
     refuse_in_worker_bootstrap("hyq_cosim.learn")
     check_workers(workers)
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
