@@ -234,6 +234,29 @@ def test_a_policy_without_a_nominal_gain_keeps_nothing_and_the_worst_plant_is_th
     assert data["worst_plant"] == "payload-5kg"
 
 
+def cheap_fall_rollout(scenario, params, seed, policy_cost, metrics=(), plant=None):
+    """The analytic rollout with the policy's CoT halved on payload-5kg, where it still falls on the first
+    terrain: the fallen plant shows the highest gain (a fall after the acceleration phase has a CoT)."""
+    r = analytic_rollout(scenario, params, seed, policy_cost, metrics, plant)
+    if plant is not None and plant.name == "payload-5kg" and \
+            Params(np.asarray(params)).step_frequency != Params(scenario.baseline).step_frequency:
+        r = {**r, "cot_mech": r["cot_mech"] * 0.5 / 1.25, "cost": r["cost"] * 0.5 / 1.25}
+    return r
+
+
+def test_a_plant_the_policy_falls_on_is_the_worst_plant_whatever_its_gain(tmp_path, policy_file):
+    """A fall is worse than any gain: ``worst_plant`` is a plant the policy fell on, even when that plant's
+    mean CoT (over runs cut short by the fall) shows the best gain. Catches the worst plant chosen by gain
+    alone, which named nominal here (the robust flat-0.5 learning without ground-soft fell there once and
+    its report named sensor-noise, +16 %, the worst plant)."""
+    _analytic_transfer(policy_file, tmp_path / "t", rollout=cheap_fall_rollout)
+    data = json.loads((tmp_path / "t" / "transfer.json").read_text())
+    nominal, payload = data["plants"]["nominal"], data["plants"]["payload-5kg"]
+    assert payload["failures"] == 1 and nominal["failures"] == 0
+    assert payload["gain"] > nominal["gain"] > 0
+    assert data["worst_plant"] == "payload-5kg"
+
+
 def test_on_flat_ground_a_plant_that_draws_from_the_seed_runs_on_every_terrain_seed(tmp_path):
     """flat-0.5 on nominal and floor-1cm with 3 terrains: nominal (nothing drawn) runs once per policy on
     the scenario's own seed (exact), floor-1cm (random plates from the run's seed) on the 3 transfer seeds,

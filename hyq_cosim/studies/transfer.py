@@ -274,9 +274,10 @@ def _report_data(scen, labelled, sweep, seeds, seeds_of, done, source, wall, com
     data = {"scenario": scen.name, "duration_s": scen.duration, "terrain_seeds": seeds,
             "terrains": len(seeds), "stochastic_ground": bool(scen.model.terrain.stochastic), **source, "plants": plants,
             "gain_reference": "nominal" if reference is not None else None,
-            # the lowest gain (a plant without one, e.g. a fall in the acceleration phase, counts as the worst):
-            # the lowest gain kept when nominal has a positive gain, and still defined when it has none
-            "worst_plant": min(plants, key=lambda k: _or(plants[k]["gain"], -math.inf)),
+            # a plant the policy fell on, else the lowest gain (a plant without one counts as the worst): the
+            # lowest gain kept when nominal has a positive gain, still defined when it has none; a fall first,
+            # since a run cut short by a fall can still show a CoT, and a good one
+            "worst_plant": min(plants, key=lambda k: (plants[k]["failures"] == 0, _or(plants[k]["gain"], -math.inf))),
             "total_failures": sum(p["failures"] for p in plants.values()),
             "command": command, "wall_s": wall, "rollouts": len(done), "rollouts_resumed": resumed}
     if sweep:
