@@ -121,3 +121,15 @@ def test_a_worst_plant_score_without_plants_is_refused_before_any_rollout(tmp_pa
         learn("flat-0.5", workers=1, out=tmp_path / "s", progress=False, rollout=tradeoff_rollout,
               plants=["nominal"], plant_cost="max")
     assert not (tmp_path / "r").exists() and not (tmp_path / "s").exists()
+
+
+def test_the_learn_command_takes_plant_cost_and_refuses_it_without_plants(tmp_path, capsys):
+    """``--plant-cost worst`` reaches learn(); without ``--plants`` it is refused (exit 2) naming the fix,
+    before any rollout or run directory."""
+    from hyq_cosim.commands.learn import main as learn_main, parse_args
+    assert parse_args(["--plants", "nominal", "payload-5kg", "--plant-cost", "worst"]).plant_cost == "worst"
+    assert learn_main(["--plant-cost", "worst", "--out", str(tmp_path / "x"), "--quiet"]) == 2
+    assert "give plants too" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    assert learn_main(["--resume", str(tmp_path), "--plant-cost", "worst"]) == 2
+    assert "--plant-cost" in capsys.readouterr().err
