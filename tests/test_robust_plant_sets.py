@@ -1,9 +1,10 @@
 """Robust learning's use of a plant set (issue 22, item 4): each plant's rollout measured against the
-policy's cost on that same plant, and each plant's cost terms kept in rollouts.jsonl.
+policy's cost on that same plant, each plant's cost terms kept in rollouts.jsonl, and the worst-plant
+score (``plant_cost="worst"``) against the mean.
 
-The rollout here is analytic (a quadratic bowl in the step frequency, scaled by a per-plant cost level,
-with the seed's early abort at 150 % of the policy cost it is given), so the tests check the learner's
-logic, in seconds, without the co-simulation."""
+The rollouts here are analytic (quadratic bowls in the step frequency, per plant, the first with the
+seed's early abort at 150 % of the policy cost it is given), so the tests check the learner's logic, in
+seconds, without the co-simulation."""
 import math
 
 import numpy as np
