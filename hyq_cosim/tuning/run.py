@@ -37,6 +37,7 @@ from hyq_cosim.tuning.runner import RolloutRunner, check_workers, local_workers
 log = logging.getLogger(__name__)
 
 ALGORITHMS = ("pi2", "pi2-cma", "cma-es")
+PLANT_COSTS = ("mean", "worst")
 # terrain seeds: seed * 1000003 + index; the index ranges keep exploration, validation and held-out apart
 EXPLORATION_UPDATE_SEEDS, VALIDATION_SEEDS, HELDOUT_SEEDS = 500_000, 900_000, 950_000
 CHECKPOINT = "checkpoint.json"
@@ -90,6 +91,9 @@ class LearnConfig:
     # robust learning (docs/transfer.md): every rollout on each of these plants (their definitions:
     # plant_rollouts.plant_definition), its cost the mean; () learns on the model itself, as before
     plants: tuple[dict, ...] = ()
+    # what a candidate on a plant set scores: "mean" (the plants' mean cost) or "worst" (the highest of its
+    # plants' costs, each over the baseline's cost on that plant, times the baseline's mean: docs/transfer.md)
+    plant_cost: str = "mean"
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -146,6 +150,10 @@ class LearnConfig:
             raise ValueError(f"plants = {self.plants!r}: need a sequence of plant definitions (dicts; learn() "
                              "takes names and files)")
         object.__setattr__(self, "plants", tuple(self.plants))
+        if self.plant_cost not in PLANT_COSTS:
+            raise ValueError(f"plant_cost = {self.plant_cost!r}: use one of {', '.join(PLANT_COSTS)}")
+        if self.plant_cost != "mean" and not self.plants:
+            raise ValueError(f"plant_cost = {self.plant_cost!r} scores a set of plants: give plants too")
         if self.algorithm == "cma-es" and self.elite_handling not in ("auto", "best-ever"):
             raise ValueError(f"elite_handling = {self.elite_handling!r}: CMA-ES keeps no elites (every generation "
                              "is ranked afresh); use auto")
@@ -216,6 +224,16 @@ def _optimiser(config: LearnConfig, x0, free, lo, hi):
                window=config.convergence_window, adapt_covariance=config.algorithm == "pi2-cma", elite_handling=config.elite_handling)
 
 
+def _plant_policy_costs(results: list[dict]) -> dict:
+    """The policy's cost on each plant, the mean over its validation terrains (a plant whose rollout gave
+    no finite cost is left out: no early abort on it)."""
+    costs: dict[str, list[float]] = {}
+    for r in results:
+        for p in r.get("plants", ()):
+            costs.setdefault(p["plant"], []).append(p["cost"])
+    return {name: float(np.mean(c)) for name, c in costs.items() if all(math.isfinite(x) for x in c)}
+
+
 def _finite_or_none(x: float):
     return float(x) if math.isfinite(x) else None
 
@@ -283,7 +301,19 @@ class LearningRun:
 
     def _score(self, result: dict) -> float:
         c = result["cost"]
+        if self.config.plant_cost == "worst" and result.get("plants"):
+            c = self._worst_plant_cost(result["plants"])
         return c if math.isfinite(c) else self.fail_penalty
+
+    def _worst_plant_cost(self, plants: list[dict]) -> float:
+        """max over the plants of cost / the baseline's cost there, times the baseline's mean cost (so the
+        baseline scores its mean, and the early abort and the 1e-2 test keep their scale); NaN when a plant
+        has no finite cost. The baseline's costs: the update-0 policy's per plant (its own while it runs)."""
+        reference = self.history[0]["plant_policy_costs"] if self.history else {p["plant"]: p["cost"] for p in plants}
+        if any(p["plant"] not in reference or not math.isfinite(p["cost"]) for p in plants):
+            return math.nan
+        level = float(np.mean([reference[p["plant"]] for p in plants]))
+        return level * max(p["cost"] / reference[p["plant"]] for p in plants)
 
     # --- the loop
     def _log(self, record: dict) -> None:
@@ -318,6 +348,8 @@ class LearningRun:
         cot = float(np.mean([r["cot_mech"] for r in results]))
         entry = {"update": update, "policy_cost": cost, "mean": mean.tolist(), "free_mean": self.opt.mean.tolist(),
                  "validation_falls": falls}
+        if self.config.plants:
+            entry["plant_policy_costs"] = _plant_policy_costs(results)
         if self.config.reject_falls and falls and update > 0:
             # the update is rejected: the policy in force (next exploration's centre, early-abort threshold,
             # learning curve, final policy) stays the last accepted one
@@ -339,7 +371,17 @@ class LearningRun:
         """The history entry of the policy in force: the last update not rejected for a fall."""
         return next(e for e in reversed(self.history) if not e.get("rejected"))
 
-    def _exploration_jobs(self, batch, abort_cost: float, first: int) -> list[tuple]:
+    def abort_reference(self):
+        """What an exploration rollout's early abort compares with: the policy's cost, and on a plant set
+        the policy's cost on each plant (plant_rollouts.OnPlantSet; the mean would abort the dearer plants
+        at a fraction of the seed's 150 %)."""
+        if self.config.plants and self.history:
+            per_plant = self.accepted_policy().get("plant_policy_costs")
+            if per_plant:
+                return dict(per_plant)
+        return self.policy_cost
+
+    def _exploration_jobs(self, batch, abort_cost, first: int) -> list[tuple]:
         return [(self.scenario, self.full(x), seed, abort_cost)
                 for x, seed in zip(batch, self.exploration_seeds(batch, first))]
 
@@ -387,7 +429,7 @@ class LearningRun:
             while not self.done(self.wall_before + time.time() - wall0):
                 update = len(self.history)
                 batch = self.opt.ask()
-                results = runner.run(self._exploration_jobs(batch, self.policy_cost, self.rollouts))
+                results = runner.run(self._exploration_jobs(batch, self.abort_reference(), self.rollouts))
                 self.opt.tell(batch, self._record_exploration(update, batch, results))
                 res = self._record_policy(update, runner.run(self._policy_jobs()))
                 tick(res)
@@ -403,7 +445,7 @@ class LearningRun:
                            or (self.config.max_time and wall >= self.config.max_time))
             batch = self.opt.ask() if explore else ()
             # the policy's rollouts come first in the run's numbering, then the exploration's
-            explore_jobs = self._exploration_jobs(batch, self.policy_cost, self.rollouts + len(policy)) if explore else []
+            explore_jobs = self._exploration_jobs(batch, self.abort_reference(), self.rollouts + len(policy)) if explore else []
             results = runner.run(policy + explore_jobs)
             res = self._record_policy(update, results[:len(policy)])
             if explore and not self.opt.converged:
@@ -705,7 +747,7 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
           validation_terrains: int | None = None, heldout_terrains: int = 5, overlap: bool = True,
           energy: str = "mechanical", energy_weight: float | None = None, energy_per: str = "desired",
           nominal_speed_ratio: tuple[float, float] | None = (1.0, 1.2), convergence_window: int | None = None,
-          reject_falls: bool | None = None, clearance_margin: float | None = None, plants=None,
+          reject_falls: bool | None = None, clearance_margin: float | None = None, plants=None, plant_cost="mean",
           out: str | Path | None = None, progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
     """Learn gait parameters, swing impedance and trunk gains on a scenario; see the module docstring.
 
@@ -729,7 +771,9 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     ground True and ``DEFAULT_CLEARANCE_MARGIN``, on flat ground off; docs/learning.md).
     ``plants``: robust learning (names, plant files or dicts; docs/transfer.md): every rollout runs on each
     plant, on the same terrain, and scores the mean cost; the learner and the controller keep the nominal
-    model. None (default): the model itself, today's learning bit for bit.
+    model. None (default): the model itself, today's learning bit for bit. ``plant_cost``: a candidate's
+    score on the plants, ``"mean"`` (default) or ``"worst"`` (its worst cost relative to the baseline's on
+    the same plant; docs/transfer.md compares them).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
@@ -737,7 +781,7 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
                          energy=energy, energy_weight=energy_weight, energy_per=energy_per,
                          nominal_speed_ratio=nominal_speed_ratio, convergence_window=convergence_window,
                          reject_falls=reject_falls, clearance_margin=clearance_margin,
-                         plants=_plant_definitions(plants))
+                         plants=_plant_definitions(plants), plant_cost=plant_cost)
     refuse_in_worker_bootstrap("hyq_cosim.learn")
     check_workers(workers)
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
