@@ -91,10 +91,12 @@ def test_each_study_module_imports_alone_in_a_fresh_interpreter(module):
     assert done.returncode == 0, done.stderr
 
 
-def test_importing_the_package_does_not_load_matplotlib():
-    """``import hyq_cosim`` (every command's and every pool worker's start) leaves matplotlib unloaded: it
-    costs ~0.3-0.5 s per interpreter and only the figure writers need it. Catches a module-level figure
-    import creeping back into a module the package imports (trials.trial had one)."""
-    code = "import sys, hyq_cosim; print(sorted(m for m in sys.modules if m.split('.')[0] == 'matplotlib'))"
+@pytest.mark.parametrize("heavy", ["matplotlib", "rerun"])
+def test_importing_the_package_does_not_load_matplotlib(heavy):
+    """``import hyq_cosim`` (every command's and every pool worker's start) leaves matplotlib and rerun
+    unloaded: each costs ~0.3-0.9 s per interpreter and only the figure and recording writers need them
+    (rerun is an optional extra). Catches a module-level figure or recording import creeping back into a
+    module the package imports (trials.trial had one)."""
+    code = f"import sys, hyq_cosim; print(sorted(m for m in sys.modules if m.split('.')[0] == {heavy!r}))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]", out

@@ -22,6 +22,7 @@ from hyq_cosim.commands._common import (EXIT_FAILED, EXIT_OK, announce_native_bu
                                         setup_logging, sigterm_as_interrupt)
 from hyq_cosim.cosim.run import check_covers_discard
 from hyq_cosim.cosim.scenario import read_toml
+from hyq_cosim.figures.rrd import ViewerExtraMissing, require_rerun
 from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.multibody.gaits import GAITS
 from hyq_cosim.multibody.terrain import TERRAIN_KINDS
@@ -72,6 +73,8 @@ def parse_args(argv):
                     help=f"test gaits: multibody step [s] (default {ModelConfig().step_size:g})")
     ap.add_argument("--config", default=None, help="test gaits: TOML file with a [model] table")
     ap.add_argument("--no-animation", action="store_true", help="skip animation.gif")
+    ap.add_argument("--rerun", action="store_true", help="also write run.rrd, a Rerun recording (open it with "
+                    "rerun run.rrd; needs the viewer extra: pip install '.[viewer]'; docs/viewer.md)")
     ap.add_argument("--out", default=None, help="directory for summary.json and figures")
     ap.add_argument("--verbose", action="store_true", help="log what runs")
     return ap.parse_args(argv)
@@ -101,12 +104,16 @@ def _main_scenario(args) -> int:
         if args.plant is not None:
             from hyq_cosim.plants import load_plant
             load_plant(args.plant)          # a bad plant is refused before the run directory is made
+        if args.rerun:
+            if not args.out:
+                raise ValueError("--rerun writes run.rrd into the run directory: give --out DIR")
+            require_rerun()
         if args.out:
             claim_run_dir(args.out, "simulate")
         scen = prepare(args.scenario or "flat-0.5", params=args.params, actuators=args.actuators,
                        duration=args.duration, seed=args.seed, plant=args.plant)
         check_covers_discard(scen)
-    except (ValueError, DescriptionError) as exc:
+    except (ValueError, DescriptionError, ViewerExtraMissing) as exc:
         return error(str(exc))
     announce_native_build()
     plant = f", plant {scen.plant.name}" if scen.plant is not None else ""
@@ -115,7 +122,7 @@ def _main_scenario(args) -> int:
     result = simulate(scen)
     print(format_table(result.summary))
     if args.out:
-        paths = result.write(args.out, animation=not args.no_animation)
+        paths = result.write(args.out, animation=not args.no_animation, rerun=args.rerun)
         print(f"wrote {', '.join(p.name for p in paths)} to {args.out}")
     return EXIT_OK if result.ok else EXIT_FAILED
 
@@ -126,6 +133,8 @@ def _main_gait(args) -> int:
     try:
         if args.gait not in GAITS:
             raise ValueError(f"--gait {args.gait!r} is unknown; allowed: {', '.join(GAITS)}")
+        if args.rerun:
+            raise ValueError("--rerun records a co-simulated scenario (--scenario), not the bare-model test gaits")
         if args.plant is not None:
             raise ValueError("--plant applies to a co-simulated scenario (--scenario), not to the bare-model "
                              "test gaits")

@@ -66,9 +66,24 @@ class SimulationResult:
         out.mkdir(parents=True, exist_ok=True)
         return animation(self.recording, self.simulation, out, seconds=seconds)
 
-    def write(self, out: str | Path, figures: bool = True, animation: bool = True) -> list[Path]:
-        """``summary.json`` (strict JSON, with the resolved scenario), figures and the animation into
-        ``out``: a new directory or one a simulation wrote (never a learning's or a trial's)."""
+    def rerun(self, out: str | Path) -> Path | None:
+        """``run.rrd`` in ``out``: the run as a Rerun recording (needs the ``viewer`` extra; docs/viewer.md)."""
+        from hyq_cosim.figures.rrd import write_run_recording
+        if not self.recording.size:
+            log.warning("no run.rrd: the run ended before its first step (%s)", self.cause)
+            return None
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        return write_run_recording(self.recording, self.simulation, self.summary, out / "run.rrd")
+
+    def write(self, out: str | Path, figures: bool = True, animation: bool = True, rerun: bool = False) -> list[Path]:
+        """``summary.json`` (strict JSON, with the resolved scenario), figures, the animation and, with
+        ``rerun``, the Rerun recording ``run.rrd`` into ``out``: a new directory or one a simulation wrote
+        (never a learning's or a trial's). Without the ``viewer`` extra ``rerun=True`` raises
+        :class:`~hyq_cosim.figures.rrd.ViewerExtraMissing` before anything is written."""
+        if rerun:
+            from hyq_cosim.figures.rrd import require_rerun
+            require_rerun()
         out = claim_run_dir(out, "simulate")
         summary = {**self.summary, "scenario_config": scenario_dict(self.scenario)}
         write_json(out / "summary.json", summary)
@@ -78,6 +93,9 @@ class SimulationResult:
         if animation:
             gif = self.animation(out)
             paths += [gif] if gif else []
+        if rerun:
+            rrd = self.rerun(out)
+            paths += [rrd] if rrd else []
         return paths
 
 
