@@ -23,6 +23,7 @@ from controllers.rcf import GROUPS, SEED_GROUPS
 from hyq_cosim.commands._common import (EXIT_FAILED, EXIT_OK, announce_native_build, error,
                                         setup_logging, sigterm_as_interrupt)
 from hyq_cosim.cosim.scenario import load_scenario
+from hyq_cosim.figures.rrd import ViewerExtraMissing, require_rerun
 from hyq_cosim.processes import WorkerStartError
 from hyq_cosim.rundir import RunWriteError, dumps
 from hyq_cosim.tuning import run as tuning
@@ -91,6 +92,9 @@ def parse_args(argv):
     ap.add_argument("--repeat", type=int, default=None, metavar="K", help="learn K times, learning seeds "
                     "--seed ... --seed+K-1, into --out/seed-N, each final policy also on --terrains further "
                     "terrains (stochastic); writes repeats.json: median, quartiles, worst gain, falls")
+    ap.add_argument("--rerun", action="store_true", help="also write learning.rrd, a Rerun recording of the "
+                    "learning curve and every rollout (open it with rerun learning.rrd; needs the viewer extra: "
+                    "pip install '.[viewer]'; docs/viewer.md)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--verbose", action="store_true", help="log every update")
     return ap.parse_args(argv)
@@ -156,6 +160,11 @@ def main(argv=None) -> int:
     run_dir = args.resume or args.out or "the run directory"
     with sigterm_as_interrupt():
         try:
+            if args.rerun:
+                if args.evaluate or args.repeat is not None:
+                    raise ValueError("--rerun records a learning run (a new one or --resume), not --evaluate or "
+                                     "--repeat; drop --rerun, or open a run's learning with rerun after learning it")
+                require_rerun()         # before any work: a missing viewer extra is refused at once
             if args.evaluate:
                 if args.resume:
                     raise ValueError("--evaluate and --resume: give one (evaluate a finished run, or finish it first)")
@@ -182,7 +191,7 @@ def main(argv=None) -> int:
                 run_dir = out
                 result = tuning.learn(args.scenario, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                                       out=out, progress=progress, rollout=evaluate_rollout, **_learn_options(args))
-        except ValueError as exc:
+        except (ValueError, ViewerExtraMissing) as exc:
             return error(str(exc))
         except (WorkerStartError, RunWriteError) as exc:
             print(f"error: {exc}", file=sys.stderr)
@@ -201,6 +210,9 @@ def main(argv=None) -> int:
     if result.summary.get("status") == "failed":
         print(f"error: {result.summary['cause']}; run directory: {os.fspath(result.out)}", file=sys.stderr)
         return EXIT_FAILED
+    if args.rerun:
+        print(f"written: {os.fspath(result.rerun())} (open it with: rerun {os.fspath(result.out)}/learning.rrd)",
+              file=sys.stderr)
     print(_next_steps(result.out), file=sys.stderr)
     return EXIT_OK
 

@@ -196,3 +196,64 @@ def write_run_recording(rec, sim, summary: dict, path: Path) -> Path:
         stream.log("/metrics", rr.TextDocument(metrics_markdown(summary), media_type=rr.MediaType.MARKDOWN),
                    static=True)
     return path
+
+
+def learning_blueprint():
+    """The learning curve above the rollouts' cost terms and the policy's learning variables."""
+    import rerun.blueprint as rrb
+    return rrb.Blueprint(
+        rrb.Vertical(rrb.TimeSeriesView(name="learning curve", origin="/learning/curve"),
+                     rrb.Horizontal(rrb.TimeSeriesView(name="rollout cost terms", origin="/learning/rollouts/terms"),
+                                    rrb.TimeSeriesView(name="policy: learning variables", origin="/learning/policy"))),
+        collapse_panels=False)
+
+
+def write_learning_recording(run_dir: str | Path, path: Path | None = None) -> Path:
+    """``learning.rrd`` of a learning run directory: the learning curve (per update), every rollout's cost,
+    cost terms and learning variables (timelines ``update`` and ``rollout``), the policy's learned variables
+    over the updates and the summary as text, read from the run's own ``rollouts.jsonl``,
+    ``checkpoint.json`` and ``summary.json``."""
+    import json
+
+    from controllers.rcf import LEARNING_VARIABLES
+
+    from hyq_cosim.rundir import read_jsonl
+    rr = require_rerun()
+    run_dir = Path(run_dir)
+    path = run_dir / "learning.rrd" if path is None else Path(path)
+    rollouts = read_jsonl(run_dir / "rollouts.jsonl")
+    history = json.loads((run_dir / "checkpoint.json").read_text())["history"]
+    summary_file = run_dir / "summary.json"
+    summary = json.loads(summary_file.read_text()) if summary_file.is_file() else {}
+    groups = set(summary.get("groups") or json.loads((run_dir / "config.json").read_text())["config"]["groups"])
+    learned = [(i, v.name) for i, v in enumerate(LEARNING_VARIABLES) if v.group in groups]
+
+    def number(x):
+        return math.nan if x is None else float(x)
+
+    with rr.RecordingStream("hyq_cosim", recording_id=f"learning-{run_dir.name}") as stream:
+        stream.save(path, default_blueprint=learning_blueprint())
+        update = rr.TimeColumn("update", sequence=[e["update"] for e in history])
+        for key in ("policy_cost", "best_cost", "cot_mech"):
+            stream.send_columns(f"/learning/curve/{key}", [update],
+                                rr.Scalars.columns(scalars=[number(e.get(key)) for e in history]))
+        means = np.array([e["mean"] for e in history], float)
+        for i, name in learned:
+            stream.send_columns(f"/learning/policy/{name}", [update], rr.Scalars.columns(scalars=means[:, i]))
+        for kind in sorted({r["kind"] for r in rollouts}):
+            rows = [r for r in rollouts if r["kind"] == kind]
+            indexes = [rr.TimeColumn("update", sequence=[r["update"] for r in rows]),
+                       rr.TimeColumn("rollout", sequence=[r["rollout"] for r in rows])]
+            stream.send_columns(f"/learning/rollouts/cost/{kind}", indexes,
+                                rr.Scalars.columns(scalars=[number(r["cost"]) for r in rows]))
+            terms = sorted({t for r in rows for t in r.get("terms", {}) if t not in ("samples", "total")})
+            for term in terms:
+                stream.send_columns(f"/learning/rollouts/terms/{term}/{kind}", indexes, rr.Scalars.columns(
+                    scalars=[number(r.get("terms", {}).get(term)) for r in rows]))
+            for _, name in learned:
+                stream.send_columns(f"/learning/rollouts/params/{name}/{kind}", indexes, rr.Scalars.columns(
+                    scalars=[number(r["params"][name]) for r in rows]))
+        if summary:
+            stream.log("/learning/summary", rr.TextDocument(metrics_markdown(summary),
+                                                            media_type=rr.MediaType.MARKDOWN), static=True)
+    return path

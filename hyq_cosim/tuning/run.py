@@ -186,6 +186,12 @@ class LearnResult:
     def converged(self) -> bool:
         return bool(self.summary["converged"])
 
+    def rerun(self) -> Path:
+        """``learning.rrd`` in the run directory: the learning curve and every rollout as a Rerun recording
+        (needs the ``viewer`` extra; docs/viewer.md)."""
+        from hyq_cosim.figures.rrd import write_learning_recording
+        return write_learning_recording(self.out)
+
 
 def sigma_for(var) -> float:
     return DEFAULT_SIGMA.get(var.name, DEFAULT_SIGMA.get(var.group))
