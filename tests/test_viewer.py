@@ -1,0 +1,207 @@
+"""Rerun recordings (issue 26): ``run.rrd`` of a run, ``learning.rrd`` of a learning, read back through
+Rerun's own dataframe API (``RrdReader(...).stream().collect().reader(index=...)``, a DataFusion frame) and
+compared with the run's arrays; and the clear error when the optional viewer extra is missing."""
+import importlib.util
+import json
+import sys
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import hyq_cosim
+from hyq_cosim.commands.learn import main as learn_main
+from hyq_cosim.commands.simulate import main as simulate_main
+from hyq_cosim.figures.rrd import (FORCE_ARROW_SCALE, JOINT_SIGNALS, WORLD_FRAME, ViewerExtraMissing,
+                                   joint_entity_names, require_rerun, revolute_quaternions_xyzw, terrain_mesh)
+from hyq_cosim.robot.description import HYQ_URDF
+from hyq_cosim.robot.spec import LEG_NAMES
+
+needs_rerun = pytest.mark.skipif(
+    importlib.util.find_spec("rerun") is None or importlib.util.find_spec("datafusion") is None,
+    reason="rerun-sdk (the viewer extra) or datafusion (Rerun's dataframe reader) is not installed: "
+           "pip install -c constraints.txt '.[test,viewer]'")
+LEGS = [leg.lower() for leg in LEG_NAMES]
+
+
+def read(path, index, contents=None):
+    """The recording as one Arrow table on ``index`` (None: its static data)."""
+    from rerun.chunk import RrdReader
+    return RrdReader(path).stream().collect().reader(index=index, contents=contents).to_arrow_table()
+
+
+def column(table, name) -> np.ndarray:
+    """A component column as an array: one row per index value, each row's batch stacked."""
+    return np.array([np.asarray(batch, float) for batch in table.column(name).to_pylist()])
+
+
+@pytest.fixture(scope="module")
+def cobblestone_run(tmp_path_factory):
+    result = hyq_cosim.simulate("cobblestones-0.5", duration=0.8)
+    out = tmp_path_factory.mktemp("viewer") / "run"
+    paths = result.write(out, figures=False, animation=False, rerun=True) if result.recording.size else []
+    return result, out / "run.rrd", paths
+
+
+@needs_rerun
+def test_run_recording_holds_the_runs_signals_exactly(cobblestone_run):
+    """Catches a signal sent under another joint's or leg's name (a wrong joint order), a shifted or
+    decimated time column, and values rounded on the way (joint angles, torques, pressures, spool and contact
+    forces are float64 scalars in the recording: equal to the run's, not merely close)."""
+    result, path, paths = cobblestone_run
+    rec = result.recording
+    assert path in paths and path.is_file()
+    contents = [f"/signals/{entity}/**" for _, entity in JOINT_SIGNALS] + ["/signals/contact_force/**"]
+    table = read(path, "time", contents)
+    assert table.num_rows == rec.size
+    times = np.array([t.total_seconds() for t in table.column("time").to_pylist()])
+    assert np.allclose(times, rec["t"], rtol=0, atol=1e-9)
+    for key, entity in JOINT_SIGNALS:
+        for i, joint in enumerate(joint_entity_names()):
+            got = column(table, f"/signals/{entity}/{joint}:Scalars:scalars")[:, 0]
+            assert np.array_equal(got, rec[key][:, i], equal_nan=True), (entity, joint)
+    forces = rec["contact_forces"]
+    assert np.abs(forces[:, :, 2]).max() > 100           # the feet carry the robot: not a vacuous comparison
+    for k, leg in enumerate(LEGS):
+        assert np.array_equal(column(table, f"/signals/contact_force/{leg}:Scalars:scalars"), forces[:, k])
+
+
+@needs_rerun
+def test_run_recording_poses_the_urdf_robot_where_the_simulation_had_its_feet(cobblestone_run):
+    """The recorded transforms, chained from the world frame through the base pose and the URDF's joints down
+    to each foot, put the feet where the simulation's own kinematics had them (feet_world), at float32
+    precision. Catches a wrong Euler order or sign of the base angles, a quaternion stored w-first, a joint
+    angle sent to the wrong joint, a frame name that does not connect the robot to the world, and a missing
+    fixed foot joint. The arrows start at the feet and are the contact forces scaled by FORCE_ARROW_SCALE."""
+    result, path, _ = cobblestone_run
+    rec = result.recording
+    timed, static = read(path, "time", ["/transforms/**", "/world/contact_forces"]), read(path, None)
+    edges = {}                               # child frame -> (parent frame, rotations, translations)
+    for table, prefix in ((timed, "/transforms/"), (static, "/transforms/")):
+        entities = {c.split(":")[0] for c in table.column_names if c.startswith(prefix)}
+        for entity in entities:
+            child = table.column(f"{entity}:Transform3D:child_frame").to_pylist()[0][0]
+            parent = table.column(f"{entity}:Transform3D:parent_frame").to_pylist()[0][0]
+            quaternions = column(table, f"{entity}:Transform3D:quaternion")[:, 0]
+            translations = column(table, f"{entity}:Transform3D:translation")[:, 0]
+            edges[child] = (parent, Rotation.from_quat(quaternions), translations)
+    for k, leg in enumerate(LEGS):
+        frame, position = f"{leg}_foot", np.zeros((rec.size, 3))
+        while frame != WORLD_FRAME:
+            assert frame in edges, f"frame {frame} is not connected to {WORLD_FRAME}"
+            parent, rotation, translation = edges[frame]
+            position = rotation.apply(position) + translation
+            frame = parent
+        assert np.abs(position - rec["feet_world"][:, k]).max() < 2e-5, leg
+    origins = column(timed, "/world/contact_forces:Arrows3D:origins")
+    vectors = column(timed, "/world/contact_forces:Arrows3D:vectors")
+    assert np.allclose(origins, rec["feet_world"], rtol=0, atol=1e-6)
+    assert np.allclose(vectors / FORCE_ARROW_SCALE, rec["contact_forces"], rtol=1e-6, atol=1e-3)
+
+
+@needs_rerun
+def test_vectorised_joint_rotations_equal_rerun_urdf_transforms():
+    """The recording computes the revolute joints' rotations itself (rerun's per-joint call costs a third of
+    the recording); rerun.urdf's own compute_transform is the reference, over each joint's range. Catches
+    the origin's rpy composed in the wrong order or on the wrong side of the joint's own rotation."""
+    from rerun.urdf import UrdfTree
+    tree = UrdfTree.from_file_path(HYQ_URDF)
+    for joint in tree.joints():
+        if joint.joint_type != "revolute":
+            continue
+        angles = np.linspace(joint.limit_lower, joint.limit_upper, 9)
+        ours = revolute_quaternions_xyzw(joint, angles)
+        theirs = np.array([joint.compute_transform(a, clamp=False).quaternion.pa_array.to_pylist()[0]
+                           for a in angles])
+        same = np.minimum(np.abs(ours - theirs).max(axis=1), np.abs(ours + theirs).max(axis=1))   # q ~ -q
+        assert same.max() < 1e-6, joint.name
+
+
+def test_terrain_mesh_is_split_like_the_contact_kernels_height_field():
+    """Each triangle's centroid lies on the height field as the contact kernel sees it (HeightField.height_at).
+    Catches cells split along the other diagonal (the stones' sloped sides would then differ), a transposed
+    grid and heights placed on the wrong vertices."""
+    from hyq_cosim.multibody.terrain import TerrainConfig, make_terrain
+    field = make_terrain(TerrainConfig(kind="cobblestones", seed=4, x_range=(-0.5, 1.0), y_range=(-0.4, 0.4)))
+    vertices, triangles = terrain_mesh(field)
+    assert vertices.shape[0] == field.heights.size and vertices[:, 2].max() > 0.005
+    centroids = vertices[triangles].mean(axis=1)
+    expected = np.array([field.height_at(x, y) for x, y, _ in centroids])
+    assert np.allclose(centroids[:, 2], expected, rtol=0, atol=1e-12)
+
+
+@needs_rerun
+def test_run_recording_has_the_robot_terrain_metrics_and_blueprint(cobblestone_run):
+    """The static scene: the URDF's trunk box and foot spheres, the terrain mesh of the run's height field,
+    the metrics as text with the run's cost of transport, and a default blueprint in the file."""
+    from rerun.chunk import RrdReader
+    result, path, _ = cobblestone_run
+    static = read(path, None)
+    names = set(static.column_names)
+    assert "/world/robot/hyq/collision_geometries/box/trunk/collision_0:Boxes3D:half_sizes" in names
+    assert {f"/world/robot/hyq/collision_geometries/sphere/{leg}_foot/collision_0:Ellipsoids3D:half_sizes"
+            for leg in LEGS} <= names
+    vertices = column(static, "/world/terrain:Mesh3D:vertex_positions")[0]
+    assert np.allclose(vertices, terrain_mesh(result.simulation.model.terrain)[0], rtol=0, atol=1e-6)
+    text = static.column("/metrics:TextDocument:text").to_pylist()[0][0]
+    assert f"| scenario | {result.summary['scenario']} |" in text and "cot_mech" in text
+    assert RrdReader(path).blueprints(), "no default blueprint in run.rrd"
+
+
+def test_without_the_viewer_extra_rerun_is_a_clear_error_before_any_work(tmp_path, monkeypatch, capsys):
+    """rerun-sdk missing (its import fails): ``require_rerun``, ``result.write(rerun=True)``, ``simulate
+    --rerun`` and ``learn --rerun`` name the viewer extra and how to install it, and write nothing (the run
+    directory is never made). Catches a recording attempted after the run or the learning, and a bare
+    ImportError traceback."""
+    monkeypatch.setitem(sys.modules, "rerun", None)          # import rerun -> ImportError
+    with pytest.raises(ViewerExtraMissing, match=r"'viewer' extra.*pip install"):
+        require_rerun()
+    result = hyq_cosim.simulate("flat-0.5", duration=0.05)
+    with pytest.raises(ViewerExtraMissing, match="viewer"):
+        result.write(tmp_path / "lib", rerun=True)
+    assert not (tmp_path / "lib").exists()
+    assert simulate_main(["--scenario", "flat-0.5", "--rerun", "--out", str(tmp_path / "sim")]) == 2
+    err = capsys.readouterr().err
+    assert "'viewer' extra" in err and "pip install" in err and "running" not in err
+    assert not (tmp_path / "sim").exists()
+    assert learn_main(["--groups", "gait", "--rerun", "--workers", "1", "--out", str(tmp_path / "learn")]) == 2
+    assert "'viewer' extra" in capsys.readouterr().err
+    assert not (tmp_path / "learn").exists()
+
+
+@needs_rerun
+def test_learn_rerun_records_the_learning_curve_and_every_rollout(tmp_path):
+    """``learn --rerun`` on a small learning: learning.rrd holds the policy cost of every update (equal to the
+    checkpoint's history), every rollout's cost, cost terms and learned variables on the rollout timeline
+    (equal to rollouts.jsonl), and the policy's variables over updates. Catches rollouts dropped or
+    attributed to another update, terms sent under each other's names, and a curve off by one update."""
+    out = tmp_path / "learn"
+    assert learn_main(["--rollout-duration", "2.5", "--max-rollouts", "10", "--groups", "gait", "--seed", "3",
+                       "--workers", "1", "--quiet", "--rerun", "--out", str(out)]) == 0
+    path = out / "learning.rrd"
+    history = json.loads((out / "checkpoint.json").read_text())["history"]
+    rollouts = [json.loads(line) for line in (out / "rollouts.jsonl").read_text().splitlines()]
+    curve = read(path, "update", "/learning/curve/**")
+    assert curve.column("update").to_pylist() == [e["update"] for e in history]
+    assert np.array_equal(column(curve, "/learning/curve/policy_cost:Scalars:scalars")[:, 0],
+                          [e["policy_cost"] for e in history])
+    policy = read(path, "update", "/learning/policy/**")
+    assert np.array_equal(column(policy, "/learning/policy/duty_factor:Scalars:scalars")[:, 0],
+                          [e["mean"][3] for e in history])
+    assert not [c for c in policy.column_names if "swing_stiffness" in c]     # only the learned group
+    table = read(path, "rollout", "/learning/rollouts/**")
+    assert table.column("rollout").to_pylist() == [r["rollout"] for r in rollouts]
+    assert table.column("update").to_pylist() == [r["update"] for r in rollouts]
+
+    def rows_of(entity, kind):
+        """The column's values on this kind's rollouts; on the other kind's rows it must be empty."""
+        values = table.column(f"{entity}/{kind}:Scalars:scalars").to_pylist()
+        assert all(v is None for v, r in zip(values, rollouts) if r["kind"] != kind), entity
+        return [v[0] for v, r in zip(values, rollouts) if r["kind"] == kind]
+
+    for kind in ("policy", "exploration"):
+        rows = [r for r in rollouts if r["kind"] == kind]
+        assert rows_of("/learning/rollouts/cost", kind) == [r["cost"] for r in rows]
+        for term in ("r_s", "r_e", "r_tau"):
+            assert rows_of(f"/learning/rollouts/terms/{term}", kind) == [r["terms"][term] for r in rows], term
+        assert rows_of("/learning/rollouts/params/step_length", kind) == [r["params"]["step_length"] for r in rows]
