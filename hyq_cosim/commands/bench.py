@@ -354,6 +354,35 @@ def bench_learning(rollouts: int = 12, rollout_duration: float = 3.0) -> dict:
     return out
 
 
+def bench_recording(duration: float = 7.0, scenario: str = "cobblestones-0.5") -> dict:
+    """What ``run.rrd`` costs beside the run it records (issue 26: at most 20 % of a 7 s run's wall time):
+    the ``simulate()`` call, the first ``import rerun`` of the process, and the recording itself."""
+    import tempfile
+
+    from hyq_cosim.cosim.run import simulate
+    t0 = time.perf_counter()
+    result = simulate(scenario, duration=duration)
+    t1 = time.perf_counter()
+    from hyq_cosim.figures.rrd import require_rerun
+    require_rerun()                 # timed apart: the first recording of a process pays for the import
+    t2 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = result.rerun(tmp)
+        t3 = time.perf_counter()
+        size = path.stat().st_size
+    return {"scenario": scenario, "duration_s": duration, "simulate_wall_s": t1 - t0,
+            "stepping_wall_s": result.summary["wall_s"], "import_rerun_s": t2 - t1, "write_s": t3 - t2,
+            "rrd_mb": size / 1e6, "write_share": (t3 - t2) / (t1 - t0),
+            "write_and_import_share": (t3 - t1) / (t1 - t0)}
+
+
+def print_recording(r: dict) -> None:
+    print(f"run.rrd of {r['scenario']}, {r['duration_s']:g} s: simulate() {r['simulate_wall_s']:.2f} s wall "
+          f"(stepping {r['stepping_wall_s']:.2f} s); writing run.rrd {r['write_s']:.2f} s "
+          f"({100 * r['write_share']:.0f} % of the run), {r['rrd_mb']:.1f} MB; the process's first import rerun "
+          f"{r['import_rerun_s']:.2f} s more ({100 * r['write_and_import_share']:.0f} % with it)")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=None,
@@ -364,7 +393,17 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=None,
                     help="round-robin rounds of the floors, best kept (default 3; with --quick 1)")
     ap.add_argument("--json", metavar="FILE", help="write the floors, set-up and memory figures to FILE")
+    ap.add_argument("--recording", action="store_true", help="only what a Rerun recording (run.rrd) of a 7 s "
+                    "cobblestone run costs beside the run (needs the viewer extra)")
     args = ap.parse_args(argv)
+    if args.recording:
+        import importlib.util
+        if importlib.util.find_spec("rerun") is None:
+            from hyq_cosim.figures.rrd import VIEWER_EXTRA_HINT
+            ap.error(f"--recording needs the optional 'viewer' extra (rerun-sdk), which is not installed: "
+                     f"{VIEWER_EXTRA_HINT}")
+        print_recording(bench_recording())
+        return 0
     if args.duration is None:
         args.duration = 0.3 if args.quick else 3.0
     if args.rounds is None:
