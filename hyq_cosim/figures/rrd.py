@@ -118,12 +118,45 @@ def metrics_markdown(summary: dict) -> str:
     return "| metric | value |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
 
 
+ROOT_LINK = "trunk"                 # the URDF's root link: the frame the base pose moves
+
+
+def log_robot(stream, time, base_position: np.ndarray, base_euler: np.ndarray, q: np.ndarray) -> None:
+    """The robot of the project's URDF into ``stream``: its geometry and fixed joints (static), its base pose
+    (``base_position`` (n, 3), ``base_euler`` (n, 3) yaw, pitch, roll) and its 12 revolute joints (``q``
+    (n, 12), the recording's joint order) over the time column ``time``."""
+    import rerun as rr
+    from rerun.urdf import UrdfTree
+
+    n = len(q)
+    tree = UrdfTree.from_file_path(HYQ_URDF, entity_path_prefix="world/robot")
+    assert tree.root_link().name == ROOT_LINK
+    stream.send_chunks(tree.stream(include_joint_transforms=False))
+    by_name = {j.name: j for j in tree.joints()}
+    for joint in by_name.values():
+        # a line from each link's origin to every joint it carries: the URDF has collision shapes only
+        stream.log(f"/world/robot/links/{joint.name}", rr.CoordinateFrame(joint.parent_link),
+                   rr.LineStrips3D([[[0.0, 0.0, 0.0], list(joint.origin_xyz)]], radii=0.018,
+                                   colors=[90, 110, 140]), static=True)
+        if joint.joint_type == "fixed":
+            stream.log(f"/transforms/{joint.name}", joint.compute_transform(0.0), static=True)
+    stream.log("/world/robot/links/trunk", rr.CoordinateFrame(ROOT_LINK),
+               rr.Boxes3D(half_sizes=[0.5, 0.17, 0.09], colors=[70, 90, 120], fill_mode="solid"), static=True)
+    stream.send_columns("/transforms/base", [time], rr.Transform3D.columns(
+        translation=base_position, quaternion=euler_to_quaternion_xyzw(base_euler),
+        parent_frame=[WORLD_FRAME] * n, child_frame=[ROOT_LINK] * n))
+    for i, name in enumerate(load_hyq().joint_names):          # the recording's joint order
+        joint = by_name[name]
+        stream.send_columns(f"/transforms/{name}", [time], rr.Transform3D.columns(
+            translation=np.broadcast_to(np.asarray(joint.origin_xyz, np.float32), (n, 3)),
+            quaternion=revolute_quaternions_xyzw(joint, q[:, i]),
+            parent_frame=[joint.parent_link] * n, child_frame=[joint.child_link] * n))
+
+
 def write_run_recording(rec, sim, summary: dict, path: Path) -> Path:
     """``path`` (``run.rrd``): the robot from the project's URDF posed over time, the terrain, feet, contact
     forces, stance and every actuator signal of the recording ``rec`` of the simulation ``sim``."""
     rr = require_rerun()
-    from rerun.urdf import UrdfTree
-
     t = np.asarray(rec["t"], float)
     n = len(t)
     time = rr.TimeColumn("time", duration=t)
@@ -131,30 +164,8 @@ def write_run_recording(rec, sim, summary: dict, path: Path) -> Path:
     with rr.RecordingStream("hyq_cosim", recording_id=f"run-{summary.get('scenario', 'run')}") as stream:
         stream.save(path, default_blueprint=run_blueprint())
 
-        # the robot: the URDF's geometry and fixed joints (static), its base and revolute joints over time
-        tree = UrdfTree.from_file_path(HYQ_URDF, entity_path_prefix="world/robot")
-        stream.send_chunks(tree.stream(include_joint_transforms=False))
-        by_name = {j.name: j for j in tree.joints()}
-        for joint in by_name.values():
-            # a line from each link's origin to every joint it carries: the URDF has collision shapes only
-            stream.log(f"/world/robot/links/{joint.name}", rr.CoordinateFrame(joint.parent_link),
-                       rr.LineStrips3D([[[0.0, 0.0, 0.0], list(joint.origin_xyz)]], radii=0.018,
-                                       colors=[90, 110, 140]), static=True)
-            if joint.joint_type == "fixed":
-                stream.log(f"/transforms/{joint.name}", joint.compute_transform(0.0), static=True)
-        stream.log("/world/robot/links/trunk", rr.CoordinateFrame(tree.root_link().name),
-                   rr.Boxes3D(half_sizes=[0.5, 0.17, 0.09], colors=[70, 90, 120], fill_mode="solid"), static=True)
         base = np.asarray(rec["base"], float)
-        stream.send_columns("/transforms/base", [time], rr.Transform3D.columns(
-            translation=base[:, :3], quaternion=euler_to_quaternion_xyzw(base[:, 3:6]),
-            parent_frame=[WORLD_FRAME] * n, child_frame=[tree.root_link().name] * n))
-        q = np.asarray(rec["q"], float)
-        for i, name in enumerate(load_hyq().joint_names):          # the recording's joint order
-            joint = by_name[name]
-            stream.send_columns(f"/transforms/{name}", [time], rr.Transform3D.columns(
-                translation=np.broadcast_to(np.asarray(joint.origin_xyz, np.float32), (n, 3)),
-                quaternion=revolute_quaternions_xyzw(joint, q[:, i]),
-                parent_frame=[joint.parent_link] * n, child_frame=[joint.child_link] * n))
+        log_robot(stream, time, base[:, :3], base[:, 3:6], np.asarray(rec["q"], float))
 
         # the terrain, the feet (colour: green in contact), the contact forces
         vertices, triangles = terrain_mesh(sim.model.terrain)
@@ -167,7 +178,7 @@ def write_run_recording(rec, sim, summary: dict, path: Path) -> Path:
         stream.send_columns("/world/feet/actual", [time], [
             *rr.Points3D.columns(positions=feet, radii=[0.025] * len(feet)).partition([4] * n),
             *rr.Points3D.columns(colors=np.where(contact[:, None], [40, 200, 80], [220, 60, 60])).partition([4] * n)])
-        stream.log("/world/robot/feet", rr.CoordinateFrame(tree.root_link().name), static=True)
+        stream.log("/world/robot/feet", rr.CoordinateFrame(ROOT_LINK), static=True)
         stream.send_columns("/world/robot/feet/desired", [time], rr.Points3D.columns(
             positions=np.asarray(rec["feet_des"], float).reshape(-1, 3)).partition([4] * n))
         stream.send_columns("/world/robot/feet/actual", [time], rr.Points3D.columns(
