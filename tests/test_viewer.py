@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 import hyq_cosim
 from hyq_cosim.commands.learn import main as learn_main
 from hyq_cosim.commands.simulate import main as simulate_main
+from hyq_cosim.commands.trial import main as trial_main
 from hyq_cosim.figures.rrd import (FORCE_ARROW_SCALE, JOINT_SIGNALS, WORLD_FRAME, ViewerExtraMissing,
                                    joint_entity_names, require_rerun, revolute_quaternions_xyzw, terrain_mesh)
 from hyq_cosim.robot.description import HYQ_URDF
@@ -150,7 +151,7 @@ def test_run_recording_has_the_robot_terrain_metrics_and_blueprint(cobblestone_r
 
 def test_without_the_viewer_extra_rerun_is_a_clear_error_before_any_work(tmp_path, monkeypatch, capsys):
     """rerun-sdk missing (its import fails): ``require_rerun``, ``result.write(rerun=True)``, ``simulate
-    --rerun`` and ``learn --rerun`` name the viewer extra and how to install it, and write nothing (the run
+    --rerun``, ``learn --rerun`` and ``trial --rehearse --rerun`` name the viewer extra and how to install it, and write nothing (the run
     directory is never made). Catches a recording attempted after the run or the learning, and a bare
     ImportError traceback."""
     monkeypatch.setitem(sys.modules, "rerun", None)          # import rerun -> ImportError
@@ -167,6 +168,9 @@ def test_without_the_viewer_extra_rerun_is_a_clear_error_before_any_work(tmp_pat
     assert learn_main(["--groups", "gait", "--rerun", "--workers", "1", "--out", str(tmp_path / "learn")]) == 2
     assert "'viewer' extra" in capsys.readouterr().err
     assert not (tmp_path / "learn").exists()
+    assert trial_main(["--rehearse", "--rerun", "--out", str(tmp_path / "trial")]) == 2
+    assert "'viewer' extra" in capsys.readouterr().err
+    assert not (tmp_path / "trial").exists()
 
 
 @needs_rerun
@@ -205,3 +209,34 @@ def test_learn_rerun_records_the_learning_curve_and_every_rollout(tmp_path):
         for term in ("r_s", "r_e", "r_tau"):
             assert rows_of(f"/learning/rollouts/terms/{term}", kind) == [r["terms"][term] for r in rows], term
         assert rows_of("/learning/rollouts/params/step_length", kind) == [r["params"]["step_length"] for r in rows]
+
+
+@needs_rerun
+def test_rehearsal_rerun_records_the_trials_own_feedback_and_setpoints(tmp_path, capsys):
+    """``trial --rehearse --rerun``: trial.rrd holds, per controller cycle, the joint angles and torques the
+    PC received over CAN and the torque setpoints it sent, equal to the trial's telemetry.csv; the measured
+    feet are the URDF's forward kinematics of those angles and the robot is posed by them (same entity paths
+    as run.rrd). Catches a recording made from the simulation instead of the trial's feedback, setpoints and
+    feedback swapped, and a missing cycle."""
+    from hyq_cosim.figures.rrd import read_telemetry
+    from hyq_cosim.robot.description import leg_forward_kinematics, load_hyq
+    out = tmp_path / "rehearsal"
+    assert trial_main(["--rehearse", "--duration", "0.6", "--rerun", "--out", str(out)]) == 0
+    assert "trial.rrd" in capsys.readouterr().out
+    telemetry = read_telemetry(out / "telemetry.csv")
+    cycles = len(telemetry["t"])
+    assert cycles == 150                                      # 0.6 s at the 4 ms controller period
+    table = read(out / "trial.rrd", "time", ["/signals/**", "/world/robot/feet/**", "/transforms/**"])
+    assert table.num_rows == cycles
+    for prefix, entity in (("q", "joint_angle"), ("tau", "joint_torque"), ("tau_cmd", "torque_setpoint")):
+        for j, joint in enumerate(joint_entity_names()):
+            got = column(table, f"/signals/{entity}/{joint}:Scalars:scalars")[:, 0]
+            assert np.array_equal(got, telemetry[f"{prefix}{j}"]), (entity, joint)
+    assert not np.array_equal(telemetry["tau0"], telemetry["tau_cmd0"])      # two different signals
+    robot, last = load_hyq(), cycles - 1
+    q = np.array([telemetry[f"q{j}"][last] for j in range(12)])
+    feet = column(table, "/world/robot/feet/actual:Points3D:positions")[last]
+    for k, leg in enumerate(robot.legs):
+        assert np.allclose(feet[k], leg_forward_kinematics(leg, q[3 * k:3 * k + 3]), rtol=0, atol=1e-6)
+    quaternion = column(table, "/transforms/lf_kfe_joint:Transform3D:quaternion")[last, 0]
+    assert abs(2 * np.arctan2(quaternion[2], quaternion[3]) - q[2]) < 1e-5      # kfe turns about z from rpy 0

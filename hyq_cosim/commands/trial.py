@@ -18,6 +18,7 @@ from hw.realtime import Terminated, sigterm_as_exception
 
 from hyq_cosim.commands._common import EXIT_FAILED, EXIT_OK, announce_native_build, error, sigint_as_interrupt
 from hyq_cosim.commands.simulate import format_table
+from hyq_cosim.figures.rrd import ViewerExtraMissing, require_rerun
 from hyq_cosim.rundir import next_free_dir
 from hyq_cosim.trials import trial as trials
 
@@ -40,6 +41,9 @@ def main(argv=None) -> int:
     ap.add_argument("--dry-run", action="store_true", help="everything but enabling the boards")
     ap.add_argument("--out", default=None, help="a new directory (default: the first free runs/trial, runs/trial-2, "
                     "...; --compare: runs/compare)")
+    ap.add_argument("--rerun", action="store_true", help="also write trial.rrd, a Rerun recording of the trial's "
+                    "feedback and setpoints (open it with rerun DIR/trial.rrd; needs the viewer extra: "
+                    "pip install '.[viewer]'; docs/viewer.md)")
     args = ap.parse_args(argv)
     if args.compare:
         try:
@@ -49,6 +53,8 @@ def main(argv=None) -> int:
         print(f"wrote {path} and {path.with_name('table3.md')}")
         return EXIT_OK
     try:
+        if args.rerun:
+            require_rerun()         # before the boards are touched: a missing viewer extra is refused at once
         if args.rehearse == bool(args.bus_config):
             raise ValueError("give exactly one of --rehearse or --bus-config FILE")
         if not (0 < args.duration < float("inf")):
@@ -66,7 +72,7 @@ def main(argv=None) -> int:
             else:
                 result = trials.trial(args.scenario, bus_config=args.bus_config, params=args.params,
                                       duration=args.duration, out=out, dry_run=args.dry_run)
-    except ValueError as exc:
+    except (ValueError, ViewerExtraMissing) as exc:
         return error(str(exc))
     except KeyboardInterrupt:
         print("interrupted: the boards were sent HOLD and shut down", file=sys.stderr)
@@ -82,6 +88,10 @@ def main(argv=None) -> int:
     if "clock" in realtime:
         print(f"note: {realtime['clock']}")
     print(f"wrote frames.blf, telemetry.csv, summary.json and figures to {result.out}")
+    if args.rerun:
+        recording = result.rerun()
+        print(f"wrote {recording} (open it with: rerun {recording})" if recording else
+              "no trial.rrd: no control cycle ran (a dry run)")
     return EXIT_OK if result.ok else EXIT_FAILED
 
 

@@ -161,8 +161,10 @@ def write_run_recording(rec, sim, summary: dict, path: Path) -> Path:
     n = len(t)
     time = rr.TimeColumn("time", duration=t)
     joints = joint_entity_names()
-    with rr.RecordingStream("hyq_cosim", recording_id=f"run-{summary.get('scenario', 'run')}") as stream:
+    # a fresh recording id each time (two runs opened together stay apart); the name says which run
+    with rr.RecordingStream("hyq_cosim") as stream:
         stream.save(path, default_blueprint=run_blueprint())
+        stream.send_recording_name(f"run {summary.get('scenario', '')} ({path.parent.name})")
 
         base = np.asarray(rec["base"], float)
         log_robot(stream, time, base[:, :3], base[:, 3:6], np.asarray(rec["q"], float))
@@ -242,8 +244,9 @@ def write_learning_recording(run_dir: str | Path, path: Path | None = None) -> P
     def number(x):
         return math.nan if x is None else float(x)
 
-    with rr.RecordingStream("hyq_cosim", recording_id=f"learning-{run_dir.name}") as stream:
+    with rr.RecordingStream("hyq_cosim") as stream:
         stream.save(path, default_blueprint=learning_blueprint())
+        stream.send_recording_name(f"learning {summary.get('scenario', '')} ({run_dir.name})")
         update = rr.TimeColumn("update", sequence=[e["update"] for e in history])
         for key in ("policy_cost", "best_cost", "cot_mech"):
             stream.send_columns(f"/learning/curve/{key}", [update],
@@ -267,4 +270,78 @@ def write_learning_recording(run_dir: str | Path, path: Path | None = None) -> P
         if summary:
             stream.log("/learning/summary", rr.TextDocument(metrics_markdown(summary),
                                                             media_type=rr.MediaType.MARKDOWN), static=True)
+    return path
+
+
+def trial_blueprint():
+    """The robot posed by the fed-back joint angles beside the torques (fed back and commanded) and stance."""
+    import rerun.blueprint as rrb
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(rrb.Spatial3DView(name="robot (trunk fixed)", origin="/world"),
+                         rrb.TextDocumentView(name="summary", origin="/metrics"), row_shares=[4, 1]),
+            rrb.Vertical(rrb.TimeSeriesView(name="joint torques, fed back [N m]", origin="/signals/joint_torque"),
+                         rrb.TimeSeriesView(name="torque setpoints [N m]", origin="/signals/torque_setpoint"),
+                         rrb.TimeSeriesView(name="joint angles, fed back [rad]", origin="/signals/joint_angle"),
+                         rrb.TimeSeriesView(name="stance and cycle lateness", origin="/signals",
+                                            contents=["/signals/stance/**", "/signals/lateness_ms"])),
+            column_shares=[3, 2]),
+        collapse_panels=False)
+
+
+def read_telemetry(path: Path) -> dict[str, np.ndarray]:
+    """``telemetry.csv`` of a trial as columns by header name."""
+    import csv
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], np.array(rows[1:], float).reshape(-1, len(rows[0]))
+    return {name: body[:, i] for i, name in enumerate(header)}
+
+
+def write_trial_recording(trial_dir: str | Path) -> Path | None:
+    """``trial.rrd`` of a trial or rehearsal directory, from the trial's own ``telemetry.csv`` (one row per
+    controller cycle: the joint state the PC received over CAN, the torque setpoints it sent, the desired
+    feet and stance) and ``summary.json``. The same entity paths as ``run.rrd`` where the meaning is the same,
+    so a trial and its rehearsal (or a run) open side by side (``rerun a/trial.rrd b/trial.rrd``). The trunk
+    stays at the origin (no base position reaches the PC); its roll and pitch are the telemetry's (a
+    rehearsal's simulated robot; zero on hardware, whose telemetry has no such columns filled). None when the
+    trial ran no cycle (a dry run)."""
+    import json
+
+    from hyq_cosim.robot.description import leg_forward_kinematics
+    rr = require_rerun()
+    trial_dir = Path(trial_dir)
+    columns = read_telemetry(trial_dir / "telemetry.csv")
+    n = len(columns["t"])
+    if not n:
+        return None
+    summary = json.loads((trial_dir / "summary.json").read_text())
+    path = trial_dir / "trial.rrd"
+    time = rr.TimeColumn("time", duration=columns["t"])
+    q = np.stack([columns[f"q{j}"] for j in range(12)], axis=1)
+    joints = joint_entity_names()
+    robot = load_hyq()
+    with rr.RecordingStream("hyq_cosim") as stream:
+        stream.save(path, default_blueprint=trial_blueprint())
+        stream.send_recording_name(f"{summary['mode']} {summary.get('scenario', '')} ({trial_dir.name})")
+        euler = np.stack([np.zeros(n), columns["pitch"], columns["roll"]], axis=1)
+        log_robot(stream, time, np.zeros((n, 3)), euler, q)
+        stream.log("/world/robot/feet", rr.CoordinateFrame(ROOT_LINK), static=True)
+        feet_des = np.stack([columns[f"foot_des{k}"] for k in range(12)], axis=1).reshape(-1, 3)
+        stream.send_columns("/world/robot/feet/desired", [time],
+                            rr.Points3D.columns(positions=feet_des).partition([4] * n))
+        feet = np.array([[leg_forward_kinematics(leg, row[3 * k:3 * k + 3]) for k, leg in enumerate(robot.legs)]
+                         for row in q]).reshape(-1, 3)
+        stream.send_columns("/world/robot/feet/actual", [time], rr.Points3D.columns(positions=feet).partition([4] * n))
+        for prefix, entity in (("q", "joint_angle"), ("qd", "joint_velocity"), ("tau", "joint_torque"),
+                               ("tau_cmd", "torque_setpoint")):
+            for j, joint in enumerate(joints):
+                stream.send_columns(f"/signals/{entity}/{joint}", [time],
+                                    rr.Scalars.columns(scalars=columns[f"{prefix}{j}"]))
+        for k, leg in enumerate(LEG_NAMES):
+            stream.send_columns(f"/signals/stance/{leg.lower()}", [time],
+                                rr.Scalars.columns(scalars=columns[f"stance{k}"]))
+        stream.send_columns("/signals/lateness_ms", [time], rr.Scalars.columns(scalars=columns["lateness_ms"]))
+        stream.log("/metrics", rr.TextDocument(metrics_markdown(summary), media_type=rr.MediaType.MARKDOWN),
+                   static=True)
     return path

@@ -398,6 +398,12 @@ class TrialResult:
     def ok(self) -> bool:
         return self.status == "ok"
 
+    def rerun(self) -> Path | None:
+        """``trial.rrd`` in the trial's directory, from its own telemetry (needs the ``viewer`` extra;
+        docs/viewer.md); None when no cycle ran (a dry run)."""
+        from hyq_cosim.figures.rrd import write_trial_recording
+        return write_trial_recording(self.out)
+
 
 def load_bus_config(path: str | Path, controller_period: float) -> dict:
     """Four ``[[bus]]`` tables (interface, channel, bitrate), each checked against the per-window budget."""
