@@ -1,4 +1,4 @@
-"""Rerun recordings (``.rrd``) of a run and of a learning, opened with ``rerun run.rrd``.
+"""Rerun recordings (``.rrd``) of a run, a learning and a trial, opened with ``rerun run.rrd``.
 
 Needs the optional ``viewer`` extra (``pip install ".[viewer]"``, rerun-sdk); :func:`require_rerun` says so
 before any work when it is missing. Everything is sent as columns (``send_columns``): one call per signal
