@@ -92,7 +92,7 @@ def test_each_study_module_imports_alone_in_a_fresh_interpreter(module):
 
 
 @pytest.mark.parametrize("heavy", ["matplotlib", "rerun"])
-def test_importing_the_package_does_not_load_matplotlib(heavy):
+def test_importing_the_package_does_not_load_matplotlib_or_rerun(heavy):
     """``import hyq_cosim`` (every command's and every pool worker's start) leaves matplotlib and rerun
     unloaded: each costs ~0.3-0.9 s per interpreter and only the figure and recording writers need them
     (rerun is an optional extra). Catches a module-level figure or recording import creeping back into a
