@@ -240,3 +240,23 @@ def test_rehearsal_rerun_records_the_trials_own_feedback_and_setpoints(tmp_path,
         assert np.allclose(feet[k], leg_forward_kinematics(leg, q[3 * k:3 * k + 3]), rtol=0, atol=1e-6)
     quaternion = column(table, "/transforms/lf_kfe_joint:Transform3D:quaternion")[last, 0]
     assert abs(2 * np.arctan2(quaternion[2], quaternion[3]) - q[2]) < 1e-5      # kfe turns about z from rpy 0
+
+
+@needs_rerun
+def test_simulate_rerun_command_writes_run_rrd_and_refuses_what_it_cannot_record(tmp_path, capsys):
+    """``simulate --rerun --out DIR`` writes DIR/run.rrd beside the figures, one row per step of the run;
+    ``--rerun`` without ``--out``, on a bare-model test gait, and ``learn --rerun --evaluate`` are usage errors
+    (exit 2) that say why, before anything runs."""
+    out = tmp_path / "sim"
+    assert simulate_main(["--scenario", "flat-0.5", "--duration", "2.2", "--no-animation", "--rerun",
+                          "--out", str(out)]) == 0
+    assert "run.rrd" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    table = read(out / "run.rrd", "time", "/signals/joint_angle/lf_hfe")
+    assert table.num_rows == round(summary["duration_s"] / 1e-3)
+    assert simulate_main(["--scenario", "flat-0.5", "--rerun"]) == 2
+    assert "give --out DIR" in capsys.readouterr().err
+    assert simulate_main(["--gait", "stand", "--rerun", "--out", str(tmp_path / "gait")]) == 2
+    assert "not the bare-model test gaits" in capsys.readouterr().err
+    assert learn_main(["--evaluate", str(tmp_path), "--rerun"]) == 2
+    assert "not --evaluate" in capsys.readouterr().err
