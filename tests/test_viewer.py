@@ -13,16 +13,24 @@ import hyq_cosim
 from hyq_cosim.commands.learn import main as learn_main
 from hyq_cosim.commands.simulate import main as simulate_main
 from hyq_cosim.commands.trial import main as trial_main
-from hyq_cosim.figures.rrd import (FORCE_ARROW_SCALE, JOINT_SIGNALS, WORLD_FRAME, ViewerExtraMissing,
-                                   joint_entity_names, require_rerun, revolute_quaternions_xyzw, terrain_mesh)
-from hyq_cosim.robot.description import HYQ_URDF
-from hyq_cosim.robot.spec import LEG_NAMES
+from hyq_cosim.figures.rrd import (FORCE_ARROW_SCALE, WORLD_FRAME, ViewerExtraMissing, require_rerun,
+                                   revolute_quaternions_xyzw, terrain_mesh)
+from hyq_cosim.robot.description import HYQ_URDF, load_hyq
 
 needs_rerun = pytest.mark.skipif(
     importlib.util.find_spec("rerun") is None or importlib.util.find_spec("datafusion") is None,
     reason="rerun-sdk (the viewer extra) or datafusion (Rerun's dataframe reader) is not installed: "
            "pip install -c constraints.txt '.[test,viewer]'")
-LEGS = [leg.lower() for leg in LEG_NAMES]
+# The names the recording must use, written down here from docs/viewer.md and the URDF rather than taken
+# from the writer (hyq_cosim.figures.rrd), so that a wrong name or order in the writer cannot pass unseen:
+# the recording's key -> the entity under /signals the docs promise for it
+JOINT_SIGNALS = (("q", "joint_angle"), ("qd", "joint_velocity"), ("tau", "joint_torque"),
+                 ("tau_ref", "torque_setpoint"), ("p_A", "pressure_a"), ("p_B", "pressure_b"),
+                 ("xv", "spool"), ("hydraulic_power", "hydraulic_power"))
+# each 12-vector's joints, by the URDF's own joint names (lf_haa_joint -> lf_haa) in the model's order; the
+# feet test below checks that order against the simulation's feet, so the names rest on the URDF
+JOINTS = [name.removesuffix("_joint") for name in load_hyq().joint_names]
+LEGS = ["lf", "rf", "lh", "rh"]          # the order of every per-foot array (the feet test checks it too)
 
 
 def read(path, index, contents=None):
@@ -34,6 +42,31 @@ def read(path, index, contents=None):
 def column(table, name) -> np.ndarray:
     """A component column as an array: one row per index value, each row's batch stacked."""
     return np.array([np.asarray(batch, float) for batch in table.column(name).to_pylist()])
+
+
+def recorded_frame_edges(path) -> dict:
+    """The recording's transform tree, read back: child frame -> (parent frame, rotations, translations),
+    timed transforms one per row, static ones a single row."""
+    edges = {}
+    for table in (read(path, "time", ["/transforms/**"]), read(path, None)):
+        for entity in {c.split(":")[0] for c in table.column_names if c.startswith("/transforms/")}:
+            child = table.column(f"{entity}:Transform3D:child_frame").to_pylist()[0][0]
+            parent = table.column(f"{entity}:Transform3D:parent_frame").to_pylist()[0][0]
+            quaternions = column(table, f"{entity}:Transform3D:quaternion")[:, 0]
+            translations = column(table, f"{entity}:Transform3D:translation")[:, 0]
+            edges[child] = (parent, Rotation.from_quat(quaternions), translations)
+    return edges
+
+
+def origin_of(frame, ancestor, edges, rows) -> np.ndarray:
+    """(rows, 3): the origin of ``frame`` in ``ancestor``, chaining the recorded transforms up the tree."""
+    position = np.zeros((rows, 3))
+    while frame != ancestor:
+        assert frame in edges, f"frame {frame} is not connected to {ancestor}"
+        parent, rotation, translation = edges[frame]
+        position = rotation.apply(position) + translation
+        frame = parent
+    return position
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +91,7 @@ def test_run_recording_holds_the_runs_signals_exactly(cobblestone_run):
     times = np.array([t.total_seconds() for t in table.column("time").to_pylist()])
     assert np.allclose(times, rec["t"], rtol=0, atol=1e-9)
     for key, entity in JOINT_SIGNALS:
-        for i, joint in enumerate(joint_entity_names()):
+        for i, joint in enumerate(JOINTS):
             got = column(table, f"/signals/{entity}/{joint}:Scalars:scalars")[:, 0]
             assert np.array_equal(got, rec[key][:, i], equal_nan=True), (entity, joint)
     forces = rec["contact_forces"]
@@ -76,28 +109,59 @@ def test_run_recording_poses_the_urdf_robot_where_the_simulation_had_its_feet(co
     fixed foot joint. The arrows start at the feet and are the contact forces scaled by FORCE_ARROW_SCALE."""
     result, path, _ = cobblestone_run
     rec = result.recording
-    timed, static = read(path, "time", ["/transforms/**", "/world/contact_forces"]), read(path, None)
-    edges = {}                               # child frame -> (parent frame, rotations, translations)
-    for table, prefix in ((timed, "/transforms/"), (static, "/transforms/")):
-        entities = {c.split(":")[0] for c in table.column_names if c.startswith(prefix)}
-        for entity in entities:
-            child = table.column(f"{entity}:Transform3D:child_frame").to_pylist()[0][0]
-            parent = table.column(f"{entity}:Transform3D:parent_frame").to_pylist()[0][0]
-            quaternions = column(table, f"{entity}:Transform3D:quaternion")[:, 0]
-            translations = column(table, f"{entity}:Transform3D:translation")[:, 0]
-            edges[child] = (parent, Rotation.from_quat(quaternions), translations)
+    timed = read(path, "time", ["/world/contact_forces"])
+    edges = recorded_frame_edges(path)
     for k, leg in enumerate(LEGS):
-        frame, position = f"{leg}_foot", np.zeros((rec.size, 3))
-        while frame != WORLD_FRAME:
-            assert frame in edges, f"frame {frame} is not connected to {WORLD_FRAME}"
-            parent, rotation, translation = edges[frame]
-            position = rotation.apply(position) + translation
-            frame = parent
-        assert np.abs(position - rec["feet_world"][:, k]).max() < 2e-5, leg
+        assert np.abs(origin_of(f"{leg}_foot", WORLD_FRAME, edges, rec.size) - rec["feet_world"][:, k]).max() < 2e-5, leg
     origins = column(timed, "/world/contact_forces:Arrows3D:origins")
     vectors = column(timed, "/world/contact_forces:Arrows3D:vectors")
     assert np.allclose(origins, rec["feet_world"], rtol=0, atol=1e-6)
     assert np.allclose(vectors / FORCE_ARROW_SCALE, rec["contact_forces"], rtol=1e-6, atol=1e-3)
+
+
+def packed_rgba(rgb) -> int:
+    """Rerun's colour component: one 0xRRGGBBAA integer (opaque)."""
+    r, g, b = rgb
+    return (r << 24) | (g << 16) | (b << 8) | 0xFF
+
+
+@needs_rerun
+def test_run_recording_holds_the_feet_stance_contact_and_trunk_signals(cobblestone_run):
+    """The rest of run.rrd's promised contents, against the run's arrays: the feet in the world (green in
+    contact, red in the air, as the simulated contact says), the desired and the measured feet in the trunk
+    frame (the measured ones where the recorded URDF joint transforms, chained from the trunk, put the feet),
+    stance and the simulated contact, the trunk's velocity and the total hydraulic power. Catches desired and
+    measured feet swapped or logged in the world frame, feet coloured by another leg's or by the RCF's
+    contact, stance and in_contact swapped, and a total that is not the sum over the joints."""
+    result, path, _ = cobblestone_run
+    rec = result.recording
+    table = read(path, "time", ["/world/feet/actual", "/world/robot/feet/**", "/signals/stance/**",
+                                "/signals/in_contact/**", "/signals/trunk/velocity", "/signals/hydraulic_power_total"])
+    assert table.num_rows == rec.size
+    feet_world = column(table, "/world/feet/actual:Points3D:positions")
+    assert np.allclose(feet_world, rec["feet_world"], rtol=0, atol=1e-6)          # float32 positions
+    contact = rec["in_contact"] > 0.5
+    assert contact.any() and (~contact).any()          # stance and swing both happen: not a vacuous comparison
+    colours = np.array(table.column("/world/feet/actual:Points3D:colors").to_pylist(), dtype=np.int64)
+    assert np.array_equal(colours, np.where(contact, packed_rgba((40, 200, 80)), packed_rgba((220, 60, 60))))
+
+    desired = column(table, "/world/robot/feet/desired:Points3D:positions")
+    measured = column(table, "/world/robot/feet/actual:Points3D:positions")
+    assert np.abs(rec["feet_des"] - rec["feet_base"]).max() > 5e-3            # two different signals
+    assert np.allclose(desired, rec["feet_des"], rtol=0, atol=1e-6)
+    assert np.allclose(measured, rec["feet_base"], rtol=0, atol=1e-6)
+    edges = recorded_frame_edges(path)
+    for k, leg in enumerate(LEGS):
+        assert np.abs(origin_of(f"{leg}_foot", "trunk", edges, rec.size) - measured[:, k]).max() < 2e-5, leg
+
+    assert not np.array_equal(rec["stance"], rec["in_contact"])
+    for k, leg in enumerate(LEGS):
+        assert np.array_equal(column(table, f"/signals/stance/{leg}:Scalars:scalars")[:, 0], rec["stance"][:, k])
+        assert np.array_equal(column(table, f"/signals/in_contact/{leg}:Scalars:scalars")[:, 0],
+                              rec["in_contact"][:, k])
+    assert np.array_equal(column(table, "/signals/trunk/velocity:Scalars:scalars"), rec["base_velocity"])
+    total = column(table, "/signals/hydraulic_power_total:Scalars:scalars")[:, 0]
+    assert np.allclose(total, rec["hydraulic_power"].sum(axis=1), rtol=1e-12, atol=1e-9)
 
 
 @needs_rerun
@@ -213,31 +277,50 @@ def test_learn_rerun_records_the_learning_curve_and_every_rollout(tmp_path):
 
 @needs_rerun
 def test_rehearsal_rerun_records_the_trials_own_feedback_and_setpoints(tmp_path, capsys):
-    """``trial --rehearse --rerun``: trial.rrd holds, per controller cycle, the joint angles and torques the
-    PC received over CAN and the torque setpoints it sent, equal to the trial's telemetry.csv; the measured
-    feet are the URDF's forward kinematics of those angles and the robot is posed by them (same entity paths
-    as run.rrd). Catches a recording made from the simulation instead of the trial's feedback, setpoints and
-    feedback swapped, and a missing cycle."""
-    from hyq_cosim.figures.rrd import read_telemetry
-    from hyq_cosim.robot.description import leg_forward_kinematics, load_hyq
+    """``trial --rehearse --rerun``: trial.rrd holds, per controller cycle and at the cycle's time, the joint
+    angles, velocities and torques the PC received over CAN, the torque setpoints it sent, the desired feet,
+    stance and cycle lateness, equal to the trial's telemetry.csv (read here with the csv module, not the
+    writer's reader); the measured feet are the URDF's forward kinematics of those angles and also where the
+    recorded joint transforms put the feet (same entity paths as run.rrd). Catches a recording made from the
+    simulation instead of the trial's feedback, setpoints and feedback swapped, telemetry columns read under
+    another column's name, a time axis not in seconds, and a missing cycle."""
+    import csv
+
+    from hyq_cosim.robot.description import leg_forward_kinematics
     out = tmp_path / "rehearsal"
     assert trial_main(["--rehearse", "--duration", "0.6", "--rerun", "--out", str(out)]) == 0
     assert "trial.rrd" in capsys.readouterr().out
-    telemetry = read_telemetry(out / "telemetry.csv")
-    cycles = len(telemetry["t"])
+    with open(out / "telemetry.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    telemetry = {name: np.array([float(row[name]) for row in rows]) for name in rows[0]}
+    cycles = len(rows)
     assert cycles == 150                                      # 0.6 s at the 4 ms controller period
     table = read(out / "trial.rrd", "time", ["/signals/**", "/world/robot/feet/**", "/transforms/**"])
     assert table.num_rows == cycles
-    for prefix, entity in (("q", "joint_angle"), ("tau", "joint_torque"), ("tau_cmd", "torque_setpoint")):
-        for j, joint in enumerate(joint_entity_names()):
+    times = np.array([t.total_seconds() for t in table.column("time").to_pylist()])
+    assert np.allclose(times, 0.004 * np.arange(cycles), rtol=0, atol=1e-9)
+    assert np.allclose(times, telemetry["t"], rtol=0, atol=1e-9)
+    for prefix, entity in (("q", "joint_angle"), ("qd", "joint_velocity"), ("tau", "joint_torque"),
+                           ("tau_cmd", "torque_setpoint")):
+        for j, joint in enumerate(JOINTS):
             got = column(table, f"/signals/{entity}/{joint}:Scalars:scalars")[:, 0]
             assert np.array_equal(got, telemetry[f"{prefix}{j}"]), (entity, joint)
     assert not np.array_equal(telemetry["tau0"], telemetry["tau_cmd0"])      # two different signals
+    assert not np.array_equal(telemetry["stance0"], telemetry["stance1"])   # the trot has begun: legs differ
+    for k, leg in enumerate(LEGS):
+        assert np.array_equal(column(table, f"/signals/stance/{leg}:Scalars:scalars")[:, 0], telemetry[f"stance{k}"])
+    assert np.array_equal(column(table, "/signals/lateness_ms:Scalars:scalars")[:, 0], telemetry["lateness_ms"])
+    feet_des = np.stack([telemetry[f"foot_des{i}"] for i in range(12)], axis=1).reshape(-1, 4, 3)
+    assert np.allclose(column(table, "/world/robot/feet/desired:Points3D:positions"), feet_des, rtol=0, atol=1e-6)
+
     robot, last = load_hyq(), cycles - 1
     q = np.array([telemetry[f"q{j}"][last] for j in range(12)])
-    feet = column(table, "/world/robot/feet/actual:Points3D:positions")[last]
+    feet = column(table, "/world/robot/feet/actual:Points3D:positions")
     for k, leg in enumerate(robot.legs):
-        assert np.allclose(feet[k], leg_forward_kinematics(leg, q[3 * k:3 * k + 3]), rtol=0, atol=1e-6)
+        assert np.allclose(feet[last, k], leg_forward_kinematics(leg, q[3 * k:3 * k + 3]), rtol=0, atol=1e-6)
+    edges = recorded_frame_edges(out / "trial.rrd")
+    for k, leg in enumerate(LEGS):
+        assert np.abs(origin_of(f"{leg}_foot", "trunk", edges, cycles) - feet[:, k]).max() < 2e-5, leg
     quaternion = column(table, "/transforms/lf_kfe_joint:Transform3D:quaternion")[last, 0]
     assert abs(2 * np.arctan2(quaternion[2], quaternion[3]) - q[2]) < 1e-5      # kfe turns about z from rpy 0
 
