@@ -4,6 +4,7 @@ compared with the run's arrays; and the clear error when the optional viewer ext
 import importlib.util
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -162,6 +163,47 @@ def test_run_recording_holds_the_feet_stance_contact_and_trunk_signals(cobblesto
     assert np.array_equal(column(table, "/signals/trunk/velocity:Scalars:scalars"), rec["base_velocity"])
     total = column(table, "/signals/hydraulic_power_total:Scalars:scalars")[:, 0]
     assert np.allclose(total, rec["hydraulic_power"].sum(axis=1), rtol=1e-12, atol=1e-9)
+
+
+def rerun_cli():
+    """The ``rerun`` executable that ships with rerun-sdk (package rerun_cli), or None."""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    binary = Path(next(iter(spec.submodule_search_locations))) / "rerun"
+    return binary if binary.is_file() else None
+
+
+@needs_rerun
+def test_run_recording_read_by_rerun_cli_has_the_documented_entities_and_rows(cobblestone_run):
+    """A second, independent reader: the ``rerun rrd verify`` and ``rrd print`` commands of the Rust CLI that
+    ships with rerun-sdk (not the Python dataframe reader the other tests use). The file verifies, every
+    time-varying entity docs/viewer.md lists holds one row per step of the run, and the static scene is there.
+    Catches a file that only the Python reader accepts, a signal sent in pieces or decimated, and a documented
+    entity path the writer never logs."""
+    import re
+    import subprocess
+    binary = rerun_cli()
+    if binary is None:
+        pytest.skip("the rerun CLI of rerun-sdk (rerun_cli/rerun) is not installed")
+    result, path, _ = cobblestone_run
+    rows = result.recording.size
+    verify = subprocess.run([str(binary), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=300)
+    assert verify.returncode == 0, verify.stderr
+    printed = subprocess.run([str(binary), "rrd", "print", str(path)], capture_output=True, text=True, timeout=300)
+    assert printed.returncode == 0, printed.stderr
+    rows_by_entity = {}
+    for rows_in_chunk, entity in re.findall(r"^Chunk\(\S+\) with (\d+) rows \([^)]*\) - (\S+) - ", printed.stdout, re.M):
+        rows_by_entity[entity] = rows_by_entity.get(entity, 0) + int(rows_in_chunk)
+    timed = (["/transforms/base", "/world/feet/actual", "/world/robot/feet/desired", "/world/robot/feet/actual",
+              "/world/contact_forces", "/signals/hydraulic_power_total", "/signals/trunk/velocity"]
+             + [f"/transforms/{joint}_joint" for joint in JOINTS]
+             + [f"/signals/{entity}/{joint}" for _, entity in JOINT_SIGNALS for joint in JOINTS]
+             + [f"/signals/{entity}/{leg}" for entity in ("contact_force", "stance", "in_contact") for leg in LEGS])
+    assert {entity: rows_by_entity.get(entity) for entity in timed} == {entity: rows for entity in timed}
+    static = (["/world/terrain", "/metrics", "/world/robot/links/trunk"]
+              + [f"/transforms/{leg}_foot_joint" for leg in LEGS] + [f"/world/robot/links/{joint}_joint" for joint in JOINTS])
+    assert {entity: rows_by_entity.get(entity) for entity in static} == {entity: 1 for entity in static}
 
 
 @needs_rerun
