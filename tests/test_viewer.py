@@ -385,3 +385,17 @@ def test_simulate_rerun_command_writes_run_rrd_and_refuses_what_it_cannot_record
     assert "not the bare-model test gaits" in capsys.readouterr().err
     assert learn_main(["--evaluate", str(tmp_path), "--rerun"]) == 2
     assert "not --evaluate" in capsys.readouterr().err
+
+
+def test_trial_compare_with_rerun_is_a_usage_error_not_silently_ignored(tmp_path, capsys):
+    """``trial --compare A B --rerun`` records nothing (a comparison is no trial): it must say so and stop
+    (exit 2, nothing written) rather than write the comparison and drop --rerun without a word."""
+    for name in ("a", "b"):              # two trial directories as --compare reads them: a gait cycle's statistics
+        (tmp_path / name).mkdir()
+        cycle = {"phase": [0.0, 0.5, 1.0], "cot": {"mean": [1.0, 1.2, 1.0], "variance": [0.01, 0.02, 0.01]}}
+        (tmp_path / name / "summary.json").write_text(json.dumps({"cycle": cycle, "cost_terms": {}}))
+    out = tmp_path / "compare"
+    assert trial_main(["--compare", str(tmp_path / "a"), str(tmp_path / "b"), "--rerun", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--rerun" in err and "--compare" in err
+    assert not out.exists()

@@ -46,6 +46,9 @@ def main(argv=None) -> int:
                     "pip install '.[viewer]'; docs/viewer.md)")
     args = ap.parse_args(argv)
     if args.compare:
+        if args.rerun:
+            return error("--rerun records a trial (--rehearse or --bus-config), not --compare: drop --rerun, and "
+                         "open the compared trials' own recordings together (rerun A/trial.rrd B/trial.rrd)")
         try:
             path = trials.compare({d: d for d in args.compare}, args.out or "runs/compare")
         except (OSError, KeyError, ValueError) as exc:
