@@ -399,3 +399,34 @@ def test_trial_compare_with_rerun_is_a_usage_error_not_silently_ignored(tmp_path
     err = capsys.readouterr().err
     assert "--rerun" in err and "--compare" in err
     assert not out.exists()
+
+
+def test_bench_recording_refuses_a_broken_viewer_extra_before_the_run(monkeypatch, capsys):
+    """``bench --recording`` with a rerun-sdk that is found but does not import (a broken install: its
+    native part or pyarrow missing) stops with the viewer-extra error before the 7 s run, like every
+    ``--rerun``; it must not run first and then die in a traceback. Checking only that the module can be
+    found (importlib.util.find_spec) misses this case."""
+    import importlib.abc
+    import importlib.util
+
+    from hyq_cosim.commands import bench
+
+    class BrokenLoader(importlib.abc.Loader):
+        def create_module(self, spec):
+            return None
+
+        def exec_module(self, module):
+            raise ImportError("librerun_bindings.so: cannot open shared object file")
+
+    class BrokenRerunFinder(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path=None, target=None):
+            return importlib.util.spec_from_loader(name, BrokenLoader()) if name == "rerun" else None
+
+    monkeypatch.delitem(sys.modules, "rerun", raising=False)
+    monkeypatch.setattr(sys, "meta_path", [BrokenRerunFinder(), *sys.meta_path])
+    monkeypatch.setattr(bench, "bench_recording", lambda *a, **k: pytest.fail("the run started before the check"))
+    with pytest.raises(SystemExit) as exit_info:
+        bench.main(["--recording"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "'viewer' extra" in err and "pip install" in err

@@ -397,11 +397,11 @@ def main(argv=None) -> int:
                     "cobblestone run costs beside the run (needs the viewer extra)")
     args = ap.parse_args(argv)
     if args.recording:
-        import importlib.util
-        if importlib.util.find_spec("rerun") is None:
-            from hyq_cosim.figures.rrd import VIEWER_EXTRA_HINT
-            ap.error(f"--recording needs the optional 'viewer' extra (rerun-sdk), which is not installed: "
-                     f"{VIEWER_EXTRA_HINT}")
+        from hyq_cosim.figures.rrd import ViewerExtraMissing, require_rerun
+        try:
+            require_rerun()         # the import itself, not only finding the module: a broken install too
+        except ViewerExtraMissing as exc:
+            ap.error(f"--recording: {exc}")
         print_recording(bench_recording())
         return 0
     if args.duration is None:
