@@ -373,13 +373,15 @@ def bench_recording(duration: float = 7.0, scenario: str = "cobblestones-0.5") -
     return {"scenario": scenario, "duration_s": duration, "simulate_wall_s": t1 - t0,
             "stepping_wall_s": result.summary["wall_s"], "import_rerun_s": t2 - t1, "write_s": t3 - t2,
             "rrd_mb": size / 1e6, "write_share": (t3 - t2) / (t1 - t0),
+            "write_share_of_stepping": (t3 - t2) / result.summary["wall_s"],
             "write_and_import_share": (t3 - t1) / (t1 - t0)}
 
 
 def print_recording(r: dict) -> None:
     print(f"run.rrd of {r['scenario']}, {r['duration_s']:g} s: simulate() {r['simulate_wall_s']:.2f} s wall "
           f"(stepping {r['stepping_wall_s']:.2f} s); writing run.rrd {r['write_s']:.2f} s "
-          f"({100 * r['write_share']:.0f} % of the run), {r['rrd_mb']:.1f} MB; the process's first import rerun "
+          f"({100 * r['write_share']:.0f} % of the run, {100 * r['write_share_of_stepping']:.0f} % of its stepping "
+          f"alone), {r['rrd_mb']:.1f} MB; the process's first import rerun "
           f"{r['import_rerun_s']:.2f} s more ({100 * r['write_and_import_share']:.0f} % with it)")
 
 
