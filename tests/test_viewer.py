@@ -368,6 +368,29 @@ def test_rehearsal_rerun_records_the_trials_own_feedback_and_setpoints(tmp_path,
 
 
 @needs_rerun
+def test_trial_recording_turns_the_trunk_by_the_imu_the_pc_received(tmp_path, capsys):
+    """trial.rrd's trunk is turned by the roll and pitch the PC received over CAN (the IMU frames the
+    controller used), not by the simulated robot's true attitude, which no hardware trial has. On the
+    sensor-noise plant (an IMU offset of 0.5 deg at datasheet level) the two differ, so a recording posed by
+    the simulation's truth fails here; on hardware that truth is absent and the trunk would stay level.
+    The base quaternion is checked against scipy's intrinsic z-y-x rotation of (0, pitch, roll)."""
+    import csv
+    out = tmp_path / "noisy"
+    assert trial_main(["--rehearse", "--plant", "sensor-noise", "--duration", "0.3", "--rerun", "--out", str(out)]) == 0
+    capsys.readouterr()
+    with open(out / "telemetry.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    received = np.array([[float(r["imu_roll"]), float(r["imu_pitch"])] for r in rows])
+    truth = np.array([[float(r["roll"]), float(r["pitch"])] for r in rows])
+    assert np.abs(received - truth).max() > 1e-3                  # the IMU's offset: not a vacuous comparison
+    table = read(out / "trial.rrd", "time", ["/transforms/base"])
+    quaternions = column(table, "/transforms/base:Transform3D:quaternion")[:, 0]
+    expected = Rotation.from_euler("ZYX", np.stack([np.zeros(len(rows)), received[:, 1], received[:, 0]], axis=1))
+    angle = (Rotation.from_quat(quaternions) * expected.inv()).magnitude()
+    assert angle.max() < 1e-6
+
+
+@needs_rerun
 def test_simulate_rerun_command_writes_run_rrd_and_refuses_what_it_cannot_record(tmp_path, capsys):
     """``simulate --rerun --out DIR`` writes DIR/run.rrd beside the figures, one row per step of the run;
     ``--rerun`` without ``--out``, on a bare-model test gait, and ``learn --rerun --evaluate`` are usage errors

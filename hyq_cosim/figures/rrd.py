@@ -303,9 +303,9 @@ def write_trial_recording(trial_dir: str | Path) -> Path | None:
     controller cycle: the joint state the PC received over CAN, the torque setpoints it sent, the desired
     feet and stance) and ``summary.json``. The same entity paths as ``run.rrd`` where the meaning is the same,
     so a trial and its rehearsal (or a run) open side by side (``rerun a/trial.rrd b/trial.rrd``). The trunk
-    stays at the origin (no base position reaches the PC); its roll and pitch are the telemetry's (a
-    rehearsal's simulated robot; zero on hardware, whose telemetry has no such columns filled). None when the
-    trial ran no cycle (a dry run)."""
+    stays at the origin (no base position reaches the PC), turned by the roll and pitch the PC received from
+    the IMU over CAN (telemetry ``imu_roll``, ``imu_pitch``), on hardware and in a rehearsal alike. None when
+    the trial ran no cycle (a dry run)."""
     import json
 
     from hyq_cosim.robot.description import leg_forward_kinematics
@@ -324,7 +324,10 @@ def write_trial_recording(trial_dir: str | Path) -> Path | None:
     with rr.RecordingStream("hyq_cosim") as stream:
         stream.save(path, default_blueprint=trial_blueprint())
         stream.send_recording_name(f"{summary['mode']} {summary.get('scenario', '')} ({trial_dir.name})")
-        euler = np.stack([np.zeros(n), columns["pitch"], columns["roll"]], axis=1)
+        # the attitude the PC received over CAN (the IMU frames the controller used); a trial directory
+        # written before telemetry.csv kept them has only the rehearsal's simulated attitude
+        roll, pitch = (("imu_roll", "imu_pitch") if "imu_roll" in columns else ("roll", "pitch"))
+        euler = np.stack([np.zeros(n), columns[pitch], columns[roll]], axis=1)
         log_robot(stream, time, np.zeros((n, 3)), euler, q)
         stream.log("/world/robot/feet", rr.CoordinateFrame(ROOT_LINK), static=True)
         feet_des = np.stack([columns[f"foot_des{k}"] for k in range(12)], axis=1).reshape(-1, 3)

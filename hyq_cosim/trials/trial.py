@@ -222,7 +222,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
                      *(st.base_euler if st is not None else np.zeros(3)),
                      *(st.centre_of_pressure if st is not None else np.full(3, np.nan)),
                      *(st.com if st is not None else np.full(3, np.nan)), *ctrl.stance,
-                     k, time.time(), 1e3 * float(master.stats.lateness[k])])
+                     k, time.time(), 1e3 * float(master.stats.lateness[k]), *master.imu[:2]])
         if st is not None:
             failure = monitor.check(st, plant.model.terrain.height_at(st.base_position[0], st.base_position[1]))
             if failure is not None:
@@ -272,7 +272,8 @@ def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, perio
     header = (["t"] + [f"q{j}" for j in range(12)] + [f"qd{j}" for j in range(12)] + [f"tau{j}" for j in range(12)]
               + [f"tau_cmd{j}" for j in range(12)] + [f"foot_des{k}" for k in range(12)] + ["vx", "vy", "vz"]
               + ["yaw", "pitch", "roll"] + ["cop_x", "cop_y", "cop_z", "com_x", "com_y", "com_z"]
-              + [f"stance{k}" for k in range(4)] + ["cycle", "t_wall", "lateness_ms"])
+              + [f"stance{k}" for k in range(4)] + ["cycle", "t_wall", "lateness_ms"]
+              + ["imu_roll", "imu_pitch"])           # what the PC received over CAN (yaw ... roll: the plant's)
     with open(out / "telemetry.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(header)
