@@ -293,8 +293,11 @@ def test_learn_rerun_records_the_learning_curve_and_every_rollout(tmp_path):
     rollouts = [json.loads(line) for line in (out / "rollouts.jsonl").read_text().splitlines()]
     curve = read(path, "update", "/learning/curve/**")
     assert curve.column("update").to_pylist() == [e["update"] for e in history]
-    assert np.array_equal(column(curve, "/learning/curve/policy_cost:Scalars:scalars")[:, 0],
-                          [e["policy_cost"] for e in history])
+    for key in ("policy_cost", "best_cost", "cot_mech"):       # each under its own name (None: NaN)
+        expected = [np.nan if e.get(key) is None else e[key] for e in history]
+        assert np.array_equal(column(curve, f"/learning/curve/{key}:Scalars:scalars")[:, 0], expected,
+                              equal_nan=True), key
+    assert not np.array_equal([e["policy_cost"] for e in history], [e["cot_mech"] for e in history])
     policy = read(path, "update", "/learning/policy/**")
     assert np.array_equal(column(policy, "/learning/policy/duty_factor:Scalars:scalars")[:, 0],
                           [e["mean"][3] for e in history])
