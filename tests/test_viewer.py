@@ -1,6 +1,7 @@
-"""Rerun recordings (issue 26): ``run.rrd`` of a run, ``learning.rrd`` of a learning, read back through
-Rerun's own dataframe API (``RrdReader(...).stream().collect().reader(index=...)``, a DataFusion frame) and
-compared with the run's arrays; and the clear error when the optional viewer extra is missing."""
+"""Rerun recordings (issue 26): ``run.rrd`` of a run, ``learning.rrd`` of a learning and ``trial.rrd`` of a
+rehearsal, read back through Rerun's own dataframe API (``RrdReader(...).stream().collect().reader(index=...)``,
+a DataFusion frame) and, for run.rrd, also through the rerun CLI, and compared with the run's arrays; and the
+clear error when the optional viewer extra is missing or broken."""
 import importlib.util
 import json
 import sys
