@@ -1,0 +1,164 @@
+"""Calibration from trial logs: the actuator parameters of each joint kind fitted to what the bus carried.
+
+    import hyq_cosim
+    result = hyq_cosim.calibrate(["runs/rehearsal"], out="runs/calibration")
+    result.plant                        # a Plant: simulate/transfer/trial --rehearse take out/plant.toml
+    result.report["parameters"]         # estimate, 95 % interval, identifiable or why not, per parameter
+
+See docs/calibration.md: what is fitted, from which signals, and what these logs cannot identify."""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hyq_cosim.calibration.log import TrialLog, TrialLogError, read_trial_log
+from hyq_cosim.plants import ACTUATOR_KINDS, Plant, parameter
+
+FITS = ("actuators",)
+__all__ = ["calibrate", "CalibrationResult", "TrialLogError", "read_trial_log", "TrialLog", "FITS"]
+
+
+@dataclass
+class CalibrationResult:
+    plant: Plant
+    report: dict
+    out: Path
+
+
+def _check_parameters(parameters) -> tuple[str, ...]:
+    from hyq_cosim.calibration.actuators import DEFAULT_PARAMETERS
+    from hyq_cosim.plants.apply import ACTUATOR_NAMES
+    names = tuple(DEFAULT_PARAMETERS if parameters is None else parameters)
+    bad = [n for n in names if n not in ACTUATOR_NAMES]
+    if bad or not names:
+        raise ValueError(f"parameters {bad or list(names)}: give actuator parameter names among "
+                         f"{', '.join(ACTUATOR_NAMES)} (docs/plants.md)")
+    return names
+
+
+def _check_out(out) -> Path:
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file: give a directory (created if missing)")
+    if out.is_dir() and (out / "plant.toml").exists():
+        raise ValueError(f"--out {out} already holds a calibration's plant.toml; give a new directory")
+    return out
+
+
+def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATOR_KINDS,
+              actuators: str = "hydraulic", max_nfev: int = 40) -> CalibrationResult:
+    """Fit the actuator parameters (``parameters``: names of docs/plants.md's actuator table, per joint kind
+    in ``kinds``) to the logs of the trial or rehearsal directories ``trials``; write ``out/plant.toml``,
+    ``out/calibration.json`` and ``out/calibration.md``. Every argument and every log is checked before
+    the fit starts: a missing directory, a log without feedback, setpoints or pressures, an unknown
+    parameter or fit is a ``ValueError`` (:class:`TrialLogError`) that says what would be right."""
+    from hyq_cosim.calibration import actuators as A
+    from hyq_cosim.cosim.master import joint_infos
+    from hyq_cosim.robot.description import load_hyq
+
+    if isinstance(trials, (str, Path)):
+        trials = [trials]
+    trials = list(trials)
+    if not trials:
+        raise ValueError("no trial directory given: name at least one directory a trial or rehearsal wrote")
+    fit = tuple(fit.split(",")) if isinstance(fit, str) else tuple(fit)
+    unknown = [f for f in fit if f not in FITS]
+    if unknown or not fit:
+        raise ValueError(f"--fit {','.join(fit)}: this calibration fits {', '.join(FITS)} only "
+                         "(robot mass and CoM, sensing: not yet; docs/calibration.md)")
+    names = _check_parameters(parameters)
+    kinds = tuple(kinds)
+    if not kinds or any(k not in ACTUATOR_KINDS for k in kinds):
+        raise ValueError(f"kinds {list(kinds)}: give joint kinds among {', '.join(ACTUATOR_KINDS)}")
+    out = _check_out(out)
+    logs = [read_trial_log(t) for t in trials]
+    for log in logs:
+        A.split(log)                        # enough driven cycles, before any replay
+    robot = load_hyq()
+    problem = A.Problem(logs, actuators, names, kinds, joint_infos(robot), robot.joint_lower, robot.joint_upper,
+                        robot.joint_effort)
+    started = time.perf_counter()
+    result = A.fit(problem, max_nfev=max_nfev)
+    plant = problem.plant(result["x"], name="calibrated")
+    held_out = [_held_out(problem, plant, log) for log in logs]
+    report = {"trials": [str(t) for t in trials], "fit": list(fit), "actuator_set": actuators,
+              "parameters": result["estimates"], "held_out": held_out,
+              "optimiser": {k: result[k] for k in ("cost_nominal", "cost", "nfev", "status", "message", "residuals")},
+              "seconds": time.perf_counter() - started,
+              "signals": "FB (q, qd, tau at every SYNC), SP_POS/VEL/TAU/KP/KD (setpoints), FB_HYD (p_A, p_B)",
+              "pressure_scale_pa": A.PRESSURE_SCALE, "warm_up_s": A.WARM_UP}
+    out.mkdir(parents=True, exist_ok=True)
+    _write_plant(out / "plant.toml", plant, report)
+    (out / "calibration.json").write_text(json.dumps(_strict(report), indent=2) + "\n")
+    (out / "calibration.md").write_text(_markdown(report))
+    return CalibrationResult(plant, report, out)
+
+
+def _held_out(problem, plant, log: TrialLog) -> dict:
+    """Torque RMS error per joint kind on the held-out half, nominal model beside the calibrated one."""
+    from hyq_cosim.calibration import actuators as A
+    from hyq_cosim.plants import NOMINAL
+    warm, middle, last = A.split(log)
+    first = log.driven_range()[0]
+    kinds = A.kind_index(problem.joints)
+    row = {"trial": str(log.path), "cycles": last - middle}
+    for label, p in (("nominal", NOMINAL), ("calibrated", plant)):
+        replayed = A.simulate_log(problem, p, log, first, last)
+        tau, pressure = A.residual_blocks(problem, replayed, log, middle, last, first)
+        row[label] = {kind: {"tau_rms_nm": float(np.sqrt(np.mean(tau[:, kinds == i] ** 2))),
+                             "pressure_rms_pa": float(A.PRESSURE_SCALE * np.sqrt(np.mean(
+                                 np.concatenate([p_[:, kinds == i].ravel() for p_ in pressure]) ** 2)))}
+                      for i, kind in enumerate(ACTUATOR_KINDS)}
+    return row
+
+
+def _strict(value):
+    """JSON without NaN or infinity (null instead)."""
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _write_plant(path: Path, plant: Plant, report: dict) -> None:
+    by_kind: dict[str, list[str]] = {}
+    for key, value in plant.values.items():
+        _, kind, name = key.split(".")
+        by_kind.setdefault(kind, []).append(f"{name} = {value!r}")
+    lines = ['name = "calibrated"',
+             f'description = "actuator parameters fitted to {len(report["trials"])} trial log(s) by '
+             f'hyq_cosim.calibrate; calibration.md says which are identifiable"',
+             f'source = "{", ".join(report["trials"])}"', ""]
+    for kind in ACTUATOR_KINDS:
+        if kind in by_kind:
+            lines += [f"[actuators.{kind}]", *by_kind[kind], ""]
+    path.write_text("\n".join(lines))
+
+
+def _markdown(report: dict) -> str:
+    lines = ["# Calibration", "", f"Trials: {', '.join(report['trials'])}; fitted: {', '.join(report['fit'])} "
+             f"on the `{report['actuator_set']}` set; signals: {report['signals']}.", "",
+             "| parameter | nominal | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|"]
+    for p in report["parameters"]:
+        lo, hi = p["ci95"]
+        ok = "yes" if p["identifiable"] else f"no: {p['why_not']}"
+        lines.append(f"| `{p['key']}` | {p['nominal']:.4g} | {p['estimate']:.4g} | [{lo:.4g}, {hi:.4g}] | {ok} |")
+    lines += ["", "Held-out half of each log: joint-torque RMS error [N m] (chamber pressure RMS error [MPa]).", "",
+              "| trial | kind | nominal model | calibrated |", "|---|---|---|---|"]
+    for h in report["held_out"]:
+        for kind in ACTUATOR_KINDS:
+            n, c = h["nominal"][kind], h["calibrated"][kind]
+            lines.append(f"| {h['trial']} | {kind} | {n['tau_rms_nm']:.3f} ({n['pressure_rms_pa'] / 1e6:.3f}) | "
+                         f"{c['tau_rms_nm']:.3f} ({c['pressure_rms_pa'] / 1e6:.3f}) |")
+    o = report["optimiser"]
+    lines += ["", f"least_squares: {o['nfev']} evaluations, cost {o['cost_nominal']:.4g} -> {o['cost']:.4g} "
+              f"({o['message']}); {report['seconds']:.1f} s.", ""]
+    return "\n".join(lines)

@@ -1,0 +1,195 @@
+"""Fitting the actuator parameters of each joint kind to a trial's log (see docs/calibration.md).
+
+The unknowns are plant parameters (``actuators.KIND.NAME``, docs/plants.md), so the result is a plant
+file. Residuals: replayed minus logged joint torque [N m] on every cycle, and replayed minus logged chamber
+pressures on the FB_HYD cycles, the pressures divided by ``PRESSURE_SCALE`` so that 0.1 MPa weighs like
+1 N m. The first half of the driven part of the log (after a warm-up that lets the replayed chambers
+forget their initial pressures) is fitted; the second half is held out.
+
+``scipy.optimize.least_squares`` (method "trf"): it takes the parameters' physical ranges as bounds (an
+FMU must never see a negative friction or a bulk modulus of zero), a robust loss (``soft_l1``) so that a
+few cycles the replay cannot reproduce (contact impacts between two 4 ms samples) do not drag the
+estimate, a Jacobian sparsity pattern (a joint's residuals depend only on its own kind's parameters, so
+one replay perturbs a parameter of all three kinds at once) and it returns the Jacobian at the optimum,
+from which the covariance and the intervals follow."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hyq_cosim.calibration.log import TrialLog
+from hyq_cosim.calibration.replay import replay
+from hyq_cosim.plants import ACTUATOR_KINDS, NOMINAL, Plant, parameter
+
+PRESSURE_SCALE = 1e5            # Pa per residual unit (1 N m of torque residual ~ 0.1 MPa of pressure)
+WARM_UP = 0.2                   # s of replay not fitted: the replayed chambers start from the FMU's defaults
+DEFAULT_PARAMETERS = ("flow_gain_scale", "viscous_friction_scale", "coulomb_friction_scale", "leakage_scale",
+                      "valve_bandwidth_hz", "bulk_modulus")
+IDENTIFIABLE_HALF_WIDTH = 0.10  # an estimate whose 95 % interval is within +-10 % of it is called identifiable
+Z95 = 1.959963984540054
+
+
+@dataclass
+class Problem:
+    """The logs, the joints and which parameters are free."""
+    logs: list[TrialLog]
+    set_name: str
+    parameters: tuple[str, ...]
+    kinds: tuple[str, ...]
+    joints: list
+    lower: np.ndarray
+    upper: np.ndarray
+    effort: np.ndarray
+    base: Plant = NOMINAL
+
+    @property
+    def keys(self) -> list[str]:
+        return [f"actuators.{k}.{p}" for k in self.kinds for p in self.parameters]
+
+    def scale(self, key: str) -> float:
+        nominal = parameter(key).nominal
+        return nominal if nominal else 1.0
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The parameter's range, cut to [nominal / 5, 5 nominal] where it allows (the FMUs' tested span)."""
+        lo, hi = [], []
+        for key in self.keys:
+            p, s = parameter(key), self.scale(key)
+            lo.append((p.low if p.low == 0 else max(p.low, 0.2 * s)) / s)
+            hi.append(min(p.high, 5.0 * s) / s)
+        return np.array(lo), np.array(hi)
+
+    def plant(self, x: np.ndarray, name: str = "calibrated") -> Plant:
+        values = {key: float(v * self.scale(key)) for key, v in zip(self.keys, x)}
+        return self.base.with_overrides(values, name=name)
+
+    def x0(self) -> np.ndarray:
+        return np.array([self.base.get(key) / self.scale(key) for key in self.keys])
+
+
+def kind_index(joints) -> np.ndarray:
+    return np.array([ACTUATOR_KINDS.index(j.kind) for j in joints])
+
+
+def simulate_log(problem: Problem, plant: Plant, log: TrialLog, first: int, last: int) -> dict[str, np.ndarray]:
+    """The replay of cycles [first, last) of ``log`` through the actuator set under ``plant``."""
+    from actuators.sets import ActuatorSet
+    from hyq_cosim.plants.apply import plant_actuator_spec
+    spec, _ = plant_actuator_spec(plant, problem.set_name)
+    with ActuatorSet(problem.set_name, problem.joints, step=1e-3, spec=spec) as acts:
+        return replay(log, acts, first, last, problem.lower, problem.upper, problem.effort)
+
+
+def split(log: TrialLog) -> tuple[int, int, int]:
+    """(start of the fitted cycles, start of the held-out ones, end) of the driven part of ``log``."""
+    first, last = log.driven_range()
+    warm = first + int(math.ceil(WARM_UP / log.period))
+    middle = (warm + last) // 2
+    if middle - warm < 25 or last - middle < 25:
+        raise ValueError(f"{log.path}: only {(last - first) * log.period:.2f} s of driven cycles; the calibration "
+                         f"needs at least {WARM_UP + 50 * log.period:.1f} s (a warm-up, a fitted and a held-out half)")
+    return warm, middle, last
+
+
+def residual_blocks(problem: Problem, replayed: dict, log: TrialLog, start: int, stop: int, replay_first: int):
+    """Torque and scaled pressure residuals [cycle, joint] for cycles [start, stop), replay begun at
+    ``replay_first`` (row i of ``replayed`` is cycle replay_first + 1 + i)."""
+    rows = slice(start - replay_first - 1, stop - replay_first - 1)
+    tau = replayed["tau"][rows] - log.tau[start:stop]
+    pressure = [(replayed[k][rows] - getattr(log, k)[start:stop]) / PRESSURE_SCALE for k in ("p_A", "p_B")]
+    has_p = np.isfinite(log.p_A[start:stop]).all(axis=1)
+    return tau, [p[has_p] for p in pressure]
+
+
+def fit(problem: Problem, max_nfev: int = 40) -> dict:
+    """Least squares over the fitted halves of every log; returns the estimates, their intervals and
+    identifiability, and the fit's diagnostics."""
+    from scipy.optimize import least_squares
+    from scipy.sparse import lil_matrix
+
+    kinds_of_joint = kind_index(problem.joints)
+    windows = [(log, *split(log)) for log in problem.logs]
+
+    def rows_kinds():
+        kinds = []
+        for log, warm, middle, _ in windows:
+            n_p = int(np.isfinite(log.p_A[warm:middle]).all(axis=1).sum())
+            for count in (middle - warm, n_p, n_p):
+                kinds.append(np.tile(kinds_of_joint, count))
+        return np.concatenate(kinds)
+
+    def residuals(x):
+        plant = problem.plant(x)
+        parts = []
+        for log, warm, middle, _ in windows:
+            first = log.driven_range()[0]
+            replayed = simulate_log(problem, plant, log, first, middle + 1)
+            tau, pressure = residual_blocks(problem, replayed, log, warm, middle, first)
+            parts += [tau.ravel(), *(p.ravel() for p in pressure)]
+        r = np.concatenate(parts)
+        return np.nan_to_num(r, nan=1e3, posinf=1e3, neginf=-1e3)     # a diverged replay: a huge residual
+
+    row_kind = rows_kinds()
+    n_par = len(problem.parameters)
+    sparsity = lil_matrix((len(row_kind), len(problem.keys)), dtype=int)
+    for ki, kind in enumerate(problem.kinds):
+        rows = np.flatnonzero(row_kind == ACTUATOR_KINDS.index(kind))
+        for pi in range(n_par):
+            sparsity[rows, ki * n_par + pi] = 1
+    lo, hi = problem.bounds()
+    x0 = np.clip(problem.x0(), lo, hi)
+    r0 = residuals(x0)
+    res = least_squares(residuals, x0, bounds=(lo, hi), method="trf", loss="soft_l1", f_scale=3.0,
+                        jac_sparsity=sparsity, x_scale=1.0, diff_step=1e-3, max_nfev=max_nfev)
+    jac = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
+    estimates = _intervals(problem, res.x, jac, res.fun, lo, hi)
+    return {"x": res.x, "estimates": estimates, "cost_nominal": float(0.5 * np.sum(r0 ** 2)),
+            "cost": float(0.5 * np.sum(res.fun ** 2)), "nfev": int(res.nfev), "status": int(res.status),
+            "message": str(res.message), "residuals": len(res.fun)}
+
+
+def _intervals(problem: Problem, x, jac, fun, lo, hi) -> list[dict]:
+    """Per parameter: estimate, 95 % interval from the Gauss-Newton covariance s^2 (J^T J)^-1 of each
+    kind's block, and identifiability (the block's column rank and the interval's width against the value).
+    A parameter at a bound has no two-sided interval: its Jacobian column is kept, its status says so."""
+    n_par = len(problem.parameters)
+    dof = max(len(fun) - len(x), 1)
+    s2 = float(np.sum(fun ** 2) / dof)
+    out = []
+    for ki, kind in enumerate(problem.kinds):
+        cols = slice(ki * n_par, (ki + 1) * n_par)
+        block = jac[:, cols]
+        rows = np.any(block != 0, axis=1)
+        block = block[rows]
+        norms = np.linalg.norm(block, axis=0)
+        safe = np.where(norms > 0, norms, 1.0)
+        singular = np.linalg.svd(block / safe, compute_uv=False)
+        rank = int(np.sum(singular > 1e-6 * singular[0])) if singular.size and singular[0] > 0 else 0
+        cov = s2 * np.linalg.pinv(block.T @ block, rcond=1e-12)
+        for pi, name in enumerate(problem.parameters):
+            key = f"actuators.{kind}.{name}"
+            s = problem.scale(key)
+            value = float(x[ki * n_par + pi] * s)
+            half = float(Z95 * math.sqrt(max(cov[pi, pi], 0.0)) * s) if norms[pi] > 0 else math.inf
+            at_bound = bool(np.isclose(x[ki * n_par + pi], lo[ki * n_par + pi]) or
+                            np.isclose(x[ki * n_par + pi], hi[ki * n_par + pi]))
+            relative = half / abs(value) if value else math.inf
+            identifiable = bool(norms[pi] > 0 and rank == n_par and relative <= IDENTIFIABLE_HALF_WIDTH
+                                and not at_bound)
+            if norms[pi] == 0:
+                why = "the logged torques and pressures do not depend on it"
+            elif rank < n_par:
+                why = f"its kind's Jacobian has rank {rank} < {n_par}: parameters trade off against each other"
+            elif at_bound:
+                why = "the estimate sits at a bound of its range"
+            elif not identifiable:
+                why = f"95 % interval +-{100 * relative:.0f} % of the value (limit {100 * IDENTIFIABLE_HALF_WIDTH:.0f} %)"
+            else:
+                why = ""
+            out.append({"key": key, "kind": kind, "parameter": name, "nominal": parameter(key).nominal,
+                        "start": float(problem.base.get(key)), "estimate": value,
+                        "ci95": [value - half, value + half], "relative_half_width": relative,
+                        "identifiable": identifiable, "why_not": why, "unit": parameter(key).unit})
+    return out
