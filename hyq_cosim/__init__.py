@@ -19,6 +19,7 @@ import types as _types
 
 from controllers.rcf import Params
 
+from hyq_cosim.calibration import CalibrationResult, calibrate
 from hyq_cosim.cosim.master import CoSimulation
 from hyq_cosim.cosim.run import SimulationResult, simulate
 from hyq_cosim.cosim.scenario import Scenario, available_scenarios, load_params, load_scenario, write_params
@@ -32,7 +33,7 @@ __version__ = "0.2.0"
 __all__ = ["CoSimulation", "SimulationResult", "simulate", "Scenario", "available_scenarios", "load_params",
            "load_scenario", "write_params", "load_hyq", "FailureCriteria", "RunStatus", "CheckpointError",
            "Params", "LearnResult", "learn", "resume", "evaluate_on_terrains", "TrialResult", "rehearse", "trial",
-           "TransferResult", "transfer"]
+           "TransferResult", "transfer", "CalibrationResult", "calibrate"]
 
 
 class _Package(_types.ModuleType):

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from hyq_cosim.calibration.log import TrialLog, TrialLogError, read_trial_log
-from hyq_cosim.plants import ACTUATOR_KINDS, Plant, parameter
+from hyq_cosim.plants import ACTUATOR_KINDS, Plant
 
 FITS = ("actuators",)
 __all__ = ["calibrate", "CalibrationResult", "TrialLogError", "read_trial_log", "TrialLog", "FITS"]

@@ -117,7 +117,7 @@ def fit(problem: Problem, max_nfev: int = 40) -> dict:
         for log, warm, middle, _ in windows:
             n_p = int(np.isfinite(log.p_A[warm:middle]).all(axis=1).sum())
             for count in (middle - warm, n_p, n_p):
-                kinds.append(np.tile(kinds_of_joint, count))
+                kinds.append(np.repeat(kinds_of_joint, count))
         return np.concatenate(kinds)
 
     def residuals(x):
@@ -127,7 +127,7 @@ def fit(problem: Problem, max_nfev: int = 40) -> dict:
             first = log.driven_range()[0]
             replayed = simulate_log(problem, plant, log, first, middle + 1)
             tau, pressure = residual_blocks(problem, replayed, log, warm, middle, first)
-            parts += [tau.ravel(), *(p.ravel() for p in pressure)]
+            parts += [tau.T.ravel(), *(p.T.ravel() for p in pressure)]     # each joint's series in time order
         r = np.concatenate(parts)
         return np.nan_to_num(r, nan=1e3, posinf=1e3, neginf=-1e3)     # a diverged replay: a huge residual
 
@@ -150,13 +150,31 @@ def fit(problem: Problem, max_nfev: int = 40) -> dict:
             "message": str(res.message), "residuals": len(res.fun)}
 
 
+def correlation_time(fun: np.ndarray, max_lag: int = 200) -> float:
+    """The residuals' integrated autocorrelation time in samples, 1 + 2 sum of rho(k) up to the first
+    negative rho (Sokal's window). The replay's errors (motion interpolated between 4 ms samples) are not
+    white: treating n correlated residuals as independent makes every interval too narrow by about the
+    square root of this factor, so the covariance is inflated by it (the effective sample size n / tau)."""
+    r = fun - fun.mean()
+    var = float(r @ r)
+    if var == 0.0:
+        return 1.0
+    tau = 1.0
+    for lag in range(1, min(max_lag, len(r) // 4)):
+        rho = float(r[:-lag] @ r[lag:]) / var
+        if rho <= 0.0:
+            break
+        tau += 2.0 * rho
+    return tau
+
+
 def _intervals(problem: Problem, x, jac, fun, lo, hi) -> list[dict]:
     """Per parameter: estimate, 95 % interval from the Gauss-Newton covariance s^2 (J^T J)^-1 of each
     kind's block, and identifiability (the block's column rank and the interval's width against the value).
     A parameter at a bound has no two-sided interval: its Jacobian column is kept, its status says so."""
     n_par = len(problem.parameters)
     dof = max(len(fun) - len(x), 1)
-    s2 = float(np.sum(fun ** 2) / dof)
+    s2 = float(np.sum(fun ** 2) / dof) * correlation_time(fun)
     out = []
     for ki, kind in enumerate(problem.kinds):
         cols = slice(ki * n_par, (ki + 1) * n_par)

@@ -1,7 +1,8 @@
 """The logged setpoints replayed through an actuator set against the logged joint motion.
 
-The boards' 1 ms joint loop (``hw.nodes``) is repeated here: after each SYNC the setpoints the PC sent
-apply for the cycle's four ticks, q_d extrapolated with qd_d, clamped to the joint range and tau_ff to the
+The boards' 1 ms joint loop (``hw.nodes``) is repeated here: the setpoints the PC sends after SYNC c
+arrive after the 1 ms feedback window, so they drive ticks 2-4 of cycle c and tick 1 of cycle c + 1,
+q_d extrapolated with qd_d from their arrival (up to 4 ms), clamped to the joint range and tau_ff to the
 torque limit. The joint motion between two SYNCs is the cubic Hermite curve through the logged q and qd at
 both ends (the bus carries only the 4 ms samples). The torque a board reports at a SYNC is the one of the
 tick that ended there, computed from the joint state at the start of that tick (``RobotPlant.step``), so
@@ -15,6 +16,7 @@ from hw import protocol as P
 from hyq_cosim.calibration.log import TrialLog
 
 TICKS = int(round(P.CYCLE_PERIOD / P.BOARD_TICK))
+SETPOINT_DELAY_TICKS = int(round(P.FEEDBACK_WINDOW / P.BOARD_TICK))
 
 
 def hermite(q0, qd0, q1, qd1, s: float, h: float):
@@ -37,11 +39,13 @@ def replay(log: TrialLog, actuator_set, first: int, last: int, lower, upper, eff
     out = {k: np.empty((n, log.q.shape[1])) for k in ("tau", "p_A", "p_B")}
     h = log.period
     for i, c in enumerate(range(first, last - 1)):
-        q_d, qd_d, tau_ff, kp, kd = log.setpoints[c]
-        tau_c = np.clip(tau_ff, -effort, effort)
         for tick in range(1, TICKS + 1):
-            q_c = np.clip(q_d + qd_d * P.BOARD_TICK * tick, lower, upper)
-            actuator_set.set_setpoints(q_c, qd_d, tau_c, kp, kd)
+            # the PC's setpoints of cycle c reach the boards one tick (the feedback window) after SYNC c:
+            # the first tick still runs cycle c - 1's, extrapolated a whole cycle
+            source, ahead = (c - 1, TICKS) if tick <= SETPOINT_DELAY_TICKS and c > first else (c, tick - 1)
+            q_d, qd_d, tau_ff, kp, kd = log.setpoints[source]
+            q_c = np.clip(q_d + qd_d * P.BOARD_TICK * ahead, lower, upper)
+            actuator_set.set_setpoints(q_c, qd_d, np.clip(tau_ff, -effort, effort), kp, kd)
             q, qd = hermite(log.q[c], log.qd[c], log.q[c + 1], log.qd[c + 1], (tick - 1) / TICKS, h)
             tau = actuator_set.step(q, qd)
         out["tau"][i] = tau
