@@ -109,7 +109,7 @@ def _held_out(problem, plant, log: TrialLog) -> dict:
     row = {"trial": str(log.path), "cycles": last - middle}
     for label, p in (("nominal", NOMINAL), ("calibrated", plant)):
         replayed = A.simulate_log(problem, p, log, first, last)
-        tau, pressure = A.residual_blocks(problem, replayed, log, middle, last, first)
+        tau, pressure = A.residual_blocks(problem, replayed, log, middle, last, first, weighted=False)
         row[label] = {kind: {"tau_rms_nm": float(np.sqrt(np.mean(tau[:, kinds == i] ** 2))),
                              "pressure_rms_pa": float(A.PRESSURE_SCALE * np.sqrt(np.mean(
                                  np.concatenate([p_[:, kinds == i].ravel() for p_ in pressure]) ** 2)))}

@@ -29,6 +29,7 @@ DEFAULT_PARAMETERS = ("flow_gain_scale", "viscous_friction_scale", "coulomb_fric
                       "valve_bandwidth_hz", "bulk_modulus")
 IDENTIFIABLE_HALF_WIDTH = 0.10  # an estimate whose 95 % interval is within +-10 % of it is called identifiable
 Z95 = 1.959963984540054
+MOTION_MEMORY = 3               # cycles a chamber's error from a badly interpolated interval lasts
 
 
 @dataclass
@@ -93,12 +94,37 @@ def split(log: TrialLog) -> tuple[int, int, int]:
     return warm, middle, last
 
 
-def residual_blocks(problem: Problem, replayed: dict, log: TrialLog, start: int, stop: int, replay_first: int):
+def motion_weights(log: TrialLog, memory: int = MOTION_MEMORY) -> np.ndarray:
+    """[cycle, joint] weights of the residuals: small where the logged motion is not smooth between samples.
+
+    The replay knows the motion only at the 4 ms samples; where it is smooth the cubic through q and qd is
+    exact to the velocity's quantisation, and the replayed torque matches the log to 0.003 N m when fed the
+    true 1 ms motion (tests/test_calibrate.py). At a foot's touch-down the motion bends within a cycle and
+    the interpolated one misses it. The defect of the trapezoid rule on the interval ending at cycle c,
+    d = |(q_c - q_{c-1}) / h - (qd_c + qd_{c-1}) / 2|, is zero for motion of constant acceleration and
+    tracks that error (correlation 0.7-0.8 with the replay's torque error on a nominal rehearsal). The
+    chambers remember an error for a few cycles, so d is the largest over the last ``memory`` intervals;
+    the residual's standard deviation is modelled as growing like sqrt(1 + (d / d_median)^2) per joint."""
+    h = log.period
+    d = np.zeros_like(log.q)
+    d[1:] = np.abs((log.q[1:] - log.q[:-1]) / h - 0.5 * (log.qd[1:] + log.qd[:-1]))
+    recent = d.copy()
+    for lag in range(1, memory):
+        recent[lag:] = np.maximum(recent[lag:], d[:-lag])
+    first, last = log.driven_range()
+    scale = np.maximum(np.median(recent[first:last], axis=0), 1e-3)
+    return 1.0 / np.sqrt(1.0 + (recent / scale) ** 2)
+
+
+def residual_blocks(problem: Problem, replayed: dict, log: TrialLog, start: int, stop: int, replay_first: int,
+                    weighted: bool = True):
     """Torque and scaled pressure residuals [cycle, joint] for cycles [start, stop), replay begun at
-    ``replay_first`` (row i of ``replayed`` is cycle replay_first + 1 + i)."""
+    ``replay_first`` (row i of ``replayed`` is cycle replay_first + 1 + i); ``weighted``: times
+    :func:`motion_weights` (the fit), or raw (the held-out errors reported)."""
     rows = slice(start - replay_first - 1, stop - replay_first - 1)
-    tau = replayed["tau"][rows] - log.tau[start:stop]
-    pressure = [(replayed[k][rows] - getattr(log, k)[start:stop]) / PRESSURE_SCALE for k in ("p_A", "p_B")]
+    w = motion_weights(log)[start:stop] if weighted else 1.0
+    tau = (replayed["tau"][rows] - log.tau[start:stop]) * w
+    pressure = [(replayed[k][rows] - getattr(log, k)[start:stop]) / PRESSURE_SCALE * w for k in ("p_A", "p_B")]
     has_p = np.isfinite(log.p_A[start:stop]).all(axis=1)
     return tau, [p[has_p] for p in pressure]
 
@@ -169,28 +195,38 @@ def correlation_time(fun: np.ndarray, max_lag: int = 200) -> float:
 
 
 def _intervals(problem: Problem, x, jac, fun, lo, hi) -> list[dict]:
-    """Per parameter: estimate, 95 % interval from the Gauss-Newton covariance s^2 (J^T J)^-1 of each
-    kind's block, and identifiability (the block's column rank and the interval's width against the value).
-    A parameter at a bound has no two-sided interval: its Jacobian column is kept, its status says so."""
+    """Per parameter: estimate, 95 % interval and identifiability, from each kind's block of the Jacobian
+    J at the optimum and that kind's residuals r (m of them, n parameters):
+
+    - noise: z_95 sqrt(s^2 tau (J^T J)^-1_ii), s^2 = |r|^2 / (m - n), tau the residuals' correlation time;
+    - model error: the replay is not exact (the motion between 4 ms samples is interpolated), and a
+      systematic error e shifts the estimate by (J^T J)^-1 J^T e, at most |e| sqrt((J^T J)^-1_ii) in
+      parameter i (Cauchy-Schwarz on the part of column i the others cannot explain). With |e| bounded by
+      the residual at the optimum this is a worst-case bound; it is added to the noise half-width.
+
+    Identifiable: the block has full column rank, the estimate is inside its bounds and the half-width is
+    at most ``IDENTIFIABLE_HALF_WIDTH`` of the value."""
     n_par = len(problem.parameters)
-    dof = max(len(fun) - len(x), 1)
-    s2 = float(np.sum(fun ** 2) / dof) * correlation_time(fun)
     out = []
     for ki, kind in enumerate(problem.kinds):
         cols = slice(ki * n_par, (ki + 1) * n_par)
         block = jac[:, cols]
         rows = np.any(block != 0, axis=1)
-        block = block[rows]
+        block, r = block[rows], fun[rows]
         norms = np.linalg.norm(block, axis=0)
         safe = np.where(norms > 0, norms, 1.0)
         singular = np.linalg.svd(block / safe, compute_uv=False)
         rank = int(np.sum(singular > 1e-6 * singular[0])) if singular.size and singular[0] > 0 else 0
-        cov = s2 * np.linalg.pinv(block.T @ block, rcond=1e-12)
+        inverse = np.linalg.pinv(block.T @ block, rcond=1e-12)
+        s2 = float(r @ r) / max(len(r) - n_par, 1) * correlation_time(r)
         for pi, name in enumerate(problem.parameters):
             key = f"actuators.{kind}.{name}"
             s = problem.scale(key)
             value = float(x[ki * n_par + pi] * s)
-            half = float(Z95 * math.sqrt(max(cov[pi, pi], 0.0)) * s) if norms[pi] > 0 else math.inf
+            ii = max(float(inverse[pi, pi]), 0.0)
+            noise = Z95 * math.sqrt(s2 * ii) * s if norms[pi] > 0 else math.inf
+            model = float(np.linalg.norm(r)) * math.sqrt(ii) * s if norms[pi] > 0 else math.inf
+            half = noise + model
             at_bound = bool(np.isclose(x[ki * n_par + pi], lo[ki * n_par + pi]) or
                             np.isclose(x[ki * n_par + pi], hi[ki * n_par + pi]))
             relative = half / abs(value) if value else math.inf
@@ -209,5 +245,6 @@ def _intervals(problem: Problem, x, jac, fun, lo, hi) -> list[dict]:
             out.append({"key": key, "kind": kind, "parameter": name, "nominal": parameter(key).nominal,
                         "start": float(problem.base.get(key)), "estimate": value,
                         "ci95": [value - half, value + half], "relative_half_width": relative,
+                        "noise_half_width": noise, "model_error_bound": model,
                         "identifiable": identifiable, "why_not": why, "unit": parameter(key).unit})
     return out
