@@ -14,16 +14,67 @@ FITTED = ("flow_gain_scale", "viscous_friction_scale")
 
 
 @pytest.fixture(scope="module")
-def perturbed_rehearsal(tmp_path_factory):
+def recorded_rehearsal(tmp_path_factory):
     """A 3 s rehearsal on a plant whose flow gain and viscous friction the test draws per joint kind,
-    uniform in +-30 % of nominal (a seeded generator, so a failure reproduces)."""
-    from hyq_cosim.trials.trial import rehearse
+    uniform in +-30 % of nominal (a seeded generator, so a failure reproduces). The simulated robot's
+    true 1 ms joint motion (what the actuators saw at the start of each board tick) is recorded beside
+    the log, for the replay's own check; the calibration never sees it."""
+    from hyq_cosim.trials import trial as T
     rng = np.random.default_rng(23)
     truth = {f"actuators.{kind}.{name}": float(rng.uniform(0.7, 1.3)) for kind in ACTUATOR_KINDS for name in FITTED}
     out = tmp_path_factory.mktemp("calib") / "trial"
-    result = rehearse("flat-0.5", duration=3.0, out=out, plant=load_plant(truth))
+    ticks = []
+    step = T.RobotPlant.step
+
+    def recording_step(self, *setpoints):
+        ticks.append((self.state.joint_angles.copy(), self.state.joint_velocities.copy()))
+        return step(self, *setpoints)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(T.RobotPlant, "step", recording_step)
+        result = T.rehearse("flat-0.5", duration=3.0, out=out, plant=load_plant(truth))
     assert result.status == "ok", result.summary.get("cause")
-    return out, truth
+    return out, truth, ticks
+
+
+@pytest.fixture(scope="module")
+def perturbed_rehearsal(recorded_rehearsal):
+    return recorded_rehearsal[:2]
+
+
+def test_the_replay_fed_the_true_motion_reproduces_the_logged_torques(recorded_rehearsal):
+    """The replay's board model against the boards themselves: fed the simulator's true 1 ms motion and
+    the true plant, the replayed torques must match the logged ones to the FB frame's 0.01 N m
+    quantisation. Catches setpoints applied a tick early or late (the feedback window), a wrong
+    extrapolation, a torque compared with the wrong tick, and a plant parameter sent to the wrong FMU
+    variable. (With the setpoints applied from the first tick after SYNC the largest error was 11.7 N m.)"""
+    from hyq_cosim.calibration import actuators as A
+    from hyq_cosim.calibration.replay import TICKS
+    from hyq_cosim.cosim.master import joint_infos
+    from hyq_cosim.robot.description import load_hyq
+    trial, truth, ticks = recorded_rehearsal
+    log = read_trial_log(trial)
+    first, last = log.driven_range()
+    q_true = np.array([t[0] for t in ticks])
+    # the board tick whose start state is the state the FB frame of cycle `first` reports
+    offset = int(np.argmin(np.abs(q_true - log.q[first]).max(axis=1))) - TICKS * first
+    assert np.abs(q_true[TICKS * first + offset] - log.q[first]).max() <= 1e-4     # FB's q quantum
+    robot = load_hyq()
+    problem = A.Problem([log], "hydraulic", FITTED, ACTUATOR_KINDS, joint_infos(robot), robot.joint_lower,
+                        robot.joint_upper, robot.joint_effort)
+
+    def true_motion(c, tick):
+        return ticks[TICKS * c + offset + tick - 1]
+
+    from actuators.sets import ActuatorSet
+    from hyq_cosim.calibration.replay import replay
+    from hyq_cosim.plants.apply import plant_actuator_spec
+    spec, _ = plant_actuator_spec(load_plant(truth), "hydraulic")
+    with ActuatorSet("hydraulic", problem.joints, step=1e-3, spec=spec) as acts:
+        replayed = replay(log, acts, first, last, problem.lower, problem.upper, problem.effort, motion=true_motion)
+    warm = int(np.ceil(A.WARM_UP / log.period))          # the replayed chambers start from the FMU defaults
+    error = replayed["tau"][warm:] - log.tau[first + 1 + warm:last]
+    assert np.abs(error).max() <= 0.02, np.abs(error).max()
 
 
 def test_identifiable_parameters_are_recovered_and_the_held_out_torque_error_drops(perturbed_rehearsal, tmp_path):

@@ -28,9 +28,11 @@ def hermite(q0, qd0, q1, qd1, s: float, h: float):
     return q, qd
 
 
-def replay(log: TrialLog, actuator_set, first: int, last: int, lower, upper, effort) -> dict[str, np.ndarray]:
+def replay(log: TrialLog, actuator_set, first: int, last: int, lower, upper, effort,
+           motion=None) -> dict[str, np.ndarray]:
     """Step ``actuator_set`` (a fresh :class:`actuators.sets.ActuatorSet`, 1 ms steps) through cycles
-    [first, last) of ``log``. Returns ``tau``, ``p_A``, ``p_B`` [cycle, joint] for cycles first+1 .. last
+    [first, last) of ``log``. ``motion(c, tick)`` -> (q, qd) at the start of tick 1..4 after SYNC c
+    (default: the Hermite curve through the log's samples; a test passes the simulator's true motion). Returns ``tau``, ``p_A``, ``p_B`` [cycle, joint] for cycles first+1 .. last
     (row i belongs to log cycle first + 1 + i), what the boards would have reported at those SYNCs."""
     if abs(actuator_set.step_size - P.BOARD_TICK) > 1e-12:
         raise ValueError(f"the replay steps the boards' {P.BOARD_TICK} s tick; the actuator set steps "
@@ -46,7 +48,10 @@ def replay(log: TrialLog, actuator_set, first: int, last: int, lower, upper, eff
             q_d, qd_d, tau_ff, kp, kd = log.setpoints[source]
             q_c = np.clip(q_d + qd_d * P.BOARD_TICK * ahead, lower, upper)
             actuator_set.set_setpoints(q_c, qd_d, np.clip(tau_ff, -effort, effort), kp, kd)
-            q, qd = hermite(log.q[c], log.qd[c], log.q[c + 1], log.qd[c + 1], (tick - 1) / TICKS, h)
+            if motion is None:
+                q, qd = hermite(log.q[c], log.qd[c], log.q[c + 1], log.qd[c + 1], (tick - 1) / TICKS, h)
+            else:
+                q, qd = motion(c, tick)
             tau = actuator_set.step(q, qd)
         out["tau"][i] = tau
         out["p_A"][i] = actuator_set.signals["p_A"]
