@@ -137,3 +137,23 @@ def test_bad_arguments_are_refused_before_reading_any_log(tmp_path):
     with pytest.raises(ValueError, match="no trial directory"):
         calibrate([], out=tmp_path / "cal")
     shutil.rmtree(tmp_path / "cal", ignore_errors=True)
+
+
+def test_the_command_exits_2_on_bad_input_and_writes_a_loadable_plant(perturbed_rehearsal, tmp_path, capsys):
+    """The command line: a missing trial directory is exit 2 with the reason on stderr (no traceback, no
+    output directory); a good log gives plant.toml that load_plant reads and calibration.json that is
+    strict JSON. Catches a command that lets a ValueError escape or writes a plant the plant loader refuses."""
+    import json
+    from hyq_cosim.commands.calibrate import main
+    assert main([str(tmp_path / "nowhere"), "--out", str(tmp_path / "cal")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "cal").exists()
+    trial, _ = perturbed_rehearsal
+    out = tmp_path / "cal2"
+    assert main([str(trial), "--parameters", "flow_gain_scale", "--out", str(out)]) == 0
+    plant = load_plant(out / "plant.toml")
+    assert set(plant.values) == {f"actuators.{k}.flow_gain_scale" for k in ACTUATOR_KINDS}
+    report = json.loads((out / "calibration.json").read_text(), parse_constant=lambda c: pytest.fail(c))
+    assert len(report["parameters"]) == 3
+    assert main([str(trial), "--out", str(out)]) == 2          # a calibration is never overwritten
+    assert "already holds" in capsys.readouterr().err
