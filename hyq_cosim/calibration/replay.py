@@ -39,21 +39,38 @@ def replay(log: TrialLog, actuator_set, first: int, last: int, lower, upper, eff
                          f"{actuator_set.step_size} s")
     n = last - first - 1
     out = {k: np.empty((n, log.q.shape[1])) for k in ("tau", "p_A", "p_B")}
-    h = log.period
-    for i, c in enumerate(range(first, last - 1)):
-        for tick in range(1, TICKS + 1):
-            # the PC's setpoints of cycle c reach the boards one tick (the feedback window) after SYNC c:
-            # the first tick still runs cycle c - 1's, extrapolated a whole cycle
-            source, ahead = (c - 1, TICKS) if tick <= SETPOINT_DELAY_TICKS and c > first else (c, tick - 1)
-            q_d, qd_d, tau_ff, kp, kd = log.setpoints[source]
-            q_c = np.clip(q_d + qd_d * P.BOARD_TICK * ahead, lower, upper)
-            actuator_set.set_setpoints(q_c, qd_d, np.clip(tau_ff, -effort, effort), kp, kd)
-            if motion is None:
-                q, qd = hermite(log.q[c], log.qd[c], log.q[c + 1], log.qd[c + 1], (tick - 1) / TICKS, h)
-            else:
-                q, qd = motion(c, tick)
-            tau = actuator_set.step(q, qd)
+    setpoints, q_ticks, qd_ticks = board_inputs(log, first, last, lower, upper, effort, motion)
+    signals = actuator_set.signals
+    for i in range(n):
+        for k in range(TICKS * i, TICKS * (i + 1)):
+            actuator_set.set_setpoints(*setpoints[k])
+            tau = actuator_set.step(q_ticks[k], qd_ticks[k])
         out["tau"][i] = tau
-        out["p_A"][i] = actuator_set.signals["p_A"]
-        out["p_B"][i] = actuator_set.signals["p_B"]
+        out["p_A"][i] = signals["p_A"]
+        out["p_B"][i] = signals["p_B"]
     return out
+
+
+def board_inputs(log: TrialLog, first: int, last: int, lower, upper, effort, motion=None):
+    """What the boards apply and the joint state at the start of every tick of cycles [first, last - 1):
+    setpoints [tick, 5, joint], q and qd [tick, joint]. They do not depend on the actuator parameters, so a
+    fit computes them once per replay, vectorised, and the loop only steps the chain."""
+    cycles = np.arange(first, last - 1)
+    ticks = np.arange(1, TICKS + 1)
+    c = np.repeat(cycles, TICKS)
+    tick = np.tile(ticks, len(cycles))
+    # the PC's setpoints of cycle c reach the boards one tick (the feedback window) after SYNC c:
+    # the first tick still runs cycle c - 1's, extrapolated a whole cycle
+    late = (tick <= SETPOINT_DELAY_TICKS) & (c > first)
+    source = np.where(late, c - 1, c)
+    ahead = np.where(late, TICKS, tick - 1)
+    sp = log.setpoints[source].copy()                      # [tick, 5, joint]
+    sp[:, 0] = np.clip(sp[:, 0] + sp[:, 1] * P.BOARD_TICK * ahead[:, None], lower, upper)
+    sp[:, 2] = np.clip(sp[:, 2], -effort, effort)
+    if motion is None:
+        s = ((tick - 1) / TICKS)[:, None]
+        q, qd = hermite(log.q[c], log.qd[c], log.q[c + 1], log.qd[c + 1], s, log.period)
+    else:
+        pairs = [motion(int(ci), int(ti)) for ci, ti in zip(c, tick)]
+        q, qd = np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
+    return sp, np.ascontiguousarray(q), np.ascontiguousarray(qd)
