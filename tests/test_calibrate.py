@@ -157,3 +157,5 @@ def test_the_command_exits_2_on_bad_input_and_writes_a_loadable_plant(perturbed_
     assert len(report["parameters"]) == 3
     assert main([str(trial), "--out", str(out)]) == 2          # a calibration is never overwritten
     assert "already holds" in capsys.readouterr().err
+    assert main([str(trial), "--out", str(trial)]) == 2        # nor written into the trial's own directory
+    assert "holds other files" in capsys.readouterr().err

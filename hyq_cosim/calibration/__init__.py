@@ -47,6 +47,9 @@ def _check_out(out) -> Path:
         raise ValueError(f"--out {out} is a file: give a directory (created if missing)")
     if out.is_dir() and (out / "plant.toml").exists():
         raise ValueError(f"--out {out} already holds a calibration's plant.toml; give a new directory")
+    if out.is_dir() and any(out.iterdir()):
+        raise ValueError(f"--out {out} holds other files (a trial's or another run's): give a new or empty "
+                         "directory, nothing is overwritten")
     return out
 
 
