@@ -1,4 +1,5 @@
 import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,12 @@ SLOW_ENV = "HYQ_COSIM_SLOW"      # set to 1 to run the hour-long `slow` studies 
 def pytest_configure(config):
     # registered here too, so a run with another rootdir/ini (pytest /path/to/tests) knows the marker
     config.addinivalue_line("markers", "slow: long studies, skipped by default (run with -m slow)")
+    # A session started in the background by a non-interactive shell (`pytest tests &` in a script, a CI
+    # runner) inherits SIGINT ignored: Python then installs no KeyboardInterrupt handler, the Ctrl-C tests
+    # hang or fail, and every child they start inherits the ignore. Python's own handler is what a
+    # terminal session has (and exec resets it to the default in children).
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_collection_modifyitems(config, items):

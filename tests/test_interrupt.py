@@ -102,3 +102,19 @@ def test_ctrl_c_stops_a_test_session_that_runs_a_command_in_process(command, tmp
             proc.communicate()
     assert proc.returncode == pytest.ExitCode.INTERRUPTED, output[-2000:]
     assert not second.exists(), "the session went on after Ctrl-C"
+
+
+def test_the_ctrl_c_tests_hold_in_a_session_started_with_sigint_ignored(tmp_path):
+    """A test session started in the background by a script (``pytest tests &``: SIGINT ignored from the
+    start) still tests Ctrl-C: one case of the test above, run in such a session, passes. Catches the
+    conftest's restoring of Python's SIGINT handler going: the whole coverage run of 2026-12-20 started
+    that way failed the five cases above and hung 15 min in the Dask-interrupt test."""
+    from pathlib import Path
+    here = Path(__file__).resolve()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--rootdir", str(here.parents[1]),
+                          f"{here}::test_ctrl_c_stops_a_test_session_that_runs_a_command_in_process[simulate]"],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    assert "1 passed" in out.stdout, out.stdout[-2000:]
