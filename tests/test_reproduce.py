@@ -63,8 +63,17 @@ def _recorded(run_dir: Path) -> bool:
     return "environment" in json.loads((run_dir / "config.json").read_text())
 
 
-@pytest.mark.parametrize("run_dir", [pytest.param(d, id=str(d.relative_to(DOCS)),
-                                                  marks=() if _recorded(d) else pytest.mark.slow)
+# plant-set learnings rerun 4 plants per rollout (30-37 s each on a quiet machine): the default suite reruns
+# one of them, the suite's 15-minute budget the rest with -m slow (their score, plant set and seeds aside,
+# the same code path; the worst-plant score has its own tests in test_robust_plant_sets.py)
+SLOW_TO_RERUN = ("transfer/learnings/flat-0.5-robust-worst", "transfer/learnings/flat-0.5-robust-3plants")
+
+
+def _marks(run_dir: Path):
+    return () if _recorded(run_dir) and str(run_dir.relative_to(DOCS)) not in SLOW_TO_RERUN else pytest.mark.slow
+
+
+@pytest.mark.parametrize("run_dir", [pytest.param(d, id=str(d.relative_to(DOCS)), marks=_marks(d))
                                      for d in committed_learnings()])
 def test_a_committed_learning_reruns_bit_for_bit(run_dir):
     """The run's first updates again, from its config.json, against its committed rollouts: parameters,
