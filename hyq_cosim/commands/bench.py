@@ -354,9 +354,11 @@ def bench_learning(rollouts: int = 12, rollout_duration: float = 3.0) -> dict:
     return out
 
 
-def bench_recording(duration: float = 7.0, scenario: str = "cobblestones-0.5") -> dict:
+def bench_recording(duration: float = 7.0, scenario: str = "cobblestones-0.5",
+                    import_rerun_s: float | None = None) -> dict:
     """What ``run.rrd`` costs beside the run it records (issue 26: at most 20 % of a 7 s run's wall time):
-    the ``simulate()`` call, the first ``import rerun`` of the process, and the recording itself."""
+    the ``simulate()`` call, the first ``import rerun`` of the process (``import_rerun_s``: as the caller
+    timed it, when it imported rerun first), and the recording itself."""
     import tempfile
 
     from hyq_cosim.cosim.run import simulate
@@ -366,15 +368,16 @@ def bench_recording(duration: float = 7.0, scenario: str = "cobblestones-0.5") -
     from hyq_cosim.figures.rrd import require_rerun
     require_rerun()                 # timed apart: the first recording of a process pays for the import
     t2 = time.perf_counter()
+    import_s = t2 - t1 if import_rerun_s is None else import_rerun_s
     with tempfile.TemporaryDirectory() as tmp:
         path = result.rerun(tmp)
         t3 = time.perf_counter()
         size = path.stat().st_size
     return {"scenario": scenario, "duration_s": duration, "simulate_wall_s": t1 - t0,
-            "stepping_wall_s": result.summary["wall_s"], "import_rerun_s": t2 - t1, "write_s": t3 - t2,
+            "stepping_wall_s": result.summary["wall_s"], "import_rerun_s": import_s, "write_s": t3 - t2,
             "rrd_mb": size / 1e6, "write_share": (t3 - t2) / (t1 - t0),
             "write_share_of_stepping": (t3 - t2) / result.summary["wall_s"],
-            "write_and_import_share": (t3 - t1) / (t1 - t0)}
+            "write_and_import_share": (t3 - t2 + import_s) / (t1 - t0)}
 
 
 def print_recording(r: dict) -> None:
@@ -400,11 +403,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.recording:
         from hyq_cosim.figures.rrd import ViewerExtraMissing, require_rerun
+        t0 = time.perf_counter()
         try:
             require_rerun()         # the import itself, not only finding the module: a broken install too
         except ViewerExtraMissing as exc:
             ap.error(f"--recording: {exc}")
-        print_recording(bench_recording())
+        print_recording(bench_recording(import_rerun_s=time.perf_counter() - t0))
         return 0
     if args.duration is None:
         args.duration = 0.3 if args.quick else 3.0
