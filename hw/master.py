@@ -40,7 +40,7 @@ import can
 import numpy as np
 
 from . import protocol as P
-from .realtime import CycleStats, LockStepClock, RealTimeConfig, Terminated, WallClock, realtime_section
+from .realtime import CycleStats, LockStepClock, RealTimeConfig, Terminated, WallClock, realtime_section, signals_at_safe_points
 from .safety import Layout, Limits, Supervisor
 
 log = logging.getLogger(__name__)
@@ -433,9 +433,26 @@ class BusMaster:
         self.active = True                       # from here on every exit holds the boards
         self.nmt(P.NMT.START)
         steps = [(P.Control.ENABLE, P.State.HOLD)] + ([(P.Control.ACTIVATE, P.State.ACTIVE)] if activate else [])
+        with signals_at_safe_points() as deliver_signals:
+            try:
+                self._enable_steps(steps, timeout, deliver_signals)
+            except (KeyboardInterrupt, Terminated) as exc:     # delivered between two exchanges
+                self._fail_safe(exc)
+                raise
+        self.control_word = int(steps[-1][0])
+        self._startup = False
+        self.last_hydraulic[:] = self.t           # FB_HYD is watched from here on
+        self._expected = [P.expected_frames(leg, False) for leg in range(len(self.buses))]
+        now = self.t
+        self.last_heartbeat[np.isfinite(self.last_heartbeat)] = np.maximum(
+            self.last_heartbeat[np.isfinite(self.last_heartbeat)], now - 1e-3 * P.HEARTBEAT_MS)
+
+    def _enable_steps(self, steps, timeout: float, deliver_signals) -> None:
+        """The ENABLE (and ACTIVATE) exchanges; a signal is delivered before each, where no bus lock is held."""
         for word, wanted in steps:
             t_end = self.t + timeout
             while True:
+                deliver_signals()
                 self._exchange(int(word))
                 self._check_startup_status()
                 self._raise_if_latched(f"enable ({word.name})")
@@ -449,13 +466,6 @@ class BusMaster:
                     self.supervisor.trip(self.t, "enable_timeout", message)
                     self._fail_safe(None)
                     raise StartupError(message)
-        self.control_word = int(steps[-1][0])
-        self._startup = False
-        self.last_hydraulic[:] = self.t           # FB_HYD is watched from here on
-        self._expected = [P.expected_frames(leg, False) for leg in range(len(self.buses))]
-        now = self.t
-        self.last_heartbeat[np.isfinite(self.last_heartbeat)] = np.maximum(
-            self.last_heartbeat[np.isfinite(self.last_heartbeat)], now - 1e-3 * P.HEARTBEAT_MS)
 
     def _enter_realtime(self) -> None:
         if self._realtime_stack is None:
@@ -504,7 +514,12 @@ class BusMaster:
         return confirmed
 
     def _fail_safe(self, exc: BaseException | None) -> None:
-        """HOLD immediately, then the shutdown; never lets a second error hide the first."""
+        """HOLD immediately, then the shutdown; never lets a second error hide the first. A signal that
+        arrives meanwhile is delivered after it (a second Ctrl-C cannot cut the HOLD train short)."""
+        with signals_at_safe_points():
+            self._hold_and_shut_down(exc)
+
+    def _hold_and_shut_down(self, exc: BaseException | None) -> None:
         if exc is not None:
             cause = "interrupted" if isinstance(exc, KeyboardInterrupt) else \
                 "terminated" if isinstance(exc, Terminated) else "exception"
@@ -522,8 +537,12 @@ class BusMaster:
         shutdown on every way out (see the module docstring); exceptions propagate after it."""
         if not self.active or self.control_word == 0:
             raise RuntimeError("run() needs enable() first")
-        sup = self.supervisor
-        stats = self.stats = CycleStats(cycles, self.period)
+        self.stats = CycleStats(cycles, self.period)
+        with signals_at_safe_points() as deliver_signals:
+            return self._run_cycles(controller, cycles, deliver_signals)
+
+    def _run_cycles(self, controller, cycles: int, deliver_signals) -> RunReport:
+        sup, stats = self.supervisor, self.stats
         reason = "completed"
         k = 0
         try:
@@ -534,6 +553,7 @@ class BusMaster:
             while k < cycles:
                 t_k = t0 + tick * self.period
                 self.clock.wait_until(t_k)
+                deliver_signals()                   # a SIGINT/SIGTERM since the last tick raises here, no lock held
                 now = self.clock.now()
                 late = now - t_k
                 if late > self.realtime.max_lateness:

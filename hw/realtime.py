@@ -11,7 +11,9 @@
 - :class:`CycleStats`: per cycle the nominal time, the wall-clock time of SYNC, the lateness and the
   work time, in arrays allocated before the loop; missed ticks and late setpoints are counted.
 - :class:`Terminated` and :func:`sigterm_as_exception`: a command turns SIGTERM into an exception so the
-  master's fail-safe exit runs (library code installs no signal handler by itself).
+  master's fail-safe exit runs (library code chooses no signal's behaviour by itself).
+- :func:`signals_at_safe_points`: while the master talks to the buses, a signal's Python handler (the
+  command's choice) runs where the master asks for it, not between any two bytecodes.
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ import gc
 import logging
 import os
 import signal
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -182,3 +185,45 @@ def sigterm_as_exception(exception: type[BaseException] = None):
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+@contextlib.contextmanager
+def signals_at_safe_points(signums=(signal.SIGINT, signal.SIGTERM)):
+    """Inside, a signal whose handler is a Python function (KeyboardInterrupt's default handler, the one
+    :func:`sigterm_as_exception` installs) is only recorded; the yielded ``deliver()`` runs the recorded
+    handlers -- raising their exception -- where the caller puts it. On a normal exit what is still
+    pending is delivered after the handlers are restored; on an exception it is dropped (already stopping).
+
+    Why: Python runs a signal's handler between any two bytecodes of the main thread, and an exception
+    raised there can leave a lock taken and never released (CPython: a ``with lock:`` whose ``__enter__``
+    has acquired but whose block has not begun). In a rehearsal that lock was python-can's virtual-bus
+    queue: the fail-safe's HOLD frames then waited on it for ever. The master calls ``deliver()`` at the
+    start of each cycle, where it holds no lock, so a signal acts within one period.
+
+    Handlers that are not Python functions (SIG_DFL, SIG_IGN) are left alone, and so is every handler
+    outside the main thread (only the main thread can set them): there ``deliver()`` does nothing."""
+    pending: list[tuple] = []
+
+    def deliver() -> None:
+        while pending:
+            handler, signum, frame = pending.pop(0)
+            handler(signum, frame)
+
+    if threading.current_thread() is not threading.main_thread():
+        yield deliver
+        return
+    previous = {}
+    for signum in signums:
+        handler = signal.getsignal(signum)
+        if callable(handler):
+            previous[signum] = handler
+            signal.signal(signum, lambda signum, frame, handler=handler: pending.append((handler, signum, frame)))
+    try:
+        yield deliver
+    except BaseException:
+        pending.clear()
+        raise
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    deliver()

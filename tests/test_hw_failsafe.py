@@ -4,6 +4,7 @@ frames that do not belong trip with a named cause. Each test decodes the frames 
 import contextlib
 import os
 import signal
+import threading
 
 import can
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 
 from hw import protocol as P
 from hw.master import StartupError
-from hw.realtime import RealTimeConfig, Terminated, sigterm_as_exception
+from hw.realtime import RealTimeConfig, Terminated, sigterm_as_exception, signals_at_safe_points
 from test_hw_rig import DB, HOME, KD, KP, Rig, assert_boards_hold, assert_safe_after, decode, rig  # noqa: F401
 
 
@@ -51,6 +52,91 @@ def test_sigterm_turned_into_an_exception_by_the_command_holds_every_board(rig):
     assert f.cause == "terminated"
     assert_safe_after(rig, f.time)
     assert_boards_hold(rig)
+
+
+class SignalInsideSend:
+    """A leg's bus whose ``send`` takes a lock the way python-can's virtual bus takes its queue's, and
+    (once armed) has a signal arrive while it holds it. A handler that raises right there leaves the lock
+    taken: the next send finds it so. The real bus then waits for ever (a rehearsal hung in the
+    fail-safe's HOLD); this one counts it and refuses the frame, so the test ends."""
+
+    def __init__(self, bus, signum):
+        self.bus, self.signum, self.lock = bus, signum, threading.Lock()
+        self.armed, self.found_taken = False, 0
+
+    def send(self, msg, timeout=None):
+        if not self.lock.acquire(blocking=False):
+            self.found_taken += 1
+            raise can.CanError("the bus lock is still taken")
+        if self.armed:
+            self.armed = False
+            signal.pthread_kill(threading.main_thread().ident, self.signum)
+            for _ in range(1000):                # bytecodes: Python runs the signal's handler among them
+                pass
+        self.lock.release()
+        self.bus.send(msg, timeout)
+
+    def __getattr__(self, name):
+        return getattr(self.bus, name)
+
+
+@pytest.mark.parametrize("signum, exception, cause", [(signal.SIGINT, KeyboardInterrupt, "interrupted"),
+                                                      (signal.SIGTERM, Terminated, "terminated")],
+                         ids=["SIGINT", "SIGTERM"])
+def test_a_signal_inside_a_bus_send_cannot_leave_the_fail_safe_waiting_on_the_bus(rig, signum, exception, cause):
+    """Catches the rehearsal's hang (issue 29): the handler's exception raised inside a bus send, with
+    the bus's lock taken, so the fail-safe's HOLD frames wait on that lock for ever. With signals
+    delivered at the start of a cycle the send completes, and the next cycle stops with HOLD on every
+    board."""
+    bus = rig.master.buses[0] = SignalInsideSend(rig.master.buses[0], signum)
+
+    def controller(k, fb):
+        if k == 6:
+            bus.armed = True                     # the signal arrives inside this cycle's first setpoint frame
+        return HOME, np.zeros(12), np.zeros(12), KP, KD
+
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(exception):
+            with sigterm_as_exception():
+                rig.master.run(controller, 50)
+    finally:
+        signal.signal(signal.SIGINT, previous_int)
+    assert bus.found_taken == 0, "a signal's exception left the bus lock taken: the HOLD frames would wait for ever"
+    assert not bus.armed
+    f = rig.master.supervisor.faults[0]
+    assert f.cause == cause
+    assert rig.master.stats.cycles == 7          # cycles 0-6 ran, cycle 7 stopped at its start
+    assert_safe_after(rig, f.time)
+    assert_boards_hold(rig)
+
+
+def test_signals_at_safe_points_delivers_late_restores_the_handlers_and_leaves_sig_dfl_alone():
+    """Catches a deferral that drops a signal on a normal exit, delivers it before the handlers are back
+    (a second one would then be deferred for ever), or wraps SIG_DFL (a SIGTERM the command did not ask
+    to catch must still end the process)."""
+    def handler(signum, frame):
+        raise Terminated("late")
+
+    previous = signal.signal(signal.SIGUSR1, handler)
+    previous2 = signal.signal(signal.SIGUSR2, signal.SIG_DFL)
+    try:
+        with pytest.raises(Terminated):
+            with signals_at_safe_points((signal.SIGUSR1, signal.SIGUSR2)):
+                assert signal.getsignal(signal.SIGUSR2) is signal.SIG_DFL
+                signal.pthread_kill(threading.main_thread().ident, signal.SIGUSR1)
+                for _ in range(1000):
+                    pass
+                reached = True                   # the handler did not raise in the middle of the block
+        assert reached and signal.getsignal(signal.SIGUSR1) is handler
+        with signals_at_safe_points((signal.SIGUSR1,)) as deliver:
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGUSR1)
+            with pytest.raises(Terminated):
+                deliver()
+            deliver()                            # delivered once, not again
+    finally:
+        signal.signal(signal.SIGUSR1, previous)
+        signal.signal(signal.SIGUSR2, previous2)
 
 
 def test_leaving_the_with_block_by_an_exception_holds_the_enabled_boards():
