@@ -516,7 +516,7 @@ class BusMaster:
     def _fail_safe(self, exc: BaseException | None) -> None:
         """HOLD immediately, then the shutdown; never lets a second error hide the first. A signal that
         arrives meanwhile is delivered after it (a second Ctrl-C cannot cut the HOLD train short)."""
-        with signals_at_safe_points():
+        with signals_at_safe_points(second_at_once=False):
             self._hold_and_shut_down(exc)
 
     def _hold_and_shut_down(self, exc: BaseException | None) -> None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import functools
 import gc
 import logging
 import os
@@ -188,7 +189,7 @@ def sigterm_as_exception(exception: type[BaseException] = None):
 
 
 @contextlib.contextmanager
-def signals_at_safe_points(signums=(signal.SIGINT, signal.SIGTERM)):
+def signals_at_safe_points(signums=(signal.SIGINT, signal.SIGTERM), second_at_once: bool = True):
     """Inside, a signal whose handler is a Python function (KeyboardInterrupt's default handler, the one
     :func:`sigterm_as_exception` installs) is only recorded; the yielded ``deliver()`` runs the recorded
     handlers -- raising their exception -- where the caller puts it. On a normal exit what is still
@@ -200,8 +201,11 @@ def signals_at_safe_points(signums=(signal.SIGINT, signal.SIGTERM)):
     queue: the fail-safe's HOLD frames then waited on it for ever. The master calls ``deliver()`` at the
     start of each cycle, where it holds no lock, so a signal acts within one period.
 
-    Handlers that are not Python functions (SIG_DFL, SIG_IGN) are left alone, and so is every handler
-    outside the main thread (only the main thread can set them): there ``deliver()`` does nothing."""
+    ``second_at_once``: the same signal again while the first still waits runs its handler at once, so
+    a second Ctrl-C still stops a controller stuck inside one cycle (the fail-safe passes False: its
+    HOLD train is bounded, nothing may cut it short). Handlers that are not Python functions (SIG_DFL,
+    SIG_IGN) are left alone, and so is every handler outside the main thread (only the main thread can
+    set them): there ``deliver()`` does nothing."""
     pending: list[tuple] = []
 
     def deliver() -> None:
@@ -217,7 +221,7 @@ def signals_at_safe_points(signums=(signal.SIGINT, signal.SIGTERM)):
         handler = signal.getsignal(signum)
         if callable(handler):
             previous[signum] = handler
-            signal.signal(signum, lambda signum, frame, handler=handler: pending.append((handler, signum, frame)))
+            signal.signal(signum, functools.partial(_record_signal, pending, handler, second_at_once))
     try:
         yield deliver
     except BaseException:
@@ -227,3 +231,9 @@ def signals_at_safe_points(signums=(signal.SIGINT, signal.SIGTERM)):
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     deliver()
+
+
+def _record_signal(pending: list, handler, second_at_once: bool, signum, frame) -> None:
+    if second_at_once and any(s == signum for _, s, _ in pending):
+        handler(signum, frame)
+    pending.append((handler, signum, frame))

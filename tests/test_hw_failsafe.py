@@ -113,8 +113,9 @@ def test_a_signal_inside_a_bus_send_cannot_leave_the_fail_safe_waiting_on_the_bu
 
 def test_signals_at_safe_points_delivers_late_restores_the_handlers_and_leaves_sig_dfl_alone():
     """Catches a deferral that drops a signal on a normal exit, delivers it before the handlers are back
-    (a second one would then be deferred for ever), or wraps SIG_DFL (a SIGTERM the command did not ask
-    to catch must still end the process)."""
+    (a second one would then be deferred for ever), wraps SIG_DFL (a SIGTERM the command did not ask
+    to catch must still end the process), or defers a second Ctrl-C too (a controller stuck inside a
+    cycle could then not be stopped)."""
     def handler(signum, frame):
         raise Terminated("late")
 
@@ -134,6 +135,16 @@ def test_signals_at_safe_points_delivers_late_restores_the_handlers_and_leaves_s
             with pytest.raises(Terminated):
                 deliver()
             deliver()                            # delivered once, not again
+        with signals_at_safe_points((signal.SIGUSR1,)) as deliver:
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGUSR1)
+            for _ in range(1000):
+                pass
+            with pytest.raises(Terminated):      # a second one while the first waits: at once (Ctrl-C twice)
+                signal.pthread_kill(threading.main_thread().ident, signal.SIGUSR1)
+                for _ in range(1000):
+                    pass
+            with pytest.raises(Terminated):      # and the first is still delivered at the safe point
+                deliver()
     finally:
         signal.signal(signal.SIGUSR1, previous)
         signal.signal(signal.SIGUSR2, previous2)
