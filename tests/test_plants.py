@@ -451,6 +451,38 @@ def test_rehearsal_runs_the_plants_sensing_and_can_path_and_records_it(tmp_path)
     assert b.summary["cot_mech"] != a.summary["cot_mech"]
 
 
+def test_a_feed_forward_above_the_limit_saturates_in_a_rehearsal_and_the_summary_file_says_so(tmp_path):
+    """On `hyq-2017` (the 2017 trunk CoM) the RCF asks LF KFE for about 174 N m of feed-forward for two
+    cycles near 0.69 s, above the 150 N m limit. In simulation the joint controller clips the torque and
+    the run goes on; the rehearsal used to trip the supervisor's torque_limit there and end in HOLD,
+    so no trial on that plant got past 0.7 s. Now the trial sends the limit and counts the saturation.
+    Catches: the trip (status "hold: torque_limit"), a clip that does not reach the bus (an SP_TAU
+    frame above the limit, decoded with cantools), and a summary.json that lacks what the returned
+    summary has (the plant, the fall's cause and the saturation were added after the file was written)."""
+    import json
+
+    import can
+    import cantools
+
+    from hw import protocol as P
+    from hyq_cosim.trials.trial import rehearse
+    r = rehearse("flat-0.5", duration=1.0, out=tmp_path / "trial", plant="hyq-2017")
+    assert r.status == "ok", r.summary["faults"]
+    saved = json.loads((tmp_path / "trial" / "summary.json").read_text())
+    assert saved["plant"]["name"] == "hyq-2017" and saved["cause"] == ""
+    sat = saved["tau_ff_saturated"]
+    assert sat["cycles"] >= 1 and sat["peak_nm"] > 150.0 and "LF KFE" in sat["joints"]
+    db = cantools.database.load_file(str(P.DBC_PATH))
+    sp_tau = db.get_message_by_name("SP_TAU")
+    sent = [(m.channel, db.decode_message(m.arbitration_id, m.data))
+            for m in can.BLFReader(str(tmp_path / "trial" / "frames.blf"))
+            if m.arbitration_id == sp_tau.frame_id and not m.is_rx]
+    taus = np.array([[f["tau_haa"], f["tau_hfe"], f["tau_kfe"]] for _, f in sent])
+    lf_kfe = np.array([f["tau_kfe"] for leg, f in sent if leg == 0])     # bus 0: the LF leg
+    assert len(taus) > 200 and np.abs(taus).max() <= 150.0 + 1e-9
+    assert np.isclose(np.abs(lf_kfe), 150.0, atol=0.01).any()       # the clipped cycles went out at the limit
+
+
 def test_a_study_on_a_plant_evaluates_on_it_and_keeps_it_on_resume(tmp_path):
     """study --plant: every evaluation job carries the plant's record (which loads back to the same
     plant), the learnings none; study.json records it, and the same directory is refused for the study

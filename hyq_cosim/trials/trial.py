@@ -201,6 +201,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
             plant.cosim.close()
         raise
     cycles = int(round(duration / period)) if not dry_run else 0
+    saturated = {"cycles": 0, "per_joint": np.zeros(12, int), "peak_nm": 0.0}
 
     def controller(k, fb):
         if inject is not None:
@@ -227,7 +228,16 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
             failure = monitor.check(st, plant.model.terrain.height_at(st.base_position[0], st.base_position[1]))
             if failure is not None:
                 raise _Fell(*failure)
-        return ctrl.q_d.copy(), ctrl.qd_d.copy(), ctrl.tau_ff.copy(), ctrl.kp.copy(), ctrl.kd.copy()
+        # a feed-forward beyond the joint's limit is saturation, as in simulation (the boards clip the
+        # total torque to the same limit): send the limit, count it; the supervisor's torque_limit trip
+        # stays for a controller that does not saturate
+        over = np.abs(ctrl.tau_ff) > limits.torque
+        if over.any():
+            saturated["cycles"] += 1
+            saturated["per_joint"] += over
+            saturated["peak_nm"] = max(saturated["peak_nm"], float(np.abs(ctrl.tau_ff).max()))
+        tau_ff = np.clip(ctrl.tau_ff, -limits.torque, limits.torque)
+        return ctrl.q_d.copy(), ctrl.qd_d.copy(), tau_ff, ctrl.kp.copy(), ctrl.kd.copy()
 
     try:
         with master:
@@ -255,20 +265,25 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
             sim.close()
         if plant:
             plant.cosim.close()
-    summary = _summarise(rows, scenario, robot, master, status, rehearse, out, period,
-                         report.stats if report else master.stats.summary(),
-                         {**(params_info or {}), "params": params_to_dict(scenario.params)})
-    summary["cause"] = cause
+    extra = {"cause": cause,
+             "tau_ff_saturated": {"cycles": saturated["cycles"], "peak_nm": saturated["peak_nm"],
+                                  "joints": {layout.names([j]): int(n) for j, n in enumerate(saturated["per_joint"])
+                                             if n}}}
     if rehearse:
         from hyq_cosim.plants import load_plant
-        summary["plant"] = load_plant(scenario.plant).to_dict()
+        extra["plant"] = load_plant(scenario.plant).to_dict()
+    summary = _summarise(rows, scenario, robot, master, status, rehearse, out, period,
+                         report.stats if report else master.stats.summary(),
+                         {**(params_info or {}), "params": params_to_dict(scenario.params)}, extra)
     if interrupt is not None:
         raise interrupt
     return summary
 
 
 def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, period: float, realtime: dict,
-               params_info: dict) -> dict:
+               params_info: dict, extra: dict) -> dict:
+    """The trial's summary, written to ``out/summary.json``; ``extra`` (the fall's cause, the saturated
+    feed-forward, the plant) goes into the file too."""
     header = (["t"] + [f"q{j}" for j in range(12)] + [f"qd{j}" for j in range(12)] + [f"tau{j}" for j in range(12)]
               + [f"tau_cmd{j}" for j in range(12)] + [f"foot_des{k}" for k in range(12)] + ["vx", "vy", "vz"]
               + ["yaw", "pitch", "roll"] + ["cop_x", "cop_y", "cop_z", "com_x", "com_y", "com_z"]
@@ -321,6 +336,7 @@ def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, perio
         summary["realtime"]["clock"] = ("lock-step: every cycle waits for the simulated robot, so achieved_rate_hz "
                                         "is the simulation's speed and missed deadlines cannot occur; only a "
                                         "hardware trial measures real-time behaviour")
+    summary.update(extra)
     write_json(out / "summary.json", summary, default=float)
     return summary
 
