@@ -1,5 +1,5 @@
-"""Calibration from trial logs (issue 23, actuators): hidden actuator perturbations are recovered from a
-rehearsal's own CAN log, and bad input is refused before any replay."""
+"""Calibration from trial logs (issue 23): hidden actuator perturbations, and the trunk's mass and CoM,
+are recovered from a rehearsal's own CAN log, and bad input is refused before any replay."""
 from __future__ import annotations
 
 import shutil
@@ -132,8 +132,8 @@ def test_bad_arguments_are_refused_before_reading_any_log(tmp_path):
     """Catches an unknown parameter or fit discovered only after minutes of replays."""
     with pytest.raises(ValueError, match="flow_gain_scale"):
         calibrate([tmp_path / "nowhere"], out=tmp_path / "cal", parameters=["flow_gain"])
-    with pytest.raises(ValueError, match="actuators only"):
-        calibrate([tmp_path / "nowhere"], out=tmp_path / "cal", fit="robot")
+    with pytest.raises(ValueError, match="actuators, robot"):
+        calibrate([tmp_path / "nowhere"], out=tmp_path / "cal", fit="sensing")
     with pytest.raises(ValueError, match="no trial directory"):
         calibrate([], out=tmp_path / "cal")
     shutil.rmtree(tmp_path / "cal", ignore_errors=True)
@@ -159,3 +159,100 @@ def test_the_command_exits_2_on_bad_input_and_writes_a_loadable_plant(perturbed_
     assert "already holds" in capsys.readouterr().err
     assert main([str(trial), "--out", str(trial)]) == 2        # nor written into the trial's own directory
     assert "holds other files" in capsys.readouterr().err
+
+
+# ---- the robot: trunk mass and CoM from the legs' static balance -----------------------------------
+
+def test_the_leg_statics_are_the_kinematics_derivatives():
+    """The foot Jacobian is the derivative of the reference forward kinematics, and the legs' gravity
+    force on the joints is the derivative of the links' potential energy (both by central differences
+    of independent code: leg_forward_kinematics, the links' mass-weighted CoMs). Catches a Jacobian
+    column about the wrong axis or origin, and a gravity torque with the wrong sign or link set."""
+    from hyq_cosim.calibration.robot import leg_statics
+    from hyq_cosim.robot.description import leg_forward_kinematics, load_hyq, rpy_to_matrix
+    robot = load_hyq()
+    rng = np.random.default_rng(5)
+    g = rpy_to_matrix(0.1, -0.15, 0.0).T @ np.array([0.0, 0.0, -9.81])
+    for leg in robot.legs:
+        q = rng.uniform(-0.5, 0.5, 3) + np.array([0.0, 0.6, -1.2])
+        foot, J, Q_g, _ = leg_statics(leg, q, g)
+        np.testing.assert_allclose(foot, leg_forward_kinematics(leg, q), atol=1e-12)
+        h = 1e-6
+        for k in range(3):
+            dq = np.zeros(3)
+            dq[k] = h
+            dfoot = (leg_forward_kinematics(leg, q + dq) - leg_forward_kinematics(leg, q - dq)) / (2 * h)
+            np.testing.assert_allclose(J[:, k], dfoot, atol=1e-8)
+            # Q_g = -dV/dq with V = -g . sum m_i c_i
+            dV = -(g @ (leg_statics(leg, q + dq, g)[3] - leg_statics(leg, q - dq, g)[3])) / (2 * h)
+            assert Q_g[k] == pytest.approx(-dV, abs=1e-6)
+
+
+@pytest.fixture(scope="module")
+def trunk_rehearsals(tmp_path_factory):
+    """5 s rehearsals on the nominal robot and on two robots whose trunk mass (+-5 kg) and CoM (x +-4 cm,
+    y +-2 cm) the test draws (a seeded generator); the calibration sees only their CAN logs."""
+    from hyq_cosim.robot.description import load_hyq
+    from hyq_cosim.trials import trial as T
+    trunk = load_hyq().trunk.inertial
+    rng = np.random.default_rng(2023)
+    truths = [{"robot.trunk_mass": trunk.mass, "robot.trunk_com_x": trunk.com[0], "robot.trunk_com_y": trunk.com[1]}]
+    for _ in range(2):
+        truths.append({"robot.trunk_mass": trunk.mass + rng.uniform(-5, 5),
+                       "robot.trunk_com_x": trunk.com[0] + rng.uniform(-0.04, 0.04),
+                       "robot.trunk_com_y": trunk.com[1] + rng.uniform(-0.02, 0.02)})
+    root = tmp_path_factory.mktemp("trunk")
+    runs = []
+    for k, truth in enumerate(truths):
+        plant = load_plant(truth if k else "nominal")
+        result = T.rehearse("flat-0.5", duration=5.0, out=root / f"trial{k}", plant=plant)
+        assert result.status == "ok", (truth, result.summary["faults"], result.summary.get("cause"))
+        runs.append((root / f"trial{k}", truth))
+    return runs
+
+
+def test_the_trunk_mass_and_com_are_recovered_from_the_logs(trunk_rehearsals, tmp_path):
+    """Issue 23's check for the robot: on each hidden trunk every parameter the report calls identifiable
+    is within 5 % of the truth (the mass) or its 95 % interval holds the truth (a CoM coordinate, whose
+    truth may be 0), the held-out halves' force and moment imbalance drops below the model's (by 3x on
+    a perturbed trunk), and the plant file holds exactly the identifiable ones. Catches a sign error in
+    the moment balance (the CoM comes out mirrored), the free c_z that leaks the tilt into c_x and c_y
+    (3 cm off on the 2017 CoM), leg masses counted into the trunk, and intervals too narrow to hold the
+    truth."""
+    for k, (trial, truth) in enumerate(trunk_rehearsals):
+        r = calibrate([trial], fit="robot", out=tmp_path / f"cal{k}")
+        params = {p["key"]: p for p in r.report["robot"]["parameters"]}
+        assert params["robot.trunk_mass"]["identifiable"], params["robot.trunk_mass"]
+        assert not params["robot.trunk_com_z"]["identifiable"]
+        for key, value in truth.items():
+            p = params[key]
+            if not p["identifiable"]:
+                continue
+            lo, hi = p["ci95"]
+            if key == "robot.trunk_mass":
+                assert abs(p["estimate"] - value) <= 0.05 * value, (key, p, value)
+            else:
+                assert lo <= value <= hi, (key, p, value)
+        assert set(r.plant.values) == {key for key, p in params.items() if p["identifiable"]}
+        h = r.report["robot"]["held_out"]
+        assert h["calibrated"]["force_n"] < 10.0 and h["calibrated"]["moment_nm"] < 3.0, h
+        if k:                                       # a perturbed trunk: the model's values leave a clear imbalance
+            assert h["nominal"]["force_n"] + h["nominal"]["moment_nm"] > \
+                3 * (h["calibrated"]["force_n"] + h["calibrated"]["moment_nm"]), h
+
+
+def test_the_robot_fit_refuses_a_log_without_the_imu_before_any_fit(trunk_rehearsals, tmp_path):
+    """Catches a robot fit that guesses gravity's direction (level trunk) when the IMU frames are missing."""
+    import can
+    from hw import protocol as P
+    trial = trunk_rehearsals[0][0]
+    stripped = tmp_path / "no-imu"
+    stripped.mkdir()
+    writer = can.BLFWriter(str(stripped / "frames.blf"))
+    for msg in can.BLFReader(str(trial / "frames.blf")):
+        if msg.arbitration_id != P.COB_IMU:
+            writer.on_message_received(msg)
+    writer.stop()
+    with pytest.raises(ValueError, match="no IMU frame"):
+        calibrate([stripped], fit="robot", out=tmp_path / "cal")
+    assert not (tmp_path / "cal").exists()

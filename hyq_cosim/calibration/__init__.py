@@ -4,6 +4,7 @@
     result = hyq_cosim.calibrate(["runs/rehearsal"], out="runs/calibration")
     result.plant                        # a Plant: simulate/transfer/trial --rehearse take out/plant.toml
     result.report["parameters"]         # estimate, 95 % interval, identifiable or why not, per parameter
+    hyq_cosim.calibrate(["runs/rehearsal"], fit="robot", out="runs/mass")   # trunk mass and CoM: report["robot"]
 
 See docs/calibration.md: what is fitted, from which signals, and what these logs cannot identify."""
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from hyq_cosim.calibration.log import TrialLog, TrialLogError, read_trial_log
 from hyq_cosim.plants import ACTUATOR_KINDS, Plant
 
-FITS = ("actuators",)
+FITS = ("actuators", "robot")
 __all__ = ["calibrate", "CalibrationResult", "TrialLogError", "read_trial_log", "TrialLog", "FITS"]
 
 
@@ -61,6 +62,7 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
     the fit starts: a missing directory, a log without feedback, setpoints or pressures, an unknown
     parameter or fit is a ``ValueError`` (:class:`TrialLogError`) that says what would be right."""
     from hyq_cosim.calibration import actuators as A
+    from hyq_cosim.calibration import robot as R
     from hyq_cosim.cosim.master import joint_infos
     from hyq_cosim.robot.description import load_hyq
 
@@ -72,29 +74,43 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
     fit = tuple(fit.split(",")) if isinstance(fit, str) else tuple(fit)
     unknown = [f for f in fit if f not in FITS]
     if unknown or not fit:
-        raise ValueError(f"--fit {','.join(fit)}: this calibration fits {', '.join(FITS)} only "
-                         "(robot mass and CoM, sensing: not yet; docs/calibration.md)")
+        raise ValueError(f"--fit {','.join(fit)}: this calibration fits {', '.join(FITS)} (comma-separated; "
+                         "sensing: not yet; docs/calibration.md)")
     names = _check_parameters(parameters)
     kinds = tuple(kinds)
     if not kinds or any(k not in ACTUATOR_KINDS for k in kinds):
         raise ValueError(f"kinds {list(kinds)}: give joint kinds among {', '.join(ACTUATOR_KINDS)}")
     out = _check_out(out)
     logs = [read_trial_log(t) for t in trials]
-    for log in logs:
-        A.split(log)                        # enough driven cycles, before any replay
     robot = load_hyq()
-    problem = A.Problem(logs, actuators, names, kinds, joint_infos(robot), robot.joint_lower, robot.joint_upper,
-                        robot.joint_effort)
+    if "actuators" in fit:
+        for log in logs:
+            A.split(log)                    # enough driven cycles, before any replay
+    if "robot" in fit:
+        R.check_logs(logs)                  # IMU frames and a long enough steady part, before any fit
     started = time.perf_counter()
-    result = A.fit(problem, max_nfev=max_nfev)
-    plant = problem.plant(result["x"], name="calibrated")
-    held_out = [_held_out(problem, plant, log) for log in logs]
-    report = {"trials": [str(t) for t in trials], "fit": list(fit), "actuator_set": actuators,
-              "parameters": result["estimates"], "held_out": held_out,
-              "optimiser": {k: result[k] for k in ("cost_nominal", "cost", "nfev", "status", "message", "residuals")},
-              "seconds": time.perf_counter() - started,
-              "signals": "FB (q, qd, tau at every SYNC), SP_POS/VEL/TAU/KP/KD (setpoints), FB_HYD (p_A, p_B)",
-              "pressure_scale_pa": A.PRESSURE_SCALE, "warm_up_s": A.WARM_UP}
+    report = {"trials": [str(t) for t in trials], "fit": list(fit), "actuator_set": actuators, "parameters": [],
+              "held_out": [],
+              "signals": "FB (q, qd, tau at every SYNC), SP_POS/VEL/TAU/KP/KD (setpoints), FB_HYD (p_A, p_B), "
+                         "IMU (roll, pitch)"}
+    values = {}
+    if "actuators" in fit:
+        problem = A.Problem(logs, actuators, names, kinds, joint_infos(robot), robot.joint_lower, robot.joint_upper,
+                            robot.joint_effort)
+        result = A.fit(problem, max_nfev=max_nfev)
+        actuator_plant = problem.plant(result["x"], name="calibrated")
+        values.update(actuator_plant.values)
+        report.update({"parameters": result["estimates"],
+                       "held_out": [_held_out(problem, actuator_plant, log) for log in logs],
+                       "optimiser": {k: result[k] for k in ("cost_nominal", "cost", "nfev", "status", "message",
+                                                            "residuals")},
+                       "pressure_scale_pa": A.PRESSURE_SCALE, "warm_up_s": A.WARM_UP})
+    if "robot" in fit:
+        report["robot"] = R.fit_robot(logs, robot)
+        # only what the logs identify goes into the plant; the rest stays the model's
+        values.update({p["key"]: p["estimate"] for p in report["robot"]["parameters"] if p["identifiable"]})
+    plant = Plant("calibrated", values)
+    report["seconds"] = time.perf_counter() - started
     out.mkdir(parents=True, exist_ok=True)
     _write_plant(out / "plant.toml", plant, report)
     (out / "calibration.json").write_text(json.dumps(_strict(report), indent=2) + "\n")
@@ -132,36 +148,54 @@ def _strict(value):
 
 
 def _write_plant(path: Path, plant: Plant, report: dict) -> None:
-    by_kind: dict[str, list[str]] = {}
+    by_table: dict[str, list[str]] = {}
     for key, value in plant.values.items():
-        _, kind, name = key.split(".")
-        by_kind.setdefault(kind, []).append(f"{name} = {value!r}")
+        table, name = key.rsplit(".", 1)            # robot.trunk_mass, actuators.haa.flow_gain_scale
+        by_table.setdefault(table, []).append(f"{name} = {value!r}")
     lines = ['name = "calibrated"',
-             f'description = "actuator parameters fitted to {len(report["trials"])} trial log(s) by '
-             f'hyq_cosim.calibrate; calibration.md says which are identifiable"',
+             f'description = "{" and ".join(report["fit"])} parameters fitted to {len(report["trials"])} trial '
+             f'log(s) by hyq_cosim.calibrate; calibration.md says which are identifiable"',
              f'source = "{", ".join(report["trials"])}"', ""]
-    for kind in ACTUATOR_KINDS:
-        if kind in by_kind:
-            lines += [f"[actuators.{kind}]", *by_kind[kind], ""]
+    for table in ["robot"] + [f"actuators.{kind}" for kind in ACTUATOR_KINDS]:
+        if table in by_table:
+            lines += [f"[{table}]", *by_table[table], ""]
     path.write_text("\n".join(lines))
 
 
 def _markdown(report: dict) -> str:
     lines = ["# Calibration", "", f"Trials: {', '.join(report['trials'])}; fitted: {', '.join(report['fit'])} "
-             f"on the `{report['actuator_set']}` set; signals: {report['signals']}.", "",
-             "| parameter | nominal | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|"]
-    for p in report["parameters"]:
-        lo, hi = p["ci95"]
-        ok = "yes" if p["identifiable"] else f"no: {p['why_not']}"
-        lines.append(f"| `{p['key']}` | {p['nominal']:.4g} | {p['estimate']:.4g} | [{lo:.4g}, {hi:.4g}] | {ok} |")
-    lines += ["", "Held-out half of each log: joint-torque RMS error [N m] (chamber pressure RMS error [MPa]).", "",
-              "| trial | kind | nominal model | calibrated |", "|---|---|---|---|"]
-    for h in report["held_out"]:
-        for kind in ACTUATOR_KINDS:
-            n, c = h["nominal"][kind], h["calibrated"][kind]
-            lines.append(f"| {h['trial']} | {kind} | {n['tau_rms_nm']:.3f} ({n['pressure_rms_pa'] / 1e6:.3f}) | "
-                         f"{c['tau_rms_nm']:.3f} ({c['pressure_rms_pa'] / 1e6:.3f}) |")
-    o = report["optimiser"]
-    lines += ["", f"least_squares: {o['nfev']} evaluations, cost {o['cost_nominal']:.4g} -> {o['cost']:.4g} "
-              f"({o['message']}); {report['seconds']:.1f} s.", ""]
+             f"on the `{report['actuator_set']}` set; signals: {report['signals']}.", ""]
+    if report["parameters"]:
+        lines += ["| parameter | nominal | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|"]
+        lines += [_parameter_row(p) for p in report["parameters"]]
+        lines += ["", "Held-out half of each log: joint-torque RMS error [N m] (chamber pressure RMS error [MPa]).", "",
+                  "| trial | kind | nominal model | calibrated |", "|---|---|---|---|"]
+        for h in report["held_out"]:
+            for kind in ACTUATOR_KINDS:
+                n, c = h["nominal"][kind], h["calibrated"][kind]
+                lines.append(f"| {h['trial']} | {kind} | {n['tau_rms_nm']:.3f} ({n['pressure_rms_pa'] / 1e6:.3f}) | "
+                             f"{c['tau_rms_nm']:.3f} ({c['pressure_rms_pa'] / 1e6:.3f}) |")
+        o = report["optimiser"]
+        lines += ["", f"least_squares: {o['nfev']} evaluations, cost {o['cost_nominal']:.4g} -> {o['cost']:.4g} "
+                  f"({o['message']}).", ""]
+    if "robot" in report:
+        r = report["robot"]
+        lines += ["## Robot: trunk mass and CoM from the legs' static balance", "",
+                  f"{r['samples']} cycles fitted ({r['blocks']} blocks for the intervals); the plant file takes the "
+                  "identifiable ones.", "",
+                  "| parameter | nominal | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|"]
+        lines += [_parameter_row(p) for p in r["parameters"]]
+        h = r["held_out"]
+        lines += ["", f"Held-out halves ({h['samples']} cycles): mean imbalance of the feet's forces against the weight "
+                  f"{h['nominal']['force_n']:.2f} N and of their moment {h['nominal']['moment_nm']:.2f} N m with the "
+                  f"model's trunk, {h['calibrated']['force_n']:.2f} N and {h['calibrated']['moment_nm']:.2f} N m "
+                  "with the fitted one.", ""]
+    lines += [f"{report['seconds']:.1f} s.", ""]
     return "\n".join(lines)
+
+
+def _parameter_row(p: dict) -> str:
+    lo, hi = p["ci95"]
+    ok = "yes" if p["identifiable"] else f"no: {p['why_not']}"
+    interval = f"[{lo:.4g}, {hi:.4g}]" if math.isfinite(lo) else "-"
+    return f"| `{p['key']}` | {p['nominal']:.4g} | {p['estimate']:.4g} | {interval} | {ok} |"
