@@ -256,3 +256,44 @@ def test_the_robot_fit_refuses_a_log_without_the_imu_before_any_fit(trunk_rehear
     with pytest.raises(ValueError, match="no IMU frame"):
         calibrate([stripped], fit="robot", out=tmp_path / "cal")
     assert not (tmp_path / "cal").exists()
+
+
+@pytest.mark.slow
+def test_the_calibrated_model_predicts_a_held_out_gait_on_the_hidden_plant(tmp_path):
+    """Issue 23's prediction check (slow: four 5 s rehearsals and a fit, about 1.5 min; the default suite
+    covers its parts in the tests above). A plant the test draws hides the flow gain and viscous friction
+    of each joint kind (+-30 %) and the trunk's mass (+-5 kg). Calibrating actuators and robot from a
+    flat-0.5 rehearsal, then rehearsing a gait the fit never saw (flat-0.8) on the calibrated model,
+    must give joint torques within 1/3 of the nominal model's RMS error against the hidden plant's
+    rehearsal, and a CoT within 3 %; every identifiable estimate is within 5 % of the truth or its
+    interval holds it. Measured (seed 7): 1.94 N m against 7.42 N m, CoT -0.5 % (nominal +1.4 %)."""
+    import csv
+    import json
+
+    from hyq_cosim.robot.description import load_hyq
+    from hyq_cosim.trials import trial as T
+    rng = np.random.default_rng(7)
+    truth = {f"actuators.{k}.{n}": float(rng.uniform(0.7, 1.3)) for k in ACTUATOR_KINDS for n in FITTED}
+    truth["robot.trunk_mass"] = load_hyq().trunk.inertial.mass + float(rng.uniform(-5, 5))
+    assert T.rehearse("flat-0.5", duration=5.0, out=tmp_path / "fit", plant=load_plant(truth)).status == "ok"
+    r = calibrate([tmp_path / "fit"], fit="actuators,robot", out=tmp_path / "cal", parameters=list(FITTED))
+    for p in r.report["parameters"] + r.report["robot"]["parameters"]:
+        if p["identifiable"] and p["key"] in truth:
+            lo, hi = p["ci95"]
+            assert abs(p["estimate"] - truth[p["key"]]) <= 0.05 * abs(truth[p["key"]]) or lo <= truth[p["key"]] <= hi, p
+
+    def rehearse_gait(name, plant):
+        out = tmp_path / f"gait-{name}"
+        assert T.rehearse("flat-0.8", duration=5.0, out=out, plant=plant).status == "ok"
+        rows = list(csv.reader(open(out / "telemetry.csv")))
+        first = rows[0].index("tau0")
+        return np.array(rows[1:], float)[:, first:first + 12], json.loads((out / "summary.json").read_text())["cot_mech"]
+
+    tau_true, cot_true = rehearse_gait("truth", load_plant(truth))
+    settled = slice(250, len(tau_true))            # after the first second
+    errors = {}
+    for name, plant in (("calibrated", r.plant), ("nominal", load_plant("nominal"))):
+        tau, cot = rehearse_gait(name, plant)
+        errors[name] = (float(np.sqrt(np.mean((tau[settled] - tau_true[settled]) ** 2))), cot / cot_true - 1)
+    assert errors["calibrated"][0] <= errors["nominal"][0] / 3, errors
+    assert abs(errors["calibrated"][1]) <= 0.03, errors
