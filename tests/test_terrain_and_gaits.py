@@ -36,6 +36,30 @@ def test_height_at_interpolates_the_mesh():
     assert field.height_at(100.0, 0.0) == 0.0
 
 
+def test_heights_at_is_height_at_bit_for_bit_on_arrays():
+    """The run's clearance metric reads the ground through the array version; the learning's committed
+    rollouts are bit for bit, so it must equal the scalar one exactly, not approximately. Catches a
+    vectorised boundary test or operation order that differs (a last-bit change turns
+    a chaotic cobblestone learning into another). Points: random ones over and beyond the grid, grid
+    vertices and lines (fu == fv, fu == 0), the grid's outer edges."""
+    field = make_terrain(TerrainConfig(kind="cobblestones", seed=3))
+    rng = np.random.default_rng(0)
+    nx, ny = field.heights.shape
+    x = np.concatenate([rng.uniform(field.x0 - 1, field.x0 + nx * field.dx + 1, 4000),
+                        field.x0 + field.dx * rng.integers(0, nx, 500),
+                        field.x0 + field.dx * np.array([0, nx - 1, nx - 2, nx]) ])
+    y = np.concatenate([rng.uniform(field.y0 - 1, field.y0 + ny * field.dy + 1, 4000),
+                        field.y0 + field.dy * rng.integers(0, ny, 500),
+                        field.y0 + field.dy * np.array([0, ny - 1, ny - 2, 3])])
+    x[4000:4250] += field.dx * 0.25                 # on cell diagonals (fu == fv)
+    y[4000:4250] += field.dy * 0.25
+    scalar = np.array([field.height_at(a, b) for a, b in zip(x, y)])
+    assert np.count_nonzero(scalar) > 2000          # most points are over stones, not the plane
+    assert np.array_equal(field.heights_at(x, y), scalar)
+    flat = make_terrain(TerrainConfig(kind="flat"))
+    assert np.array_equal(flat.heights_at(x, y), np.zeros_like(x))
+
+
 def test_bad_terrain_names_allowed_values():
     with pytest.raises(ValueError, match="flat, cobblestones"):
         TerrainConfig(kind="sand")

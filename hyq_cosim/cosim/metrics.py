@@ -41,7 +41,7 @@ def min_swing_clearance(t: np.ndarray, in_contact: np.ndarray, feet_world: np.nd
 
     A swing is a foot's run of samples out of contact, with contact before and after it and lasting at least
     ``MIN_SWING_S``; its clearance is the height of the foot sphere's lowest point (centre z - radius) over
-    ``ground_height(x, y)``, the ground under the foot, checked every ``CLEARANCE_EVERY`` samples."""
+    ``ground_height(xs, ys)`` (arrays), the ground under the foot, checked every ``CLEARANCE_EVERY`` samples."""
     peaks = []
     for foot in range(in_contact.shape[1]):
         air = (in_contact[:, foot] < 0.5).astype(np.int8)
@@ -55,14 +55,14 @@ def min_swing_clearance(t: np.ndarray, in_contact: np.ndarray, feet_world: np.nd
             if t[end - 1] - t[start] < MIN_SWING_S:
                 continue
             samples = feet_world[start:end:CLEARANCE_EVERY, foot]
-            peaks.append(max(p[2] - foot_radius - ground_height(p[0], p[1]) for p in samples))
+            peaks.append(float(np.max(samples[:, 2] - foot_radius - ground_height(samples[:, 0], samples[:, 1]))))
     return float(min(peaks)) if peaks else math.nan
 
 
 def run_metrics(rec: Recorder, mass: float, desired_speed: float, discard_time: float, joint_lower, joint_upper,
                 torque_limit, step_frequency: float, dt: float, gravity: float, *, foot_radius: float | None = None,
                 ground_height=None, supply_pressure=None) -> dict:
-    """The metrics above; the swing clearance needs ``foot_radius`` and ``ground_height(x, y)`` (the ground
+    """The metrics above; the swing clearance needs ``foot_radius`` and ``ground_height(xs, ys)`` (the ground
     under a foot), the pressure margin the joints' ``supply_pressure`` [Pa] (NaN where none): else NaN."""
     weight = mass * gravity
     t = rec["t"]

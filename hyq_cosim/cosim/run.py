@@ -191,7 +191,7 @@ def simulate(scenario: Scenario | str | Path, *, params=None, actuators: str | N
     m = run_metrics(rec, sim.mass, s.desired_speed, s.discard_time, sim.robot.joint_lower, sim.robot.joint_upper,
                     sim.robot.joint_effort, float(s.params[STEP_FREQUENCY]), sim.actuator_step,
                     s.model.gravity, foot_radius=sim.robot.legs[0].foot_radius,
-                    ground_height=lambda x, y: sim.model.terrain_max_height_under(x, y, sim.robot.legs[0].foot_radius),
+                    ground_height=lambda x, y: sim.model.terrain_max_heights_under(x, y, sim.robot.legs[0].foot_radius),
                     supply_pressure=sim.actuators.supply_pressure)
     total = sum(sim.timing.values()) or 1.0
     summary = {

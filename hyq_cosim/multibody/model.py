@@ -213,6 +213,11 @@ class HyQModel:
         pts = [(x + dx, y + dy) for dx in (-r, 0, r) for dy in (-r, 0, r)]
         return max(self.terrain.height_at(px, py) for px, py in pts)
 
+    def terrain_max_heights_under(self, x: np.ndarray, y: np.ndarray, r: float) -> np.ndarray:
+        """:meth:`terrain_max_height_under` of arrays of points (bit for bit the same values)."""
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        return np.max([self.terrain.heights_at(x + dx, y + dy) for dx in (-r, 0, r) for dy in (-r, 0, r)], axis=0)
+
     def reset(self, q: np.ndarray | None = None, qd: np.ndarray | None = None) -> None:
         """Restart at time 0 from coordinates ``q`` (default: home pose just above ground) and ``qd``."""
         q = self.home_coordinates() if q is None else np.asarray(q, dtype=float)

@@ -74,6 +74,26 @@ class HeightField:
             return h00 + fu * (h10 - h00) + fv * (h11 - h10)
         return h00 + fv * (h01 - h00) + fu * (h11 - h01)   # triangle (00, 11, 01)
 
+    def heights_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """:meth:`height_at` of arrays of points, elementwise with the same operations in the same order, so
+        every value is bit for bit the scalar one (a run's metrics read thousands of points; one Python
+        call per point was a fifth of a cobblestone rollout's CPU time)."""
+        x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+        out = np.zeros(x.shape)
+        if self.empty:
+            return out
+        nx, ny = self.heights.shape
+        u, v = (x - self.x0) / self.dx, (y - self.y0) / self.dy
+        i, j = np.floor(u), np.floor(v)
+        inside = (i >= 0) & (i < nx - 1) & (j >= 0) & (j < ny - 1)
+        u, v, i, j = u[inside], v[inside], i[inside].astype(np.intp), j[inside].astype(np.intp)
+        fu, fv = u - i, v - j
+        H = self.heights
+        h00, h10, h11, h01 = H[i, j], H[i + 1, j], H[i + 1, j + 1], H[i, j + 1]
+        out[inside] = np.where(fu >= fv, h00 + fu * (h10 - h00) + fv * (h11 - h10),
+                               h00 + fv * (h01 - h00) + fu * (h11 - h01))
+        return out
+
 
 def make_terrain(cfg: TerrainConfig) -> HeightField:
     if cfg.kind == "flat":
