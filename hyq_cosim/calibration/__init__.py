@@ -107,8 +107,9 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
                        "pressure_scale_pa": A.PRESSURE_SCALE, "warm_up_s": A.WARM_UP})
     if "robot" in fit:
         report["robot"] = R.fit_robot(logs, robot)
-        # only what the logs identify goes into the plant; the rest stays the model's
-        values.update({p["key"]: p["estimate"] for p in report["robot"]["parameters"] if p["identifiable"]})
+        # every estimate goes into the plant, as for the actuators (c_z is not estimated); the report says
+        # which are identifiable
+        values.update({p["key"]: p["estimate"] for p in report["robot"]["parameters"] if p["key"] in R.ROBOT_KEYS})
     plant = Plant("calibrated", values)
     report["seconds"] = time.perf_counter() - started
     out.mkdir(parents=True, exist_ok=True)
@@ -182,7 +183,7 @@ def _markdown(report: dict) -> str:
         r = report["robot"]
         lines += ["## Robot: trunk mass and CoM from the legs' static balance", "",
                   f"{r['samples']} cycles fitted ({r['blocks']} blocks for the intervals); the plant file takes the "
-                  "identifiable ones.", "",
+                  "estimates (c_z stays the model's).", "",
                   "| parameter | nominal | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|"]
         lines += [_parameter_row(p) for p in r["parameters"]]
         h = r["held_out"]

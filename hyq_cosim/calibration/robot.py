@@ -128,7 +128,7 @@ def check_logs(logs: list[TrialLog]) -> None:
 def fit_robot(logs: list[TrialLog], robot: QuadrupedDescription) -> dict:
     """Trunk mass and CoM (x, y) from the first half of each log's steady part, their 95 % intervals
     (batch means), whether each is identifiable, and on the held-out second halves the balance residuals
-    of the model's values beside the calibrated ones (the identifiable estimates, the model's elsewhere)."""
+    of the model's values beside the estimates."""
     fitted, held, blocks = [], [], []
     for log in logs:
         start, last = _steady(log)
@@ -157,8 +157,7 @@ def fit_robot(logs: list[TrialLog], robot: QuadrupedDescription) -> dict:
                        "why_not": "" if ok else f"95 % half-width {half[i]:.3g} above {limit:.3g}: a longer or steadier log"})
     params.append({"key": "robot.trunk_com_z", "nominal": float(trunk.com[2]), "estimate": float(trunk.com[2]),
                    "ci95": [math.nan, math.nan], "identifiable": False, "why_not": COM_Z_WHY})
-    # the calibrated robot is the plant file's: the identifiable estimates, the model's values elsewhere
-    calibrated = np.array([p["estimate"] if p["identifiable"] else p["nominal"] for p in params[:3]])
+    calibrated = estimate                      # the plant file's robot, as for the actuators: every estimate
     A_h, b_h, legs_h = (np.concatenate([h[i] for h in held]) for i in range(3))
     return {"parameters": params, "samples": int(len(A)), "blocks": n,
             "held_out": {"samples": int(len(A_h)), "nominal": balance_residual(A_h, b_h, legs_h, robot, nominal),
