@@ -297,3 +297,47 @@ def test_the_calibrated_model_predicts_a_held_out_gait_on_the_hidden_plant(tmp_p
         errors[name] = (float(np.sqrt(np.mean((tau[settled] - tau_true[settled]) ** 2))), cot / cot_true - 1)
     assert errors["calibrated"][0] <= errors["nominal"][0] / 3, errors
     assert abs(errors["calibrated"][1]) <= 0.03, errors
+
+
+def baseline_bowl(scenario, params, seed, policy_cost=float("inf"), plant=None, **kwargs):
+    """An analytic stand-in for the learnings of the loop's smoke test: the cost is the distance from the
+    baseline, so the learned policies stay next to it and every trial of the loop walks."""
+    x = np.asarray(params, float)
+    cost = 100.0 + float(np.sum(((x - scenario.params) / np.maximum(np.abs(scenario.params), 1e-3)) ** 2))
+    return {"status": "ok", "cost": cost, "terms": {"total": cost}, "seed": seed, "sim_time_s": 7.0, "wall_s": 0.0,
+            "cot_mech": 0.2 * cost / 100, "cot_hydraulic": 1.0, "mean_speed_mps": 0.5}
+
+
+def test_the_calibration_loop_runs_its_steps_once_and_learns_on_the_calibrated_plant(tmp_path):
+    """The loop's smoke test (the committed docs/calibration/loop-hyq-2017 is its full run): a
+    calibration trial on hyq-2017, the robot fit from its log, two learnings (an analytic rollout stands
+    in for the co-simulation here), and a trial of each policy on the plant. Catches a loop that learns
+    the "calibrated" policy without the calibrated plant, trials on the model instead of the plant,
+    redoes finished steps on a rerun (a resumed loop would then repeat robot time), or writes a report
+    that misses a policy; and a bad plant refused only after a trial."""
+    import json
+
+    from hyq_cosim.calibration.loop import calibration_loop
+    with pytest.raises(ValueError, match="no-such-robot"):
+        calibration_loop("no-such-robot", out=tmp_path / "bad")
+    assert not (tmp_path / "bad").exists()
+    kw = dict(out=tmp_path / "loop", workers=1, fit="robot", trial_s=2.5,
+              learn_kwargs={"rollout": baseline_bowl, "max_rollouts": 11, "progress": False})
+    report = calibration_loop("hyq-2017", **kw)
+    mass = report["calibrated_plant"]["robot.trunk_mass"]
+    assert abs(mass - 60.96) <= 0.05 * 60.96                     # hyq-2017's trunk, from the trial's log
+    config = json.loads((tmp_path / "loop" / "learn-calibrated" / "config.json").read_text())
+    assert json.dumps(config).count("trunk_mass") >= 1            # the calibrated plant went into that learning
+    assert "trunk_mass" not in (tmp_path / "loop" / "learn-nominal" / "config.json").read_text()
+    rows = {t["policy"]: t for t in report["trials"]}
+    assert set(rows) == {"baseline", "nominal-learned", "calibrated-learned"}
+    for name, t in rows.items():
+        s = json.loads((tmp_path / "loop" / f"trial-{name}" / "summary.json").read_text())
+        assert s["status"] == "ok" and s["plant"]["name"] == "hyq-2017", (name, s["status"])
+    assert rows["baseline"]["gain_vs_baseline"] == 0.0
+    stamps = {p: p.stat().st_mtime_ns for p in (tmp_path / "loop").glob("*/summary.json")}
+    again = calibration_loop("hyq-2017", **kw)
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps    # nothing trialled or learned twice
+    assert again["trials"] == report["trials"]
+    assert (tmp_path / "loop" / "loop.png").stat().st_size > 5000 and "calibrated-learned" in \
+        (tmp_path / "loop" / "loop.md").read_text()

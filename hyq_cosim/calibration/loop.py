@@ -1,0 +1,166 @@
+"""The model learns from the robot, in one command: trial on a plant -> calibrate -> learn on the calibrated
+model -> trial again, beside the policy learned on the nominal model.
+
+    python -m hyq_cosim.calibrate --loop hyq-2017 --scenario flat-0.5 --out runs/loop
+
+A plant variant stands in for the robot nobody knows the parameters of (docs/plants.md). Every trial is a
+rehearsal: the hardware trial's code path against simulated boards driving that plant (``trial
+--rehearse``). The calibration reads only the trial's CAN log. Learning on the calibrated model means
+that the co-simulation's plant is the calibrated one (``learn --plants``); the controller and the
+learner keep the nominal model, as on the robot. Each step is skipped when its output is already there
+and a learning is resumed from its checkpoint, so an interrupted loop goes on where it stopped.
+
+Writes ``loop.json``, ``loop.md`` and ``loop.png`` (the CoT and speed of each policy on the plant)."""
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+FIT_TRIAL_S = 6.0               # the calibration trial: the robot fit needs 5 s of driven trot
+TRIAL_S = 10.0                  # each policy's trial on the plant
+POLICIES = ("baseline", "nominal-learned", "calibrated-learned")
+
+
+def _learn(scenario, run_dir: Path, workers, learn_kwargs: dict, plants=None) -> dict:
+    from hyq_cosim.tuning.run import CHECKPOINT, learn, resume
+    if (run_dir / "summary.json").exists():
+        return json.loads((run_dir / "summary.json").read_text())
+    if (run_dir / CHECKPOINT).exists():
+        return resume(run_dir, workers=workers).summary
+    return learn(scenario, plants=plants, out=run_dir, workers=workers, **learn_kwargs).summary
+
+
+def _rehearse(scenario, out: Path, duration: float, plant, params=None) -> dict:
+    from hyq_cosim.trials.trial import rehearse
+    if (out / "summary.json").exists():
+        return json.loads((out / "summary.json").read_text())
+    return rehearse(scenario, params=params, duration=duration, out=out, plant=plant).summary
+
+
+def calibration_loop(plant, *, scenario: str = "flat-0.5", out, workers: int | None = None,
+                     fit: str = "actuators,robot", fit_trial_s: float = FIT_TRIAL_S, trial_s: float = TRIAL_S,
+                     learn_kwargs: dict | None = None, command: str | None = None) -> dict:
+    """The loop on ``plant`` (a shipped name or a plant file), into ``out``. ``learn_kwargs`` go to both
+    learnings (e.g. ``max_rollouts`` for a smoke run); ``command`` is recorded in the report. Returns the
+    report (also ``out/loop.json``)."""
+    from hyq_cosim.calibration import calibrate
+    from hyq_cosim.cosim.scenario import load_scenario
+    from hyq_cosim.plants import load_plant
+
+    started = time.perf_counter()
+    out = Path(out)
+    truth = load_plant(plant)                       # a bad name or file is an error before any trial
+    load_scenario(scenario)
+    if fit_trial_s < FIT_TRIAL_S and "robot" in fit:
+        raise ValueError(f"fit_trial_s = {fit_trial_s}: the robot fit needs a calibration trial of at least "
+                         f"{FIT_TRIAL_S} s (1 s of start-up, then a fitted and a held-out half)")
+    if not trial_s > 2.0:
+        raise ValueError(f"trial_s = {trial_s}: each policy's trial must be longer than the 2 s the cost discards")
+    out.mkdir(parents=True, exist_ok=True)
+    learn_kwargs = dict(learn_kwargs or {})
+    steps = {}
+    fit_trial = _rehearse(scenario, out / "trial-fit", fit_trial_s, truth)
+    if fit_trial["status"] != "ok":
+        raise RuntimeError(f"the calibration trial on {truth.name} ended '{fit_trial['status']}' "
+                           f"({out / 'trial-fit'}): nothing to calibrate from")
+    steps["calibration trial"] = str(out / "trial-fit")
+    if not (out / "calibration" / "plant.toml").exists():
+        calibrate([out / "trial-fit"], fit=fit, out=out / "calibration")
+    calibrated = load_plant(out / "calibration" / "plant.toml")
+    report_cal = json.loads((out / "calibration" / "calibration.json").read_text())
+    learnings = {"nominal-learned": _learn(scenario, out / "learn-nominal", workers, learn_kwargs),
+                 "calibrated-learned": _learn(scenario, out / "learn-calibrated", workers, learn_kwargs,
+                                              plants=[str(out / "calibration" / "plant.toml")])}
+    policies = {"baseline": None, "nominal-learned": out / "learn-nominal",
+                "calibrated-learned": out / "learn-calibrated"}
+    trials = {name: _rehearse(scenario, out / f"trial-{name}", trial_s, truth, params=params)
+              for name, params in policies.items()}
+    base_cot = trials["baseline"].get("cot_mech")
+    rows = []
+    for name in POLICIES:
+        s = trials[name]
+        cot = s.get("cot_mech")
+        gain = (1 - cot / base_cot) if (s["status"] == "ok" and cot and base_cot) else None
+        rows.append({"policy": name, "status": s["status"], "cot_mech": cot, "mean_speed_mps": s.get("mean_speed_mps"),
+                     "gain_vs_baseline": gain, "tau_ff_saturated_cycles": s.get("tau_ff_saturated", {}).get("cycles"),
+                     "faults": [f["cause"] for f in s.get("faults", [])], "trial": str(out / f"trial-{name}")})
+    report = {"plant": truth.to_dict(), "scenario": scenario, "fit": fit, "fit_trial_s": fit_trial_s, "trial_s": trial_s,
+              "calibrated_plant": dict(calibrated.values),
+              "calibration": {"robot": report_cal.get("robot", {}).get("parameters", []),
+                              "actuators": report_cal.get("parameters", [])},
+              "learnings": {k: {key: v.get(key) for key in ("rollouts", "updates", "converged", "cot_improvement",
+                                                            "learned_cot", "baseline_cot", "wall_s")}
+                            for k, v in learnings.items()},
+              "trials": rows, "command": command,
+              "wall_s": time.perf_counter() - started}
+    (out / "loop.json").write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
+    (out / "loop.md").write_text(_markdown(report))
+    _figure(report, out / "loop.png")
+    return report
+
+
+def _json_default(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return float(value)
+
+
+def _fmt(value, spec: str, empty: str = "-") -> str:
+    return empty if value is None or (isinstance(value, float) and not math.isfinite(value)) else format(value, spec)
+
+
+def _markdown(r: dict) -> str:
+    plant = r["plant"]["name"]
+    lines = [f"# Calibration loop on `{plant}` ({r['scenario']})", "",
+             f"Command: `{r['command'] or 'hyq_cosim.calibration.loop.calibration_loop(...)'}`; wall time "
+             f"{r['wall_s'] / 60:.1f} min (a resumed loop counts only the resumed part).", "",
+             f"1. A {r['fit_trial_s']:.0f} s rehearsal of the baseline gait on `{plant}` (the stand-in robot).",
+             f"2. `calibrate --fit {r['fit']}` from its CAN log only:", ""]
+    lines += ["| parameter | model | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|"]
+    truth = r["plant"].get("values", {})
+    for p in r["calibration"]["robot"] + r["calibration"]["actuators"]:
+        lo, hi = p["ci95"]
+        t = truth.get(p["key"])
+        lines.append(f"| `{p['key']}`{f' (truth {t:.4g})' if t is not None else ''} | {p['nominal']:.4g} | "
+                     f"{p['estimate']:.4g} | {_fmt(lo, '.4g')}, {_fmt(hi, '.4g')} | {'yes' if p['identifiable'] else 'no'} |")
+    lines += ["", "3. Learning (PI², the scenario's defaults) on the nominal model and on the calibrated one "
+              "(`learn --plants calibration/plant.toml`; the controller and the learner keep the nominal model):", "",
+              "| learning | rollouts | converged | CoT in its own model: baseline → learned | wall |", "|---|---|---|---|---|"]
+    for k, v in r["learnings"].items():
+        lines.append(f"| {k} | {v['rollouts']} | {v['converged']} | {_fmt(v['baseline_cot'], '.4f')} → "
+                     f"{_fmt(v['learned_cot'], '.4f')} | {_fmt(v['wall_s'], '.0f')} s |")
+    lines += ["", f"4. A {r['trial_s']:.0f} s rehearsal of each policy on `{plant}`:", "",
+              "| policy | status | CoT (mechanical) | gain vs baseline | speed [m/s] | saturated τ_ff cycles |",
+              "|---|---|---|---|---|---|"]
+    for t in r["trials"]:
+        gain = _fmt(None if t["gain_vs_baseline"] is None else 100 * t["gain_vs_baseline"], "+.1f")
+        lines.append(f"| {t['policy']} | {t['status']} | {_fmt(t['cot_mech'], '.4f')} | {gain}{' %' if gain != '-' else ''} | "
+                     f"{_fmt(t['mean_speed_mps'], '.3f')} | {t['tau_ff_saturated_cycles']} |")
+    lines += ["", "![CoT and speed of each policy on the plant](loop.png)", ""]
+    return "\n".join(lines)
+
+
+def _figure(r: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    names = [t["policy"] for t in r["trials"]]
+    cot = [t["cot_mech"] if t["status"] == "ok" and t["cot_mech"] is not None else 0.0 for t in r["trials"]]
+    speed = [t["mean_speed_mps"] or 0.0 for t in r["trials"]]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.4))
+    bars = a.bar(names, cot, color=["0.6", "tab:orange", "tab:blue"])
+    for bar, t in zip(bars, r["trials"]):
+        if t["status"] != "ok":
+            a.annotate(t["status"], (bar.get_x() + bar.get_width() / 2, 0.0), ha="center", va="bottom", rotation=90,
+                       fontsize=8, color="tab:red")
+    a.set_ylabel("CoT (mechanical)")
+    a.set_title(f"on {r['plant']['name']}, {r['scenario']}")
+    b.bar(names, speed, color=["0.6", "tab:orange", "tab:blue"])
+    b.set_ylabel("mean forward speed [m/s]")
+    for ax in (a, b):
+        ax.tick_params(axis="x", labelrotation=15)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
