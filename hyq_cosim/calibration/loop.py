@@ -83,9 +83,12 @@ def calibration_loop(plant, *, scenario: str = "flat-0.5", out, workers: int | N
         s = trials[name]
         cot = s.get("cot_mech")
         gain = (1 - cot / base_cot) if (s["status"] == "ok" and cot and base_cot) else None
-        rows.append({"policy": name, "status": s["status"], "cot_mech": cot, "mean_speed_mps": s.get("mean_speed_mps"),
+        rows.append({"policy": name, "status": s["status"], "duration_s": s.get("duration_s"), "cot_mech": cot,
+                     "mean_speed_mps": s.get("mean_speed_mps"),
                      "gain_vs_baseline": gain, "tau_ff_saturated_cycles": s.get("tau_ff_saturated", {}).get("cycles"),
                      "faults": [f["cause"] for f in s.get("faults", [])], "trial": str(out / f"trial-{name}")})
+    previous = out / "loop.json"                 # a rerun adds its wall time to the loop's
+    earlier = json.loads(previous.read_text()).get("wall_s", 0.0) if previous.exists() else 0.0
     report = {"plant": truth.to_dict(), "scenario": scenario, "fit": fit, "fit_trial_s": fit_trial_s, "trial_s": trial_s,
               "calibrated_plant": dict(calibrated.values),
               "calibration": {"robot": report_cal.get("robot", {}).get("parameters", []),
@@ -94,7 +97,7 @@ def calibration_loop(plant, *, scenario: str = "flat-0.5", out, workers: int | N
                                                             "learned_cot", "baseline_cot", "wall_s")}
                             for k, v in learnings.items()},
               "trials": rows, "command": command,
-              "wall_s": time.perf_counter() - started}
+              "wall_s": earlier + time.perf_counter() - started}
     (out / "loop.json").write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
     (out / "loop.md").write_text(_markdown(report))
     _figure(report, out / "loop.png")
@@ -115,15 +118,17 @@ def _markdown(r: dict) -> str:
     plant = r["plant"]["name"]
     lines = [f"# Calibration loop on `{plant}` ({r['scenario']})", "",
              f"Command: `{r['command'] or 'hyq_cosim.calibration.loop.calibration_loop(...)'}`; wall time "
-             f"{r['wall_s'] / 60:.1f} min (a resumed loop counts only the resumed part).", "",
+             f"{r['wall_s'] / 60:.1f} min (summed over the invocations that built it; a rerun skips finished "
+             "steps).", "",
              f"1. A {r['fit_trial_s']:.0f} s rehearsal of the baseline gait on `{plant}` (the stand-in robot).",
              f"2. `calibrate --fit {r['fit']}` from its CAN log only:", ""]
-    lines += ["| parameter | model | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|"]
+    lines += ["| parameter | model | truth (the plant's) | estimate | 95 % interval | identifiable |",
+              "|---|---|---|---|---|---|"]
     truth = r["plant"].get("values", {})
     for p in r["calibration"]["robot"] + r["calibration"]["actuators"]:
         lo, hi = p["ci95"]
-        t = truth.get(p["key"])
-        lines.append(f"| `{p['key']}`{f' (truth {t:.4g})' if t is not None else ''} | {p['nominal']:.4g} | "
+        t = truth.get(p["key"], p["nominal"])         # a value the plant does not set is the model's
+        lines.append(f"| `{p['key']}` | {p['nominal']:.4g} | {t:.4g} | "
                      f"{p['estimate']:.4g} | {_fmt(lo, '.4g')}, {_fmt(hi, '.4g')} | {'yes' if p['identifiable'] else 'no'} |")
     lines += ["", "3. Learning (PI², the scenario's defaults) on the nominal model and on the calibrated one "
               "(`learn --plants calibration/plant.toml`; the controller and the learner keep the nominal model):", "",
@@ -132,13 +137,15 @@ def _markdown(r: dict) -> str:
         lines.append(f"| {k} | {v['rollouts']} | {v['converged']} | {_fmt(v['baseline_cot'], '.4f')} → "
                      f"{_fmt(v['learned_cot'], '.4f')} | {_fmt(v['wall_s'], '.0f')} s |")
     lines += ["", f"4. A {r['trial_s']:.0f} s rehearsal of each policy on `{plant}`:", "",
-              "| policy | status | CoT (mechanical) | gain vs baseline | speed [m/s] | saturated τ_ff cycles |",
-              "|---|---|---|---|---|---|"]
+              "| policy | status | duration [s] | CoT (mechanical) | gain vs baseline | speed [m/s] | saturated τ_ff cycles |",
+              "|---|---|---|---|---|---|---|"]
     for t in r["trials"]:
         gain = _fmt(None if t["gain_vs_baseline"] is None else 100 * t["gain_vs_baseline"], "+.1f")
-        lines.append(f"| {t['policy']} | {t['status']} | {_fmt(t['cot_mech'], '.4f')} | {gain}{' %' if gain != '-' else ''} | "
+        lines.append(f"| {t['policy']} | {t['status']} | {_fmt(t['duration_s'], '.2f')} | {_fmt(t['cot_mech'], '.4f')} | "
+                     f"{gain}{' %' if gain != '-' else ''} | "
                      f"{_fmt(t['mean_speed_mps'], '.3f')} | {t['tau_ff_saturated_cycles']} |")
-    lines += ["", "![CoT and speed of each policy on the plant](loop.png)", ""]
+    lines += ["", "A trial that did not end `ok` was cut short: its CoT and speed are those of its first seconds, "
+              "and it has no gain.", "", "![CoT and speed of each policy on the plant](loop.png)", ""]
     return "\n".join(lines)
 
 
@@ -148,7 +155,7 @@ def _figure(r: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
     names = [t["policy"] for t in r["trials"]]
     cot = [t["cot_mech"] if t["status"] == "ok" and t["cot_mech"] is not None else 0.0 for t in r["trials"]]
-    speed = [t["mean_speed_mps"] or 0.0 for t in r["trials"]]
+    speed = [t["mean_speed_mps"] if t["status"] == "ok" and t["mean_speed_mps"] is not None else 0.0 for t in r["trials"]]
     fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.4))
     bars = a.bar(names, cot, color=["0.6", "tab:orange", "tab:blue"])
     for bar, t in zip(bars, r["trials"]):
@@ -157,7 +164,11 @@ def _figure(r: dict, path: Path) -> None:
                        fontsize=8, color="tab:red")
     a.set_ylabel("CoT (mechanical)")
     a.set_title(f"on {r['plant']['name']}, {r['scenario']}")
-    b.bar(names, speed, color=["0.6", "tab:orange", "tab:blue"])
+    bars = b.bar(names, speed, color=["0.6", "tab:orange", "tab:blue"])
+    for bar, t in zip(bars, r["trials"]):
+        if t["status"] != "ok":
+            b.annotate(t["status"], (bar.get_x() + bar.get_width() / 2, 0.0), ha="center", va="bottom", rotation=90,
+                       fontsize=8, color="tab:red")
     b.set_ylabel("mean forward speed [m/s]")
     for ax in (a, b):
         ax.tick_params(axis="x", labelrotation=15)
