@@ -154,24 +154,18 @@ def _figure(r: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     names = [t["policy"] for t in r["trials"]]
-    cot = [t["cot_mech"] if t["status"] == "ok" and t["cot_mech"] is not None else 0.0 for t in r["trials"]]
-    speed = [t["mean_speed_mps"] if t["status"] == "ok" and t["mean_speed_mps"] is not None else 0.0 for t in r["trials"]]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.4))
-    bars = a.bar(names, cot, color=["0.6", "tab:orange", "tab:blue"])
-    for bar, t in zip(bars, r["trials"]):
-        if t["status"] != "ok":
-            a.annotate(t["status"], (bar.get_x() + bar.get_width() / 2, 0.0), ha="center", va="bottom", rotation=90,
-                       fontsize=8, color="tab:red")
-    a.set_ylabel("CoT (mechanical)")
-    a.set_title(f"on {r['plant']['name']}, {r['scenario']}")
-    bars = b.bar(names, speed, color=["0.6", "tab:orange", "tab:blue"])
-    for bar, t in zip(bars, r["trials"]):
-        if t["status"] != "ok":
-            b.annotate(t["status"], (bar.get_x() + bar.get_width() / 2, 0.0), ha="center", va="bottom", rotation=90,
-                       fontsize=8, color="tab:red")
-    b.set_ylabel("mean forward speed [m/s]")
-    for ax in (a, b):
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    for ax, key, label in zip(axes, ("cot_mech", "mean_speed_mps"), ("CoT (mechanical)", "mean forward speed [m/s]")):
+        # a trial cut short has no bar, only its status
+        values = [t[key] if t["status"] == "ok" and t[key] is not None else 0.0 for t in r["trials"]]
+        bars = ax.bar(names, values, color=["0.6", "tab:orange", "tab:blue"])
+        for bar, t in zip(bars, r["trials"]):
+            if t["status"] != "ok":
+                ax.annotate(t["status"], (bar.get_x() + bar.get_width() / 2, 0.0), ha="center", va="bottom",
+                            rotation=90, fontsize=8, color="tab:red")
+        ax.set_ylabel(label)
         ax.tick_params(axis="x", labelrotation=15)
+    axes[0].set_title(f"on {r['plant']['name']}, {r['scenario']}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
