@@ -584,7 +584,7 @@ class BusMaster:
                         stats.late_setpoints += 1          # its window is past: the boards extrapolate
                     else:
                         q_d, qd_d, tau, kp, kd = (np.asarray(a, float) for a in setpoints)
-                        if sup.check_setpoints(self.t, q_d, qd_d, tau, kp, kd):
+                        if sup.check_setpoints(self.t, q_d, qd_d, tau, kp, kd, q_measured=self.fb.q):
                             self._send_setpoints(q_d, qd_d, tau, kp, kd, control=self.control_word)
                             self._command_torque = tau if self.mode == P.Mode.TORQUE else kp * q_d + tau
                 stats.work[k] = time.monotonic() - stats.t_mono[k]

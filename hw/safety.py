@@ -138,8 +138,13 @@ class Supervisor:
     def cause(self) -> str | None:
         return self.faults[-1].cause if self.faults else None
 
-    def check_setpoints(self, t, q_d, qd_d, tau, kp, kd) -> bool:
-        """True if the setpoints may leave; otherwise trips (and the caller sends hold setpoints)."""
+    def check_setpoints(self, t, q_d, qd_d, tau, kp, kd, q_measured=None) -> bool:
+        """True if the setpoints may leave; otherwise trips (and the caller sends hold setpoints).
+
+        ``q_measured`` (the joints' last feedback): a q_d that jumps by more than the slew limit onto the
+        measured angle (within the limit of it) is not a slew fault. The RCF does this at every touch-down,
+        latching the stance on the foot's measured position, and it lowers the PD torque instead of
+        stepping it. A jump away from the joint still trips."""
         L = self.limits
         arrays = {"q_d": q_d, "qd_d": qd_d, "tau_ff": tau, "kp": kp, "kd": kd}
         for name, a in arrays.items():
@@ -158,7 +163,11 @@ class Supervisor:
              f"q_d outside the joint range less {L.soft_margin} rad"),
         ]
         if self._last_q_d is not None:
-            checks.append(("slew_limit", np.abs(q_d - self._last_q_d) > L.slew, f"|delta q_d| > {L.slew} rad"))
+            jump = np.abs(q_d - self._last_q_d) > L.slew
+            if q_measured is not None:
+                with np.errstate(invalid="ignore"):         # a joint never heard from (NaN) is not exempt
+                    jump &= ~(np.abs(q_d - np.asarray(q_measured, float)) <= L.slew)
+            checks.append(("slew_limit", jump, f"|delta q_d| > {L.slew} rad, not onto the measured angle"))
         for cause, bad, what in checks:
             if np.any(bad):
                 self.trip(t, cause, f"{what} at {self._names(np.flatnonzero(bad))}")

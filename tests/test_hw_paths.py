@@ -235,6 +235,27 @@ def test_supervisor_reset_clears_the_latch_and_the_slew_reference_but_keeps_the_
     assert [f.cause for f in sup.faults] == ["slew_limit", "estop"]   # a new latch records its own cause
 
 
+def test_a_slew_onto_the_measured_angle_passes_and_one_away_from_it_trips():
+    """The RCF latches a stance on the foot's measured position at touch-down: q_d jumps by up to 0.06 rad
+    onto the measured angle, within 0.003 rad of it (simulate on robot-like). That lowers the PD torque
+    instead of stepping it, and the old slew check ended robot-like rehearsals in HOLD at 1.17 s for it.
+    Catches a check that trips on it, one that lets a jump of the same size away from the joint through,
+    and one that exempts a joint never heard from (NaN feedback)."""
+    z = np.zeros(12)
+    lagging = HOME.copy()
+    lagging[2] -= 0.06                                   # the joint is 0.06 rad behind the swing's q_d
+    for q_measured, new_q_d, ok in ((lagging, lagging + 0.002, True),        # onto the joint: passes
+                                    (lagging, HOME + 0.06, False),          # the same jump away: trips
+                                    (np.full(12, np.nan), lagging, False)):  # no feedback: no exemption
+        sup = Supervisor(LIMITS, LAYOUT)
+        assert sup.check_setpoints(0.0, HOME, z, z, KP, KD, q_measured=lagging)
+        assert sup.check_setpoints(0.004, new_q_d, z, z, KP, KD, q_measured=q_measured) is ok
+        assert ok or (sup.cause == "slew_limit" and "LF KFE" in sup.faults[0].detail)
+    sup = Supervisor(LIMITS, LAYOUT)                     # without feedback the check is the plain slew limit
+    assert sup.check_setpoints(0.0, HOME, z, z, KP, KD)
+    assert not sup.check_setpoints(0.004, lagging, z, z, KP, KD) and sup.cause == "slew_limit"
+
+
 @pytest.mark.parametrize("name", ["q_d", "qd_d", "tau_ff", "kp", "kd"])
 def test_supervisor_refuses_setpoints_of_the_wrong_shape_by_name(name):
     sup = Supervisor(LIMITS, LAYOUT)

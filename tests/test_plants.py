@@ -483,6 +483,17 @@ def test_a_feed_forward_above_the_limit_saturates_in_a_rehearsal_and_the_summary
     assert np.isclose(np.abs(lf_kfe), 150.0, atol=0.01).any()       # the clipped cycles went out at the limit
 
 
+def test_robot_like_rehearses_past_the_touch_downs_that_used_to_trip_the_slew_limit(tmp_path):
+    """A rehearsal of the baseline gait on robot-like ended in HOLD at 1.168 s (slew_limit at LF KFE): at a
+    touch-down the RCF moves q_d onto the measured angle, 0.055-0.06 rad at once on this plant. The
+    supervisor now passes a jump onto the measured angle. Catches the trip coming back, and a run that
+    passes by skipping the check (faults stay empty, the full duration is reached)."""
+    from hyq_cosim.trials.trial import rehearse
+    r = rehearse("flat-0.5", duration=2.5, out=tmp_path / "trial", plant="robot-like")
+    assert r.status == "ok" and r.summary["faults"] == [], r.summary["faults"]
+    assert r.summary["duration_s"] == pytest.approx(2.5)
+
+
 def test_a_study_on_a_plant_evaluates_on_it_and_keeps_it_on_resume(tmp_path):
     """study --plant: every evaluation job carries the plant's record (which loads back to the same
     plant), the learnings none; study.json records it, and the same directory is refused for the study
