@@ -431,10 +431,10 @@ class BusMaster:
             gc.collect()                         # now, while nothing is enabled; then frozen until shutdown
         self._enter_realtime()                   # FIFO, mlockall, GC off: before the boards watch our timing
         self.active = True                       # from here on every exit holds the boards
-        self.nmt(P.NMT.START)
         steps = [(P.Control.ENABLE, P.State.HOLD)] + ([(P.Control.ACTIVATE, P.State.ACTIVE)] if activate else [])
         with signals_at_safe_points() as deliver_signals:
             try:
+                self.nmt(P.NMT.START)            # a bus send too: a signal inside it waits for the first exchange
                 self._enable_steps(steps, timeout, deliver_signals)
             except (KeyboardInterrupt, Terminated) as exc:     # delivered between two exchanges
                 self._fail_safe(exc)

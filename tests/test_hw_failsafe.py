@@ -111,6 +111,35 @@ def test_a_signal_inside_a_bus_send_cannot_leave_the_fail_safe_waiting_on_the_bu
     assert_boards_hold(rig)
 
 
+def test_a_signal_inside_enables_nmt_start_cannot_leave_the_fail_safe_waiting_on_the_bus():
+    """Catches enable() sending NMT START outside its safe-point section: the boards are already counted
+    active there, so a SIGINT raised inside that send leaves the bus lock taken and the with block's
+    fail-safe then sends its HOLD frames into it (on python-can's virtual bus: waits for ever). Deferred,
+    the signal arrives before the first ENABLE exchange, no lock held, and every board holds."""
+    r = Rig(start=False)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        r.master.wait_heartbeats()
+        r.master.check_and_configure(P.Mode.IMPEDANCE)
+        bus = r.master.buses[0] = SignalInsideSend(r.master.buses[0], signal.SIGINT)
+        bus.armed = True                          # the next frame on leg 0 is enable()'s NMT START
+        with pytest.raises(KeyboardInterrupt):
+            with r.master:                        # the command's with block: its exit holds active boards
+                r.master.enable()
+        assert not bus.armed
+        assert bus.found_taken == 0, "a signal's exception left the bus lock taken: the HOLD frames would wait for ever"
+        f = r.master.supervisor.faults[0]
+        assert f.cause == "interrupted"
+        nmt_start = max(i for i, (_, m) in enumerate(r.log) if not m.is_rx and m.arbitration_id == P.COB_NMT
+                        and m.data[0] == P.NMT.START)
+        del r.log[:nmt_start + 1]                 # sent in the same instant of master time, before the signal
+        assert_safe_after(r, f.time)
+        assert_boards_hold(r)
+    finally:
+        signal.signal(signal.SIGINT, previous_int)
+        r.close()
+
+
 def test_signals_at_safe_points_delivers_late_restores_the_handlers_and_leaves_sig_dfl_alone():
     """Catches a deferral that drops a signal on a normal exit, delivers it before the handlers are back
     (a second one would then be deferred for ever), wraps SIG_DFL (a SIGTERM the command did not ask
