@@ -207,33 +207,39 @@ def signals_at_safe_points(signums=(signal.SIGINT, signal.SIGTERM), second_at_on
     SIG_IGN) are left alone, and so is every handler outside the main thread (only the main thread can
     set them): there ``deliver()`` does nothing."""
     pending: list[tuple] = []
+    deferring = True
 
     def deliver() -> None:
         while pending:
             handler, signum, frame = pending.pop(0)
             handler(signum, frame)
 
+    def record(handler, signum, frame) -> None:
+        if not deferring or (second_at_once and any(s == signum for _, s, _ in pending)):
+            handler(signum, frame)               # the section is closing, or a second one while the first waits
+            return
+        pending.append((handler, signum, frame))
+
     if threading.current_thread() is not threading.main_thread():
         yield deliver
         return
     previous = {}
-    for signum in signums:
-        handler = signal.getsignal(signum)
-        if callable(handler):
-            previous[signum] = handler
-            signal.signal(signum, functools.partial(_record_signal, pending, handler, second_at_once))
     try:
+        # inside the try: a signal arriving between two installations (its handler raising) still has
+        # the ones already installed restored
+        for signum in signums:
+            handler = signal.getsignal(signum)
+            if callable(handler):
+                previous[signum] = handler
+                signal.signal(signum, functools.partial(record, handler))
         yield deliver
     except BaseException:
         pending.clear()
         raise
     finally:
+        # from here a wrapper not yet restored runs its handler at once (no bus lock is held here), so an
+        # exception raised between two restores cannot leave a signal recorded where nobody delivers it
+        deferring = False
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     deliver()
-
-
-def _record_signal(pending: list, handler, second_at_once: bool, signum, frame) -> None:
-    if second_at_once and any(s == signum for _, s, _ in pending):
-        handler(signum, frame)
-    pending.append((handler, signum, frame))

@@ -179,6 +179,75 @@ def test_signals_at_safe_points_delivers_late_restores_the_handlers_and_leaves_s
         signal.signal(signal.SIGUSR2, previous2)
 
 
+def _raising_handler(signum, frame):
+    raise Terminated(f"signal {signum}")
+
+
+def _signal_arrives_after_installing(monkeypatch, nth: int, signum_arriving: int):
+    """``signal.signal`` as hw.realtime calls it, with ``signum_arriving`` raised (its handler runs
+    at once, inside ``raise_signal``) right after the ``nth`` call installs its handler: the narrowest
+    window there is, made deterministic."""
+    real_signal, calls = signal.signal, []
+
+    def signal_then_a_signal_arrives(signum, handler):
+        old = real_signal(signum, handler)
+        calls.append(signum)
+        if len(calls) == nth:
+            signal.raise_signal(signum_arriving)
+        return old
+
+    monkeypatch.setattr(signal, "signal", signal_then_a_signal_arrives)
+
+
+@pytest.mark.parametrize("where", ["entry", "exit"])
+def test_a_signal_while_signals_at_safe_points_installs_or_restores_its_handlers_is_never_swallowed(monkeypatch, where):
+    """Catches a section that installs its wrappers before its try (a signal arriving between the
+    SIGUSR1 and SIGUSR2 installations, its handler raising, left SIGUSR1 wrapped for ever), or restores
+    them in one loop that an exception cuts short (a signal arriving after SIGUSR1 is restored left
+    SIGUSR2 wrapped). A wrapper left over records every later signal where nobody delivers it: Ctrl-C
+    would do nothing for the rest of the process, a later run() included."""
+    previous = {signum: signal.signal(signum, _raising_handler) for signum in (signal.SIGUSR1, signal.SIGUSR2)}
+    try:
+        # entry: calls 1, 2 install SIGUSR1, SIGUSR2 (SIGUSR2 arrives between them); exit: calls 3, 4 restore
+        _signal_arrives_after_installing(monkeypatch, 1 if where == "entry" else 3,
+                                                       signal.SIGUSR2 if where == "entry" else signal.SIGUSR1)
+        with pytest.raises(Terminated):
+            with signals_at_safe_points((signal.SIGUSR1, signal.SIGUSR2)):
+                pass
+        monkeypatch.undo()
+        for signum in (signal.SIGUSR1, signal.SIGUSR2):
+            with pytest.raises(Terminated):       # after the section a signal runs its own handler at once
+                signal.raise_signal(signum)
+        if where == "entry":
+            assert signal.getsignal(signal.SIGUSR1) is _raising_handler
+    finally:
+        monkeypatch.undo()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def test_signals_at_safe_points_runs_a_handler_once_per_signal_after_it_is_restored():
+    """Catches a second signal whose handler, run at once (second_at_once), is also queued (a handler
+    that does not raise ran three times for two signals), and a delivery at the section's end before the
+    handlers are restored (the handler would see the wrapper installed)."""
+    seen = []
+
+    def counting_handler(signum, frame):
+        seen.append(signal.getsignal(signum))
+
+    previous = signal.signal(signal.SIGUSR1, counting_handler)
+    try:
+        with signals_at_safe_points((signal.SIGUSR1,)):
+            signal.raise_signal(signal.SIGUSR1)
+            assert seen == []                     # deferred
+            signal.raise_signal(signal.SIGUSR1)   # the second one: at once
+            assert len(seen) == 1
+        assert len(seen) == 2, f"{len(seen)} handler runs for 2 signals"
+        assert seen[-1] is counting_handler, "delivered before the handler was restored"
+    finally:
+        signal.signal(signal.SIGUSR1, previous)
+
+
 def test_leaving_the_with_block_by_an_exception_holds_the_enabled_boards():
     r = Rig(start=False)
     try:
