@@ -6,7 +6,7 @@ import pytest
 from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.multibody.gaits import SineTrotGait
 from hyq_cosim.multibody.testrun import run
-from hyq_cosim.multibody.terrain import TerrainConfig, make_terrain
+from hyq_cosim.multibody.terrain import HeightField, TerrainConfig, make_terrain
 
 
 def test_cobblestone_heights_within_seed_range():
@@ -58,6 +58,22 @@ def test_heights_at_is_height_at_bit_for_bit_on_arrays():
     assert np.array_equal(field.heights_at(x, y), scalar)
     flat = make_terrain(TerrainConfig(kind="flat"))
     assert np.array_equal(flat.heights_at(x, y), np.zeros_like(x))
+
+
+def test_heights_at_is_height_at_bit_for_bit_on_a_field_with_no_flat_cells():
+    """The cobblestones' cells mostly slope in one direction or not at all, so there a changed order of
+    the interpolation's additions, or the diagonal (fu == fv) given to the other triangle, still gives
+    the same bits: the test above passes with either. Heights drawn at random make every cell slope in
+    both directions, and a dyadic grid puts points exactly on the diagonals. Catches both."""
+    rng = np.random.default_rng(1)
+    field = HeightField(x0=-1.0, y0=-0.5, dx=0.25, dy=0.125, heights=rng.normal(0.0, 0.02, (24, 17)))
+    i, j = rng.integers(0, 23, 3000), rng.integers(0, 16, 3000)
+    t = rng.integers(1, 8, 3000) / 8.0              # exact: u = (x - x0) / dx reproduces i + t
+    diagonal_x, diagonal_y = field.x0 + field.dx * (i + t), field.y0 + field.dy * (j + t)
+    x = np.concatenate([rng.uniform(-1.5, 5.5, 3000), diagonal_x])
+    y = np.concatenate([rng.uniform(-1.0, 2.5, 3000), diagonal_y])
+    scalar = np.array([field.height_at(a, b) for a, b in zip(x, y)])
+    assert np.array_equal(field.heights_at(x, y), scalar)
 
 
 def test_bad_terrain_names_allowed_values():
