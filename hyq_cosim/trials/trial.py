@@ -228,8 +228,8 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
             failure = monitor.check(st, plant.model.terrain.height_at(st.base_position[0], st.base_position[1]))
             if failure is not None:
                 raise _Fell(*failure)
-        # a feed-forward beyond the joint's limit is saturation, as in simulation (the boards clip the
-        # total torque to the same limit): send the limit, count it; the supervisor's torque_limit trip
+        # a feed-forward beyond the joint's limit is saturation, as in simulation (the boards clamp tau_ff
+        # to the same limit, docs/hw.md): send the limit, count it; the supervisor's torque_limit trip
         # stays for a controller that does not saturate
         over = np.abs(ctrl.tau_ff) > limits.torque
         if over.any():
