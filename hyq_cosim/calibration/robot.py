@@ -20,7 +20,11 @@ only through the trunk's tilt. It is held at the model's value. Left free, its n
 1 m) leaks through the tilt into c_x and c_y. The trunk's mass is M less the model's leg masses, and its
 CoM is M c less the legs' mass moments at the logged angles, over the trunk mass. A payload and a
 heavier trunk cannot be told apart: both come out as the trunk. The 95 % intervals are batch means over
-blocks of ``BLOCK`` s (the cycles are correlated; a block spans about one gait cycle or more)."""
+blocks of ``BLOCK`` s (the cycles are correlated). A block is shorter than flat-0.5's gait cycle (0.59 s
+at 1.7 Hz), so each block keeps a momentum change (P_end - P_start) / BLOCK; these telescope over
+consecutive blocks, so the batch-means spread overstates their part of the error: the interval errs
+wide, not narrow. It says nothing of bias (the neglected leg inertia, leg masses or lengths unlike the
+model's: the 2017 plant's longer lower leg puts the mass 1.3 % high, outside its interval)."""
 from __future__ import annotations
 
 import math
