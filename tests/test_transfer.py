@@ -36,13 +36,13 @@ def _recording_with_known_margins():
     contact = np.ones((n, 4))
     x = np.linspace(0.0, 2.0, n)                    # foot 0 walks forward over the step at x = 1 m
     feet[:, 0, 0] = x
-    ground = lambda px, py: 0.01 if px > 1.0 else 0.0   # noqa: E731
+    ground = lambda px, py: np.where(np.asarray(px) > 1.0, 0.01, 0.0)   # noqa: E731  (arrays: metrics.min_swing_clearance)
     for start, peak in ((500, 0.06), (1500, 0.05), (2500, 0.04), (3000, 0.001), (3900, 0.001)):
         length = 200 if start != 3000 else 10
         if start == 3900:
             length = n - start                       # still in the air at the end: incomplete
         k = np.arange(length)
-        base = np.array([ground(px, 0.0) for px in x[start:start + length]])
+        base = ground(x[start:start + length], 0.0)
         shape = np.sin(np.pi * (k + 0.5) / length) if start != 3900 else k / length
         feet[start:start + length, 0, 2] = RADIUS + base + peak * shape
         contact[start:start + length, 0] = 0.0
