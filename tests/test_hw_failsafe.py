@@ -111,6 +111,35 @@ def test_a_signal_inside_a_bus_send_cannot_leave_the_fail_safe_waiting_on_the_bu
     assert_boards_hold(rig)
 
 
+def test_a_signal_inside_enables_nmt_start_cannot_leave_the_fail_safe_waiting_on_the_bus():
+    """Catches enable() sending NMT START outside its safe-point section: the boards are already counted
+    active there, so a SIGINT raised inside that send leaves the bus lock taken and the with block's
+    fail-safe then sends its HOLD frames into it (on python-can's virtual bus: waits for ever). Deferred,
+    the signal arrives before the first ENABLE exchange, no lock held, and every board holds."""
+    r = Rig(start=False)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        r.master.wait_heartbeats()
+        r.master.check_and_configure(P.Mode.IMPEDANCE)
+        bus = r.master.buses[0] = SignalInsideSend(r.master.buses[0], signal.SIGINT)
+        bus.armed = True                          # the next frame on leg 0 is enable()'s NMT START
+        with pytest.raises(KeyboardInterrupt):
+            with r.master:                        # the command's with block: its exit holds active boards
+                r.master.enable()
+        assert not bus.armed
+        assert bus.found_taken == 0, "a signal's exception left the bus lock taken: the HOLD frames would wait for ever"
+        f = r.master.supervisor.faults[0]
+        assert f.cause == "interrupted"
+        nmt_start = max(i for i, (_, m) in enumerate(r.log) if not m.is_rx and m.arbitration_id == P.COB_NMT
+                        and m.data[0] == P.NMT.START)
+        del r.log[:nmt_start + 1]                 # sent in the same instant of master time, before the signal
+        assert_safe_after(r, f.time)
+        assert_boards_hold(r)
+    finally:
+        signal.signal(signal.SIGINT, previous_int)
+        r.close()
+
+
 def test_signals_at_safe_points_delivers_late_restores_the_handlers_and_leaves_sig_dfl_alone():
     """Catches a deferral that drops a signal on a normal exit, delivers it before the handlers are back
     (a second one would then be deferred for ever), wraps SIG_DFL (a SIGTERM the command did not ask
@@ -148,6 +177,75 @@ def test_signals_at_safe_points_delivers_late_restores_the_handlers_and_leaves_s
     finally:
         signal.signal(signal.SIGUSR1, previous)
         signal.signal(signal.SIGUSR2, previous2)
+
+
+def _raising_handler(signum, frame):
+    raise Terminated(f"signal {signum}")
+
+
+def _signal_arrives_after_installing(monkeypatch, nth: int, signum_arriving: int):
+    """``signal.signal`` as hw.realtime calls it, with ``signum_arriving`` raised (its handler runs
+    at once, inside ``raise_signal``) right after the ``nth`` call installs its handler: the narrowest
+    window there is, made deterministic."""
+    real_signal, calls = signal.signal, []
+
+    def signal_then_a_signal_arrives(signum, handler):
+        old = real_signal(signum, handler)
+        calls.append(signum)
+        if len(calls) == nth:
+            signal.raise_signal(signum_arriving)
+        return old
+
+    monkeypatch.setattr(signal, "signal", signal_then_a_signal_arrives)
+
+
+@pytest.mark.parametrize("where", ["entry", "exit"])
+def test_a_signal_while_signals_at_safe_points_installs_or_restores_its_handlers_is_never_swallowed(monkeypatch, where):
+    """Catches a section that installs its wrappers before its try (a signal arriving between the
+    SIGUSR1 and SIGUSR2 installations, its handler raising, left SIGUSR1 wrapped for ever), or restores
+    them in one loop that an exception cuts short (a signal arriving after SIGUSR1 is restored left
+    SIGUSR2 wrapped). A wrapper left over records every later signal where nobody delivers it: Ctrl-C
+    would do nothing for the rest of the process, a later run() included."""
+    previous = {signum: signal.signal(signum, _raising_handler) for signum in (signal.SIGUSR1, signal.SIGUSR2)}
+    try:
+        # entry: calls 1, 2 install SIGUSR1, SIGUSR2 (SIGUSR2 arrives between them); exit: calls 3, 4 restore
+        _signal_arrives_after_installing(monkeypatch, 1 if where == "entry" else 3,
+                                                       signal.SIGUSR2 if where == "entry" else signal.SIGUSR1)
+        with pytest.raises(Terminated):
+            with signals_at_safe_points((signal.SIGUSR1, signal.SIGUSR2)):
+                pass
+        monkeypatch.undo()
+        for signum in (signal.SIGUSR1, signal.SIGUSR2):
+            with pytest.raises(Terminated):       # after the section a signal runs its own handler at once
+                signal.raise_signal(signum)
+        if where == "entry":
+            assert signal.getsignal(signal.SIGUSR1) is _raising_handler
+    finally:
+        monkeypatch.undo()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def test_signals_at_safe_points_runs_a_handler_once_per_signal_after_it_is_restored():
+    """Catches a second signal whose handler, run at once (second_at_once), is also queued (a handler
+    that does not raise ran three times for two signals), and a delivery at the section's end before the
+    handlers are restored (the handler would see the wrapper installed)."""
+    seen = []
+
+    def counting_handler(signum, frame):
+        seen.append(signal.getsignal(signum))
+
+    previous = signal.signal(signal.SIGUSR1, counting_handler)
+    try:
+        with signals_at_safe_points((signal.SIGUSR1,)):
+            signal.raise_signal(signal.SIGUSR1)
+            assert seen == []                     # deferred
+            signal.raise_signal(signal.SIGUSR1)   # the second one: at once
+            assert len(seen) == 1
+        assert len(seen) == 2, f"{len(seen)} handler runs for 2 signals"
+        assert seen[-1] is counting_handler, "delivered before the handler was restored"
+    finally:
+        signal.signal(signal.SIGUSR1, previous)
 
 
 def test_leaving_the_with_block_by_an_exception_holds_the_enabled_boards():
