@@ -238,7 +238,7 @@ def test_supervisor_reset_clears_the_latch_and_the_slew_reference_but_keeps_the_
 def test_a_slew_onto_the_measured_angle_passes_and_one_away_from_it_trips():
     """The RCF latches a stance on the foot's measured position at touch-down: q_d jumps by up to 0.06 rad
     onto the measured angle, within 0.003 rad of it (simulate on robot-like). That lowers the PD torque
-    instead of stepping it, and the old slew check ended robot-like rehearsals in HOLD at 1.17 s for it.
+    instead of stepping it, and the old slew check ended robot-like rehearsals in HOLD at 1.2 s for it.
     Catches a check that trips on it, one that lets a jump of the same size away from the joint through,
     and one that exempts a joint never heard from (NaN feedback)."""
     z = np.zeros(12)

@@ -484,7 +484,7 @@ def test_a_feed_forward_above_the_limit_saturates_in_a_rehearsal_and_the_summary
 
 
 def test_robot_like_rehearses_past_the_touch_downs_that_used_to_trip_the_slew_limit(tmp_path):
-    """A rehearsal of the baseline gait on robot-like ended in HOLD at 1.168 s (slew_limit at LF KFE): at a
+    """A rehearsal of the baseline gait on robot-like ended in HOLD at 1.201 s (slew_limit at LF KFE): at a
     touch-down the RCF moves q_d onto the measured angle, 0.055-0.06 rad at once on this plant. The
     supervisor now passes a jump onto the measured angle. Catches the trip coming back, and a run that
     passes by skipping the check (faults stay empty, the full duration is reached)."""
