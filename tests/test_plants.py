@@ -471,7 +471,7 @@ def test_a_feed_forward_above_the_limit_saturates_in_a_rehearsal_and_the_summary
     saved = json.loads((tmp_path / "trial" / "summary.json").read_text())
     assert saved["plant"]["name"] == "hyq-2017" and saved["cause"] == ""
     sat = saved["tau_ff_saturated"]
-    assert sat["cycles"] >= 1 and sat["peak_nm"] > 150.0 and "LF KFE" in sat["joints"]
+    assert sat["cycles"] >= 1 and 1.0 < sat["peak_ratio"] <= 1.25 and "LF KFE" in sat["joints"]
     db = cantools.database.load_file(str(P.DBC_PATH))
     sp_tau = db.get_message_by_name("SP_TAU")
     sent = [(m.channel, db.decode_message(m.arbitration_id, m.data))
@@ -481,6 +481,34 @@ def test_a_feed_forward_above_the_limit_saturates_in_a_rehearsal_and_the_summary
     lf_kfe = np.array([f["tau_kfe"] for leg, f in sent if leg == 0])     # bus 0: the LF leg
     assert len(taus) > 200 and np.abs(taus).max() <= 150.0 + 1e-9
     assert np.isclose(np.abs(lf_kfe), 150.0, atol=0.01).any()       # the clipped cycles went out at the limit
+
+
+def test_a_feed_forward_far_beyond_the_limit_still_trips_the_supervisor():
+    """Saturation has a ceiling (the review of the saturation change): up to 1.25 times a joint's limit the
+    trial sends the limit; beyond it on any joint it sends the request as it is, and the supervisor's
+    torque_limit check trips, as for a controller gone wrong. Catches a clip without a ceiling (a
+    diverging controller asking 10 times the limit would be sent the limit and only counted), and a
+    ceiling that also lets the other joints' saturated values through unclipped."""
+    from hw.safety import Supervisor
+    from hyq_cosim.robot.description import HOME_POSE, load_hyq
+    from hyq_cosim.trials.trial import SATURATION_MARGIN, hw_layout, hw_limits, saturate_feed_forward
+    robot = load_hyq()
+    limits = hw_limits(robot)
+    limit = limits.torque
+    z = np.zeros(12)
+    tau = np.zeros(12)
+    tau[2], tau[5] = 1.16 * limit[2], -1.1 * limit[5]                # the RCF's peaks on the 2017 trunk
+    sent, over = saturate_feed_forward(tau, limit)
+    assert sent[2] == limit[2] and sent[5] == -limit[5] and over.tolist() == [j in (2, 5) for j in range(12)]
+    assert Supervisor(limits, hw_layout()).check_setpoints(0.0, HOME_POSE, z, sent, z, z)
+    tau[8] = 10 * limit[8]                                           # a controller gone wrong
+    sent, over = saturate_feed_forward(tau, limit)
+    assert np.array_equal(sent, tau) and over[8]
+    sup = Supervisor(limits, hw_layout())
+    assert not sup.check_setpoints(0.0, HOME_POSE, z, sent, z, z) and sup.cause == "torque_limit"
+    edge = np.zeros(12)
+    edge[0] = SATURATION_MARGIN * limit[0]                           # the ceiling itself is still saturation
+    assert saturate_feed_forward(edge, limit)[0][0] == limit[0]
 
 
 def test_robot_like_rehearses_past_the_touch_downs_that_used_to_trip_the_slew_limit(tmp_path):

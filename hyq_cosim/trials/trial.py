@@ -57,6 +57,24 @@ def hw_limits(robot) -> Limits:
                   velocity=float(robot.joint_velocity_limit.min()))
 
 
+SATURATION_MARGIN = 1.25   # a feed-forward up to this times a joint's limit is saturation, beyond it a fault
+
+
+def saturate_feed_forward(tau_ff: np.ndarray, limit: np.ndarray, margin: float = SATURATION_MARGIN):
+    """The feed-forward the trial sends, and which joints asked beyond their limit.
+
+    Up to ``margin`` times the limit the request is saturation, as in simulation: the boards clamp tau_ff
+    to the same limit (docs/hw.md), so the trial sends the limit and counts it. The RCF's peaks on the
+    2017 trunk were 1.09-1.16 times the limit. Beyond the margin on any joint the request is a controller
+    gone wrong: the values go out unclipped, and the supervisor's torque_limit check trips."""
+    tau_ff = np.asarray(tau_ff, float)
+    ratio = np.abs(tau_ff) / limit
+    over = ratio > 1.0
+    if np.any(ratio > margin):
+        return tau_ff.copy(), over
+    return np.clip(tau_ff, -limit, limit), over
+
+
 def hw_layout() -> Layout:
     return Layout(LEG_NAMES, tuple(k.upper() for k in JOINT_KINDS))
 
@@ -201,7 +219,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
             plant.cosim.close()
         raise
     cycles = int(round(duration / period)) if not dry_run else 0
-    saturated = {"cycles": 0, "per_joint": np.zeros(12, int), "peak_nm": 0.0}
+    saturated = {"cycles": 0, "per_joint": np.zeros(12, int), "peak_ratio": 0.0}
 
     def controller(k, fb):
         if inject is not None:
@@ -228,15 +246,11 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
             failure = monitor.check(st, plant.model.terrain.height_at(st.base_position[0], st.base_position[1]))
             if failure is not None:
                 raise _Fell(*failure)
-        # a feed-forward beyond the joint's limit is saturation, as in simulation (the boards clamp tau_ff
-        # to the same limit, docs/hw.md): send the limit, count it; the supervisor's torque_limit trip
-        # stays for a controller that does not saturate
-        over = np.abs(ctrl.tau_ff) > limits.torque
+        tau_ff, over = saturate_feed_forward(ctrl.tau_ff, limits.torque)
         if over.any():
             saturated["cycles"] += 1
             saturated["per_joint"] += over
-            saturated["peak_nm"] = max(saturated["peak_nm"], float(np.abs(ctrl.tau_ff).max()))
-        tau_ff = np.clip(ctrl.tau_ff, -limits.torque, limits.torque)
+            saturated["peak_ratio"] = max(saturated["peak_ratio"], float(np.max(np.abs(ctrl.tau_ff) / limits.torque)))
         return ctrl.q_d.copy(), ctrl.qd_d.copy(), tau_ff, ctrl.kp.copy(), ctrl.kd.copy()
 
     try:
@@ -266,7 +280,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
         if plant:
             plant.cosim.close()
     extra = {"cause": cause,
-             "tau_ff_saturated": {"cycles": saturated["cycles"], "peak_nm": saturated["peak_nm"],
+             "tau_ff_saturated": {"cycles": saturated["cycles"], "peak_ratio": saturated["peak_ratio"],
                                   "joints": {layout.names([j]): int(n) for j, n in enumerate(saturated["per_joint"])
                                              if n}}}
     if rehearse:
