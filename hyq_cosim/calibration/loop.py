@@ -91,6 +91,10 @@ def calibration_loop(plant, *, scenario: str = "flat-0.5", out, workers: int | N
     earlier = json.loads(previous.read_text()).get("wall_s", 0.0) if previous.exists() else 0.0
     report = {"plant": truth.to_dict(), "scenario": scenario, "fit": fit, "fit_trial_s": fit_trial_s, "trial_s": trial_s,
               "calibrated_plant": dict(calibrated.values),
+              # the truth of each fitted key as the plant resolves it (a robot-wide actuators.NAME applies to
+              # every kind's actuators.KIND.NAME; a key the plant does not set is the model's)
+              "truth": {p["key"]: truth.get(p["key"]) for p in report_cal.get("robot", {}).get("parameters", [])
+                        + report_cal.get("parameters", [])},
               "calibration": {"robot": report_cal.get("robot", {}).get("parameters", []),
                               "actuators": report_cal.get("parameters", [])},
               "learnings": {k: {key: v.get(key) for key in ("rollouts", "updates", "converged", "cot_improvement",
@@ -124,10 +128,9 @@ def _markdown(r: dict) -> str:
              f"2. `calibrate --fit {r['fit']}` from its CAN log only:", ""]
     lines += ["| parameter | model | truth (the plant's) | estimate | 95 % interval | identifiable |",
               "|---|---|---|---|---|---|"]
-    truth = r["plant"].get("values", {})
     for p in r["calibration"]["robot"] + r["calibration"]["actuators"]:
         lo, hi = p["ci95"]
-        t = truth.get(p["key"], p["nominal"])         # a value the plant does not set is the model's
+        t = r["truth"][p["key"]]
         lines.append(f"| `{p['key']}` | {p['nominal']:.4g} | {t:.4g} | "
                      f"{p['estimate']:.4g} | {_fmt(lo, '.4g')}, {_fmt(hi, '.4g')} | {'yes' if p['identifiable'] else 'no'} |")
     lines += ["", "3. Learning (PI², the scenario's defaults) on the nominal model and on the calibrated one "
