@@ -260,25 +260,34 @@ def test_the_robot_fit_refuses_a_log_without_the_imu_before_any_fit(trunk_rehear
 
 @pytest.mark.slow
 def test_the_calibrated_model_predicts_a_held_out_gait_on_the_hidden_plant(tmp_path):
-    """Issue 23's prediction check (slow: four 5 s rehearsals and a fit, about 1.5 min; the default suite
-    covers its parts in the tests above). A plant the test draws hides the flow gain and viscous friction
-    of each joint kind (+-30 %) and the trunk's mass (+-5 kg). Calibrating actuators and robot from a
-    flat-0.5 rehearsal, then rehearsing a gait the fit never saw (flat-0.8) on the calibrated model,
-    must give joint torques within 1/3 of the nominal model's RMS error against the hidden plant's
-    rehearsal, and a CoT within 3 %; every identifiable estimate is within 5 % of the truth or its
-    interval holds it. Measured (seed 7): 1.94 N m against 7.42 N m, CoT -0.5 % (nominal +1.4 %)."""
+    """Issue 23's prediction check (slow: four rehearsals and an 18-parameter fit, about 3 min; the default
+    suite covers its parts in the tests above). A plant the test draws hides every default-fitted actuator
+    parameter of each joint kind (flow gain, viscous and Coulomb friction, leakage, valve bandwidth, bulk
+    modulus: each +-30 %) and the trunk's mass (+-5 kg). Calibrating actuators and robot from a 6 s
+    flat-0.5 rehearsal, then rehearsing a gait the fit never saw (flat-0.8) on the calibrated model, must
+    give joint torques within 1/3 of the nominal model's RMS error against the hidden plant's rehearsal,
+    and a CoT within 3 %; every identifiable estimate is within 5 % of the truth or its interval holds it.
+    Measured (seed 11): 1.65 N m against 6.35 N m, CoT -1.3 % (nominal -9.5 %); 5 parameters identifiable."""
     import csv
     import json
 
+    from hyq_cosim.calibration.actuators import DEFAULT_PARAMETERS
+    from hyq_cosim.plants import parameter
     from hyq_cosim.robot.description import load_hyq
     from hyq_cosim.trials import trial as T
-    rng = np.random.default_rng(7)
-    truth = {f"actuators.{k}.{n}": float(rng.uniform(0.7, 1.3)) for k in ACTUATOR_KINDS for n in FITTED}
+    rng = np.random.default_rng(11)
+    truth = {}
+    for kind in ACTUATOR_KINDS:
+        for name in DEFAULT_PARAMETERS:
+            key = f"actuators.{kind}.{name}"
+            truth[key] = float(parameter(key).nominal * rng.uniform(0.7, 1.3))
     truth["robot.trunk_mass"] = load_hyq().trunk.inertial.mass + float(rng.uniform(-5, 5))
-    assert T.rehearse("flat-0.5", duration=5.0, out=tmp_path / "fit", plant=load_plant(truth)).status == "ok"
-    r = calibrate([tmp_path / "fit"], fit="actuators,robot", out=tmp_path / "cal", parameters=list(FITTED))
-    for p in r.report["parameters"] + r.report["robot"]["parameters"]:
-        if p["identifiable"] and p["key"] in truth:
+    assert T.rehearse("flat-0.5", duration=6.0, out=tmp_path / "fit", plant=load_plant(truth)).status == "ok"
+    r = calibrate([tmp_path / "fit"], fit="actuators,robot", out=tmp_path / "cal")
+    identified = [p for p in r.report["parameters"] + r.report["robot"]["parameters"] if p["identifiable"]]
+    assert len(identified) >= 3, [p["key"] for p in identified]
+    for p in identified:
+        if p["key"] in truth:
             lo, hi = p["ci95"]
             assert abs(p["estimate"] - truth[p["key"]]) <= 0.05 * abs(truth[p["key"]]) or lo <= truth[p["key"]] <= hi, p
 
