@@ -27,7 +27,7 @@ log = logging.getLogger(__name__)
 
 MARKER = ".hyq-cosim-run"
 LOCK = ".lock"
-KINDS = ("learn", "simulate", "gait", "trial", "gaitmap", "bandwidth", "compare", "transfer")
+KINDS = ("learn", "simulate", "gait", "trial", "gaitmap", "bandwidth", "compare", "transfer", "calibration-loop")
 
 
 class RunWriteError(OSError):
@@ -170,6 +170,8 @@ def _looks_like(out: Path) -> str | None:
         return "learn"
     if (out / "frames.blf").exists():
         return "trial"
+    if (out / "loop.json").exists() or (out / "trial-fit").is_dir():
+        return "calibration-loop"
     return None
 
 

@@ -322,8 +322,9 @@ def test_the_calibration_loop_runs_its_steps_once_and_learns_on_the_calibrated_p
     calibration trial on hyq-2017, the robot fit from its log, two learnings (an analytic rollout stands
     in for the co-simulation here), and a trial of each policy on the plant. Catches a loop that learns
     the "calibrated" policy without the calibrated plant, trials on the model instead of the plant,
-    redoes finished steps on a rerun (a resumed loop would then repeat robot time), or writes a report
-    that misses a policy; and a bad plant refused only after a trial."""
+    redoes finished steps on a rerun (a resumed loop would then repeat robot time), takes a trial that
+    Ctrl-C cut short for a result, resumes another plant's loop or writes into a learning's directory,
+    or writes a report that misses a policy; and a bad plant refused only after a trial."""
     import json
 
     from hyq_cosim.calibration.loop import calibration_loop
@@ -348,5 +349,16 @@ def test_the_calibration_loop_runs_its_steps_once_and_learns_on_the_calibrated_p
     again = calibration_loop("hyq-2017", **kw)
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps    # nothing trialled or learned twice
     assert again["trials"] == report["trials"]
+    # a trial a Ctrl-C ended (its summary says so) is no result: kept aside and trialled again
+    cut = tmp_path / "loop" / "trial-baseline" / "summary.json"
+    cut.write_text(json.dumps({**json.loads(cut.read_text()), "status": "interrupted"}))
+    resumed = calibration_loop("hyq-2017", **kw)
+    assert resumed["trials"][0]["status"] == "ok" and (tmp_path / "loop" / "trial-baseline.interrupted").is_dir()
+    # another plant, or another command's directory, is refused before any trial
+    with pytest.raises(ValueError, match="holds the loop of plant 'hyq-2017'"):
+        calibration_loop("payload-5kg", **kw)
+    learned = tmp_path / "loop" / "learn-nominal"
+    with pytest.raises(ValueError, match="holds a learn run"):
+        calibration_loop("hyq-2017", **{**kw, "out": learned})
     assert (tmp_path / "loop" / "loop.png").stat().st_size > 5000 and "calibrated-learned" in \
         (tmp_path / "loop" / "loop.md").read_text()

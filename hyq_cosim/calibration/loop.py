@@ -8,7 +8,8 @@ rehearsal: the hardware trial's code path against simulated boards driving that 
 --rehearse``). The calibration reads only the trial's CAN log. Learning on the calibrated model means
 that the co-simulation's plant is the calibrated one (``learn --plants``); the controller and the
 learner keep the nominal model, as on the robot. Each step is skipped when its output is already there
-and a learning is resumed from its checkpoint, so an interrupted loop goes on where it stopped.
+and a learning is resumed from its checkpoint, so an interrupted loop goes on where it stopped (a
+trial that the interrupt cut short is kept aside as ``trial-NAME.interrupted`` and run again).
 
 Writes ``loop.json``, ``loop.md`` and ``loop.png`` (the CoT and speed of each policy on the plant)."""
 from __future__ import annotations
@@ -32,11 +33,31 @@ def _learn(scenario, run_dir: Path, workers, learn_kwargs: dict, plants=None) ->
     return learn(scenario, plants=plants, out=run_dir, workers=workers, **learn_kwargs).summary
 
 
+INTERRUPTED = ("interrupted", "terminated")
+
+
 def _rehearse(scenario, out: Path, duration: float, plant, params=None) -> dict:
+    from hyq_cosim.rundir import next_free_dir
     from hyq_cosim.trials.trial import rehearse
     if (out / "summary.json").exists():
-        return json.loads((out / "summary.json").read_text())
+        summary = json.loads((out / "summary.json").read_text())
+        if summary["status"] not in INTERRUPTED:
+            return summary
+        # a trial Ctrl-C ended is no result: kept aside (a CAN log is never replaced), then trialled anew
+        out.rename(next_free_dir(out.with_name(out.name + ".interrupted")))
     return rehearse(scenario, params=params, duration=duration, out=out, plant=plant).summary
+
+
+def _check_same_loop(out: Path, truth, scenario: str) -> None:
+    """A loop directory resumes only the loop it holds: the same plant (its values) and scenario."""
+    from hyq_cosim.rundir import RunDirError
+    fit = out / "trial-fit" / "summary.json"
+    if not fit.exists():
+        return
+    summary = json.loads(fit.read_text())
+    if summary.get("scenario") != scenario or summary.get("plant", {}).get("values") != dict(truth.values):
+        raise RunDirError(f"{out} holds the loop of plant {summary.get('plant', {}).get('name')!r} on "
+                          f"{summary.get('scenario')!r}; this is {truth.name!r} on {scenario!r}: give a new --out")
 
 
 def calibration_loop(plant, *, scenario: str = "flat-0.5", out, workers: int | None = None,
@@ -58,7 +79,9 @@ def calibration_loop(plant, *, scenario: str = "flat-0.5", out, workers: int | N
                          f"{FIT_TRIAL_S} s (1 s of start-up, then a fitted and a held-out half)")
     if not trial_s > 2.0:
         raise ValueError(f"trial_s = {trial_s}: each policy's trial must be longer than the 2 s the cost discards")
-    out.mkdir(parents=True, exist_ok=True)
+    from hyq_cosim.rundir import claim_run_dir
+    claim_run_dir(out, "calibration-loop")          # never into another command's directory
+    _check_same_loop(out, truth, scenario)
     learn_kwargs = dict(learn_kwargs or {})
     steps = {}
     fit_trial = _rehearse(scenario, out / "trial-fit", fit_trial_s, truth)
