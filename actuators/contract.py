@@ -8,6 +8,7 @@
 | cylinder         | xv, x m (from the retracted end), xdot m/s                               | F N, p_A Pa, p_B Pa, Q_s m3/s, Q_r m3/s     |
 | vane             | xv, theta rad, theta_dot rad/s                                           | tau N.m, p_A Pa, p_B Pa, Q_s m3/s, Q_r m3/s |
 | ideal_actuator   | tau_ref N.m                                                              | tau N.m                                     |
+| learned_actuator | tau_ref N.m, qd rad/s                                                    | tau N.m                                     |
 
 A third-party FMU fills a role through a port map (:class:`PortMap`, a small TOML file) naming, for
 each canonical port, its own variable, and optionally a scale (canonical = scale * FMU value) and
@@ -43,6 +44,8 @@ ROLES: dict[str, dict[str, dict[str, str | None]]] = {
     "vane": {"inputs": {"xv": "1", "theta": "rad", "theta_dot": "rad/s"},
              "outputs": {"tau": "N.m", "p_A": "Pa", "p_B": "Pa", "Q_s": "m3/s", "Q_r": "m3/s"}},
     "ideal_actuator": {"inputs": {"tau_ref": "N.m"}, "outputs": {"tau": "N.m"}},
+    # a data-driven model of the hydraulics (valve, cylinder, linkage) behind the board's torque reference
+    "learned_actuator": {"inputs": {"tau_ref": "N.m", "qd": "rad/s"}, "outputs": {"tau": "N.m"}},
 }
 
 

@@ -7,6 +7,7 @@ other parameters through :func:`derive_set`) with one
 - ``joint_controller`` -> ``valve`` -> ``cylinder`` (with HyQ's linkage: q -> piston x, v; tau = F dc/dq)
 - ``joint_controller`` -> ``valve`` -> ``vane`` (direct drive)
 - ``joint_controller`` -> ``ideal_actuator``
+- ``joint_controller`` -> ``learned_actuator`` (a model fitted to logs: ``hyq_cosim.calibrate --fit learned``)
 
 Each role names ``fmu`` (a built-in model of ``fmus`` or a path to an ``.fmu``), optional ``parameters``
 and, for a third-party FMU, a ``port_map`` file. Evaluation order within a communication step [t, t+h]:
@@ -36,6 +37,7 @@ CHAIN_TYPES = {
     ("joint_controller", "valve", "cylinder"): "cylinder",
     ("joint_controller", "valve", "vane"): "vane",
     ("joint_controller", "ideal_actuator"): "ideal",
+    ("joint_controller", "learned_actuator"): "learned",
 }
 SIGNALS = ("u", "xv", "p_A", "p_B", "Q_s", "Q_r", "tau_ref", "lever")
 STROKE = 0.08   # Hoerbiger LB6-1610-0080 (docs/robot.md § Hydraulics)
@@ -160,7 +162,7 @@ def write_set(spec: dict, base_dir: Path, path: str | Path) -> Path:
                 r["port_map"] = str((base_dir / r["port_map"]).resolve())
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(_set_toml(spec))
+    path.write_text(set_toml(spec))
     return path
 
 
@@ -184,7 +186,7 @@ def _toml_key(k: str) -> str:
     return k if k and all(c.isalnum() or c in "_-" for c in k) else json.dumps(k)
 
 
-def _set_toml(spec: dict) -> str:
+def set_toml(spec: dict) -> str:
     """An actuator-set spec (top-level values, ``[[group]]`` with role tables) as TOML."""
     lines = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in spec.items() if k != "group"]
     for g in spec.get("group", []):
@@ -272,7 +274,8 @@ class ActuatorSet:
         if covered[idx].any():
             raise ValueError(f"actuator set {self.name}: group {name!r} drives joints already driven by another group")
         covered[idx] = True
-        roles = tuple(r for r in ("joint_controller", "valve", "cylinder", "vane", "ideal_actuator") if r in g)
+        roles = tuple(r for r in ("joint_controller", "valve", "cylinder", "vane", "ideal_actuator", "learned_actuator")
+                      if r in g)
         unknown = set(g) - set(ROLES) - {"name", "joints"}
         if unknown:
             raise ValueError(f"actuator set {self.name}: group {name!r} has unknown key(s) {sorted(unknown)}")
@@ -333,6 +336,8 @@ class ActuatorSet:
                                                         "lever")}, {"u": b["u"], "tau_ref": b["tau_ref"]})
         if chain_type == "ideal":
             fmu_role("ideal_actuator", {"tau_ref": b["tau_ref"]}, {"tau": b["tau"]})
+        elif chain_type == "learned":
+            fmu_role("learned_actuator", {"tau_ref": b["tau_ref"], "qd": b["qd"]}, {"tau": b["tau"]})
         else:
             fmu_role("valve", {"u": b["u"]}, {"xv": b["xv"]})
             outs = {k: b[k] for k in ("p_A", "p_B", "Q_s", "Q_r")}

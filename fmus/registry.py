@@ -52,10 +52,16 @@ class Variable:
     max: float | None
     size: int | None = None      # fixed array size (overrides the build's n)
     init_depends: tuple[str, ...] | None = None   # outputs: the knowns their initial value depends on
+    per_joint: int | None = None  # an array of per_joint * n elements (e.g. a history of each joint's input)
+    start_values: tuple[float, ...] | None = None   # a fixed-size array's start, element by element
 
 
     def count(self, n: int) -> int:
-        return self.size if self.size else (n if self.array else 1)
+        if self.size:
+            return self.size
+        if self.per_joint:
+            return self.per_joint * n
+        return n if self.array else 1
 
 
 @dataclass(frozen=True)
@@ -133,10 +139,20 @@ def load_spec(name: str) -> ModelSpec:
         if depends is not None and v["causality"] != "output":
             raise ValueError(f"{where}: only outputs list init_depends (the inputs and parameters their value "
                              "in Initialization Mode is computed from; [] for none)")
-        variables.append(Variable(v["name"], v["causality"], i + 1, bool(v.get("array", False) or v.get("size")),
-                                  float(v.get("start", 0.0)), unit, v.get("description", ""),
+        per_joint = v.get("per_joint")
+        if per_joint is not None and not (isinstance(per_joint, int) and per_joint >= 1 and not v.get("size")):
+            raise ValueError(f"{where}: per_joint must be a positive integer (elements per joint), without size")
+        start = v.get("start", 0.0)
+        start_values = None
+        if isinstance(start, list):        # element by element: only an array of a fixed size knows its length
+            if not v.get("size") or len(start) != v["size"]:
+                raise ValueError(f"{where}: a list of start values needs size = its length ({len(start)})")
+            start_values, start = tuple(float(x) for x in start), float(start[0])
+        variables.append(Variable(v["name"], v["causality"], i + 1,
+                                  bool(v.get("array", False) or v.get("size") or per_joint),
+                                  float(start), unit, v.get("description", ""),
                                   v.get("min"), v.get("max"), v.get("size"),
-                                  tuple(depends) if depends is not None else None))
+                                  tuple(depends) if depends is not None else None, per_joint, start_values))
     knowns = {v.name for v in variables if v.causality in ("parameter", "tunable", "input")} | {"time"}
     for v in variables:
         unknown = set(v.init_depends or ()) - knowns
@@ -163,6 +179,8 @@ def _starts(spec: ModelSpec, v: Variable, n: int, starts: dict | None) -> list[f
         if len(values) != count:
             raise ValueError(f"FMU {spec.name}: start of {v.name!r} needs {count} values, got {len(values)}")
         return values
+    if v.start_values is not None:
+        return list(v.start_values)
     return [v.start] * count
 
 

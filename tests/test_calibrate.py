@@ -362,3 +362,49 @@ def test_the_calibration_loop_runs_its_steps_once_and_learns_on_the_calibrated_p
         calibration_loop("hyq-2017", **{**kw, "out": learned})
     assert (tmp_path / "loop" / "loop.png").stat().st_size > 5000 and "calibrated-learned" in \
         (tmp_path / "loop" / "loop.md").read_text()
+
+
+def test_a_learned_actuator_model_fitted_to_the_log_drives_a_held_out_gait_on_the_hidden_plant(perturbed_rehearsal,
+                                                                                                tmp_path):
+    """The data-driven model (``--fit learned``) from the 3 s flat-0.5 log: its FMUs pass fmpy's validation,
+    their replay of the held-out half beats the ideal torque source that the model's default weights are
+    (a fit that loses to its own starting point is broken), and, as the co-simulation's actuators, they walk
+    a gait the log never saw (flat-0.8) on the nominal robot, whose joint torques they must predict closer to
+    the hidden plant's than the nominal hydraulic model does, with the CoT within 3 %."""
+    import hyq_cosim
+    from fmus.registry import validate
+    from hyq_cosim.calibration import LEARNED_DIR
+    from hyq_cosim.calibration import learned as L
+    trial, truth = perturbed_rehearsal
+    out = tmp_path / "cal"
+    result = calibrate([trial], fit="learned", out=out)
+    learned = result.report["learned"]
+    for kind in ACTUATOR_KINDS:
+        assert validate(out / LEARNED_DIR / learned["kinds"][kind]["fmu"]) == []
+    # the default weights' replay: the board firmware's torque reference itself
+    log = read_trial_log(trial)
+    from hyq_cosim.calibration import actuators as A
+    from hyq_cosim.cosim.master import joint_infos
+    from hyq_cosim.robot.description import load_hyq
+    robot = load_hyq()
+    joints = joint_infos(robot)
+    warm, middle, last = A.split(log)
+    first = log.driven_range()[0]
+    tau_ref, _ = L.step_inputs(log, joints, first, last, robot.joint_lower, robot.joint_upper, robot.joint_effort)
+    steps, cycles = L._rows(log, first, middle, last)
+    ideal_error = tau_ref[steps] - log.tau[cycles]
+    kinds = A.kind_index(joints)
+    for i, kind in enumerate(ACTUATOR_KINDS):
+        ideal = np.sqrt(np.mean(ideal_error[:, kinds == i] ** 2))
+        assert learned["held_out"][0]["learned"][kind]["tau_rms_nm"] < ideal, kind
+    runs = {"truth": hyq_cosim.simulate("flat-0.8", duration=3.0, plant=load_plant(truth)),
+            "nominal": hyq_cosim.simulate("flat-0.8", duration=3.0),
+            "learned": hyq_cosim.simulate("flat-0.8", duration=3.0,
+                                          actuators=str(out / LEARNED_DIR / learned["actuator_set"]))}
+    assert all(r.status.value == "ok" for r in runs.values()), {k: r.cause for k, r in runs.items()}
+    tau_true = runs["truth"].recording["tau"]
+    error = {k: float(np.sqrt(np.mean((r.recording["tau"] - tau_true) ** 2))) for k, r in runs.items()}
+    cot = {k: r.summary["cot_mech"] for k, r in runs.items()}
+    # measured: 2.54 N m against the nominal model's 5.55; CoT -0.3 % (the nominal model's -6.1 %)
+    assert error["learned"] < error["nominal"], error
+    assert abs(cot["learned"] / cot["truth"] - 1) < 0.03, cot

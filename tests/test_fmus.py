@@ -230,7 +230,7 @@ def test_the_command_line_lists_builds_and_validates_every_model_folder(capsys):
     out = capsys.readouterr().out
     assert out.startswith("built controller_rcf") and out.strip().endswith("controller_rcf.fmu"), out
     assert main(["build", "no_such_model"]) == 2
-    assert "unknown model(s) ['no_such_model']; available: actuator_ideal_torque, controller_rcf" in capsys.readouterr().err
+    assert "unknown model(s) ['no_such_model']; available: actuator_ideal_torque, actuator_learned, controller_rcf" in capsys.readouterr().err
 
 
 def test_a_generated_model_whose_builder_cannot_be_loaded_is_a_clear_build_error(monkeypatch):

@@ -5,6 +5,8 @@
     result.plant                        # a Plant: simulate/transfer/trial --rehearse take out/plant.toml
     result.report["parameters"]         # estimate, 95 % interval, identifiable or why not, per parameter
     hyq_cosim.calibrate(["runs/rehearsal"], fit="robot", out="runs/mass")   # trunk mass and CoM: report["robot"]
+    hyq_cosim.calibrate(["runs/rehearsal"], fit="actuators,learned", out="runs/net")
+    # + a data-driven actuator model: out/learned/actuators-learned.toml, an actuator set of FMUs
 
 See docs/calibration.md: what is fitted, from which signals, and what these logs cannot identify."""
 from __future__ import annotations
@@ -20,7 +22,8 @@ import numpy as np
 from hyq_cosim.calibration.log import TrialLog, TrialLogError, read_trial_log
 from hyq_cosim.plants import ACTUATOR_KINDS, Plant
 
-FITS = ("actuators", "robot")
+FITS = ("actuators", "robot", "learned")
+LEARNED_DIR = "learned"           # out/learned: the learned actuator FMUs and their set
 __all__ = ["calibrate", "CalibrationResult", "TrialLogError", "read_trial_log", "TrialLog", "FITS"]
 
 
@@ -82,8 +85,11 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
         raise ValueError(f"kinds {list(kinds)}: give joint kinds among {', '.join(ACTUATOR_KINDS)}")
     out = _check_out(out)
     logs = [read_trial_log(t) for t in trials]
+    if "learned" in fit and logs and any(abs(log.period - logs[0].period) > 1e-12 for log in logs):
+        raise TrialLogError("the learned actuator model is fitted to logs of one cycle period; got "
+                            f"{sorted({log.period for log in logs})} s")
     robot = load_hyq()
-    if "actuators" in fit:
+    if "actuators" in fit or "learned" in fit:
         for log in logs:
             A.split(log)                    # enough driven cycles, before any replay
     if "robot" in fit:
@@ -105,6 +111,12 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
                        "optimiser": {k: result[k] for k in ("cost_nominal", "cost", "nfev", "status", "message",
                                                             "residuals")},
                        "pressure_scale_pa": A.PRESSURE_SCALE, "warm_up_s": A.WARM_UP})
+    if "learned" in fit:
+        from hyq_cosim.calibration import learned as L
+        report["learned"] = L.fit_learned(logs, joint_infos(robot), robot.joint_lower, robot.joint_upper,
+                                          robot.joint_effort, out / LEARNED_DIR, A.split)
+        report["learned"]["held_out"] = [
+            _held_out_learned(log, out / LEARNED_DIR / L.SET_FILE, joint_infos(robot), robot) for log in logs]
     if "robot" in fit:
         report["robot"] = R.fit_robot(logs, robot)
         # every estimate goes into the plant, as for the actuators (c_z is not estimated); the report says
@@ -135,6 +147,21 @@ def _held_out(problem, plant, log: TrialLog) -> dict:
                                  np.concatenate([p_[:, kinds == i].ravel() for p_ in pressure]) ** 2)))}
                       for i, kind in enumerate(ACTUATOR_KINDS)}
     return row
+
+
+def _held_out_learned(log: TrialLog, set_path: Path, joints, robot) -> dict:
+    """Torque RMS error per joint kind on the held-out half of the learned FMUs' own replay."""
+    from hyq_cosim.calibration import actuators as A
+    from hyq_cosim.calibration import learned as L
+    warm, middle, last = A.split(log)
+    first = log.driven_range()[0]
+    replayed = L.replay_learned(log, set_path, joints, first, last, robot.joint_lower, robot.joint_upper,
+                                robot.joint_effort)
+    error = replayed["tau"][middle - first - 1:last - first - 1] - log.tau[middle:last]
+    kinds = A.kind_index(joints)
+    return {"trial": str(log.path), "cycles": last - middle,
+            "learned": {kind: {"tau_rms_nm": float(np.sqrt(np.mean(error[:, kinds == i] ** 2)))}
+                        for i, kind in enumerate(ACTUATOR_KINDS)}}
 
 
 def _strict(value):
@@ -179,6 +206,26 @@ def _markdown(report: dict) -> str:
         o = report["optimiser"]
         lines += ["", f"least_squares: {o['nfev']} evaluations, cost {o['cost_nominal']:.4g} -> {o['cost']:.4g} "
                   f"({o['message']}).", ""]
+    if "learned" in report:
+        lr = report["learned"]
+        by_trial = {h["trial"]: h for h in report["held_out"]}
+        lines += ["## A data-driven actuator model (`--fit learned`)", "",
+                  f"Per joint kind, a nonlinear FIR model of the board's torque reference and the joint velocity "
+                  f"(taps {', '.join(map(str, lr['lags_ms']))} ms back; `fmus/actuator_learned`), fitted by linear "
+                  f"least squares to the fitted halves. FMUs and their actuator set: `{LEARNED_DIR}/"
+                  f"{lr['actuator_set']}` (`simulate --actuators`, a fidelity ladder's rung).", "",
+                  "| kind | samples | static gain | fit RMS [N m] |", "|---|---|---|---|"]
+        lines += [f"| {kind} | {k['fitted_samples']} | {k['static_gain']:.3f} | {k['fit_tau_rms_nm']:.3f} |"
+                  for kind, k in lr["kinds"].items()]
+        lines += ["", "Held-out halves, joint-torque RMS error [N m] of the FMUs' own replay:", "",
+                  "| trial | kind | nominal model | calibrated | learned |", "|---|---|---|---|---|"]
+        for h in lr["held_out"]:
+            physical = by_trial.get(h["trial"])
+            for kind in ACTUATOR_KINDS:
+                n = f"{physical['nominal'][kind]['tau_rms_nm']:.3f}" if physical else "-"
+                c = f"{physical['calibrated'][kind]['tau_rms_nm']:.3f}" if physical else "-"
+                lines.append(f"| {h['trial']} | {kind} | {n} | {c} | {h['learned'][kind]['tau_rms_nm']:.3f} |")
+        lines.append("")
     if "robot" in report:
         r = report["robot"]
         lines += ["## Robot: trunk mass and CoM from the legs' static balance", "",

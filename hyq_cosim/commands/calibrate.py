@@ -1,4 +1,4 @@
-"""``python -m hyq_cosim.calibrate TRIAL_DIR... [--fit actuators,robot] [--parameters a,b] --out DIR``: fit the plant to trial logs.
+"""``python -m hyq_cosim.calibrate TRIAL_DIR... [--fit actuators,robot,learned] [--parameters a,b] --out DIR``: fit the plant to trial logs.
 
 Reads each trial's or rehearsal's ``frames.blf`` (what the PC sent and received). ``actuators``: replays
 the setpoints through the actuator chains against the logged joint motion and fits the actuator
@@ -27,7 +27,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="flat-0.5", help="with --loop: the scenario trialled and learned")
     ap.add_argument("--workers", type=int, default=None, help="with --loop: learning processes (default: all cores)")
     ap.add_argument("--fit", default="actuators",
-                    help="what to fit, comma-separated: actuators, robot (trunk mass and CoM); sensing: not yet")
+                    help="what to fit, comma-separated: actuators, robot (trunk mass and CoM), learned (a data-driven "
+                         "actuator model as FMUs); sensing: not yet")
     ap.add_argument("--parameters", default=",".join(DEFAULT_PARAMETERS),
                     help="actuator parameters fitted per joint kind (docs/plants.md names)")
     ap.add_argument("--set", default="hydraulic", help="the actuator set the logs are replayed through")
@@ -67,6 +68,13 @@ def main(argv=None) -> int:
     ok = [p["key"] for p in fitted if p["identifiable"]]
     print(f"{len(ok)} of {len(fitted)} parameters identifiable; wrote "
           f"{result.out / 'plant.toml'} and {result.out / 'calibration.md'}")
+    if "learned" in result.report:
+        from hyq_cosim.calibration import LEARNED_DIR
+        held = result.report["learned"]["held_out"]
+        rms = ", ".join(f"{kind} {max(h['learned'][kind]['tau_rms_nm'] for h in held):.2f}"
+                        for kind in result.report["learned"]["kinds"])
+        print(f"learned actuator model: held-out torque RMS error {rms} N m; actuator set "
+              f"{result.out / LEARNED_DIR / result.report['learned']['actuator_set']}")
     return 0
 
 
