@@ -8,6 +8,7 @@ can serve all 12 joints. Builds are cached in ``$HYQ_COSIM_CACHE`` keyed by sour
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import math
 import shutil
@@ -322,27 +323,34 @@ def build_fmu(name: str, n: int = 12, force: bool = False, extra_sources: tuple[
     fmu = work / f"{name}.fmu"
     if fmu.exists() and not force:
         return fmu
-    gen = work / "sources"
-    gen.mkdir(parents=True, exist_ok=True)
-    for s in sources:
-        shutil.copy(s, gen / s.name)
-    (gen / "vars.h").write_text(gen_src)
-    c_files = [gen / "model.c", gen / "fmi3_cs.c"] + [gen / Path(e).name for e in extra_sources
-                                                        if Path(e).suffix == ".c"]
-    (gen / "buildDescription.xml").write_text(build_description(name, [f.name for f in c_files], extra_flags))
-    bin_dir = work / "binaries" / PLATFORM
-    bin_dir.mkdir(parents=True, exist_ok=True)
-    build_shared_library(name, c_files, include_dirs=[gen, _fmi_headers()], extra_flags=tuple(extra_flags),
-                         force=True, out_dir=bin_dir)
-    (work / "modelDescription.xml").write_text(md)
-    tmp = fmu.with_suffix(".tmp")
-    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
-        z.write(work / "modelDescription.xml", "modelDescription.xml")
-        z.write(bin_dir / f"{name}.so", f"binaries/{PLATFORM}/{name}.so")
-        for f in sorted(gen.iterdir()):
-            z.write(f, f"sources/{f.name}")
-    tmp.replace(fmu)
-    return fmu
+    work.mkdir(parents=True, exist_ok=True)
+    # one builder at a time per FMU: two processes on a fresh cache (pool workers, parallel test
+    # sessions) would otherwise write the same sources and zip, and one could ship the other's half-written file
+    with open(work / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if fmu.exists() and not force:
+            return fmu                      # built by the process that held the lock before us
+        gen = work / "sources"
+        gen.mkdir(parents=True, exist_ok=True)
+        for s in sources:
+            shutil.copy(s, gen / s.name)
+        (gen / "vars.h").write_text(gen_src)
+        c_files = [gen / "model.c", gen / "fmi3_cs.c"] + [gen / Path(e).name for e in extra_sources
+                                                            if Path(e).suffix == ".c"]
+        (gen / "buildDescription.xml").write_text(build_description(name, [f.name for f in c_files], extra_flags))
+        bin_dir = work / "binaries" / PLATFORM
+        bin_dir.mkdir(parents=True, exist_ok=True)
+        build_shared_library(name, c_files, include_dirs=[gen, _fmi_headers()], extra_flags=tuple(extra_flags),
+                             force=True, out_dir=bin_dir)
+        (work / "modelDescription.xml").write_text(md)
+        tmp = fmu.with_suffix(".tmp")
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+            z.write(work / "modelDescription.xml", "modelDescription.xml")
+            z.write(bin_dir / f"{name}.so", f"binaries/{PLATFORM}/{name}.so")
+            for f in sorted(gen.iterdir()):
+                z.write(f, f"sources/{f.name}")
+        tmp.replace(fmu)
+        return fmu
 
 
 def validate(fmu: Path) -> list[str]:
