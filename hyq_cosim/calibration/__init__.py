@@ -58,12 +58,15 @@ def _check_out(out) -> Path:
 
 
 def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATOR_KINDS,
-              actuators: str = "hydraulic", max_nfev: int = 40) -> CalibrationResult:
+              actuators: str = "hydraulic", max_nfev: int = 40, workers: int | None = 1) -> CalibrationResult:
     """Fit the actuator parameters (``parameters``: names of docs/plants.md's actuator table, per joint kind
     in ``kinds``) to the logs of the trial or rehearsal directories ``trials``; write ``out/plant.toml``,
     ``out/calibration.json`` and ``out/calibration.md``. Every argument and every log is checked before
     the fit starts: a missing directory, a log without feedback, setpoints or pressures, an unknown
-    parameter or fit is a ``ValueError`` (:class:`TrialLogError`) that says what would be right."""
+    parameter or fit is a ``ValueError`` (:class:`TrialLogError`) that says what would be right.
+    ``workers``: processes for the actuator fit's replays (None: all cores; the result is the same). More
+    than 1 starts worker processes, which import the main script again: put a script's calls under
+    ``if __name__ == "__main__":`` (the command line's default is all cores)."""
     from hyq_cosim.calibration import actuators as A
     from hyq_cosim.calibration import robot as R
     from hyq_cosim.cosim.master import joint_infos
@@ -83,6 +86,8 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
     kinds = tuple(kinds)
     if not kinds or any(k not in ACTUATOR_KINDS for k in kinds):
         raise ValueError(f"kinds {list(kinds)}: give joint kinds among {', '.join(ACTUATOR_KINDS)}")
+    from hyq_cosim.tuning.runner import local_workers
+    workers = local_workers(workers)
     out = _check_out(out)
     logs = [read_trial_log(t) for t in trials]
     if "learned" in fit and logs and any(abs(log.period - logs[0].period) > 1e-12 for log in logs):
@@ -103,7 +108,7 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
     if "actuators" in fit:
         problem = A.Problem(logs, actuators, names, kinds, joint_infos(robot), robot.joint_lower, robot.joint_upper,
                             robot.joint_effort)
-        result = A.fit(problem, max_nfev=max_nfev)
+        result = A.fit(problem, max_nfev=max_nfev, workers=workers)
         actuator_plant = problem.plant(result["x"], name="calibrated")
         values.update(actuator_plant.values)
         report.update({"parameters": result["estimates"],

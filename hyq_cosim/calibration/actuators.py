@@ -129,9 +129,55 @@ def residual_blocks(problem: Problem, replayed: dict, log: TrialLog, start: int,
     return tau, [p[has_p] for p in pressure]
 
 
-def fit(problem: Problem, max_nfev: int = 40) -> dict:
+def fitted_residuals(problem: Problem, x: np.ndarray) -> np.ndarray:
+    """The weighted torque and pressure residuals of the fitted halves of every log under parameters ``x``."""
+    plant = problem.plant(x)
+    parts = []
+    for log in problem.logs:
+        warm, middle, _ = split(log)
+        first = log.driven_range()[0]
+        replayed = simulate_log(problem, plant, log, first, middle + 1)
+        tau, pressure = residual_blocks(problem, replayed, log, warm, middle, first)
+        parts += [tau.T.ravel(), *(p.T.ravel() for p in pressure)]     # each joint's series in time order
+    r = np.concatenate(parts)
+    return np.nan_to_num(r, nan=1e3, posinf=1e3, neginf=-1e3)     # a diverged replay: a huge residual
+
+
+def _residual_job(problem: Problem, x: np.ndarray, index: int) -> dict:
+    """A worker's job (module level, so that it pickles): the residuals at ``x``, or the error."""
+    try:
+        return {"status": "ok", "residuals": fitted_residuals(problem, x), "seed": index}
+    except Exception as exc:                     # the runner retries an error once
+        return {"status": f"error: {type(exc).__name__}: {exc}", "seed": index}
+
+
+class ParallelReplays:
+    """The map ``least_squares(..., workers=...)`` calls for the Jacobian's replays: each perturbed
+    parameter vector replayed in a worker process (:class:`hyq_cosim.tuning.runner.RolloutRunner`: spawned
+    workers, Ctrl-C stops them, none outlives the fit). The workers compute exactly the residuals the
+    fit's own function does, so the Jacobian is the serial one."""
+
+    def __init__(self, problem: Problem, workers: int):
+        from hyq_cosim.tuning.runner import RolloutRunner
+        self.problem = problem
+        self.runner = RolloutRunner(_residual_job, workers=workers)
+
+    def __call__(self, fun, xs):
+        jobs = [(self.problem, np.array(x, float), k) for k, x in enumerate(xs)]
+        results = self.runner.run(jobs)
+        failed = [r["status"] for r in results if "residuals" not in r]
+        if failed:
+            raise RuntimeError(f"a calibration replay failed in a worker: {failed[0]}")
+        return [r["residuals"] for r in results]
+
+    def close(self, terminate: bool = False) -> None:
+        self.runner.close(terminate=terminate)
+
+
+def fit(problem: Problem, max_nfev: int = 40, workers: int = 1) -> dict:
     """Least squares over the fitted halves of every log; returns the estimates, their intervals and
-    identifiability, and the fit's diagnostics."""
+    identifiability, and the fit's diagnostics. ``workers`` > 1: the Jacobian's replays in that many
+    processes (the result is the same)."""
     from scipy.optimize import least_squares
     from scipy.sparse import lil_matrix
 
@@ -147,15 +193,7 @@ def fit(problem: Problem, max_nfev: int = 40) -> dict:
         return np.concatenate(kinds)
 
     def residuals(x):
-        plant = problem.plant(x)
-        parts = []
-        for log, warm, middle, _ in windows:
-            first = log.driven_range()[0]
-            replayed = simulate_log(problem, plant, log, first, middle + 1)
-            tau, pressure = residual_blocks(problem, replayed, log, warm, middle, first)
-            parts += [tau.T.ravel(), *(p.T.ravel() for p in pressure)]     # each joint's series in time order
-        r = np.concatenate(parts)
-        return np.nan_to_num(r, nan=1e3, posinf=1e3, neginf=-1e3)     # a diverged replay: a huge residual
+        return fitted_residuals(problem, x)
 
     row_kind = rows_kinds()
     n_par = len(problem.parameters)
@@ -167,8 +205,17 @@ def fit(problem: Problem, max_nfev: int = 40) -> dict:
     lo, hi = problem.bounds()
     x0 = np.clip(problem.x0(), lo, hi)
     r0 = residuals(x0)
-    res = least_squares(residuals, x0, bounds=(lo, hi), method="trf", loss="soft_l1", f_scale=3.0,
-                        jac_sparsity=sparsity, x_scale=1.0, diff_step=1e-3, max_nfev=max_nfev)
+    parallel = ParallelReplays(problem, workers) if workers > 1 else None
+    try:
+        res = least_squares(residuals, x0, bounds=(lo, hi), method="trf", loss="soft_l1", f_scale=3.0,
+                            jac_sparsity=sparsity, x_scale=1.0, diff_step=1e-3, max_nfev=max_nfev,
+                            **({"workers": parallel} if parallel else {}))
+    except BaseException:
+        if parallel:
+            parallel.close(terminate=True)
+        raise
+    if parallel:
+        parallel.close()
     jac = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
     estimates = _intervals(problem, res.x, jac, res.fun, lo, hi)
     return {"x": res.x, "estimates": estimates, "cost_nominal": float(0.5 * np.sum(r0 ** 2)),

@@ -90,7 +90,7 @@ def calibration_loop(plant, *, scenario: str = "flat-0.5", out, workers: int | N
                            f"({out / 'trial-fit'}): nothing to calibrate from")
     steps["calibration trial"] = str(out / "trial-fit")
     if not (out / "calibration" / "plant.toml").exists():
-        calibrate([out / "trial-fit"], fit=fit, out=out / "calibration")
+        calibrate([out / "trial-fit"], fit=fit, out=out / "calibration", workers=workers)
     calibrated = load_plant(out / "calibration" / "plant.toml")
     report_cal = json.loads((out / "calibration" / "calibration.json").read_text())
     learnings = {"nominal-learned": _learn(scenario, out / "learn-nominal", workers, learn_kwargs),

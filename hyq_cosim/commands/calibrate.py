@@ -25,7 +25,8 @@ def main(argv=None) -> int:
     ap.add_argument("--loop", metavar="PLANT", help="instead of TRIAL_DIRs: the loop on this plant (shipped name or "
                     ".toml): trial -> calibrate -> learn on the calibrated model -> trial, beside nominal learning")
     ap.add_argument("--scenario", default="flat-0.5", help="with --loop: the scenario trialled and learned")
-    ap.add_argument("--workers", type=int, default=None, help="with --loop: learning processes (default: all cores)")
+    ap.add_argument("--workers", type=int, default=None, help="processes for the fit's replays and, with --loop, the learnings (default: all cores; "
+                         "the result is the same)")
     ap.add_argument("--fit", default="actuators",
                     help="what to fit, comma-separated: actuators, robot (trunk mass and CoM), learned (a data-driven "
                          "actuator model as FMUs); sensing: not yet")
@@ -60,7 +61,7 @@ def main(argv=None) -> int:
         return 0
     try:
         result = calibrate(args.trials, fit=args.fit, out=args.out, parameters=args.parameters.split(","),
-                           actuators=args.set)
+                           actuators=args.set, workers=args.workers)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
