@@ -99,6 +99,19 @@ def test_identifiable_parameters_are_recovered_and_the_held_out_torque_error_dro
     assert held["calibrated"][worst]["tau_rms_nm"] < held["nominal"][worst]["tau_rms_nm"]
 
 
+def test_the_fit_is_the_same_bit_for_bit_with_one_and_two_worker_processes(perturbed_rehearsal, tmp_path):
+    """The Jacobian's replays in worker processes (scipy's ``workers`` map): the same estimates, intervals
+    and optimiser path as the serial fit, and no worker left behind."""
+    import multiprocessing
+    trial, _ = perturbed_rehearsal
+    serial = calibrate([trial], out=tmp_path / "w1", parameters=FITTED, workers=1, max_nfev=4)
+    parallel = calibrate([trial], out=tmp_path / "w2", parameters=FITTED, workers=2, max_nfev=4)
+    assert serial.report["parameters"] == parallel.report["parameters"]
+    assert serial.report["optimiser"] == parallel.report["optimiser"]
+    assert dict(serial.plant.values) == dict(parallel.plant.values)
+    assert not multiprocessing.active_children()
+
+
 def test_a_missing_trial_directory_is_a_clear_error(tmp_path):
     """Catches a calibration that starts (or crashes inside python-can) on a path that is not a trial."""
     with pytest.raises(TrialLogError, match="does not exist"):
@@ -190,22 +203,20 @@ def test_the_leg_statics_are_the_kinematics_derivatives():
 
 @pytest.fixture(scope="module")
 def trunk_rehearsals(tmp_path_factory):
-    """5 s rehearsals on the nominal robot and on two robots whose trunk mass (+-5 kg) and CoM (x +-4 cm,
-    y +-2 cm) the test draws (a seeded generator); the calibration sees only their CAN logs."""
+    """5 s rehearsals on two robots whose trunk mass (+-5 kg) and CoM (x +-4 cm, y +-2 cm) the test draws
+    (a seeded generator); the calibration sees only their CAN logs. (A third, on the nominal trunk, cost
+    17 s of the suite and checked nothing these two do not.)"""
     from hyq_cosim.robot.description import load_hyq
     from hyq_cosim.trials import trial as T
     trunk = load_hyq().trunk.inertial
     rng = np.random.default_rng(2023)
-    truths = [{"robot.trunk_mass": trunk.mass, "robot.trunk_com_x": trunk.com[0], "robot.trunk_com_y": trunk.com[1]}]
-    for _ in range(2):
-        truths.append({"robot.trunk_mass": trunk.mass + rng.uniform(-5, 5),
-                       "robot.trunk_com_x": trunk.com[0] + rng.uniform(-0.04, 0.04),
-                       "robot.trunk_com_y": trunk.com[1] + rng.uniform(-0.02, 0.02)})
+    truths = [{"robot.trunk_mass": trunk.mass + rng.uniform(-5, 5),
+               "robot.trunk_com_x": trunk.com[0] + rng.uniform(-0.04, 0.04),
+               "robot.trunk_com_y": trunk.com[1] + rng.uniform(-0.02, 0.02)} for _ in range(2)]
     root = tmp_path_factory.mktemp("trunk")
     runs = []
     for k, truth in enumerate(truths):
-        plant = load_plant(truth if k else "nominal")
-        result = T.rehearse("flat-0.5", duration=5.0, out=root / f"trial{k}", plant=plant)
+        result = T.rehearse("flat-0.5", duration=5.0, out=root / f"trial{k}", plant=load_plant(truth))
         assert result.status == "ok", (truth, result.summary["faults"], result.summary.get("cause"))
         runs.append((root / f"trial{k}", truth))
     return runs
@@ -236,9 +247,9 @@ def test_the_trunk_mass_and_com_are_recovered_from_the_logs(trunk_rehearsals, tm
         assert set(r.plant.values) == {"robot.trunk_mass", "robot.trunk_com_x", "robot.trunk_com_y"}
         h = r.report["robot"]["held_out"]
         assert h["calibrated"]["force_n"] < 10.0 and h["calibrated"]["moment_nm"] < 3.0, h
-        if k:                                       # a perturbed trunk: the model's values leave a clear imbalance
-            assert h["nominal"]["force_n"] + h["nominal"]["moment_nm"] > \
-                3 * (h["calibrated"]["force_n"] + h["calibrated"]["moment_nm"]), h
+        # a perturbed trunk: the model's values leave a clear imbalance
+        assert h["nominal"]["force_n"] + h["nominal"]["moment_nm"] > \
+            3 * (h["calibrated"]["force_n"] + h["calibrated"]["moment_nm"]), h
 
 
 def test_the_robot_fit_refuses_a_log_without_the_imu_before_any_fit(trunk_rehearsals, tmp_path):

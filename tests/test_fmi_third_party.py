@@ -560,7 +560,7 @@ def test_wrong_causality_parameters_and_unknown_roles_or_ports_are_each_named(tm
     has. Catches an input used as an output, a port-map entry for a port the role lacks, and parameters
     that are missing, not parameters, or of a type the chain cannot set."""
     assert check_role(ideal(tmp_path, "Nm", "Nm", units=NM), "pump", 1) == [
-        "unknown role 'pump'; roles: joint_controller, valve, cylinder, vane, ideal_actuator"]
+        "unknown role 'pump'; roles: joint_controller, valve, cylinder, vane, ideal_actuator, learned_actuator"]
     fmu = LoadedFMU(fake_fmu(tmp_path, [("tau_ref", "input", "Real", "Nm"), ("tau", "input", "Real", "Nm"),
                                         ("gain", "parameter", "Real", None), ("mode", "parameter", "Integer", None)],
                              NM))
