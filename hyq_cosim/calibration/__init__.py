@@ -22,7 +22,7 @@ import numpy as np
 from hyq_cosim.calibration.log import TrialLog, TrialLogError, read_trial_log
 from hyq_cosim.plants import ACTUATOR_KINDS, Plant
 
-FITS = ("actuators", "robot", "learned")
+FITS = ("actuators", "robot", "learned", "sensing")
 LEARNED_DIR = "learned"           # out/learned: the learned actuator FMUs and their set
 __all__ = ["calibrate", "CalibrationResult", "TrialLogError", "read_trial_log", "TrialLog", "FITS"]
 
@@ -81,7 +81,7 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
     unknown = [f for f in fit if f not in FITS]
     if unknown or not fit:
         raise ValueError(f"--fit {','.join(fit)}: this calibration fits {', '.join(FITS)} (comma-separated; "
-                         "sensing: not yet; docs/calibration.md)")
+                         "docs/calibration.md)")
     names = _check_parameters(parameters)
     kinds = tuple(kinds)
     if not kinds or any(k not in ACTUATOR_KINDS for k in kinds):
@@ -99,6 +99,9 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
             A.split(log)                    # enough driven cycles, before any replay
     if "robot" in fit:
         R.check_logs(logs)                  # IMU frames and a long enough steady part, before any fit
+    if "sensing" in fit:
+        from hyq_cosim.calibration.sensing import check_logs
+        check_logs(logs)
     started = time.perf_counter()
     report = {"trials": [str(t) for t in trials], "fit": list(fit), "actuator_set": actuators, "parameters": [],
               "held_out": [],
@@ -122,6 +125,12 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
                                           robot.joint_effort, out / LEARNED_DIR, A.split)
         report["learned"]["held_out"] = [
             _held_out_learned(log, out / LEARNED_DIR / L.SET_FILE, joint_infos(robot), robot) for log in logs]
+    if "sensing" in fit:
+        from hyq_cosim.calibration.sensing import fit_sensing
+        report["sensing"] = fit_sensing(logs, joint_infos(robot))
+        # the plant takes the identifiable noise levels (and the gyro's bias when identifiable); the rest stay
+        # the model's (no error), as the report says
+        values.update({p["key"]: p["estimate"] for p in report["sensing"]["parameters"] if p["identifiable"]})
     if "robot" in fit:
         report["robot"] = R.fit_robot(logs, robot)
         # every estimate goes into the plant, as for the actuators (c_z is not estimated); the report says
@@ -189,7 +198,7 @@ def _write_plant(path: Path, plant: Plant, report: dict) -> None:
              f'description = "{" and ".join(report["fit"])} parameters fitted to {len(report["trials"])} trial '
              f'log(s) by hyq_cosim.calibrate; calibration.md says which are identifiable"',
              f'source = "{", ".join(report["trials"])}"', ""]
-    for table in ["robot"] + [f"actuators.{kind}" for kind in ACTUATOR_KINDS]:
+    for table in ["robot", "sensing"] + [f"actuators.{kind}" for kind in ACTUATOR_KINDS]:
         if table in by_table:
             lines += [f"[{table}]", *by_table[table], ""]
     path.write_text("\n".join(lines))
@@ -231,6 +240,17 @@ def _markdown(report: dict) -> str:
                 c = f"{physical['calibrated'][kind]['tau_rms_nm']:.3f}" if physical else "-"
                 lines.append(f"| {h['trial']} | {kind} | {n} | {c} | {h['learned'][kind]['tau_rms_nm']:.3f} |")
         lines.append("")
+    if "sensing" in report:
+        sn = report["sensing"]
+        lines += ["## Sensing: noise levels and the gyro's bias (`--fit sensing`)", "",
+                  f"{sn['cycles']} cycles ({sn['blocks']} blocks of {sn['block_s']} s for the intervals); the plant "
+                  "file takes the identifiable values.", "",
+                  "| parameter | nominal | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|"]
+        lines += [_parameter_row(p) for p in sn["parameters"]]
+        lines += [_parameter_row({**p, "key": f"{p['key']}` ({p['joints'].upper()} joints)`"})
+                  for p in sn["per_kind"].values()]
+        lines += ["", "Not identified from these logs: " + "; ".join(f"`{k}` ({why})" for k, why in
+                                                                   sn["not_identified"].items()) + ".", ""]
     if "robot" in report:
         r = report["robot"]
         lines += ["## Robot: trunk mass and CoM from the legs' static balance", "",

@@ -2,7 +2,7 @@
 
 Only bus data is used, never the simulator's truth: per cycle (one SYNC, 4 ms) the boards' feedback
 (q, qd, tau sampled at the SYNC), the setpoints the PC sent after it (q_d, qd_d, tau_ff, kp, kd and the
-control word), the IMU bridge's trunk roll and pitch (leg 0's bus, every SYNC) and, on every 5th cycle,
+control word), the IMU bridge's trunk roll, pitch and their rates (leg 0's bus, every SYNC) and, on every 5th cycle,
 the chamber pressures and spool position (FB_HYD, sampled at that cycle's SYNC). Frames are assigned to cycles by their order on each bus (a rehearsal's BLF time stamps
 are wall-clock, not the boards' clock)."""
 from __future__ import annotations
@@ -40,6 +40,7 @@ class TrialLog:
     p_B: np.ndarray
     xv: np.ndarray
     imu: np.ndarray            # [cycle, 2]: trunk roll, pitch [rad] (NaN on cycles without the IMU frame)
+    imu_rates: np.ndarray | None = None   # [cycle, 2]: roll and pitch rates [rad/s] (NaN likewise)
 
     @property
     def cycles(self) -> int:
@@ -77,7 +78,7 @@ def read_trial_log(trial_dir: str | Path, period: float = P.CYCLE_PERIOD) -> Tri
         if c not in rows:
             rows[c] = {"fb": np.full((3, N_JOINTS), np.nan), "sp": np.full((5, N_JOINTS), np.nan),
                        "ctl": np.zeros(N_JOINTS, int), "hyd": np.full((3, N_JOINTS), np.nan),
-                       "imu": np.full(2, np.nan)}
+                       "imu": np.full(4, np.nan)}
         return rows[c]
 
     try:
@@ -100,7 +101,7 @@ def read_trial_log(trial_dir: str | Path, period: float = P.CYCLE_PERIOD) -> Tri
                 j = 3 * leg + _HYD_IDS[cid] - 1
                 row(c)["hyd"][:, j] = P.unpack("FB_HYD", data)[:3]
             elif cid == P.COB_IMU and len(data) == P._STRUCTS["IMU"].size:
-                row(c)["imu"][:] = P.unpack("IMU", data)[:2]
+                row(c)["imu"][:] = P.unpack("IMU", data)[:4]
             elif cid in _SP_BY_ID and len(data) == P._STRUCTS[SETPOINTS[_SP_BY_ID[cid]]].size:
                 slot = _SP_BY_ID[cid]
                 values = P.unpack(SETPOINTS[slot], data)
@@ -130,4 +131,5 @@ def read_trial_log(trial_dir: str | Path, period: float = P.CYCLE_PERIOD) -> Tri
                             "setpoints against the measured joint motion and compares torques and pressures, so "
                             "it needs all of FB, SP_* and FB_HYD (hw/hyq_can.dbc)")
     imu = np.stack([r["imu"] for r in take])
-    return TrialLog(path, period, fb[:, 0], fb[:, 1], fb[:, 2], sp, active, hyd[:, 0], hyd[:, 1], hyd[:, 2], imu)
+    return TrialLog(path, period, fb[:, 0], fb[:, 1], fb[:, 2], sp, active, hyd[:, 0], hyd[:, 1], hyd[:, 2],
+                    imu[:, :2], imu[:, 2:])

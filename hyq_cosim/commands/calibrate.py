@@ -1,4 +1,4 @@
-"""``python -m hyq_cosim.calibrate TRIAL_DIR... [--fit actuators,robot,learned] [--parameters a,b] --out DIR``: fit the plant to trial logs.
+"""``python -m hyq_cosim.calibrate TRIAL_DIR... [--fit actuators,robot,learned,sensing] [--parameters a,b] --out DIR``: fit the plant to trial logs.
 
 Reads each trial's or rehearsal's ``frames.blf`` (what the PC sent and received). ``actuators``: replays
 the setpoints through the actuator chains against the logged joint motion and fits the actuator
@@ -29,7 +29,7 @@ def main(argv=None) -> int:
                          "the result is the same)")
     ap.add_argument("--fit", default="actuators",
                     help="what to fit, comma-separated: actuators, robot (trunk mass and CoM), learned (a data-driven "
-                         "actuator model as FMUs); sensing: not yet")
+                         "actuator model as FMUs), sensing (noise levels, the gyro's bias)")
     ap.add_argument("--parameters", default=",".join(DEFAULT_PARAMETERS),
                     help="actuator parameters fitted per joint kind (docs/plants.md names)")
     ap.add_argument("--set", default="hydraulic", help="the actuator set the logs are replayed through")
@@ -65,7 +65,8 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    fitted = result.report["parameters"] + result.report.get("robot", {}).get("parameters", [])
+    fitted = (result.report["parameters"] + result.report.get("robot", {}).get("parameters", [])
+              + result.report.get("sensing", {}).get("parameters", []))
     ok = [p["key"] for p in fitted if p["identifiable"]]
     print(f"{len(ok)} of {len(fitted)} parameters identifiable; wrote "
           f"{result.out / 'plant.toml'} and {result.out / 'calibration.md'}")
