@@ -71,6 +71,7 @@ class ModelSpec:
     description: str
     folder: Path
     variables: tuple[Variable, ...]
+    variable_step: bool = True    # canHandleVariableCommunicationStepSize ([model] variable_step = false: refused)
 
     def variable(self, name: str) -> Variable:
         for v in self.variables:
@@ -160,7 +161,10 @@ def load_spec(name: str) -> ModelSpec:
         if unknown:
             raise ValueError(f"{path}: output {v.name!r}: init_depends names {sorted(unknown)}, which are not "
                              "inputs, parameters or time")
-    return ModelSpec(data["model"]["name"], data["model"]["description"], folder, tuple(variables))
+    variable_step = data["model"].get("variable_step", True)
+    if not isinstance(variable_step, bool):
+        raise ValueError(f"{path}: [model] variable_step must be true or false, got {variable_step!r}")
+    return ModelSpec(data["model"]["name"], data["model"]["description"], folder, tuple(variables), variable_step)
 
 
 def _token(spec: ModelSpec, n: int) -> str:
@@ -211,7 +215,7 @@ def model_description(spec: ModelSpec, n: int, step: float = 1e-3, starts: dict 
     out = ['<?xml version="1.0" encoding="UTF-8"?>',
            f'<fmiModelDescription fmiVersion="3.0" modelName="{spec.name}" instantiationToken="{_token(spec, n)}"',
            f'  description="{escape(spec.description)}" generationTool="hyq-cosim fmus" variableNamingConvention="flat">',
-           f'  <CoSimulation modelIdentifier="{spec.name}" canHandleVariableCommunicationStepSize="true"',
+           f'  <CoSimulation modelIdentifier="{spec.name}" canHandleVariableCommunicationStepSize="{str(spec.variable_step).lower()}"',
            '    canGetAndSetFMUState="true" canSerializeFMUState="true" hasEventMode="false" providesIntermediateUpdate="false"/>']
     if used:
         out.append("  <UnitDefinitions>")

@@ -585,6 +585,18 @@ def test_model_structure_declares_dependencies_and_the_fmu_keeps_them(raw, name)
         assert not listed or changed, f"{name}.{out}: no declared dependency has any effect"
 
 
+@pytest.mark.parametrize("name", model_names())
+def test_an_fmu_that_declares_variable_steps_takes_them_and_one_that_refuses_them_says_so(raw, name):
+    """canHandleVariableCommunicationStepSize is a promise to the importer (FMI 3.0 section 4.2.1): an FMU
+    declaring it accepts a step of another size than the last, and one that refuses it (the learned
+    actuator's history taps count steps) declares false. Catches the flag written true for every model."""
+    r = raw(name, 1)
+    r.to_step_mode()
+    assert status_of(r.slave.doStep, 0.0, 1e-3) == 0
+    takes_another_step = status_of(r.slave.doStep, 1e-3, 5e-4) == 0
+    assert takes_another_step == r.md.coSimulation.canHandleVariableCommunicationStepSize, r.messages[-1:]
+
+
 def _all_fmus():
     return [(name, build_fmu(name, n)) for name in model_names() for n in (1, 12)]
 
