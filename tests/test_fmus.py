@@ -250,3 +250,62 @@ def test_a_generated_model_whose_builder_cannot_be_loaded_is_a_clear_build_error
     monkeypatch.setattr(registry, "_read_toml", real)
     with pytest.raises(KeyError, match="no FMU model 'nothing'"):
         build_generated_fmu("nothing")
+
+
+
+def test_two_builders_of_one_fmu_on_a_fresh_cache_take_turns_and_a_failed_build_frees_the_lock(tmp_path,
+                                                                                               monkeypatch):
+    """Two threads (each its own open file, so flock separates them as it does processes) build the same
+    FMU on an empty cache. Catches builders that write the same sources and zip at once (the second must
+    wait for the first and then take its FMU, compiling nothing), and a lock still held after a failed
+    compile (the next builder would hang)."""
+    import threading
+    from fmus import registry
+    from fmus.cbuild import BuildError
+    monkeypatch.setenv("HYQ_COSIM_CACHE", str(tmp_path / "cache"))
+    real_compile = registry.build_shared_library
+    state = {"inside": 0, "most_inside": 0, "compiles": 0}
+    guard = threading.Lock()
+    first_compiling, second_started, rival_entered = threading.Event(), threading.Event(), threading.Event()
+
+    def watched_compile(*args, **kwargs):
+        with guard:
+            state["inside"] += 1
+            state["compiles"] += 1
+            state["most_inside"] = max(state["most_inside"], state["inside"])
+            n = state["compiles"]
+        try:
+            if n == 1:
+                raise BuildError("a compile that fails on purpose")
+            if n == 2:                        # the first builder, holding the lock: give a rival its chance
+                first_compiling.set()
+                assert second_started.wait(60)
+                rival_entered.wait(10)        # without the lock the rival gets in here well within this
+            else:
+                rival_entered.set()
+            return real_compile(*args, **kwargs)
+        finally:
+            with guard:
+                state["inside"] -= 1
+
+    monkeypatch.setattr(registry, "build_shared_library", watched_compile)
+    with pytest.raises(BuildError, match="on purpose"):
+        build_fmu("actuator_ideal_torque", 3)          # fails inside the lock: the lock must be released
+    results = {}
+
+    def builder(key):
+        if key == "second":
+            second_started.set()
+        results[key] = build_fmu("actuator_ideal_torque", 3)
+
+    first = threading.Thread(target=builder, args=("first",))
+    first.start()
+    assert first_compiling.wait(120), "the builder after a failed build never got the lock"
+    second = threading.Thread(target=builder, args=("second",))
+    second.start()
+    first.join(120)
+    second.join(120)
+    assert not first.is_alive() and not second.is_alive(), "a builder never got the lock"
+    assert state["most_inside"] == 1, state            # never two builders of one FMU at once
+    assert state["compiles"] == 2, state               # the failed one and the first's; the second took its FMU
+    assert results["first"] == results["second"] and validate(results["first"]) == []
