@@ -42,6 +42,29 @@ def test_the_fmu_computes_the_numpy_features_and_prediction_step_by_step():
         inst.close()
 
 
+def test_at_half_the_tap_period_the_fmu_taps_every_second_step():
+    """An actuator step of 0.5 ms (the master's ``actuator_step``) under weights fitted at the 1 ms tick:
+    the taps must lie L_j tap periods back, i.e. 2 L_j steps, as features(spacing=2) has them. Catches a
+    C tap that counts steps instead of tap periods (a history half as long as the fit's)."""
+    from actuators.fmu import load_fmu
+    from fmus.registry import build_fmu
+    rng = np.random.default_rng(11)
+    n, steps = 2, 140                       # past the oldest tap (56 steps) and round the 64-step ring twice
+    w = rng.normal(0, 0.3, L.N_WEIGHTS)
+    tau_ref, qd = _inputs(rng, steps, n)
+    fmu = load_fmu(build_fmu(L.FMU_MODEL, n))
+    inst = fmu.instantiate("t", {"weights": w, "tap_period": 1e-3}, {"tau_ref": tau_ref[0], "qd": qd[0]})
+    try:
+        expected = L.predict(w, L.features(tau_ref, qd, np.arange(steps), spacing=2))
+        for k in range(steps):
+            inst.set("tau_ref", tau_ref[k])
+            inst.set("qd", qd[k])
+            inst.do_step(k * 5e-4, 5e-4)
+            assert np.allclose(inst.get("tau"), expected[k], rtol=1e-12, atol=1e-9), k
+    finally:
+        inst.close()
+
+
 def test_the_fmu_refuses_steps_its_taps_cannot_count():
     """The taps count steps: a step that is not the first one's, or not a divisor of tap_period, is an error
     that says why (not a silently stretched history)."""
