@@ -99,13 +99,27 @@ def test_identifiable_parameters_are_recovered_and_the_held_out_torque_error_dro
     assert held["calibrated"][worst]["tau_rms_nm"] < held["nominal"][worst]["tau_rms_nm"]
 
 
-def test_the_fit_is_the_same_bit_for_bit_with_one_and_two_worker_processes(perturbed_rehearsal, tmp_path):
+def test_the_fit_is_the_same_bit_for_bit_with_one_and_two_worker_processes(perturbed_rehearsal, tmp_path,
+                                                                             monkeypatch):
     """The Jacobian's replays in worker processes (scipy's ``workers`` map): the same estimates, intervals
-    and optimiser path as the serial fit, and no worker left behind."""
+    and optimiser path as the serial fit, and no worker left behind. The map is watched: a fit that never
+    used the workers (workers ignored, or a wrong threshold) would be trivially the same."""
     import multiprocessing
+    from hyq_cosim.calibration import actuators as A
     trial, _ = perturbed_rehearsal
+    mapped = []                                  # (replays asked of the map, live worker processes)
+    real_map = A.ParallelReplays.__call__
+
+    def watched_map(self, fun, xs):
+        xs = list(xs)
+        out = real_map(self, fun, xs)
+        mapped.append((len(xs), len(multiprocessing.active_children())))
+        return out
+    monkeypatch.setattr(A.ParallelReplays, "__call__", watched_map)
     serial = calibrate([trial], out=tmp_path / "w1", parameters=FITTED, workers=1, max_nfev=4)
+    assert not mapped                            # one worker: no processes, the serial Jacobian
     parallel = calibrate([trial], out=tmp_path / "w2", parameters=FITTED, workers=2, max_nfev=4)
+    assert mapped and all(n_replays > 1 and 1 <= live <= 2 for n_replays, live in mapped), mapped
     assert serial.report["parameters"] == parallel.report["parameters"]
     assert serial.report["optimiser"] == parallel.report["optimiser"]
     assert dict(serial.plant.values) == dict(parallel.plant.values)
