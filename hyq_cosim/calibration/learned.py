@@ -106,7 +106,7 @@ def fit_learned(logs: list[TrialLog], joints, lower, upper, effort, out: Path, s
     """Fit the weights of each joint kind on the fitted part of every log (``split(log)`` -> (warm, middle,
     last)); build ``out/actuator_learned_KIND.fmu`` (the weights as the FMU's start values) and the set
     ``out/actuators-learned.toml``. Returns the report: per kind the weights, the fit's and the held-out
-    torque RMS error of :func:`predict`, and the static gain and delay the weights imply."""
+    torque RMS error of :func:`predict`, the static gain the weights imply and the prior chosen."""
     from fmus.registry import build_fmu, validate
 
     kinds = np.array([ACTUATOR_KINDS.index(j.kind) for j in joints])
