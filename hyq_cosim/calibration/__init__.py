@@ -247,7 +247,7 @@ def _markdown(report: dict) -> str:
                   "file takes the identifiable values.", "",
                   "| parameter | nominal | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|"]
         lines += [_parameter_row(p) for p in sn["parameters"]]
-        lines += [_parameter_row({**p, "key": f"{p['key']}` ({p['joints'].upper()} joints)`"})
+        lines += [_parameter_row(p).replace(f"`{p['key']}`", f"`{p['key']}` ({p['joints'].upper()} joints)", 1)
                   for p in sn["per_kind"].values()]
         lines += ["", "Not identified from these logs: " + "; ".join(f"`{k}` ({why})" for k, why in
                                                                    sn["not_identified"].items()) + ".", ""]
