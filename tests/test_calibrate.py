@@ -406,6 +406,7 @@ def test_a_learned_actuator_model_fitted_to_the_log_drives_a_held_out_gait_on_th
     learned = result.report["learned"]
     for kind in ACTUATOR_KINDS:
         assert validate(out / LEARNED_DIR / learned["kinds"][kind]["fmu"]) == []
+    assert learned["closed_loop"]["status"] == "ok", learned["closed_loop"]      # calibrate's own check
     # the default weights' replay: the board firmware's torque reference itself
     log = read_trial_log(trial)
     from hyq_cosim.calibration import actuators as A

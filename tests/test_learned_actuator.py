@@ -122,3 +122,22 @@ def test_a_list_of_start_values_needs_a_fixed_size(tmp_path, monkeypatch):
     monkeypatch.setattr(registry, "ROOT", tmp_path)
     with pytest.raises(ValueError, match="needs size = its length"):
         registry.load_spec("m")
+
+
+def test_the_closed_loop_check_flags_a_model_with_negative_damping(tmp_path):
+    """A model can replay a log well and still destabilise the co-simulation: tau = tau_ref + c qd with
+    c = 60 N m s/rad, a negative damping several times the boards' kd, must not pass the closed-loop check
+    that calibrate runs on every learned set (its positive case: tests/test_calibrate.py's learned model walks)."""
+    import shutil
+    from actuators.sets import set_toml
+    from fmus.registry import build_fmu
+    w = L.ideal_weights()
+    w[1 + L.TAPS] = 60.0 * L.QD_SCALE / L.TAU_SCALE          # the newest velocity tap: +60 N m s/rad
+    fmu = build_fmu(L.FMU_MODEL, 4, starts={"weights": w.tolist()})
+    names = {}
+    for kind in ("haa", "hfe", "kfe"):
+        names[kind] = f"neg_{kind}.fmu"
+        shutil.copy(fmu, tmp_path / names[kind])
+    (tmp_path / "set.toml").write_text(set_toml(L.learned_set_spec(names, "negative damping")))
+    check = L.closed_loop_check(tmp_path / "set.toml", duration=2.0)
+    assert check["status"] != "ok", check

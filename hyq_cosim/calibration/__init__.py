@@ -231,7 +231,14 @@ def _markdown(report: dict) -> str:
                   "| kind | samples | static gain | fit RMS [N m] |", "|---|---|---|---|"]
         lines += [f"| {kind} | {k['fitted_samples']} | {k['static_gain']:.3f} | {k['fit_tau_rms_nm']:.3f} |"
                   for kind, k in lr["kinds"].items()]
-        lines += ["", "Held-out halves, joint-torque RMS error [N m] of the FMUs' own replay:", "",
+        c = lr["closed_loop"]
+        verdict = ("walks" if c["status"] == "ok" else
+                   f"**{c['status']}** ({c['cause']}): do not use this set in a co-simulation")
+        lines += ["", f"Closed-loop check: the learned set as the actuators of the nominal robot, the {c['scenario']} "
+                  f"baseline for {c['duration_s']:g} s: {verdict}"
+                  + (f", mechanical CoT {c['cot_mech']:.4f}, peak |torque| {c['peak_torque_nm']:.1f} N m."
+                     if c["status"] == "ok" else "."), ""]
+        lines += ["Held-out halves, joint-torque RMS error [N m] of the FMUs' own replay:", "",
                   "| trial | kind | nominal model | calibrated | learned |", "|---|---|---|---|---|"]
         for h in lr["held_out"]:
             physical = by_trial.get(h["trial"])

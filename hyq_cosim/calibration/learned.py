@@ -152,6 +152,7 @@ def fit_learned(logs: list[TrialLog], joints, lower, upper, effort, out: Path, s
     from actuators.sets import set_toml
     (out / SET_FILE).write_text(set_toml(spec))     # FMU paths relative to the set: the directory moves whole
     report["actuator_set"] = SET_FILE
+    report["closed_loop"] = closed_loop_check(out / SET_FILE)
     return report
 
 
@@ -190,6 +191,22 @@ def select(A: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, dict]:
                 best = (err, decay, mu)
     _, decay, mu = best
     return solve(A, y, decay, mu), {"decay_per_ms": decay, "weight": mu}
+
+
+CHECK_SCENARIO, CHECK_DURATION = "flat-0.5", 3.0
+
+
+def closed_loop_check(set_path: Path, scenario: str = CHECK_SCENARIO, duration: float = CHECK_DURATION) -> dict:
+    """The learned set as the co-simulation's actuators on the nominal robot, walking ``scenario``'s baseline:
+    a model that replays a log well can still destabilise a closed loop (a negative damping in its velocity
+    taps, an amplified tick-to-tick change), and an actuator set that blows up a co-simulation is worse
+    than none. Returns the run's status, cause, mechanical CoT and peak |torque|."""
+    from hyq_cosim.cosim.run import simulate
+    result = simulate(scenario, duration=duration, actuators=str(set_path))
+    tau = result.recording["tau"]
+    return {"scenario": scenario, "duration_s": duration, "status": result.status.value, "cause": result.cause,
+            "cot_mech": result.summary.get("cot_mech"),
+            "peak_torque_nm": float(np.max(np.abs(tau))) if len(tau) else None}
 
 
 def replay_learned(log: TrialLog, set_path: Path, joints, first: int, last: int, lower, upper, effort):

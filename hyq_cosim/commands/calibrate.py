@@ -77,6 +77,10 @@ def main(argv=None) -> int:
                         for kind in result.report["learned"]["kinds"])
         print(f"learned actuator model: held-out torque RMS error {rms} N m; actuator set "
               f"{result.out / LEARNED_DIR / result.report['learned']['actuator_set']}")
+        check = result.report["learned"]["closed_loop"]
+        if check["status"] != "ok":
+            print(f"warning: the learned set does not walk the {check['scenario']} baseline in closed loop "
+                  f"({check['status']}: {check['cause']}); do not use it in a co-simulation", file=sys.stderr)
     return 0
 
 
