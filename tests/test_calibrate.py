@@ -159,8 +159,8 @@ def test_bad_arguments_are_refused_before_reading_any_log(tmp_path):
     """Catches an unknown parameter or fit discovered only after minutes of replays."""
     with pytest.raises(ValueError, match="flow_gain_scale"):
         calibrate([tmp_path / "nowhere"], out=tmp_path / "cal", parameters=["flow_gain"])
-    with pytest.raises(ValueError, match="actuators, robot"):
-        calibrate([tmp_path / "nowhere"], out=tmp_path / "cal", fit="sensing")
+    with pytest.raises(ValueError, match="actuators, robot, learned, sensing"):     # a fit that does not exist
+        calibrate([tmp_path / "nowhere"], out=tmp_path / "cal", fit="ground")
     with pytest.raises(ValueError, match="no trial directory"):
         calibrate([], out=tmp_path / "cal")
     shutil.rmtree(tmp_path / "cal", ignore_errors=True)
@@ -268,16 +268,9 @@ def test_the_trunk_mass_and_com_are_recovered_from_the_logs(trunk_rehearsals, tm
 
 def test_the_robot_fit_refuses_a_log_without_the_imu_before_any_fit(trunk_rehearsals, tmp_path):
     """Catches a robot fit that guesses gravity's direction (level trunk) when the IMU frames are missing."""
-    import can
+    from log_helpers import copy_log_without
     from hw import protocol as P
-    trial = trunk_rehearsals[0][0]
-    stripped = tmp_path / "no-imu"
-    stripped.mkdir()
-    writer = can.BLFWriter(str(stripped / "frames.blf"))
-    for msg in can.BLFReader(str(trial / "frames.blf")):
-        if msg.arbitration_id != P.COB_IMU:
-            writer.on_message_received(msg)
-    writer.stop()
+    stripped = copy_log_without(trunk_rehearsals[0][0], tmp_path / "no-imu", P.COB_IMU)
     with pytest.raises(ValueError, match="no IMU frame"):
         calibrate([stripped], fit="robot", out=tmp_path / "cal")
     assert not (tmp_path / "cal").exists()

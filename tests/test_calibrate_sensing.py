@@ -3,7 +3,6 @@ sensor-noise plant (its datasheet values) come back from its rehearsal's CAN log
 errors shows none, and a log without the IMU's rates is refused before any fit."""
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from hyq_cosim.calibration import calibrate
@@ -77,15 +76,9 @@ def test_a_plant_without_sensing_errors_shows_none(tmp_path_factory, tmp_path):
 
 def test_a_log_without_the_imu_rates_is_refused_before_any_fit(noisy_rehearsal, tmp_path):
     """Catches a sensing fit that reads NaN rates as data (or fails only after the actuator fit's minutes)."""
-    import can
+    from log_helpers import copy_log_without
     from hw import protocol as P
-    stripped = tmp_path / "no-imu"
-    stripped.mkdir()
-    writer = can.BLFWriter(str(stripped / "frames.blf"))
-    for msg in can.BLFReader(str(noisy_rehearsal / "frames.blf")):
-        if msg.arbitration_id != P.COB_IMU:
-            writer.on_message_received(msg)
-    writer.stop()
+    stripped = copy_log_without(noisy_rehearsal, tmp_path / "no-imu", P.COB_IMU)
     with pytest.raises(ValueError, match="IMU frames"):
         calibrate([stripped], fit="actuators,sensing", out=tmp_path / "cal")
     assert not (tmp_path / "cal").exists()

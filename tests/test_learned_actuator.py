@@ -19,6 +19,15 @@ def _inputs(rng, steps: int, n: int):
     return tau_ref, qd
 
 
+def _step_against(inst, tau_ref, qd, expected, h: float) -> None:
+    """Step the FMU instance through the inputs and compare every step's torque with ``expected``."""
+    for k in range(len(tau_ref)):
+        inst.set("tau_ref", tau_ref[k])
+        inst.set("qd", qd[k])
+        inst.do_step(k * h, h)
+        assert np.allclose(inst.get("tau"), expected[k], rtol=1e-12, atol=1e-9), k
+
+
 def test_the_fmu_computes_the_numpy_features_and_prediction_step_by_step():
     """The C ring buffers, the lags and the taps before the first step (the first input stands in) against
     features()/predict(), with weights on every feature; also the value in Initialization Mode."""
@@ -33,11 +42,7 @@ def test_the_fmu_computes_the_numpy_features_and_prediction_step_by_step():
     try:
         expected = L.predict(w, L.features(tau_ref, qd, np.arange(steps)))
         assert np.allclose(inst.get("tau"), expected[0], rtol=1e-12, atol=1e-9)   # all taps = the first input
-        for k in range(steps):
-            inst.set("tau_ref", tau_ref[k])
-            inst.set("qd", qd[k])
-            inst.do_step(k * 1e-3, 1e-3)
-            assert np.allclose(inst.get("tau"), expected[k], rtol=1e-12, atol=1e-9), k
+        _step_against(inst, tau_ref, qd, expected, 1e-3)
     finally:
         inst.close()
 
@@ -55,12 +60,7 @@ def test_at_half_the_tap_period_the_fmu_taps_every_second_step():
     fmu = load_fmu(build_fmu(L.FMU_MODEL, n))
     inst = fmu.instantiate("t", {"weights": w, "tap_period": 1e-3}, {"tau_ref": tau_ref[0], "qd": qd[0]})
     try:
-        expected = L.predict(w, L.features(tau_ref, qd, np.arange(steps), spacing=2))
-        for k in range(steps):
-            inst.set("tau_ref", tau_ref[k])
-            inst.set("qd", qd[k])
-            inst.do_step(k * 5e-4, 5e-4)
-            assert np.allclose(inst.get("tau"), expected[k], rtol=1e-12, atol=1e-9), k
+        _step_against(inst, tau_ref, qd, L.predict(w, L.features(tau_ref, qd, np.arange(steps), spacing=2)), 5e-4)
     finally:
         inst.close()
 

@@ -208,8 +208,7 @@ def _markdown(report: dict) -> str:
     lines = ["# Calibration", "", f"Trials: {', '.join(report['trials'])}; fitted: {', '.join(report['fit'])} "
              f"on the `{report['actuator_set']}` set; signals: {report['signals']}.", ""]
     if report["parameters"]:
-        lines += ["| parameter | nominal | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|"]
-        lines += [_parameter_row(p) for p in report["parameters"]]
+        lines += _parameter_table(report["parameters"])
         lines += ["", "Held-out half of each log: joint-torque RMS error [N m] (chamber pressure RMS error [MPa]).", "",
                   "| trial | kind | nominal model | calibrated |", "|---|---|---|---|"]
         for h in report["held_out"]:
@@ -251,9 +250,7 @@ def _markdown(report: dict) -> str:
         sn = report["sensing"]
         lines += ["## Sensing: noise levels and the gyro's bias (`--fit sensing`)", "",
                   f"{sn['cycles']} cycles ({sn['blocks']} blocks of {sn['block_s']} s for the intervals); the plant "
-                  "file takes the identifiable values.", "",
-                  "| parameter | nominal | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|"]
-        lines += [_parameter_row(p) for p in sn["parameters"]]
+                  "file takes the identifiable values.", "", *_parameter_table(sn["parameters"])]
         lines += [_parameter_row(p).replace(f"`{p['key']}`", f"`{p['key']}` ({p['joints'].upper()} joints)", 1)
                   for p in sn["per_kind"].values()]
         lines += ["", "Not identified from these logs: " + "; ".join(f"`{k}` ({why})" for k, why in
@@ -262,9 +259,7 @@ def _markdown(report: dict) -> str:
         r = report["robot"]
         lines += ["## Robot: trunk mass and CoM from the legs' static balance", "",
                   f"{r['samples']} cycles fitted ({r['blocks']} blocks for the intervals); the plant file takes the "
-                  "estimates (c_z stays the model's).", "",
-                  "| parameter | nominal | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|"]
-        lines += [_parameter_row(p) for p in r["parameters"]]
+                  "estimates (c_z stays the model's).", "", *_parameter_table(r["parameters"])]
         h = r["held_out"]
         lines += ["", f"Held-out halves ({h['samples']} cycles): mean imbalance of the feet's forces against the weight "
                   f"{h['nominal']['force_n']:.2f} N and of their moment {h['nominal']['moment_nm']:.2f} N m with the "
@@ -272,6 +267,11 @@ def _markdown(report: dict) -> str:
                   "with the fitted one.", ""]
     lines += [f"{report['seconds']:.1f} s.", ""]
     return "\n".join(lines)
+
+
+def _parameter_table(params: list[dict]) -> list[str]:
+    return ["| parameter | nominal | estimate | 95 % interval | identifiable |", "|---|---|---|---|---|",
+            *(_parameter_row(p) for p in params)]
 
 
 def _parameter_row(p: dict) -> str:
