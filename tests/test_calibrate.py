@@ -126,6 +126,27 @@ def test_the_fit_is_the_same_bit_for_bit_with_one_and_two_worker_processes(pertu
     assert not multiprocessing.active_children()
 
 
+def test_an_unguarded_script_with_parallel_workers_stops_with_the_guard_advice(perturbed_rehearsal, tmp_path):
+    """Catches: the fit's spawned workers re-importing a script that calls calibrate at its top level, each
+    running the whole calibration again until the batch 'died twice' (seen this session). Now the worker
+    stops at once and the script gets the main-guard advice; nothing is written."""
+    import subprocess
+    import sys
+    trial, _ = perturbed_rehearsal
+    script = tmp_path / "fit.py"
+    script.write_text("from hyq_cosim.calibration import calibrate\n"
+                      f"calibrate([{str(trial)!r}], out={str(tmp_path / 'cal')!r}, parameters=['flow_gain_scale'], "
+                      "workers=2, max_nfev=2)\n")
+    import os
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}     # what this test imports, the script imports
+    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode != 0
+    assert 'if __name__ == "__main__":' in proc.stderr, proc.stderr[-2000:]
+    assert "died twice" not in proc.stderr
+    assert not (tmp_path / "cal").exists()
+
+
 def test_a_missing_trial_directory_is_a_clear_error(tmp_path):
     """Catches a calibration that starts (or crashes inside python-can) on a path that is not a trial."""
     with pytest.raises(TrialLogError, match="does not exist"):

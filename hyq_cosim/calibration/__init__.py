@@ -70,8 +70,10 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
     from hyq_cosim.calibration import actuators as A
     from hyq_cosim.calibration import robot as R
     from hyq_cosim.cosim.master import joint_infos
+    from hyq_cosim.processes import refuse_in_worker_bootstrap
     from hyq_cosim.robot.description import load_hyq
 
+    refuse_in_worker_bootstrap("hyq_cosim.calibrate")     # a script without its main guard, re-imported by a worker
     if isinstance(trials, (str, Path)):
         trials = [trials]
     trials = list(trials)

@@ -207,8 +207,11 @@ def fit(problem: Problem, max_nfev: int = 40, workers: int = 1) -> dict:
     r0 = residuals(x0)
     parallel = ParallelReplays(problem, workers) if workers > 1 else None
     try:
+        # one unknown: scipy's sparse (lsmr) trust-region step fails on a 1 x 1 problem (an IndexError in
+        # its 2-D subspace solver), so that case takes the dense exact solver
+        structure = {"jac_sparsity": sparsity} if len(x0) > 1 else {"tr_solver": "exact"}
         res = least_squares(residuals, x0, bounds=(lo, hi), method="trf", loss="soft_l1", f_scale=3.0,
-                            jac_sparsity=sparsity, x_scale=1.0, diff_step=1e-3, max_nfev=max_nfev,
+                            x_scale=1.0, diff_step=1e-3, max_nfev=max_nfev, **structure,
                             **({"workers": parallel} if parallel else {}))
     except BaseException:
         if parallel:

@@ -2,6 +2,7 @@
 
     python -m hyq_cosim.trial --rehearse --scenario flat-0.5 --duration 4 --out runs/trial
     python -m hyq_cosim.trial --bus-config buses.toml --dry-run --out runs/check
+    python -m hyq_cosim.trial --rehearse --excite --plant robot-like --out runs/excite   # on a stand: joint chirps
     python -m hyq_cosim.trial --compare runs/standard runs/learned --out runs/fig9
 
 A thin wrapper over :func:`hyq_cosim.rehearse`, :func:`hyq_cosim.trial` and
@@ -37,8 +38,11 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="flat-0.5")
     ap.add_argument("--plant", default=None, help="--rehearse: the simulated robot's deviations from the model, "
                     "CAN latency and jitter included: a shipped plant (nominal ... robot-like) or a plant .toml")
-    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--duration", type=float, default=None, help="seconds of gait (default 5; not with --excite, "
+                    "whose sweep has its own)")
     ap.add_argument("--dry-run", action="store_true", help="everything but enabling the boards")
+    ap.add_argument("--excite", action="store_true", help="the robot on a stand (feet clear of the ground): every "
+                    "joint swept by a chirp for the calibration (hyq_cosim.trials.excite; 13 s)")
     ap.add_argument("--out", default=None, help="a new directory (default: the first free runs/trial, runs/trial-2, "
                     "...; --compare: runs/compare)")
     ap.add_argument("--rerun", action="store_true", help="also write trial.rrd, a Rerun recording of the trial's "
@@ -60,6 +64,11 @@ def main(argv=None) -> int:
             require_rerun()         # before the boards are touched: a missing viewer extra is refused at once
         if args.rehearse == bool(args.bus_config):
             raise ValueError("give exactly one of --rehearse or --bus-config FILE")
+        if args.excite and args.duration is not None:
+            raise ValueError("--duration does not apply to --excite: the sweep lasts 12 s plus 1 s at rest "
+                             "(hyq_cosim.trials.excite.Excitation)")
+        if args.duration is None:
+            args.duration = 5.0
         if not (0 < args.duration < float("inf")):
             raise ValueError(f"--duration {args.duration} must be > 0 s")
         if args.plant is not None and not args.rehearse:
@@ -71,10 +80,10 @@ def main(argv=None) -> int:
         with sigint_as_interrupt(), sigterm_as_exception():
             if args.rehearse:
                 result = trials.rehearse(args.scenario, params=args.params, duration=args.duration, out=out,
-                                         plant=args.plant)
+                                         plant=args.plant, excite=args.excite)
             else:
                 result = trials.trial(args.scenario, bus_config=args.bus_config, params=args.params,
-                                      duration=args.duration, out=out, dry_run=args.dry_run)
+                                      duration=args.duration, out=out, dry_run=args.dry_run, excite=args.excite)
     except (ValueError, ViewerExtraMissing) as exc:
         return error(str(exc))
     except KeyboardInterrupt:

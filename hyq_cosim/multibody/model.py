@@ -145,6 +145,7 @@ class HyQModel:
         self._p_readout = ptr(self._state.buffer)
         self._kernel_step, self._kernel_handle = self.kernel.step, self.kernel.handle
         self._readout = self.kernel.readout
+        self._held_base = None                   # hold_base: the trunk on a stand
         self._build_exudyn()
         self.reset()
 
@@ -243,6 +244,13 @@ class HyQModel:
         if self._readout(self._kernel_handle, self._p_q, self._p_qd, self._p_readout):
             raise ValueError("reset: q and qd must be finite")
 
+    def hold_base(self, base: np.ndarray | None) -> None:
+        """Bolt the trunk to a stand at the base coordinates ``base`` (6: x, y, z, yaw, pitch, roll), or free it
+        (None). After each multibody step the base coordinates are put back and their velocities zeroed:
+        a stand infinitely stiffer and heavier than the trunk. Within a step the legs still move as on a
+        free trunk, an error of the order of a leg's mass over the robot's (a few per cent of their inertia)."""
+        self._held_base = None if base is None else np.array(base, dtype=float).reshape(6)
+
     # ---- stepping ------------------------------------------------------------------------------
     def set_joint_torques(self, tau: np.ndarray) -> None:
         """Joint torques [N m] held (zero-order hold) over the following communication steps."""
@@ -268,6 +276,9 @@ class HyQModel:
                 solver.SolveSteps(mbs, ss)
             except Exception as exc:  # Exudyn raises on a singular mass matrix, NaN, ...
                 raise SimulationError(f"multibody step failed at t = {self.time:.4f} s: {exc}") from exc
+            if self._held_base is not None:          # on a stand (hold_base): the trunk does not move
+                self._q_view[:6] = self._held_base
+                self._qd_view[:6] = 0.0
             self.time = self._steps * h
         if self._readout(self._kernel_handle, self._p_q, self._p_qd, self._p_readout):
             raise SimulationError(f"multibody state is not finite at t = {self.time:.4f} s")

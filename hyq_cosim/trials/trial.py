@@ -136,6 +136,17 @@ class RobotPlant:
             self.setpoint_path = DelayLine(int(round(latency)), int(round(jitter)), rng)
             self.feedback_path = DelayLine(int(round(latency)), int(round(jitter)), rng)
 
+    def put_on_stand(self, lift: float) -> None:
+        """The trunk bolted to a stand ``lift`` m above its standing pose, the feet in the air (excitation)."""
+        q = self.cosim.start_pose()
+        q[2] += lift
+        self.model.reset(q)
+        self.model.hold_base(q[:6])
+        self.state = self.model.state()
+        self.q = self.state.joint_angles.copy()
+        if self.sensors is not None:
+            self._sense(self.state)
+
     def _sense(self, state) -> None:
         if self.sensors.latency_steps:
             self.sensors.observe(state)
@@ -173,9 +184,10 @@ class _Fell(Exception):
 
 
 def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_config: dict | None = None,
-              dry_run: bool = False, inject=None, params_info: dict | None = None) -> dict:
+              dry_run: bool = False, inject=None, params_info: dict | None = None, excitation=None) -> dict:
     """A trial (or its rehearsal). ``inject(k, master, sim)`` is called before the controller of cycle k
-    (fault injection in tests). Every way out of the cyclic loop holds the boards and shuts down
+    (fault injection in tests). ``excitation`` (:class:`hyq_cosim.trials.excite.Excitation`): instead of
+    the RCF's gait, the robot on a stand sweeps every joint (in rehearsal the simulated trunk is held). Every way out of the cyclic loop holds the boards and shuts down
     (``hw.master``); KeyboardInterrupt and ``hw.realtime.Terminated`` are re-raised after the summary."""
     from hyq_cosim.cosim.controller import compiled_controller, hyq_rcf
     from hw.nodes import SimulatedRobot
@@ -184,6 +196,8 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
     robot = load_hyq()
     kp0, kd0 = HOLD_KP, HOLD_KD                  # the hold gains (HOLD and start-up)
     limits, layout = hw_limits(robot), hw_layout()
+    if excitation is not None:
+        excitation.check(limits, scenario.controller_period)      # before any bus is opened
     ctrl = compiled_controller()
     ctrl.params[:] = scenario.params
     ctrl.v_des[0] = scenario.desired_speed
@@ -194,6 +208,9 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
         channels = [f"hyq-trial-{id(out)}-leg{k}" for k in range(4)]
         specs = [{"interface": "virtual", "channel": ch} for ch in channels]
         plant = RobotPlant(scenario)
+        if excitation is not None:
+            from hyq_cosim.trials.excite import STAND_LIFT
+            plant.put_on_stand(STAND_LIFT)
         monitor = FailureMonitor(robot)
         sim = SimulatedRobot(channels, plant, disabled_gains=(kp0, kd0))
         clock = LockStepClock(sim.run_until)
@@ -221,9 +238,35 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
     cycles = int(round(duration / period)) if not dry_run else 0
     saturated = {"cycles": 0, "per_joint": np.zeros(12, int), "peak_ratio": 0.0}
 
+    sweep = {}                                  # the excitation's start pose and amplitudes (cycle 0)
+
+    def excite(k, fb):
+        """The excitation's setpoints: a chirp about the pose the joints had at cycle 0 (bus data)."""
+        if k == 0:
+            from hyq_cosim.cosim.master import joint_infos
+            kinds = [j.kind for j in joint_infos(robot)]
+            sweep["q0"] = np.array(fb.q, float)
+            sweep["a"] = excitation.amplitudes(sweep["q0"], kinds, limits.lower, limits.upper, limits.soft_margin)
+            sweep["kp"], sweep["kd"] = excitation.gains(kinds)
+        q_d, qd_d = excitation.reference(k * period, sweep["q0"], sweep["a"])
+        kp, kd = sweep["kp"], sweep["kd"]
+        tau_cmd = kp * (q_d - fb.q) + kd * (qd_d - fb.qd)
+        st = plant.state if plant else None
+        rows.append([k * period, *fb.q, *fb.qd, *fb.tau, *np.clip(tau_cmd, -limits.torque, limits.torque),
+                     *np.zeros(12), *np.zeros(3), *(st.base_euler if st is not None else np.zeros(3)),
+                     *np.full(3, np.nan), *np.full(3, np.nan), *np.zeros(4),
+                     k, time.time(), 1e3 * float(master.stats.lateness[k]), *master.imu[:2]])
+        if st is not None:
+            failure = monitor.check(st, plant.model.terrain.height_at(st.base_position[0], st.base_position[1]))
+            if failure is not None:
+                raise _Fell(*failure)
+        return q_d, qd_d, np.zeros(12), kp.copy(), kd.copy()
+
     def controller(k, fb):
         if inject is not None:
             inject(k, master, sim)
+        if excitation is not None:
+            return excite(k, fb)
         if k == 0:
             ctrl.reset(hyq_rcf().initial_memory())         # the reactive memory: standing on four feet
         s = ctrl.state
@@ -286,18 +329,22 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
     if rehearse:
         from hyq_cosim.plants import load_plant
         extra["plant"] = load_plant(scenario.plant).to_dict()
+    if excitation is not None:
+        extra["excitation"] = excitation.to_dict()
     summary = _summarise(rows, scenario, robot, master, status, rehearse, out, period,
                          report.stats if report else master.stats.summary(),
-                         {**(params_info or {}), "params": params_to_dict(scenario.params)}, extra)
+                         {**(params_info or {}), "params": params_to_dict(scenario.params)}, extra,
+                         gait=excitation is None)
     if interrupt is not None:
         raise interrupt
     return summary
 
 
 def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, period: float, realtime: dict,
-               params_info: dict, extra: dict) -> dict:
+               params_info: dict, extra: dict, gait: bool = True) -> dict:
     """The trial's summary, written to ``out/summary.json``; ``extra`` (the fall's cause, the saturated
-    feed-forward, the plant) goes into the file too."""
+    feed-forward, the plant) goes into the file too. ``gait``: False for an excitation on a stand (no
+    cost, no gait cycle: the torque figure only)."""
     header = (["t"] + [f"q{j}" for j in range(12)] + [f"qd{j}" for j in range(12)] + [f"tau{j}" for j in range(12)]
               + [f"tau_cmd{j}" for j in range(12)] + [f"foot_des{k}" for k in range(12)] + ["vx", "vy", "vz"]
               + ["yaw", "pitch", "roll"] + ["cop_x", "cop_y", "cop_z", "com_x", "com_y", "com_z"]
@@ -307,13 +354,17 @@ def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, perio
         w = csv.writer(fh)
         w.writerow(header)
         w.writerows(rows)
-    summary = {"mode": "rehearsal" if rehearse else "hardware", "scenario": scenario.name, "status": status,
+    mode = "rehearsal" if rehearse else "hardware"
+    summary = {"mode": mode if gait else f"excitation {mode}", "scenario": scenario.name, "status": status,
                "duration_s": rows[-1][0] + period if rows else 0.0, "frames_sent": master.frames_sent,
                "frames_received": master.frames_received,
                "faults": [{"t": f.time, "t_wall": f.wall, "cause": f.cause, "detail": f.detail}
                           for f in master.supervisor.faults],
                "realtime": realtime, **params_info}
-    if len(rows) > 10:
+    if len(rows) > 10 and not gait:
+        a = np.array(rows)
+        _figures(out, a[:, 0], a[:, 25:37], a[:, 37:49], None)
+    if len(rows) > 10 and gait:
         a = np.array(rows)
         t, q, qd, tau, tau_cmd = a[:, 0], a[:, 1:13], a[:, 13:25], a[:, 25:37], a[:, 37:49]
         feet_des = a[:, 49:61].reshape(-1, 4, 3)
@@ -415,7 +466,8 @@ def _figures(out, t, tau, tau_cmd, cycle):
     axes[-1].set_xlabel("time [s]")
     axes[0].set_title("trial: commanded vs measured joint torques")
     save_figure(fig, out / "torques.png")
-    fig9({"trial": cycle}, out / "fig9_cycle.png")
+    if cycle is not None:
+        fig9({"trial": cycle}, out / "fig9_cycle.png")
 
 
 @dataclass
@@ -470,31 +522,52 @@ def params_record(params) -> dict:
 
 
 def rehearse(scenario="flat-0.5", *, params=None, duration: float = 5.0, out=None,
-             inject=None, plant=None) -> TrialResult:
+             inject=None, plant=None, excite=False) -> TrialResult:
     """A trial's rehearsal: the same code path as :func:`trial`, against the simulated boards and robot.
     ``params`` as in :func:`hyq_cosim.simulate` (unset variables from the scenario's baseline; a learning
     run's directory means its ``learned_params.toml``). ``out``: a new directory (None: the first free
     ``runs/rehearsal``, ``runs/rehearsal-2`` ...). ``plant``: the simulated robot's deviations from the
-    model, the CAN path's latency and jitter included (hyq_cosim.plants; the PC's controller never sees it)."""
+    model, the CAN path's latency and jitter included (hyq_cosim.plants; the PC's controller never sees it).
+    ``excite``: True (the default sequence) or an :class:`~hyq_cosim.trials.excite.Excitation`: the robot on a
+    stand sweeps its joints instead of trotting (``duration`` is then the sweep's plus 1 s at rest)."""
     refuse_in_worker_bootstrap("hyq_cosim.rehearse")
+    excitation = _excitation(excite)
+    if excitation is not None:
+        duration = excitation.duration + 1.0
     s = prepare(scenario, params=params, duration=duration, plant=plant)
     record = params_record(params)
     out = trial_dir(out, "runs/rehearsal")
-    summary = run_trial(s, s.duration, out, rehearse=True, inject=inject, params_info=record)
+    summary = run_trial(s, s.duration, out, rehearse=True, inject=inject, params_info=record, excitation=excitation)
     return TrialResult(summary["status"], summary, out)
 
 
+def _excitation(excite):
+    from hyq_cosim.trials.excite import Excitation
+    if excite is True:
+        return Excitation()
+    if excite is False or excite is None:
+        return None
+    if isinstance(excite, Excitation):
+        return excite
+    raise ValueError(f"excite = {excite!r}: give True (the default sequence) or a hyq_cosim.trials.excite.Excitation")
+
+
 def trial(scenario="flat-0.5", *, bus_config, params=None, duration: float = 5.0, out=None,
-          dry_run: bool = False) -> TrialResult:
+          dry_run: bool = False, excite=False) -> TrialResult:
     """A trial on the robot's four CAN buses (``bus_config``: a TOML path or its dict). A hard-wired e-stop
     remains mandatory: the software supervisor is a second line of defence (docs/hw.md). ``out``: a new
-    directory (None: the first free ``runs/trial``, ``runs/trial-2`` ...)."""
+    directory (None: the first free ``runs/trial``, ``runs/trial-2`` ...). ``excite``: as in :func:`rehearse`;
+    the operator puts the robot on a stand first, its feet clear of the ground."""
     refuse_in_worker_bootstrap("hyq_cosim.trial")
+    excitation = _excitation(excite)
+    if excitation is not None:
+        duration = excitation.duration + 1.0
     s = prepare(scenario, params=params, duration=duration)
     config = bus_config if isinstance(bus_config, dict) else load_bus_config(bus_config, s.controller_period)
     record = params_record(params)
     out = trial_dir(out, "runs/trial")
-    summary = run_trial(s, s.duration, out, rehearse=False, bus_config=config, dry_run=dry_run, params_info=record)
+    summary = run_trial(s, s.duration, out, rehearse=False, bus_config=config, dry_run=dry_run, params_info=record,
+                        excitation=excitation)
     return TrialResult(summary["status"], summary, out)
 
 
