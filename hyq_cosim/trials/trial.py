@@ -238,6 +238,21 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
     cycles = int(round(duration / period)) if not dry_run else 0
     saturated = {"cycles": 0, "per_joint": np.zeros(12, int), "peak_ratio": 0.0}
 
+    def record(k, fb, tau_cmd, feet_des, stance, gait: bool = True):
+        """One telemetry row (the plant's truth beside the bus data in rehearsal), then the fall check."""
+        st = plant.state if plant else None
+        moving = st is not None and gait             # on the stand the trunk has no speed, CoP or CoM to record
+        rows.append([k * period, *fb.q, *fb.qd, *fb.tau, *np.clip(tau_cmd, -limits.torque, limits.torque),
+                     *feet_des, *(st.linear_velocity_world if moving else np.zeros(3)),
+                     *(st.base_euler if st is not None else np.zeros(3)),
+                     *(st.centre_of_pressure if moving else np.full(3, np.nan)),
+                     *(st.com if moving else np.full(3, np.nan)), *stance,
+                     k, time.time(), 1e3 * float(master.stats.lateness[k]), *master.imu[:2]])
+        if st is not None:
+            failure = monitor.check(st, plant.model.terrain.height_at(st.base_position[0], st.base_position[1]))
+            if failure is not None:
+                raise _Fell(*failure)
+
     sweep = {}                                  # the excitation's start pose and amplitudes (cycle 0)
 
     def excite(k, fb):
@@ -250,16 +265,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
             sweep["kp"], sweep["kd"] = excitation.gains(kinds)
         q_d, qd_d = excitation.reference(k * period, sweep["q0"], sweep["a"])
         kp, kd = sweep["kp"], sweep["kd"]
-        tau_cmd = kp * (q_d - fb.q) + kd * (qd_d - fb.qd)
-        st = plant.state if plant else None
-        rows.append([k * period, *fb.q, *fb.qd, *fb.tau, *np.clip(tau_cmd, -limits.torque, limits.torque),
-                     *np.zeros(12), *np.zeros(3), *(st.base_euler if st is not None else np.zeros(3)),
-                     *np.full(3, np.nan), *np.full(3, np.nan), *np.zeros(4),
-                     k, time.time(), 1e3 * float(master.stats.lateness[k]), *master.imu[:2]])
-        if st is not None:
-            failure = monitor.check(st, plant.model.terrain.height_at(st.base_position[0], st.base_position[1]))
-            if failure is not None:
-                raise _Fell(*failure)
+        record(k, fb, kp * (q_d - fb.q) + kd * (qd_d - fb.qd), np.zeros(12), np.zeros(4), gait=False)
         return q_d, qd_d, np.zeros(12), kp.copy(), kd.copy()
 
     def controller(k, fb):
@@ -277,18 +283,8 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
         ctrl.t[0] = k * period
         ctrl.evaluate(check=False)
         ctrl.advance()
-        st = plant.state if plant else None
-        tau_cmd = ctrl.tau_ff + ctrl.kp * (ctrl.q_d - fb.q) + ctrl.kd * (ctrl.qd_d - fb.qd)
-        rows.append([k * period, *fb.q, *fb.qd, *fb.tau, *np.clip(tau_cmd, -limits.torque, limits.torque),
-                     *ctrl.feet_des, *(st.linear_velocity_world if st is not None else np.zeros(3)),
-                     *(st.base_euler if st is not None else np.zeros(3)),
-                     *(st.centre_of_pressure if st is not None else np.full(3, np.nan)),
-                     *(st.com if st is not None else np.full(3, np.nan)), *ctrl.stance,
-                     k, time.time(), 1e3 * float(master.stats.lateness[k]), *master.imu[:2]])
-        if st is not None:
-            failure = monitor.check(st, plant.model.terrain.height_at(st.base_position[0], st.base_position[1]))
-            if failure is not None:
-                raise _Fell(*failure)
+        record(k, fb, ctrl.tau_ff + ctrl.kp * (ctrl.q_d - fb.q) + ctrl.kd * (ctrl.qd_d - fb.qd), ctrl.feet_des,
+               ctrl.stance)
         tau_ff, over = saturate_feed_forward(ctrl.tau_ff, limits.torque)
         if over.any():
             saturated["cycles"] += 1
