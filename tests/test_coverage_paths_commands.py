@@ -116,13 +116,21 @@ def test_the_trial_command_prints_the_summary_and_exits_by_the_trials_outcome(tm
     monkeypatch.setattr(trial_command.trials, "rehearse",
                         lambda scenario, **kw: calls.append((scenario, kw)) or _result(True, tmp_path))
     assert trial_command.main(["--rehearse", "--scenario", "flat-0.2", "--duration", "3", "--out", str(tmp_path)]) == 0
-    assert calls == [("flat-0.2", {"params": None, "duration": 3.0, "out": str(tmp_path), "plant": None})]
+    assert calls == [("flat-0.2", {"params": None, "duration": 3.0, "out": str(tmp_path), "plant": None,
+                                   "excite": False})]
     out = capsys.readouterr().out
     assert _table(out) == {"mode": "rehearsal", "scenario": "flat-0.5", "status": "ok", "cause": "null",
                            "realtime.achieved_rate_hz": "250", "faults": "0"}
     assert "note: simulated" in out.splitlines()
-    monkeypatch.setattr(trial_command.trials, "trial", lambda scenario, **kw: _result(False, tmp_path))
-    assert trial_command.main(["--bus-config", "buses.toml", "--out", str(tmp_path)]) == 1
+    # --excite reaches the library, the default duration with it (the sweep sets its own)
+    assert trial_command.main(["--rehearse", "--excite", "--out", str(tmp_path)]) == 0
+    assert calls[-1][1]["excite"] is True
+    capsys.readouterr()
+    trial_calls = []
+    monkeypatch.setattr(trial_command.trials, "trial",
+                        lambda scenario, **kw: trial_calls.append(kw) or _result(False, tmp_path))
+    assert trial_command.main(["--bus-config", "buses.toml", "--excite", "--out", str(tmp_path)]) == 1
+    assert trial_calls[-1]["excite"] is True and trial_calls[-1]["bus_config"] == "buses.toml"
     table = _table(capsys.readouterr().out)
     assert (table["status"], table["faults"]) == ("fault", "1")
 
