@@ -274,8 +274,7 @@ class ActuatorSet:
         if covered[idx].any():
             raise ValueError(f"actuator set {self.name}: group {name!r} drives joints already driven by another group")
         covered[idx] = True
-        roles = tuple(r for r in ("joint_controller", "valve", "cylinder", "vane", "ideal_actuator", "learned_actuator")
-                      if r in g)
+        roles = tuple(r for r in ROLES if r in g)        # in the contract's order: the chain's order
         unknown = set(g) - set(ROLES) - {"name", "joints"}
         if unknown:
             raise ValueError(f"actuator set {self.name}: group {name!r} has unknown key(s) {sorted(unknown)}")
