@@ -108,7 +108,7 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
     report = {"trials": [str(t) for t in trials], "fit": list(fit), "actuator_set": actuators, "parameters": [],
               "held_out": [],
               "signals": "FB (q, qd, tau at every SYNC), SP_POS/VEL/TAU/KP/KD (setpoints), FB_HYD (p_A, p_B), "
-                         "IMU (roll, pitch)"}
+                         "IMU (roll, pitch and their rates)"}
     values = {}
     if "actuators" in fit:
         problem = A.Problem(logs, actuators, names, kinds, joint_infos(robot), robot.joint_lower, robot.joint_upper,
