@@ -147,6 +147,27 @@ def test_an_unguarded_script_with_parallel_workers_stops_with_the_guard_advice(p
     assert not (tmp_path / "cal").exists()
 
 
+def test_an_interrupted_calibration_leaves_its_out_as_it_was_and_the_same_command_reruns(perturbed_rehearsal,
+                                                                                        tmp_path, monkeypatch):
+    """Catches a Ctrl-C after the learned FMUs were written (out/learned) leaving a directory that the rerun
+    refuses as "holds other files": the same command must then run. An --out that was empty stays empty."""
+    from hyq_cosim.calibration import learned as L
+    trial, _ = perturbed_rehearsal
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with monkeypatch.context() as m:
+        m.setattr(L, "closed_loop_check", interrupted)
+        for out in (tmp_path / "cal", empty):
+            with pytest.raises(KeyboardInterrupt):
+                calibrate([trial], fit="learned", out=out)
+    assert not (tmp_path / "cal").exists() and empty.is_dir() and not any(empty.iterdir())
+    result = calibrate([trial], fit="learned", out=tmp_path / "cal")
+    assert (tmp_path / "cal" / "plant.toml").is_file() and result.report["learned"]["closed_loop"]["status"] == "ok"
+
+
 def test_a_missing_trial_directory_is_a_clear_error(tmp_path):
     """Catches a calibration that starts (or crashes inside python-can) on a path that is not a trial."""
     with pytest.raises(TrialLogError, match="does not exist"):

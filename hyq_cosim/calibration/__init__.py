@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -104,47 +105,56 @@ def calibrate(trials, *, fit=("actuators",), out, parameters=None, kinds=ACTUATO
     if "sensing" in fit:
         from hyq_cosim.calibration.sensing import check_logs
         check_logs(logs)
-    started = time.perf_counter()
-    report = {"trials": [str(t) for t in trials], "fit": list(fit), "actuator_set": actuators, "parameters": [],
-              "held_out": [],
-              "signals": "FB (q, qd, tau at every SYNC), SP_POS/VEL/TAU/KP/KD (setpoints), FB_HYD (p_A, p_B), "
-                         "IMU (roll, pitch and their rates)"}
-    values = {}
-    if "actuators" in fit:
-        problem = A.Problem(logs, actuators, names, kinds, joint_infos(robot), robot.joint_lower, robot.joint_upper,
-                            robot.joint_effort)
-        result = A.fit(problem, max_nfev=max_nfev, workers=workers)
-        actuator_plant = problem.plant(result["x"], name="calibrated")
-        values.update(actuator_plant.values)
-        report.update({"parameters": result["estimates"],
-                       "held_out": [_held_out(problem, actuator_plant, log) for log in logs],
-                       "optimiser": {k: result[k] for k in ("cost_nominal", "cost", "nfev", "status", "message",
-                                                            "residuals")},
-                       "pressure_scale_pa": A.PRESSURE_SCALE, "warm_up_s": A.WARM_UP})
-    if "learned" in fit:
-        from hyq_cosim.calibration import learned as L
-        report["learned"] = L.fit_learned(logs, joint_infos(robot), robot.joint_lower, robot.joint_upper,
-                                          robot.joint_effort, out / LEARNED_DIR, A.split)
-        report["learned"]["held_out"] = [
-            _held_out_learned(log, out / LEARNED_DIR / L.SET_FILE, joint_infos(robot), robot) for log in logs]
-    if "sensing" in fit:
-        from hyq_cosim.calibration.sensing import fit_sensing
-        report["sensing"] = fit_sensing(logs, joint_infos(robot))
-        # the plant takes the identifiable noise levels (and the gyro's bias when identifiable); the rest stay
-        # the model's (no error), as the report says
-        values.update({p["key"]: p["estimate"] for p in report["sensing"]["parameters"] if p["identifiable"]})
-    if "robot" in fit:
-        report["robot"] = R.fit_robot(logs, robot)
-        # every estimate goes into the plant, as for the actuators (c_z is not estimated); the report says
-        # which are identifiable
-        values.update({p["key"]: p["estimate"] for p in report["robot"]["parameters"] if p["key"] in R.ROBOT_KEYS})
-    plant = Plant("calibrated", values)
-    report["seconds"] = time.perf_counter() - started
-    out.mkdir(parents=True, exist_ok=True)
-    _write_plant(out / "plant.toml", plant, report)
-    (out / "calibration.json").write_text(json.dumps(_strict(report), indent=2) + "\n")
-    (out / "calibration.md").write_text(_markdown(report))
-    return CalibrationResult(plant, report, out)
+    existed = out.is_dir()                  # empty if so (_check_out): an interrupted fit leaves it as it was
+    try:
+        started = time.perf_counter()
+        report = {"trials": [str(t) for t in trials], "fit": list(fit), "actuator_set": actuators, "parameters": [],
+                  "held_out": [],
+                  "signals": "FB (q, qd, tau at every SYNC), SP_POS/VEL/TAU/KP/KD (setpoints), FB_HYD (p_A, p_B), "
+                             "IMU (roll, pitch and their rates)"}
+        values = {}
+        if "actuators" in fit:
+            problem = A.Problem(logs, actuators, names, kinds, joint_infos(robot), robot.joint_lower, robot.joint_upper,
+                                robot.joint_effort)
+            result = A.fit(problem, max_nfev=max_nfev, workers=workers)
+            actuator_plant = problem.plant(result["x"], name="calibrated")
+            values.update(actuator_plant.values)
+            report.update({"parameters": result["estimates"],
+                           "held_out": [_held_out(problem, actuator_plant, log) for log in logs],
+                           "optimiser": {k: result[k] for k in ("cost_nominal", "cost", "nfev", "status", "message",
+                                                                "residuals")},
+                           "pressure_scale_pa": A.PRESSURE_SCALE, "warm_up_s": A.WARM_UP})
+        if "learned" in fit:
+            from hyq_cosim.calibration import learned as L
+            report["learned"] = L.fit_learned(logs, joint_infos(robot), robot.joint_lower, robot.joint_upper,
+                                              robot.joint_effort, out / LEARNED_DIR, A.split)
+            report["learned"]["held_out"] = [
+                _held_out_learned(log, out / LEARNED_DIR / L.SET_FILE, joint_infos(robot), robot) for log in logs]
+        if "sensing" in fit:
+            from hyq_cosim.calibration.sensing import fit_sensing
+            report["sensing"] = fit_sensing(logs, joint_infos(robot))
+            # the plant takes the identifiable noise levels (and the gyro's bias when identifiable); the rest stay
+            # the model's (no error), as the report says
+            values.update({p["key"]: p["estimate"] for p in report["sensing"]["parameters"] if p["identifiable"]})
+        if "robot" in fit:
+            report["robot"] = R.fit_robot(logs, robot)
+            # every estimate goes into the plant, as for the actuators (c_z is not estimated); the report says
+            # which are identifiable
+            values.update({p["key"]: p["estimate"] for p in report["robot"]["parameters"] if p["key"] in R.ROBOT_KEYS})
+        plant = Plant("calibrated", values)
+        report["seconds"] = time.perf_counter() - started
+        out.mkdir(parents=True, exist_ok=True)
+        _write_plant(out / "plant.toml", plant, report)
+        (out / "calibration.json").write_text(json.dumps(_strict(report), indent=2) + "\n")
+        (out / "calibration.md").write_text(_markdown(report))
+        return CalibrationResult(plant, report, out)
+    except BaseException:                   # Ctrl-C or an error: nothing half-written that blocks a rerun
+        if existed:
+            for child in out.iterdir():
+                shutil.rmtree(child) if child.is_dir() else child.unlink()
+        else:
+            shutil.rmtree(out, ignore_errors=True)
+        raise
 
 
 def _held_out(problem, plant, log: TrialLog) -> dict:
