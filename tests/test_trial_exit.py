@@ -51,6 +51,26 @@ def test_a_failing_set_up_closes_the_buses_the_simulated_robot_and_the_log(monke
     list(can.BLFReader(str(tmp_path / "trial" / "frames.blf")))      # a finished, readable log
 
 
+def test_a_rehearsal_on_a_starved_host_waits_for_a_late_sdo_answer(monkeypatch, tmp_path):
+    """The simulated boards answer SDO from threads of this process, so a host that does not schedule them
+    (a shared CI machine) delays an answer and never loses it. Here one board's first answer comes 0.8 s
+    late: past canopen's 0.3 s and its one retry, which failed a CI run with "LF KFE: SDO failed (No SDO
+    response received)". A rehearsal must wait for it, and start."""
+    from hw.nodes import _SdoNode
+    original = _SdoNode._on_sdo
+    delayed = []
+
+    def starved(self, can_id, data, timestamp):
+        if self.board.leg == 0 and self.board.node == 3 and not delayed:
+            delayed.append(can_id)
+            time.sleep(0.8)
+        return original(self, can_id, data, timestamp)
+    monkeypatch.setattr(_SdoNode, "_on_sdo", starved)
+    result = trial_module.rehearse("flat-0.5", duration=0.2, out=tmp_path / "trial")
+    assert delayed, "the delay was never applied: the test no longer exercises a late answer"
+    assert result.status == "ok", result.summary.get("cause")
+
+
 def _children(pid: int) -> list[int]:
     kids = []
     for task in Path(f"/proc/{pid}/task").iterdir():

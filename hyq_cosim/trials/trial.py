@@ -183,6 +183,13 @@ class _Fell(Exception):
     """The rehearsed robot fell or failed (the robot spec's criterion): ends the loop through its fail-safe exit."""
 
 
+# [s] per SDO answer at start-up. On the robot canopen's 0.3 s: a board that has not answered by then is not
+# there. In rehearsal the boards answer from threads of this process, so an answer can only be late (a host
+# that did not schedule them, e.g. a shared CI machine) and never lost: a wall-clock bet would fail the run.
+HARDWARE_SDO_TIMEOUT = 0.3
+REHEARSAL_SDO_TIMEOUT = 10.0
+
+
 def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_config: dict | None = None,
               dry_run: bool = False, inject=None, params_info: dict | None = None, excitation=None) -> dict:
     """A trial (or its rehearsal). ``inject(k, master, sim)`` is called before the controller of cycle k
@@ -226,7 +233,8 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
         # on hardware: SCHED_FIFO and locked memory where permitted (refusals are logged and reported)
         rt = RealTimeConfig() if rehearse else RealTimeConfig(fifo_priority=50, lock_memory=True)
         master = BusMaster(buses, limits, layout, clock=clock, log=writer.on_message_received,
-                           networks=networks, period=period, realtime=rt)
+                           networks=networks, period=period, realtime=rt,
+                           sdo_timeout=REHEARSAL_SDO_TIMEOUT if rehearse else HARDWARE_SDO_TIMEOUT)
     except BaseException:
         writer.stop()
         P.close_all(networks, buses)
