@@ -26,6 +26,7 @@ from hyq_cosim.cosim.scenario import Scenario, available_scenarios, load_params,
 from hyq_cosim.robot.description import load_hyq
 from hyq_cosim.robot.spec import FailureCriteria, RunStatus
 from hyq_cosim.studies.transfer import TransferResult, transfer
+from hyq_cosim.trials.online import OnlineConfig, OnlineResult, learn_on_robot
 from hyq_cosim.trials.trial import TrialResult, rehearse, trial
 from hyq_cosim.tuning.run import CheckpointError, LearnResult, evaluate_on_terrains, learn, resume
 
@@ -33,7 +34,8 @@ __version__ = "0.2.0"
 __all__ = ["CoSimulation", "SimulationResult", "simulate", "Scenario", "available_scenarios", "load_params",
            "load_scenario", "write_params", "load_hyq", "FailureCriteria", "RunStatus", "CheckpointError",
            "Params", "LearnResult", "learn", "resume", "evaluate_on_terrains", "TrialResult", "rehearse", "trial",
-           "TransferResult", "transfer", "CalibrationResult", "calibrate"]
+           "TransferResult", "transfer", "CalibrationResult", "calibrate", "OnlineConfig", "OnlineResult",
+           "learn_on_robot"]
 
 
 class _Package(_types.ModuleType):

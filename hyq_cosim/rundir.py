@@ -27,7 +27,8 @@ log = logging.getLogger(__name__)
 
 MARKER = ".hyq-cosim-run"
 LOCK = ".lock"
-KINDS = ("learn", "simulate", "gait", "trial", "gaitmap", "bandwidth", "compare", "transfer", "calibration-loop")
+KINDS = ("learn", "simulate", "gait", "trial", "gaitmap", "bandwidth", "compare", "transfer", "calibration-loop",
+         "online-learning")
 
 
 class RunWriteError(OSError):

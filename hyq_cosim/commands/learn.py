@@ -98,6 +98,21 @@ def parse_args(argv):
     ap.add_argument("--rerun", action="store_true", help="also write learning.rrd, a Rerun recording of the "
                     "learning curve and every rollout (open it with rerun learning.rrd; needs the viewer extra: "
                     "pip install '.[viewer]'; docs/viewer.md)")
+    robot = ap.add_argument_group("learning on the robot (docs/online.md)")
+    robot.add_argument("--robot", default=None, metavar="BUS_CONFIG|rehearse",
+                       help="learn on the robot over CAN (a bus config .toml with an [odometry] source), or "
+                            "'rehearse' (simulated boards driving --plant, lock-step)")
+    robot.add_argument("--plant", default=None, help="--robot rehearse: the rehearsed robot (a shipped plant "
+                                                     "name or .toml; default nominal)")
+    robot.add_argument("--start", default="simulation", help="start policy: simulation (the default learning on "
+                       "the model, run first into OUT/simulation-prior), baseline, a run directory or params .toml")
+    robot.add_argument("--robot-time", type=float, default=300.0, help="trot time the learning may use [s] "
+                                                                        "(default 300)")
+    robot.add_argument("--max-trips", type=int, default=3, help="supervisor trips or falls that end the learning "
+                                                                 "in HOLD (default 3)")
+    robot.add_argument("--discard-cycles", type=int, default=2, help="gait cycles after a policy change not "
+                                                                      "scored (default 2)")
+    robot.add_argument("--scored-cycles", type=int, default=6, help="gait cycles scored per rollout (default 6)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--verbose", action="store_true", help="log every update")
     return ap.parse_args(argv)
@@ -157,6 +172,45 @@ def _repeat(args, progress: bool, argv) -> int:
     return EXIT_OK
 
 
+ONLINE_SHOWN = ("scenario", "status", "stop_reason", "plant", "rollouts", "updates", "robot_time_s", "falls",
+                "trips", "heldout_cot_start", "heldout_cot_policy", "heldout_cot_change", "heldout_cot_change_stderr")
+
+
+def _on_robot(args, progress: bool) -> int:
+    """``--robot``: the on-robot learning (or its rehearsal); the same --out resumes it."""
+    from hyq_cosim.trials.online import OnlineConfig, learn_on_robot
+    refused = [flag for flag, given in (("--resume", args.resume), ("--repeat", args.repeat is not None),
+                                        ("--evaluate", args.evaluate), ("--plants", args.plants),
+                                        ("--scheduler", args.scheduler), ("--rerun", args.rerun),
+                                        ("--algorithm", args.algorithm != "pi2")) if given]
+    if refused:
+        raise ValueError(f"--robot with {', '.join(refused)}: an on-robot learning resumes by running the same "
+                         "command on the same --out; drop " + ", ".join(refused))
+    if args.out is None:
+        raise ValueError("--robot needs --out DIR (the learning's directory; the same command on it resumes)")
+    config = OnlineConfig(discard_cycles=args.discard_cycles, scored_cycles=args.scored_cycles,
+                          max_robot_time=args.robot_time, max_trips=args.max_trips, seed=args.seed,
+                          groups=tuple(g.strip() for g in args.groups.split(",") if g.strip()),
+                          heldout_terrains=args.heldout_terrains)
+    if args.robot != "rehearse" and args.plant is not None:
+        raise ValueError("--plant only with --robot rehearse: on the robot, the robot is the plant")
+    announce_native_build()
+    try:
+        result = learn_on_robot(args.scenario, robot=args.robot, plant=args.plant, start=args.start, out=args.out,
+                                config=config, workers=args.workers, progress=progress)
+    except KeyboardInterrupt:
+        print(f"interrupted: the checkpoints are kept (a trot under way ended through HOLD); run the same "
+              f"command to resume ({args.out})", file=sys.stderr)
+        raise
+    print(dumps({k: result.summary.get(k) for k in ONLINE_SHOWN}, indent=2, default=float))
+    print(f"run directory: {os.fspath(result.out)}", file=sys.stderr)
+    if result.status == "odometry lost":
+        print(f"error: {result.summary['stop_reason']}; the checkpoint is kept: run the same command to resume",
+              file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     setup_logging(args.verbose)
@@ -180,6 +234,12 @@ def main(argv=None) -> int:
                 print(f"written: {os.path.join(args.evaluate, f'evaluation-{args.first_seed}-{args.terrains}.json')}",
                       file=sys.stderr)
                 return EXIT_OK
+            if args.robot is not None:
+                return _on_robot(args, progress)
+            for name in ("plant",):
+                if getattr(args, name) is not None:
+                    raise ValueError("--plant is the rehearsed robot of --robot rehearse; a learning in simulation "
+                                     "takes --plants NAME... (robust learning)")
             if args.repeat is not None:
                 if args.resume:
                     raise ValueError("--repeat and --resume: give one (--repeat resumes its own runs in --out)")
@@ -204,6 +264,8 @@ def main(argv=None) -> int:
                       file=sys.stderr)
             return EXIT_FAILED
         except KeyboardInterrupt:
+            if args.robot is not None:
+                raise                   # _on_robot said how to resume
             if args.evaluate:
                 print("interrupted: workers stopped, nothing written; the run directory is unchanged", file=sys.stderr)
                 raise

@@ -179,6 +179,10 @@ class RobotPlant:
         return feedback
 
 
+class SessionDone(Exception):
+    """Raised by an on-robot learning session to end its trot (a completed run, not a fault)."""
+
+
 class _Fell(Exception):
     """The rehearsed robot fell or failed (the robot spec's criterion): ends the loop through its fail-safe exit."""
 
@@ -191,9 +195,13 @@ REHEARSAL_SDO_TIMEOUT = 10.0
 
 
 def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_config: dict | None = None,
-              dry_run: bool = False, inject=None, params_info: dict | None = None, excitation=None) -> dict:
+              dry_run: bool = False, inject=None, params_info: dict | None = None, excitation=None,
+              session=None) -> dict:
     """A trial (or its rehearsal). ``inject(k, master, sim)`` is called before the controller of cycle k
-    (fault injection in tests). ``excitation`` (:class:`hyq_cosim.trials.excite.Excitation`): instead of
+    (fault injection in tests). ``session`` (on-robot learning, :mod:`hyq_cosim.trials.online`) changes the
+    policy between cycles: ``session.gait_time(k, ctrl)`` gives the RCF's clock of cycle k (it may set new
+    parameters at a gait-cycle boundary), ``session.observed(k, row, plant_state)`` sees each telemetry row,
+    and raising :class:`SessionDone` from either ends the trot through the fail-safe exit as completed. ``excitation`` (:class:`hyq_cosim.trials.excite.Excitation`): instead of
     the RCF's gait, the robot on a stand sweeps every joint (in rehearsal the simulated trunk is held). Every way out of the cyclic loop holds the boards and shuts down
     (``hw.master``); KeyboardInterrupt and ``hw.realtime.Terminated`` are re-raised after the summary."""
     from hyq_cosim.cosim.controller import compiled_controller, hyq_rcf
@@ -244,6 +252,8 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
             plant.cosim.close()
         raise
     cycles = int(round(duration / period)) if not dry_run else 0
+    if session is not None:
+        cycles = session.max_cycles
     saturated = {"cycles": 0, "per_joint": np.zeros(12, int), "peak_ratio": 0.0}
 
     def record(k, fb, tau_cmd, feet_des, stance, gait: bool = True):
@@ -288,11 +298,13 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
         s[STATE.angular_velocity] = (master.imu[2], master.imu[3], 0.0)   # the RCF uses no yaw rate
         s[STATE.joint_angles], s[STATE.joint_velocities] = fb.q, fb.qd
         s[STATE.joint_torques] = fb.tau                  # contact from the boards' torques: bus data only
-        ctrl.t[0] = k * period
+        ctrl.t[0] = k * period if session is None else session.gait_time(k, ctrl)
         ctrl.evaluate(check=False)
         ctrl.advance()
         record(k, fb, ctrl.tau_ff + ctrl.kp * (ctrl.q_d - fb.q) + ctrl.kd * (ctrl.qd_d - fb.qd), ctrl.feet_des,
                ctrl.stance)
+        if session is not None:
+            session.observed(k, rows[-1], plant.state if plant else None)
         tau_ff, over = saturate_feed_forward(ctrl.tau_ff, limits.torque)
         if over.any():
             saturated["cycles"] += 1
@@ -314,6 +326,8 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
                     status = f"hold: {master.supervisor.cause}"
     except StartupError as exc:
         status = f"startup failed: {exc}"
+    except SessionDone:
+        pass                                     # the learning ended the trot (boards held, shut down)
     except _Fell as exc:
         status = exc.args[0].value
         cause = exc.args[1]

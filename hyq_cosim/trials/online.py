@@ -1,0 +1,682 @@
+"""Learning on the robot: PI² whose rollouts are stretches of one continuous trot over CAN (issue 24).
+
+    import hyq_cosim
+    r = hyq_cosim.learn_on_robot("flat-0.5", robot="rehearse", plant="robot-like", out="runs/online")
+    r.summary["robot_time_s"], r.summary["heldout_cot_policy"], r.summary["heldout_cot_start"]
+
+The same code path drives the robot (``robot=`` a bus config TOML) or its rehearsal (``robot="rehearse"``:
+simulated boards driving a plant variant, lock-step, faster than real time). The learner and the
+controller keep the nominal model; only the co-simulation behind the boards sees the plant.
+
+How a rollout runs (docs/online.md has the reasons):
+
+- The robot trots without stopping. A new policy takes over at a gait-cycle boundary (leg LF's phase 0):
+  the RCF's clock jumps to a whole number of the new policy's cycles past its start-up ramp, so the gait's
+  phase and the foot trajectories stay continuous (the controller's memory keeps its tick interval).
+- The first ``discard_cycles`` after a change are discarded (the seed's acceleration phase); the next
+  ``scored_cycles`` are scored with the seed's cost (learning.cost), from what the robot measures: the
+  boards' joint state and torques, and an **odometry** input for what the buses do not carry (forward speed,
+  centre of pressure, centre of mass). In rehearsal the odometry is the plant's truth; on the robot it is a
+  documented input (``[odometry] source = "module:factory"`` in the bus config), and a missing one is an
+  error before the run. A reading that stops arriving ends the trot in HOLD (the rollout is not scored).
+- Samples stay in an **exploration envelope**: the admissible region intersected with the start policy
+  plus or minus ``envelope`` exploration standard deviations per variable.
+- A rollout that trips the supervisor (HOLD) or falls is scored as a failure (the cost's φ_fail); the next
+  trot starts from the **last safe policy** (the last one that finished its rollout). ``max_trips`` trips
+  end the learning in HOLD. On the robot the operator puts the robot back on its feet and confirms.
+- The operator types ``p`` (pause: after this rollout, trot the last safe policy without exploring), ``r``
+  (resume) or ``s`` (stop at the end of this rollout; the run resumes from its checkpoint) and Enter.
+- A checkpoint after every rollout: the same command on the same ``out`` resumes where it was (power loss).
+- The start policy defaults to the simulation-learned one (``start="simulation"``: the default learning on
+  the nominal model, run first into ``out/simulation-prior`` unless it is there already).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from controllers.layout import MEMORY
+from controllers.rcf import LEARNING_VARIABLES, SEED_GROUPS, GROUPS, Params, params_to_dict
+from learning.cost import CostWeights, RolloutSignals, rollout_cost
+
+from hyq_cosim.rundir import RunDirError, append_line, atomic_write, dumps, read_jsonl, write_json
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT = "online-checkpoint.json"
+CHECKPOINT_FORMAT = "hyq-cosim on-robot learning checkpoint"
+CHECKPOINT_VERSION = 1
+ROLLOUTS = "rollouts.jsonl"
+STEP_LENGTH, STEP_FREQUENCY = Params.index("step_length"), Params.index("step_frequency")
+# telemetry columns (hyq_cosim.trials.trial's rows): q, qd, tau, feet_des, v_world, euler, cop, com
+Q, QD, TAU, FEET_DES = slice(1, 13), slice(13, 25), slice(25, 37), slice(49, 61)
+V, EULER, COP, COM = slice(61, 64), slice(64, 67), slice(67, 70), slice(70, 73)
+
+
+class OdometryLost(RuntimeError):
+    """The odometry input stopped delivering: the trot ends in HOLD and the rollout is not scored."""
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    """What an on-robot learning is asked to do (checked on construction; errors name the field)."""
+    discard_cycles: int = 2             # gait cycles after a policy change that are not scored
+    scored_cycles: int = 6              # gait cycles scored per rollout
+    warmup_cycles: int = 2              # on the last safe policy after the start-up, before exploring
+    startup: str = "baseline"           # the gait that ramps a trot in: "baseline" (hand-tuned) or "safe"
+    max_robot_time: float = 300.0       # [s] of trot (warm-ups included) the learning may use
+    max_trips: int = 3                  # supervisor trips or falls that end the learning in HOLD
+    envelope: float = 3.0               # exploration envelope: start +- this many sigma per variable
+    seed: int = 1
+    groups: tuple[str, ...] = SEED_GROUPS
+    heldout_terrains: int = 5           # rehearsal: the plant's unseen terrains of the final comparison
+
+    def __post_init__(self):
+        for name in ("discard_cycles", "scored_cycles", "warmup_cycles", "max_trips"):
+            v = getattr(self, name)
+            low = 1 if name in ("scored_cycles", "max_trips") else 0
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ValueError(f"{name} = {v!r} must be an integer >= {low}")
+        if not (isinstance(self.max_robot_time, (int, float)) and math.isfinite(self.max_robot_time)
+                and self.max_robot_time > 0):
+            raise ValueError(f"max_robot_time = {self.max_robot_time!r} must be a positive number of seconds")
+        if self.startup not in ("baseline", "safe"):
+            raise ValueError(f"startup = {self.startup!r}: \"baseline\" (the hand-tuned gait ramps each trot in) "
+                             "or \"safe\" (the last safe policy does)")
+        if not (isinstance(self.envelope, (int, float)) and self.envelope > 0):
+            raise ValueError(f"envelope = {self.envelope!r} must be a positive number of exploration sigmas")
+        unknown = [g for g in self.groups if g not in GROUPS]
+        if unknown or not self.groups:
+            raise ValueError(f"groups = {list(self.groups)}: choose from {', '.join(GROUPS)}")
+        if isinstance(self.heldout_terrains, bool) or not isinstance(self.heldout_terrains, int) \
+                or self.heldout_terrains < 0:
+            raise ValueError(f"heldout_terrains = {self.heldout_terrains!r} must be an integer >= 0")
+
+
+@dataclass
+class OnlineResult:
+    status: str
+    summary: dict
+    out: Path
+
+    @property
+    def params(self) -> Params:
+        return Params(np.array(self.summary["learned_params_vector"]))
+
+
+# ---- the odometry input ---------------------------------------------------------------------------
+
+class PlantOdometry:
+    """Rehearsal: forward speed, CoP and CoM from the simulated robot (its truth, as a motion-capture
+    system would give them)."""
+    name = "plant (rehearsal)"
+
+    def __call__(self, t: float, row, plant_state):
+        if plant_state is None:
+            raise OdometryLost("no simulated robot to read")
+        v, yaw = np.asarray(row[V]), row[EULER][0]
+        return float(v[0] * math.cos(yaw) + v[1] * math.sin(yaw)), np.asarray(row[COP]), np.asarray(row[COM])
+
+
+def odometry_from_config(bus_config: dict):
+    """The hardware trial's odometry: ``[odometry] source = "module:factory"``; ``factory()`` returns a
+    callable ``(t, row, None) -> (forward_speed, cop, com)`` that raises :class:`OdometryLost` when its
+    input stops. Missing or unloadable: a ValueError before anything moves."""
+    spec = (bus_config.get("odometry") or {}).get("source")
+    if not spec:
+        raise ValueError("on-robot learning needs the forward speed, centre of pressure and centre of mass, which "
+                         "the CAN buses do not carry: add [odometry] source = \"module:factory\" to the bus config "
+                         "(a motion-capture or state-estimator client; docs/online.md)")
+    module, _, factory = str(spec).partition(":")
+    try:
+        import importlib
+        make = getattr(importlib.import_module(module), factory)
+    except (ImportError, AttributeError, ValueError) as exc:
+        raise ValueError(f"[odometry] source = {spec!r} cannot be loaded ({exc}); give \"module:factory\"") from None
+    odometry = make()
+    if not callable(odometry):
+        raise ValueError(f"[odometry] source = {spec!r}: {factory}() returned {odometry!r}, not a callable")
+    return odometry
+
+
+# ---- the operator ---------------------------------------------------------------------------------
+
+class KeyboardOperator:
+    """``p`` pause, ``r`` resume, ``s`` stop (each followed by Enter), read by a daemon thread from a
+    terminal's stdin (nothing is read when stdin is not a terminal)."""
+    COMMANDS = {"p": "pause", "r": "resume", "s": "stop"}
+
+    def __init__(self, stream=None):
+        self.queue: queue.Queue[str] = queue.Queue()
+        stream = stream if stream is not None else sys.stdin
+        if stream is not None and (stream is not sys.stdin or stream.isatty()):
+            threading.Thread(target=self._read, args=(stream,), daemon=True, name="operator-keys").start()
+            print("operator: p + Enter pause, r + Enter resume, s + Enter stop", file=sys.stderr)
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            cmd = self.COMMANDS.get(line.strip().lower()[:1])
+            if cmd:
+                self.queue.put(cmd)
+
+    def poll(self) -> str | None:
+        try:
+            return self.queue.get_nowait()
+        except queue.Empty:
+            return None
+
+
+class ScriptedOperator:
+    """Commands in order, each due once its rollout index has ended (tests and scripted sessions):
+    ``[(1, "pause"), (1, "resume"), (3, "stop")]`` pauses after rollout 1, resumes at the next gait cycle,
+    stops after rollout 3."""
+
+    def __init__(self, commands):
+        self.commands, self.rollout = list(commands), 0
+
+    def poll(self) -> str | None:
+        if self.commands and self.commands[0][0] < self.rollout:
+            return self.commands.pop(0)[1]
+        return None
+
+
+# ---- the learner ----------------------------------------------------------------------------------
+
+class OnlineLearner:
+    """PI² (the simulation learning's, with its defaults for the scenario) over the exploration envelope;
+    one vector at a time, the state saved after every rollout."""
+
+    def __init__(self, scenario, config: OnlineConfig, start: np.ndarray, out: Path):
+        from hyq_cosim.tuning.run import LearnConfig, LearningRun, _optimiser, learning_bounds, sigma_for
+        self.scenario, self.config, self.out = scenario, config, out
+        self.run = LearningRun(scenario.with_overrides(params=start), LearnConfig(groups=tuple(config.groups),
+                                                                                   seed=config.seed), out)
+        run = self.run
+        run.fixed = np.array(start, float)
+        free = run.free
+        lo, hi = learning_bounds(scenario, run.config)
+        sigma = np.array([sigma_for(v) for v in LEARNING_VARIABLES])
+        self.lower = np.maximum(lo, start - config.envelope * sigma)
+        self.upper = np.minimum(hi, start + config.envelope * sigma)
+        outside = [v.name for v, x, a, b, f in zip(LEARNING_VARIABLES, start, lo, hi, free) if f and not a <= x <= b]
+        if outside:
+            raise ValueError(f"the start policy's {', '.join(outside)} lies outside the admissible region "
+                             f"(bounds {lo[free].round(4).tolist()} .. {hi[free].round(4).tolist()})")
+        self.opt = _optimiser(run.config, start, free, self.lower, self.upper)
+        self.start = np.array(start, float)
+        self.batch_costs: list[float] = []
+        self.rollouts = 0
+        self.fail_penalty = CostWeights().fail_penalty
+
+    def next_params(self) -> np.ndarray:
+        batch = self.opt.ask()
+        return self.run.full(batch[len(self.batch_costs)])
+
+    def tell(self, cost: float) -> bool:
+        """The cost of the vector :meth:`next_params` gave; True when it completed an update."""
+        self.batch_costs.append(float(cost) if math.isfinite(cost) else self.fail_penalty)
+        self.rollouts += 1
+        batch = self.opt.ask()
+        if len(self.batch_costs) < len(batch):
+            return False
+        self.opt.tell(batch, self.batch_costs)
+        self.batch_costs = []
+        return True
+
+    @property
+    def policy(self) -> np.ndarray:
+        return self.run.full(self.opt.mean)
+
+    def state(self) -> dict:
+        return {"opt": self.opt.state_dict(), "batch_costs": self.batch_costs, "rollouts": self.rollouts}
+
+    def restore(self, state: dict) -> None:
+        from learning.pi2 import PI2
+        self.opt = PI2.from_state(state["opt"])
+        self.batch_costs = [float(c) for c in state["batch_costs"]]
+        self.rollouts = int(state["rollouts"])
+
+
+# ---- one trot: the policy schedule the trial's loop calls -----------------------------------------
+
+class TrotSession:
+    """One continuous trot (a trial's segment): the start-up gait's ramp, ``warmup_cycles`` on the last safe
+    policy, then rollout after rollout.
+    ``gait_time`` and ``observed`` are the hooks :func:`hyq_cosim.trials.trial.run_trial` calls."""
+
+    def __init__(self, learning: "OnlineLearning", period: float, ramp: float):
+        self.L, self.period, self.ramp = learning, period, ramp
+        self.max_cycles = int(math.ceil(max(learning.budget_left(), 0.0) / period)) + \
+            int(math.ceil((ramp + 30.0) / period))          # the last rollout may finish past the budget
+        self.tau = -period             # the RCF's clock at the last tick
+        self.params = learning.startup.copy()
+        self.mode = "startup"          # startup | warmup | rollout | paused
+        self.cycle = 0                 # gait cycles since the last change
+        self.rows: list = []           # scored samples of the current rollout
+        self.rollout_params = None
+        self.rollout_t0 = 0.0
+        self.end_reason = ""
+        self.k_last = 0                # the last cycle scored
+        self.policies: list[dict] = []  # every change: cycle time, what it starts, the parameters
+
+    # the RCF's clock of cycle k; a boundary may switch the policy
+    def gait_time(self, k: int, ctrl) -> float:
+        if k == 0:
+            ctrl.params[:] = self.params
+            self.tau = 0.0
+            self.policies.append({"t": 0.0, "mode": self.mode, "params": params_to_dict(self.params)})
+            return self.tau
+        f = float(self.params[STEP_FREQUENCY])
+        tau = self.tau + self.period
+        if math.floor(f * tau + 1e-9) > math.floor(f * self.tau + 1e-9):     # leg LF's phase wrapped
+            past = tau - math.floor(f * tau + 1e-9) / f                       # time since the boundary
+            new = self._boundary(k)
+            if new is not None:
+                self.params = new
+                ctrl.params[:] = new
+                self.policies.append({"t": k * self.period, "mode": self.mode, "params": params_to_dict(new)})
+                f_new = float(new[STEP_FREQUENCY])
+                n = math.ceil((self.ramp + 1e-6) * f_new)                   # whole cycles past the ramp
+                shifted = n / f_new + past
+                ctrl.memory[MEMORY.previous_time] += shifted - tau          # keep its tick interval
+                tau = shifted
+        self.tau = tau
+        return tau
+
+    def _boundary(self, k: int):
+        """A gait-cycle boundary at cycle k: what the trot does next (new parameters, or None)."""
+        L = self.L
+        self.cycle += 1
+        if self.mode == "startup":                    # the start-up gait ramps the trot in, then one cycle more
+            if self.tau < self.ramp or self.cycle < 1 + math.ceil(self.ramp * float(self.params[STEP_FREQUENCY])):
+                return None
+            self.mode, self.cycle = "warmup", 0
+            return L.safe.copy()
+        if self.mode == "warmup":                     # the last safe policy, before exploring again
+            if self.cycle < L.config.warmup_cycles:
+                return None
+            return self._start_rollout(k)
+        if self.mode == "paused":
+            cmd = L.operator.poll()
+            if cmd == "stop":
+                self._end("stopped by the operator")
+            if cmd == "resume":
+                print("operator: resumed", file=sys.stderr)
+                return self._start_rollout(k)
+            return None
+        if self.cycle == L.config.discard_cycles:
+            self.rows = []
+            self.rollout_t0 = k * self.period
+            return None
+        if self.cycle < L.config.discard_cycles + L.config.scored_cycles:
+            return None
+        L.finish_rollout(self, k, failed=False)          # scores, checkpoints; the policy was safe
+        L.safe = self.rollout_params.copy()
+        if L.done():
+            self._end(L.stop_reason)
+        L.operator_rollout_done()
+        cmd = L.operator.poll()
+        if cmd == "stop":
+            self._end("stopped by the operator")
+        if cmd == "pause":
+            print("operator: paused (trotting the last safe policy; r + Enter resumes)", file=sys.stderr)
+            self.mode, self.cycle, self.rollout_params = "paused", 0, None
+            return L.safe.copy()
+        return self._start_rollout(k)
+
+    def _start_rollout(self, k: int):
+        self.mode, self.cycle, self.rows = "rollout", 0, []
+        self.rollout_params = self.L.learner.next_params()
+        self.rollout_t0 = k * self.period
+        return self.rollout_params.copy()
+
+    def _end(self, reason: str):
+        from hyq_cosim.trials.trial import SessionDone
+        self.end_reason = reason
+        raise SessionDone(reason)
+
+    def observed(self, k: int, row, plant_state) -> None:
+        L = self.L
+        L.robot_time += self.period
+        if self.mode != "rollout" or self.cycle < L.config.discard_cycles:
+            return
+        try:
+            speed, cop, com = L.odometry(k * self.period, row, plant_state)
+        except OdometryLost as exc:
+            L.odometry_lost = f"odometry lost at t = {k * self.period:.3f} s of trot {L.segments}: {exc}"
+            self._end(L.odometry_lost)
+        self.k_last = k
+        self.rows.append((k * self.period, speed, row[QD], row[TAU], row[Q], row[FEET_DES], cop, com))
+
+
+# ---- the learning ---------------------------------------------------------------------------------
+
+class OnlineLearning:
+    """Trots until the robot-time budget, a stop or the trip budget; checkpointed after every rollout."""
+
+    def __init__(self, scenario, trot_scenario, config: OnlineConfig, start: np.ndarray, out: Path, robot, plant,
+                 odometry, operator, inject=None):
+        from hyq_cosim.robot.description import load_hyq
+        self.scenario, self.config, self.out, self.robot, self.plant = scenario, config, out, robot, plant
+        self.trot_scenario = trot_scenario          # the scenario with the plant (what the rehearsal drives)
+        self.learner = OnlineLearner(scenario, config, start, out)
+        self.odometry, self.operator, self.inject = odometry, operator, inject
+        self.model = load_hyq()                     # the learner's model: the cost's limits and mass
+        self.safe = self.learner.start.copy()
+        # the gait that ramps every trot in from standing: the hand-tuned baseline walks on every shipped
+        # plant, where a learned gait may not survive the ramp (docs/online.md); or the safe policy itself
+        self.startup = scenario.baseline.copy() if config.startup == "baseline" else self.safe
+        self.robot_time = self.exploration_time = 0.0
+        self.trips = self.falls = self.segments = 0
+        self.stop_reason = ""
+        self.start_source = ""
+        self.odometry_lost = ""
+        self.trip_log: list[dict] = []
+        self.weights = CostWeights(discard_time=0.0)
+
+    # --- budget
+    def budget_left(self) -> float:
+        return self.config.max_robot_time - self.robot_time
+
+    def done(self) -> bool:
+        if self.robot_time >= self.config.max_robot_time:
+            self.stop_reason = f"robot-time budget of {self.config.max_robot_time:g} s used"
+        return bool(self.stop_reason)
+
+    def operator_rollout_done(self) -> None:
+        if hasattr(self.operator, "rollout"):            # a scripted operator counts the finished rollouts
+            self.operator.rollout = self.learner.rollouts
+
+    # --- a rollout's end
+    def finish_rollout(self, session: TrotSession, k: int, failed: bool, status: str = "ok") -> None:
+        """Score the rollout that ended at cycle ``k`` of this trot (a failure: the fail penalty), tell the
+        learner, checkpoint, then log it."""
+        params = session.rollout_params
+        n = len(session.rows)
+        if n and not failed:
+            t, v, qd, tau, q, fdes, cop, com = (np.array(c, float) for c in zip(*session.rows))
+            feet = np.stack([_feet(self.model, qi) for qi in q])
+            sig = RolloutSignals(t, v, qd, tau, q, feet, fdes.reshape(-1, 4, 3), cop, com, self.model.joint_lower,
+                                 self.model.joint_upper, self.model.joint_effort, self.model.total_mass,
+                                 self.scenario.desired_speed)
+            terms = rollout_cost(sig, self.weights)
+            cost, speed = terms.total, float(v.mean())
+            work = float(np.abs(qd * tau).sum() * self.scenario.controller_period)
+            dist = float(v.sum() * self.scenario.controller_period)
+            cot = work / (self.model.total_mass * self.scenario.model.gravity * dist) if dist > 1e-3 else math.inf
+            terms = terms.as_dict()
+        else:
+            cost, speed, cot, terms = self.learner.fail_penalty, None, None, {}
+        duration = k * session.period - session.rollout_t0 if not failed else None
+        index, update = self.learner.rollouts, self.learner.opt.updates
+        self.learner.tell(cost)
+        self.exploration_time += (k * session.period - session.rollout_t0) if n else 0.0
+        self.save()
+        append_line(self.out / ROLLOUTS, dumps({
+            "rollout": index, "update": update, "trot": self.segments, "status": status, "cost": cost,
+            "cot_mech": cot, "speed_mps": speed, "scored_s": duration, "robot_time_s": self.robot_time,
+            "terms": terms, "params": params_to_dict(params)}, default=float))
+        log.info("rollout %d (update %d): %s cost %.2f", index, update, status, cost)
+        if self.progress:
+            print(f"rollout {index:3d}  update {update:2d}  {status:6s}  cost {cost:8.2f}  "
+                  f"robot time {self.robot_time:6.1f} / {self.config.max_robot_time:g} s", file=sys.stderr)
+
+    progress = True
+
+    # --- checkpoint
+    def state(self) -> dict:
+        return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "scenario": self.scenario.name,
+                "robot": self.robot if isinstance(self.robot, str) else "hardware",
+                "plant": None if self.plant is None else self.plant.name,
+                "config": {**asdict(self.config), "groups": list(self.config.groups)},
+                "start": self.learner.start.tolist(), "learner": self.learner.state(), "safe": self.safe.tolist(),
+                "start_source": self.start_source, "robot_time_s": self.robot_time, "exploration_time_s": self.exploration_time,
+                "trips": self.trips, "falls": self.falls, "trots": self.segments, "trip_log": self.trip_log}
+
+    def save(self) -> None:
+        atomic_write(self.out / CHECKPOINT, dumps(self.state(), indent=1, default=float))
+
+    def restore(self, data: dict) -> None:
+        self.learner.restore(data["learner"])
+        self.safe = np.array(data["safe"], float)
+        self.robot_time, self.exploration_time = float(data["robot_time_s"]), float(data["exploration_time_s"])
+        self.trips, self.falls, self.segments = int(data["trips"]), int(data["falls"]), int(data["trots"])
+        self.trip_log = list(data["trip_log"])
+        rows = read_jsonl(self.out / ROLLOUTS) if (self.out / ROLLOUTS).exists() else []
+        atomic_write(self.out / ROLLOUTS, "".join(dumps(r, default=float) + "\n"
+                                                  for r in rows[:self.learner.rollouts]))
+
+    # --- the trots
+    def run(self) -> str:
+        from hyq_cosim.trials.trial import run_trial
+        from hyq_cosim.cosim.controller import hyq_rcf
+        s = hyq_rcf().settings
+        ramp = max(s.ramp_min, self.scenario.desired_speed / s.ramp_accel)
+        while not self.done():
+            self.segments += 1
+            trot_dir = self.out / f"trot-{self.segments:02d}"
+            if (trot_dir / "frames.blf").exists():       # a trot the power loss interrupted: its log is kept
+                trot_dir = self.out / f"trot-{self.segments:02d}-{int(time.time())}"
+            session = TrotSession(self, self.scenario.controller_period, ramp)
+            self.startup = self.startup if self.config.startup == "baseline" else self.safe
+            sc = self.trot_scenario.with_overrides(params=self.startup)
+            if self.robot == "rehearse":
+                sc = sc.with_overrides(seed=int(self.config.seed) * 1_000_003 + 700_000 + self.segments)
+                summary = run_trial(sc, 0.0, trot_dir, rehearse=True, inject=self.inject, session=session,
+                                    params_info={"params_source": "on-robot learning"})
+            else:
+                self._confirm_on_robot()
+                summary = run_trial(sc, 0.0, trot_dir, rehearse=False, bus_config=self.robot, session=session,
+                                    params_info={"params_source": "on-robot learning"})
+            status = summary["status"]
+            (trot_dir / "policies.jsonl").write_text("".join(dumps(p, default=float) + "\n" for p in session.policies))
+            if self.odometry_lost:
+                self.save()
+                return "odometry lost"
+            if session.end_reason.startswith("stopped"):
+                self.stop_reason = session.end_reason
+                break
+            if status == "ok":
+                continue                                  # the budget ended the trot
+            if status.startswith("startup failed"):
+                raise RuntimeError(f"trot {self.segments}: {status}")
+            # a trip or a fall: the rollout under way is a failure, the next trot starts from the safe policy
+            fell = status in ("fell", "failed")
+            self.trips += 1
+            self.falls += int(fell)
+            self.trip_log.append({"trot": self.segments, "status": status, "cause": summary.get("cause", ""),
+                                  "rollout": self.learner.rollouts if session.mode == "rollout" else None,
+                                  "robot_time_s": self.robot_time})
+            if session.mode == "rollout":
+                self.finish_rollout(session, session.k_last, failed=True, status="fell" if fell else "hold")
+            self.save()
+            if self.trips >= self.config.max_trips:
+                self.stop_reason = f"{self.trips} trips (the budget): the learning ends in HOLD"
+                return "tripped"
+        self.save()
+        return "stopped" if self.stop_reason.startswith("stopped") else "ok"
+
+    def _confirm_on_robot(self) -> None:
+        if self.segments > 1:
+            input(f"trot {self.segments}: put the robot back on its feet, clear the area, then press Enter ")
+
+
+def _feet(model, q) -> np.ndarray:
+    from hyq_cosim.robot.description import leg_forward_kinematics
+    return np.array([leg_forward_kinematics(leg, q[3 * k:3 * k + 3]) for k, leg in enumerate(model.legs)])
+
+
+# ---- the entry point -----------------------------------------------------------------------------
+
+def _start_policy(scenario, start, out: Path, workers, progress: bool) -> tuple[np.ndarray, str]:
+    from hyq_cosim.cosim.run import resolve_params
+    if isinstance(start, str) and start == "baseline":
+        return scenario.baseline.copy(), "baseline"
+    if isinstance(start, str) and start == "simulation":
+        prior = out / "simulation-prior"
+        from hyq_cosim.tuning.run import learn, resume
+        if (prior / "learned_params.toml").exists():
+            pass
+        elif (prior / "checkpoint.json").exists():
+            resume(prior, workers=workers, progress=progress)
+        else:
+            print(f"the simulation prior: learning {scenario.name} on the nominal model into {prior}", file=sys.stderr)
+            learn(scenario, out=prior, workers=workers, progress=progress)
+        return resolve_params(scenario, prior), f"simulation ({prior})"
+    return resolve_params(scenario, start), str(start)
+
+
+def walkway(scenario, robot_time: float):
+    """The scenario's ground made long and wide enough for a trot of ``robot_time`` s (each trot starts
+    at the origin): a scenario's field is a rollout's 16.5 m, beyond which the ground is the plane z = 0.
+    The stones (and a plant's floor plates) are drawn from the trot's seed over the whole walkway, so
+    they are not the 16.5 m field a rollout of that seed has: the robot walks on ground nobody chose."""
+    from dataclasses import replace
+    tc = scenario.model.terrain
+    length = 1.3 * scenario.desired_speed * (robot_time + 60.0) + 5.0     # 30 % beyond the desired speed
+    x_range = (tc.x_range[0], max(tc.x_range[1], tc.x_range[0] + length))
+    y_range = (min(tc.y_range[0], -WALKWAY_HALF_WIDTH), max(tc.y_range[1], WALKWAY_HALF_WIDTH))
+    return replace(scenario, model=replace(scenario.model, terrain=replace(tc, x_range=x_range, y_range=y_range)))
+
+
+WALKWAY_HALF_WIDTH = 3.0   # [m]: a trot without heading feedback drifts sideways
+
+
+def learn_on_robot(scenario="flat-0.5", *, robot="rehearse", plant=None, start="simulation", out=None,
+                   config: OnlineConfig | None = None, workers: int | None = None, progress: bool = True,
+                   operator=None, odometry=None, inject=None) -> OnlineResult:
+    """Learn on the robot (``robot``: a bus config TOML path or dict) or in its rehearsal
+    (``robot="rehearse"``, on ``plant``). ``start``: ``"simulation"`` (default), ``"baseline"``, a learning
+    run's directory or a params file. ``out`` holding this learning's checkpoint resumes it. Returns the
+    learned policy and the summary (``robot_time_s``, ``falls``, ``trips``, the held-out comparison)."""
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.plants import load_plant
+    from hyq_cosim.processes import refuse_in_worker_bootstrap
+    from hyq_cosim.rundir import RunLock, claim_run_dir
+    from hyq_cosim.trials.trial import load_bus_config
+    refuse_in_worker_bootstrap("hyq_cosim.learn_on_robot")
+    config = config or OnlineConfig()
+    if out is None:
+        raise ValueError("out: give the learning's directory (the same one resumes it)")
+    out = Path(out)
+    rehearse = isinstance(robot, str) and robot == "rehearse"
+    if rehearse:
+        plant = load_plant(plant if plant is not None else "nominal")
+        odometry = odometry or PlantOdometry()
+    else:
+        if plant is not None:
+            raise ValueError("plant: only a rehearsal drives a plant variant; the robot is the plant")
+        bus = robot if isinstance(robot, dict) else None
+        s0 = prepare(scenario)
+        bus = bus or load_bus_config(robot, s0.controller_period)
+        odometry = odometry or odometry_from_config(bus)
+        robot = bus
+    s = prepare(scenario)                 # the learner's: the nominal model (it never sees the plant)
+    trots = walkway(prepare(scenario, plant=plant), config.max_robot_time) if rehearse else s
+    resuming = (out / CHECKPOINT).exists()
+    if resuming:
+        data = json.loads((out / CHECKPOINT).read_text())
+        if data.get("format") != CHECKPOINT_FORMAT or data.get("version") != CHECKPOINT_VERSION:
+            raise RunDirError(f"{out / CHECKPOINT} is not a version-{CHECKPOINT_VERSION} on-robot learning checkpoint")
+        # the budgets (robot time, trips) may change on resume; what defines the learning may not
+        budgets = ("max_robot_time", "max_trips")
+        mine = {"scenario": s.name, "plant": None if plant is None else plant.name,
+                "config": {k: v for k, v in {**asdict(config), "groups": list(config.groups)}.items()
+                           if k not in budgets}}
+        theirs = {"scenario": data["scenario"], "plant": data["plant"],
+                  "config": {k: v for k, v in data["config"].items() if k not in budgets}}
+        if mine != theirs:
+            diff = [k for k in mine if mine[k] != theirs[k]]
+            raise RunDirError(f"{out} holds an on-robot learning with other settings ({', '.join(diff)}: "
+                              f"{', '.join(str(theirs[k]) for k in diff)}); give the same ones to resume, or a new --out")
+        start_vec, start_source = np.array(data["start"], float), data.get("start_source", "checkpoint")
+    else:
+        claim_run_dir(out, "online-learning")
+    with RunLock(out):
+        if not resuming:
+            start_vec, start_source = _start_policy(s, start, out, workers, progress)
+        learning = OnlineLearning(s, trots, config, start_vec, out, robot if not rehearse else "rehearse",
+                                  plant, odometry, operator or KeyboardOperator(), inject)
+        learning.progress, learning.start_source = progress, start_source
+        if resuming:
+            learning.restore(data)
+            print(f"resuming {out}: {learning.learner.rollouts} rollouts, {learning.robot_time:.1f} s of robot "
+                  "time", file=sys.stderr)
+        t0 = time.time()
+        status = learning.run()
+        summary = _finish(learning, status, start_source, time.time() - t0, rehearse, workers)
+    return OnlineResult(status, summary, out)
+
+
+def _finish(L: OnlineLearning, status: str, start_source: str, wall: float, rehearse: bool, workers) -> dict:
+    from hyq_cosim.cosim.scenario import write_params
+    policy = L.learner.policy
+    write_params(L.out / "learned_params.toml", policy,
+                 f"on-robot learning of {L.scenario.name}, {L.learner.rollouts} rollouts, "
+                 f"{L.robot_time:.1f} s of robot time")
+    summary = {"mode": "rehearsal" if rehearse else "hardware", "scenario": L.scenario.name, "status": status,
+               "stop_reason": L.stop_reason or L.odometry_lost, "plant": None if L.plant is None else L.plant.name,
+               "start": start_source, "rollouts": L.learner.rollouts, "updates": L.learner.opt.updates,
+               "robot_time_s": L.robot_time, "exploration_time_s": L.exploration_time, "falls": L.falls,
+               "trips": L.trips, "trots": L.segments, "trip_log": L.trip_log, "wall_s_this_session": wall,
+               "learned_params": params_to_dict(policy), "learned_params_vector": policy.tolist(),
+               "start_params": params_to_dict(L.learner.start),
+               "envelope": {"lower": L.learner.lower.tolist(), "upper": L.learner.upper.tolist()}}
+    if rehearse and L.config.heldout_terrains and status in ("ok", "stopped"):
+        summary.update(heldout_comparison(L.scenario, policy, L.learner.start, L.plant, L.config, workers))
+    write_json(L.out / "summary.json", summary, default=float)
+    _figure(L.out)
+    return summary
+
+
+def heldout_comparison(scenario, policy, start, plant, config: OnlineConfig, workers) -> dict:
+    """The learned and the start policy on the plant's held-out terrains (co-simulated directly, paired)."""
+    from hyq_cosim.tuning.evaluate import evaluate_rollout
+    from hyq_cosim.tuning.run import HELDOUT_SEEDS
+    seeds = [int(config.seed) * 1_000_003 + HELDOUT_SEEDS + i for i in range(config.heldout_terrains)]
+    res = {name: [evaluate_rollout(scenario, p, seed, plant=plant) for seed in seeds]
+           for name, p in (("policy", policy), ("start", start))}
+    out = {"heldout_seeds": seeds}
+    for name, rs in res.items():
+        cot = np.array([r.get("cot_mech", math.nan) if r["status"] == "ok" else math.nan for r in rs], float)
+        out[f"heldout_cot_{name}"] = float(np.mean(cot))
+        out[f"heldout_cot_{name}_stderr"] = float(np.std(cot, ddof=1) / math.sqrt(len(cot))) if len(cot) > 1 else 0.0
+        out[f"heldout_{name}_statuses"] = [r["status"] for r in rs]
+    d = np.array([a.get("cot_mech", math.nan) - b.get("cot_mech", math.nan) for a, b in zip(res["policy"], res["start"])])
+    out["heldout_cot_change"] = float(np.mean(d) / out["heldout_cot_start"])
+    out["heldout_cot_change_stderr"] = (float(np.std(d, ddof=1) / math.sqrt(len(d)) / out["heldout_cot_start"])
+                                        if len(d) > 1 else 0.0)
+    return out
+
+
+def _figure(out: Path) -> None:
+    """The rollouts' cost over robot time (failures marked)."""
+    rows = read_jsonl(out / ROLLOUTS) if (out / ROLLOUTS).exists() else []
+    if not rows:
+        return
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    t = np.array([r["robot_time_s"] for r in rows]) / 60
+    c = np.array([r["cost"] for r in rows])
+    ok = np.array([r["status"] == "ok" for r in rows])
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(t[ok], c[ok], "o", ms=3, label="rollout")
+    if (~ok).any():
+        ax.plot(t[~ok], np.full((~ok).sum(), np.nanmax(c[ok]) if ok.any() else 1.0), "rx", label="trip / fall")
+    ax.set_xlabel("robot time [min]")
+    ax.set_ylabel("rollout cost")
+    ax.set_title("on-robot learning")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "learning_curve.png", dpi=120)
+    plt.close(fig)

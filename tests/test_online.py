@@ -1,0 +1,226 @@
+"""Learning on the robot (issue 24), rehearsed: PI² rollouts as one continuous trot through the CAN path,
+policy changes at gait-cycle boundaries without a jump, failures scored and recovered from, a checkpoint
+after every rollout, the operator's commands, and an odometry input that must be there."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from hyq_cosim.rundir import read_jsonl
+from hyq_cosim.trials.online import (CHECKPOINT, OdometryLost, OnlineConfig, PlantOdometry, ScriptedOperator,
+                                     learn_on_robot)
+
+# short rollouts (1 discarded and 2 scored gait cycles, ~1.8 s) so a test sees several policy changes
+SHORT = dict(discard_cycles=1, scored_cycles=2, warmup_cycles=2, heldout_terrains=0)
+
+
+def _telemetry(path):
+    a = np.genfromtxt(path, delimiter=",", names=True)
+    return a["t"], np.stack([a[f"foot_des{k}"] for k in range(12)], 1)
+
+
+def _learn(out, budget, **kw):
+    options = {**SHORT, **kw.pop("config", {})}
+    return learn_on_robot("flat-0.5", robot="rehearse", start="baseline", out=out, progress=False,
+                          config=OnlineConfig(max_robot_time=budget, **options), **kw)
+
+
+@pytest.fixture(scope="module")
+def online(tmp_path_factory):
+    out = tmp_path_factory.mktemp("online") / "run"
+    return _learn(out, 16.0, config={"warmup_cycles": 3}), out
+
+
+def test_rollouts_are_one_continuous_trot_whose_policy_changes_without_a_jump(online):
+    """Catches a policy switched mid-cycle or with the RCF's clock left running: its phase f t jumps when
+    f changes (a few Hz x several s), and the desired feet jump by centimetres in one 4 ms tick. The
+    largest per-tick change of the desired feet over the rollouts must stay within what the warm-up's
+    fixed policy shows (the samples differ from it by one exploration sigma)."""
+    result, out = online
+    rows = read_jsonl(out / "rollouts.jsonl")
+    assert result.status == "ok" and len(rows) >= 6 and result.summary["trots"] == 1
+    assert len({json.dumps(r["params"], sort_keys=True) for r in rows}) == len(rows)   # every rollout its own policy
+    t, feet = _telemetry(out / "trot-01" / "telemetry.csv")
+    step = np.abs(np.diff(feet, axis=0)).max(axis=1)
+    changes = read_jsonl(out / "trot-01" / "policies.jsonl")
+    assert [c["mode"] for c in changes[:3]] == ["startup", "warmup", "rollout"] and len(changes) == len(rows) + 2
+    first_rollout = changes[2]["t"]
+    warm = step[(t[1:] > 1.2) & (t[1:] < first_rollout)]                    # past the ramp, before any sample
+    later = step[t[1:] > first_rollout]
+    assert warm.size > 200 and later.size > 1000
+    assert later.max() <= 1.3 * warm.max(), (later.max(), warm.max())
+
+
+def test_the_learning_stops_at_its_robot_time_and_reports_it(online):
+    result, out = online
+    s = result.summary
+    rows = read_jsonl(out / "rollouts.jsonl")
+    assert 16.0 <= s["robot_time_s"] <= 16.0 + 3.0                         # the last rollout finishes
+    assert s["falls"] == s["trips"] == 0 and s["rollouts"] == len(rows)
+    assert s["exploration_time_s"] == pytest.approx(sum(r["scored_s"] for r in rows), rel=1e-9)
+    assert all(r["status"] == "ok" and 0.45 < r["speed_mps"] < 0.56 for r in rows)
+    # the learner's region: every sample inside the envelope around the start policy
+    lo, hi = (np.array(s["envelope"][k]) for k in ("lower", "upper"))
+    from controllers.rcf import LEARNING_VARIABLES
+    for r in rows:
+        x = np.array([r["params"][v.name] for v in LEARNING_VARIABLES])
+        free = lo < hi
+        assert np.all(x[free] >= lo[free] - 1e-12) and np.all(x[free] <= hi[free] + 1e-12)
+    assert (out / "learned_params.toml").is_file() and (out / "learning_curve.png").stat().st_size > 1000
+    assert json.loads((out / CHECKPOINT).read_text())["learner"]["rollouts"] == len(rows)
+
+
+def test_a_supervisor_trip_mid_rollout_is_a_failure_and_the_next_trot_starts_from_the_last_safe_policy(tmp_path):
+    tripped = []
+
+    def trip(k, master, sim):
+        if k == 1500 and not tripped:                                        # 6 s in: inside a rollout
+            tripped.append(k)
+            master.supervisor.trip(master.t, "injected", "a test trips the supervisor mid-rollout")
+    result = _learn(tmp_path / "run", 12.0, inject=trip)
+    rows = read_jsonl(tmp_path / "run" / "rollouts.jsonl")
+    s = result.summary
+    assert tripped and s["trips"] == 1 and s["falls"] == 0 and s["trots"] == 2 and result.status == "ok"
+    failed = [i for i, r in enumerate(rows) if r["status"] != "ok"]
+    assert len(failed) == 1 and rows[failed[0]]["status"] == "hold"
+    assert rows[failed[0]]["cost"] == pytest.approx(1000.0)                  # phi_fail, the learner's penalty
+    assert s["trip_log"][0]["rollout"] == failed[0] and "injected" in s["trip_log"][0]["status"]
+    safe = rows[failed[0] - 1]["params"]                                      # the last rollout that finished
+    second = read_jsonl(tmp_path / "run" / "trot-02" / "policies.jsonl")
+    from hyq_cosim.cosim.scenario import load_scenario
+    from controllers.rcf import params_to_dict
+    assert second[0]["mode"] == "startup" and second[0]["params"] == pytest.approx(
+        params_to_dict(load_scenario("flat-0.5").baseline))                     # the hand-tuned gait ramps it in
+    assert second[1]["mode"] == "warmup" and second[1]["params"] == pytest.approx(safe)
+    assert second[2]["mode"] == "rollout"
+    assert rows[-1]["trot"] == 2 and rows[-1]["status"] == "ok"               # the learning went on
+
+
+def test_the_trip_budget_ends_the_learning_in_hold(tmp_path):
+    def trip(k, master, sim):
+        if k == 1200:
+            master.supervisor.trip(master.t, "injected", "every trot trips")
+    result = _learn(tmp_path / "run", 60.0, inject=trip, config={"max_trips": 2})
+    assert result.status == "tripped" and result.summary["trips"] == 2
+    assert "2 trips" in result.summary["stop_reason"] and result.summary["robot_time_s"] < 15.0
+
+
+class _FlakyOdometry(PlantOdometry):
+    def __init__(self, lose_after: int):
+        self.calls, self.lose_after = 0, lose_after
+
+    def __call__(self, t, row, plant_state):
+        self.calls += 1
+        if self.calls > self.lose_after:
+            raise OdometryLost("motion capture: no frame for 100 ms")
+        return super().__call__(t, row, plant_state)
+
+
+def test_a_lost_odometry_ends_the_trot_unscored_and_the_same_call_resumes(tmp_path):
+    out = tmp_path / "run"
+    lost = _learn(out, 12.0, odometry=_FlakyOdometry(lose_after=600))
+    assert lost.status == "odometry lost" and "motion capture" in lost.summary["stop_reason"]
+    rows = read_jsonl(out / "rollouts.jsonl")
+    assert rows and all(r["status"] == "ok" for r in rows)                   # nothing scored from missing data
+    before = lost.summary["robot_time_s"]
+    resumed = _learn(out, 12.0)
+    rows2 = read_jsonl(out / "rollouts.jsonl")
+    assert resumed.status == "ok" and rows2[:len(rows)] == rows and len(rows2) > len(rows)
+    assert resumed.summary["robot_time_s"] >= 12.0 > before and resumed.summary["trots"] == 2
+
+
+def test_the_operator_pauses_resumes_and_stops_and_a_stopped_learning_resumes(tmp_path):
+    out = tmp_path / "run"
+    op = ScriptedOperator([(1, "pause"), (1, "resume"), (3, "stop")])
+    stopped = _learn(out, 40.0, operator=op)
+    rows = read_jsonl(out / "rollouts.jsonl")
+    assert stopped.status == "stopped" and len(rows) == 4 and not op.commands
+    # the pause trotted the safe policy for a gait cycle between rollouts 1 and 2, unscored
+    gap = rows[2]["robot_time_s"] - rows[2]["scored_s"] - rows[1]["robot_time_s"]
+    gap_01 = rows[1]["robot_time_s"] - rows[1]["scored_s"] - rows[0]["robot_time_s"]
+    assert gap > gap_01 + 0.3
+    resumed = _learn(out, 12.0)
+    assert resumed.status == "ok" and read_jsonl(out / "rollouts.jsonl")[:4] == rows
+
+
+def test_a_hardware_learning_without_an_odometry_source_is_refused_before_any_bus_opens(tmp_path):
+    config = tmp_path / "buses.toml"
+    config.write_text("".join(f'[[bus]]\ninterface = "virtual"\nchannel = "never-opened-{k}"\n' for k in range(4)))
+    with pytest.raises(ValueError, match=r"\[odometry\] source"):
+        learn_on_robot("flat-0.5", robot=str(config), start="baseline", out=tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+    with pytest.raises(ValueError, match="only a rehearsal drives a plant"):
+        learn_on_robot("flat-0.5", robot=str(config), plant="robot-like", start="baseline", out=tmp_path / "run")
+
+
+def test_a_killed_learner_resumes_from_its_checkpoint(tmp_path):
+    """Power loss: the command killed with SIGKILL mid-trot; the same command continues from the last
+    rollout's checkpoint (the rollouts before it kept bit for bit)."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "hyq_cosim.learn", "--robot", "rehearse", "--start", "baseline", "--out", str(out),
+           "--robot-time", "14", "--discard-cycles", "1", "--scored-cycles", "2", "--heldout-terrains", "0", "--quiet"]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    try:
+        deadline = time.monotonic() + 600
+        while time.monotonic() < deadline and proc.poll() is None:
+            ck = out / CHECKPOINT
+            if ck.exists() and json.loads(ck.read_text())["learner"]["rollouts"] >= 2:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    before = read_jsonl(out / "rollouts.jsonl")
+    done = json.loads((out / CHECKPOINT).read_text())["learner"]["rollouts"]
+    assert done >= 2
+    again = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert "resuming" in again.stderr
+    after = read_jsonl(out / "rollouts.jsonl")
+    assert after[:done] == before[:done] and [r["rollout"] for r in after] == list(range(len(after)))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["robot_time_s"] >= 14.0 and summary["rollouts"] == len(after)
+
+
+def test_a_rehearsed_trot_walks_a_walkway_long_enough_for_its_robot_time():
+    """A scenario's field ends after 16.5 m and the plane z = 0 follows: a 10-minute learning on
+    cobblestones would walk most of it on a flat floor."""
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import walkway
+    s = prepare("cobblestones-0.5", plant="robot-like")
+    w = walkway(s, 600.0)
+    tc = w.model.terrain
+    assert tc.x_range[1] - tc.x_range[0] >= 0.5 * 600 * 1.2 and tc.y_range[0] <= -3.0 and tc.y_range[1] >= 3.0
+    assert (tc.kind, tc.seed, tc.max_height) == (s.model.terrain.kind, s.model.terrain.seed, s.model.terrain.max_height)
+    from hyq_cosim.multibody.terrain import make_terrain
+    field = make_terrain(tc)
+    assert field.x0 + (field.heights.shape[0] - 1) * field.dx >= 300.0
+    assert field.heights[-200:-1, 1:-1].max() > 0.025                    # stones at the far end, not the plane
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--robot", "rehearse"], "--out DIR"),
+    (["--robot", "rehearse", "--out", "x", "--plants", "nominal"], "--plants"),
+    (["--robot", "rehearse", "--out", "x", "--algorithm", "cma-es"], "--algorithm"),
+    (["--plant", "robot-like"], "--robot rehearse"),
+])
+def test_the_command_refuses_options_that_do_not_fit_a_learning_on_the_robot(args, message, tmp_path, capsys,
+                                                                                 monkeypatch):
+    from hyq_cosim.commands.learn import main
+    monkeypatch.chdir(tmp_path)
+    assert main(args) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
