@@ -21,8 +21,10 @@ How a rollout runs (docs/online.md has the reasons):
   error before the run. A reading that stops arriving ends the trot in HOLD (the rollout is not scored).
 - Samples stay in an **exploration envelope**: the admissible region intersected with the start policy
   plus or minus ``envelope`` exploration standard deviations per variable.
+- Every trot ramps in on the start-up gait (the hand-tuned baseline: it walks on every shipped plant, a
+  learned gait may not survive the ramp), then trots the last safe policy for ``warmup_cycles``.
 - A rollout that trips the supervisor (HOLD) or falls is scored as a failure (the cost's φ_fail); the next
-  trot starts from the **last safe policy** (the last one that finished its rollout). ``max_trips`` trips
+  trot starts again from the **last safe policy** (the last one that finished its rollout). ``max_trips`` trips
   end the learning in HOLD. On the robot the operator puts the robot back on its feet and confirms.
 - The operator types ``p`` (pause: after this rollout, trot the last safe policy without exploring), ``r``
   (resume) or ``s`` (stop at the end of this rollout; the run resumes from its checkpoint) and Enter.
