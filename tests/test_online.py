@@ -18,7 +18,7 @@ from hyq_cosim.trials.online import (CHECKPOINT, OdometryLost, OnlineConfig, Pla
                                      learn_on_robot)
 
 # short rollouts (1 discarded and 2 scored gait cycles, ~1.8 s) so a test sees several policy changes
-SHORT = dict(discard_cycles=1, scored_cycles=2, warmup_cycles=2, heldout_terrains=0)
+SHORT = dict(discard_cycles=1, scored_cycles=2, warmup_cycles=2, heldout_terrains=0, envelope_plants=())
 
 
 def _telemetry(path):
@@ -224,3 +224,24 @@ def test_the_command_refuses_options_that_do_not_fit_a_learning_on_the_robot(arg
     assert main(args) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_the_envelope_floor_is_the_lowest_step_height_that_walks_on_the_plants_plus_a_margin():
+    """The exploration envelope from simulation: the hand-tuned gait with its step height lowered scuffs
+    and falls on robot-like's uneven, softer floor before it does on the model. Catches a sweep that
+    ignores the plant (the floors would be equal), a floor without its margin, or one taken from a
+    height that failed."""
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import step_height_floor
+    s = prepare("flat-0.5")
+    floors = {}
+    for plant in ("nominal", "robot-like"):
+        r = step_height_floor(s, s.baseline, OnlineConfig(envelope_plants=(plant,), envelope_seeds=1,
+                                                          envelope_duration=6.0, clearance_margin=0.01),
+                              workers=1, progress=False)
+        *failing, last = r["sweep"]
+        assert last["statuses"] == {plant: ["ok"]} and last["step_height"] == r["lowest_walking"]
+        assert all(e["statuses"][plant] != ["ok"] for e in failing)
+        assert r["floor"] == pytest.approx(r["lowest_walking"] + 0.01)
+        floors[plant] = r["lowest_walking"]
+    assert floors["robot-like"] > floors["nominal"], floors

@@ -68,6 +68,14 @@ class OdometryLost(RuntimeError):
     """The odometry input stopped delivering: the trot ends in HOLD and the rollout is not scored."""
 
 
+# the plants whose simulated walk bounds the step height from below: every shipped robot variant; not
+# ground-soft (a tenth of the contact stiffness is a mat, not a robot: it needs 6 cm, docs/online.md)
+ENVELOPE_PLANTS = ("hyq-2017", "payload-5kg", "valve-100hz", "friction-x2", "supply-14mpa", "latency-4ms",
+                   "sensor-noise", "floor-1cm", "robot-like")
+STEP_HEIGHT = Params.index("step_height")
+ENVELOPE = "envelope.json"
+
+
 @dataclass(frozen=True)
 class OnlineConfig:
     """What an on-robot learning is asked to do (checked on construction; errors name the field)."""
@@ -81,6 +89,12 @@ class OnlineConfig:
     seed: int = 1
     groups: tuple[str, ...] = SEED_GROUPS
     heldout_terrains: int = 5           # rehearsal: the plant's unseen terrains of the final comparison
+    # the step height's floor: the lowest height at which the start policy walks (in simulation) on every
+    # envelope plant and seed, plus clearance_margin (docs/online.md); () keeps the admissible bound
+    envelope_plants: tuple[str, ...] = ENVELOPE_PLANTS
+    envelope_seeds: int = 2
+    envelope_duration: float = 12.0     # [s] per simulated rollout of the envelope sweep
+    clearance_margin: float = 0.01      # [m] above the lowest height that walked (one exploration sigma)
 
     def __post_init__(self):
         for name in ("discard_cycles", "scored_cycles", "warmup_cycles", "max_trips"):
@@ -99,6 +113,13 @@ class OnlineConfig:
         unknown = [g for g in self.groups if g not in GROUPS]
         if unknown or not self.groups:
             raise ValueError(f"groups = {list(self.groups)}: choose from {', '.join(GROUPS)}")
+        from hyq_cosim.plants import load_plant
+        for name in self.envelope_plants:
+            load_plant(name)                          # a clear error now for an unknown plant
+        if isinstance(self.envelope_seeds, bool) or not isinstance(self.envelope_seeds, int) or self.envelope_seeds < 1:
+            raise ValueError(f"envelope_seeds = {self.envelope_seeds!r} must be an integer >= 1")
+        if not (0 <= self.clearance_margin <= 0.1):
+            raise ValueError(f"clearance_margin = {self.clearance_margin!r} must be in [0, 0.1] m")
         if isinstance(self.heldout_terrains, bool) or not isinstance(self.heldout_terrains, int) \
                 or self.heldout_terrains < 0:
             raise ValueError(f"heldout_terrains = {self.heldout_terrains!r} must be an integer >= 0")
@@ -197,7 +218,7 @@ class OnlineLearner:
     """PI² (the simulation learning's, with its defaults for the scenario) over the exploration envelope;
     one vector at a time, the state saved after every rollout."""
 
-    def __init__(self, scenario, config: OnlineConfig, start: np.ndarray, out: Path):
+    def __init__(self, scenario, config: OnlineConfig, start: np.ndarray, out: Path, floor: float = 0.0):
         from hyq_cosim.tuning.run import LearnConfig, LearningRun, _optimiser, learning_bounds, sigma_for
         self.scenario, self.config, self.out = scenario, config, out
         self.run = LearningRun(scenario.with_overrides(params=start), LearnConfig(groups=tuple(config.groups),
@@ -208,6 +229,7 @@ class OnlineLearner:
         lo, hi = learning_bounds(scenario, run.config)
         sigma = np.array([sigma_for(v) for v in LEARNING_VARIABLES])
         self.lower = np.maximum(lo, start - config.envelope * sigma)
+        self.lower[STEP_HEIGHT] = max(self.lower[STEP_HEIGHT], floor)        # what simulation showed safe
         self.upper = np.minimum(hi, start + config.envelope * sigma)
         outside = [v.name for v, x, a, b, f in zip(LEARNING_VARIABLES, start, lo, hi, free) if f and not a <= x <= b]
         if outside:
@@ -370,7 +392,8 @@ class OnlineLearning:
         from hyq_cosim.robot.description import load_hyq
         self.scenario, self.config, self.out, self.robot, self.plant = scenario, config, out, robot, plant
         self.trot_scenario = trot_scenario          # the scenario with the plant (what the rehearsal drives)
-        self.learner = OnlineLearner(scenario, config, start, out)
+        floor = json.loads((out / ENVELOPE).read_text())["floor"] if (out / ENVELOPE).exists() else 0.0
+        self.learner = OnlineLearner(scenario, config, start, out, floor)
         self.odometry, self.operator, self.inject = odometry, operator, inject
         self.model = load_hyq()                     # the learner's model: the cost's limits and mass
         self.safe = self.learner.start.copy()
@@ -519,6 +542,46 @@ def _feet(model, q) -> np.ndarray:
 
 # ---- the entry point -----------------------------------------------------------------------------
 
+def step_height_floor(scenario, policy: np.ndarray, config: OnlineConfig, workers=None, progress: bool = True) -> dict:
+    """The exploration envelope's step-height floor, from simulation: the start ``policy`` with its step
+    height set from the admissible bound up in 1 cm steps until it walks (no fall, no failure) on every
+    envelope plant and seed; the floor is that height plus ``clearance_margin``. (A walk at a height is
+    taken to imply one at every greater height: measured so on the shipped plants, docs/online.md.)
+    Returns the sweep (per height and plant: the statuses) and ``floor``."""
+    from hyq_cosim.tuning.evaluate import evaluate_rollout
+    from hyq_cosim.tuning.runner import RolloutRunner, local_workers
+    from controllers.rcf import bounds
+    lo, hi = bounds()
+    heights = [round(float(h), 4) for h in np.arange(lo[STEP_HEIGHT], hi[STEP_HEIGHT] + 1e-9, 0.01)]
+    seeds = [int(config.seed) * 1_000_003 + 800_000 + i for i in range(config.envelope_seeds)]
+    sc = scenario.with_overrides(duration=config.envelope_duration)
+    sweep, walked = [], None
+    if not config.envelope_plants:
+        return {"floor": float(lo[STEP_HEIGHT]), "sweep": [], "plants": [], "seeds": []}
+    with RolloutRunner(evaluate_rollout, local_workers(workers)) as runner:
+        for h in heights:
+            p = np.array(policy, float)
+            p[STEP_HEIGHT] = h
+            jobs = [(sc, p, seed, math.inf, CostWeights(), plant) for plant in config.envelope_plants for seed in seeds]
+            results = runner.run(jobs)
+            statuses = {plant: [r["status"] for r in results[i * len(seeds):(i + 1) * len(seeds)]]
+                        for i, plant in enumerate(config.envelope_plants)}
+            sweep.append({"step_height": float(h), "statuses": statuses})
+            bad = [plant for plant, st in statuses.items() if any(x != "ok" for x in st)]
+            if progress:
+                print(f"envelope: step height {100 * h:.1f} cm: " + ("walks on every plant" if not bad else
+                      f"fails on {', '.join(bad)}"), file=sys.stderr)
+            if not bad:
+                walked = float(h)
+                break
+    if walked is None:
+        raise RuntimeError(f"the start policy does not walk on {', '.join(bad)} at any step height up to "
+                           f"{hi[STEP_HEIGHT]} m in simulation: it is no start for a robot like these")
+    floor = min(walked + config.clearance_margin, float(hi[STEP_HEIGHT]))
+    return {"floor": float(floor), "lowest_walking": walked, "sweep": sweep, "plants": list(config.envelope_plants),
+            "seeds": seeds, "duration_s": config.envelope_duration}
+
+
 def _start_policy(scenario, start, out: Path, workers, progress: bool) -> tuple[np.ndarray, str]:
     from hyq_cosim.cosim.run import resolve_params
     if isinstance(start, str) and start == "baseline":
@@ -606,6 +669,9 @@ def learn_on_robot(scenario="flat-0.5", *, robot="rehearse", plant=None, start="
     with RunLock(out):
         if not resuming:
             start_vec, start_source = _start_policy(s, start, out, workers, progress)
+        envelope = _envelope(s, start_vec, config, out, workers, progress)
+        start_vec = start_vec.copy()
+        start_vec[STEP_HEIGHT] = max(start_vec[STEP_HEIGHT], envelope["floor"])   # the start, inside it
         learning = OnlineLearning(s, trots, config, start_vec, out, robot if not rehearse else "rehearse",
                                   plant, odometry, operator or KeyboardOperator(), inject)
         learning.progress, learning.start_source = progress, start_source
@@ -638,6 +704,18 @@ def _finish(L: OnlineLearning, status: str, start_source: str, wall: float, rehe
     write_json(L.out / "summary.json", summary, default=float)
     _figure(L.out)
     return summary
+
+
+def _envelope(scenario, start, config: OnlineConfig, out: Path, workers, progress: bool) -> dict:
+    """``out/envelope.json`` (computed once; a restarted run reuses it if it was made for this start)."""
+    path = out / ENVELOPE
+    if path.exists():
+        data = json.loads(path.read_text())
+        if data.get("start") == np.asarray(start, float).tolist() and data.get("plants") == list(config.envelope_plants):
+            return data
+    data = {**step_height_floor(scenario, start, config, workers, progress), "start": np.asarray(start, float).tolist()}
+    write_json(path, data, default=float)
+    return data
 
 
 def heldout_comparison(scenario, policy, start, plant, config: OnlineConfig, workers) -> dict:
