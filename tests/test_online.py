@@ -245,3 +245,20 @@ def test_the_envelope_floor_is_the_lowest_step_height_that_walks_on_the_plants_p
         assert r["floor"] == pytest.approx(r["lowest_walking"] + 0.01)
         floors[plant] = r["lowest_walking"]
     assert floors["robot-like"] > floors["nominal"], floors
+
+
+def test_the_heldout_comparison_counts_falls_apart_and_pairs_the_terrains_it_walked():
+    """A policy that falls on the plant has no CoT there: it must show as falls, not as a CoT averaged
+    with NaN or a silent zero. The paired change is over the terrains both walked."""
+    from controllers.rcf import Params
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import heldout_comparison
+    s = prepare("flat-0.5")
+    low = s.baseline.copy()
+    low[Params.index("step_height")] = 0.02                   # scuffs and falls on robot-like (the sweep above)
+    out = heldout_comparison(s, {"policy": s.baseline, "start": s.baseline, "low": low}, "robot-like",
+                             OnlineConfig(heldout_terrains=2), workers=1)
+    assert out["heldout_falls_low"] == 2 and out["heldout_cot_low"] is None
+    assert out["heldout_falls_policy"] == 0 and 0.1 < out["heldout_cot_policy"] < 0.5
+    assert out["heldout_cot_change"] == pytest.approx(0.0, abs=1e-12)        # the same policy, paired terrains
+    assert len(set(out["heldout_seeds"])) == 2

@@ -700,7 +700,12 @@ def _finish(L: OnlineLearning, status: str, start_source: str, wall: float, rehe
                "start_params": params_to_dict(L.learner.start),
                "envelope": {"lower": L.learner.lower.tolist(), "upper": L.learner.upper.tolist()}}
     if rehearse and L.config.heldout_terrains and status in ("ok", "stopped"):
-        summary.update(heldout_comparison(L.scenario, policy, L.learner.start, L.plant, L.config, workers))
+        policies = {"policy": policy, "start": L.learner.start}
+        if (L.out / ENVELOPE).exists():               # the simulation-learned policy before the envelope raised it
+            prior = np.array(json.loads((L.out / ENVELOPE).read_text())["start"], float)
+            if not np.array_equal(prior, L.learner.start):
+                policies["simulation"] = prior
+        summary.update(heldout_comparison(L.scenario, policies, L.plant, L.config, workers))
     write_json(L.out / "summary.json", summary, default=float)
     _figure(L.out)
     return summary
@@ -718,23 +723,36 @@ def _envelope(scenario, start, config: OnlineConfig, out: Path, workers, progres
     return data
 
 
-def heldout_comparison(scenario, policy, start, plant, config: OnlineConfig, workers) -> dict:
-    """The learned and the start policy on the plant's held-out terrains (co-simulated directly, paired)."""
+def heldout_comparison(scenario, policies: dict, plant, config: OnlineConfig, workers=None) -> dict:
+    """Each named policy on the plant's ``heldout_terrains`` unseen seeds (co-simulated directly, paired
+    terrains): ``heldout_cot_NAME`` (mean over the terrains it walked), its standard error, the statuses
+    and ``heldout_falls_NAME``; and the learned ``policy`` against the ``start``: the paired relative
+    change of CoT, ``heldout_cot_change`` +- ``heldout_cot_change_stderr``."""
     from hyq_cosim.tuning.evaluate import evaluate_rollout
     from hyq_cosim.tuning.run import HELDOUT_SEEDS
+    from hyq_cosim.tuning.runner import RolloutRunner, local_workers
     seeds = [int(config.seed) * 1_000_003 + HELDOUT_SEEDS + i for i in range(config.heldout_terrains)]
-    res = {name: [evaluate_rollout(scenario, p, seed, plant=plant) for seed in seeds]
-           for name, p in (("policy", policy), ("start", start))}
-    out = {"heldout_seeds": seeds}
+    names = list(policies)
+    jobs = [(scenario, policies[name], seed, math.inf, CostWeights(), plant) for name in names for seed in seeds]
+    with RolloutRunner(evaluate_rollout, local_workers(workers)) as runner:
+        results = runner.run(jobs)
+    res = {name: results[k * len(seeds):(k + 1) * len(seeds)] for k, name in enumerate(names)}
+    out: dict = {"heldout_seeds": seeds}
+    cots = {}
     for name, rs in res.items():
         cot = np.array([r.get("cot_mech", math.nan) if r["status"] == "ok" else math.nan for r in rs], float)
-        out[f"heldout_cot_{name}"] = float(np.mean(cot))
-        out[f"heldout_cot_{name}_stderr"] = float(np.std(cot, ddof=1) / math.sqrt(len(cot))) if len(cot) > 1 else 0.0
+        walked = cot[np.isfinite(cot)]
+        cots[name] = cot
+        out[f"heldout_cot_{name}"] = float(walked.mean()) if walked.size else None
+        out[f"heldout_cot_{name}_stderr"] = (float(walked.std(ddof=1) / math.sqrt(walked.size))
+                                             if walked.size > 1 else None)
         out[f"heldout_{name}_statuses"] = [r["status"] for r in rs]
-    d = np.array([a.get("cot_mech", math.nan) - b.get("cot_mech", math.nan) for a, b in zip(res["policy"], res["start"])])
-    out["heldout_cot_change"] = float(np.mean(d) / out["heldout_cot_start"])
-    out["heldout_cot_change_stderr"] = (float(np.std(d, ddof=1) / math.sqrt(len(d)) / out["heldout_cot_start"])
-                                        if len(d) > 1 else 0.0)
+        out[f"heldout_falls_{name}"] = int(sum(r["status"] in ("fell", "failed") for r in rs))
+    if "policy" in cots and "start" in cots:
+        d = (cots["policy"] - cots["start"]) / cots["start"]
+        d = d[np.isfinite(d)]
+        out["heldout_cot_change"] = float(d.mean()) if d.size else None
+        out["heldout_cot_change_stderr"] = float(d.std(ddof=1) / math.sqrt(d.size)) if d.size > 1 else None
     return out
 
 
