@@ -544,14 +544,15 @@ def _feet(model, q) -> np.ndarray:
 
 def step_height_floor(scenario, policy: np.ndarray, config: OnlineConfig, workers=None, progress: bool = True) -> dict:
     """The exploration envelope's step-height floor, from simulation: the start ``policy`` with its step
-    height set from the admissible bound up in 1 cm steps until it walks (no fall, no failure) on every
+    height set from the learner's lower bound up in 1 cm steps until it walks (no fall, no failure) on every
     envelope plant and seed; the floor is that height plus ``clearance_margin``. (A walk at a height is
     taken to imply one at every greater height: measured so on the shipped plants, docs/online.md.)
     Returns the sweep (per height and plant: the statuses) and ``floor``."""
     from hyq_cosim.tuning.evaluate import evaluate_rollout
     from hyq_cosim.tuning.runner import RolloutRunner, local_workers
-    from controllers.rcf import bounds
-    lo, hi = bounds()
+    from hyq_cosim.tuning.run import LearnConfig, learning_bounds
+    # from the learner's own floor up (on stochastic ground the clearance over the stones)
+    lo, hi = learning_bounds(scenario, LearnConfig().resolved(scenario.model.terrain.stochastic))
     heights = [round(float(h), 4) for h in np.arange(lo[STEP_HEIGHT], hi[STEP_HEIGHT] + 1e-9, 0.01)]
     seeds = [int(config.seed) * 1_000_003 + 800_000 + i for i in range(config.envelope_seeds)]
     sc = scenario.with_overrides(duration=config.envelope_duration)
