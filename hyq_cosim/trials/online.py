@@ -701,7 +701,7 @@ def _finish(L: OnlineLearning, status: str, start_source: str, wall: float, rehe
                "start_params": params_to_dict(L.learner.start),
                "envelope": {"lower": L.learner.lower.tolist(), "upper": L.learner.upper.tolist()}}
     if rehearse and L.config.heldout_terrains and status in ("ok", "stopped"):
-        policies = {"policy": policy, "start": L.learner.start}
+        policies = {"policy": policy, "start": L.learner.start, "baseline": L.scenario.baseline}
         if (L.out / ENVELOPE).exists():               # the simulation-learned policy before the envelope raised it
             prior = np.array(json.loads((L.out / ENVELOPE).read_text())["start"], float)
             if not np.array_equal(prior, L.learner.start):
