@@ -262,3 +262,21 @@ def test_the_heldout_comparison_counts_falls_apart_and_pairs_the_terrains_it_wal
     assert out["heldout_falls_policy"] == 0 and 0.1 < out["heldout_cot_policy"] < 0.5
     assert out["heldout_cot_change"] == pytest.approx(0.0, abs=1e-12)        # the same policy, paired terrains
     assert len(set(out["heldout_seeds"])) == 2
+
+
+def test_resuming_with_other_settings_is_refused_naming_them_and_budgets_may_change(online, tmp_path):
+    """Catches a resume check that compares the checkpoint's JSON lists with the config's tuples (every
+    resume of a learning with envelope plants was refused), or one that lets a changed rollout
+    definition continue a learning scored with another."""
+    import shutil
+    from hyq_cosim.rundir import RunDirError
+    _, out = online
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy, ignore=shutil.ignore_patterns(".lock", "trot-*"))
+    with pytest.raises(RunDirError, match=r"scored_cycles 2 there, 3 now"):
+        _learn(copy, 16.0, config={"warmup_cycles": 3, "scored_cycles": 3})
+    data = json.loads((copy / CHECKPOINT).read_text())
+    data["config"]["envelope_plants"] = ["robot-like"]        # a learning whose envelope came from a plant
+    (copy / CHECKPOINT).write_text(json.dumps(data))
+    resumed = _learn(copy, 16.0, config={"warmup_cycles": 3, "envelope_plants": ("robot-like",)})
+    assert resumed.status == "ok" and resumed.summary["rollouts"] == data["learner"]["rollouts"]   # budget used

@@ -655,15 +655,15 @@ def learn_on_robot(scenario="flat-0.5", *, robot="rehearse", plant=None, start="
             raise RunDirError(f"{out / CHECKPOINT} is not a version-{CHECKPOINT_VERSION} on-robot learning checkpoint")
         # the budgets (robot time, trips) may change on resume; what defines the learning may not
         budgets = ("max_robot_time", "max_trips")
-        mine = {"scenario": s.name, "plant": None if plant is None else plant.name,
-                "config": {k: v for k, v in {**asdict(config), "groups": list(config.groups)}.items()
-                           if k not in budgets}}
+        mine = json.loads(dumps({"scenario": s.name, "plant": None if plant is None else plant.name,
+                                 **{k: v for k, v in asdict(config).items() if k not in budgets}}))
         theirs = {"scenario": data["scenario"], "plant": data["plant"],
-                  "config": {k: v for k, v in data["config"].items() if k not in budgets}}
-        if mine != theirs:
-            diff = [k for k in mine if mine[k] != theirs[k]]
-            raise RunDirError(f"{out} holds an on-robot learning with other settings ({', '.join(diff)}: "
-                              f"{', '.join(str(theirs[k]) for k in diff)}); give the same ones to resume, or a new --out")
+                  **{k: v for k, v in data["config"].items() if k not in budgets}}
+        diff = [k for k in mine if mine[k] != theirs.get(k)]
+        if diff:
+            raise RunDirError(f"{out} holds an on-robot learning with other settings: "
+                              + "; ".join(f"{k} {theirs.get(k)!r} there, {mine[k]!r} now" for k in diff)
+                              + "; give the same ones to resume, or a new --out")
         start_vec, start_source = np.array(data["start"], float), data.get("start_source", "checkpoint")
     else:
         claim_run_dir(out, "online-learning")
