@@ -278,5 +278,9 @@ def test_resuming_with_other_settings_is_refused_naming_them_and_budgets_may_cha
     data = json.loads((copy / CHECKPOINT).read_text())
     data["config"]["envelope_plants"] = ["robot-like"]        # a learning whose envelope came from a plant
     (copy / CHECKPOINT).write_text(json.dumps(data))
+    envelope = (copy / "envelope.json").read_text()
     resumed = _learn(copy, 16.0, config={"warmup_cycles": 3, "envelope_plants": ("robot-like",)})
     assert resumed.status == "ok" and resumed.summary["rollouts"] == data["learner"]["rollouts"]   # budget used
+    # the envelope is the one the learning started with: a resume neither sweeps again nor moves the floor
+    assert (copy / "envelope.json").read_text() == envelope
+    assert resumed.summary["step_height_floor"] == data["floor"]

@@ -388,11 +388,12 @@ class OnlineLearning:
     """Trots until the robot-time budget, a stop or the trip budget; checkpointed after every rollout."""
 
     def __init__(self, scenario, trot_scenario, config: OnlineConfig, start: np.ndarray, out: Path, robot, plant,
-                 odometry, operator, inject=None):
+                 odometry, operator, inject=None, floor: float = 0.0):
         from hyq_cosim.robot.description import load_hyq
         self.scenario, self.config, self.out, self.robot, self.plant = scenario, config, out, robot, plant
         self.trot_scenario = trot_scenario          # the scenario with the plant (what the rehearsal drives)
-        floor = json.loads((out / ENVELOPE).read_text())["floor"] if (out / ENVELOPE).exists() else 0.0
+        self.floor = floor                          # the envelope's step-height floor
+        self.prior = start                          # the start policy before the envelope raised it
         self.learner = OnlineLearner(scenario, config, start, out, floor)
         self.odometry, self.operator, self.inject = odometry, operator, inject
         self.model = load_hyq()                     # the learner's model: the cost's limits and mass
@@ -464,7 +465,8 @@ class OnlineLearning:
                 "plant": None if self.plant is None else self.plant.name,
                 "config": {**asdict(self.config), "groups": list(self.config.groups)},
                 "start": self.learner.start.tolist(), "learner": self.learner.state(), "safe": self.safe.tolist(),
-                "start_source": self.start_source, "robot_time_s": self.robot_time, "exploration_time_s": self.exploration_time,
+                "start_source": self.start_source, "prior": np.asarray(self.prior, float).tolist(),
+                "floor": self.floor, "robot_time_s": self.robot_time, "exploration_time_s": self.exploration_time,
                 "trips": self.trips, "falls": self.falls, "trots": self.segments, "trip_log": self.trip_log}
 
     def save(self) -> None:
@@ -668,14 +670,16 @@ def learn_on_robot(scenario="flat-0.5", *, robot="rehearse", plant=None, start="
     else:
         claim_run_dir(out, "online-learning")
     with RunLock(out):
-        if not resuming:
-            start_vec, start_source = _start_policy(s, start, out, workers, progress)
-        envelope = _envelope(s, start_vec, config, out, workers, progress)
-        start_vec = start_vec.copy()
-        start_vec[STEP_HEIGHT] = max(start_vec[STEP_HEIGHT], envelope["floor"])   # the start, inside it
+        if resuming:
+            prior, floor = np.array(data["prior"], float), float(data["floor"])
+        else:
+            prior, start_source = _start_policy(s, start, out, workers, progress)
+            floor = _envelope(s, prior, config, out, workers, progress)["floor"]
+            start_vec = prior.copy()
+            start_vec[STEP_HEIGHT] = max(prior[STEP_HEIGHT], floor)      # the start, inside the envelope
         learning = OnlineLearning(s, trots, config, start_vec, out, robot if not rehearse else "rehearse",
-                                  plant, odometry, operator or KeyboardOperator(), inject)
-        learning.progress, learning.start_source = progress, start_source
+                                  plant, odometry, operator or KeyboardOperator(), inject, floor=floor)
+        learning.progress, learning.start_source, learning.prior = progress, start_source, prior
         if resuming:
             learning.restore(data)
             print(f"resuming {out}: {learning.learner.rollouts} rollouts, {learning.robot_time:.1f} s of robot "
@@ -698,14 +702,13 @@ def _finish(L: OnlineLearning, status: str, start_source: str, wall: float, rehe
                "robot_time_s": L.robot_time, "exploration_time_s": L.exploration_time, "falls": L.falls,
                "trips": L.trips, "trots": L.segments, "trip_log": L.trip_log, "wall_s_this_session": wall,
                "learned_params": params_to_dict(policy), "learned_params_vector": policy.tolist(),
-               "start_params": params_to_dict(L.learner.start),
+               "start_params": params_to_dict(L.learner.start), "prior_params": params_to_dict(L.prior),
+               "step_height_floor": L.floor,
                "envelope": {"lower": L.learner.lower.tolist(), "upper": L.learner.upper.tolist()}}
     if rehearse and L.config.heldout_terrains and status in ("ok", "stopped"):
         policies = {"policy": policy, "start": L.learner.start, "baseline": L.scenario.baseline}
-        if (L.out / ENVELOPE).exists():               # the simulation-learned policy before the envelope raised it
-            prior = np.array(json.loads((L.out / ENVELOPE).read_text())["start"], float)
-            if not np.array_equal(prior, L.learner.start):
-                policies["simulation"] = prior
+        if not np.array_equal(L.prior, L.learner.start):    # the start policy before the envelope raised it
+            policies["simulation"] = L.prior
         summary.update(heldout_comparison(L.scenario, policies, L.plant, L.config, workers))
     write_json(L.out / "summary.json", summary, default=float)
     _figure(L.out)
