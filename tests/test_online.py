@@ -156,6 +156,9 @@ def test_a_hardware_learning_without_an_odometry_source_is_refused_before_any_bu
     with pytest.raises(ValueError, match=r"\[odometry\] source"):
         learn_on_robot("flat-0.5", robot=str(config), start="baseline", out=tmp_path / "run")
     assert not (tmp_path / "run").exists()
+    with pytest.raises(ValueError, match="params"):
+        learn_on_robot("flat-0.5", robot="rehearse", start=str(tmp_path / "no-such-run"), out=tmp_path / "run")
+    assert not (tmp_path / "run").exists()
     with pytest.raises(ValueError, match="only a rehearsal drives a plant"):
         learn_on_robot("flat-0.5", robot=str(config), plant="robot-like", start="baseline", out=tmp_path / "run")
 

@@ -668,6 +668,9 @@ def learn_on_robot(scenario="flat-0.5", *, robot="rehearse", plant=None, start="
                               + "; give the same ones to resume, or a new --out")
         start_vec, start_source = np.array(data["start"], float), data.get("start_source", "checkpoint")
     else:
+        if not (isinstance(start, str) and start in ("simulation", "baseline")):
+            from hyq_cosim.cosim.run import resolve_params
+            resolve_params(s, start)                   # a start that cannot be read: refused before out is made
         claim_run_dir(out, "online-learning")
     with RunLock(out):
         if resuming:
