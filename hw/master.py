@@ -148,6 +148,13 @@ class BusMaster:
             self._closed = True
             P.close_all(self.networks, self.buses)
 
+    def release_sdo(self) -> None:
+        """Disconnect the SDO networks once the boards are configured (nothing uses them after start-up).
+        On a simulated bus this matters: python-can's virtual bus copies every frame to every listener,
+        and the networks' notifier threads take every SYNC, setpoint and feedback frame as well."""
+        P.close_all(self.networks)
+        self.networks = []
+
     @property
     def t(self) -> float:
         return self.clock.now()

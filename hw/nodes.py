@@ -190,6 +190,7 @@ class SimulatedRobot:
         self.feedback = (q0, np.zeros(self.n), np.zeros(self.n), np.zeros(self.n), np.zeros(self.n), np.zeros(self.n))
         self._hold_q = q0.copy()
         self.networks = []
+        self.sdo_released = False
         if sdo:
             for leg, ch in enumerate(channels):
                 net = P.canopen_network(interface=interface, channel=ch)
@@ -503,7 +504,15 @@ class SimulatedRobot:
         return {"ticks": ticks, "late_ticks": late_ticks}
 
     def close(self) -> None:
-        P.close_all(self.networks, self.buses)
+        P.close_all([] if self.sdo_released else self.networks, self.buses)
+
+    def release_sdo(self) -> None:
+        """Disconnect the boards' SDO servers from the buses once the master has configured them (see
+        :meth:`hw.master.BusMaster.release_sdo`). Their object dictionaries stay (an NMT reset still
+        restores them); an SDO request after this gets no answer."""
+        if not self.sdo_released:
+            P.close_all(self.networks)
+            self.sdo_released = True
 
     def __enter__(self):
         return self

@@ -152,3 +152,20 @@ def test_a_signal_ends_a_rehearsal_through_the_fail_safe_exit(tmp_path, sig, cod
     while (any(_alive(p) for p in helpers) or _group_members(proc.pid)) and time.monotonic() < gone_by:
         time.sleep(0.1)
     assert not [p for p in helpers if _alive(p)] and not _group_members(proc.pid), "processes outlived the trial"
+
+
+def test_a_rehearsal_drops_its_sdo_transport_once_the_boards_are_configured(tmp_path):
+    """python-can's virtual bus copies every frame to every other bus on its channel. With the master's
+    and the boards' SDO networks left connected, each SYNC, setpoint and feedback frame went to three
+    listeners instead of one, and the networks' threads handled every one: 0.6x the CPU time without
+    them, the results bit for bit the same (measured on a 4 s rehearsal). Catches a rehearsal that
+    keeps them connected through the cyclic phase."""
+    from can.interfaces import virtual
+    listeners: list[int] = []
+
+    def count(k, master, sim):
+        if k == 10:
+            listeners.extend(len(virtual.channels[bus.channel_id]) for bus in master.buses)
+    result = trial_module.rehearse("flat-0.5", duration=0.1, out=tmp_path / "trial", inject=count)
+    assert result.status == "ok"
+    assert listeners == [2, 2, 2, 2]                    # per leg's channel: the master's bus and the boards'

@@ -316,6 +316,9 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
         with master:
             master.wait_heartbeats()
             master.check_and_configure(P.Mode.IMPEDANCE)
+            if rehearse:                       # the SDO transport's copies of every frame: half the rehearsal's time
+                master.release_sdo()
+                sim.release_sdo()
             master.enable(activate=not dry_run)
             master.require_imu = True
             if dry_run:
