@@ -764,7 +764,7 @@ def heldout_comparison(scenario, policies: dict, plant, config: OnlineConfig, wo
 
 
 def _figure(out: Path) -> None:
-    """The rollouts' cost over robot time (failures marked)."""
+    """The rollouts' cost and CoT over robot time (trips and falls marked), the trots' starts as lines."""
     rows = read_jsonl(out / ROLLOUTS) if (out / ROLLOUTS).exists() else []
     if not rows:
         return
@@ -772,16 +772,21 @@ def _figure(out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     t = np.array([r["robot_time_s"] for r in rows]) / 60
-    c = np.array([r["cost"] for r in rows])
     ok = np.array([r["status"] == "ok" for r in rows])
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(t[ok], c[ok], "o", ms=3, label="rollout")
-    if (~ok).any():
-        ax.plot(t[~ok], np.full((~ok).sum(), np.nanmax(c[ok]) if ok.any() else 1.0), "rx", label="trip / fall")
-    ax.set_xlabel("robot time [min]")
-    ax.set_ylabel("rollout cost")
-    ax.set_title("on-robot learning")
-    ax.legend()
+    fig, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
+    for ax, key, label in ((axes[0], "cost", "rollout cost"), (axes[1], "cot_mech", "rollout CoT (mechanical)")):
+        v = np.array([r[key] if r[key] is not None else np.nan for r in rows], float)
+        ax.plot(t[ok], v[ok], "o", ms=3, label="rollout")
+        if (~ok).any():
+            top = np.nanmax(v[ok]) if ok.any() else 1.0
+            ax.plot(t[~ok], np.full((~ok).sum(), top), "rx", label="trip / fall (scored phi_fail)")
+        for trot in sorted({r["trot"] for r in rows})[1:]:
+            first = next(i for i, r in enumerate(rows) if r["trot"] == trot)
+            ax.axvline(t[first], color="0.7", lw=0.8)
+        ax.set_ylabel(label)
+    axes[0].legend(fontsize=8)
+    axes[0].set_title("on-robot learning (grey lines: a new trot after a trip)")
+    axes[1].set_xlabel("robot time [min]")
     fig.tight_layout()
     fig.savefig(out / "learning_curve.png", dpi=120)
     plt.close(fig)
