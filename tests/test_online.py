@@ -224,3 +224,28 @@ def test_the_command_refuses_options_that_do_not_fit_a_learning_on_the_robot(arg
     assert main(args) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("scenario", ["flat-0.5", "cobblestones-0.5"])
+def test_every_sample_lies_inside_the_exploration_envelope_and_keeps_the_gait_speed_consistent(scenario, tmp_path):
+    """Catches the simulation's speed-consistency projection (the step length set from Ls f / D) moving a
+    sample past the envelope: it knows only the variables' bounds (measured before the fix: step length up
+    to 1.3 cm, 1.3 sigma, outside on cobblestones-0.5). 400 PI² samples with random costs, no robot. The
+    speed constraint Ls f / (D v*) in [1, 1.2] must still hold wherever the envelope allows it."""
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import OnlineLearner
+    from controllers.rcf import Params
+    s = prepare(scenario)
+    learner = OnlineLearner(s, OnlineConfig(), s.baseline.copy(), tmp_path)
+    lo, hi = learner.lower, learner.upper
+    L, F = Params.index("step_length"), Params.index("step_frequency")
+    rng = np.random.default_rng(3)
+    for i in range(400):
+        x = learner.next_params()
+        assert np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12), (i, np.flatnonzero((x < lo) | (x > hi)))
+        P = Params(x)
+        ratio = P.step_length * P.step_frequency / (P.duty_factor * s.desired_speed)
+        at_envelope = any(np.isclose(x[j], b, rtol=0, atol=1e-12) for j in (L, F) for b in (lo[j], hi[j]))
+        assert 1.0 - 1e-9 <= ratio <= 1.2 + 1e-9 or at_envelope, (i, ratio)
+        learner.tell(rng.uniform(5.0, 10.0))
+    assert np.all(learner.policy >= lo - 1e-12) and np.all(learner.policy <= hi + 1e-12)

@@ -219,9 +219,18 @@ class OnlineLearner:
         self.rollouts = 0
         self.fail_penalty = CostWeights().fail_penalty
 
+    def full(self, x_free) -> np.ndarray:
+        """A vector of PI²'s (the free variables) made whole: the gait kept speed-consistent as in
+        simulation, but with the step length and frequency projected inside the envelope (the simulation's
+        projection only knows the variables' bounds and moved samples up to 1.3 sigma past it), and the
+        envelope enforced where the speed constraint cannot be met inside it."""
+        p = self.run.fixed.copy()
+        p[self.run.free] = x_free
+        return np.clip(self.run.speed_consistent(p, (self.lower, self.upper)), self.lower, self.upper)
+
     def next_params(self) -> np.ndarray:
         batch = self.opt.ask()
-        return self.run.full(batch[len(self.batch_costs)])
+        return self.full(batch[len(self.batch_costs)])
 
     def tell(self, cost: float) -> bool:
         """The cost of the vector :meth:`next_params` gave; True when it completed an update."""
@@ -236,7 +245,7 @@ class OnlineLearner:
 
     @property
     def policy(self) -> np.ndarray:
-        return self.run.full(self.opt.mean)
+        return self.full(self.opt.mean)
 
     def state(self) -> dict:
         return {"opt": self.opt.state_dict(), "batch_costs": self.batch_costs, "rollouts": self.rollouts}

@@ -282,16 +282,17 @@ class LearningRun:
         p[self.free] = x_free
         return self.speed_consistent(p)
 
-    def speed_consistent(self, p: np.ndarray) -> np.ndarray:
+    def speed_consistent(self, p: np.ndarray, region: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """The admissible region's speed constraint (ours, like the seed's exclusion of infeasible values):
         the gait's nominal speed Ls f / D stays within ``nominal_speed_ratio`` x v*, enforced by projecting
         the step length. Without it the energy term walks the learned trot to the edge of the speed dead
-        band and past it (measured: docs/learning.md)."""
+        band and past it (measured: docs/learning.md). ``region`` (lower, upper): the box the projected
+        step length and frequency stay in (default the variables' bounds; an on-robot learning's envelope)."""
         ratio = self.config.nominal_speed_ratio
         if ratio is None:
             return p
         P = Params(p)
-        lo, hi = bounds()
+        lo, hi = bounds() if region is None else region
         v, L, F = self.scenario.desired_speed, Params.index("step_length"), Params.index("step_frequency")
         per_ratio = v * P.duty_factor / P.step_frequency
         P.step_length = float(np.clip(P.step_length, max(ratio[0] * per_ratio, lo[L]), min(ratio[1] * per_ratio, hi[L])))
