@@ -249,3 +249,46 @@ def test_every_sample_lies_inside_the_exploration_envelope_and_keeps_the_gait_sp
         assert 1.0 - 1e-9 <= ratio <= 1.2 + 1e-9 or at_envelope, (i, ratio)
         learner.tell(rng.uniform(5.0, 10.0))
     assert np.all(learner.policy >= lo - 1e-12) and np.all(learner.policy <= hi + 1e-12)
+
+
+def _steady_rows(samples: int, model, period: float):
+    """A stationary trot's telemetry as a rollout's scored rows: every sample alike, each running term of
+    the seed's cost above its dead band (speed 20 % low, 720 J/m, feet 5 cm off their targets)."""
+    from hyq_cosim.robot.description import leg_forward_kinematics
+    q = 0.5 * (model.joint_lower + model.joint_upper)
+    feet = np.array([leg_forward_kinematics(leg, q[3 * k:3 * k + 3]) for k, leg in enumerate(model.legs)])
+    feet_des = (feet + [0.05, 0.0, 0.0]).ravel()
+    qd, tau = np.full(12, 1.0), np.full(12, 30.0)
+    return [(i * period, 0.4, qd, tau, q, feet_des, np.zeros(3), np.zeros(3)) for i in range(samples)]
+
+
+def test_a_rollouts_cost_does_not_depend_on_how_many_samples_its_gait_cycles_hold(tmp_path):
+    """Catches the running cost summed over a fixed number of gait cycles: 6 cycles at 2 Hz are 750
+    samples, at 1.5 Hz 1000, so the same steady gait would cost a third less at the higher frequency and
+    PI² would learn the step frequency from the window's length. Reference: learning.cost over the
+    simulation learner's scored part (duration - discard_time) of the same stationary signal."""
+    import types
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import OnlineLearning
+    from learning.cost import CostWeights, RolloutSignals, rollout_cost
+    s = prepare("flat-0.5")
+    period = s.controller_period
+    learning = OnlineLearning(s, s, OnlineConfig(), s.baseline.copy(), tmp_path, "rehearse", None, PlantOdometry(),
+                              ScriptedOperator([]))
+    learning.progress = False
+    for frequency in (1.5, 2.0):
+        samples = int(round(6 / frequency / period))
+        session = types.SimpleNamespace(rollout_params=learning.learner.next_params(), period=period, rollout_t0=0.0,
+                                        rows=_steady_rows(samples, learning.model, period))
+        learning.finish_rollout(session, samples, failed=False)
+    costs = [r["cost"] for r in read_jsonl(tmp_path / "rollouts.jsonl")]
+    reference_samples = int(round((s.duration - s.discard_time) / period))
+    t, v, qd, tau, q, fdes, cop, com = (np.array(c, float) for c in zip(*_steady_rows(reference_samples,
+                                                                                      learning.model, period)))
+    from hyq_cosim.trials.online import _feet
+    m = learning.model
+    sig = RolloutSignals(t, v, qd, tau, q, np.stack([_feet(m, qi) for qi in q]), fdes.reshape(-1, 4, 3), cop, com,
+                         m.joint_lower, m.joint_upper, m.joint_effort, m.total_mass, s.desired_speed)
+    reference = rollout_cost(sig, CostWeights(discard_time=0.0))
+    assert reference.r_s > 0 and reference.r_e > 0 and reference.r_ft > 0 and reference.r_tau > 0
+    assert costs == pytest.approx([reference.total] * 2, rel=1e-9)

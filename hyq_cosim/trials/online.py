@@ -419,12 +419,13 @@ class OnlineLearning:
             sig = RolloutSignals(t, v, qd, tau, q, feet, fdes.reshape(-1, 4, 3), cop, com, self.model.joint_lower,
                                  self.model.joint_upper, self.model.joint_effort, self.model.total_mass,
                                  self.scenario.desired_speed)
-            terms = rollout_cost(sig, self.weights)
+            terms, scale = scored_cost(sig, self.weights, self.scenario.duration - self.scenario.discard_time,
+                                       self.scenario.controller_period)
             cost, speed = terms.total, float(v.mean())
             work = float(np.abs(qd * tau).sum() * self.scenario.controller_period)
             dist = float(v.sum() * self.scenario.controller_period)
             cot = work / (self.model.total_mass * self.scenario.model.gravity * dist) if dist > 1e-3 else math.inf
-            terms = terms.as_dict()
+            terms = {**terms.as_dict(), "running_scale": scale}
         else:
             cost, speed, cot, terms = self.learner.fail_penalty, None, None, {}
         duration = k * session.period - session.rollout_t0 if not failed else None
@@ -519,6 +520,22 @@ class OnlineLearning:
     def _confirm_on_robot(self) -> None:
         if self.segments > 1:
             input(f"trot {self.segments}: put the robot back on its feet, clear the area, then press Enter ")
+
+
+RUNNING_TERMS = ("r_s", "r_e", "r_lim", "r_tau", "r_ft")
+
+
+def scored_cost(sig: RolloutSignals, weights: CostWeights, scored_duration: float, period: float):
+    """The seed's cost of a rollout scored over whole gait cycles, its running terms (sums over the
+    samples) taken over ``scored_duration``, the simulation rollout's scored part. A fixed number of cycles
+    is fewer samples at a higher step frequency: a plain sum would reward the frequency itself (about 5 %
+    of the running cost per exploration sigma of f) and weigh phi_tm against the running terms otherwise
+    than the simulation learner does. Returns the terms and the factor the running ones were scaled by."""
+    terms = rollout_cost(sig, weights)
+    scale = scored_duration / (terms.samples * period)
+    for name in RUNNING_TERMS:
+        setattr(terms, name, getattr(terms, name) * scale)
+    return terms, scale
 
 
 def _feet(model, q) -> np.ndarray:
