@@ -292,3 +292,64 @@ def test_a_rollouts_cost_does_not_depend_on_how_many_samples_its_gait_cycles_hol
     reference = rollout_cost(sig, CostWeights(discard_time=0.0))
     assert reference.r_s > 0 and reference.r_e > 0 and reference.r_ft > 0 and reference.r_tau > 0
     assert costs == pytest.approx([reference.total] * 2, rel=1e-9)
+
+
+def test_a_learner_killed_between_a_rollouts_log_line_and_its_checkpoint_resumes_with_one_line_per_rollout(
+        tmp_path, monkeypatch):
+    """Catches the checkpoint written before the rollout's line in rollouts.jsonl: a power loss between
+    the two leaves a checkpoint counting a rollout the log never got, and the resumed log skips its index
+    for good. The loss is simulated at the second of rollout 2's two writes, whichever comes second."""
+    import hyq_cosim.trials.online as online
+    out = tmp_path / "run"
+    real_append, real_write, written = online.append_line, online.atomic_write, set()
+
+    def lost_at_the_second(write):
+        written.add(write)
+        if written == {"log", "checkpoint"}:
+            raise KeyboardInterrupt("power loss between rollout 2's log line and its checkpoint")
+
+    def append(path, line):
+        if path.name == "rollouts.jsonl" and json.loads(line)["rollout"] == 2:
+            lost_at_the_second("log")
+        return real_append(path, line)
+
+    def write(path, text, *args, **kwargs):
+        if path.name == CHECKPOINT and json.loads(text)["learner"]["rollouts"] == 3:
+            lost_at_the_second("checkpoint")
+        return real_write(path, text, *args, **kwargs)
+    monkeypatch.setattr(online, "append_line", append)
+    monkeypatch.setattr(online, "atomic_write", write)
+    with pytest.raises(KeyboardInterrupt):
+        _learn(out, 30.0)
+    monkeypatch.undo()
+    assert written == {"log", "checkpoint"}
+    resumed = _learn(out, 16.0)
+    rows = read_jsonl(out / "rollouts.jsonl")
+    assert [r["rollout"] for r in rows] == list(range(len(rows)))
+    assert resumed.status == "ok" and len(rows) > 3
+    assert json.loads((out / CHECKPOINT).read_text())["learner"]["rollouts"] == len(rows) == resumed.summary["rollouts"]
+
+
+class _PowerLossAfter:
+    """An operator whose poll after the given number of finished rollouts is a power loss."""
+
+    def __init__(self, rollouts: int):
+        self.rollouts, self.rollout = rollouts, 0
+
+    def poll(self):
+        if self.rollout >= self.rollouts:
+            raise KeyboardInterrupt("power loss")
+        return None
+
+
+def test_the_checkpoint_after_a_rollout_holds_that_rollout_as_the_last_safe_policy(tmp_path):
+    """Catches the checkpoint written before the finished rollout became the safe policy: a learning
+    resumed after a power loss would warm up on the policy before it (not the last one that finished)."""
+    from controllers.rcf import params_to_dict
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        _learn(out, 30.0, operator=_PowerLossAfter(2))
+    rows = read_jsonl(out / "rollouts.jsonl")
+    checkpoint = json.loads((out / CHECKPOINT).read_text())
+    assert len(rows) == checkpoint["learner"]["rollouts"] == 2 and rows[0]["params"] != rows[1]["params"]
+    assert params_to_dict(np.array(checkpoint["safe"])) == pytest.approx(rows[1]["params"], rel=1e-12)

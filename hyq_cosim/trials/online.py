@@ -330,8 +330,8 @@ class TrotSession:
             return None
         if self.cycle < L.config.discard_cycles + L.config.scored_cycles:
             return None
-        L.finish_rollout(self, k, failed=False)          # scores, checkpoints; the policy was safe
-        L.safe = self.rollout_params.copy()
+        L.safe = self.rollout_params.copy()              # the policy was safe (before the checkpoint holds it)
+        L.finish_rollout(self, k, failed=False)          # scores, checkpoints
         if L.done():
             self._end(L.stop_reason)
         L.operator_rollout_done()
@@ -432,11 +432,13 @@ class OnlineLearning:
         index, update = self.learner.rollouts, self.learner.opt.updates
         self.learner.tell(cost)
         self.exploration_time += (k * session.period - session.rollout_t0) if n else 0.0
-        self.save()
+        # the log line first: a power loss before the checkpoint leaves a line that restore() drops and
+        # the rollout is run again; the other order would leave a checkpoint counting a line never written
         append_line(self.out / ROLLOUTS, dumps({
             "rollout": index, "update": update, "trot": self.segments, "status": status, "cost": cost,
             "cot_mech": cot, "speed_mps": speed, "scored_s": duration, "robot_time_s": self.robot_time,
             "terms": terms, "params": params_to_dict(params)}, default=float))
+        self.save()
         log.info("rollout %d (update %d): %s cost %.2f", index, update, status, cost)
         if self.progress:
             print(f"rollout {index:3d}  update {update:2d}  {status:6s}  cost {cost:8.2f}  "
