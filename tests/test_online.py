@@ -353,3 +353,18 @@ def test_the_checkpoint_after_a_rollout_holds_that_rollout_as_the_last_safe_poli
     checkpoint = json.loads((out / CHECKPOINT).read_text())
     assert len(rows) == checkpoint["learner"]["rollouts"] == 2 and rows[0]["params"] != rows[1]["params"]
     assert params_to_dict(np.array(checkpoint["safe"])) == pytest.approx(rows[1]["params"], rel=1e-12)
+
+
+def test_a_learning_that_used_its_trip_budget_starts_no_trot_when_the_same_command_runs_again(tmp_path):
+    """Catches the trip budget checked only after a trip: the same command on the directory (the way to
+    resume after a power loss) started another trot, and every retry one more, past the budget that
+    ended the learning in HOLD. A larger --max-trips continues it."""
+    def trip(k, master, sim):
+        if k == 1200:
+            master.supervisor.trip(master.t, "injected", "the trot trips")
+    out = tmp_path / "run"
+    first = _learn(out, 30.0, inject=trip, config={"max_trips": 1})
+    assert first.status == "tripped" and first.summary["trips"] == 1 and first.summary["trots"] == 1
+    again = _learn(out, 30.0, config={"max_trips": 1})
+    assert again.status == "tripped" and again.summary["trots"] == 1 and not (out / "trot-02").exists()
+    assert "trips (the budget)" in again.summary["stop_reason"]

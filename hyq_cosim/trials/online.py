@@ -399,9 +399,14 @@ class OnlineLearning:
         return self.config.max_robot_time - self.robot_time
 
     def done(self) -> bool:
-        if self.robot_time >= self.config.max_robot_time:
+        if self.tripped():        # also on a resume: the same command must not start a trot past the budget
+            self.stop_reason = f"{self.trips} trips (the budget): the learning ends in HOLD"
+        elif self.robot_time >= self.config.max_robot_time:
             self.stop_reason = f"robot-time budget of {self.config.max_robot_time:g} s used"
         return bool(self.stop_reason)
+
+    def tripped(self) -> bool:
+        return self.trips >= self.config.max_trips
 
     def operator_rollout_done(self) -> None:
         if hasattr(self.operator, "rollout"):            # a scripted operator counts the finished rollouts
@@ -513,10 +518,9 @@ class OnlineLearning:
             if session.mode == "rollout":
                 self.finish_rollout(session, session.k_last, failed=True, status="fell" if fell else "hold")
             self.save()
-            if self.trips >= self.config.max_trips:
-                self.stop_reason = f"{self.trips} trips (the budget): the learning ends in HOLD"
-                return "tripped"
         self.save()
+        if self.tripped():
+            return "tripped"
         return "stopped" if self.stop_reason.startswith("stopped") else "ok"
 
     def _confirm_on_robot(self) -> None:
