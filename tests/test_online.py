@@ -368,3 +368,43 @@ def test_a_learning_that_used_its_trip_budget_starts_no_trot_when_the_same_comma
     again = _learn(out, 30.0, config={"max_trips": 1})
     assert again.status == "tripped" and again.summary["trots"] == 1 and not (out / "trot-02").exists()
     assert "trips (the budget)" in again.summary["stop_reason"]
+
+
+def test_the_gait_clock_switch_keeps_every_legs_phase_the_tick_interval_and_the_finished_ramp(tmp_path):
+    """The RCF's clock over 200 policy changes (PI²'s own samples), without a robot: at each switch every
+    leg's phase fmod(f t + offset, 1) advances by what one tick at the old frequency gives (within the
+    frequency change times a tick: the time past the boundary), the memory's previous tick stays one
+    period back (the joint accelerations' backward difference), and the clock stays past the start-up ramp
+    (RCF._ramp = 1 from then on). Catches the clock left running, the time past the boundary dropped, the
+    memory not moved with the clock and a whole number of cycles that ends inside the ramp."""
+    import types
+    from controllers.layout import MEMORY
+    from controllers.rcf import TROT_OFFSETS, Params
+    from hyq_cosim.cosim.controller import hyq_rcf
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import OnlineLearning, TrotSession
+    s = prepare("flat-0.5")
+    learning = OnlineLearning(s, s, OnlineConfig(**SHORT), s.baseline.copy(), tmp_path, "rehearse", None,
+                              PlantOdometry(), ScriptedOperator([]))
+    learning.progress = False
+    settings, period = hyq_rcf().settings, s.controller_period
+    ramp = max(settings.ramp_min, s.desired_speed / settings.ramp_accel)     # RCF._ramp's length
+    session = TrotSession(learning, period, ramp)
+    ctrl = types.SimpleNamespace(params=np.zeros_like(s.baseline), memory=np.zeros(MEMORY.size))
+    F = Params.index("step_frequency")
+    switches, k = 0, 0
+    while switches < 200:
+        f_before = float(ctrl.params[F])
+        t = session.gait_time(k, ctrl)
+        f = float(ctrl.params[F])
+        phases = np.array([np.fmod(f * t + o, 1.0) for o in TROT_OFFSETS])
+        if k > 0:
+            assert t - ctrl.memory[MEMORY.previous_time][0] == pytest.approx(period, abs=1e-12)
+            advance = np.mod(phases - previous + 0.5, 1.0) - 0.5
+            assert np.abs(advance - f_before * period).max() <= abs(f - f_before) * period + 1e-9, (k, advance)
+            if f != f_before:
+                switches += 1
+                assert t >= ramp, (k, t)
+        ctrl.memory[MEMORY.previous_time] = t                   # what the controller's memory_next holds
+        previous, k = phases, k + 1
+    assert learning.learner.rollouts > 150
