@@ -294,6 +294,10 @@ def test_a_rollouts_cost_does_not_depend_on_how_many_samples_its_gait_cycles_hol
     assert costs == pytest.approx([reference.total] * 2, rel=1e-9)
 
 
+class _PowerLoss(BaseException):
+    """The process dies here (nothing after it runs: no handler of the learning's catches it)."""
+
+
 def test_a_learner_killed_between_a_rollouts_log_line_and_its_checkpoint_resumes_with_one_line_per_rollout(
         tmp_path, monkeypatch):
     """Catches the checkpoint written before the rollout's line in rollouts.jsonl: a power loss between
@@ -306,7 +310,7 @@ def test_a_learner_killed_between_a_rollouts_log_line_and_its_checkpoint_resumes
     def lost_at_the_second(write):
         written.add(write)
         if written == {"log", "checkpoint"}:
-            raise KeyboardInterrupt("power loss between rollout 2's log line and its checkpoint")
+            raise _PowerLoss("between rollout 2's log line and its checkpoint")
 
     def append(path, line):
         if path.name == "rollouts.jsonl" and json.loads(line)["rollout"] == 2:
@@ -319,7 +323,7 @@ def test_a_learner_killed_between_a_rollouts_log_line_and_its_checkpoint_resumes
         return real_write(path, text, *args, **kwargs)
     monkeypatch.setattr(online, "append_line", append)
     monkeypatch.setattr(online, "atomic_write", write)
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(_PowerLoss):
         _learn(out, 30.0)
     monkeypatch.undo()
     assert written == {"log", "checkpoint"}
@@ -338,7 +342,7 @@ class _PowerLossAfter:
 
     def poll(self):
         if self.rollout >= self.rollouts:
-            raise KeyboardInterrupt("power loss")
+            raise _PowerLoss("after a rollout")
         return None
 
 
@@ -347,7 +351,7 @@ def test_the_checkpoint_after_a_rollout_holds_that_rollout_as_the_last_safe_poli
     resumed after a power loss would warm up on the policy before it (not the last one that finished)."""
     from controllers.rcf import params_to_dict
     out = tmp_path / "run"
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(_PowerLoss):
         _learn(out, 30.0, operator=_PowerLossAfter(2))
     rows = read_jsonl(out / "rollouts.jsonl")
     checkpoint = json.loads((out / CHECKPOINT).read_text())
@@ -408,3 +412,19 @@ def test_the_gait_clock_switch_keeps_every_legs_phase_the_tick_interval_and_the_
         ctrl.memory[MEMORY.previous_time] = t                   # what the controller's memory_next holds
         previous, k = phases, k + 1
     assert learning.learner.rollouts > 150
+
+
+def test_an_interrupted_learning_keeps_the_robot_time_trotted_since_its_last_rollout(tmp_path):
+    """Catches Ctrl-C (or SIGTERM) leaving the checkpoint as the last rollout wrote it: the robot time
+    since then (the rollout under way, a new trot's ramp and warm-up) vanished from robot_time_s, the
+    figure the learning minimises, at every interruption. Interrupted before cycle 2700: 10.8 s trotted."""
+    def interrupt(k, master, sim):
+        if k == 2700:
+            raise KeyboardInterrupt
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        _learn(out, 30.0, inject=interrupt)
+    checkpoint = json.loads((out / CHECKPOINT).read_text())
+    rows = read_jsonl(out / "rollouts.jsonl")
+    assert checkpoint["learner"]["rollouts"] == len(rows) and rows[-1]["robot_time_s"] < 2700 * 0.004 - 0.5
+    assert checkpoint["robot_time_s"] == pytest.approx(2700 * 0.004, abs=1e-9)

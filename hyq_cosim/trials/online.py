@@ -476,6 +476,7 @@ class OnlineLearning:
 
     # --- the trots
     def run(self) -> str:
+        from hw.realtime import Terminated
         from hyq_cosim.trials.trial import run_trial
         from hyq_cosim.cosim.controller import hyq_rcf
         s = hyq_rcf().settings
@@ -488,14 +489,20 @@ class OnlineLearning:
             session = TrotSession(self, self.scenario.controller_period, ramp)
             self.startup = self.startup if self.config.startup == "baseline" else self.safe
             sc = self.trot_scenario.with_overrides(params=self.startup)
-            if self.robot == "rehearse":
-                sc = sc.with_overrides(seed=int(self.config.seed) * 1_000_003 + 700_000 + self.segments)
-                summary = run_trial(sc, 0.0, trot_dir, rehearse=True, inject=self.inject, session=session,
-                                    params_info={"params_source": "on-robot learning"})
-            else:
-                self._confirm_on_robot()
-                summary = run_trial(sc, 0.0, trot_dir, rehearse=False, bus_config=self.robot, session=session,
-                                    params_info={"params_source": "on-robot learning"})
+            try:
+                if self.robot == "rehearse":
+                    sc = sc.with_overrides(seed=int(self.config.seed) * 1_000_003 + 700_000 + self.segments)
+                    summary = run_trial(sc, 0.0, trot_dir, rehearse=True, inject=self.inject, session=session,
+                                        params_info={"params_source": "on-robot learning"})
+                else:
+                    self._confirm_on_robot()
+                    summary = run_trial(sc, 0.0, trot_dir, rehearse=False, bus_config=self.robot, session=session,
+                                        params_info={"params_source": "on-robot learning"})
+            except (KeyboardInterrupt, Terminated):
+                # Ctrl-C or SIGTERM (delivered between cycles, never inside a rollout's writes): the robot
+                # time trotted since the last rollout counts too
+                self.save()
+                raise
             status = summary["status"]
             (trot_dir / "policies.jsonl").write_text("".join(dumps(p, default=float) + "\n" for p in session.policies))
             if self.odometry_lost:
