@@ -428,3 +428,42 @@ def test_an_interrupted_learning_keeps_the_robot_time_trotted_since_its_last_rol
     rows = read_jsonl(out / "rollouts.jsonl")
     assert checkpoint["learner"]["rollouts"] == len(rows) and rows[-1]["robot_time_s"] < 2700 * 0.004 - 0.5
     assert checkpoint["robot_time_s"] == pytest.approx(2700 * 0.004, abs=1e-9)
+
+
+def test_on_the_robot_the_enter_that_confirms_a_new_trot_comes_through_the_key_reader(tmp_path):
+    """Catches a second reader of the operator's terminal: with the key thread reading stdin, input()
+    raced it for every line, so the Enter confirming that the robot is back on its feet could go to the
+    thread and the prompt wait for another. A line typed before the prompt (here "p") must not confirm.
+    The keys come through a pipe (stdin is never read); the reader thread ends with its input."""
+    import threading
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import KeyboardOperator, OnlineLearning
+    s = prepare("flat-0.5")
+    r, w = os.pipe()
+    keys_in, keys_out = os.fdopen(r), os.fdopen(w, "w")
+    try:
+        operator = KeyboardOperator(stream=keys_in)
+        learning = OnlineLearning(s, s, OnlineConfig(), s.baseline.copy(), tmp_path, "hardware", None,
+                                  PlantOdometry(), operator)
+        learning.segments = 2
+        keys_out.write("p\n")
+        keys_out.flush()
+        deadline = time.monotonic() + 60
+        command = None
+        while command is None and time.monotonic() < deadline:
+            command = operator.poll()
+            time.sleep(0.01)
+        assert command == "pause"
+        confirmed = threading.Event()
+        confirming = threading.Thread(target=lambda: (learning._confirm_on_robot(), confirmed.set()), daemon=True)
+        confirming.start()
+        assert operator.awaiting.wait(60) and not confirmed.is_set()        # the earlier "p" did not confirm
+        keys_out.write("\n")
+        keys_out.flush()
+        assert confirmed.wait(60)
+        confirming.join(60)
+    finally:
+        keys_out.close()
+    operator.thread.join(60)
+    assert not operator.thread.is_alive()
+    keys_in.close()

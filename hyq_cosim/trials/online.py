@@ -154,27 +154,56 @@ def odometry_from_config(bus_config: dict):
 
 class KeyboardOperator:
     """``p`` pause, ``r`` resume, ``s`` stop (each followed by Enter), read by a daemon thread from a
-    terminal's stdin (nothing is read when stdin is not a terminal)."""
+    terminal's stdin (nothing is read when stdin is not a terminal). On the robot the Enter that confirms
+    a new trot comes through the same thread (:meth:`confirm`): a second reader of the terminal would race
+    it for every line."""
     COMMANDS = {"p": "pause", "r": "resume", "s": "stop"}
 
     def __init__(self, stream=None):
         self.queue: queue.Queue[str] = queue.Queue()
+        self.lines: queue.Queue[str | None] = queue.Queue()     # every line, for confirm(); None: input closed
+        self.awaiting = threading.Event()                       # confirm() waits for a new line
+        self.thread = None
         stream = stream if stream is not None else sys.stdin
         if stream is not None and (stream is not sys.stdin or stream.isatty()):
-            threading.Thread(target=self._read, args=(stream,), daemon=True, name="operator-keys").start()
+            self.thread = threading.Thread(target=self._read, args=(stream,), daemon=True, name="operator-keys")
+            self.thread.start()
             print("operator: p + Enter pause, r + Enter resume, s + Enter stop", file=sys.stderr)
 
     def _read(self, stream) -> None:
-        for line in stream:
-            cmd = self.COMMANDS.get(line.strip().lower()[:1])
-            if cmd:
-                self.queue.put(cmd)
+        try:
+            for line in stream:
+                self.lines.put(line)
+                cmd = self.COMMANDS.get(line.strip().lower()[:1])
+                if cmd:
+                    self.queue.put(cmd)
+        finally:
+            self.lines.put(None)
 
     def poll(self) -> str | None:
         try:
             return self.queue.get_nowait()
         except queue.Empty:
             return None
+
+    def confirm(self, prompt: str) -> None:
+        """Wait for the operator's next line (Enter); a line typed before the prompt does not count."""
+        if self.thread is None:
+            input(prompt)
+            return
+        print(prompt, end="", file=sys.stderr, flush=True)
+        while True:
+            try:
+                if self.lines.get_nowait() is None:
+                    raise RuntimeError("the operator's input is closed: nobody can confirm the next trot")
+            except queue.Empty:
+                break
+        self.awaiting.set()
+        try:
+            if self.lines.get() is None:
+                raise RuntimeError("the operator's input is closed: nobody can confirm the next trot")
+        finally:
+            self.awaiting.clear()
 
 
 class ScriptedOperator:
@@ -532,7 +561,9 @@ class OnlineLearning:
 
     def _confirm_on_robot(self) -> None:
         if self.segments > 1:
-            input(f"trot {self.segments}: put the robot back on its feet, clear the area, then press Enter ")
+            prompt = f"trot {self.segments}: put the robot back on its feet, clear the area, then press Enter "
+            confirm = getattr(self.operator, "confirm", None)
+            confirm(prompt) if confirm is not None else input(prompt)
 
 
 RUNNING_TERMS = ("r_s", "r_e", "r_lim", "r_tau", "r_ft")
