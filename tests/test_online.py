@@ -4,6 +4,7 @@ after every rollout, the operator's commands, and an odometry input that must be
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -121,6 +122,28 @@ class _FlakyOdometry(PlantOdometry):
         if self.calls > self.lose_after:
             raise OdometryLost("motion capture: no frame for 100 ms")
         return super().__call__(t, row, plant_state)
+
+
+class _BlindOdometry(PlantOdometry):
+    """A state estimator that, from its n-th reading on, answers NaN instead of raising."""
+
+    def __init__(self, blind_after: int):
+        self.calls, self.blind_after = 0, blind_after
+
+    def __call__(self, t, row, plant_state):
+        self.calls += 1
+        speed, cop, com = super().__call__(t, row, plant_state)
+        return (math.nan, cop, com) if self.calls > self.blind_after else (speed, cop, com)
+
+
+def test_a_non_finite_odometry_reading_is_a_lost_input_not_a_score(tmp_path):
+    """Catches a NaN reading scored: the rollout's cost became NaN, logged as an ok rollout with cost
+    null, PI² silently got the fail penalty for it, and the learning went on as if measured."""
+    out = tmp_path / "run"
+    result = _learn(out, 12.0, odometry=_BlindOdometry(blind_after=600))
+    rows = read_jsonl(out / "rollouts.jsonl")
+    assert result.status == "odometry lost" and "non-finite" in result.summary["stop_reason"]
+    assert rows and all(r["status"] == "ok" and r["cost"] is not None and math.isfinite(r["cost"]) for r in rows)
 
 
 def test_a_lost_odometry_ends_the_trot_unscored_and_the_same_call_resumes(tmp_path):

@@ -391,6 +391,8 @@ class TrotSession:
             return
         try:
             speed, cop, com = L.odometry(k * self.period, row, plant_state)
+            if not (np.isfinite(speed) and np.isfinite(com).all()):    # the CoP is NaN with no foot down
+                raise OdometryLost(f"a non-finite reading (forward speed {speed}, centre of mass {com})")
         except OdometryLost as exc:
             L.odometry_lost = f"odometry lost at t = {k * self.period:.3f} s of trot {L.segments}: {exc}"
             self._end(L.odometry_lost)
