@@ -490,3 +490,17 @@ def test_on_the_robot_the_enter_that_confirms_a_new_trot_comes_through_the_key_r
     operator.thread.join(60)
     assert not operator.thread.is_alive()
     keys_in.close()
+
+
+def test_a_resume_with_other_settings_is_refused_naming_each_setting_and_both_values(tmp_path):
+    """Catches a refusal that dumps the whole stored configuration: the operator must see which setting
+    differs and what the learning had. Refused before any trot (no trot directory is added)."""
+    from hyq_cosim.rundir import RunDirError
+    out = tmp_path / "run"
+    _learn(out, 4.0, config={"warmup_cycles": 0})
+    trots = sorted(p.name for p in out.glob("trot-*"))
+    with pytest.raises(RunDirError) as refused:
+        _learn(out, 8.0, plant="robot-like", config={"warmup_cycles": 0, "discard_cycles": 2})
+    message = str(refused.value)
+    assert "plant = 'nominal' (given 'robot-like')" in message and "discard_cycles = 1 (given 2)" in message
+    assert "scored_cycles" not in message and sorted(p.name for p in out.glob("trot-*")) == trots

@@ -669,9 +669,11 @@ def learn_on_robot(scenario="flat-0.5", *, robot="rehearse", plant=None, start="
         theirs = {"scenario": data["scenario"], "plant": data["plant"],
                   "config": {k: v for k, v in data["config"].items() if k not in budgets}}
         if mine != theirs:
-            diff = [k for k in mine if mine[k] != theirs[k]]
-            raise RunDirError(f"{out} holds an on-robot learning with other settings ({', '.join(diff)}: "
-                              f"{', '.join(str(theirs[k]) for k in diff)}); give the same ones to resume, or a new --out")
+            diff = [f"{k} = {theirs[k]!r} (given {mine[k]!r})" for k in ("scenario", "plant") if mine[k] != theirs[k]]
+            diff += [f"{k} = {theirs['config'].get(k)!r} (given {v!r})" for k, v in mine["config"].items()
+                     if theirs["config"].get(k) != v]
+            raise RunDirError(f"{out} holds an on-robot learning with other settings: {'; '.join(diff)}; give the "
+                              "same ones to resume (only the budgets, robot time and trips, may change), or a new --out")
         start_vec, start_source = np.array(data["start"], float), data.get("start_source", "checkpoint")
     else:
         claim_run_dir(out, "online-learning")
