@@ -504,3 +504,17 @@ def test_a_resume_with_other_settings_is_refused_naming_each_setting_and_both_va
     message = str(refused.value)
     assert "plant = 'nominal' (given 'robot-like')" in message and "discard_cycles = 1 (given 2)" in message
     assert "scored_cycles" not in message and sorted(p.name for p in out.glob("trot-*")) == trots
+
+
+def test_learn_on_the_robot_refuses_the_simulation_learnings_options_it_would_ignore(tmp_path):
+    """Catches hyq_cosim.learn(..., robot=...) dropping its other arguments: heldout_terrains=0 (or
+    seed= beside online=) would be silently replaced by OnlineConfig's, and the learning run anyway."""
+    from hyq_cosim import learn
+    online = OnlineConfig(max_robot_time=2.0, heldout_terrains=0)
+    with pytest.raises(ValueError, match="max_rollouts, heldout_terrains do not apply"):
+        learn("flat-0.5", robot="rehearse", start="baseline", heldout_terrains=0, max_rollouts=10, online=online,
+              out=tmp_path / "a", progress=False)
+    with pytest.raises(ValueError, match="seed do not apply"):
+        learn("flat-0.5", robot="rehearse", start="baseline", seed=7, online=online, out=tmp_path / "b",
+              progress=False)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

@@ -790,7 +790,16 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
     if robot is not None:
+        given = dict(locals())                      # only the arguments so far
+        import inspect
         from hyq_cosim.trials.online import OnlineConfig, learn_on_robot
+        passed_on = {"scenario", "workers", "out", "progress", "robot", "plant", "start", "online"} | (
+            {"seed", "groups"} if online is None else set())
+        ignored = [name for name, p in inspect.signature(learn).parameters.items()
+                   if name not in passed_on and not (given[name] is p.default or given[name] == p.default)]
+        if ignored:
+            raise ValueError(f"robot={robot!r}: {', '.join(ignored)} do not apply to a learning on the robot; give "
+                             "its settings as online=OnlineConfig(...) (docs/online.md)")
         return learn_on_robot(scenario, robot=robot, plant=plant, start=start, out=out, workers=workers,
                               config=online or OnlineConfig(seed=seed, groups=tuple(groups)), progress=progress)
     if plant is not None:
