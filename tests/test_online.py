@@ -239,6 +239,9 @@ def test_a_rehearsed_trot_walks_a_walkway_long_enough_for_its_robot_time():
     (["--robot", "rehearse", "--out", "x", "--plants", "nominal"], "--plants"),
     (["--robot", "rehearse", "--out", "x", "--algorithm", "cma-es"], "--algorithm"),
     (["--plant", "robot-like"], "--robot rehearse"),
+    # simulation options that would be ignored (--clearance-margin would not raise the envelope's floor)
+    (["--robot", "rehearse", "--out", "x", "--start", "baseline", "--robot-time", "2", "--heldout-terrains", "0",
+      "--clearance-margin", "0.05", "--max-rollouts", "10"], "--max-rollouts, --clearance-margin: not an option"),
 ])
 def test_the_command_refuses_options_that_do_not_fit_a_learning_on_the_robot(args, message, tmp_path, capsys,
                                                                                  monkeypatch):

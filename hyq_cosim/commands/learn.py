@@ -172,6 +172,8 @@ def _repeat(args, progress: bool, argv) -> int:
     return EXIT_OK
 
 
+ON_ROBOT_OPTIONS = ("scenario", "groups", "seed", "workers", "heldout_terrains", "out", "robot", "plant", "start",
+                    "robot_time", "max_trips", "discard_cycles", "scored_cycles", "quiet", "verbose")
 ONLINE_SHOWN = ("scenario", "status", "stop_reason", "plant", "rollouts", "updates", "robot_time_s", "falls",
                 "trips", "heldout_cot_start", "heldout_cot_policy", "heldout_cot_change", "heldout_cot_change_stderr")
 
@@ -186,6 +188,13 @@ def _on_robot(args, progress: bool) -> int:
     if refused:
         raise ValueError(f"--robot with {', '.join(refused)}: an on-robot learning resumes by running the same "
                          "command on the same --out; drop " + ", ".join(refused))
+    # the simulation learning's other options (budgets, cost, admissible region) would be ignored silently
+    defaults = vars(parse_args([]))
+    ignored = ["--" + name.replace("_", "-") for name, value in vars(args).items()
+               if name not in ON_ROBOT_OPTIONS and value != defaults[name]]
+    if ignored:
+        raise ValueError(f"--robot with {', '.join(ignored)}: not an option of a learning on the robot (its "
+                         "options are under 'learning on the robot' in --help; docs/online.md); drop them")
     if args.out is None:
         raise ValueError("--robot needs --out DIR (the learning's directory; the same command on it resumes)")
     config = OnlineConfig(discard_cycles=args.discard_cycles, scored_cycles=args.scored_cycles,
