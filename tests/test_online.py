@@ -521,3 +521,23 @@ def test_learn_on_the_robot_refuses_the_simulation_learnings_options_it_would_ig
         learn("flat-0.5", robot="rehearse", start="baseline", seed=7, online=online, out=tmp_path / "b",
               progress=False)
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_the_heldout_comparison_does_not_count_a_fallen_run_as_a_gain(monkeypatch):
+    """Catches the paired change taken over every terrain, a run that fell included: its partial CoT
+    (low: it stopped early) reported as part of a gain, while heldout_cot_policy itself was NaN. Here the
+    learned policy falls on one of 5 terrains; the comparison must say so and claim no change."""
+    import hyq_cosim.tuning.evaluate as evaluate
+    from hyq_cosim.trials.online import heldout_comparison
+    calls = []
+
+    def rollout(scenario, params, seed, plant=None):
+        calls.append(seed)
+        policy = len(calls) <= 5
+        fell = policy and len(calls) == 3
+        return {"status": "fell" if fell else "ok", "cot_mech": 0.10 if fell else (0.20 if policy else 0.25)}
+    monkeypatch.setattr(evaluate, "evaluate_rollout", rollout)
+    out = heldout_comparison(None, None, None, None, OnlineConfig(heldout_terrains=5), None)
+    assert out["heldout_not_ok_policy"] == 1 and out["heldout_not_ok_start"] == 0
+    assert out["heldout_cot_start"] == pytest.approx(0.25) and math.isnan(out["heldout_cot_policy"])
+    assert math.isnan(out["heldout_cot_change"])

@@ -727,7 +727,12 @@ def heldout_comparison(scenario, policy, start, plant, config: OnlineConfig, wor
         out[f"heldout_cot_{name}"] = float(np.mean(cot))
         out[f"heldout_cot_{name}_stderr"] = float(np.std(cot, ddof=1) / math.sqrt(len(cot))) if len(cot) > 1 else 0.0
         out[f"heldout_{name}_statuses"] = [r["status"] for r in rs]
-    d = np.array([a.get("cot_mech", math.nan) - b.get("cot_mech", math.nan) for a, b in zip(res["policy"], res["start"])])
+        out[f"heldout_not_ok_{name}"] = sum(r["status"] != "ok" for r in rs)
+    # paired on the terrains where both walked to the end: a run that fell has only a partial CoT, and a
+    # pair with one is no comparison (the change is NaN then; heldout_not_ok_* say why)
+    d = np.array([a.get("cot_mech", math.nan) - b.get("cot_mech", math.nan)
+                  if a["status"] == "ok" and b["status"] == "ok" else math.nan
+                  for a, b in zip(res["policy"], res["start"])])
     out["heldout_cot_change"] = float(np.mean(d) / out["heldout_cot_start"])
     out["heldout_cot_change_stderr"] = (float(np.std(d, ddof=1) / math.sqrt(len(d)) / out["heldout_cot_start"])
                                         if len(d) > 1 else 0.0)
