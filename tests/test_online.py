@@ -541,3 +541,17 @@ def test_the_heldout_comparison_does_not_count_a_fallen_run_as_a_gain(monkeypatc
     assert out["heldout_not_ok_policy"] == 1 and out["heldout_not_ok_start"] == 0
     assert out["heldout_cot_start"] == pytest.approx(0.25) and math.isnan(out["heldout_cot_policy"])
     assert math.isnan(out["heldout_cot_change"])
+
+
+def test_the_command_exits_with_failure_when_the_trip_budget_ended_the_learning_in_hold(tmp_path, capsys,
+                                                                                       monkeypatch):
+    """Catches exit status 0 for a learning the trip budget ended in HOLD: a script running the command
+    would take the learned policy as finished. (The learning itself is replaced: its trip path has its
+    own tests above.)"""
+    import hyq_cosim.trials.online as online
+    from hyq_cosim.commands._common import EXIT_FAILED
+    from hyq_cosim.commands.learn import main
+    summary = {"status": "tripped", "stop_reason": "3 trips (the budget): the learning ends in HOLD"}
+    monkeypatch.setattr(online, "learn_on_robot", lambda *a, **kw: online.OnlineResult("tripped", summary, tmp_path))
+    assert main(["--robot", "rehearse", "--out", str(tmp_path / "run"), "--quiet"]) == EXIT_FAILED
+    assert "3 trips (the budget)" in capsys.readouterr().err

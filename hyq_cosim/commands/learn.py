@@ -217,6 +217,10 @@ def _on_robot(args, progress: bool) -> int:
         print(f"error: {result.summary['stop_reason']}; the checkpoint is kept: run the same command to resume",
               file=sys.stderr)
         return EXIT_FAILED
+    if result.status == "tripped":            # ended in HOLD: a script must not take it for a finished learning
+        print(f"error: {result.summary['stop_reason']}; a larger --max-trips on the same --out continues it",
+              file=sys.stderr)
+        return EXIT_FAILED
     return EXIT_OK
 
 
