@@ -4,6 +4,7 @@ after every rollout, the operator's commands, and an odometry input that must be
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -123,6 +124,28 @@ class _FlakyOdometry(PlantOdometry):
         return super().__call__(t, row, plant_state)
 
 
+class _BlindOdometry(PlantOdometry):
+    """A state estimator that, from its n-th reading on, answers NaN instead of raising."""
+
+    def __init__(self, blind_after: int):
+        self.calls, self.blind_after = 0, blind_after
+
+    def __call__(self, t, row, plant_state):
+        self.calls += 1
+        speed, cop, com = super().__call__(t, row, plant_state)
+        return (math.nan, cop, com) if self.calls > self.blind_after else (speed, cop, com)
+
+
+def test_a_non_finite_odometry_reading_is_a_lost_input_not_a_score(tmp_path):
+    """Catches a NaN reading scored: the rollout's cost became NaN, logged as an ok rollout with cost
+    null, PI² silently got the fail penalty for it, and the learning went on as if measured."""
+    out = tmp_path / "run"
+    result = _learn(out, 12.0, odometry=_BlindOdometry(blind_after=600))
+    rows = read_jsonl(out / "rollouts.jsonl")
+    assert result.status == "odometry lost" and "non-finite" in result.summary["stop_reason"]
+    assert rows and all(r["status"] == "ok" and r["cost"] is not None and math.isfinite(r["cost"]) for r in rows)
+
+
 def test_a_lost_odometry_ends_the_trot_unscored_and_the_same_call_resumes(tmp_path):
     out = tmp_path / "run"
     lost = _learn(out, 12.0, odometry=_FlakyOdometry(lose_after=600))
@@ -219,6 +242,9 @@ def test_a_rehearsed_trot_walks_a_walkway_long_enough_for_its_robot_time():
     (["--robot", "rehearse", "--out", "x", "--plants", "nominal"], "--plants"),
     (["--robot", "rehearse", "--out", "x", "--algorithm", "cma-es"], "--algorithm"),
     (["--plant", "robot-like"], "--robot rehearse"),
+    # simulation options that would be ignored (--clearance-margin would not raise the envelope's floor)
+    (["--robot", "rehearse", "--out", "x", "--start", "baseline", "--robot-time", "2", "--heldout-terrains", "0",
+      "--clearance-margin", "0.05", "--max-rollouts", "10"], "--max-rollouts, --clearance-margin: not an option"),
 ])
 def test_the_command_refuses_options_that_do_not_fit_a_learning_on_the_robot(args, message, tmp_path, capsys,
                                                                                  monkeypatch):
@@ -287,3 +313,306 @@ def test_resuming_with_other_settings_is_refused_naming_them_and_budgets_may_cha
     # the envelope is the one the learning started with: a resume neither sweeps again nor moves the floor
     assert (copy / "envelope.json").read_text() == envelope
     assert resumed.summary["step_height_floor"] == data["floor"]
+@pytest.mark.parametrize("scenario", ["flat-0.5", "cobblestones-0.5"])
+def test_every_sample_lies_inside_the_exploration_envelope_and_keeps_the_gait_speed_consistent(scenario, tmp_path):
+    """Catches the simulation's speed-consistency projection (the step length set from Ls f / D) moving a
+    sample past the envelope: it knows only the variables' bounds (measured before the fix: step length up
+    to 1.3 cm, 1.3 sigma, outside on cobblestones-0.5). 400 PI² samples with random costs, no robot. The
+    speed constraint Ls f / (D v*) in [1, 1.2] must still hold wherever the envelope allows it."""
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import OnlineLearner
+    from controllers.rcf import Params
+    s = prepare(scenario)
+    learner = OnlineLearner(s, OnlineConfig(), s.baseline.copy(), tmp_path)
+    lo, hi = learner.lower, learner.upper
+    L, F = Params.index("step_length"), Params.index("step_frequency")
+    rng = np.random.default_rng(3)
+    for i in range(400):
+        x = learner.next_params()
+        assert np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12), (i, np.flatnonzero((x < lo) | (x > hi)))
+        P = Params(x)
+        ratio = P.step_length * P.step_frequency / (P.duty_factor * s.desired_speed)
+        at_envelope = any(np.isclose(x[j], b, rtol=0, atol=1e-12) for j in (L, F) for b in (lo[j], hi[j]))
+        assert 1.0 - 1e-9 <= ratio <= 1.2 + 1e-9 or at_envelope, (i, ratio)
+        learner.tell(rng.uniform(5.0, 10.0))
+    assert np.all(learner.policy >= lo - 1e-12) and np.all(learner.policy <= hi + 1e-12)
+
+
+def _steady_rows(samples: int, model, period: float):
+    """A stationary trot's telemetry as a rollout's scored rows: every sample alike, each running term of
+    the seed's cost above its dead band (speed 20 % low, 720 J/m, feet 5 cm off their targets)."""
+    from hyq_cosim.robot.description import leg_forward_kinematics
+    q = 0.5 * (model.joint_lower + model.joint_upper)
+    feet = np.array([leg_forward_kinematics(leg, q[3 * k:3 * k + 3]) for k, leg in enumerate(model.legs)])
+    feet_des = (feet + [0.05, 0.0, 0.0]).ravel()
+    qd, tau = np.full(12, 1.0), np.full(12, 30.0)
+    return [(i * period, 0.4, qd, tau, q, feet_des, np.zeros(3), np.zeros(3)) for i in range(samples)]
+
+
+def test_a_rollouts_cost_does_not_depend_on_how_many_samples_its_gait_cycles_hold(tmp_path):
+    """Catches the running cost summed over a fixed number of gait cycles: 6 cycles at 2 Hz are 750
+    samples, at 1.5 Hz 1000, so the same steady gait would cost a third less at the higher frequency and
+    PI² would learn the step frequency from the window's length. Reference: learning.cost over the
+    simulation learner's scored part (duration - discard_time) of the same stationary signal."""
+    import types
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import OnlineLearning
+    from learning.cost import CostWeights, RolloutSignals, rollout_cost
+    s = prepare("flat-0.5")
+    period = s.controller_period
+    learning = OnlineLearning(s, s, OnlineConfig(), s.baseline.copy(), tmp_path, "rehearse", None, PlantOdometry(),
+                              ScriptedOperator([]))
+    learning.progress = False
+    for frequency in (1.5, 2.0):
+        samples = int(round(6 / frequency / period))
+        session = types.SimpleNamespace(rollout_params=learning.learner.next_params(), period=period, rollout_t0=0.0,
+                                        rows=_steady_rows(samples, learning.model, period))
+        learning.finish_rollout(session, samples, failed=False)
+    costs = [r["cost"] for r in read_jsonl(tmp_path / "rollouts.jsonl")]
+    reference_samples = int(round((s.duration - s.discard_time) / period))
+    t, v, qd, tau, q, fdes, cop, com = (np.array(c, float) for c in zip(*_steady_rows(reference_samples,
+                                                                                      learning.model, period)))
+    from hyq_cosim.trials.online import _feet
+    m = learning.model
+    sig = RolloutSignals(t, v, qd, tau, q, np.stack([_feet(m, qi) for qi in q]), fdes.reshape(-1, 4, 3), cop, com,
+                         m.joint_lower, m.joint_upper, m.joint_effort, m.total_mass, s.desired_speed)
+    reference = rollout_cost(sig, CostWeights(discard_time=0.0))
+    assert reference.r_s > 0 and reference.r_e > 0 and reference.r_ft > 0 and reference.r_tau > 0
+    assert costs == pytest.approx([reference.total] * 2, rel=1e-9)
+
+
+class _PowerLoss(BaseException):
+    """The process dies here (nothing after it runs: no handler of the learning's catches it)."""
+
+
+def test_a_learner_killed_between_a_rollouts_log_line_and_its_checkpoint_resumes_with_one_line_per_rollout(
+        tmp_path, monkeypatch):
+    """Catches the checkpoint written before the rollout's line in rollouts.jsonl: a power loss between
+    the two leaves a checkpoint counting a rollout the log never got, and the resumed log skips its index
+    for good. The loss is simulated at the second of rollout 2's two writes, whichever comes second."""
+    import hyq_cosim.trials.online as online
+    out = tmp_path / "run"
+    real_append, real_write, written = online.append_line, online.atomic_write, set()
+
+    def lost_at_the_second(write):
+        written.add(write)
+        if written == {"log", "checkpoint"}:
+            raise _PowerLoss("between rollout 2's log line and its checkpoint")
+
+    def append(path, line):
+        if path.name == "rollouts.jsonl" and json.loads(line)["rollout"] == 2:
+            lost_at_the_second("log")
+        return real_append(path, line)
+
+    def write(path, text, *args, **kwargs):
+        if path.name == CHECKPOINT and json.loads(text)["learner"]["rollouts"] == 3:
+            lost_at_the_second("checkpoint")
+        return real_write(path, text, *args, **kwargs)
+    monkeypatch.setattr(online, "append_line", append)
+    monkeypatch.setattr(online, "atomic_write", write)
+    with pytest.raises(_PowerLoss):
+        _learn(out, 30.0)
+    monkeypatch.undo()
+    assert written == {"log", "checkpoint"}
+    resumed = _learn(out, 16.0)
+    rows = read_jsonl(out / "rollouts.jsonl")
+    assert [r["rollout"] for r in rows] == list(range(len(rows)))
+    assert resumed.status == "ok" and len(rows) > 3
+    assert json.loads((out / CHECKPOINT).read_text())["learner"]["rollouts"] == len(rows) == resumed.summary["rollouts"]
+
+
+class _PowerLossAfter:
+    """An operator whose poll after the given number of finished rollouts is a power loss."""
+
+    def __init__(self, rollouts: int):
+        self.rollouts, self.rollout = rollouts, 0
+
+    def poll(self):
+        if self.rollout >= self.rollouts:
+            raise _PowerLoss("after a rollout")
+        return None
+
+
+def test_the_checkpoint_after_a_rollout_holds_that_rollout_as_the_last_safe_policy(tmp_path):
+    """Catches the checkpoint written before the finished rollout became the safe policy: a learning
+    resumed after a power loss would warm up on the policy before it (not the last one that finished)."""
+    from controllers.rcf import params_to_dict
+    out = tmp_path / "run"
+    with pytest.raises(_PowerLoss):
+        _learn(out, 30.0, operator=_PowerLossAfter(2))
+    rows = read_jsonl(out / "rollouts.jsonl")
+    checkpoint = json.loads((out / CHECKPOINT).read_text())
+    assert len(rows) == checkpoint["learner"]["rollouts"] == 2 and rows[0]["params"] != rows[1]["params"]
+    assert params_to_dict(np.array(checkpoint["safe"])) == pytest.approx(rows[1]["params"], rel=1e-12)
+
+
+def test_a_learning_that_used_its_trip_budget_starts_no_trot_when_the_same_command_runs_again(tmp_path):
+    """Catches the trip budget checked only after a trip: the same command on the directory (the way to
+    resume after a power loss) started another trot, and every retry one more, past the budget that
+    ended the learning in HOLD. A larger --max-trips continues it."""
+    def trip(k, master, sim):
+        if k == 1200:
+            master.supervisor.trip(master.t, "injected", "the trot trips")
+    out = tmp_path / "run"
+    first = _learn(out, 30.0, inject=trip, config={"max_trips": 1})
+    assert first.status == "tripped" and first.summary["trips"] == 1 and first.summary["trots"] == 1
+    again = _learn(out, 30.0, config={"max_trips": 1})
+    assert again.status == "tripped" and again.summary["trots"] == 1 and not (out / "trot-02").exists()
+    assert "trips (the budget)" in again.summary["stop_reason"]
+
+
+def test_the_gait_clock_switch_keeps_every_legs_phase_the_tick_interval_and_the_finished_ramp(tmp_path):
+    """The RCF's clock over 200 policy changes (PI²'s own samples), without a robot: at each switch every
+    leg's phase fmod(f t + offset, 1) advances by what one tick at the old frequency gives (within the
+    frequency change times a tick: the time past the boundary), the memory's previous tick stays one
+    period back (the joint accelerations' backward difference), and the clock stays past the start-up ramp
+    (RCF._ramp = 1 from then on). Catches the clock left running, the time past the boundary dropped, the
+    memory not moved with the clock and a whole number of cycles that ends inside the ramp."""
+    import types
+    from controllers.layout import MEMORY
+    from controllers.rcf import TROT_OFFSETS, Params
+    from hyq_cosim.cosim.controller import hyq_rcf
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import OnlineLearning, TrotSession
+    s = prepare("flat-0.5")
+    learning = OnlineLearning(s, s, OnlineConfig(**SHORT), s.baseline.copy(), tmp_path, "rehearse", None,
+                              PlantOdometry(), ScriptedOperator([]))
+    learning.progress = False
+    settings, period = hyq_rcf().settings, s.controller_period
+    ramp = max(settings.ramp_min, s.desired_speed / settings.ramp_accel)     # RCF._ramp's length
+    session = TrotSession(learning, period, ramp)
+    ctrl = types.SimpleNamespace(params=np.zeros_like(s.baseline), memory=np.zeros(MEMORY.size))
+    F = Params.index("step_frequency")
+    switches, k = 0, 0
+    while switches < 200:
+        f_before = float(ctrl.params[F])
+        t = session.gait_time(k, ctrl)
+        f = float(ctrl.params[F])
+        phases = np.array([np.fmod(f * t + o, 1.0) for o in TROT_OFFSETS])
+        if k > 0:
+            assert t - ctrl.memory[MEMORY.previous_time][0] == pytest.approx(period, abs=1e-12)
+            advance = np.mod(phases - previous + 0.5, 1.0) - 0.5
+            assert np.abs(advance - f_before * period).max() <= abs(f - f_before) * period + 1e-9, (k, advance)
+            if f != f_before:
+                switches += 1
+                assert t >= ramp, (k, t)
+        ctrl.memory[MEMORY.previous_time] = t                   # what the controller's memory_next holds
+        previous, k = phases, k + 1
+    assert learning.learner.rollouts > 150
+
+
+def test_an_interrupted_learning_keeps_the_robot_time_trotted_since_its_last_rollout(tmp_path):
+    """Catches Ctrl-C (or SIGTERM) leaving the checkpoint as the last rollout wrote it: the robot time
+    since then (the rollout under way, a new trot's ramp and warm-up) vanished from robot_time_s, the
+    figure the learning minimises, at every interruption. Interrupted before cycle 2700: 10.8 s trotted."""
+    def interrupt(k, master, sim):
+        if k == 2700:
+            raise KeyboardInterrupt
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        _learn(out, 30.0, inject=interrupt)
+    checkpoint = json.loads((out / CHECKPOINT).read_text())
+    rows = read_jsonl(out / "rollouts.jsonl")
+    assert checkpoint["learner"]["rollouts"] == len(rows) and rows[-1]["robot_time_s"] < 2700 * 0.004 - 0.5
+    assert checkpoint["robot_time_s"] == pytest.approx(2700 * 0.004, abs=1e-9)
+
+
+def test_on_the_robot_the_enter_that_confirms_a_new_trot_comes_through_the_key_reader(tmp_path):
+    """Catches a second reader of the operator's terminal: with the key thread reading stdin, input()
+    raced it for every line, so the Enter confirming that the robot is back on its feet could go to the
+    thread and the prompt wait for another. A line typed before the prompt (here "p") must not confirm.
+    The keys come through a pipe (stdin is never read); the reader thread ends with its input."""
+    import threading
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import KeyboardOperator, OnlineLearning
+    s = prepare("flat-0.5")
+    r, w = os.pipe()
+    keys_in, keys_out = os.fdopen(r), os.fdopen(w, "w")
+    try:
+        operator = KeyboardOperator(stream=keys_in)
+        learning = OnlineLearning(s, s, OnlineConfig(), s.baseline.copy(), tmp_path, "hardware", None,
+                                  PlantOdometry(), operator)
+        learning.segments = 2
+        keys_out.write("p\n")
+        keys_out.flush()
+        deadline = time.monotonic() + 60
+        command = None
+        while command is None and time.monotonic() < deadline:
+            command = operator.poll()
+            time.sleep(0.01)
+        assert command == "pause"
+        confirmed = threading.Event()
+        confirming = threading.Thread(target=lambda: (learning._confirm_on_robot(), confirmed.set()), daemon=True)
+        confirming.start()
+        assert operator.awaiting.wait(60) and not confirmed.is_set()        # the earlier "p" did not confirm
+        keys_out.write("\n")
+        keys_out.flush()
+        assert confirmed.wait(60)
+        confirming.join(60)
+    finally:
+        keys_out.close()
+    operator.thread.join(60)
+    assert not operator.thread.is_alive()
+    keys_in.close()
+
+
+def test_a_resume_with_other_settings_is_refused_naming_each_setting_and_both_values(tmp_path):
+    """Catches a refusal that dumps the whole stored configuration: the operator must see which setting
+    differs and what the learning had. Refused before any trot (no trot directory is added)."""
+    from hyq_cosim.rundir import RunDirError
+    out = tmp_path / "run"
+    _learn(out, 4.0, config={"warmup_cycles": 0})
+    trots = sorted(p.name for p in out.glob("trot-*"))
+    with pytest.raises(RunDirError) as refused:
+        _learn(out, 8.0, plant="robot-like", config={"warmup_cycles": 0, "discard_cycles": 2})
+    message = str(refused.value)
+    assert "plant 'nominal' there, 'robot-like' now" in message and "discard_cycles 1 there, 2 now" in message
+    assert "scored_cycles" not in message and sorted(p.name for p in out.glob("trot-*")) == trots
+
+
+def test_learn_on_the_robot_refuses_the_simulation_learnings_options_it_would_ignore(tmp_path):
+    """Catches hyq_cosim.learn(..., robot=...) dropping its other arguments: heldout_terrains=0 (or
+    seed= beside online=) would be silently replaced by OnlineConfig's, and the learning run anyway."""
+    from hyq_cosim import learn
+    online = OnlineConfig(max_robot_time=2.0, heldout_terrains=0)
+    with pytest.raises(ValueError, match="max_rollouts, heldout_terrains do not apply"):
+        learn("flat-0.5", robot="rehearse", start="baseline", heldout_terrains=0, max_rollouts=10, online=online,
+              out=tmp_path / "a", progress=False)
+    with pytest.raises(ValueError, match="seed do not apply"):
+        learn("flat-0.5", robot="rehearse", start="baseline", seed=7, online=online, out=tmp_path / "b",
+              progress=False)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_the_heldout_comparison_does_not_count_a_fallen_run_as_a_gain(monkeypatch):
+    """Catches the paired change taken over every terrain, a run that fell included: its partial CoT
+    (low: it stopped early) reported as part of a gain, while heldout_cot_policy itself was NaN. Here the
+    learned policy falls on one of 5 terrains; the comparison must say so and claim no change."""
+    import hyq_cosim.tuning.evaluate as evaluate
+    from hyq_cosim.trials.online import heldout_comparison
+    calls = []
+
+    def rollout(scenario, params, seed, policy_cost=math.inf, weights=None, plant=None):
+        calls.append(seed)
+        policy = len(calls) <= 5
+        fell = policy and len(calls) == 3
+        return {"status": "fell" if fell else "ok", "cot_mech": 0.10 if fell else (0.20 if policy else 0.25)}
+    monkeypatch.setattr(evaluate, "evaluate_rollout", rollout)
+    out = heldout_comparison(None, {"policy": None, "start": None}, None, OnlineConfig(heldout_terrains=5), workers=1)
+    assert out["heldout_falls_policy"] == 1 and out["heldout_falls_start"] == 0
+    assert out["heldout_cot_start"] == pytest.approx(0.25) and out["heldout_cot_policy"] == pytest.approx(0.20)
+    assert out["heldout_cot_change"] == pytest.approx(-0.2)            # over the 4 terrains both walked
+
+
+def test_the_command_exits_with_failure_when_the_trip_budget_ended_the_learning_in_hold(tmp_path, capsys,
+                                                                                       monkeypatch):
+    """Catches exit status 0 for a learning the trip budget ended in HOLD: a script running the command
+    would take the learned policy as finished. (The learning itself is replaced: its trip path has its
+    own tests above.)"""
+    import hyq_cosim.trials.online as online
+    from hyq_cosim.commands._common import EXIT_FAILED
+    from hyq_cosim.commands.learn import main
+    summary = {"status": "tripped", "stop_reason": "3 trips (the budget): the learning ends in HOLD"}
+    monkeypatch.setattr(online, "learn_on_robot", lambda *a, **kw: online.OnlineResult("tripped", summary, tmp_path))
+    assert main(["--robot", "rehearse", "--out", str(tmp_path / "run"), "--quiet"]) == EXIT_FAILED
+    assert "3 trips (the budget)" in capsys.readouterr().err

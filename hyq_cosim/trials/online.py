@@ -175,27 +175,56 @@ def odometry_from_config(bus_config: dict):
 
 class KeyboardOperator:
     """``p`` pause, ``r`` resume, ``s`` stop (each followed by Enter), read by a daemon thread from a
-    terminal's stdin (nothing is read when stdin is not a terminal)."""
+    terminal's stdin (nothing is read when stdin is not a terminal). On the robot the Enter that confirms
+    a new trot comes through the same thread (:meth:`confirm`): a second reader of the terminal would race
+    it for every line."""
     COMMANDS = {"p": "pause", "r": "resume", "s": "stop"}
 
     def __init__(self, stream=None):
         self.queue: queue.Queue[str] = queue.Queue()
+        self.lines: queue.Queue[str | None] = queue.Queue()     # every line, for confirm(); None: input closed
+        self.awaiting = threading.Event()                       # confirm() waits for a new line
+        self.thread = None
         stream = stream if stream is not None else sys.stdin
         if stream is not None and (stream is not sys.stdin or stream.isatty()):
-            threading.Thread(target=self._read, args=(stream,), daemon=True, name="operator-keys").start()
+            self.thread = threading.Thread(target=self._read, args=(stream,), daemon=True, name="operator-keys")
+            self.thread.start()
             print("operator: p + Enter pause, r + Enter resume, s + Enter stop", file=sys.stderr)
 
     def _read(self, stream) -> None:
-        for line in stream:
-            cmd = self.COMMANDS.get(line.strip().lower()[:1])
-            if cmd:
-                self.queue.put(cmd)
+        try:
+            for line in stream:
+                self.lines.put(line)
+                cmd = self.COMMANDS.get(line.strip().lower()[:1])
+                if cmd:
+                    self.queue.put(cmd)
+        finally:
+            self.lines.put(None)
 
     def poll(self) -> str | None:
         try:
             return self.queue.get_nowait()
         except queue.Empty:
             return None
+
+    def confirm(self, prompt: str) -> None:
+        """Wait for the operator's next line (Enter); a line typed before the prompt does not count."""
+        if self.thread is None:
+            input(prompt)
+            return
+        print(prompt, end="", file=sys.stderr, flush=True)
+        while True:
+            try:
+                if self.lines.get_nowait() is None:
+                    raise RuntimeError("the operator's input is closed: nobody can confirm the next trot")
+            except queue.Empty:
+                break
+        self.awaiting.set()
+        try:
+            if self.lines.get() is None:
+                raise RuntimeError("the operator's input is closed: nobody can confirm the next trot")
+        finally:
+            self.awaiting.clear()
 
 
 class ScriptedOperator:
@@ -241,9 +270,18 @@ class OnlineLearner:
         self.rollouts = 0
         self.fail_penalty = CostWeights().fail_penalty
 
+    def full(self, x_free) -> np.ndarray:
+        """A vector of PI²'s (the free variables) made whole: the gait kept speed-consistent as in
+        simulation, but with the step length and frequency projected inside the envelope (the simulation's
+        projection only knows the variables' bounds and moved samples up to 1.3 sigma past it), and the
+        envelope enforced where the speed constraint cannot be met inside it."""
+        p = self.run.fixed.copy()
+        p[self.run.free] = x_free
+        return np.clip(self.run.speed_consistent(p, (self.lower, self.upper)), self.lower, self.upper)
+
     def next_params(self) -> np.ndarray:
         batch = self.opt.ask()
-        return self.run.full(batch[len(self.batch_costs)])
+        return self.full(batch[len(self.batch_costs)])
 
     def tell(self, cost: float) -> bool:
         """The cost of the vector :meth:`next_params` gave; True when it completed an update."""
@@ -258,7 +296,7 @@ class OnlineLearner:
 
     @property
     def policy(self) -> np.ndarray:
-        return self.run.full(self.opt.mean)
+        return self.full(self.opt.mean)
 
     def state(self) -> dict:
         return {"opt": self.opt.state_dict(), "batch_costs": self.batch_costs, "rollouts": self.rollouts}
@@ -343,8 +381,8 @@ class TrotSession:
             return None
         if self.cycle < L.config.discard_cycles + L.config.scored_cycles:
             return None
-        L.finish_rollout(self, k, failed=False)          # scores, checkpoints; the policy was safe
-        L.safe = self.rollout_params.copy()
+        L.safe = self.rollout_params.copy()              # the policy was safe (before the checkpoint holds it)
+        L.finish_rollout(self, k, failed=False)          # scores, checkpoints
         if L.done():
             self._end(L.stop_reason)
         L.operator_rollout_done()
@@ -375,6 +413,8 @@ class TrotSession:
             return
         try:
             speed, cop, com = L.odometry(k * self.period, row, plant_state)
+            if not (np.isfinite(speed) and np.isfinite(com).all()):    # the CoP is NaN with no foot down
+                raise OdometryLost(f"a non-finite reading (forward speed {speed}, centre of mass {com})")
         except OdometryLost as exc:
             L.odometry_lost = f"odometry lost at t = {k * self.period:.3f} s of trot {L.segments}: {exc}"
             self._end(L.odometry_lost)
@@ -414,9 +454,14 @@ class OnlineLearning:
         return self.config.max_robot_time - self.robot_time
 
     def done(self) -> bool:
-        if self.robot_time >= self.config.max_robot_time:
+        if self.tripped():        # also on a resume: the same command must not start a trot past the budget
+            self.stop_reason = f"{self.trips} trips (the budget): the learning ends in HOLD"
+        elif self.robot_time >= self.config.max_robot_time:
             self.stop_reason = f"robot-time budget of {self.config.max_robot_time:g} s used"
         return bool(self.stop_reason)
+
+    def tripped(self) -> bool:
+        return self.trips >= self.config.max_trips
 
     def operator_rollout_done(self) -> None:
         if hasattr(self.operator, "rollout"):            # a scripted operator counts the finished rollouts
@@ -434,23 +479,26 @@ class OnlineLearning:
             sig = RolloutSignals(t, v, qd, tau, q, feet, fdes.reshape(-1, 4, 3), cop, com, self.model.joint_lower,
                                  self.model.joint_upper, self.model.joint_effort, self.model.total_mass,
                                  self.scenario.desired_speed)
-            terms = rollout_cost(sig, self.weights)
+            terms, scale = scored_cost(sig, self.weights, self.scenario.duration - self.scenario.discard_time,
+                                       self.scenario.controller_period)
             cost, speed = terms.total, float(v.mean())
             work = float(np.abs(qd * tau).sum() * self.scenario.controller_period)
             dist = float(v.sum() * self.scenario.controller_period)
             cot = work / (self.model.total_mass * self.scenario.model.gravity * dist) if dist > 1e-3 else math.inf
-            terms = terms.as_dict()
+            terms = {**terms.as_dict(), "running_scale": scale}
         else:
             cost, speed, cot, terms = self.learner.fail_penalty, None, None, {}
         duration = k * session.period - session.rollout_t0 if not failed else None
         index, update = self.learner.rollouts, self.learner.opt.updates
         self.learner.tell(cost)
         self.exploration_time += (k * session.period - session.rollout_t0) if n else 0.0
-        self.save()
+        # the log line first: a power loss before the checkpoint leaves a line that restore() drops and
+        # the rollout is run again; the other order would leave a checkpoint counting a line never written
         append_line(self.out / ROLLOUTS, dumps({
             "rollout": index, "update": update, "trot": self.segments, "status": status, "cost": cost,
             "cot_mech": cot, "speed_mps": speed, "scored_s": duration, "robot_time_s": self.robot_time,
             "terms": terms, "params": params_to_dict(params)}, default=float))
+        self.save()
         log.info("rollout %d (update %d): %s cost %.2f", index, update, status, cost)
         if self.progress:
             print(f"rollout {index:3d}  update {update:2d}  {status:6s}  cost {cost:8.2f}  "
@@ -484,6 +532,7 @@ class OnlineLearning:
 
     # --- the trots
     def run(self) -> str:
+        from hw.realtime import Terminated
         from hyq_cosim.trials.trial import run_trial
         from hyq_cosim.cosim.controller import hyq_rcf
         s = hyq_rcf().settings
@@ -496,14 +545,20 @@ class OnlineLearning:
             session = TrotSession(self, self.scenario.controller_period, ramp)
             self.startup = self.startup if self.config.startup == "baseline" else self.safe
             sc = self.trot_scenario.with_overrides(params=self.startup)
-            if self.robot == "rehearse":
-                sc = sc.with_overrides(seed=int(self.config.seed) * 1_000_003 + 700_000 + self.segments)
-                summary = run_trial(sc, 0.0, trot_dir, rehearse=True, inject=self.inject, session=session,
-                                    params_info={"params_source": "on-robot learning"})
-            else:
-                self._confirm_on_robot()
-                summary = run_trial(sc, 0.0, trot_dir, rehearse=False, bus_config=self.robot, session=session,
-                                    params_info={"params_source": "on-robot learning"})
+            try:
+                if self.robot == "rehearse":
+                    sc = sc.with_overrides(seed=int(self.config.seed) * 1_000_003 + 700_000 + self.segments)
+                    summary = run_trial(sc, 0.0, trot_dir, rehearse=True, inject=self.inject, session=session,
+                                        params_info={"params_source": "on-robot learning"})
+                else:
+                    self._confirm_on_robot()
+                    summary = run_trial(sc, 0.0, trot_dir, rehearse=False, bus_config=self.robot, session=session,
+                                        params_info={"params_source": "on-robot learning"})
+            except (KeyboardInterrupt, Terminated):
+                # Ctrl-C or SIGTERM (delivered between cycles, never inside a rollout's writes): the robot
+                # time trotted since the last rollout counts too
+                self.save()
+                raise
             status = summary["status"]
             (trot_dir / "policies.jsonl").write_text("".join(dumps(p, default=float) + "\n" for p in session.policies))
             if self.odometry_lost:
@@ -526,15 +581,32 @@ class OnlineLearning:
             if session.mode == "rollout":
                 self.finish_rollout(session, session.k_last, failed=True, status="fell" if fell else "hold")
             self.save()
-            if self.trips >= self.config.max_trips:
-                self.stop_reason = f"{self.trips} trips (the budget): the learning ends in HOLD"
-                return "tripped"
         self.save()
+        if self.tripped():
+            return "tripped"
         return "stopped" if self.stop_reason.startswith("stopped") else "ok"
 
     def _confirm_on_robot(self) -> None:
         if self.segments > 1:
-            input(f"trot {self.segments}: put the robot back on its feet, clear the area, then press Enter ")
+            prompt = f"trot {self.segments}: put the robot back on its feet, clear the area, then press Enter "
+            confirm = getattr(self.operator, "confirm", None)
+            confirm(prompt) if confirm is not None else input(prompt)
+
+
+RUNNING_TERMS = ("r_s", "r_e", "r_lim", "r_tau", "r_ft")
+
+
+def scored_cost(sig: RolloutSignals, weights: CostWeights, scored_duration: float, period: float):
+    """The seed's cost of a rollout scored over whole gait cycles, its running terms (sums over the
+    samples) taken over ``scored_duration``, the simulation rollout's scored part. A fixed number of cycles
+    is fewer samples at a higher step frequency: a plain sum would reward the frequency itself (about 5 %
+    of the running cost per exploration sigma of f) and weigh phi_tm against the running terms otherwise
+    than the simulation learner does. Returns the terms and the factor the running ones were scaled by."""
+    terms = rollout_cost(sig, weights)
+    scale = scored_duration / (terms.samples * period)
+    for name in RUNNING_TERMS:
+        setattr(terms, name, getattr(terms, name) * scale)
+    return terms, scale
 
 
 def _feet(model, q) -> np.ndarray:
