@@ -28,7 +28,8 @@ from hyq_cosim.robot.spec import FailureCriteria, RunStatus
 from hyq_cosim.studies.transfer import TransferResult, transfer
 from hyq_cosim.trials.online import OnlineConfig, OnlineResult, learn_on_robot
 from hyq_cosim.trials.trial import TrialResult, rehearse, trial
-from hyq_cosim.tuning.run import CheckpointError, LearnResult, evaluate_on_terrains, learn, resume
+from hyq_cosim.tuning.entry import learn
+from hyq_cosim.tuning.run import CheckpointError, LearnResult, evaluate_on_terrains, resume
 
 __version__ = "0.2.0"
 __all__ = ["CoSimulation", "SimulationResult", "simulate", "Scenario", "available_scenarios", "load_params",

@@ -755,14 +755,8 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
           energy: str = "mechanical", energy_weight: float | None = None, energy_per: str = "desired",
           nominal_speed_ratio: tuple[float, float] | None = (1.0, 1.2), convergence_window: int | None = None,
           reject_falls: bool | None = None, clearance_margin: float | None = None, plants=None, plant_cost="mean",
-          out: str | Path | None = None, progress: bool = True, rollout=evaluate_rollout,
-          robot=None, plant=None, start="simulation", online=None):
+          out: str | Path | None = None, progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
     """Learn gait parameters, swing impedance and trunk gains on a scenario; see the module docstring.
-
-    ``robot``: learn on the robot instead (a bus config TOML) or in its rehearsal (``"rehearse"``, on
-    ``plant``), from ``start`` (``"simulation"``, ``"baseline"``, a run directory or params file), with
-    ``online`` an :class:`~hyq_cosim.trials.online.OnlineConfig`; returns an
-    :class:`~hyq_cosim.trials.online.OnlineResult` (:func:`hyq_cosim.trials.online.learn_on_robot`).
 
     ``workers``: local processes (default: all cores); ``scheduler``: a Dask scheduler address instead.
     ``out``: the run directory (default ``runs/learn-<scenario>-<algorithm>-<seed>``); it must not hold a
@@ -789,22 +783,6 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     the same plant; docs/transfer.md compares them).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
-    if robot is not None:
-        given = dict(locals())                      # only the arguments so far
-        import inspect
-        from hyq_cosim.trials.online import OnlineConfig, learn_on_robot
-        passed_on = {"scenario", "workers", "out", "progress", "robot", "plant", "start", "online"} | (
-            {"seed", "groups"} if online is None else set())
-        ignored = [name for name, p in inspect.signature(learn).parameters.items()
-                   if name not in passed_on and not (given[name] is p.default or given[name] == p.default)]
-        if ignored:
-            raise ValueError(f"robot={robot!r}: {', '.join(ignored)} do not apply to a learning on the robot; give "
-                             "its settings as online=OnlineConfig(...) (docs/online.md)")
-        return learn_on_robot(scenario, robot=robot, plant=plant, start=start, out=out, workers=workers,
-                              config=online or OnlineConfig(seed=seed, groups=tuple(groups)), progress=progress)
-    if plant is not None:
-        raise ValueError("plant: a learning in simulation takes plants=[...] (robust learning); plant= is the "
-                         "rehearsed robot of an on-robot learning (robot=\"rehearse\")")
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
                          terrain_noise, elite_handling, validation_terrains, heldout_terrains, overlap=overlap,
                          energy=energy, energy_weight=energy_weight, energy_per=energy_per,
