@@ -616,3 +616,22 @@ def test_the_command_exits_with_failure_when_the_trip_budget_ended_the_learning_
     monkeypatch.setattr(online, "learn_on_robot", lambda *a, **kw: online.OnlineResult("tripped", summary, tmp_path))
     assert main(["--robot", "rehearse", "--out", str(tmp_path / "run"), "--quiet"]) == EXIT_FAILED
     assert "3 trips (the budget)" in capsys.readouterr().err
+
+
+def test_the_committed_on_robot_learning_reproduces_its_first_rollouts_bit_for_bit(tmp_path):
+    """docs/online/flat-0.5-robot-like is the command's output: its envelope sweep and its first two
+    rollouts (through the CAN rehearsal, with robot-like's sensor noise and CAN jitter) must come out the
+    same to the last bit. A change that moves them must regenerate the report (docs/online/README.md)."""
+    from pathlib import Path
+    repo = Path(__file__).resolve().parent.parent
+    committed = repo / "docs" / "online" / "flat-0.5-robot-like"
+    if not committed.is_dir():
+        pytest.skip("the repository's docs are not next to the tests")
+    result = learn_on_robot("flat-0.5", robot="rehearse", plant="robot-like", out=tmp_path / "run", progress=False,
+                            start=str(repo / "docs" / "study" / "regenerated" / "learn-flat-0.5-pi2-1"),
+                            config=OnlineConfig(max_robot_time=12.0, heldout_terrains=0), workers=2)
+    mine, theirs = read_jsonl(tmp_path / "run" / "rollouts.jsonl"), read_jsonl(committed / "rollouts.jsonl")
+    assert result.summary["step_height_floor"] == json.loads((committed / "summary.json").read_text())["step_height_floor"]
+    assert len(mine) >= 2
+    for a, b in zip(mine[:2], theirs[:2]):
+        assert (a["cost"], a["params"], a["terms"]) == (b["cost"], b["params"], b["terms"])
