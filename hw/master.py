@@ -72,6 +72,11 @@ class RunReport:
     faults: list
 
 
+class EndRun(Exception):
+    """Raised by the controller to end the run where it is, as its last cycle would: HOLD and the shutdown,
+    and no fault recorded (an on-robot learning's budget, say). Every other exception is a fault."""
+
+
 class BusMaster:
     """The bus master. ``limits`` and ``layout`` are the robot's numbers and names (from the caller);
     ``clock`` a :class:`WallClock` (hardware) or :class:`LockStepClock` (simulated boards);
@@ -527,7 +532,7 @@ class BusMaster:
             self._hold_and_shut_down(exc)
 
     def _hold_and_shut_down(self, exc: BaseException | None) -> None:
-        if exc is not None:
+        if exc is not None and not isinstance(exc, EndRun):
             cause = "interrupted" if isinstance(exc, KeyboardInterrupt) else \
                 "terminated" if isinstance(exc, Terminated) else "exception"
             self.supervisor.trip(self.t, cause, f"{type(exc).__name__}: {exc}")

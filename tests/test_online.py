@@ -76,6 +76,9 @@ def test_the_learning_stops_at_its_robot_time_and_reports_it(online):
         assert np.all(x[free] >= lo[free] - 1e-12) and np.all(x[free] <= hi[free] + 1e-12)
     assert (out / "learned_params.toml").is_file() and (out / "learning_curve.png").stat().st_size > 1000
     assert json.loads((out / CHECKPOINT).read_text())["learner"]["rollouts"] == len(rows)
+    # the budget ended the trot like a last cycle: HOLD and the shutdown, no fault on record
+    trot = json.loads((out / "trot-01" / "summary.json").read_text())
+    assert trot["status"] == "ok" and trot["faults"] == []
 
 
 def test_a_supervisor_trip_mid_rollout_is_a_failure_and_the_next_trot_starts_from_the_last_safe_policy(tmp_path):

@@ -35,7 +35,7 @@ import numpy as np
 
 from controllers.layout import STATE
 from hw import protocol as P
-from hw.master import BusMaster, StartupError
+from hw.master import BusMaster, EndRun, StartupError
 from hw.realtime import LockStepClock, RealTimeConfig, Terminated, WallClock, sigterm_as_exception
 from hw.safety import Layout, Limits
 from learning.cost import CostWeights, RolloutSignals, rollout_cost
@@ -179,7 +179,7 @@ class RobotPlant:
         return feedback
 
 
-class SessionDone(Exception):
+class SessionDone(EndRun):
     """Raised by an on-robot learning session to end its trot (a completed run, not a fault)."""
 
 
