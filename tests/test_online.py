@@ -1,36 +1,20 @@
 """Learning on the robot (issue 24), rehearsed: PI² rollouts as one continuous trot through the CAN path,
-policy changes at gait-cycle boundaries without a jump, failures scored and recovered from, a checkpoint
-after every rollout, the operator's commands, and an odometry input that must be there."""
+policy changes at gait-cycle boundaries without a jump, the exploration envelope, the cost, the command's
+and the API's refusals. Faults and recovery: test_online_faults.py; power loss and the committed report:
+test_online_resume.py."""
 from __future__ import annotations
 
 import json
 import math
 import os
-import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
 
 from hyq_cosim.rundir import read_jsonl
-from hyq_cosim.trials.online import (CHECKPOINT, OdometryLost, OnlineConfig, PlantOdometry, ScriptedOperator,
-                                     learn_on_robot)
-
-# short rollouts (1 discarded and 2 scored gait cycles, ~1.8 s) so a test sees several policy changes
-SHORT = dict(discard_cycles=1, scored_cycles=2, warmup_cycles=2, heldout_terrains=0, envelope_plants=())
-
-
-def _telemetry(path):
-    a = np.genfromtxt(path, delimiter=",", names=True)
-    return a["t"], np.stack([a[f"foot_des{k}"] for k in range(12)], 1)
-
-
-def _learn(out, budget, **kw):
-    options = {**SHORT, **kw.pop("config", {})}
-    return learn_on_robot("flat-0.5", robot="rehearse", start="baseline", out=out, progress=False,
-                          config=OnlineConfig(max_robot_time=budget, **options), **kw)
+from hyq_cosim.trials.online import CHECKPOINT, OnlineConfig, PlantOdometry, ScriptedOperator, learn_on_robot
+from online_helpers import SHORT, learn_short as _learn, telemetry as _telemetry
 
 
 @pytest.fixture(scope="module")
@@ -81,101 +65,6 @@ def test_the_learning_stops_at_its_robot_time_and_reports_it(online):
     assert trot["status"] == "ok" and trot["faults"] == []
 
 
-def test_a_supervisor_trip_mid_rollout_is_a_failure_and_the_next_trot_starts_from_the_last_safe_policy(tmp_path):
-    tripped = []
-
-    def trip(k, master, sim):
-        if k == 1500 and not tripped:                                        # 6 s in: inside a rollout
-            tripped.append(k)
-            master.supervisor.trip(master.t, "injected", "a test trips the supervisor mid-rollout")
-    result = _learn(tmp_path / "run", 12.0, inject=trip)
-    rows = read_jsonl(tmp_path / "run" / "rollouts.jsonl")
-    s = result.summary
-    assert tripped and s["trips"] == 1 and s["falls"] == 0 and s["trots"] == 2 and result.status == "ok"
-    failed = [i for i, r in enumerate(rows) if r["status"] != "ok"]
-    assert len(failed) == 1 and rows[failed[0]]["status"] == "hold"
-    assert rows[failed[0]]["cost"] == pytest.approx(1000.0)                  # phi_fail, the learner's penalty
-    assert s["trip_log"][0]["rollout"] == failed[0] and "injected" in s["trip_log"][0]["status"]
-    safe = rows[failed[0] - 1]["params"]                                      # the last rollout that finished
-    second = read_jsonl(tmp_path / "run" / "trot-02" / "policies.jsonl")
-    from hyq_cosim.cosim.scenario import load_scenario
-    from controllers.rcf import params_to_dict
-    assert second[0]["mode"] == "startup" and second[0]["params"] == pytest.approx(
-        params_to_dict(load_scenario("flat-0.5").baseline))                     # the hand-tuned gait ramps it in
-    assert second[1]["mode"] == "warmup" and second[1]["params"] == pytest.approx(safe)
-    assert second[2]["mode"] == "rollout"
-    assert rows[-1]["trot"] == 2 and rows[-1]["status"] == "ok"               # the learning went on
-
-
-def test_the_trip_budget_ends_the_learning_in_hold(tmp_path):
-    def trip(k, master, sim):
-        if k == 1200:
-            master.supervisor.trip(master.t, "injected", "every trot trips")
-    result = _learn(tmp_path / "run", 60.0, inject=trip, config={"max_trips": 2})
-    assert result.status == "tripped" and result.summary["trips"] == 2
-    assert "2 trips" in result.summary["stop_reason"] and result.summary["robot_time_s"] < 15.0
-
-
-class _FlakyOdometry(PlantOdometry):
-    def __init__(self, lose_after: int):
-        self.calls, self.lose_after = 0, lose_after
-
-    def __call__(self, t, row, plant_state):
-        self.calls += 1
-        if self.calls > self.lose_after:
-            raise OdometryLost("motion capture: no frame for 100 ms")
-        return super().__call__(t, row, plant_state)
-
-
-class _BlindOdometry(PlantOdometry):
-    """A state estimator that, from its n-th reading on, answers NaN instead of raising."""
-
-    def __init__(self, blind_after: int):
-        self.calls, self.blind_after = 0, blind_after
-
-    def __call__(self, t, row, plant_state):
-        self.calls += 1
-        speed, cop, com = super().__call__(t, row, plant_state)
-        return (math.nan, cop, com) if self.calls > self.blind_after else (speed, cop, com)
-
-
-def test_a_non_finite_odometry_reading_is_a_lost_input_not_a_score(tmp_path):
-    """Catches a NaN reading scored: the rollout's cost became NaN, logged as an ok rollout with cost
-    null, PI² silently got the fail penalty for it, and the learning went on as if measured."""
-    out = tmp_path / "run"
-    result = _learn(out, 12.0, odometry=_BlindOdometry(blind_after=600))
-    rows = read_jsonl(out / "rollouts.jsonl")
-    assert result.status == "odometry lost" and "non-finite" in result.summary["stop_reason"]
-    assert rows and all(r["status"] == "ok" and r["cost"] is not None and math.isfinite(r["cost"]) for r in rows)
-
-
-def test_a_lost_odometry_ends_the_trot_unscored_and_the_same_call_resumes(tmp_path):
-    out = tmp_path / "run"
-    lost = _learn(out, 12.0, odometry=_FlakyOdometry(lose_after=600))
-    assert lost.status == "odometry lost" and "motion capture" in lost.summary["stop_reason"]
-    rows = read_jsonl(out / "rollouts.jsonl")
-    assert rows and all(r["status"] == "ok" for r in rows)                   # nothing scored from missing data
-    before = lost.summary["robot_time_s"]
-    resumed = _learn(out, 12.0)
-    rows2 = read_jsonl(out / "rollouts.jsonl")
-    assert resumed.status == "ok" and rows2[:len(rows)] == rows and len(rows2) > len(rows)
-    assert resumed.summary["robot_time_s"] >= 12.0 > before and resumed.summary["trots"] == 2
-
-
-def test_the_operator_pauses_resumes_and_stops_and_a_stopped_learning_resumes(tmp_path):
-    out = tmp_path / "run"
-    op = ScriptedOperator([(1, "pause"), (1, "resume"), (3, "stop")])
-    stopped = _learn(out, 40.0, operator=op)
-    rows = read_jsonl(out / "rollouts.jsonl")
-    assert stopped.status == "stopped" and len(rows) == 4 and not op.commands
-    # the pause trotted the safe policy for a gait cycle between rollouts 1 and 2, unscored
-    gap = rows[2]["robot_time_s"] - rows[2]["scored_s"] - rows[1]["robot_time_s"]
-    gap_01 = rows[1]["robot_time_s"] - rows[1]["scored_s"] - rows[0]["robot_time_s"]
-    assert gap > gap_01 + 0.3
-    resumed = _learn(out, 12.0)
-    assert resumed.status == "ok" and read_jsonl(out / "rollouts.jsonl")[:4] == rows
-
-
 def test_a_hardware_learning_without_an_odometry_source_is_refused_before_any_bus_opens(tmp_path):
     config = tmp_path / "buses.toml"
     config.write_text("".join(f'[[bus]]\ninterface = "virtual"\nchannel = "never-opened-{k}"\n' for k in range(4)))
@@ -187,41 +76,6 @@ def test_a_hardware_learning_without_an_odometry_source_is_refused_before_any_bu
     assert not (tmp_path / "run").exists()
     with pytest.raises(ValueError, match="only a rehearsal drives a plant"):
         learn_on_robot("flat-0.5", robot=str(config), plant="robot-like", start="baseline", out=tmp_path / "run")
-
-
-def test_a_killed_learner_resumes_from_its_checkpoint(tmp_path):
-    """Power loss: the command killed with SIGKILL mid-trot; the same command continues from the last
-    rollout's checkpoint (the rollouts before it kept bit for bit)."""
-    out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "hyq_cosim.learn", "--robot", "rehearse", "--start", "baseline", "--out", str(out),
-           "--robot-time", "14", "--discard-cycles", "1", "--scored-cycles", "2", "--heldout-terrains", "0", "--quiet"]
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            start_new_session=True)
-    try:
-        deadline = time.monotonic() + 600
-        while time.monotonic() < deadline and proc.poll() is None:
-            ck = out / CHECKPOINT
-            if ck.exists() and json.loads(ck.read_text())["learner"]["rollouts"] >= 2:
-                break
-            time.sleep(0.2)
-        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    before = read_jsonl(out / "rollouts.jsonl")
-    done = json.loads((out / CHECKPOINT).read_text())["learner"]["rollouts"]
-    assert done >= 2
-    again = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
-    assert again.returncode == 0, again.stderr[-2000:]
-    assert "resuming" in again.stderr
-    after = read_jsonl(out / "rollouts.jsonl")
-    assert after[:done] == before[:done] and [r["rollout"] for r in after] == list(range(len(after)))
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["robot_time_s"] >= 14.0 and summary["rollouts"] == len(after)
 
 
 def test_a_rehearsed_trot_walks_a_walkway_long_enough_for_its_robot_time():
@@ -245,6 +99,8 @@ def test_a_rehearsed_trot_walks_a_walkway_long_enough_for_its_robot_time():
     (["--robot", "rehearse", "--out", "x", "--plants", "nominal"], "--plants"),
     (["--robot", "rehearse", "--out", "x", "--algorithm", "cma-es"], "--algorithm"),
     (["--plant", "robot-like"], "--robot rehearse"),
+    (["--envelope-plants", "robot-like"], "give it with --robot"),
+    (["--robot", "rehearse", "--out", "x", "--envelope-plants", "no-such-plant"], "no-such-plant"),
     # simulation options that would be ignored (--clearance-margin would not raise the envelope's floor)
     (["--robot", "rehearse", "--out", "x", "--start", "baseline", "--robot-time", "2", "--heldout-terrains", "0",
       "--clearance-margin", "0.05", "--max-rollouts", "10"], "--max-rollouts, --clearance-margin: not an option"),
@@ -279,23 +135,6 @@ def test_the_envelope_floor_is_the_lowest_step_height_that_walks_on_the_plants_p
     assert floors["robot-like"] > floors["nominal"], floors
 
 
-def test_the_heldout_comparison_counts_falls_apart_and_pairs_the_terrains_it_walked():
-    """A policy that falls on the plant has no CoT there: it must show as falls, not as a CoT averaged
-    with NaN or a silent zero. The paired change is over the terrains both walked."""
-    from controllers.rcf import Params
-    from hyq_cosim.cosim.run import prepare
-    from hyq_cosim.trials.online import heldout_comparison
-    s = prepare("flat-0.5")
-    low = s.baseline.copy()
-    low[Params.index("step_height")] = 0.02                   # scuffs and falls on robot-like (the sweep above)
-    out = heldout_comparison(s, {"policy": s.baseline, "start": s.baseline, "low": low}, "robot-like",
-                             OnlineConfig(heldout_terrains=2), workers=1)
-    assert out["heldout_falls_low"] == 2 and out["heldout_cot_low"] is None
-    assert out["heldout_falls_policy"] == 0 and 0.1 < out["heldout_cot_policy"] < 0.5
-    assert out["heldout_cot_change"] == pytest.approx(0.0, abs=1e-12)        # the same policy, paired terrains
-    assert len(set(out["heldout_seeds"])) == 2
-
-
 def test_resuming_with_other_settings_is_refused_naming_them_and_budgets_may_change(online, tmp_path):
     """Catches a resume check that compares the checkpoint's JSON lists with the config's tuples (every
     resume of a learning with envelope plants was refused), or one that lets a changed rollout
@@ -316,6 +155,8 @@ def test_resuming_with_other_settings_is_refused_naming_them_and_budgets_may_cha
     # the envelope is the one the learning started with: a resume neither sweeps again nor moves the floor
     assert (copy / "envelope.json").read_text() == envelope
     assert resumed.summary["step_height_floor"] == data["floor"]
+
+
 @pytest.mark.parametrize("scenario", ["flat-0.5", "cobblestones-0.5"])
 def test_every_sample_lies_inside_the_exploration_envelope_and_keeps_the_gait_speed_consistent(scenario, tmp_path):
     """Catches the simulation's speed-consistency projection (the step length set from Ls f / D) moving a
@@ -384,86 +225,6 @@ def test_a_rollouts_cost_does_not_depend_on_how_many_samples_its_gait_cycles_hol
     assert costs == pytest.approx([reference.total] * 2, rel=1e-9)
 
 
-class _PowerLoss(BaseException):
-    """The process dies here (nothing after it runs: no handler of the learning's catches it)."""
-
-
-def test_a_learner_killed_between_a_rollouts_log_line_and_its_checkpoint_resumes_with_one_line_per_rollout(
-        tmp_path, monkeypatch):
-    """Catches the checkpoint written before the rollout's line in rollouts.jsonl: a power loss between
-    the two leaves a checkpoint counting a rollout the log never got, and the resumed log skips its index
-    for good. The loss is simulated at the second of rollout 2's two writes, whichever comes second."""
-    import hyq_cosim.trials.online as online
-    out = tmp_path / "run"
-    real_append, real_write, written = online.append_line, online.atomic_write, set()
-
-    def lost_at_the_second(write):
-        written.add(write)
-        if written == {"log", "checkpoint"}:
-            raise _PowerLoss("between rollout 2's log line and its checkpoint")
-
-    def append(path, line):
-        if path.name == "rollouts.jsonl" and json.loads(line)["rollout"] == 2:
-            lost_at_the_second("log")
-        return real_append(path, line)
-
-    def write(path, text, *args, **kwargs):
-        if path.name == CHECKPOINT and json.loads(text)["learner"]["rollouts"] == 3:
-            lost_at_the_second("checkpoint")
-        return real_write(path, text, *args, **kwargs)
-    monkeypatch.setattr(online, "append_line", append)
-    monkeypatch.setattr(online, "atomic_write", write)
-    with pytest.raises(_PowerLoss):
-        _learn(out, 30.0)
-    monkeypatch.undo()
-    assert written == {"log", "checkpoint"}
-    resumed = _learn(out, 16.0)
-    rows = read_jsonl(out / "rollouts.jsonl")
-    assert [r["rollout"] for r in rows] == list(range(len(rows)))
-    assert resumed.status == "ok" and len(rows) > 3
-    assert json.loads((out / CHECKPOINT).read_text())["learner"]["rollouts"] == len(rows) == resumed.summary["rollouts"]
-
-
-class _PowerLossAfter:
-    """An operator whose poll after the given number of finished rollouts is a power loss."""
-
-    def __init__(self, rollouts: int):
-        self.rollouts, self.rollout = rollouts, 0
-
-    def poll(self):
-        if self.rollout >= self.rollouts:
-            raise _PowerLoss("after a rollout")
-        return None
-
-
-def test_the_checkpoint_after_a_rollout_holds_that_rollout_as_the_last_safe_policy(tmp_path):
-    """Catches the checkpoint written before the finished rollout became the safe policy: a learning
-    resumed after a power loss would warm up on the policy before it (not the last one that finished)."""
-    from controllers.rcf import params_to_dict
-    out = tmp_path / "run"
-    with pytest.raises(_PowerLoss):
-        _learn(out, 30.0, operator=_PowerLossAfter(2))
-    rows = read_jsonl(out / "rollouts.jsonl")
-    checkpoint = json.loads((out / CHECKPOINT).read_text())
-    assert len(rows) == checkpoint["learner"]["rollouts"] == 2 and rows[0]["params"] != rows[1]["params"]
-    assert params_to_dict(np.array(checkpoint["safe"])) == pytest.approx(rows[1]["params"], rel=1e-12)
-
-
-def test_a_learning_that_used_its_trip_budget_starts_no_trot_when_the_same_command_runs_again(tmp_path):
-    """Catches the trip budget checked only after a trip: the same command on the directory (the way to
-    resume after a power loss) started another trot, and every retry one more, past the budget that
-    ended the learning in HOLD. A larger --max-trips continues it."""
-    def trip(k, master, sim):
-        if k == 1200:
-            master.supervisor.trip(master.t, "injected", "the trot trips")
-    out = tmp_path / "run"
-    first = _learn(out, 30.0, inject=trip, config={"max_trips": 1})
-    assert first.status == "tripped" and first.summary["trips"] == 1 and first.summary["trots"] == 1
-    again = _learn(out, 30.0, config={"max_trips": 1})
-    assert again.status == "tripped" and again.summary["trots"] == 1 and not (out / "trot-02").exists()
-    assert "trips (the budget)" in again.summary["stop_reason"]
-
-
 def test_the_gait_clock_switch_keeps_every_legs_phase_the_tick_interval_and_the_finished_ramp(tmp_path):
     """The RCF's clock over 200 policy changes (PI²'s own samples), without a robot: at each switch every
     leg's phase fmod(f t + offset, 1) advances by what one tick at the old frequency gives (within the
@@ -486,7 +247,7 @@ def test_the_gait_clock_switch_keeps_every_legs_phase_the_tick_interval_and_the_
     session = TrotSession(learning, period, ramp)
     ctrl = types.SimpleNamespace(params=np.zeros_like(s.baseline), memory=np.zeros(MEMORY.size))
     F = Params.index("step_frequency")
-    switches, k = 0, 0
+    switches, k, previous = 0, 0, None
     while switches < 200:
         f_before = float(ctrl.params[F])
         t = session.gait_time(k, ctrl)
@@ -502,22 +263,6 @@ def test_the_gait_clock_switch_keeps_every_legs_phase_the_tick_interval_and_the_
         ctrl.memory[MEMORY.previous_time] = t                   # what the controller's memory_next holds
         previous, k = phases, k + 1
     assert learning.learner.rollouts > 150
-
-
-def test_an_interrupted_learning_keeps_the_robot_time_trotted_since_its_last_rollout(tmp_path):
-    """Catches Ctrl-C (or SIGTERM) leaving the checkpoint as the last rollout wrote it: the robot time
-    since then (the rollout under way, a new trot's ramp and warm-up) vanished from robot_time_s, the
-    figure the learning minimises, at every interruption. Interrupted before cycle 2700: 10.8 s trotted."""
-    def interrupt(k, master, sim):
-        if k == 2700:
-            raise KeyboardInterrupt
-    out = tmp_path / "run"
-    with pytest.raises(KeyboardInterrupt):
-        _learn(out, 30.0, inject=interrupt)
-    checkpoint = json.loads((out / CHECKPOINT).read_text())
-    rows = read_jsonl(out / "rollouts.jsonl")
-    assert checkpoint["learner"]["rollouts"] == len(rows) and rows[-1]["robot_time_s"] < 2700 * 0.004 - 0.5
-    assert checkpoint["robot_time_s"] == pytest.approx(2700 * 0.004, abs=1e-9)
 
 
 def test_on_the_robot_the_enter_that_confirms_a_new_trot_comes_through_the_key_reader(tmp_path):
@@ -557,20 +302,6 @@ def test_on_the_robot_the_enter_that_confirms_a_new_trot_comes_through_the_key_r
     operator.thread.join(60)
     assert not operator.thread.is_alive()
     keys_in.close()
-
-
-def test_a_resume_with_other_settings_is_refused_naming_each_setting_and_both_values(tmp_path):
-    """Catches a refusal that dumps the whole stored configuration: the operator must see which setting
-    differs and what the learning had. Refused before any trot (no trot directory is added)."""
-    from hyq_cosim.rundir import RunDirError
-    out = tmp_path / "run"
-    _learn(out, 4.0, config={"warmup_cycles": 0})
-    trots = sorted(p.name for p in out.glob("trot-*"))
-    with pytest.raises(RunDirError) as refused:
-        _learn(out, 8.0, plant="robot-like", config={"warmup_cycles": 0, "discard_cycles": 2})
-    message = str(refused.value)
-    assert "plant 'nominal' there, 'robot-like' now" in message and "discard_cycles 1 there, 2 now" in message
-    assert "scored_cycles" not in message and sorted(p.name for p in out.glob("trot-*")) == trots
 
 
 def test_learn_on_the_robot_refuses_the_simulation_learnings_options_it_would_ignore(tmp_path):
@@ -619,22 +350,3 @@ def test_the_command_exits_with_failure_when_the_trip_budget_ended_the_learning_
     monkeypatch.setattr(online, "learn_on_robot", lambda *a, **kw: online.OnlineResult("tripped", summary, tmp_path))
     assert main(["--robot", "rehearse", "--out", str(tmp_path / "run"), "--quiet"]) == EXIT_FAILED
     assert "3 trips (the budget)" in capsys.readouterr().err
-
-
-def test_the_committed_on_robot_learning_reproduces_its_first_rollouts_bit_for_bit(tmp_path):
-    """docs/online/flat-0.5-robot-like is the command's output: its envelope sweep and its first two
-    rollouts (through the CAN rehearsal, with robot-like's sensor noise and CAN jitter) must come out the
-    same to the last bit. A change that moves them must regenerate the report (docs/online/README.md)."""
-    from pathlib import Path
-    repo = Path(__file__).resolve().parent.parent
-    committed = repo / "docs" / "online" / "flat-0.5-robot-like"
-    if not committed.is_dir():
-        pytest.skip("the repository's docs are not next to the tests")
-    result = learn_on_robot("flat-0.5", robot="rehearse", plant="robot-like", out=tmp_path / "run", progress=False,
-                            start=str(repo / "docs" / "study" / "regenerated" / "learn-flat-0.5-pi2-1"),
-                            config=OnlineConfig(max_robot_time=12.0, heldout_terrains=0), workers=2)
-    mine, theirs = read_jsonl(tmp_path / "run" / "rollouts.jsonl"), read_jsonl(committed / "rollouts.jsonl")
-    assert result.summary["step_height_floor"] == json.loads((committed / "summary.json").read_text())["step_height_floor"]
-    assert len(mine) >= 2
-    for a, b in zip(mine[:2], theirs[:2]):
-        assert (a["cost"], a["params"], a["terms"]) == (b["cost"], b["params"], b["terms"])

@@ -113,6 +113,9 @@ def parse_args(argv):
     robot.add_argument("--discard-cycles", type=int, default=2, help="gait cycles after a policy change not "
                                                                       "scored (default 2)")
     robot.add_argument("--scored-cycles", type=int, default=6, help="gait cycles scored per rollout (default 6)")
+    robot.add_argument("--envelope-plants", nargs="+", default=None, metavar="NAME",
+                       help="plants whose simulated walk sets the step height's floor (default: every shipped "
+                            "robot variant but ground-soft; 'none': the learner's own floor)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--verbose", action="store_true", help="log every update")
     return ap.parse_args(argv)
@@ -173,7 +176,7 @@ def _repeat(args, progress: bool, argv) -> int:
 
 
 ON_ROBOT_OPTIONS = ("scenario", "groups", "seed", "workers", "heldout_terrains", "out", "robot", "plant", "start",
-                    "robot_time", "max_trips", "discard_cycles", "scored_cycles", "quiet", "verbose")
+                    "robot_time", "max_trips", "discard_cycles", "scored_cycles", "envelope_plants", "quiet", "verbose")
 ONLINE_SHOWN = ("scenario", "status", "stop_reason", "plant", "rollouts", "updates", "robot_time_s", "falls",
                 "trips", "heldout_cot_start", "heldout_cot_policy", "heldout_cot_change", "heldout_cot_change_stderr")
 
@@ -200,7 +203,9 @@ def _on_robot(args, progress: bool) -> int:
     config = OnlineConfig(discard_cycles=args.discard_cycles, scored_cycles=args.scored_cycles,
                           max_robot_time=args.robot_time, max_trips=args.max_trips, seed=args.seed,
                           groups=tuple(g.strip() for g in args.groups.split(",") if g.strip()),
-                          heldout_terrains=args.heldout_terrains)
+                          heldout_terrains=args.heldout_terrains,
+                          **({} if args.envelope_plants is None else
+                             {"envelope_plants": () if args.envelope_plants == ["none"] else tuple(args.envelope_plants)}))
     if args.robot != "rehearse" and args.plant is not None:
         raise ValueError("--plant only with --robot rehearse: on the robot, the robot is the plant")
     announce_native_build()
@@ -249,10 +254,12 @@ def main(argv=None) -> int:
                 return EXIT_OK
             if args.robot is not None:
                 return _on_robot(args, progress)
-            for name in ("plant",):
-                if getattr(args, name) is not None:
-                    raise ValueError("--plant is the rehearsed robot of --robot rehearse; a learning in simulation "
-                                     "takes --plants NAME... (robust learning)")
+            if args.plant is not None:
+                raise ValueError("--plant is the rehearsed robot of --robot rehearse; a learning in simulation "
+                                 "takes --plants NAME... (robust learning)")
+            if args.envelope_plants is not None:
+                raise ValueError("--envelope-plants sets an on-robot learning's exploration envelope: give it with "
+                                 "--robot, or drop it")
             if args.repeat is not None:
                 if args.resume:
                     raise ValueError("--repeat and --resume: give one (--repeat resumes its own runs in --out)")
