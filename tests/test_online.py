@@ -216,10 +216,10 @@ def test_a_rollouts_cost_does_not_depend_on_how_many_samples_its_gait_cycles_hol
     reference_samples = int(round((s.duration - s.discard_time) / period))
     t, v, qd, tau, q, fdes, cop, com = (np.array(c, float) for c in zip(*_steady_rows(reference_samples,
                                                                                       learning.model, period)))
-    from hyq_cosim.trials.online import _feet
+    from hyq_cosim.trials.trial import foot_positions_base
     m = learning.model
-    sig = RolloutSignals(t, v, qd, tau, q, np.stack([_feet(m, qi) for qi in q]), fdes.reshape(-1, 4, 3), cop, com,
-                         m.joint_lower, m.joint_upper, m.joint_effort, m.total_mass, s.desired_speed)
+    sig = RolloutSignals(t, v, qd, tau, q, np.stack([foot_positions_base(m, qi) for qi in q]), fdes.reshape(-1, 4, 3),
+                         cop, com, m.joint_lower, m.joint_upper, m.joint_effort, m.total_mass, s.desired_speed)
     reference = rollout_cost(sig, CostWeights(discard_time=0.0))
     assert reference.r_s > 0 and reference.r_e > 0 and reference.r_ft > 0 and reference.r_tau > 0
     assert costs == pytest.approx([reference.total] * 2, rel=1e-9)

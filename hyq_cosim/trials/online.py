@@ -51,6 +51,7 @@ from controllers.rcf import LEARNING_VARIABLES, SEED_GROUPS, GROUPS, Params, par
 from learning.cost import CostWeights, RolloutSignals, rollout_cost
 
 from hyq_cosim.rundir import RunDirError, append_line, atomic_write, dumps, read_jsonl, write_json
+from hyq_cosim.trials.trial import foot_positions_base
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +59,7 @@ CHECKPOINT = "online-checkpoint.json"
 CHECKPOINT_FORMAT = "hyq-cosim on-robot learning checkpoint"
 CHECKPOINT_VERSION = 1
 ROLLOUTS = "rollouts.jsonl"
-STEP_LENGTH, STEP_FREQUENCY = Params.index("step_length"), Params.index("step_frequency")
+STEP_FREQUENCY = Params.index("step_frequency")
 # telemetry columns (hyq_cosim.trials.trial's rows): q, qd, tau, feet_des, v_world, euler, cop, com
 Q, QD, TAU, FEET_DES = slice(1, 13), slice(13, 25), slice(25, 37), slice(49, 61)
 V, EULER, COP, COM = slice(61, 64), slice(64, 67), slice(67, 70), slice(70, 73)
@@ -141,7 +142,6 @@ class OnlineResult:
 class PlantOdometry:
     """Rehearsal: forward speed, CoP and CoM from the simulated robot (its truth, as a motion-capture
     system would give them)."""
-    name = "plant (rehearsal)"
 
     def __call__(self, t: float, row, plant_state):
         if plant_state is None:
@@ -183,7 +183,7 @@ class KeyboardOperator:
     def __init__(self, stream=None):
         self.queue: queue.Queue[str] = queue.Queue()
         self.lines: queue.Queue[str | None] = queue.Queue()     # every line, for confirm(); None: input closed
-        self.awaiting = threading.Event()                       # confirm() waits for a new line
+        self.awaiting = threading.Event()                       # set while confirm() waits for a new line
         self.thread = None
         stream = stream if stream is not None else sys.stdin
         if stream is not None and (stream is not sys.stdin or stream.isatty()):
@@ -438,9 +438,6 @@ class OnlineLearning:
         self.odometry, self.operator, self.inject = odometry, operator, inject
         self.model = load_hyq()                     # the learner's model: the cost's limits and mass
         self.safe = self.learner.start.copy()
-        # the gait that ramps every trot in from standing: the hand-tuned baseline walks on every shipped
-        # plant, where a learned gait may not survive the ramp (docs/online.md); or the safe policy itself
-        self.startup = scenario.baseline.copy() if config.startup == "baseline" else self.safe
         self.robot_time = self.exploration_time = 0.0
         self.trips = self.falls = self.segments = 0
         self.stop_reason = ""
@@ -448,6 +445,12 @@ class OnlineLearning:
         self.odometry_lost = ""
         self.trip_log: list[dict] = []
         self.weights = CostWeights(discard_time=0.0)
+
+    @property
+    def startup(self) -> np.ndarray:
+        """The gait that ramps every trot in from standing: the hand-tuned baseline walks on every shipped
+        plant, where a learned gait may not survive the ramp (docs/online.md); or the safe policy itself."""
+        return self.scenario.baseline if self.config.startup == "baseline" else self.safe
 
     # --- budget
     def budget_left(self) -> float:
@@ -475,7 +478,7 @@ class OnlineLearning:
         n = len(session.rows)
         if n and not failed:
             t, v, qd, tau, q, fdes, cop, com = (np.array(c, float) for c in zip(*session.rows))
-            feet = np.stack([_feet(self.model, qi) for qi in q])
+            feet = np.stack([foot_positions_base(self.model, qi) for qi in q])
             sig = RolloutSignals(t, v, qd, tau, q, feet, fdes.reshape(-1, 4, 3), cop, com, self.model.joint_lower,
                                  self.model.joint_upper, self.model.joint_effort, self.model.total_mass,
                                  self.scenario.desired_speed)
@@ -543,7 +546,6 @@ class OnlineLearning:
             if (trot_dir / "frames.blf").exists():       # a trot the power loss interrupted: its log is kept
                 trot_dir = self.out / f"trot-{self.segments:02d}-{int(time.time())}"
             session = TrotSession(self, self.scenario.controller_period, ramp)
-            self.startup = self.startup if self.config.startup == "baseline" else self.safe
             sc = self.trot_scenario.with_overrides(params=self.startup)
             try:
                 if self.robot == "rehearse":
@@ -609,11 +611,6 @@ def scored_cost(sig: RolloutSignals, weights: CostWeights, scored_duration: floa
     return terms, scale
 
 
-def _feet(model, q) -> np.ndarray:
-    from hyq_cosim.robot.description import leg_forward_kinematics
-    return np.array([leg_forward_kinematics(leg, q[3 * k:3 * k + 3]) for k, leg in enumerate(model.legs)])
-
-
 # ---- the entry point -----------------------------------------------------------------------------
 
 def step_height_floor(scenario, policy: np.ndarray, config: OnlineConfig, workers=None, progress: bool = True) -> dict:
@@ -664,13 +661,13 @@ def _start_policy(scenario, start, out: Path, workers, progress: bool) -> tuple[
     if isinstance(start, str) and start == "simulation":
         prior = out / "simulation-prior"
         from hyq_cosim.tuning.run import learn, resume
-        if (prior / "learned_params.toml").exists():
-            pass
-        elif (prior / "checkpoint.json").exists():
-            resume(prior, workers=workers, progress=progress)
-        else:
-            print(f"the simulation prior: learning {scenario.name} on the nominal model into {prior}", file=sys.stderr)
-            learn(scenario, out=prior, workers=workers, progress=progress)
+        if not (prior / "learned_params.toml").exists():            # not finished yet: resume, or start it
+            if (prior / "checkpoint.json").exists():
+                resume(prior, workers=workers, progress=progress)
+            else:
+                print(f"the simulation prior: learning {scenario.name} on the nominal model into {prior}",
+                      file=sys.stderr)
+                learn(scenario, out=prior, workers=workers, progress=progress)
         return resolve_params(scenario, prior), f"simulation ({prior})"
     return resolve_params(scenario, start), str(start)
 
@@ -709,18 +706,16 @@ def learn_on_robot(scenario="flat-0.5", *, robot="rehearse", plant=None, start="
         raise ValueError("out: give the learning's directory (the same one resumes it)")
     out = Path(out)
     rehearse = isinstance(robot, str) and robot == "rehearse"
+    s = prepare(scenario)                 # the learner's: the nominal model (it never sees the plant)
     if rehearse:
         plant = load_plant(plant if plant is not None else "nominal")
         odometry = odometry or PlantOdometry()
     else:
         if plant is not None:
             raise ValueError("plant: only a rehearsal drives a plant variant; the robot is the plant")
-        bus = robot if isinstance(robot, dict) else None
-        s0 = prepare(scenario)
-        bus = bus or load_bus_config(robot, s0.controller_period)
+        bus = robot if isinstance(robot, dict) else load_bus_config(robot, s.controller_period)
         odometry = odometry or odometry_from_config(bus)
         robot = bus
-    s = prepare(scenario)                 # the learner's: the nominal model (it never sees the plant)
     trots = walkway(prepare(scenario, plant=plant), config.max_robot_time) if rehearse else s
     resuming = (out / CHECKPOINT).exists()
     if resuming:

@@ -36,7 +36,7 @@ import numpy as np
 from controllers.layout import STATE
 from hw import protocol as P
 from hw.master import BusMaster, EndRun, StartupError
-from hw.realtime import LockStepClock, RealTimeConfig, Terminated, WallClock, sigterm_as_exception
+from hw.realtime import LockStepClock, RealTimeConfig, Terminated, WallClock
 from hw.safety import Layout, Limits
 from learning.cost import CostWeights, RolloutSignals, rollout_cost
 
@@ -201,9 +201,11 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
     (fault injection in tests). ``session`` (on-robot learning, :mod:`hyq_cosim.trials.online`) changes the
     policy between cycles: ``session.gait_time(k, ctrl)`` gives the RCF's clock of cycle k (it may set new
     parameters at a gait-cycle boundary), ``session.observed(k, row, plant_state)`` sees each telemetry row,
-    and raising :class:`SessionDone` from either ends the trot through the fail-safe exit as completed. ``excitation`` (:class:`hyq_cosim.trials.excite.Excitation`): instead of
-    the RCF's gait, the robot on a stand sweeps every joint (in rehearsal the simulated trunk is held). Every way out of the cyclic loop holds the boards and shuts down
-    (``hw.master``); KeyboardInterrupt and ``hw.realtime.Terminated`` are re-raised after the summary."""
+    and raising :class:`SessionDone` from either ends the trot through the fail-safe exit as completed.
+    ``excitation`` (:class:`hyq_cosim.trials.excite.Excitation`): instead of the RCF's gait, the robot on a
+    stand sweeps every joint (in rehearsal the simulated trunk is held). Every way out of the cyclic loop
+    holds the boards and shuts down (``hw.master``); KeyboardInterrupt and ``hw.realtime.Terminated`` are
+    re-raised after the summary."""
     from hyq_cosim.cosim.controller import compiled_controller, hyq_rcf
     from hw.nodes import SimulatedRobot
 
@@ -391,7 +393,7 @@ def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, perio
         feet_des = a[:, 49:61].reshape(-1, 4, 3)
         v, eul = a[:, 61:64], a[:, 64:67]
         cop, com = a[:, 67:70], a[:, 70:73]
-        feet = np.stack([_fk(robot, q[i]) for i in range(len(q))])
+        feet = np.stack([foot_positions_base(robot, q[i]) for i in range(len(q))])
         measured = bool(rehearse)
         fwd = v[:, 0] * np.cos(eul[:, 0]) + v[:, 1] * np.sin(eul[:, 0])
         if not measured:                   # no speed or CoP on the buses: r_s and phi_tm stay unmeasured
@@ -427,7 +429,8 @@ def _summarise(rows, scenario, robot, master, status, rehearse, out: Path, perio
     return summary
 
 
-def _fk(robot, q):
+def foot_positions_base(robot, q) -> np.ndarray:
+    """The four feet in the base frame at joint angles ``q`` (the cost's r_ft compares them with the RCF's)."""
     from hyq_cosim.robot.description import leg_forward_kinematics
     return np.array([leg_forward_kinematics(leg, q[3 * k:3 * k + 3]) for k, leg in enumerate(robot.legs)])
 
