@@ -36,6 +36,13 @@ def learn(scenario="flat-0.5", *, robot=None, plant=None, start="simulation", on
                           workers=options.get("workers"), config=config, progress=options.get("progress", True))
 
 
+# help() and inspect show the simulation learning's parameters and these four (functools.wraps alone
+# would show only the former)
+_ROBOT_PARAMETERS = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default)
+                     for name, default in (("robot", None), ("plant", None), ("start", "simulation"), ("online", None))]
+_signature = inspect.signature(_run.learn)
+learn.__signature__ = _signature.replace(parameters=[*_signature.parameters.values(), *_ROBOT_PARAMETERS],
+                                         return_annotation=inspect.Signature.empty)
 learn.__doc__ = (_run.learn.__doc__ or "") + """
     ``robot``: learn on the robot instead (a bus config TOML) or in its rehearsal (``"rehearse"``, on
     ``plant``), from ``start`` (``"simulation"``, ``"baseline"``, a run directory or params file), with
