@@ -14,7 +14,7 @@ import pytest
 import hyq_cosim.commands.learn as learn_module
 from hyq_cosim.commands.learn import main
 
-SMOKE = ["--rollout-duration", "3.5", "--max-rollouts", "14", "--groups", "gait", "--seed", "3"]
+SMOKE = ["--rollout-duration", "3.5", "--heldout-duration", "3.5", "--max-rollouts", "14", "--groups", "gait", "--seed", "3"]
 # the smoke run learns the gait only: no impedance profile figure (tests/test_learning_figures.py)
 ARTEFACTS = ("config.json", "rollouts.jsonl", "checkpoint.json", "learned_params.toml", "learning_curve.png",
              "gait_parameters.png", "summary.json")

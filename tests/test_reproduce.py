@@ -116,7 +116,7 @@ def test_cobblestone_rollouts_are_identical_with_one_two_four_workers_and_a_dask
     terrain seed drawn per worker, results gathered as completed)."""
     from hyq_cosim.tuning.run import learn
     distributed = pytest.importorskip("distributed")
-    kw = dict(rollout_duration=3.0, max_rollouts=14, heldout_terrains=1, progress=False)
+    kw = dict(rollout_duration=3.0, heldout_duration=3.0, max_rollouts=14, heldout_terrains=1, progress=False)
     one = learn("cobblestones-0.5", workers=1, out=tmp_path / "one", **kw)
     two = learn("cobblestones-0.5", workers=2, out=tmp_path / "two", **kw)
     four = learn("cobblestones-0.5", workers=4, out=tmp_path / "four", **kw)

@@ -33,9 +33,9 @@ SHOWN = ("scenario", "algorithm", "rollouts", "updates", "exploration_time_s", "
          "learned_cot", "cot_improvement", "converged", "status")
 # options of a new run, refused with --resume (the run's own settings are in its checkpoint)
 NEW_RUN_OPTIONS = ("scenario", "algorithm", "groups", "init", "seed", "max_rollouts", "max_time", "tol",
-                   "rollout_duration", "terrain_noise", "elite_handling", "validation_terrains",
+                   "rollout_duration", "heldout_duration", "terrain_noise", "elite_handling", "validation_terrains",
                    "convergence_window", "heldout_terrains", "no_overlap", "energy", "energy_per",
-                   "nominal_speed_ratio", "reject_falls", "clearance_margin", "plants", "plant_cost", "out")
+                   "nominal_speed_ratio", "reject_falls", "clearance_margin", "plants", "plant_cost", "robot_time", "out")
 
 
 def parse_args(argv):
@@ -55,7 +55,10 @@ def parse_args(argv):
                     "comes on top; at least one update, 10 rollouts on flat ground, is run whole, with a warning)")
     ap.add_argument("--max-time", type=float, default=None, help="wall-time budget [s] (default: none)")
     ap.add_argument("--tol", type=float, default=1e-2, help="convergence: relative policy-cost change (default 1e-2)")
-    ap.add_argument("--rollout-duration", type=float, default=None, help="override the scenario's rollout time [s]")
+    ap.add_argument("--rollout-duration", type=float, default=None, help="the learning's rollout time [s] (default: "
+                    "the scenario's; the final comparison keeps the scenario's own)")
+    ap.add_argument("--heldout-duration", type=float, default=None, help="the final comparison's rollout time [s] "
+                    "(default: the scenario's)")
     ap.add_argument("--terrain-noise", default="auto", help="stochastic terrain: common (one terrain per update, "
                     "the default there) or per-rollout")
     ap.add_argument("--elite-handling", default="auto", help="best-ever (the seed's; default on flat), reevaluate "
@@ -106,8 +109,9 @@ def parse_args(argv):
                                                      "name or .toml; default nominal)")
     robot.add_argument("--start", default="simulation", help="start policy: simulation (the default learning on "
                        "the model, run first into OUT/simulation-prior), baseline, a run directory or params .toml")
-    robot.add_argument("--robot-time", type=float, default=300.0, help="trot time the learning may use [s] "
-                                                                        "(default 300)")
+    ap.add_argument("--robot-time", type=float, default=None, help="robot time the learning may use [s]: every "
+                    "rollout's trot time at real-time factor 1; in simulation no update starts that could end past "
+                    "it (default: none in simulation, 300 with --robot)")
     robot.add_argument("--max-trips", type=int, default=3, help="supervisor trips or falls that end the learning "
                                                                  "in HOLD (default 3)")
     robot.add_argument("--discard-cycles", type=int, default=2, help="gait cycles after a policy change not "
@@ -151,13 +155,13 @@ def _learn_options(args) -> dict:
     """The learning's options (everything but seed, workers, output and progress)."""
     return dict(algorithm=args.algorithm, groups=[g.strip() for g in args.groups.split(",") if g.strip()],
                 init=args.init, max_rollouts=args.max_rollouts, max_time=args.max_time, tol=args.tol,
-                rollout_duration=args.rollout_duration, terrain_noise=args.terrain_noise,
+                rollout_duration=args.rollout_duration, heldout_duration=args.heldout_duration, terrain_noise=args.terrain_noise,
                 elite_handling=args.elite_handling, validation_terrains=args.validation_terrains,
                 heldout_terrains=args.heldout_terrains, overlap=not args.no_overlap, energy=args.energy,
                 energy_per=args.energy_per, nominal_speed_ratio=_ratio(args.nominal_speed_ratio),
                 convergence_window=args.convergence_window,
                 reject_falls={"auto": None, "yes": True, "no": False}[args.reject_falls],
-                clearance_margin=args.clearance_margin, plants=args.plants,
+                clearance_margin=args.clearance_margin, plants=args.plants, max_robot_time=args.robot_time,
                 **({"plant_cost": args.plant_cost} if args.plant_cost else {}))
 
 
@@ -201,7 +205,8 @@ def _on_robot(args, progress: bool) -> int:
     if args.out is None:
         raise ValueError("--robot needs --out DIR (the learning's directory; the same command on it resumes)")
     config = OnlineConfig(discard_cycles=args.discard_cycles, scored_cycles=args.scored_cycles,
-                          max_robot_time=args.robot_time, max_trips=args.max_trips, seed=args.seed,
+                          **({} if args.robot_time is None else {"max_robot_time": args.robot_time}),
+                          max_trips=args.max_trips, seed=args.seed,
                           groups=tuple(g.strip() for g in args.groups.split(",") if g.strip()),
                           heldout_terrains=args.heldout_terrains,
                           **({} if args.envelope_plants is None else

@@ -25,7 +25,8 @@ from hyq_cosim.studies import seed
 
 def parse_args(argv):
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.study", description=__doc__.splitlines()[0])
-    ap.add_argument("name", nargs="?", help=f"one of {', '.join(seed.NAMES)}")
+    ap.add_argument("name", nargs="?", help=f"one of {', '.join(seed.NAMES)}, or efficiency (ways to learn "
+                    "compared at a budget of robot time; the same command continues it)")
     where = ap.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
     where.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
@@ -61,6 +62,36 @@ def _print_estimate(name: str, quick: bool, workers: int | None, out: str | None
           "(learnings that converge stop early)", file=sys.stderr)
 
 
+EFFICIENCY = "efficiency"
+
+
+def _efficiency(args, progress: bool, argv) -> int:
+    """``study efficiency``: resumable by running the same command (finished learnings are reused)."""
+    import shlex
+
+    from hyq_cosim.studies import efficiency
+    if args.plant is not None:
+        return error("study efficiency learns and compares on the model; drop --plant")
+    out = args.out or f"runs/study-efficiency{'-quick' if args.quick else ''}"
+    check_output_dir(out)
+    command = shlex.join(["python", "-m", "hyq_cosim.study", *(sys.argv[1:] if argv is None else argv)])
+    with sigterm_as_interrupt():
+        try:
+            result = efficiency.run_efficiency(out, plan=efficiency.QUICK if args.quick else efficiency.FULL,
+                                               workers=args.workers, scheduler=args.scheduler, progress=progress,
+                                               command=command)
+        except ValueError as exc:
+            return error(str(exc))
+        except KeyboardInterrupt:
+            print(f"interrupted: every finished learning is kept; the same command continues ({out})",
+                  file=sys.stderr)
+            raise
+    for scenario, s in result["scenarios"].items():
+        print(f"{scenario}: best {s['best'] or '(none stood)'}")
+    print(f"report: {out}/efficiency.md")
+    return EXIT_OK
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     setup_logging(args.verbose)
@@ -72,6 +103,8 @@ def main(argv=None) -> int:
     if args.workers is not None and args.workers < 1:
         return error(f"--workers {args.workers}: need at least 1")
     progress = not args.quiet
+    if args.name == EFFICIENCY:
+        return _efficiency(args, progress, argv)
     with sigterm_as_interrupt():
         try:
             if args.resume:

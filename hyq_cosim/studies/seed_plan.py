@@ -61,8 +61,8 @@ class Budget:
 
     def learn_kwargs(self) -> dict:
         kw = {"max_rollouts": self.max_rollouts, "heldout_terrains": self.heldout_terrains}
-        if self.rollout_duration is not None:
-            kw["rollout_duration"] = self.rollout_duration
+        if self.rollout_duration is not None:     # quick: the final comparison as short as the rollouts
+            kw["rollout_duration"] = kw["heldout_duration"] = self.rollout_duration
         if self.validation_terrains is not None:
             kw["validation_terrains"] = self.validation_terrains
         return kw

@@ -94,6 +94,11 @@ class LearnConfig:
     # what a candidate on a plant set scores: "mean" (the plants' mean cost) or "worst" (the highest of its
     # plants' costs, each over the baseline's cost on that plant, times the baseline's mean: docs/transfer.md)
     plant_cost: str = "mean"
+    # robot-time budget [s]: simulated time of every rollout (exploration, re-evaluation, the policy's
+    # validation) at real-time factor 1; an update that could overshoot it is not started (docs/learning.md)
+    max_robot_time: float | None = None
+    # the final comparison's rollout time [s] (None: the scenario's own, whatever rollout_duration is)
+    heldout_duration: float | None = None
 
     def __post_init__(self):
         if self.algorithm not in ALGORITHMS:
@@ -111,10 +116,16 @@ class LearnConfig:
             raise ValueError(f"max_rollouts = {self.max_rollouts!r}: need an integer of at least 1")
         if self.max_time is not None and not (self.max_time > 0):
             raise ValueError(f"max_time = {self.max_time!r}: must be > 0 s (or None for no budget)")
+        if self.max_robot_time is not None and not (isinstance(self.max_robot_time, (int, float))
+                                                    and math.isfinite(self.max_robot_time) and self.max_robot_time > 0):
+            raise ValueError(f"max_robot_time = {self.max_robot_time!r}: must be > 0 s of robot time (or None for "
+                             "no budget)")
         if not (0 < self.tol < 1):
             raise ValueError(f"tol = {self.tol!r}: must be in (0, 1)")
-        if self.rollout_duration is not None and not (math.isfinite(self.rollout_duration) and self.rollout_duration > 0):
-            raise ValueError(f"rollout_duration = {self.rollout_duration!r}: must be > 0 s")
+        for name in ("rollout_duration", "heldout_duration"):
+            d = getattr(self, name)
+            if d is not None and not (isinstance(d, (int, float)) and math.isfinite(d) and d > 0):
+                raise ValueError(f"{name} = {d!r}: must be > 0 s (or None for the scenario's)")
         if self.terrain_noise not in ("auto", "per-rollout", "common"):
             raise ValueError(f"terrain_noise = {self.terrain_noise!r}: use auto, per-rollout or common")
         if self.elite_handling not in ("auto", "best-ever", "reevaluate", "ageing"):
@@ -253,6 +264,11 @@ class LearningRun:
     def __init__(self, scenario: Scenario, config: LearnConfig, out: Path):
         self.stochastic = scenario.model.terrain.stochastic
         config = config.resolved(self.stochastic)
+        # rollouts run for config.rollout_duration; the final comparison and the checkpoint keep the
+        # scenario as given, so results learned with other rollout durations compare on one measure
+        self.measured_scenario = scenario
+        if config.rollout_duration is not None and config.rollout_duration != scenario.duration:
+            scenario = scenario.with_overrides(duration=config.rollout_duration)
         self.scenario, self.config, self.out = scenario, config, out
         self.free = np.array([v.group in config.groups for v in LEARNING_VARIABLES])
         lo, hi = learning_bounds(scenario, config)
@@ -407,7 +423,19 @@ class LearningRun:
 
     def done(self, wall: float) -> bool:
         c = self.config
-        return bool(self.opt.converged or self.rollouts >= c.max_rollouts or (c.max_time and wall >= c.max_time))
+        return bool(self.opt.converged or self.rollouts >= c.max_rollouts or (c.max_time and wall >= c.max_time)
+                    or not self.robot_time_allows(len(self._policy_jobs())))
+
+    def robot_time_allows(self, evaluations: int) -> bool:
+        """Whether the next update fits the robot-time budget: its exploration and the ``evaluations``
+        policy rollouts still to come with it, each at the rollout's full duration (an early abort only
+        shortens a rollout). The first update always runs, as with ``max_rollouts``."""
+        budget = self.config.max_robot_time
+        if budget is None or self.opt.updates == 0:
+            return True
+        batch = self.opt.ask()
+        worst = self.exploration_time + (len(batch) + evaluations) * self.scenario.duration
+        return worst <= budget
 
     def run(self, runner: RolloutRunner, progress=None) -> None:
         """Updates until converged or out of budget; a checkpoint after every update.
@@ -449,7 +477,8 @@ class LearningRun:
             policy = self._policy_jobs()
             wall = self.wall_before + time.time() - wall0
             explore = not (self.opt.converged or self.rollouts + len(policy) >= self.config.max_rollouts
-                           or (self.config.max_time and wall >= self.config.max_time))
+                           or (self.config.max_time and wall >= self.config.max_time)
+                           or not self.robot_time_allows(2 * len(policy)))   # this policy's and the next
             batch = self.opt.ask() if explore else ()
             # the policy's rollouts come first in the run's numbering, then the exploration's
             explore_jobs = self._exploration_jobs(batch, self.abort_reference(), self.rollouts + len(policy)) if explore else []
@@ -468,7 +497,7 @@ class LearningRun:
     # --- checkpoint as data
     def state(self) -> dict:
         return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
-                "config": asdict(self.config), "scenario": scenario_dict(self.scenario),
+                "config": asdict(self.config), "scenario": scenario_dict(self.measured_scenario),
                 "fixed": self.fixed.tolist(), "optimiser": self.opt.state_dict(),
                 "rollouts": self.rollouts, "exploration_time_s": self.exploration_time,
                 "policy_cost": _finite_or_none(self.policy_cost), "best_cost": _finite_or_none(self.best_cost),
@@ -569,7 +598,9 @@ class LearningRun:
         """Baseline and learned policy compared noise-free: on the scenario's own terrain (flat), or as
         mean ± std over ``heldout_terrains`` terrains never used in the run (stochastic)."""
         from hyq_cosim.figures.learning import learning_figures
-        scen = self.scenario
+        scen = self.measured_scenario           # its own duration, whatever the learning's rollouts were
+        if self.config.heldout_duration is not None:
+            scen = scen.with_overrides(duration=self.config.heldout_duration)
         learned = self.full(self.opt.mean)
         seeds = ([self.seed_of(HELDOUT_SEEDS + n) for n in range(self.config.heldout_terrains)] if self.stochastic
                  else [scen.model.terrain.seed])
@@ -755,6 +786,7 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
           energy: str = "mechanical", energy_weight: float | None = None, energy_per: str = "desired",
           nominal_speed_ratio: tuple[float, float] | None = (1.0, 1.2), convergence_window: int | None = None,
           reject_falls: bool | None = None, clearance_margin: float | None = None, plants=None, plant_cost="mean",
+          max_robot_time: float | None = None, heldout_duration: float | None = None,
           out: str | Path | None = None, progress: bool = True, rollout=evaluate_rollout) -> LearnResult:
     """Learn gait parameters, swing impedance and trunk gains on a scenario; see the module docstring.
 
@@ -781,6 +813,10 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     model. None (default): the model itself, today's learning bit for bit. ``plant_cost``: a candidate's
     score on the plants, ``"mean"`` (default) or ``"worst"`` (its worst cost relative to the baseline's on
     the same plant; docs/transfer.md compares them).
+    ``max_robot_time``: a budget of robot time [s] (every rollout's simulated time at real-time factor 1,
+    the figure an on-robot learning spends): no update starts that could end past it.
+    ``rollout_duration`` shortens the learning's rollouts; the final comparison keeps the scenario's own
+    duration unless ``heldout_duration`` gives another (quick checks of the machinery).
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
@@ -788,7 +824,8 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
                          energy=energy, energy_weight=energy_weight, energy_per=energy_per,
                          nominal_speed_ratio=nominal_speed_ratio, convergence_window=convergence_window,
                          reject_falls=reject_falls, clearance_margin=clearance_margin,
-                         plants=_plant_definitions(plants), plant_cost=plant_cost)
+                         plants=_plant_definitions(plants), plant_cost=plant_cost,
+                         max_robot_time=max_robot_time, heldout_duration=heldout_duration)
     refuse_in_worker_bootstrap("hyq_cosim.learn")
     check_workers(workers)
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
@@ -797,7 +834,9 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
         if scen.discard_time >= rollout_duration:
             raise ValueError(f"rollout_duration = {rollout_duration} s must exceed the scenario's discarded "
                              f"acceleration phase ({scen.discard_time} s)")
-        scen = scen.with_overrides(duration=rollout_duration)
+    if heldout_duration is not None and scen.discard_time >= heldout_duration:
+        raise ValueError(f"heldout_duration = {heldout_duration} s must exceed the scenario's discarded "
+                         f"acceleration phase ({scen.discard_time} s)")
     from hyq_cosim.cosim.controller import hyq_rcf
     hyq_rcf().check_params(scen.baseline)
     check_energy_source(scen, energy)

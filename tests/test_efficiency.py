@@ -1,0 +1,54 @@
+"""``study efficiency``: ways to learn compared at a budget of robot time (issue 24)."""
+import json
+
+import pytest
+
+from hyq_cosim.commands.study import main as study_main
+from hyq_cosim.studies import efficiency
+
+
+def rollout_rows(run_dir):
+    return [json.loads(line) for line in (run_dir / "rollouts.jsonl").read_text().splitlines()]
+
+
+def test_quick_efficiency_study_keeps_every_learning_in_its_budget_and_resumes(tmp_path, capsys):
+    """The machinery (--quick: two methods, one seed, 40 s of robot time, 2.5 s rollouts): every learning
+    stays within the budget, the report, table and figure are written, and a second call reuses every
+    finished learning and gives the same result."""
+    out = tmp_path / "eff"
+    assert study_main(["efficiency", "--quick", "--workers", "1", "--quiet", "--out", str(out)]) == 0
+    data = json.loads((out / efficiency.RESULT).read_text())
+    spec = efficiency.QUICK.scenarios["cobblestones-0.5"]
+    rows = data["scenarios"]["cobblestones-0.5"]["methods"]
+    assert set(rows) == set(spec["methods"])
+    for name, row in rows.items():
+        run_dir = out / "cobblestones-0.5" / name / "seed-1"
+        spent = sum(r["sim_time_s"] for r in rollout_rows(run_dir))
+        assert spent == pytest.approx(row["robot_time_s"]["values"][0]) and spent <= spec["budget"]
+        assert row["heldout_gain"]["n"] == 1 and row["curves"][0][0][1] == 0.0    # update 0: the baseline
+    assert (out / "efficiency.png").stat().st_size > 10_000
+    md = (out / "efficiency.md").read_text()
+    assert "| `pi2` |" in md and "| `cma-es` |" in md and "python -m hyq_cosim.study efficiency --quick" in md
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("rollouts.jsonl")}
+    assert study_main(["efficiency", "--quick", "--workers", "1", "--quiet", "--out", str(out)]) == 0
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("rollouts.jsonl")} == before      # nothing re-learned
+    again = json.loads((out / efficiency.RESULT).read_text())
+    assert again["scenarios"] == data["scenarios"]
+
+
+def test_a_study_with_an_unknown_method_is_refused_before_any_learning(tmp_path):
+    plan = efficiency.EfficiencyPlan(scenarios={"flat-0.5": {"budget": 60.0, "target": 0.1, "methods": ("pi2", "bo")}})
+    with pytest.raises(ValueError, match="unknown method.*bo.*use pi2"):
+        efficiency.run_efficiency(tmp_path / "eff", plan=plan, workers=1, progress=False)
+    assert not (tmp_path / "eff" / "flat-0.5").exists()
+
+
+@pytest.mark.slow
+def test_full_efficiency_study(tmp_path):
+    """The committed comparison (docs/efficiency): about 25 min on 2 cores."""
+    res = efficiency.run_efficiency(tmp_path / "eff", workers=2, progress=False)
+    for scenario, s in res["scenarios"].items():
+        for name, row in s["methods"].items():
+            assert max(row["robot_time_s"]["values"]) <= s["budget_s"], (scenario, name)
+        best = s["methods"][s["best"]]
+        assert best["heldout_gain"]["median"] >= s["target_gain"] and not any(best["falls"]), scenario

@@ -1,0 +1,55 @@
+"""A learning's robot-time budget, and shorter learning rollouts measured on the scenario's own duration."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from hyq_cosim.tuning.run import learn
+
+
+def timed_rollout(scenario, params, seed, policy_cost=math.inf, weights=None):
+    """An analytic stand-in: a quadratic bowl, whose rollout lasts the scenario's duration (and says so)."""
+    x = np.asarray(params)[:4]
+    cost = float(np.sum((x - [0.05, 0.15, 1.6, 0.55]) ** 2 / [0.01, 0.01, 0.1, 0.01]))
+    return {"status": "ok", "cost": cost, "terms": {"total": cost, "duration": scenario.duration}, "seed": seed,
+            "sim_time_s": scenario.duration, "wall_s": 0.0, "cot_mech": 0.2 + cost, "cot_hydraulic": 1.0,
+            "mean_speed_mps": 0.5}
+
+
+def rows(out):
+    return [json.loads(line) for line in (out / "rollouts.jsonl").read_text().splitlines()]
+
+
+@pytest.mark.parametrize("algorithm", ["pi2", "cma-es"])
+def test_no_update_starts_that_could_end_past_the_robot_time_budget(algorithm, tmp_path):
+    budget = 150.0
+    res = learn("flat-0.5", algorithm=algorithm, groups=("gait",), workers=1, max_rollouts=500,
+                max_robot_time=budget, out=tmp_path / "run", progress=False, rollout=timed_rollout)
+    spent = sum(r["sim_time_s"] for r in rows(tmp_path / "run"))
+    assert spent == pytest.approx(res.summary["exploration_time_s"])
+    assert spent <= budget
+    # the budget, not the rollout count, ended it: one more update would not have fitted
+    assert res.summary["rollouts"] < 500 and not res.summary["converged"]
+    update = 2 + 1 if algorithm == "pi2" else 8 + 1          # samples and the policy's evaluation, 7 s each
+    assert spent + update * 7.0 > budget
+    assert res.summary["updates"] >= 2
+
+
+def test_a_learning_with_shorter_rollouts_is_compared_on_the_scenarios_own_duration(tmp_path):
+    res = learn("flat-0.5", groups=("gait",), workers=1, max_rollouts=12, rollout_duration=3.0,
+                out=tmp_path / "run", progress=False, rollout=timed_rollout)
+    assert {r["sim_time_s"] for r in rows(tmp_path / "run")} == {3.0}        # the learning's rollouts
+    assert res.summary["baseline_terms"]["duration"] == 7.0                  # flat-0.5's own 7 s
+    assert res.summary["learned_terms"]["duration"] == 7.0
+    # and a resumed run keeps both (the checkpoint holds the scenario as given)
+    ck = json.loads((tmp_path / "run" / "checkpoint.json").read_text())
+    assert ck["scenario"]["duration"] == 7.0 and ck["config"]["rollout_duration"] == 3.0
+
+
+@pytest.mark.parametrize("value", [0.0, -5.0, math.inf, math.nan])
+def test_a_robot_time_budget_that_is_not_a_positive_time_is_refused(value, tmp_path):
+    with pytest.raises(ValueError, match="max_robot_time"):
+        learn("flat-0.5", workers=1, max_robot_time=value, out=tmp_path / "run", progress=False,
+              rollout=timed_rollout)
+    assert not (tmp_path / "run" / "rollouts.jsonl").exists()
