@@ -97,7 +97,7 @@ def test_a_rehearsed_trot_walks_a_walkway_long_enough_for_its_robot_time():
 @pytest.mark.parametrize("args, message", [
     (["--robot", "rehearse"], "--out DIR"),
     (["--robot", "rehearse", "--out", "x", "--plants", "nominal"], "--plants"),
-    (["--robot", "rehearse", "--out", "x", "--algorithm", "cma-es"], "--algorithm"),
+    (["--robot", "rehearse", "--out", "x", "--algorithm", "bo"], "algorithm = 'bo': use one of pi2"),
     (["--plant", "robot-like"], "--robot rehearse"),
     (["--envelope-plants", "robot-like"], "give it with --robot"),
     (["--robot", "rehearse", "--out", "x", "--envelope-plants", "no-such-plant"], "no-such-plant"),
@@ -180,6 +180,30 @@ def test_every_sample_lies_inside_the_exploration_envelope_and_keeps_the_gait_sp
         assert 1.0 - 1e-9 <= ratio <= 1.2 + 1e-9 or at_envelope, (i, ratio)
         learner.tell(rng.uniform(5.0, 10.0))
     assert np.all(learner.policy >= lo - 1e-12) and np.all(learner.policy <= hi + 1e-12)
+
+
+def test_cma_es_on_the_robot_samples_inside_the_envelope_and_resumes_mid_generation(tmp_path):
+    """--algorithm cma-es with --robot (study efficiency: it gains most per minute of robot time on
+    cobblestones): every sample inside the envelope, and a learner restored from its state between two
+    rollouts of a generation asks for exactly what the uninterrupted one asks for."""
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import OnlineLearner
+    s = prepare("cobblestones-0.5")
+    config = OnlineConfig(algorithm="cma-es")
+    a = OnlineLearner(s, config, s.baseline.copy(), tmp_path)
+    rng = np.random.default_rng(5)
+    costs = rng.uniform(5.0, 10.0, 29)            # three generations of 8 and five rollouts of the fourth
+    for c in costs:
+        x = a.next_params()
+        assert np.all(x >= a.lower - 1e-12) and np.all(x <= a.upper + 1e-12)
+        a.tell(c)
+    assert a.opt.updates == 3 and len(a.batch_costs) == 5
+    b = OnlineLearner(s, config, s.baseline.copy(), tmp_path)
+    b.restore(json.loads(json.dumps(a.state())))
+    for c in rng.uniform(5.0, 10.0, 12):
+        assert np.array_equal(a.next_params(), b.next_params())
+        a.tell(c), b.tell(c)
+    assert np.array_equal(a.policy, b.policy)
 
 
 def _steady_rows(samples: int, model, period: float):

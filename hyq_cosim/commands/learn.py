@@ -179,7 +179,7 @@ def _repeat(args, progress: bool, argv) -> int:
     return EXIT_OK
 
 
-ON_ROBOT_OPTIONS = ("scenario", "groups", "seed", "workers", "heldout_terrains", "out", "robot", "plant", "start",
+ON_ROBOT_OPTIONS = ("scenario", "algorithm", "groups", "seed", "workers", "heldout_terrains", "out", "robot", "plant", "start",
                     "robot_time", "max_trips", "discard_cycles", "scored_cycles", "envelope_plants", "quiet", "verbose")
 ONLINE_SHOWN = ("scenario", "status", "stop_reason", "plant", "rollouts", "updates", "robot_time_s", "falls",
                 "trips", "heldout_cot_start", "heldout_cot_policy", "heldout_cot_change", "heldout_cot_change_stderr")
@@ -190,8 +190,7 @@ def _on_robot(args, progress: bool) -> int:
     from hyq_cosim.trials.online import OnlineConfig, learn_on_robot
     refused = [flag for flag, given in (("--resume", args.resume), ("--repeat", args.repeat is not None),
                                         ("--evaluate", args.evaluate), ("--plants", args.plants),
-                                        ("--scheduler", args.scheduler), ("--rerun", args.rerun),
-                                        ("--algorithm", args.algorithm != "pi2")) if given]
+                                        ("--scheduler", args.scheduler), ("--rerun", args.rerun)) if given]
     if refused:
         raise ValueError(f"--robot with {', '.join(refused)}: an on-robot learning resumes by running the same "
                          "command on the same --out; drop " + ", ".join(refused))
@@ -208,7 +207,7 @@ def _on_robot(args, progress: bool) -> int:
                           **({} if args.robot_time is None else {"max_robot_time": args.robot_time}),
                           max_trips=args.max_trips, seed=args.seed,
                           groups=tuple(g.strip() for g in args.groups.split(",") if g.strip()),
-                          heldout_terrains=args.heldout_terrains,
+                          algorithm=args.algorithm, heldout_terrains=args.heldout_terrains,
                           **({} if args.envelope_plants is None else
                              {"envelope_plants": () if args.envelope_plants == ["none"] else tuple(args.envelope_plants)}))
     if args.robot != "rehearse" and args.plant is not None:

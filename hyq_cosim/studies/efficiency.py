@@ -73,7 +73,7 @@ class EfficiencyPlan:
         # the targets: flat-0.5 >= 12 % within 4 min, cobblestones-0.5 >= 14 % within 15 min
         "flat-0.5": {"budget": 240.0, "target": 0.12, "methods": ("pi2", "cma-es")},
         "cobblestones-0.5": {"budget": 900.0, "target": 0.14, "methods": tuple(METHODS)}})
-    seeds: int = 3
+    seeds: int = 5
     heldout_terrains: int = 5
     max_rollouts: int = 10_000          # the robot-time budget ends every learning, not the rollout count
     heldout_duration: float | None = None

@@ -89,6 +89,7 @@ class OnlineConfig:
     envelope: float = 3.0               # exploration envelope: start +- this many sigma per variable
     seed: int = 1
     groups: tuple[str, ...] = SEED_GROUPS
+    algorithm: str = "pi2"              # the simulation learning's optimisers: pi2, pi2-cma or cma-es
     heldout_terrains: int = 5           # rehearsal: the plant's unseen terrains of the final comparison
     # the step height's floor: the lowest height at which the start policy walks (in simulation) on every
     # envelope plant and seed, plus clearance_margin (docs/online.md); () keeps the admissible bound
@@ -111,6 +112,9 @@ class OnlineConfig:
                              "or \"safe\" (the last safe policy does)")
         if not (isinstance(self.envelope, (int, float)) and self.envelope > 0):
             raise ValueError(f"envelope = {self.envelope!r} must be a positive number of exploration sigmas")
+        from hyq_cosim.tuning.run import ALGORITHMS
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm = {self.algorithm!r}: use one of {', '.join(ALGORITHMS)}")
         unknown = [g for g in self.groups if g not in GROUPS]
         if unknown or not self.groups:
             raise ValueError(f"groups = {list(self.groups)}: choose from {', '.join(GROUPS)}")
@@ -250,8 +254,8 @@ class OnlineLearner:
     def __init__(self, scenario, config: OnlineConfig, start: np.ndarray, out: Path, floor: float = 0.0):
         from hyq_cosim.tuning.run import LearnConfig, LearningRun, _optimiser, learning_bounds, sigma_for
         self.scenario, self.config, self.out = scenario, config, out
-        self.run = LearningRun(scenario.with_overrides(params=start), LearnConfig(groups=tuple(config.groups),
-                                                                                   seed=config.seed), out)
+        self.run = LearningRun(scenario.with_overrides(params=start), LearnConfig(
+            algorithm=config.algorithm, groups=tuple(config.groups), seed=config.seed), out)
         run = self.run
         run.fixed = np.array(start, float)
         free = run.free
@@ -302,8 +306,7 @@ class OnlineLearner:
         return {"opt": self.opt.state_dict(), "batch_costs": self.batch_costs, "rollouts": self.rollouts}
 
     def restore(self, state: dict) -> None:
-        from learning.pi2 import PI2
-        self.opt = PI2.from_state(state["opt"])
+        self.opt = type(self.opt).from_state(state["opt"])
         self.batch_costs = [float(c) for c in state["batch_costs"]]
         self.rollouts = int(state["rollouts"])
 
@@ -726,7 +729,7 @@ def learn_on_robot(scenario="flat-0.5", *, robot="rehearse", plant=None, start="
         budgets = ("max_robot_time", "max_trips")
         mine = json.loads(dumps({"scenario": s.name, "plant": None if plant is None else plant.name,
                                  **{k: v for k, v in asdict(config).items() if k not in budgets}}))
-        theirs = {"scenario": data["scenario"], "plant": data["plant"],
+        theirs = {"scenario": data["scenario"], "plant": data["plant"], "algorithm": "pi2",   # before the choice
                   **{k: v for k, v in data["config"].items() if k not in budgets}}
         diff = [k for k in mine if mine[k] != theirs.get(k)]
         if diff:
