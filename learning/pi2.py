@@ -25,6 +25,9 @@ Which elites are reused (``elite_handling=``; learning/NOISE.md has the reasons 
   terrain. On a deterministic cost it follows "best-ever" exactly, at 8 rollouts per update instead of 2.
 - ``"ageing"``: an elite is reused for at most ``max_age`` updates after it was evaluated, then dropped
   (no extra rollouts; measured to help little, kept for comparison).
+- ``"none"``: nothing is reused; every update samples ``rollouts_per_update`` new vectors, as the first
+  update does (on a common terrain all of them compare on the same ground, and no robot time goes to
+  re-scoring old ones; docs/learning.md § Sample efficiency).
 
 ``ask()`` returns the same batch until ``tell()`` takes its costs, and ``state_dict()`` / ``from_state()``
 hold everything (the pending batch too), so a run resumed from a checkpoint continues bit for bit.
@@ -43,7 +46,7 @@ from .convergence import WindowConvergence, policy_cost_converged  # noqa: F401 
 
 log = logging.getLogger(__name__)
 
-ELITE_STRATEGIES = ("best-ever", "reevaluate", "ageing")
+ELITE_STRATEGIES = ("best-ever", "reevaluate", "ageing", "none")
 
 
 def checked_tell(pending, batch, costs) -> tuple:
@@ -233,7 +236,7 @@ class PI2:
     def ask(self) -> Batch:
         """The next batch to evaluate; the same one again until :meth:`tell` has taken its costs."""
         if self.pending is None:
-            n = self.rollouts_per_update if self.updates == 0 else self.new_per_update
+            n = self.rollouts_per_update if self.updates == 0 or self.elite_handling == "none" else self.new_per_update
             new = [sample_in_box(self.rng, self.mean, self.cov, self.lower, self.upper) for _ in range(n)]
             again = [r.params for r in self._to_reevaluate()]
             self.pending = Batch(self.updates, new, again)
@@ -241,7 +244,7 @@ class PI2:
 
     def elites(self) -> list[Rollout]:
         """The rollouts reused in the next update (their costs as last measured)."""
-        if self.updates == 0:
+        if self.updates == 0 or self.elite_handling == "none":
             return []
         pool = self.pool
         if self.elite_handling == "ageing":
@@ -302,6 +305,8 @@ class PI2:
             self.pool = sorted(self.pool + new, key=lambda r: r.cost)[:max(self.reuse, 1)]
         elif self.elite_handling == "reevaluate":   # the re-scored and kept elites, and the new rollouts
             self.pool = sorted(reused + new, key=lambda r: r.cost)[:self.reuse]
+        elif self.elite_handling == "none":
+            self.pool = []
         else:                               # ageing: everything young enough to be reused next update
             self.pool = [r for r in self.pool + new if self.updates + 1 - r.update <= self.max_age]
 

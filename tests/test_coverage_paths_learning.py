@@ -141,7 +141,7 @@ from hyq_cosim.tuning.run import LearnConfig    # noqa: E402
     ({"tol": 1.0}, r"tol = 1.0: must be in \(0, 1\)"),
     ({"rollout_duration": float("inf")}, r"rollout_duration = inf: must be > 0 s"),
     ({"terrain_noise": "shared"}, r"terrain_noise = 'shared': use auto, per-rollout or common"),
-    ({"elite_handling": "keep"}, r"elite_handling = 'keep': use auto, best-ever, reevaluate or ageing"),
+    ({"elite_handling": "keep"}, r"elite_handling = 'keep': use auto, best-ever, reevaluate, ageing or none"),
     ({"validation_terrains": 0}, r"validation_terrains = 0: need an integer of at least 1"),
     ({"heldout_terrains": True}, r"heldout_terrains = True: need an integer of at least 1"),
     ({"energy": "electric"}, r"energy = 'electric': use one of mechanical"),

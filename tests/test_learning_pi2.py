@@ -190,6 +190,22 @@ def test_ageing_drops_elites_after_max_age_updates():
         opt.tell(b, [1.0 + 0.01 * k for k in range(len(b))])
 
 
+def test_no_elite_reuse_samples_eight_new_every_update_and_weighs_only_them():
+    """elite_handling="none": every update is a fresh batch of 8 (nothing reused or re-scored), its new
+    mean the PI² average of exactly those 8, and the state resumes to the same next batch."""
+    from learning.pi2 import weighted_mean
+    opt = PI2(mean=np.zeros(3), sigma=1.0, lower=-5, upper=5, seed=2, elite_handling="none")
+    for u in range(4):
+        batch = opt.ask()
+        assert len(batch) == 8 and not batch.reevaluate and opt.elites() == []
+        costs = [float(np.sum(x ** 2)) for x in batch]
+        w = opt.tell(batch, costs)
+        assert len(w) == 8
+        assert np.array_equal(opt.mean, weighted_mean(pi2_weights(np.array(costs)), np.array(list(batch))))
+    again = PI2.from_state(opt.state_dict())
+    assert all(np.array_equal(a, b) for a, b in zip(again.ask(), opt.ask()))
+
+
 def test_pi2_cma_floor_is_a_clamp_not_an_increment():
     """Issue 10: the floor was added every update, so the exploration settled at ~3.3x the documented
     variance (1/cov_rate). dmp_bbo bounds the covariance from below; one update whose blended covariance

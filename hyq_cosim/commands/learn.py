@@ -62,7 +62,7 @@ def parse_args(argv):
     ap.add_argument("--terrain-noise", default="auto", help="stochastic terrain: common (one terrain per update, "
                     "the default there) or per-rollout")
     ap.add_argument("--elite-handling", default="auto", help="best-ever (the seed's; default on flat), reevaluate "
-                    "(default on stochastic terrain) or ageing")
+                    "(default on stochastic terrain), ageing or none (8 new samples every update, nothing reused)")
     ap.add_argument("--validation-terrains", type=int, default=None, help="fixed terrains of the learning curve "
                     "(default 1 flat, 3 stochastic)")
     ap.add_argument("--convergence-window", type=int, default=None, help="updates per window of the 1e-2 "

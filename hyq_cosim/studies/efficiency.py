@@ -17,6 +17,8 @@ The methods (:data:`METHODS`; docs/learning.md § Sample efficiency has the meas
 - ``pi2``: today's default, PI² with the scenario's rollouts (15 s on cobblestones) and, on stochastic
   ground, 6 elites re-evaluated and 3 validation terrains per update;
 - ``pi2-short``: the same with 7 s rollouts (5 s scored) and one validation terrain;
+- ``pi2-fresh``: PI² without elites (``elite_handling="none"``: 8 new samples every update on one common
+  terrain, nothing re-evaluated) and one validation terrain; ``pi2-fresh-short`` with 7 s rollouts;
 - ``cma-es``: CMA-ES (pycma; a fresh population of 8 every generation, nothing re-evaluated) with one
   validation terrain;
 - ``cma-es-short``: CMA-ES with 7 s rollouts and one validation terrain.
@@ -46,10 +48,11 @@ class Method:
     algorithm: str = "pi2"
     rollout_duration: float | None = None      # None: the scenario's
     validation_terrains: int | None = None     # None: learn's default (1 flat, 3 stochastic)
+    elite_handling: str = "auto"
     note: str = ""
 
     def learn_kwargs(self) -> dict:
-        kw = {"algorithm": self.algorithm}
+        kw = {"algorithm": self.algorithm, "elite_handling": self.elite_handling}
         if self.rollout_duration is not None:
             kw["rollout_duration"] = self.rollout_duration
         if self.validation_terrains is not None:
@@ -60,6 +63,10 @@ class Method:
 METHODS = {m.name: m for m in (
     Method("pi2", note="today's default"),
     Method("pi2-short", rollout_duration=SHORT_ROLLOUT, validation_terrains=1, note="7 s rollouts, 1 validation terrain"),
+    Method("pi2-fresh", elite_handling="none", validation_terrains=1,
+           note="8 new samples every update, nothing reused, 1 validation terrain"),
+    Method("pi2-fresh-short", elite_handling="none", rollout_duration=SHORT_ROLLOUT, validation_terrains=1,
+           note="8 new samples every update, 7 s rollouts, 1 validation terrain"),
     Method("cma-es", algorithm="cma-es", validation_terrains=1, note="pycma, popsize 8, 1 validation terrain"),
     Method("cma-es-short", algorithm="cma-es", rollout_duration=SHORT_ROLLOUT, validation_terrains=1,
            note="pycma, 7 s rollouts, 1 validation terrain"),
@@ -71,9 +78,9 @@ class EfficiencyPlan:
     """Which scenarios, methods, seeds and budgets [s of robot time] a study runs."""
     scenarios: dict = field(default_factory=lambda: {
         # the issue's targets: flat-0.5 >= 12 % within 4 min, cobblestones-0.5 >= 14 % within 15 min
-        "flat-0.5": {"budget": 240.0, "target": 0.12, "methods": ("pi2", "cma-es")},
+        "flat-0.5": {"budget": 240.0, "target": 0.12, "methods": ("pi2", "pi2-fresh", "cma-es")},
         "cobblestones-0.5": {"budget": 900.0, "target": 0.14, "methods": tuple(METHODS)}})
-    seeds: int = 5
+    seeds: int = 4
     heldout_terrains: int = 5
     max_rollouts: int = 10_000          # the robot-time budget ends every learning, not the rollout count
     heldout_duration: float | None = None

@@ -72,7 +72,7 @@ class LearnConfig:
     rollout_duration: float | None = None
     # terrain noise (stochastic scenarios; see docs/learning.md): "auto" picks per scenario
     terrain_noise: str = "auto"         # "per-rollout" (a new terrain each rollout) or "common" (one per update)
-    elite_handling: str = "auto"        # "best-ever" (the seed's), "reevaluate" or "ageing"
+    elite_handling: str = "auto"        # "best-ever" (the seed's), "reevaluate", "ageing" or "none"
     validation_terrains: int | None = None   # fixed terrains of the learning curve (auto: 1 flat, 3 stochastic)
     heldout_terrains: int = 5           # unseen terrains of the final comparison (stochastic scenarios)
     overlap: bool = True                # policy evaluation in one batch with the next exploration (see run)
@@ -128,8 +128,8 @@ class LearnConfig:
                 raise ValueError(f"{name} = {d!r}: must be > 0 s (or None for the scenario's)")
         if self.terrain_noise not in ("auto", "per-rollout", "common"):
             raise ValueError(f"terrain_noise = {self.terrain_noise!r}: use auto, per-rollout or common")
-        if self.elite_handling not in ("auto", "best-ever", "reevaluate", "ageing"):
-            raise ValueError(f"elite_handling = {self.elite_handling!r}: use auto, best-ever, reevaluate or ageing")
+        if self.elite_handling not in ("auto", "best-ever", "reevaluate", "ageing", "none"):
+            raise ValueError(f"elite_handling = {self.elite_handling!r}: use auto, best-ever, reevaluate, ageing or none")
         for name in ("validation_terrains", "heldout_terrains", "convergence_window"):
             n = getattr(self, name)
             if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
