@@ -42,6 +42,7 @@ def test_a_learning_with_shorter_rollouts_is_compared_on_the_scenarios_own_durat
     assert {r["sim_time_s"] for r in rows(tmp_path / "run")} == {3.0}        # the learning's rollouts
     assert res.summary["baseline_terms"]["duration"] == 7.0                  # flat-0.5's own 7 s
     assert res.summary["learned_terms"]["duration"] == 7.0
+    assert (res.summary["rollout_duration"], res.summary["heldout_duration"]) == (3.0, 7.0)
     # and a resumed run keeps both (the checkpoint holds the scenario as given)
     ck = json.loads((tmp_path / "run" / "checkpoint.json").read_text())
     assert ck["scenario"]["duration"] == 7.0 and ck["config"]["rollout_duration"] == 3.0
