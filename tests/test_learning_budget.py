@@ -54,3 +54,24 @@ def test_a_robot_time_budget_that_is_not_a_positive_time_is_refused(value, tmp_p
         learn("flat-0.5", workers=1, max_robot_time=value, out=tmp_path / "run", progress=False,
               rollout=timed_rollout)
     assert not (tmp_path / "run" / "rollouts.jsonl").exists()
+
+
+def duration_rollout(scenario, params, seed, policy_cost=math.inf, weights=None):
+    """timed_rollout whose CoT grows with the rollout's duration (0.01 per simulated second), as a real
+    trot's does not exactly but may: a comparison at another duration shows up in the CoT."""
+    r = timed_rollout(scenario, params, seed, policy_cost, weights)
+    return {**r, "cot_mech": r["cot_mech"] + 0.01 * scenario.duration}
+
+
+def test_further_evaluation_terrains_measure_at_the_held_out_comparisons_duration(tmp_path):
+    """learn --evaluate tightens summary.json's held-out estimate, so it must run the same rollouts: the
+    scenario's own duration (15 s on cobblestones-0.5), not a shortened learning's 3 s. Catches
+    evaluate_on_terrains using the learning's rollout scenario. The stand-in's cost ignores the terrain,
+    so the baseline's CoT on any terrain equals its held-out CoT exactly when the durations agree."""
+    from hyq_cosim.tuning.run import evaluate_on_terrains
+    res = learn("cobblestones-0.5", groups=("gait",), workers=1, max_rollouts=14, rollout_duration=3.0,
+                heldout_terrains=2, out=tmp_path / "run", progress=False, rollout=duration_rollout)
+    assert res.summary["heldout_duration"] == 15.0
+    ev = evaluate_on_terrains(tmp_path / "run", terrains=2, workers=1, rollout=duration_rollout)
+    assert ev["baseline_cot"] == pytest.approx(res.summary["baseline_cot"], rel=1e-12)
+    assert ev["learned_cot"] == pytest.approx(res.summary["learned_cot"], rel=1e-12)

@@ -594,13 +594,18 @@ class LearningRun:
             _atomic_write(path, "".join(dumps(r, default=float) + "\n" for r in keep))
 
     # --- the end
+    def heldout_scenario(self) -> Scenario:
+        """The scenario of every comparison after the learning (summary.json's, evaluate_on_terrains'): its
+        own duration, whatever the learning's rollouts were, or ``heldout_duration`` if given."""
+        if self.config.heldout_duration is None:
+            return self.measured_scenario
+        return self.measured_scenario.with_overrides(duration=self.config.heldout_duration)
+
     def finish(self, runner: RolloutRunner) -> dict:
         """Baseline and learned policy compared noise-free: on the scenario's own terrain (flat), or as
         mean ± std over ``heldout_terrains`` terrains never used in the run (stochastic)."""
         from hyq_cosim.figures.learning import learning_figures
-        scen = self.measured_scenario           # its own duration, whatever the learning's rollouts were
-        if self.config.heldout_duration is not None:
-            scen = scen.with_overrides(duration=self.config.heldout_duration)
+        scen = self.heldout_scenario()
         learned = self.full(self.opt.mean)
         seeds = ([self.seed_of(HELDOUT_SEEDS + n) for n in range(self.config.heldout_terrains)] if self.stochastic
                  else [scen.model.terrain.seed])
@@ -930,7 +935,8 @@ def evaluate_on_terrains(run_dir: str | Path, *, terrains: int = 20, first_seed:
     if not run.stochastic:
         raise ValueError(f"evaluate {run_dir}: {run.scenario.name} is deterministic ground; summary.json's "
                          "comparison is already exact (one terrain)")
-    scen, learned = run.scenario, run.full(run.opt.mean)
+    # the held-out comparison's scenario, so that these terrains tighten summary.json's estimate
+    scen, learned = run.heldout_scenario(), run.full(run.opt.mean)
     seeds = list(range(first_seed, first_seed + terrains))
     with RolloutRunner(_scored_rollout(run.config, rollout), local_workers(workers), scheduler) as runner:
         results = runner.run([(scen, p, seed, math.inf) for p in (scen.baseline, learned) for seed in seeds])
