@@ -75,3 +75,21 @@ def test_further_evaluation_terrains_measure_at_the_held_out_comparisons_duratio
     ev = evaluate_on_terrains(tmp_path / "run", terrains=2, workers=1, rollout=duration_rollout)
     assert ev["baseline_cot"] == pytest.approx(res.summary["baseline_cot"], rel=1e-12)
     assert ev["learned_cot"] == pytest.approx(res.summary["learned_cot"], rel=1e-12)
+
+
+def plant_timed_rollout(scenario, params, seed, policy_cost=math.inf, weights=None, plant=None):
+    """timed_rollout on a plant (the stand-in ignores which one): each plant's rollout lasts the duration."""
+    return timed_rollout(scenario, params, seed, policy_cost, weights)
+
+
+def test_a_robust_learnings_robot_time_budget_counts_every_plants_rollout(tmp_path):
+    """On a plant set a candidate's rollout runs on every plant, and its sim_time_s (what the budget
+    spends) is their sum: 2 x 7 s here. Catches a budget check that assumes one plant's 7 s per rollout
+    and so starts an update that ends past the budget (it would end at 308 s of 300)."""
+    budget = 300.0
+    res = learn("flat-0.5", groups=("gait",), workers=1, max_rollouts=500, max_robot_time=budget,
+                plants=["nominal", "robot-like"], out=tmp_path / "run", progress=False, rollout=plant_timed_rollout)
+    spent = sum(r["sim_time_s"] for r in rows(tmp_path / "run"))
+    assert all(r["sim_time_s"] == 14.0 for r in rows(tmp_path / "run"))
+    assert spent == pytest.approx(res.summary["exploration_time_s"]) and spent <= budget
+    assert spent + 3 * 14.0 > budget and not res.summary["converged"]      # the budget ended it

@@ -434,8 +434,13 @@ class LearningRun:
         if budget is None or self.opt.updates == 0:
             return True
         batch = self.opt.ask()
-        worst = self.exploration_time + (len(batch) + evaluations) * self.scenario.duration
+        worst = self.exploration_time + (len(batch) + evaluations) * self.rollout_robot_time()
         return worst <= budget
+
+    def rollout_robot_time(self) -> float:
+        """The most robot time one rollout adds: its duration, on each plant of a plant set (a rollout's
+        ``sim_time_s`` is their sum: plant_rollouts.OnPlantSet)."""
+        return self.scenario.duration * max(1, len(self.config.plants))
 
     def run(self, runner: RolloutRunner, progress=None) -> None:
         """Updates until converged or out of budget; a checkpoint after every update.
