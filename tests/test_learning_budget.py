@@ -93,3 +93,20 @@ def test_a_robust_learnings_robot_time_budget_counts_every_plants_rollout(tmp_pa
     assert all(r["sim_time_s"] == 14.0 for r in rows(tmp_path / "run"))
     assert spent == pytest.approx(res.summary["exploration_time_s"]) and spent <= budget
     assert spent + 3 * 14.0 > budget and not res.summary["converged"]      # the budget ended it
+
+
+@pytest.mark.parametrize("budget, warned", [(60.0, True), (70.0, False)])
+def test_a_robot_time_budget_below_the_first_update_is_said_before_the_run(budget, warned, tmp_path, caplog):
+    """The first update runs whole (1 + 8 + 1 rollouts of 7 s on flat-0.5: 70 s), so a smaller budget ends
+    past itself: said before the first rollout, not only visible afterwards in exploration_time_s.
+    Catches a silent overshoot, and a warning for a budget that fits."""
+    with caplog.at_level("INFO", logger="hyq_cosim.tuning.run"):
+        res = learn("flat-0.5", groups=("gait",), workers=1, max_rollouts=500, max_robot_time=budget,
+                    out=tmp_path / "run", progress=False, rollout=timed_rollout)
+    messages = [r.getMessage() for r in caplog.records]
+    said = [k for k, m in enumerate(messages) if "max_robot_time" in m]
+    assert bool(said) == warned
+    assert res.summary["exploration_time_s"] == 70.0           # the first update, whole, and nothing more
+    if warned:                                                 # before the first update's log line
+        first_update = next(k for k, m in enumerate(messages) if m.startswith("update "))
+        assert "70 s of robot time" in messages[said[0]] and said[0] < first_update

@@ -789,6 +789,20 @@ def check_budget(config: LearnConfig, stochastic: bool) -> None:
                     c.validation_terrains, c.validation_terrains)
 
 
+def check_robot_time_budget(config: LearnConfig, scenario: Scenario) -> None:
+    """The first update runs whole whatever the robot-time budget (as with ``max_rollouts``): a budget
+    below its robot time (the initial and the updated policy's validation and 8 samples, PI²'s and
+    CMA-ES's first batch, at the rollout's duration on every plant) is said before the run."""
+    if config.max_robot_time is None:
+        return
+    c = config.resolved(scenario.model.terrain.stochastic)
+    rollouts = 2 * c.validation_terrains + 8
+    first = rollouts * (c.rollout_duration or scenario.duration) * max(1, len(c.plants))
+    if c.max_robot_time < first:
+        log.warning("max_robot_time = %g s is less than one update: the run does its first update whole, %d "
+                    "rollouts, %g s of robot time, and ends past the budget", c.max_robot_time, rollouts, first)
+
+
 def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2", groups=SEED_GROUPS,
           init: str = "baseline", seed: int = 1, workers: int | None = None, scheduler: str | None = None,
           max_rollouts: int | None = None, max_time: float | None = None, tol: float = 1e-2,
@@ -841,6 +855,7 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     check_workers(workers)
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     check_budget(config, scen.model.terrain.stochastic)
+    check_robot_time_budget(config, scen)
     if rollout_duration is not None:
         if scen.discard_time >= rollout_duration:
             raise ValueError(f"rollout_duration = {rollout_duration} s must exceed the scenario's discarded "
