@@ -21,10 +21,11 @@ def rows(out):
     return [json.loads(line) for line in (out / "rollouts.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.parametrize("overlap", [True, False])        # two loops, each with its own budget check
 @pytest.mark.parametrize("algorithm", ["pi2", "cma-es"])
-def test_no_update_starts_that_could_end_past_the_robot_time_budget(algorithm, tmp_path):
+def test_no_update_starts_that_could_end_past_the_robot_time_budget(algorithm, overlap, tmp_path):
     budget = 150.0
-    res = learn("flat-0.5", algorithm=algorithm, groups=("gait",), workers=1, max_rollouts=500,
+    res = learn("flat-0.5", algorithm=algorithm, groups=("gait",), workers=1, max_rollouts=500, overlap=overlap,
                 max_robot_time=budget, out=tmp_path / "run", progress=False, rollout=timed_rollout)
     spent = sum(r["sim_time_s"] for r in rows(tmp_path / "run"))
     assert spent == pytest.approx(res.summary["exploration_time_s"])
