@@ -52,3 +52,22 @@ def test_full_efficiency_study(tmp_path):
             assert max(row["robot_time_s"]["values"]) <= s["budget_s"], (scenario, name)
         best = s["methods"][s["best"]]
         assert best["heldout_gain"]["median"] >= s["target_gain"] and not any(best["falls"]), scenario
+
+
+def test_a_rejected_update_keeps_the_policy_in_forces_point_on_the_curve(tmp_path):
+    """The curve is the validation CoT of the policy in force: an update rejected because its policy fell
+    (its validation CoT, here 0.05, is of a policy that was thrown away) keeps the last accepted one's.
+    Catches a curve that shows a fallen policy's gain."""
+    run_dir = tmp_path / "seed-1"
+    run_dir.mkdir()
+    history = [{"update": 0, "exploration_time_s": 7.0, "cot_mech": 0.4},
+               {"update": 1, "exploration_time_s": 70.0, "cot_mech": 0.3},
+               {"update": 2, "exploration_time_s": 91.0, "cot_mech": 0.05, "rejected": True},
+               {"update": 3, "exploration_time_s": 112.0, "cot_mech": 0.2}]
+    (run_dir / "checkpoint.json").write_text(json.dumps({"history": history}))
+    (run_dir / "summary.json").write_text(json.dumps({"cot_improvement_stderr": 0.01}))
+    rep = {"runs": [{"run_dir": str(run_dir), "heldout_falls": 0, "wall_s": 1.0, "step_height": 0.1}],
+           "heldout_gain": {"n": 1}, "robot_time_s": {}, "rollouts": {}}
+    curve = efficiency._method_row(rep, tmp_path)["curves"][0]
+    assert [t for t, _ in curve] == [7.0, 70.0, 91.0, 112.0]
+    assert [g for _, g in curve] == pytest.approx([0.0, 0.25, 0.25, 0.5])

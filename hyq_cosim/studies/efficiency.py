@@ -134,9 +134,13 @@ def _method_row(rep: dict, where: Path) -> dict:
     curves = []
     for r in runs:
         history = json.loads((Path(r["run_dir"]) / CHECKPOINT).read_text())["history"]
-        cot0 = history[0]["cot_mech"]
-        # the policy in force after each update (a rejected update keeps the last accepted one's cost)
-        curves.append([(e["exploration_time_s"], 1.0 - e["cot_mech"] / cot0) for e in history])
+        cot0 = in_force = history[0]["cot_mech"]
+        curve = []
+        for e in history:       # the policy in force: a rejected update (it fell) keeps the last accepted one's
+            if not e.get("rejected"):
+                in_force = e["cot_mech"]
+            curve.append((e["exploration_time_s"], 1.0 - in_force / cot0))
+        curves.append(curve)
     summaries = [json.loads((Path(r["run_dir"]) / "summary.json").read_text()) for r in runs]
     return {"heldout_gain": rep["heldout_gain"],
             # one terrain (flat ground): no spread over terrains to estimate
