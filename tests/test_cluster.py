@@ -160,7 +160,7 @@ def test_a_tls_scheduler_without_credentials_is_a_clear_error_before_connecting(
 
 
 def test_learning_on_a_cluster_of_separate_worker_processes_matches_the_local_run(cluster, credentials, tmp_path):
-    kw = dict(groups=["gait"], max_rollouts=6, rollout_duration=2.5, seed=3, progress=False)
+    kw = dict(groups=["gait"], max_rollouts=6, rollout_duration=2.5, heldout_duration=2.5, seed=3, progress=False)
     with dask.config.set(tls_config(credentials)):          # what DASK_CONFIG gives the submitting process
         remote = hyq_cosim.learn("flat-0.5", scheduler=cluster, out=tmp_path / "remote", **kw)
     local = hyq_cosim.learn("flat-0.5", workers=1, out=tmp_path / "local", **kw)

@@ -68,8 +68,8 @@ def test_simulate_from_outside(outside):
 def test_learn_from_outside(outside):
     """Catches a learning command that exits 0 without learning: its summary must count the rollouts it
     logged and its learned parameters must be a file the simulator reads back."""
-    p = run(["hyq_cosim.learn", "--max-rollouts", "3", "--rollout-duration", "2.5", "--groups", "gait",
-             "--workers", "1", "--quiet", "--out", "learn"], outside)
+    p = run(["hyq_cosim.learn", "--max-rollouts", "3", "--rollout-duration", "2.5", "--heldout-duration", "2.5",
+             "--groups", "gait", "--workers", "1", "--quiet", "--out", "learn"], outside)
     assert p.returncode == 0, p.stderr
     summary = json.loads((outside / "learn" / "summary.json").read_text())
     log = (outside / "learn" / "rollouts.jsonl").read_text().splitlines()

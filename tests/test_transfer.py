@@ -491,7 +491,8 @@ def test_the_learn_command_on_plants_cosimulated(tmp_path, capsys):
     not the simulation."""
     from hyq_cosim.commands.learn import main as learn_main
     out = tmp_path / "robust"
-    assert learn_main(["--scenario", "flat-0.5", "--max-rollouts", "12", "--rollout-duration", "3", "--workers", "2",
+    assert learn_main(["--scenario", "flat-0.5", "--max-rollouts", "12", "--rollout-duration", "3", "--heldout-duration", "3",
+                       "--workers", "2",
                        "--quiet", "--plants", "nominal", "robot-like", "--out", str(out)]) == 0
     rows = read_jsonl(out / "rollouts.jsonl")
     assert len(rows) >= 12

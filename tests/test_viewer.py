@@ -287,7 +287,7 @@ def test_learn_rerun_records_the_learning_curve_and_every_rollout(tmp_path):
     (equal to rollouts.jsonl), and the policy's variables over updates. Catches rollouts dropped or
     attributed to another update, terms sent under each other's names, and a curve off by one update."""
     out = tmp_path / "learn"
-    assert learn_main(["--rollout-duration", "2.5", "--max-rollouts", "10", "--groups", "gait", "--seed", "3",
+    assert learn_main(["--rollout-duration", "2.5", "--heldout-duration", "2.5", "--max-rollouts", "10", "--groups", "gait", "--seed", "3",
                        "--workers", "1", "--quiet", "--rerun", "--out", str(out)]) == 0
     path = out / "learning.rrd"
     history = json.loads((out / "checkpoint.json").read_text())["history"]

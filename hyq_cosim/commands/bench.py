@@ -343,8 +343,10 @@ def bench_learning(rollouts: int = 12, rollout_duration: float = 3.0) -> dict:
     for workers in (1, 2):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = _time.perf_counter()
+            # the final comparison as short as the rollouts: its two runs are in the measured wall time
             res = learn("flat-0.5", workers=workers, max_rollouts=rollouts, rollout_duration=rollout_duration,
-                        out=Path(tmp) / "run", progress=False, rollout=_throughput_rollout)
+                        heldout_duration=rollout_duration, out=Path(tmp) / "run", progress=False,
+                        rollout=_throughput_rollout)
             wall = _time.perf_counter() - t0
             log = [json.loads(x) for x in (Path(tmp) / "run" / "rollouts.jsonl").read_text().splitlines()]
         out[f"{workers} worker(s)"] = {"rollouts": res.summary["rollouts"], "wall_s": wall,

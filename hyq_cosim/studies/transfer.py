@@ -57,7 +57,9 @@ class TransferResult:
 
 def _policy(policy, scenario) -> tuple[Scenario, np.ndarray, dict]:
     """The scenario, the policy's learning variables and where they came from. A learning's run directory
-    brings its scenario (as it learned it: its rollout duration); a params file is run on ``scenario``."""
+    brings its scenario (at the duration its summary.json compared at: the scenario's own, whatever its
+    learning's rollout duration; a run from before that change, its rollout duration); a params file is
+    run on ``scenario``."""
     from hyq_cosim.cosim.run import params_file
     path = Path(policy)
     if not path.exists():
