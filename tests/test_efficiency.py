@@ -71,3 +71,36 @@ def test_a_rejected_update_keeps_the_policy_in_forces_point_on_the_curve(tmp_pat
     curve = efficiency._method_row(rep, tmp_path)["curves"][0]
     assert [t for t, _ in curve] == [7.0, 70.0, 91.0, 112.0]
     assert [g for _, g in curve] == pytest.approx([0.0, 0.25, 0.25, 0.5])
+
+
+def _no_learning(*args, **kwargs):
+    raise AssertionError("a learning started before the plan was checked")
+
+
+def test_a_learning_from_another_plan_in_out_is_refused_before_any_learning(tmp_path, monkeypatch):
+    """A rerun reuses the finished learnings in --out; one learned with another budget and rollout
+    duration (the quick plan's, found where this study looks) must not enter the comparison silently,
+    and is refused before any learning (of this or another scenario) starts."""
+    from dataclasses import asdict
+
+    from hyq_cosim.tuning.run import LearnConfig
+    monkeypatch.setattr(efficiency, "learn_repeats", _no_learning)
+    quick_run = tmp_path / "eff" / "cobblestones-0.5" / "pi2" / "seed-1"
+    quick_run.mkdir(parents=True)
+    quick = LearnConfig(seed=1, algorithm="pi2", max_rollouts=10_000, max_robot_time=40.0, heldout_terrains=1,
+                        rollout_duration=2.5, heldout_duration=2.5)
+    (quick_run / "config.json").write_text(json.dumps({"config": asdict(quick)}))
+    plan = efficiency.EfficiencyPlan(scenarios={"flat-0.5": {"budget": 60.0, "target": 0.1, "methods": ("pi2",)},
+                                                "cobblestones-0.5": {"budget": 900.0, "target": 0.14,
+                                                                     "methods": ("pi2",)}}, seeds=1)
+    with pytest.raises(ValueError, match=r"max_robot_time 40.0 \(this study: 900.0\)"):
+        efficiency.run_efficiency(tmp_path / "eff", plan=plan, workers=1, progress=False)
+
+
+def test_a_bad_budget_of_any_scenario_is_refused_before_any_learning(tmp_path, monkeypatch):
+    """Every learning's options are checked before the first one runs (not after the first scenario's)."""
+    monkeypatch.setattr(efficiency, "learn_repeats", _no_learning)
+    bad = efficiency.EfficiencyPlan(scenarios={"flat-0.5": {"budget": 60.0, "target": 0.1, "methods": ("pi2",)},
+                                               "cobblestones-0.5": {"budget": -1.0, "target": 0.14, "methods": ("pi2",)}})
+    with pytest.raises(ValueError, match="max_robot_time = -1.0"):
+        efficiency.run_efficiency(tmp_path / "eff", plan=bad, workers=1, progress=False)

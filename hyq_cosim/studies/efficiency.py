@@ -36,7 +36,7 @@ import numpy as np
 from hyq_cosim.rundir import write_json
 from hyq_cosim.tuning.provenance import environment
 from hyq_cosim.tuning.repeat import distribution, learn_repeats
-from hyq_cosim.tuning.run import CHECKPOINT
+from hyq_cosim.tuning.run import CHECKPOINT, LearnConfig
 
 RESULT = "efficiency.json"
 SHORT_ROLLOUT = 7.0     # [s]: the 2 s acceleration phase and 5 s scored (8.5 gait cycles at 1.7 Hz)
@@ -102,6 +102,10 @@ def run_efficiency(out: str | Path = "runs/efficiency", *, plan: EfficiencyPlan 
         unknown = [m for m in spec["methods"] if m not in METHODS]
         if unknown:
             raise ValueError(f"scenario {name}: unknown method(s) {', '.join(unknown)}; use {', '.join(METHODS)}")
+    learnings = {(scenario, name): _learn_kwargs(plan, spec, name)
+                 for scenario, spec in plan.scenarios.items() for name in spec["methods"]}
+    for (scenario, name), kw in learnings.items():     # before any learning: every one checked
+        _check_reusable(out / scenario / name, plan.seeds, LearnConfig(**kw))
     t0 = time.perf_counter()
     result = {"plan": {"seeds": plan.seeds, "heldout_terrains": plan.heldout_terrains,
                        "scenarios": {k: {**v, "methods": list(v["methods"])} for k, v in plan.scenarios.items()}},
@@ -109,15 +113,9 @@ def run_efficiency(out: str | Path = "runs/efficiency", *, plan: EfficiencyPlan 
     for scenario, spec in plan.scenarios.items():
         rows = {}
         for name in spec["methods"]:
-            kw = METHODS[name].learn_kwargs()
-            if plan.rollout_duration is not None:
-                kw["rollout_duration"] = plan.rollout_duration
-            if plan.heldout_duration is not None:
-                kw["heldout_duration"] = plan.heldout_duration
             rep = learn_repeats(scenario, repeats=plan.seeds, first_seed=1, out=out / scenario / name,
                                 evaluation_terrains=0, workers=workers, scheduler=scheduler, progress=progress,
-                                max_rollouts=plan.max_rollouts, max_robot_time=spec["budget"],
-                                heldout_terrains=plan.heldout_terrains, **kw)
+                                **learnings[(scenario, name)])
             rows[name] = _method_row(rep, out / scenario / name)
         result["scenarios"][scenario] = {"budget_s": spec["budget"], "target_gain": spec["target"], "methods": rows,
                                          "best": _best(rows, spec["target"])}
@@ -127,6 +125,37 @@ def run_efficiency(out: str | Path = "runs/efficiency", *, plan: EfficiencyPlan 
     write_json(out / RESULT, result, default=float)
     write_report(result, out)
     return result
+
+
+def _learn_kwargs(plan: EfficiencyPlan, spec: dict, method: str) -> dict:
+    kw = {**METHODS[method].learn_kwargs(), "max_rollouts": plan.max_rollouts, "max_robot_time": spec["budget"],
+          "heldout_terrains": plan.heldout_terrains}
+    if plan.rollout_duration is not None:
+        kw["rollout_duration"] = plan.rollout_duration
+    if plan.heldout_duration is not None:
+        kw["heldout_duration"] = plan.heldout_duration
+    return kw
+
+
+# what makes a learning of this study comparable: a run directory that differs in one is not reused
+COMPARED = ("algorithm", "elite_handling", "rollout_duration", "heldout_duration", "validation_terrains",
+            "max_robot_time", "max_rollouts", "heldout_terrains")
+
+
+def _check_reusable(where: Path, seeds: int, wanted: LearnConfig) -> None:
+    """A learning already in ``where`` (from an earlier call, reused or resumed) must be the one this plan
+    asks for: one learned with another budget or rollout duration (``--quick`` into the same ``--out``, a
+    changed plan) would enter the comparison silently."""
+    for seed in range(1, seeds + 1):
+        path = where / f"seed-{seed}" / "config.json"
+        if not path.exists():
+            continue
+        theirs = json.loads(path.read_text())["config"]
+        differ = [f"{k} {theirs.get(k)!r} (this study: {getattr(wanted, k)!r})" for k in COMPARED
+                  if theirs.get(k) != getattr(wanted, k)]
+        if differ:
+            raise ValueError(f"{path.parent} is a learning with {', '.join(differ)}: not this study's; give "
+                             "another --out (or remove that directory to learn it again)")
 
 
 def _method_row(rep: dict, where: Path) -> dict:
