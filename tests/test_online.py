@@ -97,7 +97,7 @@ def test_a_rehearsed_trot_walks_a_walkway_long_enough_for_its_robot_time():
 @pytest.mark.parametrize("args, message", [
     (["--robot", "rehearse"], "--out DIR"),
     (["--robot", "rehearse", "--out", "x", "--plants", "nominal"], "--plants"),
-    (["--robot", "rehearse", "--out", "x", "--algorithm", "bo"], "algorithm = 'bo': use one of pi2"),
+    (["--robot", "rehearse", "--out", "x", "--algorithm", "bo"], "algorithm = 'bo': use auto or one of pi2"),
     (["--plant", "robot-like"], "--robot rehearse"),
     (["--envelope-plants", "robot-like"], "give it with --robot"),
     (["--robot", "rehearse", "--out", "x", "--envelope-plants", "no-such-plant"], "no-such-plant"),
@@ -157,8 +157,10 @@ def test_resuming_with_other_settings_is_refused_naming_them_and_budgets_may_cha
     assert resumed.summary["step_height_floor"] == data["floor"]
 
 
-@pytest.mark.parametrize("scenario", ["flat-0.5", "cobblestones-0.5"])
-def test_every_sample_lies_inside_the_exploration_envelope_and_keeps_the_gait_speed_consistent(scenario, tmp_path):
+@pytest.mark.parametrize("scenario, algorithm", [("flat-0.5", "pi2"), ("cobblestones-0.5", "pi2"),
+                                                 ("cobblestones-0.5", "cma-es")])
+def test_every_sample_lies_inside_the_exploration_envelope_and_keeps_the_gait_speed_consistent(scenario, algorithm,
+                                                                                                tmp_path):
     """Catches the simulation's speed-consistency projection (the step length set from Ls f / D) moving a
     sample past the envelope: it knows only the variables' bounds (measured before the fix: step length up
     to 1.3 cm, 1.3 sigma, outside on cobblestones-0.5). 400 PI² samples with random costs, no robot. The
@@ -167,7 +169,7 @@ def test_every_sample_lies_inside_the_exploration_envelope_and_keeps_the_gait_sp
     from hyq_cosim.trials.online import OnlineLearner
     from controllers.rcf import Params
     s = prepare(scenario)
-    learner = OnlineLearner(s, OnlineConfig(), s.baseline.copy(), tmp_path)
+    learner = OnlineLearner(s, OnlineConfig(algorithm=algorithm), s.baseline.copy(), tmp_path)
     lo, hi = learner.lower, learner.upper
     L, F = Params.index("step_length"), Params.index("step_frequency")
     rng = np.random.default_rng(3)
@@ -180,6 +182,26 @@ def test_every_sample_lies_inside_the_exploration_envelope_and_keeps_the_gait_sp
         assert 1.0 - 1e-9 <= ratio <= 1.2 + 1e-9 or at_envelope, (i, ratio)
         learner.tell(rng.uniform(5.0, 10.0))
     assert np.all(learner.policy >= lo - 1e-12) and np.all(learner.policy <= hi + 1e-12)
+
+
+def test_auto_learns_with_pi2_on_flat_ground_and_cma_es_on_stones_and_an_explicit_choice_wins(tmp_path):
+    """What study efficiency measured best per ground (docs/learning.md § Sample efficiency); a given
+    --algorithm or --elite-handling is taken as given."""
+    from learning.cmaes import CMAES
+    from learning.pi2 import PI2
+    from hyq_cosim.cosim.run import prepare
+    from hyq_cosim.trials.online import OnlineLearner, online_method
+    flat, stones = prepare("flat-0.5"), prepare("cobblestones-0.5")
+    assert online_method(OnlineConfig(), False) == ("pi2", "auto")
+    assert online_method(OnlineConfig(), True) == ("cma-es", "auto")
+    assert online_method(OnlineConfig(algorithm="pi2"), True) == ("pi2", "auto")
+    assert online_method(OnlineConfig(elite_handling="none"), False) == ("pi2", "none")
+    assert type(OnlineLearner(flat, OnlineConfig(), flat.baseline.copy(), tmp_path).opt) is PI2
+    assert type(OnlineLearner(stones, OnlineConfig(), stones.baseline.copy(), tmp_path).opt) is CMAES
+    fresh = OnlineLearner(stones, OnlineConfig(algorithm="pi2", elite_handling="none"), stones.baseline.copy(), tmp_path)
+    assert fresh.opt.elite_handling == "none"
+    with pytest.raises(ValueError, match="elite_handling = 'ageing'"):
+        OnlineConfig(elite_handling="ageing")
 
 
 def test_cma_es_on_the_robot_samples_inside_the_envelope_and_resumes_mid_generation(tmp_path):

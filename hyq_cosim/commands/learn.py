@@ -41,7 +41,8 @@ NEW_RUN_OPTIONS = ("scenario", "algorithm", "groups", "init", "seed", "max_rollo
 def parse_args(argv):
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.learn", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="flat-0.5", help="scenario name or .toml (default flat-0.5)")
-    ap.add_argument("--algorithm", default="pi2", help=f"one of {', '.join(tuning.ALGORITHMS)} (default pi2)")
+    ap.add_argument("--algorithm", default=None, help=f"one of {', '.join(tuning.ALGORITHMS)} (default pi2; with "
+                    "--robot: pi2 on flat ground, cma-es on stochastic, what study efficiency measured best)")
     ap.add_argument("--groups", default=",".join(SEED_GROUPS),
                     help=f"comma-separated subset of {', '.join(GROUPS)} (default: the seed's {','.join(SEED_GROUPS)}; "
                          "add stance_impedance for the full-cycle impedance)")
@@ -153,7 +154,7 @@ def _next_steps(out) -> str:
 
 def _learn_options(args) -> dict:
     """The learning's options (everything but seed, workers, output and progress)."""
-    return dict(algorithm=args.algorithm, groups=[g.strip() for g in args.groups.split(",") if g.strip()],
+    return dict(algorithm=args.algorithm or "pi2", groups=[g.strip() for g in args.groups.split(",") if g.strip()],
                 init=args.init, max_rollouts=args.max_rollouts, max_time=args.max_time, tol=args.tol,
                 rollout_duration=args.rollout_duration, heldout_duration=args.heldout_duration, terrain_noise=args.terrain_noise,
                 elite_handling=args.elite_handling, validation_terrains=args.validation_terrains,
@@ -179,7 +180,7 @@ def _repeat(args, progress: bool, argv) -> int:
     return EXIT_OK
 
 
-ON_ROBOT_OPTIONS = ("scenario", "algorithm", "groups", "seed", "workers", "heldout_terrains", "out", "robot", "plant", "start",
+ON_ROBOT_OPTIONS = ("scenario", "algorithm", "elite_handling", "groups", "seed", "workers", "heldout_terrains", "out", "robot", "plant", "start",
                     "robot_time", "max_trips", "discard_cycles", "scored_cycles", "envelope_plants", "quiet", "verbose")
 ONLINE_SHOWN = ("scenario", "status", "stop_reason", "plant", "rollouts", "updates", "robot_time_s", "falls",
                 "trips", "heldout_cot_start", "heldout_cot_policy", "heldout_cot_change", "heldout_cot_change_stderr")
@@ -207,7 +208,8 @@ def _on_robot(args, progress: bool) -> int:
                           **({} if args.robot_time is None else {"max_robot_time": args.robot_time}),
                           max_trips=args.max_trips, seed=args.seed,
                           groups=tuple(g.strip() for g in args.groups.split(",") if g.strip()),
-                          algorithm=args.algorithm, heldout_terrains=args.heldout_terrains,
+                          algorithm=args.algorithm or "auto", elite_handling=args.elite_handling,
+                          heldout_terrains=args.heldout_terrains,
                           **({} if args.envelope_plants is None else
                              {"envelope_plants": () if args.envelope_plants == ["none"] else tuple(args.envelope_plants)}))
     if args.robot != "rehearse" and args.plant is not None:
@@ -275,7 +277,7 @@ def main(argv=None) -> int:
                 result = tuning.resume(args.resume, workers=args.workers, scheduler=args.scheduler,
                                        progress=progress, rollout=evaluate_rollout)
             else:
-                out = args.out or tuning.default_run_dir(load_scenario(args.scenario).name, args.algorithm, args.seed)
+                out = args.out or tuning.default_run_dir(load_scenario(args.scenario).name, args.algorithm or "pi2", args.seed)
                 run_dir = out
                 result = tuning.learn(args.scenario, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                                       out=out, progress=progress, rollout=evaluate_rollout, **_learn_options(args))

@@ -41,7 +41,7 @@ import queue
 import sys
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -89,7 +89,10 @@ class OnlineConfig:
     envelope: float = 3.0               # exploration envelope: start +- this many sigma per variable
     seed: int = 1
     groups: tuple[str, ...] = SEED_GROUPS
-    algorithm: str = "pi2"              # the simulation learning's optimisers: pi2, pi2-cma or cma-es
+    # the optimiser (pi2, pi2-cma, cma-es) and PI²'s elites (best-ever, reevaluate, none); "auto": what
+    # gained most per minute of robot time in study efficiency (ONLINE_METHOD, docs/online.md)
+    algorithm: str = "auto"
+    elite_handling: str = "auto"
     heldout_terrains: int = 5           # rehearsal: the plant's unseen terrains of the final comparison
     # the step height's floor: the lowest height at which the start policy walks (in simulation) on every
     # envelope plant and seed, plus clearance_margin (docs/online.md); () keeps the admissible bound
@@ -113,8 +116,10 @@ class OnlineConfig:
         if not (isinstance(self.envelope, (int, float)) and self.envelope > 0):
             raise ValueError(f"envelope = {self.envelope!r} must be a positive number of exploration sigmas")
         from hyq_cosim.tuning.run import ALGORITHMS
-        if self.algorithm not in ALGORITHMS:
-            raise ValueError(f"algorithm = {self.algorithm!r}: use one of {', '.join(ALGORITHMS)}")
+        if self.algorithm != "auto" and self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm = {self.algorithm!r}: use auto or one of {', '.join(ALGORITHMS)}")
+        if self.elite_handling not in ("auto", "best-ever", "reevaluate", "none"):
+            raise ValueError(f"elite_handling = {self.elite_handling!r}: use auto, best-ever, reevaluate or none")
         unknown = [g for g in self.groups if g not in GROUPS]
         if unknown or not self.groups:
             raise ValueError(f"groups = {list(self.groups)}: choose from {', '.join(GROUPS)}")
@@ -247,6 +252,22 @@ class ScriptedOperator:
 
 # ---- the learner ----------------------------------------------------------------------------------
 
+# what "auto" picks, by ground (study efficiency, docs/learning.md § Sample efficiency): on flat ground
+# the seed's PI² gained most within 4 min of robot time; on cobblestones, where a rollout's cost carries
+# its terrain's luck, CMA-ES (8 fresh samples a generation, nothing re-scored)
+ONLINE_METHOD = {False: ("pi2", "auto"), True: ("cma-es", "auto")}
+
+
+def online_method(config: OnlineConfig, stochastic: bool) -> tuple[str, str]:
+    """The optimiser and elite handling of an on-robot learning: the config's, "auto" resolved by ground."""
+    algorithm, elite_handling = ONLINE_METHOD[bool(stochastic)]
+    if config.algorithm != "auto":
+        algorithm, elite_handling = config.algorithm, "auto"
+    if config.elite_handling != "auto":
+        elite_handling = config.elite_handling
+    return algorithm, elite_handling
+
+
 class OnlineLearner:
     """PI² (the simulation learning's, with its defaults for the scenario) over the exploration envelope;
     one vector at a time, the state saved after every rollout."""
@@ -254,8 +275,9 @@ class OnlineLearner:
     def __init__(self, scenario, config: OnlineConfig, start: np.ndarray, out: Path, floor: float = 0.0):
         from hyq_cosim.tuning.run import LearnConfig, LearningRun, _optimiser, learning_bounds, sigma_for
         self.scenario, self.config, self.out = scenario, config, out
+        algorithm, elite_handling = online_method(config, scenario.model.terrain.stochastic)
         self.run = LearningRun(scenario.with_overrides(params=start), LearnConfig(
-            algorithm=config.algorithm, groups=tuple(config.groups), seed=config.seed), out)
+            algorithm=algorithm, elite_handling=elite_handling, groups=tuple(config.groups), seed=config.seed), out)
         run = self.run
         run.fixed = np.array(start, float)
         free = run.free
@@ -727,10 +749,14 @@ def learn_on_robot(scenario="flat-0.5", *, robot="rehearse", plant=None, start="
             raise RunDirError(f"{out / CHECKPOINT} is not a version-{CHECKPOINT_VERSION} on-robot learning checkpoint")
         # the budgets (robot time, trips) may change on resume; what defines the learning may not
         budgets = ("max_robot_time", "max_trips")
+        # a checkpoint from before the choice of optimiser learned with the simulation learning's PI²
+        stored = {"algorithm": "pi2", "elite_handling": "auto", **data["config"]}
+        if config.algorithm == "auto" and config.elite_handling == "auto":     # "auto" continues as it began
+            config = replace(config, algorithm=stored["algorithm"], elite_handling=stored["elite_handling"])
         mine = json.loads(dumps({"scenario": s.name, "plant": None if plant is None else plant.name,
                                  **{k: v for k, v in asdict(config).items() if k not in budgets}}))
-        theirs = {"scenario": data["scenario"], "plant": data["plant"], "algorithm": "pi2",   # before the choice
-                  **{k: v for k, v in data["config"].items() if k not in budgets}}
+        theirs = {"scenario": data["scenario"], "plant": data["plant"],
+                  **{k: v for k, v in stored.items() if k not in budgets}}
         diff = [k for k in mine if mine[k] != theirs.get(k)]
         if diff:
             raise RunDirError(f"{out} holds an on-robot learning with other settings: "
@@ -738,6 +764,8 @@ def learn_on_robot(scenario="flat-0.5", *, robot="rehearse", plant=None, start="
                               + "; give the same ones to resume, or a new --out")
         start_vec, start_source = np.array(data["start"], float), data.get("start_source", "checkpoint")
     else:
+        algorithm, elite_handling = online_method(config, s.model.terrain.stochastic)
+        config = replace(config, algorithm=algorithm, elite_handling=elite_handling)   # the checkpoint says which
         if not (isinstance(start, str) and start in ("simulation", "baseline")):
             from hyq_cosim.cosim.run import resolve_params
             resolve_params(s, start)                   # a start that cannot be read: refused before out is made
