@@ -218,8 +218,10 @@ def write_report(result: dict, out: Path) -> list[Path]:
             lines += ["", f"Best: `{best}` (median {_pct(med)}; the target "
                       f"{'is met' if med >= s['target_gain'] else 'is not met'})."]
         lines.append("")
-    lines += [f"Made by `{result['command']}`; this call took {result['wall_s_this_call']:.0f} s of wall time "
-              "(learnings finished by an earlier call are reused; each one's wall time is in the table).", ""]
+    learning_wall = sum(sum(r["wall_s"]["values"]) for s in result["scenarios"].values() for r in s["methods"].values())
+    lines += [f"Made by `{result['command']}`; this call took {result['wall_s_this_call']:.0f} s of wall time, the "
+              f"learnings {learning_wall:.0f} s in all (a learning finished by an earlier call is reused; its own "
+              "wall time is in its summary.json).", ""]
     md = out / "efficiency.md"
     md.write_text("\n".join(lines))
 
