@@ -173,10 +173,21 @@ def _method_row(rep: dict, where: Path) -> dict:
     summaries = [json.loads((Path(r["run_dir"]) / "summary.json").read_text()) for r in runs]
     return {"heldout_gain": rep["heldout_gain"],
             # one terrain (flat ground): no spread over terrains to estimate
-            "heldout_gain_stderr": [s.get("cot_improvement_stderr", 0.0) for s in summaries],
+            "heldout_gain_stderr": [s.get("cot_improvement_stderr") for s in summaries],
             "falls": [r["heldout_falls"] for r in runs], "robot_time_s": rep["robot_time_s"],
             "wall_s": distribution(r["wall_s"] for r in runs), "rollouts": rep["rollouts"],
             "step_height": [r["step_height"] for r in runs], "curves": curves}
+
+
+def _in_force(curve: list, grid: np.ndarray) -> np.ndarray:
+    """A learning curve [(robot time, gain), ...] as the value in force at each grid time (NaN past its end)."""
+    t = np.array([c[0] for c in curve])
+    g = np.array([c[1] for c in curve])
+    idx = np.searchsorted(t, grid, side="right") - 1
+    out = g[np.clip(idx, 0, len(g) - 1)].astype(float)
+    out[idx < 0] = 0.0                     # before the initial policy's evaluation: the baseline itself
+    out[grid > t[-1]] = g[-1]              # the last policy stays in force to the end of the budget
+    return out
 
 
 def _best(rows: dict, target: float) -> str:
@@ -207,7 +218,8 @@ def write_report(result: dict, out: Path) -> list[Path]:
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for name, r in s["methods"].items():
             g = r["heldout_gain"]
-            per_seed = ", ".join(f"{100 * v:+.1f}±{100 * e:.1f}" for v, e in zip(g["values"], r["heldout_gain_stderr"]))
+            per_seed = ", ".join(f"{100 * v:+.1f}" + ("" if e is None else f"±{100 * e:.1f}")
+                                 for v, e in zip(g["values"], r["heldout_gain_stderr"]))
             lines.append(f"| `{name}` | {result['methods'][name]['note']} | {_pct(g['median'])} | {_pct(g['q1'])} … "
                          f"{_pct(g['q3'])} | {_pct(g['worst'])} | {per_seed} | {sum(1 for f in r['falls'] if f)} of "
                          f"{len(r['falls'])} | {r['robot_time_s']['median'] / 60:.1f} | {r['wall_s']['median']:.0f} | "
@@ -226,24 +238,31 @@ def write_report(result: dict, out: Path) -> list[Path]:
     md.write_text("\n".join(lines))
 
     scenarios = list(result["scenarios"])
-    fig, axes = subplots(1, len(scenarios), figsize=(6.2 * len(scenarios), 4.0), squeeze=False)
+    fig, axes = subplots(1, len(scenarios), figsize=(6.4 * len(scenarios), 4.6), squeeze=False)
     for ax, scenario in zip(axes[0], scenarios):
         s = result["scenarios"][scenario]
+        grid = np.linspace(0.0, s["budget_s"], 241)
         for k, (name, r) in enumerate(s["methods"].items()):
-            color = f"C{k}"
-            for i, curve in enumerate(r["curves"]):
-                t = np.array([c[0] for c in curve]) / 60
-                ax.step(t, 100 * np.array([c[1] for c in curve]), where="post", color=color, lw=1, alpha=0.6,
-                        label=f"{name} (validation)" if i == 0 else None)
-            ends = [(r["robot_time_s"]["values"][i] / 60, 100 * g, 100 * e) for i, (g, e) in
-                    enumerate(zip(r["heldout_gain"]["values"], r["heldout_gain_stderr"]))]
-            ax.errorbar([e[0] for e in ends], [e[1] for e in ends], yerr=[e[2] for e in ends], fmt="o", color=color,
-                        ms=5, capsize=2, label=f"{name}: held-out, final")
+            color = f"C{list(METHODS).index(name) % 10}"       # one colour a method, in every panel
+            # each seed's policy in force over robot time (a step curve), then the median over the seeds
+            held = np.array([_in_force(curve, grid) for curve in r["curves"]])
+            ends = max(curve[-1][0] for curve in r["curves"])
+            keep = grid <= ends
+            ax.plot(grid[keep] / 60, 100 * np.nanmedian(held, axis=0)[keep], color=color, lw=1.6, label=name)
+            ax.fill_between(grid[keep] / 60, 100 * np.nanmin(held, axis=0)[keep], 100 * np.nanmax(held, axis=0)[keep],
+                            color=color, alpha=0.07, lw=0)
+            g, t = r["heldout_gain"], r["robot_time_s"]
+            ax.errorbar([t["median"] / 60 + 0.04 * k * s["budget_s"] / 900], [100 * g["median"]],
+                        yerr=[[100 * (g["median"] - g["q1"])], [100 * (g["q3"] - g["median"])]], fmt="D",
+                        color=color, ms=6, capsize=3, mec="black", mew=0.6)
         ax.axhline(100 * s["target_gain"], ls="--", lw=1, color="gray", label="target")
         ax.axvline(s["budget_s"] / 60, ls=":", lw=1, color="gray")
         ax.set_xlabel("robot time [min]")
         ax.set_ylabel("CoT gain against the baseline [%]")
-        ax.set_title(f"{scenario}: learning over robot time")
-        ax.legend(fontsize=7, loc="lower right")
+        ax.set_title(f"{scenario}: budget {s['budget_s'] / 60:.0f} min of robot time", fontsize=10)
+        ax.legend(fontsize=7, loc="upper left", ncol=2)
+    fig.suptitle(f"Lines: the policy in force, its CoT gain on the learning's validation terrain(s) at the learning's "
+                 f"rollout duration, median of {result['plan']['seeds']} seeds (band: min to max).\nDiamonds: the final "
+                 "policy on the held-out terrains at the scenario's own duration, median and quartiles.", fontsize=8)
     png = save_figure(fig, out / "efficiency.png")
     return [md, png]
