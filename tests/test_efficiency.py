@@ -45,7 +45,7 @@ def test_a_study_with_an_unknown_method_is_refused_before_any_learning(tmp_path)
 
 @pytest.mark.slow
 def test_full_efficiency_study(tmp_path):
-    """The committed comparison (docs/efficiency): about 25 min on 2 cores."""
+    """The committed comparison (docs/efficiency): 45 min on 2 cores (the learnings 2309 s of it)."""
     res = efficiency.run_efficiency(tmp_path / "eff", workers=2, progress=False)
     for scenario, s in res["scenarios"].items():
         for name, row in s["methods"].items():
