@@ -104,3 +104,13 @@ def test_a_bad_budget_of_any_scenario_is_refused_before_any_learning(tmp_path, m
                                                "cobblestones-0.5": {"budget": -1.0, "target": 0.14, "methods": ("pi2",)}})
     with pytest.raises(ValueError, match="max_robot_time = -1.0"):
         efficiency.run_efficiency(tmp_path / "eff", plan=bad, workers=1, progress=False)
+
+
+def test_an_out_that_another_command_made_is_refused_before_any_learning(tmp_path, capsys):
+    """--out pointing at a learning's run directory (a newcomer's slip): refused, nothing written there."""
+    from hyq_cosim.rundir import claim_run_dir
+    learn_dir = claim_run_dir(tmp_path / "learn-run", "learn")
+    before = sorted(p.name for p in learn_dir.iterdir())
+    assert study_main(["efficiency", "--quick", "--workers", "1", "--quiet", "--out", str(learn_dir)]) != 0
+    assert "holds a learn run" in capsys.readouterr().err
+    assert sorted(p.name for p in learn_dir.iterdir()) == before

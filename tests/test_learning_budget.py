@@ -111,3 +111,12 @@ def test_a_robot_time_budget_below_the_first_update_is_said_before_the_run(budge
     if warned:                                                 # before the first update's log line
         first_update = next(k for k, m in enumerate(messages) if m.startswith("update "))
         assert "70 s of robot time" in messages[said[0]] and said[0] < first_update
+
+
+def test_the_progress_bar_of_a_robot_time_budget_counts_robot_time(tmp_path, capsys):
+    """With a robot-time budget the bar's total is that budget, not the rollout count that never binds
+    (study efficiency's 10000 rollouts showed as 0/10000 and an ETA of hours)."""
+    learn("flat-0.5", groups=("gait",), workers=1, max_rollouts=10_000, max_robot_time=100.0,
+          out=tmp_path / "run", progress=True, rollout=timed_rollout)
+    err = capsys.readouterr().err
+    assert "/100" in err and "s of robot time" in err and "/10000" not in err

@@ -716,19 +716,26 @@ def _comparison(base: list[dict], learned: list[dict]) -> dict:
 
 
 class _ProgressBar:
-    """A tqdm bar over the rollout budget (stderr), updated after every policy update. The last update
-    may pass the budget (updates are whole): then the total grows to the rollouts run, never sits at 100 %
-    while work goes on."""
+    """A tqdm bar over the budget (stderr), updated after every policy update: robot time [s] when the run
+    has a robot-time budget (the one that ends it), else rollouts. The last update may pass a rollout
+    budget (updates are whole): then the total grows to the rollouts run, never sits at 100 % while work
+    goes on."""
 
     def __init__(self, run: LearningRun):
         from tqdm import tqdm
-        self.bar = tqdm(total=max(run.config.max_rollouts, run.rollouts), initial=run.rollouts,
-                        unit="rollout", desc=f"learning {run.scenario.name}", dynamic_ncols=True)
+        self.robot_time = run.config.max_robot_time is not None
+        done, total = self._progress(run), (run.config.max_robot_time if self.robot_time else run.config.max_rollouts)
+        self.bar = tqdm(total=max(total, done), initial=done, unit="s of robot time" if self.robot_time else "rollout",
+                        desc=f"learning {run.scenario.name}", dynamic_ncols=True)
+
+    def _progress(self, run: LearningRun):
+        return round(run.exploration_time, 1) if self.robot_time else run.rollouts
 
     def __call__(self, run: LearningRun, res: dict) -> None:
-        if run.rollouts > self.bar.total:
-            self.bar.total = run.rollouts
-        self.bar.update(run.rollouts - self.bar.n)
+        done = self._progress(run)
+        if done > self.bar.total:
+            self.bar.total = done
+        self.bar.update(done - self.bar.n)
         self.bar.set_postfix(update=len(run.history) - 1, policy=f"{run.policy_cost:.2f}",
                              CoT=f"{res['cot_mech']:.3f}")
 
