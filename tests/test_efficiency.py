@@ -68,7 +68,7 @@ def test_a_rejected_update_keeps_the_policy_in_forces_point_on_the_curve(tmp_pat
     (run_dir / "summary.json").write_text(json.dumps({"cot_improvement_stderr": 0.01}))
     rep = {"runs": [{"run_dir": str(run_dir), "heldout_falls": 0, "wall_s": 1.0, "step_height": 0.1}],
            "heldout_gain": {"n": 1}, "robot_time_s": {}, "rollouts": {}}
-    curve = efficiency._method_row(rep, tmp_path)["curves"][0]
+    curve = efficiency._method_row(rep)["curves"][0]
     assert [t for t, _ in curve] == [7.0, 70.0, 91.0, 112.0]
     assert [g for _, g in curve] == pytest.approx([0.0, 0.25, 0.25, 0.5])
 

@@ -117,9 +117,9 @@ def run_efficiency(out: str | Path = "runs/efficiency", *, plan: EfficiencyPlan 
             rep = learn_repeats(scenario, repeats=plan.seeds, first_seed=1, out=out / scenario / name,
                                 evaluation_terrains=0, workers=workers, scheduler=scheduler, progress=progress,
                                 **learnings[(scenario, name)])
-            rows[name] = _method_row(rep, out / scenario / name)
+            rows[name] = _method_row(rep)
         result["scenarios"][scenario] = {"budget_s": spec["budget"], "target_gain": spec["target"], "methods": rows,
-                                         "best": _best(rows, spec["target"])}
+                                         "best": _best(rows)}
     result["wall_s_this_call"] = time.perf_counter() - t0
     result["environment"] = environment()
     result["command"] = command or f"hyq_cosim.studies.efficiency.run_efficiency({str(out)!r})"
@@ -159,7 +159,7 @@ def _check_reusable(where: Path, seeds: int, wanted: LearnConfig) -> None:
                              "another --out (or remove that directory to learn it again)")
 
 
-def _method_row(rep: dict, where: Path) -> dict:
+def _method_row(rep: dict) -> dict:
     runs = rep["runs"]
     curves = []
     for r in runs:
@@ -181,7 +181,7 @@ def _method_row(rep: dict, where: Path) -> dict:
 
 
 def _in_force(curve: list, grid: np.ndarray) -> np.ndarray:
-    """A learning curve [(robot time, gain), ...] as the value in force at each grid time (NaN past its end)."""
+    """A learning curve [(robot time, gain), ...] as the value in force at each grid time."""
     t = np.array([c[0] for c in curve])
     g = np.array([c[1] for c in curve])
     idx = np.searchsorted(t, grid, side="right") - 1
@@ -191,7 +191,7 @@ def _in_force(curve: list, grid: np.ndarray) -> np.ndarray:
     return out
 
 
-def _best(rows: dict, target: float) -> str:
+def _best(rows: dict) -> str:
     """The method with the highest median held-out gain among those whose final policies never fell."""
     standing = {k: v for k, v in rows.items() if not any(v["falls"]) and v["heldout_gain"].get("n")}
     if not standing:

@@ -269,8 +269,8 @@ def online_method(config: OnlineConfig, stochastic: bool) -> tuple[str, str]:
 
 
 class OnlineLearner:
-    """PI² (the simulation learning's, with its defaults for the scenario) over the exploration envelope;
-    one vector at a time, the state saved after every rollout."""
+    """The simulation learning's optimiser (:func:`online_method`: PI² or CMA-ES) over the exploration
+    envelope; one vector at a time, the state saved after every rollout."""
 
     def __init__(self, scenario, config: OnlineConfig, start: np.ndarray, out: Path, floor: float = 0.0):
         from hyq_cosim.tuning.run import LearnConfig, LearningRun, _optimiser, learning_bounds, sigma_for
