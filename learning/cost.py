@@ -24,6 +24,7 @@ simulator's step.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -105,6 +106,14 @@ class CostTerms:
                 "phi_tm": self.phi_tm, "phi_fail": self.phi_fail, "total": self.total, "samples": self.samples}
 
 
+def libm_exp(x: np.ndarray) -> np.ndarray:
+    """exp of every element by the C library (math.exp), not np.exp: numpy picks its exp per CPU, and its
+    AVX-512 code differs from the C library's in the last bit of about 1 value in 20, so a rollout's cost,
+    and a chaotic cobblestone learning after it, would depend on the machine (issue 27)."""
+    x = np.asarray(x, dtype=float)
+    return np.fromiter(map(math.exp, x.ravel().tolist()), float, x.size).reshape(x.shape)
+
+
 def _band(x: np.ndarray, band: float) -> np.ndarray:
     return np.where(x < band, 0.0, x)
 
@@ -118,7 +127,7 @@ def running_cost_per_sample(sig: RolloutSignals, w: CostWeights = CostWeights())
     power = energy_power(sig, w)
     energy = power / metre_speed(sig, w) / (sig.mass if w.energy_per_mass else 1.0)   # J/m (or J/(kg m))
     dist = np.minimum(sig.joint_upper - sig.joint_angles, sig.joint_angles - sig.joint_lower)
-    lim = np.exp(-(w.u_lim * dist) ** 2).sum(axis=1)
+    lim = libm_exp(-(w.u_lim * dist) ** 2).sum(axis=1)
     tau = np.abs(1.0 - (sig.torque_limits - np.abs(sig.joint_torques)) / sig.torque_limits).sum(axis=1)
     foot_err = np.linalg.norm(sig.foot_positions - sig.foot_positions_desired, axis=2)   # (n, 4)
     return {

@@ -111,3 +111,20 @@ def test_early_abort_triggers_only_above_150_percent_after_five_cycles():
 def test_early_abort_waits_for_scored_data_on_fast_gaits():
     ea = EarlyAbort(policy_cost=10.0, rollout_duration=7.0, gait_period=1 / 2.8)   # five cycles: 1.79 s
     assert ea.check_time == pytest.approx(2.0 + 1 / 2.8)
+
+
+def test_the_joint_limit_term_takes_the_c_librarys_exp_so_a_cost_is_the_same_on_every_cpu():
+    # numpy's exp is chosen per CPU: on AVX-512 machines its last bit differs from the C library's in about
+    # 1 value in 20, and the committed flat-0.5-robust learning stopped reproducing on such a machine
+    # (r_lim 0.37242054787383366 vs ...336). On a machine without AVX-512 both exps agree and this passes
+    # either way; on one with it, it failed before the cost used math.exp.
+    import math
+
+    from learning.cost import running_cost_per_sample
+    rng = np.random.default_rng(27)
+    n = 2000
+    q = rng.uniform(-1.0, 1.0, (n, 12))          # 0..2 rad from the nearer limit: exp(-(14 d)^2) over its range
+    per = running_cost_per_sample(signals(n, joint_angles=q), NO_DISCARD)["r_lim"]
+    d = np.minimum(1.0 - q, q + 1.0)
+    exps = np.array([[math.exp(x) for x in row] for row in (-(14.0 * d) ** 2).tolist()])
+    assert per.tobytes() == (0.25 * exps.sum(axis=1)).tobytes()
