@@ -42,21 +42,29 @@ int model_do_step(ModelInstance *m, double t, double h) {
     long ns;
     if (model_substeps(m, h, dt_sub_, &ns)) return 1;
     double dt = h / ns;
+    /* all actuators advance substep by substep together (chamber_rk4); per actuator the same
+     * arithmetic as one actuator at a time */
+    double pA[N_ACT], pB[N_ACT], qs[N_ACT], qr[N_ACT], VA[N_ACT], VB[N_ACT], dVA[N_ACT], dVB[N_ACT];
     for (int i = 0; i < N_ACT; i++) {
-        double pA = p_A_[i], pB = p_B_[i], v = xdot_[i], xv = xv_[i], qs = 0, qr = 0;
-        for (long k = 0; k < ns; k++) {
-            double x = x_[i] + v * (k + 0.5) * dt; /* mid-substep position */
-            double VA = V_A0_ + A_A_ * clampd(x, 0, stroke_), VB = V_B0_ + A_B_ * (stroke_ - clampd(x, 0, stroke_));
-            chamber_rk4(&hy, xv, &pA, &pB, VA, VB, A_A_ * v, -A_B_ * v, dt, &qs, &qr);
+        pA[i] = p_A_[i]; pB[i] = p_B_[i]; qs[i] = qr[i] = 0;
+        dVA[i] = A_A_ * xdot_[i]; dVB[i] = -A_B_ * xdot_[i];
+    }
+    for (long k = 0; k < ns; k++) {
+        for (int i = 0; i < N_ACT; i++) {
+            double x = x_[i] + xdot_[i] * (k + 0.5) * dt; /* mid-substep position */
+            VA[i] = V_A0_ + A_A_ * clampd(x, 0, stroke_); VB[i] = V_B0_ + A_B_ * (stroke_ - clampd(x, 0, stroke_));
         }
-        if (!(isfinite(pA) && isfinite(pB))) {
+        chamber_rk4(&hy, xv_, pA, pB, VA, VB, dVA, dVB, dt, qs, qr);
+    }
+    for (int i = 0; i < N_ACT; i++) {
+        if (!(isfinite(pA[i]) && isfinite(pB[i]))) {
             model_error(m, "cylinder_hydraulic %s: pressure of actuator %d is not finite at t = %g s", m->name, i, t);
             return 1;
         }
-        p_A_[i] = pA;
-        p_B_[i] = pB;
-        Q_s_[i] = qs / h;
-        Q_r_[i] = qr / h;
+        p_A_[i] = pA[i];
+        p_B_[i] = pB[i];
+        Q_s_[i] = qs[i] / h;
+        Q_r_[i] = qr[i] / h;
         F_[i] = force(m, i);
     }
     return 0;

@@ -22,21 +22,25 @@ int model_do_step(ModelInstance *m, double t, double h) {
     long ns;
     if (model_substeps(m, h, dt_sub_, &ns)) return 1;
     double dt = h / ns, wn = omega_n_, z = zeta_, vm = v_max_;
-    for (int i = 0; i < N_ACT; i++) {
-        double r = clampd(u_scale_ * u_[i], -1.0, 1.0), x = xv_[i], v = vs_[i];
-        for (long k = 0; k < ns; k++) {
-            double k1x = v, k1v = accel(x, v, r, wn, z);
-            double k2x = v + 0.5 * dt * k1v, k2v = accel(x + 0.5 * dt * k1x, k2x, r, wn, z);
-            double k3x = v + 0.5 * dt * k2v, k3v = accel(x + 0.5 * dt * k2x, k3x, r, wn, z);
-            double k4x = v + dt * k3v, k4v = accel(x + dt * k3x, k4x, r, wn, z);
-            x += dt / 6.0 * (k1x + 2 * k2x + 2 * k3x + k4x);
-            v += dt / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v);
-            v = clampd(v, -vm, vm);
-            if (x > 1.0) { x = 1.0; if (v > 0) v = 0; }
-            if (x < -1.0) { x = -1.0; if (v < 0) v = 0; }
+    /* all spools substep by substep together: per spool the same arithmetic as one at a time, but the
+     * independent chains interleave (the CPU overlaps them) */
+    double r[N_ACT], x[N_ACT], v[N_ACT];
+    for (int i = 0; i < N_ACT; i++) { r[i] = clampd(u_scale_ * u_[i], -1.0, 1.0); x[i] = xv_[i]; v[i] = vs_[i]; }
+    for (long k = 0; k < ns; k++) {
+        for (int i = 0; i < N_ACT; i++) {
+            double xi = x[i], vi = v[i], ri = r[i];
+            double k1x = vi, k1v = accel(xi, vi, ri, wn, z);
+            double k2x = vi + 0.5 * dt * k1v, k2v = accel(xi + 0.5 * dt * k1x, k2x, ri, wn, z);
+            double k3x = vi + 0.5 * dt * k2v, k3v = accel(xi + 0.5 * dt * k2x, k3x, ri, wn, z);
+            double k4x = vi + dt * k3v, k4v = accel(xi + dt * k3x, k4x, ri, wn, z);
+            xi += dt / 6.0 * (k1x + 2 * k2x + 2 * k3x + k4x);
+            vi += dt / 6.0 * (k1v + 2 * k2v + 2 * k3v + k4v);
+            vi = clampd(vi, -vm, vm);
+            if (xi > 1.0) { xi = 1.0; if (vi > 0) vi = 0; }
+            if (xi < -1.0) { xi = -1.0; if (vi < 0) vi = 0; }
+            x[i] = xi; v[i] = vi;
         }
-        xv_[i] = x;
-        vs_[i] = v;
     }
+    for (int i = 0; i < N_ACT; i++) { xv_[i] = x[i]; vs_[i] = v[i]; }
     return 0;
 }

@@ -34,21 +34,28 @@ int model_do_step(ModelInstance *m, double t, double h) {
     long ns;
     if (model_substeps(m, h, dt_sub_, &ns)) return 1;
     double dt = h / ns;
+    /* all actuators substep by substep together, as in the cylinder */
+    double pA[N_ACT], pB[N_ACT], qs[N_ACT], qr[N_ACT], VA[N_ACT], VB[N_ACT], dVA[N_ACT], dVB[N_ACT];
     for (int i = 0; i < N_ACT; i++) {
-        double pA = p_A_[i], pB = p_B_[i], w = theta_dot_[i], xv = xv_[i], qs = 0, qr = 0;
-        for (long k = 0; k < ns; k++) {
-            double th = clampd(theta_[i] + w * (k + 0.5) * dt, theta_min_, theta_max_);
-            double VA = V_A0_ + D_ * (th - theta_min_), VB = V_B0_ + D_ * (theta_max_ - th);
-            chamber_rk4(&hy, xv, &pA, &pB, VA, VB, D_ * w, -D_ * w, dt, &qs, &qr);
+        pA[i] = p_A_[i]; pB[i] = p_B_[i]; qs[i] = qr[i] = 0;
+        dVA[i] = D_ * theta_dot_[i]; dVB[i] = -D_ * theta_dot_[i];
+    }
+    for (long k = 0; k < ns; k++) {
+        for (int i = 0; i < N_ACT; i++) {
+            double th = clampd(theta_[i] + theta_dot_[i] * (k + 0.5) * dt, theta_min_, theta_max_);
+            VA[i] = V_A0_ + D_ * (th - theta_min_); VB[i] = V_B0_ + D_ * (theta_max_ - th);
         }
-        if (!(isfinite(pA) && isfinite(pB))) {
+        chamber_rk4(&hy, xv_, pA, pB, VA, VB, dVA, dVB, dt, qs, qr);
+    }
+    for (int i = 0; i < N_ACT; i++) {
+        if (!(isfinite(pA[i]) && isfinite(pB[i]))) {
             model_error(m, "vane_motor_hydraulic %s: pressure of actuator %d is not finite at t = %g s", m->name, i, t);
             return 1;
         }
-        p_A_[i] = pA;
-        p_B_[i] = pB;
-        Q_s_[i] = qs / h;
-        Q_r_[i] = qr / h;
+        p_A_[i] = pA[i];
+        p_B_[i] = pB[i];
+        Q_s_[i] = qs[i] / h;
+        Q_r_[i] = qr[i] / h;
         tau_[i] = torque(m, i);
     }
     return 0;
