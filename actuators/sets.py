@@ -39,7 +39,9 @@ CHAIN_TYPES = {
     ("joint_controller", "ideal_actuator"): "ideal",
     ("joint_controller", "learned_actuator"): "learned",
 }
-SIGNALS = ("u", "xv", "p_A", "p_B", "Q_s", "Q_r", "tau_ref", "lever")
+# per-joint signals, rows of one block (ActuatorSet.signal_block); the first six in the co-simulation
+# recorder's order, so that a step's record is one copy
+SIGNALS = ("tau_ref", "p_A", "p_B", "xv", "Q_s", "Q_r", "u", "lever")
 STROKE = 0.08   # Hoerbiger LB6-1610-0080 (docs/robot.md § Hydraulics)
 
 
@@ -221,7 +223,8 @@ class ActuatorSet:
         self.q, self.qd = z(), z()
         self.q_d, self.qd_d, self.tau_ff, self.kp, self.kd = z(), z(), z(), z(), z()
         self.tau = z()
-        self.signals = {s: np.full(nj, np.nan) for s in SIGNALS}
+        self.signal_block = np.full((len(SIGNALS), nj), np.nan)
+        self.signals = {s: self.signal_block[k] for k, s in enumerate(SIGNALS)}
         self.supply_pressure = np.full(nj, np.nan)
         self.tank_pressure = np.full(nj, np.nan)
         self._keep: list = []            # buffers and index arrays the chain points at

@@ -254,3 +254,46 @@ def test_simulate_params_file_round_trip(tmp_path):
     out_of_range = tmp_path / "oor.toml"
     out_of_range.write_text("[params]\nduty_factor = 0.3\n")
     assert main(["--params", str(out_of_range), "--duration", "1"]) == 2
+
+
+def test_the_recorded_hydraulic_power_is_p_s_q_s_minus_p_t_q_r_whenever_it_is_read():
+    # the recorder fills the power from the recorded flows when it is read, not every step (issue 28): a
+    # stop callback reading it mid-run and the finished run must both see p_s Q_s - p_t Q_r of every step
+    seen = {}
+
+    def stop(i, rec):
+        if i == 400:
+            seen["mid"] = rec["hydraulic_power"].copy()
+        if i == 401:                      # rows recorded after a read are filled at the next read
+            seen["next"] = rec["hydraulic_power"].copy()
+        return False
+
+    result = simulate("flat-0.5", duration=0.6, stop=stop)
+    rec, acts = result.recording, result.simulation.actuators
+    expected = acts.supply_pressure * rec["Q_s"] - acts.tank_pressure * rec["Q_r"]
+    assert np.all(np.isfinite(expected)) and np.all(expected > 0)
+    assert rec["hydraulic_power"].tobytes() == expected.tobytes()
+    assert seen["mid"].shape == (401, 12) and seen["mid"].tobytes() == expected[:401].tobytes()
+    assert seen["next"].tobytes() == expected[:402].tobytes()
+
+
+def test_a_step_records_the_actuator_signals_and_the_controllers_feet_as_they_were_that_step():
+    # one block copy each per step (issue 28): the recorded rows must be the set's and the RCF's values
+    from hyq_cosim.cosim.master import ACTUATOR_SIGNALS
+    rows = []
+
+    def stop(i, rec):
+        if i in (10, 333):
+            sim = holder["sim"]
+            rows.append((i, {k: sim.actuators.signals[k].copy() for k in ACTUATOR_SIGNALS},
+                         sim.controller.feet_des.copy(), sim.controller.stance.copy()))
+        return False
+
+    holder = {}
+    result = simulate("flat-0.5", duration=0.4, stop=stop, on_start=lambda s: holder.setdefault("sim", s))
+    assert [i for i, *_ in rows] == [10, 333]
+    rec = result.recording
+    for i, signals, feet, stance in rows:
+        for k, v in signals.items():
+            assert np.array_equal(rec[k][i], v), k
+        assert np.array_equal(rec["feet_des"][i].ravel(), feet) and np.array_equal(rec["stance"][i], stance)

@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from actuators.fmu import FMUError
-from actuators.sets import ActuatorError, ActuatorSet, JointInfo
+from actuators.sets import SIGNALS, ActuatorError, ActuatorSet, JointInfo
 from controllers.layout import STATE
 
 from hyq_cosim.multibody.config import ModelConfig
@@ -36,6 +36,19 @@ from hyq_cosim.robot.spec import FailureCriteria, FailureMonitor, RunStatus, is_
 
 ACTUATOR_SIGNALS = ("tau_ref", "p_A", "p_B", "xv", "Q_s", "Q_r")      # copied from the set every step
 Q_S, Q_R, POWER = 4, 5, 6          # rows of Recorder.actuator
+if SIGNALS[:len(ACTUATOR_SIGNALS)] != ACTUATOR_SIGNALS:      # a step's record copies them as one block
+    raise ImportError(f"actuators.sets.SIGNALS must begin with {ACTUATOR_SIGNALS}")
+
+
+def _adjacent(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """``a`` and ``b`` as one array if ``b`` follows ``a`` in memory (the compiled RCF's outputs do), else
+    None: then each is copied on its own."""
+    if a.base is not None and a.base is b.base and a.flags.c_contiguous and b.flags.c_contiguous:
+        base = a.base
+        start = (a.ctypes.data - base.ctypes.data) // base.itemsize
+        if b.ctypes.data == a.ctypes.data + a.nbytes and base.ndim == 1:
+            return base[start:start + a.size + b.size]
+    return None
 
 
 def joint_infos(robot: QuadrupedDescription) -> list[JointInfo]:
@@ -69,6 +82,18 @@ class Recorder:
         self.actuator = np.zeros((n, len(self.ACTUATOR_SIGNALS), 12))
         self.controller = np.zeros((n, 16))              # feet_des (12), stance (4)
         self.t = self.robot[:, SNAPSHOT_LAYOUT["time"][0]]
+        # hydraulic power p_s Q_s - p_t Q_r, filled from the recorded flows when read (not every step)
+        self.pressures: tuple[np.ndarray, np.ndarray] | None = None     # (p_s, p_t) per joint
+        self._power_rows = 0
+
+    def _fill_power(self) -> None:
+        if self.pressures is None or self._power_rows >= self.size:
+            return
+        rows = self.actuator[self._power_rows:self.size]
+        supply, tank = self.pressures
+        np.multiply(supply, rows[:, Q_S], out=rows[:, POWER])
+        rows[:, POWER] -= np.multiply(tank, rows[:, Q_R])
+        self._power_rows = self.size
 
     def __getitem__(self, key):
         m = self.size
@@ -78,6 +103,8 @@ class Recorder:
             return self.robot[:m, SNAPSHOT_LAYOUT["q"][0]:SNAPSHOT_LAYOUT["q"][0] + 6]
         if key in self.FROM_STATE:
             return snapshot_fields(self.robot[:m])[self.FROM_STATE[key]]
+        if key == "hydraulic_power":
+            self._fill_power()
         if key in self.ACTUATOR_SIGNALS:
             return self.actuator[:m, self.ACTUATOR_SIGNALS.index(key)]
         if key == "feet_des":
@@ -167,12 +194,15 @@ class CoSimulation:
         status, self.cause = RunStatus.OK, ""
         clock = time.perf_counter
         tm = self.timing
-        power_scratch = np.zeros(12)
+        rec.pressures = (acts.supply_pressure, acts.tank_pressure)
         sensors = self.sensors
         if sensors is not None:
             sensors.reset()
         delayed = sensors is not None and sensors.latency_steps > 0
-        signals = [acts.signals[key] for key in ACTUATOR_SIGNALS]    # the set's buffers, looked up once
+        # the set's signals in the recorder's order, and the controller's feet_des and stance: one block each
+        n_sig = len(ACTUATOR_SIGNALS)
+        signal_block = acts.signal_block[:n_sig]
+        controller_block = _adjacent(out.feet_des, out.stance)
         for i in range(n):
             t0 = clock()
             t = model.time
@@ -214,13 +244,12 @@ class CoSimulation:
             t3 = clock()
             if record:
                 rec.robot[i] = state.buffer
-                sig = rec.actuator[i]
-                for k, values in enumerate(signals):
-                    sig[k] = values
-                np.multiply(acts.supply_pressure, sig[Q_S], out=sig[POWER])       # p_s Q_s - p_t Q_r
-                sig[POWER] -= np.multiply(acts.tank_pressure, sig[Q_R], out=power_scratch)
-                rec.controller[i, :12] = out.feet_des
-                rec.controller[i, 12:] = out.stance
+                rec.actuator[i, :n_sig] = signal_block
+                if controller_block is not None:
+                    rec.controller[i] = controller_block
+                else:
+                    rec.controller[i, :12] = out.feet_des
+                    rec.controller[i, 12:] = out.stance
                 rec.size = i + 1
             t4 = clock()
             tm["controller"] += t1 - t0
