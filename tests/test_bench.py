@@ -9,7 +9,8 @@ from hyq_cosim.commands.bench import main
 
 CASES = ("bare Exudyn tree (no forces, no callback)", "tree + trivial Python force callback",
          "model with contact (standing)", "model + hydraulic actuators (stance held)",
-         "full co-simulation, hydraulic (flat-0.5)", "full co-simulation, ideal (flat-0.5)")
+         "full co-simulation, hydraulic (flat-0.5)", "full co-simulation, ideal (flat-0.5)",
+         "full co-simulation, hydraulic (cobblestones-0.5)")
 
 
 def test_bench_quick_writes_the_floors(tmp_path, capsys):
@@ -38,4 +39,18 @@ def test_bench_quick_writes_the_floors(tmp_path, capsys):
     assert c[CASES[4]]["us_per_sim_ms"] > c["model with contact (standing)"]["us_per_sim_ms"]
     assert floors["step_size_s"] == 1e-3 and floors["contact_integration"] == "implicit"
     assert data["machine"]["load_average"] and data["peak_rss_mb"] > 0
+    # issue 28's budgets: the three parts of the hydraulic co-simulation add up to its CPU time, and each
+    # verdict is the comparison it names
+    b = floors["budgets"]
+    parts = [b[k]["us_per_sim_ms"] for k in ("multibody (with contact)", "actuator chains (12 joints)",
+                                            "everything else (controller, monitor, recording, glue)")]
+    assert all(p > 0 for p in parts)
+    assert sum(parts) == pytest.approx(c[CASES[4]]["us_per_sim_ms"], rel=1e-9)
+    assert parts[1] < c["model + hydraulic actuators (stance held)"]["us_per_sim_ms"]
+    x = b["full hydraulic co-simulation, x bare tree"]
+    assert x["x_bare_tree"] == c[CASES[4]]["x_bare_tree"] and x["met"] == (x["x_bare_tree"] <= 2.6)
+    for name in CASES[4:]:
+        row = b[f"{name}, x real time"]
+        assert row["realtime_factor"] == c[name]["realtime_factor"] and row["met"] == (row["realtime_factor"] >= row["target"])
+    assert [b[f"{n}, x real time"]["target"] for n in CASES[4:]] == [30.0, 50.0, 25.0]
     assert "bare Exudyn tree" in capsys.readouterr().out

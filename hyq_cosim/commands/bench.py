@@ -34,6 +34,13 @@ from hyq_cosim.multibody.terrain import TerrainConfig
 
 
 FLOOR_SCENARIO = "flat-0.5"
+STOCHASTIC_FLOOR_SCENARIO = "cobblestones-0.5"
+# issue 28's budgets: us per simulated ms of each part of the full hydraulic co-simulation, its multiple of
+# the bare tree (the figure that holds on any day), and the real-time factors (on a quiet machine)
+PART_BUDGETS_US = {"multibody (with contact)": 18.0, "actuator chains (12 joints)": 8.0,
+                   "everything else (controller, monitor, recording, glue)": 5.0}
+X_BARE_TREE_BUDGET = 2.6
+REALTIME_TARGETS = {"hydraulic": 30.0, "stochastic hydraulic": 25.0, "ideal": 50.0}
 
 
 def _time_per_call(fn, n: int) -> float:
@@ -146,19 +153,32 @@ def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO, rounds: int = 
 
     setup: dict[str, list[float]] = {"hydraulic": [], "ideal": []}
     extra: dict[str, dict] = {}
+    best: dict[str, _Clock] = {}
 
-    def run_cosim(acts_name: str, name: str) -> _Clock:
+    stochastic = load_scenario(STOCHASTIC_FLOOR_SCENARIO).with_overrides(duration=sim_time)
+
+    def run_cosim(acts_name: str, name: str, sc=s) -> _Clock:
         with _Clock() as build:
-            sim = CoSimulation(s.params, s.desired_speed, s.model, acts_name, s.controller_period)
-        setup[acts_name].append(build.wall)
+            sim = CoSimulation(sc.params, sc.desired_speed, sc.model, acts_name, sc.controller_period)
+        if sc is s:
+            setup[acts_name].append(build.wall)
         try:
             with _Clock() as clock:
-                status, rec = sim.run(s.duration, record=True)
+                status, rec = sim.run(sc.duration, record=True)
         finally:
             sim.close()
         total = sum(sim.timing.values()) or 1.0
-        extra.setdefault(name, {"status": status, "time_share": {k: v / total for k, v in sim.timing.items()}})
-        if status != "ok":
+        # the loop's own wall time per part, and the rest of the run (failure monitor, loop, timers) apart
+        parts = {k: v / sim_time * 1e3 for k, v in sim.timing.items()}
+        parts["rest of the loop"] = max(0.0, clock.wall / sim_time * 1e3 - sum(parts.values()))
+        record = {"status": status, "time_share": {k: v / total for k, v in sim.timing.items()},
+                  "parts_wall_us_per_sim_ms": parts}
+        failed = extra.get(name, {}).get("status", "ok") != "ok"
+        if name not in best or clock.cpu < best[name].cpu:       # the parts of the round that is kept
+            extra[name] = record
+        if failed:                                                # a round that did not run OK stays on record
+            extra[name]["status"] = "failed in an earlier round"
+        elif status != "ok":
             extra[name]["status"] = status
         return clock
 
@@ -169,9 +189,10 @@ def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO, rounds: int = 
         "model + hydraulic actuators (stance held)": run_actuated,
         f"full co-simulation, hydraulic ({scenario})": lambda: run_cosim("hydraulic", f"full co-simulation, hydraulic ({scenario})"),
         f"full co-simulation, ideal ({scenario})": lambda: run_cosim("ideal", f"full co-simulation, ideal ({scenario})"),
+        f"full co-simulation, hydraulic ({STOCHASTIC_FLOOR_SCENARIO})": lambda: run_cosim(
+            "hydraulic", f"full co-simulation, hydraulic ({STOCHASTIC_FLOOR_SCENARIO})", stochastic),
     }
     _bare_tree_steps(bare, 20)                       # warm-up
-    best: dict[str, _Clock] = {}
     try:
         for _ in range(max(1, rounds)):
             for name, run in cases.items():
@@ -190,7 +211,34 @@ def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO, rounds: int = 
     return {"scenario": scenario, "step_size_s": cfg.step_size, "contact_integration": cfg.contact.integration,
             "comm_step_s": comm, "sim_time_per_case_s": sim_time, "rounds": max(1, rounds), "cases": out,
             "rollout_setup_wall_s": {"first_hydraulic": setup["hydraulic"][0], "first_ideal": setup["ideal"][0],
-                                     "later_hydraulic": later.wall}}
+                                     "later_hydraulic": later.wall},
+            "budgets": budgets(out, scenario)}
+
+
+def budgets(cases: dict, scenario: str = FLOOR_SCENARIO) -> dict:
+    """Issue 28's budgets beside what the floors measured in this run: each part of the full hydraulic
+    co-simulation in us per simulated ms (the loop's wall time per part, rescaled to the case's CPU time),
+    its multiple of the bare tree, and the real-time factors."""
+    hyd = cases[f"full co-simulation, hydraulic ({scenario})"]
+    parts = hyd["parts_wall_us_per_sim_ms"]
+    scale = hyd["us_per_sim_ms"] / (sum(parts.values()) or 1.0)      # wall -> CPU, so the parts add up
+    measured = {"multibody (with contact)": parts["multibody"] * scale,
+                "actuator chains (12 joints)": parts["actuators"] * scale,
+                "everything else (controller, monitor, recording, glue)":
+                    (parts["controller"] + parts["glue"] + parts["rest of the loop"]) * scale}
+    rows = {name: {"us_per_sim_ms": measured[name], "budget": PART_BUDGETS_US[name],
+                   "met": measured[name] <= PART_BUDGETS_US[name]} for name in PART_BUDGETS_US}
+    rows["full hydraulic co-simulation, x bare tree"] = {"x_bare_tree": hyd["x_bare_tree"],
+                                                         "budget": X_BARE_TREE_BUDGET,
+                                                         "met": hyd["x_bare_tree"] <= X_BARE_TREE_BUDGET}
+    for label, case in (("hydraulic", f"full co-simulation, hydraulic ({scenario})"),
+                        ("stochastic hydraulic", f"full co-simulation, hydraulic ({STOCHASTIC_FLOOR_SCENARIO})"),
+                        ("ideal", f"full co-simulation, ideal ({scenario})")):
+        if case in cases:
+            rt = cases[case]["realtime_factor"]
+            rows[f"{case}, x real time"] = {"realtime_factor": rt, "target": REALTIME_TARGETS[label],
+                                            "met": rt >= REALTIME_TARGETS[label]}
+    return rows
 
 
 def print_floors(f: dict) -> None:
@@ -200,6 +248,12 @@ def print_floors(f: dict) -> None:
     for name, c in f["cases"].items():
         print(f"{name:<48} {c['us_per_sim_ms']:>14.1f} {c['realtime_factor']:>12.2f} {c['x_bare_tree']:>12.2f} "
               f"{c['wall_us_per_sim_ms']:>15.1f}")
+    print(f"\nissue 28's budgets, from the rounds above (CPU us per simulated ms; the x-bare-tree figure holds on "
+          f"any day, the real-time factors only on a quiet machine):")
+    for name, row in f["budgets"].items():
+        value = row.get("us_per_sim_ms", row.get("x_bare_tree", row.get("realtime_factor")))
+        bound = f"<= {row['budget']:g}" if "budget" in row else f">= {row['target']:g}"
+        print(f"  {name:<66} {value:>7.1f}  budget {bound:<7} {'met' if row['met'] else 'not met'}")
     r = f["rollout_setup_wall_s"]
     print(f"rollout set-up (CoSimulation construction): first hydraulic {r['first_hydraulic']:.2f} s, first ideal "
           f"{r['first_ideal']:.2f} s, later hydraulic {r['later_hydraulic']:.3f} s")
