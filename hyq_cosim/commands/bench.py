@@ -157,6 +157,25 @@ def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO, rounds: int = 
 
     stochastic = load_scenario(STOCHASTIC_FLOOR_SCENARIO).with_overrides(duration=sim_time)
 
+    from hyq_cosim.multibody import mujoco_anchor
+    mujoco_cases = {}
+    if mujoco_anchor.available():           # the anchor (issue 28): the same robot in MuJoCo, ideal actuators
+        for label, contact in (("MuJoCo tree (no contact)", False), ("MuJoCo with contact (standing)", True)):
+            stand = mujoco_anchor.MujocoStand(cfg.step_size, contact)
+
+            def run_mujoco(stand=stand) -> _Clock:
+                stand.reset()
+                stand.steps(200)                 # settle on the ground
+                k = int(round(n * comm / cfg.step_size))
+                with _Clock() as clock:
+                    stand.steps(k)
+                with _Clock() as pd_only:
+                    stand.pd_only(k)
+                clock.wall -= pd_only.wall
+                clock.cpu -= pd_only.cpu
+                return clock
+            mujoco_cases[label] = run_mujoco
+
     def run_cosim(acts_name: str, name: str, sc=s) -> _Clock:
         with _Clock() as build:
             sim = CoSimulation(sc.params, sc.desired_speed, sc.model, acts_name, sc.controller_period)
@@ -191,6 +210,7 @@ def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO, rounds: int = 
         f"full co-simulation, ideal ({scenario})": lambda: run_cosim("ideal", f"full co-simulation, ideal ({scenario})"),
         f"full co-simulation, hydraulic ({STOCHASTIC_FLOOR_SCENARIO})": lambda: run_cosim(
             "hydraulic", f"full co-simulation, hydraulic ({STOCHASTIC_FLOOR_SCENARIO})", stochastic),
+        **mujoco_cases,
     }
     _bare_tree_steps(bare, 20)                       # warm-up
     try:
@@ -208,6 +228,10 @@ def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO, rounds: int = 
     floor = out["bare Exudyn tree (no forces, no callback)"]["us_per_sim_ms"]
     for c in out.values():
         c["x_bare_tree"] = c["us_per_sim_ms"] / floor
+    if "MuJoCo with contact (standing)" in out:      # the distance to the anchor, in this run
+        anchor = out["MuJoCo with contact (standing)"]["us_per_sim_ms"]
+        for c in out.values():
+            c["x_mujoco_standing"] = c["us_per_sim_ms"] / anchor
     return {"scenario": scenario, "step_size_s": cfg.step_size, "contact_integration": cfg.contact.integration,
             "comm_step_s": comm, "sim_time_per_case_s": sim_time, "rounds": max(1, rounds), "cases": out,
             "rollout_setup_wall_s": {"first_hydraulic": setup["hydraulic"][0], "first_ideal": setup["ideal"][0],
@@ -244,10 +268,14 @@ def budgets(cases: dict, scenario: str = FLOOR_SCENARIO) -> dict:
 def print_floors(f: dict) -> None:
     print(f"Floors at the {f['scenario']} multibody step {f['step_size_s'] * 1e3:g} ms ({f['contact_integration']} "
           f"contact), {f['sim_time_per_case_s']:g} simulated s per case, best of {f['rounds']} round-robin rounds:")
-    print(f"{'case':<48} {'CPU us/sim ms':>14} {'x real time':>12} {'x bare tree':>12} {'wall us/sim ms':>15}")
+    anchored = any("x_mujoco_standing" in c for c in f["cases"].values())
+    print(f"{'case':<48} {'CPU us/sim ms':>14} {'x real time':>12} {'x bare tree':>12} {'wall us/sim ms':>15}"
+          + (f" {'x MuJoCo standing':>18}" if anchored else ""))
     for name, c in f["cases"].items():
         print(f"{name:<48} {c['us_per_sim_ms']:>14.1f} {c['realtime_factor']:>12.2f} {c['x_bare_tree']:>12.2f} "
-              f"{c['wall_us_per_sim_ms']:>15.1f}")
+              f"{c['wall_us_per_sim_ms']:>15.1f}" + (f" {c['x_mujoco_standing']:>18.2f}" if anchored else ""))
+    if not anchored:
+        print("(MuJoCo rows skipped: the anchor needs the optional extra, pip install 'hyq-cosim[mujoco]')")
     print(f"\nissue 28's budgets, from the rounds above (CPU us per simulated ms; the x-bare-tree figure holds on "
           f"any day, the real-time factors only on a quiet machine):")
     for name, row in f["budgets"].items():
