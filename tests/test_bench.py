@@ -23,7 +23,14 @@ def test_bench_quick_writes_the_floors(tmp_path, capsys):
     cpu_spent_s = time.process_time() - cpu_before
     data = json.loads(out.read_text())
     floors = data["floors"]
-    assert set(floors["cases"]) == set(CASES)
+    from hyq_cosim.multibody import mujoco_anchor
+    anchor = ("MuJoCo tree (no contact)", "MuJoCo with contact (standing)") if mujoco_anchor.available() else ()
+    assert set(floors["cases"]) == set(CASES) | set(anchor)
+    for name in anchor:                   # the anchor rows, and every floor as a multiple of MuJoCo standing
+        assert floors["cases"][name]["us_per_sim_ms"] > 0
+    if anchor:
+        ref = floors["cases"][anchor[1]]["us_per_sim_ms"]
+        assert all(c["x_mujoco_standing"] == c["us_per_sim_ms"] / ref for c in floors["cases"].values())
     for name, case in floors["cases"].items():
         assert math.isfinite(case["us_per_sim_ms"]) and case["us_per_sim_ms"] > 0, name
     # every case ran sim_time_per_case_s once per round; its CPU time is part of what the process spent
