@@ -507,12 +507,16 @@ def test_the_one_time_native_build_is_announced_before_the_run(fast_rollouts, tm
     assert learn_main(FAST + ["--max-rollouts", "10", "--out", str(tmp_path / "r")]) == 0
     assert events[0] == "announced" and events.count("announced") == 1 and "rollout" in events
     events.clear()
-    monkeypatch.delenv("HYQ_COSIM_CACHE")
-    from fmus.cbuild import cache_dir
-    if not all(any(cache_dir().glob(p + "*")) for p in ("hyq_kernel-", "rcf_gen-", "fmus")):
-        pytest.skip("the shared build cache is not populated on this machine")
+    # a cache that holds every native part: nothing announced (before, this half used the user's default
+    # cache and skipped wherever that was empty, as on every CI run; these rollouts build nothing, so the
+    # parts are stand-ins with the build cache's names)
+    from hyq_cosim.commands._common import NATIVE_PARTS
+    built = tmp_path / "built-cache"
+    for prefix in NATIVE_PARTS:
+        (built / (prefix + "0123456789abcdef")).mkdir(parents=True)
+    monkeypatch.setenv("HYQ_COSIM_CACHE", str(built))
     assert learn_main(FAST + ["--max-rollouts", "10", "--out", str(tmp_path / "r2")]) == 0
-    assert "announced" not in events
+    assert "announced" not in events and "rollout" in events
 
 
 def test_the_params_of_a_failed_learning_are_refused(monkeypatch, tmp_path):
