@@ -61,3 +61,28 @@ def test_bench_quick_writes_the_floors(tmp_path, capsys):
         assert row["realtime_factor"] == c[name]["realtime_factor"] and row["met"] == (row["realtime_factor"] >= row["target"])
     assert [b[f"{n}, x real time"]["target"] for n in CASES[4:]] == [30.0, 50.0, 25.0]
     assert "bare Exudyn tree" in capsys.readouterr().out
+
+
+def test_the_substep_bench_measures_each_dt_sub_against_the_fine_reference(tmp_path, capsys):
+    """Catches a substep that is not applied (every row equal to the reference), a reference compared
+    with itself wrongly (nonzero), an error measured in the wrong unit, and the table not written. The
+    errors must grow with dt_sub (RK4's error does), and the shipped 50 us must stay inside the FMUs'
+    documented 0.1 % of supply pressure. No speed is asserted."""
+    from hyq_cosim.commands.bench import bench_substeps
+    r = bench_substeps(2.5, substeps=(5e-5, 2e-4), rounds=1)
+    rows = r["cases"]
+    assert list(rows) == ["5e-06", "5e-05", "0.0002"]
+    for name in ("flat-0.5", "cobblestones-0.5"):
+        ref, shipped, coarse = (rows[k]["scenarios"][name] for k in rows)
+        assert ref["max_pressure_error_of_supply"] == 0.0 and ref["max_torque_error_nm"] == 0.0
+        assert ref["cot_mech_change"] == 0.0 and math.isfinite(ref["cot_mech"])
+        assert 0 < shipped["max_pressure_error_of_supply"] < coarse["max_pressure_error_of_supply"]
+        assert shipped["max_pressure_error_of_supply"] < 1e-3
+        assert 0 < shipped["max_torque_error_nm"] < coarse["max_torque_error_nm"] < 5.0
+        assert all(row["scenarios"][name]["status"] == "ok" for row in rows.values())
+    assert all(math.isfinite(row["chain_us_per_step"]) and row["chain_us_per_step"] > 0 for row in rows.values())
+    out = tmp_path / "substeps.json"
+    assert main(["--substeps", "--duration", "0.2", "--json", str(out)]) == 0
+    assert "dt_sub" in capsys.readouterr().out
+    assert set(json.loads(out.read_text())["substeps"]["cases"]) == {"5e-06", "2.5e-05", "5e-05", "0.0001", "0.0002",
+                                                                  "0.00025", "0.0005"}

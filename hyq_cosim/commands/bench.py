@@ -472,6 +472,66 @@ def print_recording(r: dict) -> None:
           f"{r['import_rerun_s']:.2f} s more ({100 * r['write_and_import_share']:.0f} % with it)")
 
 
+SUBSTEP_REFERENCE_S = 5e-6          # the reference: ten times finer than the shipped 50 us
+SUBSTEPS_S = (2.5e-5, 5e-5, 1e-4, 2e-4, 2.5e-4, 5e-4)
+SUBSTEP_ROLES = ("cylinder", "vane", "valve")       # the hydraulic set's FMUs with an RK4 substep dt_sub
+
+
+def bench_substeps(duration: float = 3.0, substeps=SUBSTEPS_S, scenarios=(FLOOR_SCENARIO, STOCHASTIC_FLOOR_SCENARIO),
+                   rounds: int = 3) -> dict:
+    """What the hydraulic set's RK4 substep (dt_sub of the cylinder, vane-motor and valve FMUs; shipped 50
+    us) costs and how far each choice moves the co-simulation from a 5 us reference: per dt_sub the
+    largest chamber-pressure and joint-torque differences over ``duration`` s of each scenario (the same
+    baseline gait and terrain), the CoT's, and the native chain's us per 1 ms step (the sets round-robin
+    ``rounds`` times, each keeping its least disturbed round). Issue 28's path to its actuator budget."""
+    import tempfile
+
+    from actuators.bench import fast_path_us
+    from actuators.sets import derive_set
+
+    from hyq_cosim.cosim.master import joint_infos
+    from hyq_cosim.cosim.run import simulate
+    from hyq_cosim.robot.description import HOME_POSE
+    values = sorted({SUBSTEP_REFERENCE_S, *substeps})
+    out: dict = {"reference_dt_sub_s": SUBSTEP_REFERENCE_S, "duration_s": duration, "cases": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        sets = {dt: str(derive_set("hydraulic", {role: {"dt_sub": dt} for role in SUBSTEP_ROLES},
+                                   Path(tmp) / f"hydraulic-dt_sub-{dt:g}.toml")) for dt in values}
+        runs = {(name, dt): simulate(name, actuators=sets[dt], duration=duration) for name in scenarios for dt in values}
+        joints = joint_infos(load_hyq())
+        cost: dict[float, float] = {}
+        for _ in range(max(1, rounds)):
+            for dt in values:
+                us = fast_path_us(sets[dt], joints, HOME_POSE, n=2000)
+                cost[dt] = min(cost.get(dt, float("inf")), us)
+    for dt in values:
+        row = {"chain_us_per_step": cost[dt], "scenarios": {}}
+        for name in scenarios:
+            ref, run = runs[(name, SUBSTEP_REFERENCE_S)], runs[(name, dt)]
+            m = min(ref.recording.size, run.recording.size)
+            supply = float(np.nanmax(ref.simulation.actuators.supply_pressure))
+            dp = max(float(np.abs(run.recording[k][:m] - ref.recording[k][:m]).max()) for k in ("p_A", "p_B"))
+            row["scenarios"][name] = {
+                "status": run.status.value, "max_pressure_error_of_supply": dp / supply,
+                "max_torque_error_nm": float(np.abs(run.recording["tau"][:m] - ref.recording["tau"][:m]).max()),
+                "cot_mech": run.summary["cot_mech"],
+                "cot_mech_change": run.summary["cot_mech"] / ref.summary["cot_mech"] - 1.0}
+        out["cases"][f"{dt:g}"] = row
+    return out
+
+
+def print_substeps(r: dict) -> None:
+    print(f"hydraulic set's RK4 substep dt_sub (cylinder, vane motor, valve; shipped 50 us) against "
+          f"{r['reference_dt_sub_s'] * 1e6:g} us, {r['duration_s']:g} s of each scenario's baseline:")
+    names = list(next(iter(r["cases"].values()))["scenarios"])
+    print(f"{'dt_sub [us]':>11} {'chain us/step':>14}  " + "  ".join(
+        f"{n + ': max |dp| / p_s, max |dtau| [N m], CoT change':<58}" for n in names))
+    for dt, row in r["cases"].items():
+        cells = [f"{c['max_pressure_error_of_supply'] * 100:9.4f} %  {c['max_torque_error_nm']:9.4f}  "
+                 f"{c['cot_mech_change'] * 100:+8.4f} %  {c['status']:<6}" for c in row["scenarios"].values()]
+        print(f"{float(dt) * 1e6:>11g} {row['chain_us_per_step']:>14.1f}  " + "  ".join(f"{c:<58}" for c in cells))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=None,
@@ -484,7 +544,19 @@ def main(argv=None) -> int:
     ap.add_argument("--json", metavar="FILE", help="write the floors, set-up and memory figures to FILE")
     ap.add_argument("--recording", action="store_true", help="only what a Rerun recording (run.rrd) of a 7 s "
                     "cobblestone run costs beside the run (needs the viewer extra)")
+    ap.add_argument("--substeps", action="store_true", help="only the hydraulic FMUs' RK4 substep: each "
+                    "dt_sub's error against a 5 us reference and its chain cost (issue 28); --duration per "
+                    "scenario (default 3 s), --json FILE writes the table")
     args = ap.parse_args(argv)
+    if args.substeps:
+        duration = 3.0 if args.duration is None else args.duration
+        if duration <= 0:
+            ap.error("--duration must be > 0")
+        result = bench_substeps(duration)
+        print_substeps(result)
+        if args.json:
+            write_json(args.json, {"machine": machine_info(), "substeps": result})
+        return 0
     if args.recording:
         from hyq_cosim.figures.rrd import ViewerExtraMissing, require_rerun
         t0 = time.perf_counter()
