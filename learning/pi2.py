@@ -90,10 +90,74 @@ def fixed_order_matvec(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.array([math.fsum(row) for row in a * x])
 
 
+def fixed_order_outer_sum(w: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """sum_k w_k d_k d_k^T, each entry the correctly rounded sum of the rounded products (w_k d_ki) d_kj:
+    ``(w[:, None] * d).T @ d`` without the BLAS, whose kernel (OpenBLAS picks it per CPU) decides the order."""
+    return fixed_order_matmul((w[:, None] * d).T, d)
+
+
+def fixed_order_cholesky(a: np.ndarray) -> np.ndarray:
+    """The lower Cholesky factor of ``a`` with every dot product correctly rounded (math.fsum): the same bits
+    on every CPU, where LAPACK's (OpenBLAS's kernels, chosen per CPU) moved PI²-CMA's samples. Raises
+    ``np.linalg.LinAlgError``, as numpy's does, if ``a`` is not positive definite."""
+    a = np.asarray(a, dtype=float)
+    n = a.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        pivot = a[j, j] - math.fsum((L[j, :j] * L[j, :j]).tolist())
+        if not pivot > 0:                           # also a NaN
+            raise np.linalg.LinAlgError("Matrix is not positive definite")
+        L[j, j] = math.sqrt(pivot)
+        for i in range(j + 1, n):
+            L[i, j] = (a[i, j] - math.fsum((L[i, :j] * L[j, :j]).tolist())) / L[j, j]
+    return L
+
+
+def _positive_definite(a: np.ndarray) -> bool:
+    try:
+        fixed_order_cholesky(a)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def fixed_order_eigh(a: np.ndarray, sweeps: int = 60) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues and eigenvectors (columns) of the symmetric ``a`` by cyclic Jacobi rotations: elementwise
+    arithmetic and libm only, so one answer on every CPU (LAPACK's eigh differs with OpenBLAS's kernel)."""
+    a = np.array(a, dtype=float)
+    n = a.shape[0]
+    v = np.eye(n)
+    for _ in range(sweeps):
+        rotated = False
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = a[p, q]
+                if apq == 0.0 or abs(apq) <= 1e-18 * math.sqrt(abs(a[p, p] * a[q, q])):
+                    continue                        # negligible: below the diagonal's rounding
+                rotated = True
+                theta = (a[q, q] - a[p, p]) / (2.0 * apq)
+                t = (1.0 / (2.0 * theta) if abs(theta) > 1e150 else
+                     math.copysign(1.0, theta) / (abs(theta) + math.sqrt(theta * theta + 1.0)))
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for m in (a.T, a, v.T):             # columns of a, rows of a, columns of v
+                    mp, mq = m[p].copy(), m[q].copy()
+                    m[p], m[q] = c * mp - s * mq, s * mp + c * mq
+                a[p, q] = a[q, p] = 0.0                  # the rotation's purpose (exact in exact arithmetic)
+        if not rotated:
+            break
+    return np.diag(a).copy(), v
+
+
+def fixed_order_matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` with every entry correctly rounded (math.fsum), the same on every BLAS and CPU."""
+    return np.array([[math.fsum((row * col).tolist()) for col in b.T] for row in a])
+
+
 def sample_in_box(rng: np.random.Generator, mean: np.ndarray, cov: np.ndarray, lower: np.ndarray,
                   upper: np.ndarray, tries: int = 100) -> np.ndarray:
     """A Gaussian sample inside [lower, upper]: rejection first; reflection at the bounds as a fallback."""
-    L = np.linalg.cholesky(cov)
+    L = fixed_order_cholesky(cov)
     for _ in range(tries):
         x = mean + fixed_order_matvec(L, rng.standard_normal(mean.size))
         if np.all(x >= lower) and np.all(x <= upper):
@@ -281,7 +345,7 @@ class PI2:
 
     def _adapt_covariance(self, d: np.ndarray, w: np.ndarray) -> None:
         # blending keeps the estimate from collapsing onto the single best sample when h is large
-        cov = (1 - self.cov_rate) * self.cov + self.cov_rate * ((w[:, None] * d).T @ d)
+        cov = (1 - self.cov_rate) * self.cov + self.cov_rate * fixed_order_outer_sum(w, d)
         # The floor is a clamp on the diagonal, as dmpbbo's UpdaterCovarAdaptation (diagonal_min) does:
         # no variable explores less than min_sigma_fraction of its initial sigma. (Adding the floor every
         # update, as before, settled at floor / cov_rate, ~3.3x the documented variance.)
@@ -291,11 +355,13 @@ class PI2:
         # the blend forgets the full-rank start (0.7^100 ~ 1e-16); measured: Cholesky failures on the
         # 18-variable benchmark. dmpbbo samples through an SVD, we factorise, so keep every eigenvalue (in
         # units of the initial sigma) above a tiny guard; it never acts on a well-conditioned matrix.
+        # Every step in fixed-order arithmetic (LAPACK's and the BLAS's bits depend on the CPU, issue 27);
+        # the eigenvalues only when the cheap test, a Cholesky factor of the matrix less the guard, fails.
         scale = np.outer(self._sigma0, self._sigma0)
-        lam, vec = np.linalg.eigh(cov / scale)
         guard = self.PD_GUARD * self.min_sigma_fraction ** 2
-        if lam.min() < guard:
-            raised = (vec * np.maximum(lam, guard)) @ vec.T
+        if not _positive_definite(cov / scale - guard * np.eye(len(cov))):
+            lam, vec = fixed_order_eigh(cov / scale)
+            raised = fixed_order_matmul(vec * np.maximum(lam, guard), vec.T)
             cov = 0.5 * (raised + raised.T) * scale
             cov[idx] = np.maximum(cov[idx], (self.min_sigma_fraction * self._sigma0) ** 2)
         self.cov = cov
@@ -360,7 +426,7 @@ class PI2:
             raise st.StateError(f"state.config is not a valid PI2 setup: {exc}") from None
         cov = st.array(d, "cov", "state", (n, n))
         try:
-            np.linalg.cholesky(cov)
+            fixed_order_cholesky(cov)
         except np.linalg.LinAlgError:
             raise st.StateError("state.cov: not a positive-definite covariance matrix") from None
         opt.cov = cov

@@ -39,6 +39,74 @@ def test_the_pi2_update_is_the_correctly_rounded_weighted_mean():
     assert np.array_equal(opt.mean, want), f"{np.count_nonzero(opt.mean != want)} of {n} variables differ"
 
 
+
+# the switches that make numpy and OpenBLAS take other kernels on this CPU: numpy without its AVX-512 code,
+# OpenBLAS with its AVX2 (Haswell) or AVX (Sandybridge) kernels instead of the one it picks
+OTHER_KERNELS = ({}, {"NPY_DISABLE_CPU_FEATURES": "AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL "
+                                                  "AVX512_SPR X86_V4"},
+                 {"OPENBLAS_CORETYPE": "Haswell"}, {"OPENBLAS_CORETYPE": "Sandybridge"})
+
+_PI2_CMA_RUN = """
+import hashlib, math, numpy as np
+from learning.pi2 import PI2
+n = 18
+opt = PI2(mean=np.full(n, 0.5), sigma=np.full(n, 0.1), lower=np.zeros(n), upper=np.ones(n),
+          adapt_covariance=True, seed=1)
+noise = np.random.default_rng(0)
+h = hashlib.sha256()
+for _ in range(12):
+    batch = opt.ask()
+    opt.tell(batch, [float(np.sum((x - 0.3) ** 2) * 1e3 + noise.random()) for x in batch])
+    h.update(np.array(list(batch)).tobytes() + opt.cov.tobytes())
+d = noise.standard_normal((8, n))                        # a blend of rank 16 < 18: the eigenvalue guard acts
+opt.cov = np.array([[math.fsum(d[:, i] * d[:, j] / 8) for j in range(n)] for i in range(n)])   # no BLAS
+opt._adapt_covariance(noise.standard_normal((8, n)), np.full(8, 1 / 8))
+h.update(opt.cov.tobytes())
+print(h.hexdigest())
+"""
+
+
+def test_pi2_cma_samples_and_covariance_are_the_same_with_every_numpy_and_blas_kernel():
+    """PI²-CMA's samples (Cholesky factor) and covariance (the weighted outer products, the eigenvalue
+    guard) in fixed-order arithmetic: the same bits whichever kernels numpy and OpenBLAS take. Catches
+    LAPACK's cholesky/eigh and the BLAS's matmul, which moved every sample and covariance with
+    OPENBLAS_CORETYPE=Haswell on an AVX-512 machine. (Where the switches select what the CPU takes anyway,
+    e.g. off x86, the runs agree trivially.)"""
+    import os
+    import subprocess
+    import sys
+    root = Path(__file__).resolve().parents[1]
+    runs = {}
+    for extra in OTHER_KERNELS:
+        env = {**os.environ, "PYTHONPATH": str(root), **extra}
+        out = subprocess.run([sys.executable, "-c", _PI2_CMA_RUN], env=env, capture_output=True, text=True,
+                             timeout=300, check=True)
+        runs[" ".join(f"{k}={v}" for k, v in extra.items()) or "default"] = out.stdout.split()[-1]
+    assert len(set(runs.values())) == 1, runs
+
+
+def test_the_fixed_order_cholesky_and_eigh_are_the_factorisations():
+    """The fixed-order replacements against numpy's on an ill-conditioned PI²-CMA-like covariance (a
+    rank-8 estimate blended with a faded full-rank start): L L^T and V diag(lam) V^T give the matrix back,
+    V is orthonormal, the eigenvalues are numpy's; a matrix that is not positive definite is refused."""
+    from learning.pi2 import fixed_order_cholesky, fixed_order_eigh, fixed_order_outer_sum
+    rng = np.random.default_rng(4)
+    n = 18
+    d = rng.standard_normal((8, n)) * 10.0 ** rng.uniform(-2, 1, n)
+    w = rng.dirichlet(np.ones(8))
+    a = 0.7 ** 40 * np.diag(rng.uniform(0.5, 2.0, n)) * np.abs(d).max() ** 2 + fixed_order_outer_sum(w, d)
+    a = 0.5 * (a + a.T)
+    size = np.abs(a).max()
+    L = fixed_order_cholesky(a)
+    assert np.array_equal(L, np.tril(L)) and np.abs(L @ L.T - a).max() < 1e-14 * size
+    lam, V = fixed_order_eigh(a)
+    assert np.abs(V @ np.diag(lam) @ V.T - a).max() < 1e-14 * size
+    assert np.abs(V.T @ V - np.eye(n)).max() < 1e-14
+    assert np.abs(np.sort(lam) - np.linalg.eigvalsh(a)).max() < 1e-14 * size
+    for bad in (np.array([[1.0, 2.0], [2.0, 1.0]]), np.array([[np.nan, 0.0], [0.0, 1.0]])):
+        with pytest.raises(np.linalg.LinAlgError, match="not positive definite"):
+            fixed_order_cholesky(bad)
+
 # ---- committed learnings rerun ------------------------------------------------------------------------
 import json                                                           # noqa: E402
 from pathlib import Path                                              # noqa: E402
