@@ -19,8 +19,16 @@ def test_the_mujoco_model_has_the_urdfs_masses_inertias_ranges_and_feet():
     for link in links:
         body = model.body(link.name)
         assert body.mass[0] == pytest.approx(link.inertial.mass, rel=1e-12), link.name
-        # MuJoCo keeps the principal moments: the same eigenvalues as the URDF's inertia tensor
-        assert np.sort(body.inertia) == pytest.approx(np.linalg.eigvalsh(link.inertial.inertia), rel=1e-9), link.name
+        # MuJoCo keeps the principal moments and axes (body_iquat): turned back into the body frame they must
+        # be the URDF's tensor, off-diagonal terms too (eigenvalues alone miss a sign or frame convention
+        # error), about the URDF's centre of mass
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, body.iquat)
+        R = R.reshape(3, 3)
+        tensor = R @ np.diag(body.inertia) @ R.T
+        urdf = link.inertial.inertia
+        assert np.abs(tensor - urdf).max() < 1e-9 * np.abs(urdf).max(), link.name
+        assert np.abs(body.ipos - link.inertial.com).max() < 1e-12, link.name
     joints = [j for leg in robot.legs for j in leg.joints]
     assert [model.joint(k + 1).name for k in range(12)] == [j.name for j in joints]      # qpos[7:] order
     assert np.array_equal(model.jnt_range[1:], [[j.lower, j.upper] for j in joints])
