@@ -133,8 +133,14 @@ class CMAES:
             recorded = [st.array({"x": p}, "x", f"{where}.params[{k}]", (n,)) for k, p in enumerate(params)]
             batch = opt.ask()
             if not same_params(batch, recorded):
+                # with the same cma the likely cause is the machine: pycma samples through numpy's exp and the
+                # BLAS, whose kernels (and last bits) numpy and OpenBLAS choose per CPU (measured, issue 27)
+                cause = (f"state written with cma {written_by}, this is cma {cma.__version__}" if written_by != cma.__version__
+                         else f"the same cma {written_by}: was the state written on another CPU? pycma's sampling uses "
+                              "numpy's exp and the BLAS, whose last bits depend on the CPU's kernels, so a CMA-ES "
+                              "checkpoint resumes only on a machine that computes like the one that wrote it")
                 raise st.StateError(f"{where}: replay diverged (the re-drawn samples differ from the recorded "
-                                    f"ones; state written with cma {written_by}, this is cma {cma.__version__})")
+                                    f"ones; {cause})")
             opt.tell(batch, costs.tolist())
         pending = st.field(d, "pending", (dict, type(None)), "state")
         if pending is not None:

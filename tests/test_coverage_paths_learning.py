@@ -113,6 +113,19 @@ def test_a_cma_es_state_with_a_bad_setup_or_a_changed_pending_batch_is_refused()
     assert np.array_equal(CMAES.from_state(d).ask(), _run(_cma(), ask_after=True).ask())
 
 
+
+def test_a_cma_es_state_that_does_not_replay_under_the_same_cma_names_the_machine():
+    """A recorded generation one ulp off its replay, as a checkpoint from a CPU whose numpy/BLAS kernels
+    round otherwise gives (measured: pycma's samples differ with NPY_DISABLE_CPU_FEATURES or
+    OPENBLAS_CORETYPE=Haswell on an AVX-512 machine). Catches the message blaming a cma version that
+    did not change."""
+    import cma
+    d = json.loads(json.dumps(_run(_cma()).state_dict()))
+    d["generations"][1]["params"][0][0] = float(np.nextafter(d["generations"][1]["params"][0][0], np.inf))
+    with pytest.raises(StateError, match=rf"state.generations\[1\]: replay diverged .*the same cma "
+                                         rf"{cma.__version__}: was the state written on another CPU\?"):
+        CMAES.from_state(d)
+
 def test_a_cma_es_state_from_another_cma_version_replays_with_a_warning(caplog):
     """The replay may still match under another cma version; it is tried, and the log says which versions
     were involved. Catches a version difference passed over in silence (or refused although it replays)."""
