@@ -519,6 +519,18 @@ def test_the_one_time_native_build_is_announced_before_the_run(fast_rollouts, tm
     assert "announced" not in events and "rollout" in events
 
 
+def test_the_native_parts_prefixes_are_what_a_run_builds():
+    """The announcement's stand-in cache above is made from NATIVE_PARTS itself, so it cannot notice a
+    prefix that no build writes (a renamed library: every run would then announce a build). Here a real
+    run's build cache: each prefix names something in it."""
+    from fmus.cbuild import cache_dir
+    from hyq_cosim.commands._common import NATIVE_PARTS
+    from hyq_cosim.cosim.run import simulate
+    assert simulate("flat-0.5", duration=0.01).status.value == "ok"      # builds (or finds) every part
+    entries = [p.name for p in cache_dir().iterdir() if p.name != "unpacked" and not p.name.startswith(".")]
+    assert all(any(e.startswith(prefix) for e in entries) for prefix in NATIVE_PARTS), (NATIVE_PARTS, entries)
+
+
 def test_the_params_of_a_failed_learning_are_refused(monkeypatch, tmp_path):
     """Catches: `rehearse` running the params of a learning in which every rollout failed through CAN
     (issue 21.1): its run directory or its learned_params.toml is refused, naming the failure."""
