@@ -396,8 +396,9 @@ class ActuatorSet:
                         max_ports, max_values = ctypes.c_int(), ctypes.c_int()
                         lib.chain_limits(ctypes.byref(max_ports), ctypes.byref(max_values))
                         why = {-1: f"more than {max_ports.value} {'output' if is_out else 'input'} ports per FMU",
-                               -2: f"{m} values in one port, more than the {max_values.value} of the native "
-                                   "chain's scratch buffer (a scaled port of that size)",
+                               -2: f"its {'output' if is_out else 'input'} ports together hold more than the "
+                                   f"{max_values.value} values of the native chain's scratch buffer (through "
+                                   "which each FMU's ports are exchanged)",
                                -3: f"stage {k} is not an FMU stage or does not exist"}.get(rc, f"error {rc}")
                         raise ActuatorError(f"native chain: port {port!r} of {label}: {why}")
         setup.label = label

@@ -393,9 +393,22 @@ def test_chain_port_overflow_is_an_error_that_names_the_limit():
             stage = ActuatorSet._fmu_stage(None, inst, pm, {p: 1.0 for p in [*many, "xv"]}, many, {}, 0, 1)
             with pytest.raises(ActuatorError, match=r"port 'p16' of FMU servovalve_ideal .*more than 16 input ports"):
                 stage(lib, ch, 0)
-            big = ActuatorSet._fmu_stage(None, inst, PortMap(), {"u": 1.0, "xv": 1.0}, {"u": buf}, {}, 0, 300)
-            with pytest.raises(ActuatorError, match=r"300 values in one port, more than the 256"):
+            big_buf = np.zeros(1100)
+            big = ActuatorSet._fmu_stage(None, inst, PortMap(), {"u": 1.0, "xv": 1.0}, {"u": big_buf}, {}, 0, 1100)
+            with pytest.raises(ActuatorError, match=r"input ports together hold more than the 1024 values"):
                 big(lib, ch, 0)
+        finally:
+            lib.chain_free(ch)
+        # an FMI 3.0 stage exchanges all its ports in one call through the scratch buffer: ports that fit
+        # one by one but not together are refused too (a silently truncated exchange would be worse)
+        ch = lib.chain_create(1)
+        try:
+            buf = np.zeros(600)
+            two = {"p0": buf, "p1": buf}
+            pm = PortMap(ports={"p0": "u", "p1": "u", "xv": "xv"})
+            stage = ActuatorSet._fmu_stage(None, inst, pm, {"p0": 1.0, "p1": 1.0, "xv": 1.0}, two, {}, 0, 600)
+            with pytest.raises(ActuatorError, match=r"port 'p1' .*input ports together hold more than the 1024"):
+                stage(lib, ch, 0)
         finally:
             lib.chain_free(ch)
 

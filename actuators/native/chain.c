@@ -45,7 +45,7 @@ typedef struct {
     int n_stages;
     Stage *stages;
     int failed_stage, failed_status;
-    double scratch[256];
+    double scratch[1024];     /* one FMU stage's inputs (or outputs), concatenated */
 } Chain;
 
 EXPORT Chain *chain_create(int n_stages) {
@@ -76,14 +76,17 @@ EXPORT int chain_set_fmu(Chain *c, int k, int fmi_version, void *instance, void 
 /* The limits behind chain_add_port's error codes, for the caller's error message. */
 EXPORT void chain_limits(int *max_ports, int *max_values) { *max_ports = MAX_PORTS; *max_values = SCRATCH_VALUES; }
 
-/* Returns 0, -1 (more than MAX_PORTS inputs or outputs), -2 (more values than the scratch buffer holds)
+/* Returns 0, -1 (more than MAX_PORTS inputs or outputs), -2 (a stage's inputs, or its outputs, together
+ * hold more values than the scratch buffer)
  * or -3 (k is not an FMU stage set by chain_set_fmu). A port that is not added would silently never be
  * exchanged, so the caller must treat every non-zero code as an error. */
 EXPORT int chain_add_port(Chain *c, int k, int is_output, unsigned vr, double *buf, size_t count, double scale) {
     if (k < 0 || k >= c->n_stages) return -3;
     Stage *s = &c->stages[k];
     if (s->type != STAGE_FMI3 && s->type != STAGE_FMI2) return -3;
-    if (count > (size_t)SCRATCH_VALUES) return -2;
+    size_t total = count;                 /* an FMI 3.0 stage exchanges all its ports through the scratch */
+    for (int p = 0; p < (is_output ? s->n_out : s->n_in); p++) total += is_output ? s->out_n[p] : s->in_n[p];
+    if (total > (size_t)SCRATCH_VALUES) return -2;
     if (is_output) {
         if (s->n_out >= MAX_PORTS) return -1;
         s->out_vr[s->n_out] = vr; s->out_buf[s->n_out] = buf; s->out_n[s->n_out] = count;
@@ -120,7 +123,49 @@ EXPORT int chain_set_index_copy(Chain *c, int k, int scatter, int n, const doubl
     return 0;
 }
 
+/* An FMI 3.0 stage sets all its inputs in one fmi3SetFloat64 and reads all its outputs in one
+ * fmi3GetFloat64 (the standard takes several value references per call): the values go through the
+ * scratch buffer, concatenated in port order. */
+static int fmu3_stage(Chain *c, Stage *s, double t, double h) {
+    double *tmp = c->scratch;
+    size_t k = 0;
+    for (int p = 0; p < s->n_in; p++) {
+        const double *src = s->in_buf[p];
+        double scale = s->in_scale[p];
+        if (scale != 1.0)
+            for (size_t i = 0; i < s->in_n[p]; i++) tmp[k + i] = src[i] * scale;
+        else
+            memcpy(tmp + k, src, s->in_n[p] * sizeof(double));
+        k += s->in_n[p];
+    }
+    int st = 0;
+    if (s->n_in) {
+        st = ((fmi3SetF)s->set)(s->instance, s->in_vr, (size_t)s->n_in, tmp, k);
+        if (st > 1) return st;
+    }
+    int evt, term, early;
+    double last;
+    st = ((fmi3DoStepF)s->dostep)(s->instance, t, h, 1, &evt, &term, &early, &last);
+    if (st > 1) return st;
+    if (!s->n_out) return 0;
+    k = 0;
+    for (int p = 0; p < s->n_out; p++) k += s->out_n[p];
+    st = ((fmi3GetF)s->get)(s->instance, s->out_vr, (size_t)s->n_out, tmp, k);
+    if (st > 1) return st;
+    k = 0;
+    for (int p = 0; p < s->n_out; p++) {
+        double *dst = s->out_buf[p], scale = s->out_scale[p];
+        if (scale != 1.0)
+            for (size_t i = 0; i < s->out_n[p]; i++) dst[i] = tmp[k + i] * scale;
+        else
+            memcpy(dst, tmp + k, s->out_n[p] * sizeof(double));
+        k += s->out_n[p];
+    }
+    return 0;
+}
+
 static int fmu_stage(Chain *c, Stage *s, double t, double h) {
+    if (s->type == STAGE_FMI3) return fmu3_stage(c, s, t, h);
     double *tmp = c->scratch;
     int st = 0;
     for (int p = 0; p < s->n_in; p++) {

@@ -89,6 +89,9 @@ int model_substeps(ModelInstance *m, double h, double dt_sub, long *ns) {
 }
 
 static const VarInfo *find_var(fmi3ValueReference vr) {
+    /* the generator numbers the variables 1..NVARS in table order (fmus/registry.py): the direct index
+     * answers every call of the 1 kHz loop without a search; the search stays for any other layout */
+    if (vr >= 1 && vr <= NVARS && VARS[vr - 1].vr == vr) return &VARS[vr - 1];
     for (size_t i = 0; i < NVARS; i++)
         if (VARS[i].vr == vr) return &VARS[i];
     return NULL;
