@@ -411,6 +411,17 @@ def test_chain_port_overflow_is_an_error_that_names_the_limit():
                 stage(lib, ch, 0)
         finally:
             lib.chain_free(ch)
+        # a count near SIZE_MAX after another port must not wrap the sum of the counts below the limit
+        ch = lib.chain_create(1)
+        try:
+            lib.chain_set_fmu(ch, 0, 3, inst.ptr_instance, inst.ptr_set, inst.ptr_get, inst.ptr_do_step)
+            vr = inst.fmu.variables["u"].vr
+            assert lib.chain_add_port(ch, 0, 0, vr, buf.ctypes.data, 1, 1.0) == 0
+            assert lib.chain_add_port(ch, 0, 0, vr, buf.ctypes.data, 2**64 - 1, 1.0) == -2
+            assert lib.chain_add_port(ch, 0, 1, vr, buf.ctypes.data, 1, 1.0) == 0
+            assert lib.chain_add_port(ch, 0, 1, vr, buf.ctypes.data, 2**64 - 1, 1.0) == -2
+        finally:
+            lib.chain_free(ch)
 
 
 # ---- context managers and the FMU cache ----------------------------------------------------------

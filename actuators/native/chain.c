@@ -84,7 +84,10 @@ EXPORT int chain_add_port(Chain *c, int k, int is_output, unsigned vr, double *b
     if (k < 0 || k >= c->n_stages) return -3;
     Stage *s = &c->stages[k];
     if (s->type != STAGE_FMI3 && s->type != STAGE_FMI2) return -3;
-    size_t total = count;                 /* an FMI 3.0 stage exchanges all its ports through the scratch */
+    /* an FMI 3.0 stage exchanges all its ports through the scratch; count is checked on its own first so
+     * that a huge count cannot wrap the sum around */
+    if (count > (size_t)SCRATCH_VALUES) return -2;
+    size_t total = count;
     for (int p = 0; p < (is_output ? s->n_out : s->n_in); p++) total += is_output ? s->out_n[p] : s->in_n[p];
     if (total > (size_t)SCRATCH_VALUES) return -2;
     if (is_output) {
