@@ -1,6 +1,7 @@
 """Third-party FMUs as first-class actuators, and the loader and native chain around them: the pythonfmu
 example set, the FMU's own messages in errors, port-map checks by type and unit, chain limits, context
 managers and the per-process FMU cache."""
+import contextlib
 import math
 import re
 import zipfile
@@ -382,12 +383,20 @@ def test_the_chain_converts_port_units_by_their_factor_in_both_directions(tmp_pa
 
 # ---- the native chain's limits -------------------------------------------------------------------
 
+@contextlib.contextmanager
+def _one_stage_chain(lib):
+    ch = lib.chain_create(1)
+    try:
+        yield ch
+    finally:
+        lib.chain_free(ch)
+
+
 def test_chain_port_overflow_is_an_error_that_names_the_limit():
     lib = _chain_lib()
     with LoadedFMU(build_fmu("servovalve_ideal", 1)) as fmu, fmu.instantiate("overflow") as inst:
         buf = np.zeros(300)
-        ch = lib.chain_create(1)
-        try:
+        with _one_stage_chain(lib) as ch:
             many = {f"p{i}": buf for i in range(17)}          # 17 inputs: one more than MAX_PORTS
             pm = PortMap(ports={f"p{i}": "u" for i in range(17)} | {"xv": "xv"})
             stage = ActuatorSet._fmu_stage(None, inst, pm, {p: 1.0 for p in [*many, "xv"]}, many, {}, 0, 1)
@@ -397,31 +406,23 @@ def test_chain_port_overflow_is_an_error_that_names_the_limit():
             big = ActuatorSet._fmu_stage(None, inst, PortMap(), {"u": 1.0, "xv": 1.0}, {"u": big_buf}, {}, 0, 1100)
             with pytest.raises(ActuatorError, match=r"input ports together hold more than the 1024 values"):
                 big(lib, ch, 0)
-        finally:
-            lib.chain_free(ch)
         # an FMI 3.0 stage exchanges all its ports in one call through the scratch buffer: ports that fit
         # one by one but not together are refused too (a silently truncated exchange would be worse)
-        ch = lib.chain_create(1)
-        try:
+        with _one_stage_chain(lib) as ch:
             buf = np.zeros(600)
             two = {"p0": buf, "p1": buf}
             pm = PortMap(ports={"p0": "u", "p1": "u", "xv": "xv"})
             stage = ActuatorSet._fmu_stage(None, inst, pm, {"p0": 1.0, "p1": 1.0, "xv": 1.0}, two, {}, 0, 600)
             with pytest.raises(ActuatorError, match=r"port 'p1' .*input ports together hold more than the 1024"):
                 stage(lib, ch, 0)
-        finally:
-            lib.chain_free(ch)
         # a count near SIZE_MAX after another port must not wrap the sum of the counts below the limit
-        ch = lib.chain_create(1)
-        try:
+        with _one_stage_chain(lib) as ch:
             lib.chain_set_fmu(ch, 0, 3, inst.ptr_instance, inst.ptr_set, inst.ptr_get, inst.ptr_do_step)
             vr = inst.fmu.variables["u"].vr
             assert lib.chain_add_port(ch, 0, 0, vr, buf.ctypes.data, 1, 1.0) == 0
             assert lib.chain_add_port(ch, 0, 0, vr, buf.ctypes.data, 2**64 - 1, 1.0) == -2
             assert lib.chain_add_port(ch, 0, 1, vr, buf.ctypes.data, 1, 1.0) == 0
             assert lib.chain_add_port(ch, 0, 1, vr, buf.ctypes.data, 2**64 - 1, 1.0) == -2
-        finally:
-            lib.chain_free(ch)
 
 
 # ---- context managers and the FMU cache ----------------------------------------------------------
