@@ -86,3 +86,17 @@ def test_the_substep_bench_measures_each_dt_sub_against_the_fine_reference(tmp_p
     assert "dt_sub" in capsys.readouterr().out
     assert set(json.loads(out.read_text())["substeps"]["cases"]) == {"5e-06", "2.5e-05", "5e-05", "0.0001", "0.0002",
                                                                   "0.00025", "0.0005"}
+
+
+@pytest.mark.parametrize("where", ["missing-folder/bench.json", "."])
+def test_an_unwritable_json_path_is_refused_before_any_measurement(tmp_path, monkeypatch, capsys, where):
+    """Catches: `bench --json` into a folder that does not exist (or onto a folder) failing with a traceback
+    after the whole measurement, instead of a usage error before it."""
+    import hyq_cosim.commands.bench as bench
+    monkeypatch.setattr(bench, "bench_floors", lambda *a, **k: pytest.fail("measured before the check"))
+    monkeypatch.setattr(bench, "bench_substeps", lambda *a, **k: pytest.fail("measured before the check"))
+    for mode in ([], ["--substeps"]):
+        with pytest.raises(SystemExit) as exc:
+            main(["--quick", *mode, "--json", str(tmp_path / where)])
+        assert exc.value.code == 2
+        assert "cannot write there" in capsys.readouterr().err

@@ -548,6 +548,11 @@ def main(argv=None) -> int:
                     "dt_sub's error against a 5 us reference and its chain cost (issue 28); --duration per "
                     "scenario (default 3 s), --json FILE writes the table")
     args = ap.parse_args(argv)
+    if args.json:                   # said before the minutes of measuring, not after them
+        folder = Path(args.json).resolve().parent
+        if not (folder.is_dir() and os.access(folder, os.W_OK)) or Path(args.json).is_dir():
+            ap.error(f"--json {args.json}: cannot write there ({folder} is not a writable folder, or the path "
+                     "is a folder); give a file path in a writable folder")
     if args.substeps:
         duration = 3.0 if args.duration is None else args.duration
         if duration <= 0:
