@@ -275,7 +275,8 @@ def print_floors(f: dict) -> None:
         print(f"{name:<48} {c['us_per_sim_ms']:>14.1f} {c['realtime_factor']:>12.2f} {c['x_bare_tree']:>12.2f} "
               f"{c['wall_us_per_sim_ms']:>15.1f}" + (f" {c['x_mujoco_standing']:>18.2f}" if anchored else ""))
     if not anchored:
-        print("(MuJoCo rows skipped: the anchor needs the optional extra, pip install 'hyq-cosim[mujoco]')")
+        print("(MuJoCo rows skipped: the anchor needs the optional extra: pip install \".[mujoco]\" from the "
+              "repository, or pip install mujoco-core)")
     print(f"\nissue 28's budgets, from the rounds above (CPU us per simulated ms; the x-bare-tree figure holds on "
           f"any day, the real-time factors only on a quiet machine):")
     for name, row in f["budgets"].items():

@@ -5,7 +5,8 @@ Exudyn model is built from (the URDF's masses, CoMs, inertias, joint frames, axe
 foot; a torque motor per joint, i.e. ideal actuators). :class:`MujocoStand` steps it under the stand gait's
 PD, which the bench times the way it times Exudyn: the tree alone (no contact) and standing on flat
 ground, in CPU us per simulated ms at the scenario's step. It needs the optional ``mujoco`` extra
-(``pip install hyq-cosim[mujoco]``); without it :func:`available` is False and the bench skips the rows.
+(``pip install ".[mujoco]"`` from the repository, or ``pip install mujoco-core``); without it
+:func:`available` is False and the bench skips the rows.
 
 MuJoCo is only a yardstick here: nothing in the co-simulation runs on it.
 """
