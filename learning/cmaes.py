@@ -1,15 +1,24 @@
 """CMA-ES through the ``cma`` package, behind the same ask/tell protocol as :class:`learning.pi2.PI2`.
 
-A baseline for comparison (``--algorithm cma-es``): pycma's own sampling, step-size and covariance
-adaptation, with its bound handling keeping samples in the admissible region. pycma draws its normal
-numbers from a ``numpy.random.RandomState`` owned by this object (the same stream that seeding the global
-generator with ``seed + 1`` gave before, without touching the caller's global state).
+The algorithm is pycma's own reference implementation, ``cma.more_algorithms.purecma`` (Hansen's CMA-ES
+with cumulative step-size adaptation, rank-one and rank-mu covariance updates), with pycma's
+``BoundTransform`` keeping samples in the admissible region and each variable's exploration scale as the
+initial standard deviations (pycma's ``CMA_stds``).
+
+Why not ``cma.CMAEvolutionStrategy``: it samples through numpy's exp and the BLAS/LAPACK, whose kernels
+(and last bits) numpy and OpenBLAS choose per CPU, so the same seed learned another policy on another
+machine (measured, issue 27: four hashes from one run under four kernel choices on one AVX-512 machine),
+a committed learning did not rerun elsewhere and a checkpoint did not resume on another machine.
+purecma is plain Python floats (its eigendecomposition too): IEEE arithmetic plus the C library's
+exp/log/pow, the same on every CPU, as the cost's (``learning.cost.libm_exp``). Normal numbers come from
+a ``random.Random`` owned by this object (the caller's generators are left alone).
 
 Checkpoint: ``state_dict()`` records the configuration and every generation's samples and costs;
-``from_state()`` rebuilds the strategy by replaying them from the same seed (pycma's internal state is
-not plain data; a deterministic replay is exact). The replay checks every re-drawn sample and the final
-generator state against the recorded ones, so a state that does not replay bit for bit (corrupt, or a
-pycma release that samples differently) is a :class:`~learning.state.StateError`, not a silent drift.
+``from_state()`` rebuilds the strategy by replaying them from the same seed (a deterministic replay is
+exact). The replay checks every re-drawn sample and the final generator state against the recorded ones,
+so a state that does not replay bit for bit (corrupt, or a cma release that samples differently) is a
+:class:`~learning.state.StateError`, not a silent drift. A version-1 state (a run begun with
+``CMAEvolutionStrategy``) resumes with that implementation (:mod:`learning.cmaes_pycma`).
 
 Terrain noise: CMA-ES reuses no elites (comma selection: every generation is ranked afresh), so there is
 nothing to re-evaluate or age; its batches never ask for re-evaluations. What applies is common random
@@ -19,10 +28,14 @@ series. Its ranking is invariant to the size of a lucky draw, and a lucky draw c
 from __future__ import annotations
 
 import logging
+import random
 from collections.abc import Sequence
 
 import cma
 import numpy as np
+from cma.boundary_handler import BoundTransform
+from cma.more_algorithms import purecma
+from cma.recombination_weights import RecombinationWeights
 
 from . import state as st
 from .convergence import WindowConvergence
@@ -33,7 +46,7 @@ log = logging.getLogger(__name__)
 
 class CMAES:
     FORMAT = "learning.cmaes.CMAES"
-    VERSION = 1
+    VERSION = 2
 
     def __init__(self, mean, sigma, lower, upper, seed: int = 0, popsize: int = 8, tol: float = 1e-2,
                  window: int = 5):
@@ -53,19 +66,29 @@ class CMAES:
         self._config = {"mean": mean.tolist(), "sigma": sigma.tolist(), "lower": self.lower.tolist(),
                         "upper": self.upper.tolist(), "seed": int(seed), "popsize": popsize,
                         "tol": float(tol), "window": int(window)}
-        self._randn = np.random.RandomState(int(seed) + 1)
-        scale = float(sigma.max())
-        opts = {"bounds": [self.lower.tolist(), self.upper.tolist()], "seed": np.nan, "randn": self._randn.randn,
-                "popsize": popsize, "CMA_stds": (sigma / scale).tolist(), "verbose": -9}
-        self.es = cma.CMAEvolutionStrategy(mean.tolist(), scale, opts)
+        self._rng = random.Random(int(seed) + 1)
+        # the search runs in units of each variable's initial standard deviation over the largest one
+        # (pycma's CMA_stds): x = stds * y, sampled with one step size, the largest sigma
+        step = float(sigma.max())
+        self._stds = sigma / step
+        self._bounds = BoundTransform([self.lower.tolist(), self.upper.tolist()])
+        self.es = purecma.CMAES((mean / self._stds).tolist(), step, popsize=popsize, randn=self._rng.normalvariate)
+        # negative weights for the worst samples (active CMA, pycma's default), as purecma documents it
+        self.es.params = purecma.CMAESParameters(n, popsize, RecombinationWeights)
         self.convergence = WindowConvergence(tol, window)
         self.updates = 0
         self.pending: Batch | None = None
+        self._pending_y: list[list[float]] | None = None        # the pending samples in the search's units
         self.history: list[tuple[list[list[float]], list[float]]] = []   # per told generation: samples, costs
+
+    def _feasible(self, y) -> np.ndarray:
+        """A point of the search space as admissible parameters (pycma's bound transformation)."""
+        x = np.asarray(self._bounds.repair(np.asarray(y, dtype=float) * self._stds), dtype=float)
+        return np.clip(x, self.lower, self.upper)
 
     @property
     def mean(self) -> np.ndarray:
-        return np.clip(np.asarray(self.es.mean, dtype=float), self.lower, self.upper)
+        return self._feasible(self.es.xmean)
 
     @property
     def policy_costs(self) -> list[float]:
@@ -74,18 +97,19 @@ class CMAES:
     def ask(self) -> Batch:
         """The next generation (``popsize`` new samples); the same one again until :meth:`tell`."""
         if self.pending is None:
-            self.pending = Batch(self.updates, [np.asarray(x, dtype=float) for x in self.es.ask()])
+            self._pending_y = [list(y) for y in self.es.ask()]
+            self.pending = Batch(self.updates, [self._feasible(y) for y in self._pending_y])
         return self.pending
 
     def tell(self, batch: Sequence, costs: Sequence[float]) -> None:
         pending, costs = checked_tell(self.pending, batch, costs)
         if not np.all(np.isfinite(costs)):
             raise ValueError("costs must be finite (score failed rollouts with a large finite penalty)")
-        params = [x.tolist() for x in pending]
-        self.es.tell(params, costs)
-        self.history.append((params, costs))
+        # the update takes the unbounded samples: the transformation is part of the cost function
+        self.es.tell(self._pending_y, list(costs))
+        self.history.append(([x.tolist() for x in pending], list(costs)))
         self.updates += 1
-        self.pending = None
+        self.pending = self._pending_y = None
 
     def record_policy_cost(self, cost: float) -> None:
         self.convergence.add(cost)
@@ -97,9 +121,9 @@ class CMAES:
     # --- checkpoint as plain data (a replayable record) ---------------------------------------------
 
     def _rng_plain(self) -> dict:
-        name, key, pos, has_gauss, cached = self._randn.get_state()
-        return {"bit_generator": name, "key": [int(k) for k in key], "pos": int(pos),
-                "has_gauss": int(has_gauss), "cached_gaussian": float(cached)}
+        version, words, gauss_next = self._rng.getstate()
+        return {"generator": "random.Random", "version": int(version), "words": [int(w) for w in words],
+                "gauss_next": gauss_next}
 
     def state_dict(self) -> dict:
         return {"format": self.FORMAT, "version": self.VERSION, "cma_version": cma.__version__,
@@ -109,9 +133,15 @@ class CMAES:
                 "convergence": self.convergence.state_dict(), "rng": self._rng_plain()}
 
     @classmethod
-    def from_state(cls, d: dict) -> "CMAES":
+    def from_state(cls, d: dict):
         """Rebuild by replaying the recorded generations; :class:`~learning.state.StateError` if ``d`` is
-        not a valid state or does not replay exactly."""
+        not a valid state or does not replay exactly. A version-1 state resumes with pycma's
+        ``CMAEvolutionStrategy``, which wrote it."""
+        if isinstance(d, dict) and d.get("format") == cls.FORMAT and d.get("version") == 1:
+            from .cmaes_pycma import PycmaCMAES
+            log.warning("this CMA-ES run was begun with cma.CMAEvolutionStrategy (state version 1); it "
+                        "continues with it, so its samples depend on this machine's numpy/BLAS kernels")
+            return PycmaCMAES.from_state(d)
         st.check_header(d, cls.FORMAT, cls.VERSION)
         cfg = st.field(d, "config", dict, "state")
         n = len(st.field(cfg, "mean", list, "config"))
@@ -133,12 +163,8 @@ class CMAES:
             recorded = [st.array({"x": p}, "x", f"{where}.params[{k}]", (n,)) for k, p in enumerate(params)]
             batch = opt.ask()
             if not same_params(batch, recorded):
-                # with the same cma the likely cause is the machine: pycma samples through numpy's exp and the
-                # BLAS, whose kernels (and last bits) numpy and OpenBLAS choose per CPU (measured, issue 27)
-                cause = (f"state written with cma {written_by}, this is cma {cma.__version__}" if written_by != cma.__version__
-                         else f"the same cma {written_by}: was the state written on another CPU? pycma's sampling uses "
-                              "numpy's exp and the BLAS, whose last bits depend on the CPU's kernels, so a CMA-ES "
-                              "checkpoint resumes only on a machine that computes like the one that wrote it")
+                cause = (f"state written with cma {written_by}, this is cma {cma.__version__}"
+                         if written_by != cma.__version__ else "a corrupt or edited state")
                 raise st.StateError(f"{where}: replay diverged (the re-drawn samples differ from the recorded "
                                     f"ones; {cause})")
             opt.tell(batch, costs.tolist())

@@ -114,17 +114,47 @@ def test_a_cma_es_state_with_a_bad_setup_or_a_changed_pending_batch_is_refused()
 
 
 
-def test_a_cma_es_state_that_does_not_replay_under_the_same_cma_names_the_machine():
-    """A recorded generation one ulp off its replay, as a checkpoint from a CPU whose numpy/BLAS kernels
-    round otherwise gives (measured: pycma's samples differ with NPY_DISABLE_CPU_FEATURES or
-    OPENBLAS_CORETYPE=Haswell on an AVX-512 machine). Catches the message blaming a cma version that
-    did not change."""
+def test_a_cma_es_state_that_does_not_replay_under_the_same_cma_is_refused_as_corrupt():
+    """A recorded generation one ulp off its replay. With purecma the replay is the same on every CPU, so
+    under the same cma the cause is the file. Catches a replay that drifts silently (or blames a cma
+    version that did not change)."""
     import cma
     d = json.loads(json.dumps(_run(_cma()).state_dict()))
+    d["generations"][1]["params"][0][0] = float(np.nextafter(d["generations"][1]["params"][0][0], np.inf))
+    with pytest.raises(StateError, match=rf"state.generations\[1\]: replay diverged .*a corrupt or edited state"):
+        CMAES.from_state(d)
+    assert cma.__version__ == d["cma_version"]
+
+
+def test_a_pycma_cma_es_state_that_does_not_replay_names_the_machine():
+    """The version-1 implementation (cma.CMAEvolutionStrategy) samples through numpy's exp and the BLAS
+    (measured: its samples differ with NPY_DISABLE_CPU_FEATURES or OPENBLAS_CORETYPE=Haswell on an
+    AVX-512 machine). Catches its message blaming a cma version that did not change."""
+    import cma
+
+    from learning.cmaes_pycma import PycmaCMAES
+    d = json.loads(json.dumps(_run(PycmaCMAES(np.zeros(DIM), 0.1, -1, 1, seed=3)).state_dict()))
     d["generations"][1]["params"][0][0] = float(np.nextafter(d["generations"][1]["params"][0][0], np.inf))
     with pytest.raises(StateError, match=rf"state.generations\[1\]: replay diverged .*the same cma "
                                          rf"{cma.__version__}: was the state written on another CPU\?"):
         CMAES.from_state(d)
+
+
+def test_a_run_begun_with_pycma_resumes_with_it_where_it_was(caplog):
+    """A checkpoint of version 1 (written before CMA-ES moved to purecma) resumes with the implementation
+    that wrote it, with a warning, and goes on drawing what that one draws. Catches the move losing every
+    interrupted CMA-ES run ("this code reads version 2 only")."""
+    from learning.cmaes_pycma import PycmaCMAES
+    d = json.loads(json.dumps(_run(PycmaCMAES(np.zeros(DIM), 0.1, -1, 1, seed=3), ask_after=True).state_dict()))
+    assert d["version"] == 1
+    with caplog.at_level(logging.WARNING, logger="learning.cmaes"):
+        back = CMAES.from_state(d)
+    assert type(back) is PycmaCMAES and "begun with cma.CMAEvolutionStrategy" in caplog.text
+    straight = _run(PycmaCMAES(np.zeros(DIM), 0.1, -1, 1, seed=3), updates=3)
+    batch = back.ask()
+    back.tell(batch, [float((x ** 2).sum()) + 0.01 * k + 2 for k, x in enumerate(batch)])
+    assert np.array_equal(back.mean, straight.mean)
+
 
 def test_a_cma_es_state_from_another_cma_version_replays_with_a_warning(caplog):
     """The replay may still match under another cma version; it is tried, and the log says which versions

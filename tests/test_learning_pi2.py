@@ -269,23 +269,39 @@ def test_convergence_compares_window_means():
     assert not policy_cost_converged(wandering[:9], 1e-2, 5)        # too few updates
 
 
-def test_cma_es_leaves_the_global_random_state_alone_and_samples_as_before():
-    """pycma seeded numpy's global generator (a library changing its caller's state); the wrapper now owns
-    its RandomState, which draws the same numbers, so CMA-ES runs are unchanged."""
-    import cma
+def test_cma_es_leaves_the_global_random_states_alone():
+    """The wrapper owns its generator (a random.Random for purecma): drawing and updating leave numpy's and
+    Python's global generators as they were. Catches a library seeding or consuming its caller's state."""
+    import random
 
     from learning.cmaes import CMAES
 
     f = lambda x: float(np.sum((np.asarray(x) - 0.2) ** 2))
-    before = np.random.get_state()
+    before_np, before_py = np.random.get_state(), random.getstate()
     opt = CMAES(mean=np.zeros(4), sigma=[0.1, 0.2, 0.1, 0.05], lower=-1, upper=1, seed=3)
+    for _ in range(10):
+        batch = opt.ask()
+        opt.tell(batch, [f(x) for x in batch])
+    after = np.random.get_state()
+    assert before_np[0] == after[0] and np.array_equal(before_np[1], after[1]) and before_np[2:] == after[2:]
+    assert random.getstate() == before_py
+
+
+def test_the_pycma_cma_es_samples_as_pycma_seeded_as_before():
+    """The version-1 implementation (runs begun before purecma resume with it) draws what the earlier
+    wrapper's construction drew, which seeded numpy's global generator with seed + 1."""
+    import cma
+
+    from learning.cmaes_pycma import PycmaCMAES
+
+    f = lambda x: float(np.sum((np.asarray(x) - 0.2) ** 2))
+    before = np.random.get_state()
+    opt = PycmaCMAES(mean=np.zeros(4), sigma=[0.1, 0.2, 0.1, 0.05], lower=-1, upper=1, seed=3)
     ours = []
     for _ in range(10):
         batch = opt.ask()
         ours.append(np.array(batch))
         opt.tell(batch, [f(x) for x in batch])
-    after = np.random.get_state()
-    assert before[0] == after[0] and np.array_equal(before[1], after[1]) and before[2:] == after[2:]
     try:                                  # the previous wrapper's construction, seeding the global generator
         sigma = np.array([0.1, 0.2, 0.1, 0.05])
         es = cma.CMAEvolutionStrategy([0.0] * 4, 0.2, {"bounds": [[-1] * 4, [1] * 4], "seed": 4, "popsize": 8,

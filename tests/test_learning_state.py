@@ -112,7 +112,7 @@ def test_cma_es_state_that_does_not_replay_is_refused():
     with pytest.raises(StateError, match=r"state.generations\[1\]: replay diverged"):
         CMAES.from_state(d)
     d = saved("cma-es")
-    d["rng"]["pos"] = (d["rng"]["pos"] + 1) % 624
+    d["rng"]["words"][-1] = (d["rng"]["words"][-1] + 1) % 624       # Mersenne Twister's position
     with pytest.raises(StateError, match="state.rng"):
         CMAES.from_state(d)
     d = saved("cma-es")

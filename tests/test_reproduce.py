@@ -72,6 +72,36 @@ def test_pi2_cma_samples_and_covariance_are_the_same_with_every_numpy_and_blas_k
     LAPACK's cholesky/eigh and the BLAS's matmul, which moved every sample and covariance with
     OPENBLAS_CORETYPE=Haswell on an AVX-512 machine. (Where the switches select what the CPU takes anyway,
     e.g. off x86, the runs agree trivially.)"""
+    runs = _hashes_under_other_kernels(_PI2_CMA_RUN)
+    assert len(set(runs.values())) == 1, runs
+
+
+_CMA_ES_RUN = """
+import hashlib, numpy as np
+from learning.cmaes import CMAES
+n = 18
+opt = CMAES(mean=np.full(n, 0.5), sigma=np.linspace(0.05, 0.15, n), lower=np.zeros(n), upper=np.ones(n), seed=1)
+noise = np.random.default_rng(0)
+h = hashlib.sha256()
+for _ in range(30):
+    batch = opt.ask()
+    opt.tell(batch, [float(np.sum((x - 0.3) ** 2) * 1e3 + noise.random()) for x in batch])
+    h.update(np.array(list(batch)).tobytes() + opt.mean.tobytes())
+print(h.hexdigest())
+"""
+
+
+def test_cma_es_samples_and_updates_are_the_same_with_every_numpy_and_blas_kernel():
+    """CMA-ES (purecma: Python floats, its own eigendecomposition) over 30 generations, with bounds and
+    per-variable scales: the same bits whichever kernels numpy and OpenBLAS take. Catches
+    cma.CMAEvolutionStrategy, whose samples moved with each of the four choices on an AVX-512 machine
+    (four hashes), so a committed CMA-ES learning did not rerun and a checkpoint did not resume elsewhere."""
+    runs = _hashes_under_other_kernels(_CMA_ES_RUN)
+    assert len(set(runs.values())) == 1, runs
+
+
+def _hashes_under_other_kernels(script: str) -> dict:
+    """The hash ``script`` prints, run once under each of OTHER_KERNELS."""
     import os
     import subprocess
     import sys
@@ -79,10 +109,10 @@ def test_pi2_cma_samples_and_covariance_are_the_same_with_every_numpy_and_blas_k
     runs = {}
     for extra in OTHER_KERNELS:
         env = {**os.environ, "PYTHONPATH": str(root), **extra}
-        out = subprocess.run([sys.executable, "-c", _PI2_CMA_RUN], env=env, capture_output=True, text=True,
+        out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
                              timeout=300, check=True)
         runs[" ".join(f"{k}={v}" for k, v in extra.items()) or "default"] = out.stdout.split()[-1]
-    assert len(set(runs.values())) == 1, runs
+    return runs
 
 
 def test_the_fixed_order_cholesky_and_eigh_are_the_factorisations():
