@@ -47,7 +47,12 @@ def test_the_learning_stops_at_its_robot_time_and_reports_it(online):
     result, out = online
     s = result.summary
     rows = read_jsonl(out / "rollouts.jsonl")
-    assert 16.0 <= s["robot_time_s"] <= 16.0 + 3.0                         # the last rollout finishes
+    # no rollout starts that would end past the budget (issue 24: "within 5 min" was 303 s of a 300 s
+    # budget): the learning stops within it, with less left than one more rollout of the next sample takes
+    assert s["robot_time_s"] <= 16.0 and "the next rollout needs" in s["stop_reason"], s["stop_reason"]
+    from controllers.rcf import Params
+    f_low = s["envelope"]["lower"][Params.index("step_frequency")]          # the slowest sample's cycles
+    assert 16.0 - s["robot_time_s"] < (SHORT["discard_cycles"] + SHORT["scored_cycles"]) / f_low + 0.004
     assert s["falls"] == s["trips"] == 0 and s["rollouts"] == len(rows)
     assert s["exploration_time_s"] == pytest.approx(sum(r["scored_s"] for r in rows), rel=1e-9)
     assert all(r["status"] == "ok" and 0.45 < r["speed_mps"] < 0.56 for r in rows)
@@ -396,3 +401,12 @@ def test_the_command_exits_with_failure_when_the_trip_budget_ended_the_learning_
     monkeypatch.setattr(online, "learn_on_robot", lambda *a, **kw: online.OnlineResult("tripped", summary, tmp_path))
     assert main(["--robot", "rehearse", "--out", str(tmp_path / "run"), "--quiet"]) == EXIT_FAILED
     assert "3 trips (the budget)" in capsys.readouterr().err
+
+
+def test_a_robot_time_budget_that_holds_no_rollout_is_refused_before_any_trot(tmp_path):
+    """A budget below a trot's start-up and one rollout would start a trot only to stop it unscored.
+    Catches the learning starting the robot for nothing (or, before the budget became a hard limit,
+    running one rollout past it)."""
+    with pytest.raises(ValueError, match=r"max_robot_time = 1 s holds no rollout: .* need \d+\.\d s; give a larger"):
+        _learn(tmp_path / "run", 1.0)
+    assert not list((tmp_path / "run").glob("trot-*"))

@@ -20,7 +20,7 @@ def test_a_supervisor_trip_mid_rollout_is_a_failure_and_the_next_trot_starts_fro
         if k == 1500 and not tripped:                                        # 6 s in: inside a rollout
             tripped.append(k)
             master.supervisor.trip(master.t, "injected", "a test trips the supervisor mid-rollout")
-    result = _learn(tmp_path / "run", 10.0, inject=trip)
+    result = _learn(tmp_path / "run", 14.0, inject=trip)            # room for a second trot's rollout
     rows = read_jsonl(tmp_path / "run" / "rollouts.jsonl")
     s = result.summary
     assert tripped and s["trips"] == 1 and s["falls"] == 0 and s["trots"] == 2 and result.status == "ok"
@@ -83,15 +83,15 @@ def test_a_non_finite_odometry_reading_is_a_lost_input_not_a_score(tmp_path):
 
 def test_a_lost_odometry_ends_the_trot_unscored_and_the_same_call_resumes(tmp_path):
     out = tmp_path / "run"
-    lost = _learn(out, 10.0, odometry=_FlakyOdometry(lose_after=600))
+    lost = _learn(out, 12.0, odometry=_FlakyOdometry(lose_after=600))
     assert lost.status == "odometry lost" and "motion capture" in lost.summary["stop_reason"]
     rows = read_jsonl(out / "rollouts.jsonl")
     assert rows and all(r["status"] == "ok" for r in rows)                   # nothing scored from missing data
     before = lost.summary["robot_time_s"]
-    resumed = _learn(out, 10.0)
+    resumed = _learn(out, 12.0)
     rows2 = read_jsonl(out / "rollouts.jsonl")
     assert resumed.status == "ok" and rows2[:len(rows)] == rows and len(rows2) > len(rows)
-    assert resumed.summary["robot_time_s"] >= 10.0 > before and resumed.summary["trots"] == 2
+    assert before < resumed.summary["robot_time_s"] <= 12.0 and resumed.summary["trots"] == 2
 
 
 def test_the_operator_pauses_resumes_and_stops_and_a_stopped_learning_resumes(tmp_path):

@@ -23,7 +23,7 @@ def test_a_killed_learner_resumes_from_its_checkpoint(tmp_path):
     rollout's checkpoint (the rollouts before it kept bit for bit)."""
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "hyq_cosim.learn", "--robot", "rehearse", "--start", "baseline", "--out", str(out),
-           "--robot-time", "10", "--discard-cycles", "1", "--scored-cycles", "2", "--heldout-terrains", "0",
+           "--robot-time", "14", "--discard-cycles", "1", "--scored-cycles", "2", "--heldout-terrains", "0",
            "--envelope-plants", "none", "--quiet"]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -51,7 +51,8 @@ def test_a_killed_learner_resumes_from_its_checkpoint(tmp_path):
     after = read_jsonl(out / "rollouts.jsonl")
     assert after[:done] == before[:done] and [r["rollout"] for r in after] == list(range(len(after)))
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["robot_time_s"] >= 10.0 and summary["rollouts"] == len(after)
+    assert summary["robot_time_s"] <= 14.0 and "the next rollout needs" in summary["stop_reason"]
+    assert summary["rollouts"] == len(after) > done
 
 
 class _PowerLoss(BaseException):
@@ -136,7 +137,7 @@ def test_the_committed_on_robot_learning_reproduces_its_first_rollouts_bit_for_b
     shutil.copy(committed / "envelope.json", tmp_path / "run" / "envelope.json")
     result = learn_on_robot("flat-0.5", robot="rehearse", plant="robot-like", out=tmp_path / "run", progress=False,
                             start=str(repo / "docs" / "study" / "regenerated" / "learn-flat-0.5-pi2-1"),
-                            config=OnlineConfig(max_robot_time=12.0, heldout_terrains=0), workers=2)
+                            config=OnlineConfig(max_robot_time=15.0, heldout_terrains=0), workers=2)
     mine, theirs = read_jsonl(tmp_path / "run" / "rollouts.jsonl"), read_jsonl(committed / "rollouts.jsonl")
     assert result.summary["step_height_floor"] == json.loads((committed / "summary.json").read_text())["step_height_floor"]
     assert len(mine) >= 2

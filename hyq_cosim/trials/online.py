@@ -84,7 +84,7 @@ class OnlineConfig:
     scored_cycles: int = 6              # gait cycles scored per rollout
     warmup_cycles: int = 2              # on the last safe policy after the start-up, before exploring
     startup: str = "baseline"           # the gait that ramps a trot in: "baseline" (hand-tuned) or "safe"
-    max_robot_time: float = 300.0       # [s] of trot (warm-ups included) the learning may use
+    max_robot_time: float = 300.0       # [s] of trot (warm-ups included); no rollout starts that would end past it
     max_trips: int = 3                  # supervisor trips or falls that end the learning in HOLD
     envelope: float = 3.0               # exploration envelope: start +- this many sigma per variable
     seed: int = 1
@@ -343,7 +343,7 @@ class TrotSession:
     def __init__(self, learning: "OnlineLearning", period: float, ramp: float):
         self.L, self.period, self.ramp = learning, period, ramp
         self.max_cycles = int(math.ceil(max(learning.budget_left(), 0.0) / period)) + \
-            int(math.ceil((ramp + 30.0) / period))          # the last rollout may finish past the budget
+            int(math.ceil((ramp + 30.0) / period))          # slack: the trot ends at a boundary
         self.tau = -period             # the RCF's clock at the last tick
         self.params = learning.startup.copy()
         self.mode = "startup"          # startup | warmup | rollout | paused
@@ -421,6 +421,8 @@ class TrotSession:
         return self._start_rollout(k)
 
     def _start_rollout(self, k: int):
+        if self.L.done():            # after a pause, or a warm-up the budget left no rollout room for
+            self._end(self.L.stop_reason)
         self.mode, self.cycle, self.rows = "rollout", 0, []
         self.rollout_params = self.L.learner.next_params()
         self.rollout_t0 = k * self.period
@@ -481,11 +483,30 @@ class OnlineLearning:
     def budget_left(self) -> float:
         return self.config.max_robot_time - self.robot_time
 
-    def done(self) -> bool:
+    def rollout_time(self, params) -> float:
+        """Robot time a rollout of ``params`` takes: its discarded and scored gait cycles, and one tick (a
+        boundary is seen at the first tick past it)."""
+        cycles = self.config.discard_cycles + self.config.scored_cycles
+        return cycles / float(params[STEP_FREQUENCY]) + self.scenario.controller_period
+
+    def trot_start_time(self, ramp: float) -> float:
+        """Robot time a new trot takes before its first rollout: the start-up gait's ramp and one cycle more
+        (TrotSession._boundary), then ``warmup_cycles`` on the safe policy, a tick of slack each."""
+        f0, fs = float(self.startup[STEP_FREQUENCY]), float(self.safe[STEP_FREQUENCY])
+        return ((1 + math.ceil(ramp * f0)) / f0 + self.config.warmup_cycles / fs
+                + 2 * self.scenario.controller_period)
+
+    def done(self, trot_start: float = 0.0) -> bool:
+        """True when the learning must stop (``stop_reason`` says why): the trip budget, or a robot-time
+        budget that no longer holds the next rollout (after ``trot_start`` s of a new trot's start-up), so
+        the learning never runs past ``max_robot_time``."""
         if self.tripped():        # also on a resume: the same command must not start a trot past the budget
             self.stop_reason = f"{self.trips} trips (the budget): the learning ends in HOLD"
-        elif self.robot_time >= self.config.max_robot_time:
-            self.stop_reason = f"robot-time budget of {self.config.max_robot_time:g} s used"
+        else:
+            need = trot_start + self.rollout_time(self.learner.next_params())
+            if self.budget_left() < need:
+                self.stop_reason = (f"robot-time budget of {self.config.max_robot_time:g} s used: "
+                                    f"{self.robot_time:.1f} s trotted, the next rollout needs {need:.1f} s more")
         return bool(self.stop_reason)
 
     def tripped(self) -> bool:
@@ -565,7 +586,11 @@ class OnlineLearning:
         from hyq_cosim.cosim.controller import hyq_rcf
         s = hyq_rcf().settings
         ramp = max(s.ramp_min, self.scenario.desired_speed / s.ramp_accel)
-        while not self.done():
+        if not self.learner.rollouts and self.done(self.trot_start_time(ramp)) and not self.tripped():
+            raise ValueError(f"max_robot_time = {self.config.max_robot_time:g} s holds no rollout: a trot's "
+                             f"start-up and one rollout need {self.trot_start_time(ramp) + self.rollout_time(self.learner.next_params()):.1f} s; "
+                             "give a larger --robot-time (the envelope and the start policy are kept in the run directory)")
+        while not self.done(self.trot_start_time(ramp)):
             self.segments += 1
             trot_dir = self.out / f"trot-{self.segments:02d}"
             if (trot_dir / "frames.blf").exists():       # a trot the power loss interrupted: its log is kept
