@@ -9,9 +9,12 @@ Why not ``cma.CMAEvolutionStrategy``: it samples through numpy's exp and the BLA
 (and last bits) numpy and OpenBLAS choose per CPU, so the same seed learned another policy on another
 machine (measured, issue 27: four hashes from one run under four kernel choices on one AVX-512 machine),
 a committed learning did not rerun elsewhere and a checkpoint did not resume on another machine.
-purecma is plain Python floats (its eigendecomposition too): IEEE arithmetic plus the C library's
-exp/log/pow, the same on every CPU, as the cost's (``learning.cost.libm_exp``). Normal numbers come from
-a ``random.Random`` owned by this object (the caller's generators are left alone).
+purecma is plain Python floats (its eigendecomposition too): IEEE arithmetic, Python's ``sum`` and the C
+library's exp/log/pow, as the cost's (``learning.cost.libm_exp``). So its bits do not depend on numpy's or
+OpenBLAS's kernels; they do on the Python version (3.12 made ``sum`` of floats compensated) and on glibc's
+choice of its FMA or non-FMA exp/log/pow (every x86-64 CPU since 2013 has FMA; turned off by hand, a few
+in 10^4 results move). Both are recorded with every result. Normal numbers come from a ``random.Random``
+owned by this object (the caller's generators are left alone).
 
 Checkpoint: ``state_dict()`` records the configuration and every generation's samples and costs;
 ``from_state()`` rebuilds the strategy by replaying them from the same seed (a deterministic replay is
@@ -28,6 +31,7 @@ series. Its ranking is invariant to the size of a lucky draw, and a lucky draw c
 from __future__ import annotations
 
 import logging
+import platform
 import random
 from collections.abc import Sequence
 
@@ -72,7 +76,9 @@ class CMAES:
         step = float(sigma.max())
         self._stds = sigma / step
         self._bounds = BoundTransform([self.lower.tolist(), self.upper.tolist()])
-        self.es = purecma.CMAES((mean / self._stds).tolist(), step, popsize=popsize, randn=self._rng.normalvariate)
+        # the search starts where the transformation maps onto the start (pycma starts from its inverse too)
+        start = np.asarray(self._bounds.inverse(mean), dtype=float) / self._stds
+        self.es = purecma.CMAES(start.tolist(), step, popsize=popsize, randn=self._rng.normalvariate)
         # negative weights for the worst samples (active CMA, pycma's default), as purecma documents it
         self.es.params = purecma.CMAESParameters(n, popsize, RecombinationWeights)
         self.convergence = WindowConvergence(tol, window)
@@ -127,7 +133,7 @@ class CMAES:
 
     def state_dict(self) -> dict:
         return {"format": self.FORMAT, "version": self.VERSION, "cma_version": cma.__version__,
-                "config": dict(self._config),
+                "python": platform.python_version(), "config": dict(self._config),
                 "generations": [{"params": p, "costs": c} for p, c in self.history],
                 "pending": None if self.pending is None else self.pending.to_plain(),
                 "convergence": self.convergence.state_dict(), "rng": self._rng_plain()}
@@ -163,8 +169,14 @@ class CMAES:
             recorded = [st.array({"x": p}, "x", f"{where}.params[{k}]", (n,)) for k, p in enumerate(params)]
             batch = opt.ask()
             if not same_params(batch, recorded):
+                python = d.get("python")
                 cause = (f"state written with cma {written_by}, this is cma {cma.__version__}"
-                         if written_by != cma.__version__ else "a corrupt or edited state")
+                         if written_by != cma.__version__ else
+                         f"state written with Python {python}, this is {platform.python_version()}, whose sum() "
+                         "rounds otherwise" if python is not None and python.split(".")[:2]
+                         != platform.python_version().split(".")[:2] else
+                         "a corrupt or edited state, or a C library whose exp/log/pow round otherwise (glibc "
+                         "without FMA)")
                 raise st.StateError(f"{where}: replay diverged (the re-drawn samples differ from the recorded "
                                     f"ones; {cause})")
             opt.tell(batch, costs.tolist())

@@ -124,6 +124,9 @@ def test_a_cma_es_state_that_does_not_replay_under_the_same_cma_is_refused_as_co
     with pytest.raises(StateError, match=rf"state.generations\[1\]: replay diverged .*a corrupt or edited state"):
         CMAES.from_state(d)
     assert cma.__version__ == d["cma_version"]
+    d["python"] = "3.99.0"                               # Python's sum() of floats changed in 3.12
+    with pytest.raises(StateError, match=r"replay diverged .*state written with Python 3.99.0, this is 3\."):
+        CMAES.from_state(d)
 
 
 def test_a_pycma_cma_es_state_that_does_not_replay_names_the_machine():

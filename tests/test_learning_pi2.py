@@ -312,3 +312,21 @@ def test_the_pycma_cma_es_samples_as_pycma_seeded_as_before():
             es.tell(xs, [f(x) for x in xs])
     finally:
         np.random.set_state(before)
+
+
+def test_cma_es_starts_at_the_start_policy_and_explores_each_variable_at_its_own_scale():
+    """The first generation is centred on the start, also near a bound, where the bound transformation
+    is not the identity (a start raised to the step-height floor, on the robot), and spreads each variable
+    by its own sigma (pycma's CMA_stds). Catches a search started at the untransformed point (step height
+    0.1003 for a start of 0.1 with the cobblestones bounds; a floor start moved by +0.4 sigma) and a
+    per-variable scale dropped."""
+    from learning.cmaes import CMAES
+    lower, upper = np.array([0.065, 0.8, 0.0, -1.0]), np.array([0.15, 3.0, 1.0, 1.0])
+    sigma = np.array([0.01, 0.05, 0.2, 0.1])
+    for start in ([0.1, 1.7, 0.5, 0.0], [0.065, 0.8, 1.0, 0.3], [0.07, 2.9, 0.02, -0.95]):
+        opt = CMAES(np.array(start), sigma, lower, upper, seed=5, popsize=400)
+        assert np.all(np.abs(opt.mean - start) <= 64 * np.spacing(np.abs(start) + 1e-300)), (opt.mean, start)
+    opt = CMAES(np.array([0.1, 1.9, 0.5, 0.0]), sigma, lower, upper, seed=5, popsize=4000)
+    spread = np.array(opt.ask()).std(axis=0)
+    # the middle variables sit far from their bounds (the transformation is the identity there)
+    assert spread[1:] == pytest.approx(sigma[1:], rel=0.05), spread

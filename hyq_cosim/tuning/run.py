@@ -150,7 +150,7 @@ class LearnConfig:
         if self.reject_falls is not None and not isinstance(self.reject_falls, bool):
             raise ValueError(f"reject_falls = {self.reject_falls!r}: use True, False or None (auto)")
         if self.reject_falls and self.algorithm == "cma-es":
-            raise ValueError("reject_falls = True: CMA-ES's mean lives in pycma and cannot revert; use pi2 or "
+            raise ValueError("reject_falls = True: CMA-ES's mean lives in the strategy's state and cannot revert; use pi2 or "
                              "pi2-cma, or reject_falls=None")
         if self.clearance_margin is not None and not (isinstance(self.clearance_margin, (int, float))
                                                       and not isinstance(self.clearance_margin, bool)
