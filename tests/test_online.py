@@ -409,4 +409,4 @@ def test_a_robot_time_budget_that_holds_no_rollout_is_refused_before_any_trot(tm
     running one rollout past it)."""
     with pytest.raises(ValueError, match=r"max_robot_time = 1 s holds no rollout: .* need \d+\.\d s; give a larger"):
         _learn(tmp_path / "run", 1.0)
-    assert not list((tmp_path / "run").glob("trot-*"))
+    assert not list((tmp_path / "run").glob("trot-*")) and (tmp_path / "run" / "envelope.json").is_file()

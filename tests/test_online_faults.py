@@ -92,6 +92,7 @@ def test_a_lost_odometry_ends_the_trot_unscored_and_the_same_call_resumes(tmp_pa
     rows2 = read_jsonl(out / "rollouts.jsonl")
     assert resumed.status == "ok" and rows2[:len(rows)] == rows and len(rows2) > len(rows)
     assert before < resumed.summary["robot_time_s"] <= 12.0 and resumed.summary["trots"] == 2
+    assert "the next rollout needs" in resumed.summary["stop_reason"]        # it learned to the budget
 
 
 def test_the_operator_pauses_resumes_and_stops_and_a_stopped_learning_resumes(tmp_path):
@@ -106,6 +107,17 @@ def test_the_operator_pauses_resumes_and_stops_and_a_stopped_learning_resumes(tm
     assert gap > gap_01 + 0.3
     resumed = _learn(out, 10.0)
     assert resumed.status == "ok" and read_jsonl(out / "rollouts.jsonl")[:4] == rows
+
+
+def test_a_pause_left_on_ends_the_learning_within_its_robot_time(tmp_path):
+    """A paused robot trots the safe policy, on robot time. Catches the budget checked only when a rollout
+    ends: an operator who paused and walked away had the trot run on to its backstop, ramp + 30 s past
+    the budget."""
+    out = tmp_path / "run"
+    paused = _learn(out, 10.0, operator=ScriptedOperator([(1, "pause")]))
+    s = paused.summary
+    assert paused.status == "ok" and s["rollouts"] == 2 and s["robot_time_s"] <= 10.0
+    assert "the next rollout needs" in s["stop_reason"]
 
 
 def test_a_learning_that_used_its_trip_budget_starts_no_trot_when_the_same_command_runs_again(tmp_path):

@@ -342,8 +342,8 @@ class TrotSession:
 
     def __init__(self, learning: "OnlineLearning", period: float, ramp: float):
         self.L, self.period, self.ramp = learning, period, ramp
-        self.max_cycles = int(math.ceil(max(learning.budget_left(), 0.0) / period)) + \
-            int(math.ceil((ramp + 30.0) / period))          # slack: the trot ends at a boundary
+        # a backstop only: the budget ends the trot at a boundary (learning.done) before this
+        self.max_cycles = int(math.ceil(max(learning.budget_left(), 0.0) / period)) + 2
         self.tau = -period             # the RCF's clock at the last tick
         self.params = learning.startup.copy()
         self.mode = "startup"          # startup | warmup | rollout | paused
@@ -393,6 +393,8 @@ class TrotSession:
                 return None
             return self._start_rollout(k)
         if self.mode == "paused":
+            if L.done():                              # a pause trots on robot time too
+                self._end(L.stop_reason)
             cmd = L.operator.poll()
             if cmd == "stop":
                 self._end("stopped by the operator")
@@ -586,7 +588,7 @@ class OnlineLearning:
         from hyq_cosim.cosim.controller import hyq_rcf
         s = hyq_rcf().settings
         ramp = max(s.ramp_min, self.scenario.desired_speed / s.ramp_accel)
-        if not self.learner.rollouts and self.done(self.trot_start_time(ramp)) and not self.tripped():
+        if not self.robot_time and self.done(self.trot_start_time(ramp)) and not self.tripped():
             raise ValueError(f"max_robot_time = {self.config.max_robot_time:g} s holds no rollout: a trot's "
                              f"start-up and one rollout need {self.trot_start_time(ramp) + self.rollout_time(self.learner.next_params()):.1f} s; "
                              "give a larger --robot-time (the envelope and the start policy are kept in the run directory)")
