@@ -204,3 +204,23 @@ def test_every_algorithm_runs_through_the_command(algorithm, monkeypatch, tmp_pa
     summary = json.loads((out / "summary.json").read_text())
     assert summary["algorithm"] == algorithm
     assert summary["learned_cost"] < 0.5 * summary["baseline_cost"]
+
+
+def test_auto_learns_flat_ground_with_the_seeds_pi2_and_stones_with_cma_es_on_one_validation_terrain():
+    """The default algorithm (docs/learning.md, "The default on stochastic ground"): PI² on flat ground (the
+    committed flat learnings unchanged), CMA-ES with one validation terrain on stones, PI² wherever an
+    option asks for its machinery; an explicit choice wins. Catches the default left on PI² for stones,
+    where it gained less than the seed's 14 % over learning seeds (docs/study/regenerated/repeats-*)."""
+    from hyq_cosim.cosim.scenario import load_scenario
+    from hyq_cosim.tuning.run import auto_algorithm
+    flat, stones = load_scenario("flat-0.5"), load_scenario("cobblestones-0.5")
+    assert auto_algorithm(flat) == ("pi2", None)
+    assert auto_algorithm(stones) == ("cma-es", 1)
+    assert auto_algorithm(stones, validation_terrains=3) == ("cma-es", 3)
+    assert auto_algorithm(stones, elite_handling="reevaluate") == ("pi2", None)
+    assert auto_algorithm(stones, reject_falls=True) == ("pi2", None)
+    assert auto_algorithm(stones, plants=["robot-like"]) == ("pi2", None)
+    assert auto_algorithm(stones, "pi2-cma") == ("pi2-cma", None)
+    from hyq_cosim import learn as api_learn
+    with pytest.raises(ValueError, match=r"algorithm = 'sgd': use auto or one of pi2, pi2-cma, cma-es"):
+        api_learn("cobblestones-0.5", algorithm="sgd")

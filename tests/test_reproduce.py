@@ -207,21 +207,22 @@ def _rows(out: Path) -> list[dict]:
 
 
 def test_cobblestone_rollouts_are_identical_with_one_two_four_workers_and_a_dask_cluster(tmp_path):
-    """A short cobblestones-0.5 learning (3 s rollouts; update 0, update 1's exploration and policy: 14
-    rollouts) with 1, 2 and 4 workers (4 on 2 cores: rollouts finish out of order) and a local Dask cluster
+    """A short default cobblestones-0.5 learning (CMA-ES; 3 s rollouts; the initial policy, generation 1
+    and its policy: 10 rollouts) with 1, 2 and 4 workers (4 on 2 cores: rollouts finish out of order) and a local Dask cluster
     of 2: every rollout identical to the bit,
     and the learned policy. Catches results that depend on completion order or on the executor (a
     terrain seed drawn per worker, results gathered as completed)."""
     from hyq_cosim.tuning.run import learn
     distributed = pytest.importorskip("distributed")
-    kw = dict(rollout_duration=3.0, heldout_duration=3.0, max_rollouts=14, heldout_terrains=1, progress=False)
+    kw = dict(rollout_duration=3.0, heldout_duration=3.0, max_rollouts=10, heldout_terrains=1, progress=False)
     one = learn("cobblestones-0.5", workers=1, out=tmp_path / "one", **kw)
     two = learn("cobblestones-0.5", workers=2, out=tmp_path / "two", **kw)
     four = learn("cobblestones-0.5", workers=4, out=tmp_path / "four", **kw)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         dask = learn("cobblestones-0.5", scheduler=cluster.scheduler_address, out=tmp_path / "dask", **kw)
     rows = _rows(tmp_path / "one")
-    assert len(rows) == 14 and {r["seed"] for r in rows if r["kind"] == "exploration"} == {rows[3]["seed"]}
+    assert len(rows) == 10 and {r["seed"] for r in rows if r["kind"] == "exploration"} == {rows[1]["seed"]}
+    assert one.summary["algorithm"] == "cma-es"
     assert _rows(tmp_path / "two") == rows and _rows(tmp_path / "four") == rows and _rows(tmp_path / "dask") == rows
     assert (one.summary["learned_params"] == two.summary["learned_params"] == four.summary["learned_params"]
             == dask.summary["learned_params"])

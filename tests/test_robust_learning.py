@@ -29,7 +29,8 @@ def cliff_rollout(scenario, params, seed, policy_cost):
 
 
 def _learn(tmp_path, name, **kw):
-    return learn("cobblestones-0.5", groups=("gait",), workers=1, out=tmp_path / name, progress=False,
+    # PI²'s fall guard (CMA-ES, the default on stones, cannot revert its mean)
+    return learn("cobblestones-0.5", algorithm="pi2", groups=("gait",), workers=1, out=tmp_path / name, progress=False,
                  rollout=cliff_rollout, max_rollouts=kw.pop("max_rollouts", 200), **kw)
 
 
@@ -125,6 +126,23 @@ def test_repeats_report_the_distribution_of_every_seeds_outcome(tmp_path):
     stamp = (tmp_path / "rep" / "seed-2" / "summary.json").stat().st_mtime_ns
     assert learn_repeats("cobblestones-0.5", **kw)["heldout_gain"] == res["heldout_gain"]
     assert (tmp_path / "rep" / "seed-2" / "summary.json").stat().st_mtime_ns == stamp
+
+
+def test_repeats_refuse_to_reuse_a_seed_learned_with_other_settings(tmp_path):
+    """--repeat reuses finished seeds in --out; one learned with another algorithm (say PI², the default on
+    stones before CMA-ES) or other options must not join this call's distribution. Catches seeds of two
+    learnings reported as one: the earlier call's seeds 1-2 with PI², the new call's 3-4 with CMA-ES."""
+    from hyq_cosim.tuning.repeat import learn_repeats
+    kw = dict(out=tmp_path / "rep", evaluation_terrains=0, workers=1, progress=False, rollout=cliff_rollout,
+              groups=("gait",), max_rollouts=25)
+    learn_repeats("cobblestones-0.5", repeats=1, algorithm="pi2", **kw)
+    with pytest.raises(ValueError, match=r"seed-1 holds a learning with other settings \(algorithm 'pi2' there, "
+                                         r"'cma-es' now; validation_terrains None there, 1 now\)"):
+        learn_repeats("cobblestones-0.5", repeats=2, **kw)
+    assert not (tmp_path / "rep" / "seed-2").exists()
+    with pytest.raises(ValueError, match=r"max_rollouts 25 there, 30 now"):
+        learn_repeats("cobblestones-0.5", repeats=1, algorithm="pi2", **{**kw, "max_rollouts": 30})
+    assert learn_repeats("cobblestones-0.5", repeats=1, algorithm="pi2", **kw)["seeds"] == [1]
 
 
 @pytest.mark.parametrize("kw, message", [({"repeats": 0}, "repeats = 0"), ({"seed": 3}, "seed: learn_repeats"),

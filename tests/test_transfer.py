@@ -377,7 +377,8 @@ def test_learning_on_the_nominal_plant_alone_is_todays_learning(tmp_path):
     """plants=["nominal"] learns exactly what the default learns (the same costs, seeds and policy): the
     wrapper adds the per-plant record and nothing else. Catches a wrapper that reorders jobs, reseeds the
     terrain or perturbs the cost."""
-    kw = dict(groups=("gait",), workers=1, max_rollouts=12, progress=False, rollout=analytic_rollout)
+    # the same algorithm both ways: "auto" learns a plant set with PI² (its fall guard), stones alone with CMA-ES
+    kw = dict(algorithm="pi2", groups=("gait",), workers=1, max_rollouts=12, progress=False, rollout=analytic_rollout)
     plain = learn("cobblestones-0.5", out=tmp_path / "plain", **kw)
     nominal = learn("cobblestones-0.5", out=tmp_path / "nominal", plants=["nominal"], **kw)
     a, b = (read_jsonl(tmp_path / d / "rollouts.jsonl") for d in ("plain", "nominal"))

@@ -41,8 +41,9 @@ NEW_RUN_OPTIONS = ("scenario", "algorithm", "groups", "init", "seed", "max_rollo
 def parse_args(argv):
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.learn", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="flat-0.5", help="scenario name or .toml (default flat-0.5)")
-    ap.add_argument("--algorithm", default=None, help=f"one of {', '.join(tuning.ALGORITHMS)} (default pi2; with "
-                    "--robot: pi2 on flat ground, cma-es on stochastic, what study efficiency measured best)")
+    ap.add_argument("--algorithm", default=None, help=f"auto or one of {', '.join(tuning.ALGORITHMS)} (default auto: "
+                    "pi2 on flat ground, cma-es with one validation terrain on stochastic ground; with --robot: pi2 "
+                    "on flat ground, cma-es on stochastic, what study efficiency measured best)")
     ap.add_argument("--groups", default=",".join(SEED_GROUPS),
                     help=f"comma-separated subset of {', '.join(GROUPS)} (default: the seed's {','.join(SEED_GROUPS)}; "
                          "add stance_impedance for the full-cycle impedance)")
@@ -154,7 +155,7 @@ def _next_steps(out) -> str:
 
 def _learn_options(args) -> dict:
     """The learning's options (everything but seed, workers, output and progress)."""
-    return dict(algorithm=args.algorithm or "pi2", groups=[g.strip() for g in args.groups.split(",") if g.strip()],
+    return dict(algorithm=args.algorithm or "auto", groups=[g.strip() for g in args.groups.split(",") if g.strip()],
                 init=args.init, max_rollouts=args.max_rollouts, max_time=args.max_time, tol=args.tol,
                 rollout_duration=args.rollout_duration, heldout_duration=args.heldout_duration, terrain_noise=args.terrain_noise,
                 elite_handling=args.elite_handling, validation_terrains=args.validation_terrains,
@@ -277,7 +278,11 @@ def main(argv=None) -> int:
                 result = tuning.resume(args.resume, workers=args.workers, scheduler=args.scheduler,
                                        progress=progress, rollout=evaluate_rollout)
             else:
-                out = args.out or tuning.default_run_dir(load_scenario(args.scenario).name, args.algorithm or "pi2", args.seed)
+                opts = _learn_options(args)
+                scen = load_scenario(args.scenario)
+                chosen, _ = tuning.auto_algorithm(scen, opts["algorithm"], elite_handling=opts["elite_handling"],
+                                                  reject_falls=opts["reject_falls"], plants=opts["plants"])
+                out = args.out or tuning.default_run_dir(scen.name, chosen, args.seed)
                 run_dir = out
                 result = tuning.learn(args.scenario, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
                                       out=out, progress=progress, rollout=evaluate_rollout, **_learn_options(args))

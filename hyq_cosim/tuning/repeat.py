@@ -23,7 +23,8 @@ import numpy as np
 from hyq_cosim.rundir import write_json
 from hyq_cosim.tuning.evaluate import evaluate_rollout
 from hyq_cosim.tuning.provenance import environment
-from hyq_cosim.tuning.run import (CHECKPOINT, EXTRA_TERRAIN_SEEDS, evaluate_on_terrains, learn, resume)
+from hyq_cosim.tuning.run import (CHECKPOINT, EXTRA_TERRAIN_SEEDS, LearnConfig, auto_algorithm, evaluate_on_terrains,
+                                   learn, resume)
 
 SUMMARY = "repeats.json"
 
@@ -36,6 +37,28 @@ def distribution(values) -> dict:
     q1, med, q3 = np.percentile(v, [25, 50, 75])
     return {"n": int(v.size), "median": float(med), "q1": float(q1), "q3": float(q3), "worst": float(v.min()),
             "best": float(v.max()), "values": v.tolist()}
+
+
+def _check_reused(run_dir: Path, scenario, learn_kwargs: dict) -> None:
+    """A seed's run directory from an earlier call must be the learning this call asks for: the same
+    algorithm (``auto`` resolved as :func:`learn` resolves it) and every option given; otherwise seeds of
+    two learnings would be reported as one distribution. ``ValueError`` names the options that differ."""
+    path = run_dir / "config.json"
+    if not path.exists():
+        return
+    from hyq_cosim.cosim.scenario import Scenario, load_scenario
+    scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    stored = json.loads(path.read_text())["config"]
+    asked = {k: v for k, v in learn_kwargs.items() if k in LearnConfig.__dataclass_fields__ and k != "plants"}
+    asked["algorithm"], asked["validation_terrains"] = auto_algorithm(
+        scen, learn_kwargs.get("algorithm", "auto"), elite_handling=learn_kwargs.get("elite_handling", "auto"),
+        reject_falls=learn_kwargs.get("reject_falls"), plants=learn_kwargs.get("plants"),
+        validation_terrains=learn_kwargs.get("validation_terrains"))
+    norm = lambda v: json.loads(json.dumps(list(v) if isinstance(v, tuple) else v))
+    differ = [f"{k} {stored.get(k)!r} there, {v!r} now" for k, v in asked.items() if norm(v) != norm(stored.get(k))]
+    if differ:
+        raise ValueError(f"{run_dir} holds a learning with other settings ({'; '.join(differ)}): give the same "
+                         "options to reuse it, or another --out")
 
 
 def _check_repeats(repeats, first_seed) -> None:
@@ -61,6 +84,8 @@ def learn_repeats(scenario: str = "cobblestones-0.5", *, repeats: int = 10, firs
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     runs = []
+    for seed in range(first_seed, first_seed + repeats):       # every reused seed checked before any work
+        _check_reused(out / f"seed-{seed}", scenario, learn_kwargs)
     for seed in range(first_seed, first_seed + repeats):
         run_dir = out / f"seed-{seed}"
         if (run_dir / "summary.json").exists():

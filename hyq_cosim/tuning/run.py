@@ -37,6 +37,11 @@ from hyq_cosim.tuning.runner import RolloutRunner, check_workers, local_workers
 log = logging.getLogger(__name__)
 
 ALGORITHMS = ("pi2", "pi2-cma", "cma-es")
+# what learn(algorithm="auto") picks (docs/learning.md, "The default on stochastic ground"): the seed's PI² on
+# deterministic ground; CMA-ES with one validation terrain on stochastic ground, where a rollout's cost
+# carries its terrain's luck and PI²'s re-scored elites and three validation terrains spend 8 of every 11
+# rollouts (measured over learning seeds: docs/study/regenerated/repeats-*)
+AUTO_STOCHASTIC = ("cma-es", 1)
 PLANT_COSTS = ("mean", "worst")
 # terrain seeds: seed * 1000003 + index; the index ranges keep exploration, validation and held-out apart
 EXPLORATION_UPDATE_SEEDS, VALIDATION_SEEDS, HELDOUT_SEEDS = 500_000, 900_000, 950_000
@@ -810,7 +815,22 @@ def check_robot_time_budget(config: LearnConfig, scenario: Scenario) -> None:
                     "rollouts, %g s of robot time, and ends past the budget", c.max_robot_time, rollouts, first)
 
 
-def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2", groups=SEED_GROUPS,
+def auto_algorithm(scenario: Scenario, algorithm: str = "auto", *, elite_handling: str = "auto",
+                   reject_falls: bool | None = None, plants=None, validation_terrains: int | None = None
+                   ) -> tuple[str, int | None]:
+    """``algorithm`` and ``validation_terrains`` with ``"auto"`` made concrete for ``scenario``: PI² on
+    deterministic ground, and wherever an option asks for PI²'s machinery (elite handling, rejecting a
+    falling policy, a plant set); CMA-ES on one validation terrain (unless given) on stochastic ground."""
+    if algorithm != "auto":
+        return algorithm, validation_terrains
+    pi2_only = elite_handling != "auto" or reject_falls is True or bool(plants)
+    if scenario.model.terrain.stochastic and not pi2_only:
+        chosen, terrains = AUTO_STOCHASTIC
+        return chosen, terrains if validation_terrains is None else validation_terrains
+    return "pi2", validation_terrains
+
+
+def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "auto", groups=SEED_GROUPS,
           init: str = "baseline", seed: int = 1, workers: int | None = None, scheduler: str | None = None,
           max_rollouts: int | None = None, max_time: float | None = None, tol: float = 1e-2,
           rollout_duration: float | None = None, terrain_noise: str = "auto", elite_handling: str = "auto",
@@ -849,8 +869,16 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
     the figure an on-robot learning spends): no update starts that could end past it.
     ``rollout_duration`` shortens the learning's rollouts; the final comparison keeps the scenario's own
     duration unless ``heldout_duration`` gives another (quick checks of the machinery).
+    ``algorithm``: ``"auto"`` (default) is the seed's PI² on deterministic ground and CMA-ES with one
+    validation terrain on stochastic ground (:func:`auto_algorithm`); the run records what it chose.
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
+    if algorithm != "auto" and algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm = {algorithm!r}: use auto or one of {', '.join(ALGORITHMS)}")
+    scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    algorithm, validation_terrains = auto_algorithm(scen, algorithm, elite_handling=elite_handling,
+                                                    reject_falls=reject_falls, plants=plants,
+                                                    validation_terrains=validation_terrains)
     config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
                          terrain_noise, elite_handling, validation_terrains, heldout_terrains, overlap=overlap,
                          energy=energy, energy_weight=energy_weight, energy_per=energy_per,
@@ -860,7 +888,6 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "pi2
                          max_robot_time=max_robot_time, heldout_duration=heldout_duration)
     refuse_in_worker_bootstrap("hyq_cosim.learn")
     check_workers(workers)
-    scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     check_budget(config, scen.model.terrain.stochastic)
     check_robot_time_budget(config, scen)
     if rollout_duration is not None:
