@@ -157,7 +157,8 @@ def committed_learnings() -> list[Path]:
 
 def _recorded(run_dir: Path) -> bool:
     """Made by code that records its environment (issue 27 on); older results are marked slow: they were
-    made before the PI² update's fixed-order arithmetic and fail until the study is regenerated."""
+    made before the PI² update's fixed-order arithmetic (the study's CMA-ES ones with cma.CMAEvolutionStrategy,
+    before purecma) and fail until the study is regenerated."""
     return "environment" in json.loads((run_dir / "config.json").read_text())
 
 
@@ -186,7 +187,7 @@ def test_a_committed_learning_reruns_bit_for_bit(run_dir):
 
 
 # the learnings docs/learning.md quotes from runs of the current code (docs/study/regenerated/)
-FLAGSHIP = ("learn-flat-0.5-pi2-1", "learn-cobblestones-0.5-pi2-1")
+FLAGSHIP = ("learn-flat-0.5-pi2-1", "learn-cobblestones-0.5-pi2-1", "learn-cobblestones-0.5-cma-es-1")
 
 
 @pytest.mark.parametrize("name", FLAGSHIP)
