@@ -194,7 +194,7 @@ from hyq_cosim.tuning.run import LearnConfig    # noqa: E402
     ({"energy_weight": -1e-4}, r"energy_weight = -0.0001: must be a number > 0"),
     ({"energy_per": "second"}, r"energy_per = 'second': use desired or travelled"),
     ({"reject_falls": "yes"}, r"reject_falls = 'yes': use True, False or None \(auto\)"),
-    ({"algorithm": "cma-es", "reject_falls": True}, r"CMA-ES's mean lives in pycma and cannot revert"),
+    ({"algorithm": "cma-es", "reject_falls": True}, r"CMA-ES's mean lives in the strategy's state and cannot revert"),
     ({"clearance_margin": 0.2}, r"clearance_margin = 0.2: need a height in \[0, 0.15\) m"),
     ({"clearance_margin": True}, r"clearance_margin = True: need a height in \[0, 0.15\) m"),
     ({"algorithm": "cma-es", "elite_handling": "ageing"}, r"elite_handling = 'ageing': CMA-ES keeps no elites"),
