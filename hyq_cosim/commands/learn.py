@@ -285,7 +285,7 @@ def main(argv=None) -> int:
                 out = args.out or tuning.default_run_dir(scen.name, chosen, args.seed)
                 run_dir = out
                 result = tuning.learn(args.scenario, seed=args.seed, workers=args.workers, scheduler=args.scheduler,
-                                      out=out, progress=progress, rollout=evaluate_rollout, **_learn_options(args))
+                                      out=out, progress=progress, rollout=evaluate_rollout, **opts)
         except (ValueError, ViewerExtraMissing) as exc:
             return error(str(exc))
         except (WorkerStartError, RunWriteError) as exc:
