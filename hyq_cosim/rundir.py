@@ -28,7 +28,7 @@ log = logging.getLogger(__name__)
 MARKER = ".hyq-cosim-run"
 LOCK = ".lock"
 KINDS = ("learn", "simulate", "gait", "trial", "gaitmap", "bandwidth", "compare", "transfer", "calibration-loop",
-         "online-learning", "efficiency")
+         "online-learning", "efficiency", "library")
 
 
 class RunWriteError(OSError):

@@ -1,0 +1,118 @@
+"""``python -m hyq_cosim.library``: a policy library over speed and terrain (issue 25).
+
+Example::
+
+    python -m hyq_cosim.library build --out runs/library.json --workers 2           # the seed's five contexts
+    python -m hyq_cosim.library build --terrains flat --speeds 0.2 0.5 0.8 --out runs/flat-library.json
+    python -m hyq_cosim.library show runs/library.json --speed 0.35 --terrain flat  # the joined policy
+    python -m hyq_cosim.library check runs/library.json --terrains flat --speeds 0.35 0.65 --out runs/lib-check
+
+``build`` learns each context (terrain class x desired speed; defaults of ``python -m hyq_cosim.learn``)
+into ``<file stem>-runs/`` beside the library file, one after another, and writes the file; run it again
+to resume (finished contexts are reused). ``check`` compares the library's policy at speeds it was not
+built at with a learning at exactly that context (``check.md``, ``check.png``). See
+:mod:`hyq_cosim.tuning.library` for how the learnings are joined. Ctrl-C stops the workers and keeps every
+checkpoint; the same command resumes.
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+from hyq_cosim.commands._common import EXIT_FAILED, EXIT_OK, announce_native_build, error, setup_logging, \
+    sigterm_as_interrupt
+from hyq_cosim.processes import WorkerStartError
+from hyq_cosim.rundir import RunDirError, RunWriteError, dumps
+
+
+def _contexts(terrains, speeds, default):
+    if terrains is None and speeds is None:
+        return default
+    if terrains is None or speeds is None:
+        raise ValueError("give --terrains and --speeds together (every terrain is built at every speed), or "
+                         "neither (the default contexts)")
+    return {t: list(speeds) for t in terrains}
+
+
+def parse_args(argv=None):
+    from hyq_cosim.tuning.library import DEFAULT_CONTEXTS, TERRAIN_BASES
+    ap = argparse.ArgumentParser(prog="python -m hyq_cosim.library", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="action", required=True)
+    build = sub.add_parser("build", help="learn every context and write the library file")
+    check = sub.add_parser("check", help="the library at speeds it was not built at, against learnings there")
+    show = sub.add_parser("show", help="what a library holds, or its policy at one context")
+    for p in (build, check):
+        p.add_argument("--terrains", nargs="+", default=None, choices=sorted(TERRAIN_BASES),
+                       help="terrain classes (default: " + "; ".join(f"{t} at {', '.join(map(str, s))} m/s"
+                                                                     for t, s in DEFAULT_CONTEXTS.items()) + ")")
+        p.add_argument("--speeds", nargs="+", type=float, default=None, help="desired speeds [m/s]")
+        p.add_argument("--seed", type=int, default=1, help="learning seed of every context (default 1)")
+        p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
+        p.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
+        p.add_argument("--max-rollouts", type=int, default=None, help="rollout budget of every learning "
+                                                                       "(default: learn's)")
+        p.add_argument("--quiet", action="store_true", help="no progress bars")
+        p.add_argument("--verbose", action="store_true")
+    build.add_argument("--out", required=True, help="the library file (.json); the learnings go beside it")
+    check.add_argument("library", help="a library file (build's --out)")
+    check.add_argument("--out", required=True, help="directory of the check's learnings and report")
+    show.add_argument("library")
+    show.add_argument("--speed", type=float, default=None)
+    show.add_argument("--terrain", default="flat")
+    show.add_argument("--verbose", action="store_true")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    setup_logging(args.verbose)
+    command = "python -m hyq_cosim.library " + shlex.join(sys.argv[1:] if argv is None else argv)
+    from hyq_cosim.tuning import library as lib
+    with sigterm_as_interrupt():
+        try:
+            if args.action == "show":
+                library = lib.PolicyLibrary.load(args.library)
+                if args.speed is None:
+                    print(repr(library))
+                    for e in library.entries:
+                        p = e.provenance
+                        print(f"  {lib.context_name(e.terrain, e.speed)}: {p.get('algorithm')}, seed {p.get('seed')}, "
+                              f"{p.get('rollouts')} rollouts, CoT {p.get('baseline_cot', float('nan')):.4f} -> "
+                              f"{p.get('learned_cot', float('nan')):.4f}, commit {p.get('git_commit')}")
+                    return EXIT_OK
+                from controllers.rcf import params_to_dict
+                print(dumps(params_to_dict(library.policy(args.speed, args.terrain)), indent=2, default=float))
+                return EXIT_OK
+            options = {} if args.max_rollouts is None else {"max_rollouts": args.max_rollouts}
+            progress = not args.quiet
+            if args.action == "build":
+                contexts = _contexts(args.terrains, args.speeds, lib.DEFAULT_CONTEXTS)
+                announce_native_build()
+                library = lib.build_library(contexts, out=args.out, seed=args.seed, workers=args.workers,
+                                            scheduler=args.scheduler, progress=progress, command=command, **options)
+                print(repr(library))
+                print(f"written: {args.out} (learnings in {library.provenance['runs']})", file=sys.stderr)
+                return EXIT_OK
+            contexts = _contexts(args.terrains, args.speeds, None)
+            if contexts is None:
+                raise ValueError("check: give --terrains and --speeds (speeds the library was not built at)")
+            announce_native_build()
+            result = lib.check_library(args.library, contexts, out=args.out, seed=args.seed, workers=args.workers,
+                                       scheduler=args.scheduler, progress=progress, command=command, **options)
+            for r in result["checks"]:
+                print(f"{r['terrain']} {r['speed']:g} m/s: library CoT {r['library_cot']:.4f} vs learned "
+                      f"{r['learned_cot']:.4f} ({100 * r['cot_vs_learned']:+.1f} %), speed "
+                      f"{r['library_speed_mps']:.3f} m/s ({100 * r['speed_error']:+.1f} %), falls "
+                      f"{r['library_falls']}: {'within' if r['within_tolerance'] else 'NOT within'} tolerance")
+            print(f"written: {args.out}/check.md, check.png, check.json", file=sys.stderr)
+            return EXIT_OK if result["all_within_tolerance"] else EXIT_FAILED
+        except (ValueError, RunDirError) as exc:
+            return error(str(exc))
+        except (WorkerStartError, RunWriteError, RuntimeError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_FAILED
+        except KeyboardInterrupt:
+            print("interrupted: workers stopped, every learning's checkpoint kept; the same command resumes",
+                  file=sys.stderr)
+            raise

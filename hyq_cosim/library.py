@@ -1,0 +1,8 @@
+"""``python -m hyq_cosim.library``: the command lives in :mod:`hyq_cosim.commands.library`; this module only runs it."""
+import sys
+
+from hyq_cosim.commands._common import run
+from hyq_cosim.commands.library import main
+
+if __name__ == "__main__":
+    sys.exit(run(main))

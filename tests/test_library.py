@@ -1,0 +1,206 @@
+"""The policy library (issue 25): contexts learned, stored with provenance, joined over speed."""
+import json
+import math
+
+import numpy as np
+import pytest
+
+from controllers.rcf import LEARNING_VARIABLES, Params
+from hyq_cosim.tuning.library import (DEFAULT_CONTEXTS, LibraryEntry, PolicyLibrary, build_library, check_library,
+                                      context_scenario, nominal_speed_ratio)
+
+H, L, F, D = (Params.index(n) for n in ("step_height", "step_length", "step_frequency", "duty_factor"))
+
+
+def speed_bowl_rollout(scenario, params, seed, policy_cost=math.inf, weights=None):
+    """An analytic stand-in for the co-simulation whose optimum moves with the desired speed: the step
+    height and the step frequency rise with v*, the duty factor falls (as a trot's do)."""
+    v = scenario.desired_speed
+    x = np.asarray(params)
+    target = np.array([0.03 + 0.04 * v, 1.3 + 0.6 * v, 0.68 - 0.1 * v])
+    cost = float(np.sum((x[[H, F, D]] - target) ** 2 / [0.01 ** 2, 0.1 ** 2, 0.02 ** 2]))
+    return {"status": "ok", "cost": cost, "terms": {"total": cost}, "seed": seed, "sim_time_s": 7.0,
+            "wall_s": 0.0, "cot_mech": 0.2 + 0.001 * cost, "cot_hydraulic": 1.0, "mean_speed_mps": v}
+
+
+def _entry(speed, h, f, d, ratio=1.1, terrain="flat"):
+    p = context_scenario(terrain, speed).baseline.copy()
+    p[H], p[F], p[D] = h, f, d
+    p[L] = ratio * speed * d / f
+    return LibraryEntry(terrain, speed, p, {"scenario": f"{terrain}-{speed:g}"})
+
+
+def test_a_context_between_the_shipped_ones_is_the_shipped_scenario_at_that_speed():
+    """flat-0.5 is the shipped scenario itself (the library's learning there is learn --scenario flat-0.5);
+    flat-0.35 is flat-0.5 at 0.35 m/s with the hand-tuned trot's step length v D / f, as every shipped
+    baseline has (flat-0.2: 0.0706 m, flat-0.8: 0.2824 m)."""
+    assert context_scenario("flat", 0.5).source.endswith("flat-0.5.toml")
+    s = context_scenario("flat", 0.35)
+    assert (s.name, s.desired_speed, s.duration) == ("flat-0.35", 0.35, 7.0)
+    assert s.baseline[L] == round(0.35 * 0.6 / 1.7, 4)
+    for shipped in ("flat-0.2", "flat-0.8", "cobblestones-0.3"):
+        terrain, v = shipped.rsplit("-", 1)
+        derived = context_scenario("flat" if terrain == "flat" else "cobblestones", float(v) + 1e-9)
+        assert derived.baseline[L] == pytest.approx(context_scenario(terrain, float(v)).baseline[L], abs=1e-4)
+    c = context_scenario("cobblestones", 0.4)
+    assert c.model.terrain.kind == "cobblestones" and c.duration == 15.0 and c.baseline[H] == 0.1
+
+
+def test_the_library_gives_each_built_policy_exactly_and_joins_between_them_without_overshoot():
+    lib = PolicyLibrary([_entry(0.2, 0.03, 1.5, 0.66, 1.0), _entry(0.5, 0.05, 1.7, 0.62, 1.2),
+                         _entry(0.8, 0.04, 2.1, 0.6, 1.1)])
+    for e in lib.entries:
+        np.testing.assert_array_equal(lib.policy(e.speed, "flat"), e.params)
+    for v in np.linspace(0.2, 0.8, 61):
+        p = lib.policy(float(v))
+        lo, hi = (0, 1) if v <= 0.5 else (1, 2)
+        a, b = lib.entries[lo].params, lib.entries[hi].params
+        for i in (H, F, D):       # PCHIP is monotone between knots: never outside its two neighbours
+            assert min(a[i], b[i]) - 1e-12 <= p[i] <= max(a[i], b[i]) + 1e-12, (v, LEARNING_VARIABLES[i].name)
+        # the step length follows the asked speed: the nominal speed ratio is the neighbours', not the
+        # length's; a blend of lengths would command the trot at a blend of speeds
+        r = nominal_speed_ratio(p, float(v))
+        assert min(nominal_speed_ratio(a, lib.entries[lo].speed), nominal_speed_ratio(b, lib.entries[hi].speed)) - 1e-12 \
+            <= r <= max(nominal_speed_ratio(a, lib.entries[lo].speed), nominal_speed_ratio(b, lib.entries[hi].speed)) + 1e-12
+    # between two speeds only the interpolation is linear; halfway: the mean
+    two = PolicyLibrary([_entry(0.2, 0.03, 1.5, 0.66, 1.0), _entry(0.6, 0.05, 1.7, 0.62, 1.2)])
+    p = two.policy(0.4)
+    assert p[H] == pytest.approx(0.04) and p[F] == pytest.approx(1.6) and p[D] == pytest.approx(0.64)
+    assert p[L] == pytest.approx(1.1 * 0.4 * 0.64 / 1.6)
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda lib: lib.policy(0.9, "flat"), r"covers 0.2 … 0.8 m/s there .*rather than extrapolate"),
+    (lambda lib: lib.policy(0.1, "flat"), r"covers 0.2 … 0.8 m/s"),
+    (lambda lib: lib.policy(0.5, "cobblestones"), "holds no policy for cobblestones; it holds flat"),
+    (lambda lib: lib.policy(0.5, "gravel"), "terrain class is one of flat, cobblestones"),
+    (lambda lib: lib.policy(float("nan"), "flat"), r"a desired speed in \[0.05, 2.0\] m/s"),
+])
+def test_a_context_the_library_cannot_give_is_refused_with_what_it_can(call, message):
+    lib = PolicyLibrary([_entry(0.2, 0.03, 1.5, 0.66), _entry(0.8, 0.04, 2.1, 0.6)])
+    with pytest.raises(ValueError, match=message):
+        call(lib)
+
+
+def test_a_library_file_round_trips_and_a_bad_one_is_refused(tmp_path):
+    lib = PolicyLibrary([_entry(0.2, 0.03, 1.5, 0.66), _entry(0.8, 0.04, 2.1, 0.6)], {"seed": 1})
+    path = lib.save(tmp_path / "lib.json")
+    back = PolicyLibrary.load(path)
+    for v in (0.2, 0.37, 0.8):
+        np.testing.assert_array_equal(back.policy(v), lib.policy(v))
+    assert back.provenance == {"seed": 1}
+    with pytest.raises(ValueError, match="no such file .*python -m hyq_cosim.library build"):
+        PolicyLibrary.load(tmp_path / "none.json")
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        PolicyLibrary.load(tmp_path / "bad.json")
+    (tmp_path / "other.json").write_text(json.dumps({"format": "something else"}))
+    with pytest.raises(ValueError, match="not a hyq-cosim policy library"):
+        PolicyLibrary.load(tmp_path / "other.json")
+    data = json.loads(path.read_text())
+    data["entries"][0]["params"]["step_heigth"] = 0.05
+    (tmp_path / "typo.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="step_heigth"):
+        PolicyLibrary.load(tmp_path / "typo.json")
+    with pytest.raises(ValueError, match="holds flat-0.2 twice"):
+        PolicyLibrary([_entry(0.2, 0.03, 1.5, 0.66), _entry(0.2, 0.04, 2.1, 0.6)])
+
+
+def test_build_learns_every_context_records_its_provenance_and_resumes(tmp_path):
+    """Each context's learning finds its own optimum (the analytic bowl's moves with v*), the file says
+    where each policy came from, and a second call reuses every finished learning."""
+    kw = dict(out=tmp_path / "lib.json", workers=1, progress=False, rollout=speed_bowl_rollout,
+              groups=("gait",), max_rollouts=120)
+    lib = build_library({"flat": [0.2, 0.8]}, **kw)
+    assert (tmp_path / "lib-runs" / "flat-0.2" / "summary.json").exists()
+    for e in lib.entries:
+        summary = json.loads((tmp_path / "lib-runs" / f"flat-{e.speed:g}" / "summary.json").read_text())
+        np.testing.assert_array_equal(e.params, [summary["learned_params"][v.name] for v in LEARNING_VARIABLES])
+        assert e.provenance["scenario"] == f"flat-{e.speed:g}" and e.provenance["seed"] == 1
+        assert e.provenance["rollouts"] == summary["rollouts"] and "git_commit" in e.provenance
+    # the learnings moved towards their own optima: the frequency learned at 0.8 above the one at 0.2
+    assert lib.policy(0.8)[F] > lib.policy(0.2)[F]
+    back = PolicyLibrary.load(tmp_path / "lib.json")
+    assert back.provenance["contexts"] == {"flat": [0.2, 0.8]}
+    stamp = (tmp_path / "lib-runs" / "flat-0.8" / "summary.json").stat().st_mtime_ns
+    again = build_library({"flat": [0.2, 0.8]}, **kw)
+    np.testing.assert_array_equal(again.policy(0.5), lib.policy(0.5))
+    assert (tmp_path / "lib-runs" / "flat-0.8" / "summary.json").stat().st_mtime_ns == stamp
+    # a context learned with other options is refused before any work, naming them
+    with pytest.raises(ValueError, match=r"flat-0.2 holds a learning with other settings \(max_rollouts 120 there"):
+        build_library({"flat": [0.2, 0.5]}, **{**kw, "max_rollouts": 60})
+    assert not (tmp_path / "lib-runs" / "flat-0.5").exists()
+
+
+def test_an_interrupted_build_resumes_where_it_was(tmp_path, monkeypatch):
+    """A build stopped in its second context keeps the first; the same call finishes with the library the
+    uninterrupted build gives."""
+    import hyq_cosim.tuning.run as run_mod
+    kw = dict(workers=1, progress=False, rollout=speed_bowl_rollout, groups=("gait",), max_rollouts=60)
+    whole = build_library({"flat": [0.2, 0.8]}, out=tmp_path / "a" / "lib.json", **kw)
+    real_save = run_mod.LearningRun.save
+    calls = {"n": 0}
+
+    def save_then_stop(self, *a, **k):
+        real_save(self, *a, **k)
+        if self.scenario.desired_speed == 0.8:
+            calls["n"] += 1
+            if calls["n"] == 3:
+                raise KeyboardInterrupt
+    monkeypatch.setattr(run_mod.LearningRun, "save", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        build_library({"flat": [0.2, 0.8]}, out=tmp_path / "b" / "lib.json", **kw)
+    assert not (tmp_path / "b" / "lib.json").exists()
+    assert (tmp_path / "b" / "lib-runs" / "flat-0.2" / "summary.json").exists()
+    monkeypatch.setattr(run_mod.LearningRun, "save", real_save)
+    resumed = build_library({"flat": [0.2, 0.8]}, out=tmp_path / "b" / "lib.json", **kw)
+    for v in (0.2, 0.5, 0.8):
+        np.testing.assert_array_equal(resumed.policy(v), whole.policy(v))
+
+
+@pytest.mark.parametrize("contexts, message", [
+    ({"gravel": [0.5]}, "terrain class is one of flat, cobblestones"),
+    ({"flat": [0.5, 0.5]}, "speed 0.5 given twice"),
+    ({"flat": []}, "no speed given"),
+    ({"flat": [3.0]}, r"flat speed = 3.0: a desired speed in \[0.05, 2.0\]"),
+    ({}, "give {terrain: \\[speeds\\]}"),
+])
+def test_bad_contexts_are_refused_before_any_learning(contexts, message, tmp_path):
+    with pytest.raises(ValueError, match=message):
+        build_library(contexts, out=tmp_path / "lib.json", rollout=speed_bowl_rollout, progress=False)
+    assert not (tmp_path / "lib-runs").exists() or not any((tmp_path / "lib-runs").iterdir())
+
+
+def test_the_library_file_must_be_json(tmp_path):
+    with pytest.raises(ValueError, match=r"the library is a .json file"):
+        build_library({"flat": [0.5]}, out=tmp_path / "lib.toml", rollout=speed_bowl_rollout, progress=False)
+
+
+def test_check_compares_the_library_with_a_learning_at_the_checked_context(tmp_path):
+    """check: a learning at exactly the unbuilt context, and the library's policy on that learning's
+    held-out terrain; the figures are the rollouts' (the analytic CoT), the report a table and a PNG."""
+    kw = dict(workers=1, progress=False, rollout=speed_bowl_rollout, groups=("gait",), max_rollouts=120)
+    lib = build_library({"flat": [0.2, 0.8]}, out=tmp_path / "lib.json", **kw)
+    res = check_library(tmp_path / "lib.json", {"flat": [0.5]}, out=tmp_path / "check", workers=1,
+                        progress=False, rollout=speed_bowl_rollout)
+    (row,) = res["checks"]
+    summary = json.loads((tmp_path / "check" / "flat-0.5" / "summary.json").read_text())
+    expected = speed_bowl_rollout(context_scenario("flat", 0.5), lib.policy(0.5), 0)
+    assert row["library_cot"] == pytest.approx(expected["cot_mech"], rel=1e-12)
+    assert row["learned_cot"] == summary["learned_cot"]
+    assert row["cot_vs_learned"] == pytest.approx(row["library_cot"] / row["learned_cot"] - 1)
+    assert row["within_tolerance"] == (row["cot_vs_learned"] <= 0.05)
+    md = (tmp_path / "check" / "check.md").read_text()
+    assert "| flat 0.5 m/s |" in md and "Made by" in md
+    assert (tmp_path / "check" / "check.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="flat-0.8 is one of the library's built contexts"):
+        check_library(lib, {"flat": [0.8]}, out=tmp_path / "c2", progress=False, rollout=speed_bowl_rollout)
+    with pytest.raises(ValueError, match="covers 0.2 … 0.8 m/s"):
+        check_library(lib, {"flat": [1.0]}, out=tmp_path / "c3", progress=False, rollout=speed_bowl_rollout)
+
+
+def test_the_default_contexts_are_the_seeds_five_scenarios():
+    from hyq_cosim.cosim.scenario import available_scenarios
+    names = {f"{t}-{v:g}" for t, speeds in DEFAULT_CONTEXTS.items() for v in speeds}
+    assert names == {"flat-0.2", "flat-0.5", "flat-0.8", "cobblestones-0.3", "cobblestones-0.5"}
+    assert names <= set(available_scenarios())
