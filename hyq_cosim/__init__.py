@@ -9,6 +9,8 @@ The library API (the commands ``python -m hyq_cosim.NAME`` are thin wrappers ove
     run = hyq_cosim.resume("runs/x")
     trial = hyq_cosim.rehearse(scenario, params=run.params, duration=4.0)   # through CAN, simulated boards
     report = hyq_cosim.transfer("runs/x", plants=["payload-5kg"], out="runs/t")   # on robots that are not the model
+    lib = hyq_cosim.PolicyLibrary.load("runs/library.json")      # python -m hyq_cosim.library build
+    params = lib.policy(0.35, "flat")                             # joined between its learned speeds
 
 Sub-packages: ``robot`` (URDF, description, the robot spec), ``multibody`` (the Exudyn model, contact
 kernel, terrain), ``cosim`` (master, scenarios, runs, metrics), ``tuning`` (learning runs), ``trials``
@@ -29,6 +31,7 @@ from hyq_cosim.studies.transfer import TransferResult, transfer
 from hyq_cosim.trials.online import OnlineConfig, OnlineResult, learn_on_robot
 from hyq_cosim.trials.trial import TrialResult, rehearse, trial
 from hyq_cosim.tuning.entry import learn
+from hyq_cosim.tuning.library import PolicyLibrary, build_library
 from hyq_cosim.tuning.run import CheckpointError, LearnResult, evaluate_on_terrains, resume
 
 __version__ = "0.2.0"
@@ -36,7 +39,7 @@ __all__ = ["CoSimulation", "SimulationResult", "simulate", "Scenario", "availabl
            "load_scenario", "write_params", "load_hyq", "FailureCriteria", "RunStatus", "CheckpointError",
            "Params", "LearnResult", "learn", "resume", "evaluate_on_terrains", "TrialResult", "rehearse", "trial",
            "TransferResult", "transfer", "CalibrationResult", "calibrate", "OnlineConfig", "OnlineResult",
-           "learn_on_robot"]
+           "learn_on_robot", "PolicyLibrary", "build_library"]
 
 
 class _Package(_types.ModuleType):

@@ -174,7 +174,7 @@ def test_the_bandwidth_command_prints_the_studys_figures_and_writes_both_plots(t
 
 
 @pytest.mark.parametrize("command", ["bandwidth", "bench", "cluster", "fidelity", "gaitmap", "study", "learn", "simulate",
-                                     "trial"])
+                                     "trial", "library"])
 def test_each_python_m_module_runs_its_own_command(command, monkeypatch, capsys):
     """``python -m hyq_cosim.X --help`` through the module's ``__main__`` block: it exits 0 with the help of
     the command named X. Catches an entry module wired to another command's ``main`` or not calling it."""

@@ -29,6 +29,8 @@ CASES = {
     "gaitmap": (["--duty", "0.6", "--freq", "1.6", "--workers", "1", "--out", "{out}"],
                 "hyq_cosim.studies.gaitmap:run_gait_map", {}),
     "trial": (["--rehearse", "--out", "{out}"], "hyq_cosim.trials.trial:rehearse", {}),
+    "library": (["build", "--terrains", "flat", "--speeds", "0.5", "--out", "{out}.json"],
+                "hyq_cosim.tuning.library:build_library", {}),
 }
 
 SESSION = '''

@@ -204,3 +204,24 @@ def test_the_default_contexts_are_the_seeds_five_scenarios():
     names = {f"{t}-{v:g}" for t, speeds in DEFAULT_CONTEXTS.items() for v in speeds}
     assert names == {"flat-0.2", "flat-0.5", "flat-0.8", "cobblestones-0.3", "cobblestones-0.5"}
     assert names <= set(available_scenarios())
+
+
+def test_the_command_builds_shows_and_refuses_bad_input_before_any_work(tmp_path, capsys, monkeypatch):
+    from hyq_cosim.commands.library import main
+    import hyq_cosim.tuning.library as lib
+    monkeypatch.setattr(lib, "learn_context", lambda *a, **k: pytest.fail("learned before the input was checked"))
+    assert main(["build", "--terrains", "flat", "--out", str(tmp_path / "l.json")]) == 2
+    assert "give --terrains and --speeds together" in capsys.readouterr().err
+    assert main(["build", "--terrains", "flat", "--speeds", "0.5", "9", "--out", str(tmp_path / "l.json")]) == 2
+    assert "flat speed = 9.0: a desired speed in [0.05, 2.0] m/s" in capsys.readouterr().err
+    assert main(["check", str(tmp_path / "none.json"), "--terrains", "flat", "--speeds", "0.5",
+                 "--out", str(tmp_path / "c")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    PolicyLibrary([_entry(0.2, 0.03, 1.5, 0.66), _entry(0.8, 0.04, 2.1, 0.6)]).save(tmp_path / "l.json")
+    assert main(["show", str(tmp_path / "l.json")]) == 0
+    assert capsys.readouterr().out.startswith("PolicyLibrary(flat: 0.2, 0.8 m/s)")
+    assert main(["show", str(tmp_path / "l.json"), "--speed", "0.5"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["step_height"] == pytest.approx(0.035)
+    assert main(["show", str(tmp_path / "l.json"), "--speed", "0.9"]) == 2
+    assert "covers 0.2 … 0.8 m/s" in capsys.readouterr().err
