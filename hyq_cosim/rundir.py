@@ -28,7 +28,8 @@ log = logging.getLogger(__name__)
 MARKER = ".hyq-cosim-run"
 LOCK = ".lock"
 KINDS = ("learn", "simulate", "gait", "trial", "gaitmap", "bandwidth", "compare", "transfer", "calibration-loop",
-         "online-learning", "efficiency", "library")
+         "online-learning", "efficiency", "library",
+         "library-check")
 
 
 class RunWriteError(OSError):

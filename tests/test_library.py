@@ -32,18 +32,44 @@ def _entry(speed, h, f, d, ratio=1.1, terrain="flat"):
 
 def test_a_context_between_the_shipped_ones_is_the_shipped_scenario_at_that_speed():
     """flat-0.5 is the shipped scenario itself (the library's learning there is learn --scenario flat-0.5);
-    flat-0.35 is flat-0.5 at 0.35 m/s with the hand-tuned trot's step length v D / f, as every shipped
-    baseline has (flat-0.2: 0.0706 m, flat-0.8: 0.2824 m)."""
+    another speed is flat-0.5 at that speed with the hand-tuned trot's step length v D / f. The rule is
+    the shipped baselines' own: derived at 0.2, 0.8 and (on stones) 0.3 m/s it gives their step lengths."""
+    from hyq_cosim.tuning.library import derived_scenario
     assert context_scenario("flat", 0.5).source.endswith("flat-0.5.toml")
     s = context_scenario("flat", 0.35)
     assert (s.name, s.desired_speed, s.duration) == ("flat-0.35", 0.35, 7.0)
-    assert s.baseline[L] == round(0.35 * 0.6 / 1.7, 4)
-    for shipped in ("flat-0.2", "flat-0.8", "cobblestones-0.3"):
-        terrain, v = shipped.rsplit("-", 1)
-        derived = context_scenario("flat" if terrain == "flat" else "cobblestones", float(v) + 1e-9)
-        assert derived.baseline[L] == pytest.approx(context_scenario(terrain, float(v)).baseline[L], abs=1e-4)
+    assert s.baseline[L] == round(0.35 * 0.6 / 1.7, 4) and "at v* = 0.35 m/s" in s.source
+    for terrain, v in (("flat", 0.2), ("flat", 0.8), ("cobblestones", 0.3)):
+        shipped, derived = context_scenario(terrain, v), derived_scenario(terrain, v)
+        assert shipped.source.endswith(f"{terrain}-{v:g}.toml") and not derived.source.endswith(".toml")
+        np.testing.assert_array_equal(derived.baseline, shipped.baseline)
+        assert (derived.duration, derived.discard_time, derived.model) == (shipped.duration, shipped.discard_time,
+                                                                           shipped.model)
     c = context_scenario("cobblestones", 0.4)
     assert c.model.terrain.kind == "cobblestones" and c.duration == 15.0 and c.baseline[H] == 0.1
+
+
+def test_a_fast_context_keeps_its_baseline_admissible_by_a_higher_step_frequency():
+    """Past 0.85 m/s the rule's step length would pass its 0.30 m bound (1.2 m/s: 0.42 m, which the
+    controller refuses): the length stays at the bound and the frequency carries the speed, up to 1.5 m/s
+    at 3 Hz; beyond, no admissible hand-tuned trot, so no context."""
+    from hyq_cosim.tuning.library import derived_scenario
+    from hyq_cosim.tuning.run import prepare_learning
+    for v, f in ((1.2, 2.4), (1.5, 3.0)):
+        s = derived_scenario("flat", v)
+        assert s.baseline[L] == 0.3 and s.baseline[F] == pytest.approx(f)
+        assert nominal_speed_ratio(s.baseline, v) == pytest.approx(1.0, abs=1e-4)
+        prepare_learning(s)                     # the controller's parameter checks (reach included) pass
+    with pytest.raises(ValueError, match=r"a desired speed in \[0.05, 1.5\] m/s"):
+        derived_scenario("flat", 1.6)
+
+
+def test_speeds_closer_than_a_millimetre_per_second_are_refused_not_merged():
+    """Two speeds sharing a name would share a run directory: 0.35 and 0.3500001 would be one learning."""
+    from hyq_cosim.tuning.library import check_contexts
+    with pytest.raises(ValueError, match=r"speed = 0.3500001: give a context's speed to the mm/s \(e.g. 0.35\)"):
+        check_contexts({"flat": [0.35, 0.3500001]})
+    assert check_contexts({"flat": [0.65, 0.35]}) == {"flat": (0.35, 0.65)}
 
 
 def test_the_library_gives_each_built_policy_exactly_and_joins_between_them_without_overshoot():
@@ -74,7 +100,7 @@ def test_the_library_gives_each_built_policy_exactly_and_joins_between_them_with
     (lambda lib: lib.policy(0.1, "flat"), r"covers 0.2 … 0.8 m/s"),
     (lambda lib: lib.policy(0.5, "cobblestones"), "holds no policy for cobblestones; it holds flat"),
     (lambda lib: lib.policy(0.5, "gravel"), "terrain class is one of flat, cobblestones"),
-    (lambda lib: lib.policy(float("nan"), "flat"), r"a desired speed in \[0.05, 2.0\] m/s"),
+    (lambda lib: lib.policy(float("nan"), "flat"), r"a desired speed in \[0.05, 1.5\] m/s"),
 ])
 def test_a_context_the_library_cannot_give_is_refused_with_what_it_can(call, message):
     lib = PolicyLibrary([_entry(0.2, 0.03, 1.5, 0.66), _entry(0.8, 0.04, 2.1, 0.6)])
@@ -162,7 +188,7 @@ def test_an_interrupted_build_resumes_where_it_was(tmp_path, monkeypatch):
     ({"gravel": [0.5]}, "terrain class is one of flat, cobblestones"),
     ({"flat": [0.5, 0.5]}, "speed 0.5 given twice"),
     ({"flat": []}, "no speed given"),
-    ({"flat": [3.0]}, r"flat speed = 3.0: a desired speed in \[0.05, 2.0\]"),
+    ({"flat": [3.0]}, r"flat speed = 3.0: a desired speed in \[0.05, 1.5\]"),
     ({}, "give {terrain: \\[speeds\\]}"),
 ])
 def test_bad_contexts_are_refused_before_any_learning(contexts, message, tmp_path):
@@ -213,7 +239,7 @@ def test_the_command_builds_shows_and_refuses_bad_input_before_any_work(tmp_path
     assert main(["build", "--terrains", "flat", "--out", str(tmp_path / "l.json")]) == 2
     assert "give --terrains and --speeds together" in capsys.readouterr().err
     assert main(["build", "--terrains", "flat", "--speeds", "0.5", "9", "--out", str(tmp_path / "l.json")]) == 2
-    assert "flat speed = 9.0: a desired speed in [0.05, 2.0] m/s" in capsys.readouterr().err
+    assert "flat speed = 9.0: a desired speed in [0.05, 1.5] m/s" in capsys.readouterr().err
     assert main(["check", str(tmp_path / "none.json"), "--terrains", "flat", "--speeds", "0.5",
                  "--out", str(tmp_path / "c")]) == 2
     assert "no such file" in capsys.readouterr().err
@@ -225,3 +251,41 @@ def test_the_command_builds_shows_and_refuses_bad_input_before_any_work(tmp_path
     assert shown["step_height"] == pytest.approx(0.035)
     assert main(["show", str(tmp_path / "l.json"), "--speed", "0.9"]) == 2
     assert "covers 0.2 … 0.8 m/s" in capsys.readouterr().err
+
+
+def test_a_reused_context_learned_with_another_budget_is_refused_even_when_the_new_call_gives_the_default(tmp_path):
+    """Reuse compares every option the learning records, the ones left at their default included: a
+    context learned with max_rollouts=20 must not stand in for a default build's (the review's case; the
+    comparison of only the options given let it through)."""
+    kw = dict(out=tmp_path / "lib.json", workers=1, progress=False, rollout=speed_bowl_rollout, groups=("gait",))
+    build_library({"flat": [0.2]}, max_rollouts=20, **kw)
+    with pytest.raises(ValueError, match=r"flat-0.2 holds a learning with other settings \(max_rollouts 20 there, "
+                                         r"None now\)"):
+        build_library({"flat": [0.2]}, **kw)
+
+
+def test_bad_learning_options_are_refused_before_the_first_context_learns(tmp_path, monkeypatch):
+    """An option name learn() does not take, or a clearance floor above the stones' baseline step height,
+    would otherwise surface only at the context it breaks, after the learnings before it."""
+    import hyq_cosim.tuning.library as lib
+    monkeypatch.setattr(lib, "learn_context", lambda *a, **k: pytest.fail("learned before the options were checked"))
+    kw = dict(out=tmp_path / "lib.json", workers=1, progress=False, rollout=speed_bowl_rollout)
+    with pytest.raises(ValueError, match="learning option\\(s\\) max_rolouts unknown; learn\\(\\) takes .*max_rollouts"):
+        build_library({"flat": [0.2]}, max_rolouts=40, **kw)
+    with pytest.raises(ValueError, match="step_height lies below the admissible region's floor"):
+        build_library({"flat": [0.2, 0.5], "cobblestones": [0.3]}, clearance_margin=0.09, **kw)
+    from hyq_cosim.plants import load_plant
+    with pytest.raises(ValueError, match="give them as data"):
+        build_library({"flat": [0.2]}, plants=[load_plant("payload-5kg")], **kw)
+    assert not (tmp_path / "lib-runs").exists()
+
+
+def test_check_learns_with_the_librarys_own_seed_and_options(tmp_path):
+    """The reference learning of a check is the library's learning at that context: its seed and options
+    (here seed 3, 60 rollouts, the gait group), which come back from the library file's JSON."""
+    kw = dict(workers=1, progress=False, rollout=speed_bowl_rollout)
+    build_library({"flat": [0.2, 0.8]}, out=tmp_path / "lib.json", seed=3, groups=("gait",), max_rollouts=60, **kw)
+    res = check_library(tmp_path / "lib.json", {"flat": [0.5]}, out=tmp_path / "check", **kw)
+    config = json.loads((tmp_path / "check" / "flat-0.5" / "config.json").read_text())["config"]
+    assert (config["seed"], config["groups"], config["max_rollouts"]) == (3, ["gait"], 60)
+    assert res["seed"] == 3 and res["learn_options"] == {"groups": ["gait"], "max_rollouts": 60}

@@ -143,6 +143,11 @@ def test_repeats_refuse_to_reuse_a_seed_learned_with_other_settings(tmp_path):
     with pytest.raises(ValueError, match=r"max_rollouts 25 there, 30 now"):
         learn_repeats("cobblestones-0.5", repeats=1, algorithm="pi2", **{**kw, "max_rollouts": 30})
     assert learn_repeats("cobblestones-0.5", repeats=1, algorithm="pi2", **kw)["seeds"] == [1]
+    # an option the new call leaves at its default is compared too: a seed learned with 25 rollouts is not
+    # the default budget's (only the options given were compared before)
+    default_budget = {k: v for k, v in kw.items() if k != "max_rollouts"}
+    with pytest.raises(ValueError, match=r"max_rollouts 25 there, None now"):
+        learn_repeats("cobblestones-0.5", repeats=1, algorithm="pi2", **default_budget)
 
 
 @pytest.mark.parametrize("kw, message", [({"repeats": 0}, "repeats = 0"), ({"seed": 3}, "seed: learn_repeats"),

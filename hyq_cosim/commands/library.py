@@ -26,13 +26,33 @@ from hyq_cosim.processes import WorkerStartError
 from hyq_cosim.rundir import RunDirError, RunWriteError, dumps
 
 
-def _contexts(terrains, speeds, default):
-    if terrains is None and speeds is None:
+def _contexts(args, default):
+    """--contexts TERRAIN=V1,V2 ..., or --terrains x --speeds (every terrain at every speed), or the default."""
+    if args.contexts:
+        if args.terrains is not None or args.speeds is not None:
+            raise ValueError("give --contexts, or --terrains with --speeds, not both")
+        out = {}
+        for item in args.contexts:
+            terrain, sep, speeds = item.partition("=")
+            try:
+                values = [float(v) for v in speeds.split(",")] if sep and speeds else None
+            except ValueError:
+                values = None
+            if values is None or terrain in out:
+                raise ValueError(f"--contexts {item!r}: give each terrain once as TERRAIN=SPEED,SPEED "
+                                 "(e.g. flat=0.35,0.65 cobblestones=0.4)")
+            out[terrain] = values
+        return out
+    if args.terrains is None and args.speeds is None:
         return default
-    if terrains is None or speeds is None:
+    if args.terrains is None or args.speeds is None:
         raise ValueError("give --terrains and --speeds together (every terrain is built at every speed), or "
-                         "neither (the default contexts)")
-    return {t: list(speeds) for t in terrains}
+                         "--contexts TERRAIN=SPEEDS, or neither (the default contexts)")
+    return {t: list(args.speeds) for t in args.terrains}
+
+
+def _f(x) -> str:
+    return "–" if x is None else f"{x:.4f}"
 
 
 def parse_args(argv=None):
@@ -47,7 +67,10 @@ def parse_args(argv=None):
                        help="terrain classes (default: " + "; ".join(f"{t} at {', '.join(map(str, s))} m/s"
                                                                      for t, s in DEFAULT_CONTEXTS.items()) + ")")
         p.add_argument("--speeds", nargs="+", type=float, default=None, help="desired speeds [m/s]")
-        p.add_argument("--seed", type=int, default=1, help="learning seed of every context (default 1)")
+        p.add_argument("--contexts", nargs="+", default=None, metavar="TERRAIN=SPEEDS",
+                       help="per terrain its own speeds, e.g. flat=0.2,0.5,0.8 cobblestones=0.3,0.5")
+        p.add_argument("--seed", type=int, default=None, help="learning seed of every context (build: default 1; "
+                                                                "check: the library's)")
         p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
         p.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
         p.add_argument("--max-rollouts", type=int, default=None, help="rollout budget of every learning "
@@ -78,8 +101,8 @@ def main(argv=None) -> int:
                     for e in library.entries:
                         p = e.provenance
                         print(f"  {lib.context_name(e.terrain, e.speed)}: {p.get('algorithm')}, seed {p.get('seed')}, "
-                              f"{p.get('rollouts')} rollouts, CoT {p.get('baseline_cot', float('nan')):.4f} -> "
-                              f"{p.get('learned_cot', float('nan')):.4f}, commit {p.get('git_commit')}")
+                              f"{p.get('rollouts')} rollouts, CoT {_f(p.get('baseline_cot'))} -> "
+                              f"{_f(p.get('learned_cot'))}, commit {p.get('git_commit')}")
                     return EXIT_OK
                 from controllers.rcf import params_to_dict
                 print(dumps(params_to_dict(library.policy(args.speed, args.terrain)), indent=2, default=float))
@@ -87,16 +110,17 @@ def main(argv=None) -> int:
             options = {} if args.max_rollouts is None else {"max_rollouts": args.max_rollouts}
             progress = not args.quiet
             if args.action == "build":
-                contexts = _contexts(args.terrains, args.speeds, lib.DEFAULT_CONTEXTS)
+                contexts = _contexts(args, lib.DEFAULT_CONTEXTS)
                 announce_native_build()
-                library = lib.build_library(contexts, out=args.out, seed=args.seed, workers=args.workers,
+                library = lib.build_library(contexts, out=args.out, seed=1 if args.seed is None else args.seed, workers=args.workers,
                                             scheduler=args.scheduler, progress=progress, command=command, **options)
                 print(repr(library))
                 print(f"written: {args.out} (learnings in {library.provenance['runs']})", file=sys.stderr)
                 return EXIT_OK
-            contexts = _contexts(args.terrains, args.speeds, None)
+            contexts = _contexts(args, None)
             if contexts is None:
-                raise ValueError("check: give --terrains and --speeds (speeds the library was not built at)")
+                raise ValueError("check: give --contexts TERRAIN=SPEEDS, or --terrains and --speeds (speeds the "
+                                 "library was not built at)")
             announce_native_build()
             result = lib.check_library(args.library, contexts, out=args.out, seed=args.seed, workers=args.workers,
                                        scheduler=args.scheduler, progress=progress, command=command, **options)

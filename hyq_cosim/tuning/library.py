@@ -43,7 +43,9 @@ LIBRARY_VERSION = 1
 TERRAIN_BASES = {"flat": "flat-0.5", "cobblestones": "cobblestones-0.5"}
 # the default build set: the seed's five scenarios (Heijmink et al. 2017, Table II)
 DEFAULT_CONTEXTS = {"flat": (0.2, 0.5, 0.8), "cobblestones": (0.3, 0.5)}
-SPEED_RANGE = (0.05, 2.0)            # [m/s] a context's desired speed: a trot, not a stand or a gallop
+# [m/s] a context's desired speed: from a slow trot up to what the hand-tuned trot's rule reaches inside the
+# admissible region (context_scenario: step length at its 0.30 m bound, frequency at its 3 Hz bound, D 0.6)
+SPEED_RANGE = (0.05, 1.5)
 STEP_LENGTH = Params.index("step_length")
 STEP_FREQUENCY = Params.index("step_frequency")
 DUTY_FACTOR = Params.index("duty_factor")
@@ -55,10 +57,13 @@ def _check_terrain(terrain: str) -> None:
 
 
 def _check_speed(speed, where: str = "speed") -> float:
+    """A context's speed, on a 1 mm/s grid: two speeds closer than that would share a name (a run directory)."""
     if isinstance(speed, bool) or not isinstance(speed, (int, float)) or not math.isfinite(speed) \
             or not SPEED_RANGE[0] <= speed <= SPEED_RANGE[1]:
         raise ValueError(f"{where} = {speed!r}: a desired speed in [{SPEED_RANGE[0]}, {SPEED_RANGE[1]}] m/s")
-    return float(speed)
+    if abs(speed - round(speed, 3)) > 1e-9:
+        raise ValueError(f"{where} = {speed!r}: give a context's speed to the mm/s (e.g. {round(speed, 3):g})")
+    return round(float(speed), 3)
 
 
 def context_name(terrain: str, speed: float) -> str:
@@ -67,17 +72,30 @@ def context_name(terrain: str, speed: float) -> str:
 
 def context_scenario(terrain: str, speed: float) -> Scenario:
     """The scenario of a context: the shipped one where it exists (``flat-0.5``: the same learning as
-    ``learn --scenario flat-0.5``), else the terrain class's base scenario at desired speed ``speed``, its
-    hand-tuned trot's step length v* D / f (the rule every shipped baseline follows: the stance speed
-    Ls f / D equals the desired speed)."""
+    ``learn --scenario flat-0.5``), else :func:`derived_scenario`."""
     _check_terrain(terrain)
     speed = _check_speed(speed)
     name = context_name(terrain, speed)
     if name in available_scenarios():
         return load_scenario(name)
+    return derived_scenario(terrain, speed)
+
+
+def derived_scenario(terrain: str, speed: float) -> Scenario:
+    """The terrain class's base scenario at desired speed ``speed``, its hand-tuned trot's step length
+    v* D / f (the rule every shipped baseline follows: the stance speed Ls f / D equals the desired speed);
+    past the step length's bound the step frequency rises instead (f = v* D / Ls)."""
+    _check_terrain(terrain)
+    speed = _check_speed(speed)
     base = load_scenario(TERRAIN_BASES[terrain])
     baseline = base.baseline.copy()
-    baseline[STEP_LENGTH] = round(speed * baseline[DUTY_FACTOR] / baseline[STEP_FREQUENCY], 4)
+    length_max = LEARNING_VARIABLES[STEP_LENGTH].upper
+    length = round(speed * baseline[DUTY_FACTOR] / baseline[STEP_FREQUENCY], 4)
+    if length > length_max:
+        length = length_max
+        baseline[STEP_FREQUENCY] = round(speed * baseline[DUTY_FACTOR] / length, 4)
+    baseline[STEP_LENGTH] = length
+    name = context_name(terrain, speed)
     return replace(base, name=name, desired_speed=speed, baseline=baseline, params=baseline.copy(),
                    source=f"{base.source} at v* = {speed:g} m/s (hyq_cosim.tuning.library.context_scenario)")
 
@@ -103,6 +121,8 @@ class LibraryEntry:
             params = params_with(d["params"], None, f"{where} params")
         except KeyError as exc:
             raise ValueError(f"{where}: no {exc.args[0]!r}; an entry holds terrain, speed, params, provenance") from None
+        except (TypeError, AttributeError):
+            raise ValueError(f"{where}: an entry is a table of terrain, speed, params (by name) and provenance") from None
         return cls(terrain, float(speed), params, dict(d.get("provenance", {})))
 
 
@@ -141,6 +161,8 @@ class PolicyLibrary:
         if data.get("version") != LIBRARY_VERSION:
             raise ValueError(f"{path}: policy library version {data.get('version')!r}; this hyq-cosim reads "
                              f"version {LIBRARY_VERSION}")
+        if not isinstance(data.get("entries", []), list):
+            raise ValueError(f"{path}: entries must be a list of policies")
         entries = [LibraryEntry.from_dict(e, f"{path} entry {i}") for i, e in enumerate(data.get("entries", []))]
         if not entries:
             raise ValueError(f"{path}: the library holds no policy")
@@ -224,10 +246,26 @@ def runs_dir_for(library_file: str | Path) -> Path:
     return path.with_name(f"{path.stem}-runs")
 
 
+def recorded_options(learn_kwargs: dict) -> dict:
+    """The learning options as the library file records them (JSON: paths as text); an option JSON cannot
+    hold (a Plant object) is refused before any work, since the file could not say what was learned."""
+    out = {}
+    for k, v in learn_kwargs.items():
+        v = [str(x) if isinstance(x, Path) else x for x in v] if isinstance(v, (list, tuple)) else v
+        try:
+            json.dumps(v)
+        except TypeError:
+            raise ValueError(f"{k} = {v!r}: a library records its learning options; give them as data "
+                             "(plants as names or plant files, not objects)") from None
+        out[k] = v
+    return out
+
+
 def learn_context(terrain: str, speed: float, runs: Path, *, seed: int = 1, workers=None, scheduler=None,
                   progress: bool = True, rollout=None, **learn_kwargs) -> dict:
     """The learning of one context into ``runs/<terrain>-<speed>``: a finished one reused, an interrupted
-    one resumed, else started (defaults of :func:`~hyq_cosim.tuning.run.learn` otherwise); its summary."""
+    one resumed, else started (defaults of :func:`~hyq_cosim.tuning.run.learn` otherwise); its summary.
+    A directory there holding a learning with other options is a ``ValueError`` naming them."""
     from hyq_cosim.tuning.evaluate import evaluate_rollout
     from hyq_cosim.tuning.repeat import _check_reused
     from hyq_cosim.tuning.run import CHECKPOINT, learn, resume
@@ -272,14 +310,16 @@ def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = N
     check_workers(workers)
     if "out" in learn_kwargs or "scenario" in learn_kwargs:
         raise ValueError("build_library chooses each context's scenario and run directory (runs=...)")
+    options = recorded_options(learn_kwargs)
     out = Path(out)
     if out.suffix != ".json":
         raise ValueError(f"out = {str(out)!r}: the library is a .json file (e.g. runs/library.json)")
     check_output_dir(out.parent)
-    runs = claim_run_dir(runs or runs_dir_for(out), "library")
+    runs = Path(runs or runs_dir_for(out))
     todo = [(t, s) for t, speeds in contexts.items() for s in speeds]
-    for t, s in todo:                       # every reused context checked before any work
-        _check_reused(runs / context_name(t, s), context_scenario(t, s), {"seed": seed, **learn_kwargs})
+    for t, s in todo:         # every context's options (and a reused one's settings) checked before any work
+        _check_reused(runs / context_name(t, s), context_scenario(t, s), {"seed": seed, **options})
+    runs = claim_run_dir(runs, "library")
     t0 = time.perf_counter()
     entries = []
     for k, (terrain, speed) in enumerate(todo, 1):
@@ -287,14 +327,15 @@ def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = N
             print(f"library [{k}/{len(todo)}] {context_name(terrain, speed)}: learning into "
                   f"{runs / context_name(terrain, speed)}", file=sys.stderr, flush=True)
         summary = learn_context(terrain, speed, runs, seed=seed, workers=workers, scheduler=scheduler,
-                                progress=progress, rollout=rollout, **learn_kwargs)
+                                progress=progress, rollout=rollout, **options)
         if summary.get("status", "ok") != "ok":
             raise RuntimeError(f"{context_name(terrain, speed)}: the learning failed ({summary.get('cause')}); "
-                               f"see {runs / context_name(terrain, speed)}")
+                               f"see {runs / context_name(terrain, speed)}, and delete that directory to "
+                               "learn the context again")
         entries.append(_entry_from_run(terrain, speed, runs / context_name(terrain, speed), summary))
     library = PolicyLibrary(entries, {
         "contexts": {t: list(s) for t, s in contexts.items()}, "seed": seed, "runs": str(runs),
-        "learn_options": {k: v for k, v in learn_kwargs.items()},
+        "learn_options": options,
         "learning_wall_s": sum(e.provenance.get("wall_s", 0.0) for e in entries),
         "wall_s_this_call": time.perf_counter() - t0, "environment": environment(),
         "command": command or f"hyq_cosim.tuning.library.build_library({ {t: list(s) for t, s in contexts.items()} })"})
@@ -307,31 +348,36 @@ def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = N
 CHECK_TOLERANCE = 0.05       # issue 25: within 5 % of a learning's CoT at that context, speed within 5 %
 
 
-def check_library(library: PolicyLibrary | str | Path, contexts, *, out: str | Path, seed: int = 1,
+def check_library(library: PolicyLibrary | str | Path, contexts, *, out: str | Path, seed: int | None = None,
                   workers: int | None = None, scheduler: str | None = None, progress: bool = True,
                   command: str | None = None, rollout=None, **learn_kwargs) -> dict:
     """The library's policy at each of ``contexts`` (``{terrain: speeds}``, not built ones) against a
-    learning at exactly that context (learned into ``out/<terrain>-<speed>``, resumable, the library's
-    own learning options unless given): both co-simulated on that learning's held-out terrains, paired.
+    learning at exactly that context (learned into ``out/<terrain>-<speed>``, resumable, with the library's
+    own learning seed and options unless given): both co-simulated on that learning's held-out terrains,
+    paired. A context the library was built at, or cannot give, is refused before any work.
     Writes ``out/check.json``, ``check.md`` and ``check.png`` (CoT over speed: baseline, learnings,
     library) and returns the figures."""
     from hyq_cosim.rundir import claim_run_dir
     from hyq_cosim.tuning.evaluate import evaluate_rollout
     from hyq_cosim.tuning.provenance import environment
+    from hyq_cosim.tuning.repeat import _check_reused
     from hyq_cosim.tuning.run import LearningRun, _scored_rollout
     from hyq_cosim.tuning.runner import RolloutRunner, check_workers, local_workers
     rollout = rollout or evaluate_rollout
     lib = library if isinstance(library, PolicyLibrary) else PolicyLibrary.load(library)
     contexts = check_contexts(contexts)
     check_workers(workers)
-    options = {**lib.provenance.get("learn_options", {}), **learn_kwargs}
+    options = recorded_options({**lib.provenance.get("learn_options", {}), **learn_kwargs})
+    seed = lib.provenance.get("seed", 1) if seed is None else seed
+    out = Path(out)
     for terrain, speeds in contexts.items():           # every context checked before any work
         for s in speeds:
             lib.policy(s, terrain)
             if lib.entry(terrain, s) is not None:
                 raise ValueError(f"{context_name(terrain, s)} is one of the library's built contexts: check it "
                                  "at a speed it was not built at")
-    out = claim_run_dir(out, "library")
+            _check_reused(out / context_name(terrain, s), context_scenario(terrain, s), {"seed": seed, **options})
+    out = claim_run_dir(out, "library-check")
     t0 = time.perf_counter()
     rows = []
     for terrain, speeds in contexts.items():
@@ -350,14 +396,14 @@ def check_library(library: PolicyLibrary | str | Path, contexts, *, out: str | P
             cot = np.array([r["cot_mech"] for r in results], float)
             speed_measured = float(np.mean([r["mean_speed_mps"] for r in results]))
             falls = sum(r["status"] != "ok" for r in results)
-            learned_cot = float(summary["learned_cot"])
+            learned_cot = _number(summary.get("learned_cot"))
             rows.append({
                 "terrain": terrain, "speed": speed, "terrain_seeds": seeds, "run": str(out / name),
                 "library_params": params_to_dict(policy), "library_cot": float(cot.mean()),
                 "library_cot_per_terrain": cot.tolist(), "library_speed_mps": speed_measured,
                 "library_statuses": [r["status"] for r in results], "library_falls": falls,
-                "learned_cot": learned_cot, "learned_speed_mps": float(summary["learned_speed_mps"]),
-                "baseline_cot": float(summary["baseline_cot"]), "learned_converged": bool(summary["converged"]),
+                "learned_cot": learned_cot, "learned_speed_mps": _number(summary.get("learned_speed_mps")),
+                "baseline_cot": _number(summary.get("baseline_cot")), "learned_converged": bool(summary["converged"]),
                 "learned_rollouts": summary["rollouts"],
                 "cot_vs_learned": float(cot.mean() / learned_cot - 1),
                 "speed_error": float(speed_measured / speed - 1),
@@ -365,7 +411,7 @@ def check_library(library: PolicyLibrary | str | Path, contexts, *, out: str | P
             r = rows[-1]
             r["within_tolerance"] = bool(falls == 0 and r["cot_vs_learned"] <= CHECK_TOLERANCE
                                          and abs(r["speed_error"]) <= CHECK_TOLERANCE)
-    result = {"library": lib.provenance.get("command"), "built": {t: lib.speeds(t) for t in lib.terrains},
+    result = {"library": lib.provenance.get("command"), "seed": seed, "learn_options": options, "built": {t: lib.speeds(t) for t in lib.terrains},
               "built_entries": [{"terrain": e.terrain, "speed": e.speed, **{k: e.provenance.get(k) for k in
                                  ("baseline_cot", "learned_cot", "learned_speed_mps")}} for e in lib.entries],
               "tolerance": CHECK_TOLERANCE, "checks": rows, "all_within_tolerance": all(r["within_tolerance"] for r in rows),
@@ -376,20 +422,25 @@ def check_library(library: PolicyLibrary | str | Path, contexts, *, out: str | P
     return result
 
 
+def _number(x) -> float:
+    """A summary's figure; NaN where it holds none (strict JSON writes NaN as null)."""
+    return math.nan if x is None else float(x)
+
+
 def _pct(x: float) -> str:
     return f"{100 * x:+.1f} %"
 
 
 def write_check_report(result: dict, out: Path) -> list[Path]:
     """``check.md`` (a row per checked context) and ``check.png`` (CoT over speed, per terrain class)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from hyq_cosim.figures.canvas import save_figure, subplots
     lines = ["# The policy library between its built contexts", "",
              "Each row: the library's policy at a speed it was not built at, against a learning at exactly that "
              "context; both co-simulated on that learning's held-out terrains (CoT mechanical, mean over them). "
-             f"Within tolerance: no fall, CoT at most {100 * result['tolerance']:.0f} % above the learning's, "
-             f"speed within {100 * result['tolerance']:.0f} % of the desired.", "",
+             f"Within tolerance: no fall, CoT at most {100 * result['tolerance']:.0f} % above the learning's (a "
+             f"library cheaper than the learning passes), speed within {100 * result['tolerance']:.0f} % of "
+             f"the desired. Learning seed {result['seed']}; learning options "
+             f"{result['learn_options'] or 'the defaults of learn'}.", "",
              "Built: " + "; ".join(f"{t} at {', '.join(f'{s:g}' for s in v)} m/s" for t, v in result["built"].items())
              + ".", "",
              "| context | library CoT | learned CoT | library vs learned | library speed [m/s] | speed error "
@@ -403,7 +454,7 @@ def write_check_report(result: dict, out: Path) -> list[Path]:
               "(a learning finished by an earlier call is reused; its own wall time is in its summary.json)."]
     (out / "check.md").write_text("\n".join(lines) + "\n")
     terrains = sorted({r["terrain"] for r in result["checks"]} | set(result["built"]))
-    fig, axes = plt.subplots(1, len(terrains), figsize=(5.5 * len(terrains), 4), squeeze=False)
+    fig, axes = subplots(1, len(terrains), figsize=(5.5 * len(terrains), 4), squeeze=False)
     for ax, terrain in zip(axes[0], terrains):
         built = sorted((e for e in result["built_entries"] if e["terrain"] == terrain), key=lambda e: e["speed"])
         checks = sorted((r for r in result["checks"] if r["terrain"] == terrain), key=lambda r: r["speed"])
@@ -420,7 +471,5 @@ def write_check_report(result: dict, out: Path) -> list[Path]:
         ax.set(title=terrain, xlabel="desired speed [m/s]", ylabel="CoT (mechanical)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(out / "check.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, out / "check.png", dpi=120)
     return [out / "check.md", out / "check.png"]

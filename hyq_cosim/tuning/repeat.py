@@ -23,7 +23,7 @@ import numpy as np
 from hyq_cosim.rundir import write_json
 from hyq_cosim.tuning.evaluate import evaluate_rollout
 from hyq_cosim.tuning.provenance import environment
-from hyq_cosim.tuning.run import (CHECKPOINT, EXTRA_TERRAIN_SEEDS, LearnConfig, auto_algorithm, evaluate_on_terrains,
+from hyq_cosim.tuning.run import (CHECKPOINT, EXTRA_TERRAIN_SEEDS, LearnConfig, evaluate_on_terrains,
                                    learn, resume)
 
 SUMMARY = "repeats.json"
@@ -40,22 +40,24 @@ def distribution(values) -> dict:
 
 
 def _check_reused(run_dir: Path, scenario, learn_kwargs: dict) -> None:
-    """A seed's run directory from an earlier call must be the learning this call asks for: the same
-    algorithm (``auto`` resolved as :func:`learn` resolves it) and every option given; otherwise seeds of
-    two learnings would be reported as one distribution. ``ValueError`` names the options that differ."""
+    """A run directory from an earlier call must hold the learning this call asks for: every field of the
+    config :func:`learn` would record for ``learn_kwargs`` (the algorithm ``auto`` resolved, every option
+    left at its default included) equal to the stored one; otherwise two learnings would be reported as
+    one. ``ValueError`` names the options that differ (bad options are refused as :func:`learn` refuses them)."""
+    from dataclasses import asdict
+    from hyq_cosim.tuning.run import prepare_learning
+    _, config = prepare_learning(scenario, **learn_kwargs)
     path = run_dir / "config.json"
     if not path.exists():
         return
-    from hyq_cosim.cosim.scenario import Scenario, load_scenario
-    scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     stored = json.loads(path.read_text())["config"]
-    asked = {k: v for k, v in learn_kwargs.items() if k in LearnConfig.__dataclass_fields__ and k != "plants"}
-    asked["algorithm"], asked["validation_terrains"] = auto_algorithm(
-        scen, learn_kwargs.get("algorithm", "auto"), elite_handling=learn_kwargs.get("elite_handling", "auto"),
-        reject_falls=learn_kwargs.get("reject_falls"), plants=learn_kwargs.get("plants"),
-        validation_terrains=learn_kwargs.get("validation_terrains"))
-    norm = lambda v: json.loads(json.dumps(list(v) if isinstance(v, tuple) else v))
-    differ = [f"{k} {stored.get(k)!r} there, {v!r} now" for k, v in asked.items() if norm(v) != norm(stored.get(k))]
+    norm = lambda v: json.loads(json.dumps(v, default=str))
+    shown = lambda k, v: [p.get("name") for p in v] if k == "plants" and v else v
+    asked = asdict(config)
+    defaults = asdict(LearnConfig())
+    # a field an older run directory lacks had its default then
+    differ = [f"{k} {shown(k, stored.get(k, defaults[k]))!r} there, {shown(k, v)!r} now" for k, v in asked.items()
+              if norm(v) != norm(stored.get(k, defaults[k]))]
     if differ:
         raise ValueError(f"{run_dir} holds a learning with other settings ({'; '.join(differ)}): give the same "
                          "options to reuse it, or another --out")
@@ -85,7 +87,7 @@ def learn_repeats(scenario: str = "cobblestones-0.5", *, repeats: int = 10, firs
     t0 = time.perf_counter()
     runs = []
     for seed in range(first_seed, first_seed + repeats):       # every reused seed checked before any work
-        _check_reused(out / f"seed-{seed}", scenario, learn_kwargs)
+        _check_reused(out / f"seed-{seed}", scenario, {**learn_kwargs, "seed": seed})
     for seed in range(first_seed, first_seed + repeats):
         run_dir = out / f"seed-{seed}"
         if (run_dir / "summary.json").exists():

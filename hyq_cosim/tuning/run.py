@@ -13,6 +13,7 @@ learning curve). The run directory holds ``config.json``, the append-only ``roll
 """
 from __future__ import annotations
 
+import inspect
 import json
 import logging
 import math
@@ -873,33 +874,17 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "aut
     validation terrain on stochastic ground (:func:`auto_algorithm`); the run records what it chose.
     Everything is checked before the first rollout; an interrupt leaves the last checkpoint intact.
     """
-    if algorithm != "auto" and algorithm not in ALGORITHMS:
-        raise ValueError(f"algorithm = {algorithm!r}: use auto or one of {', '.join(ALGORITHMS)}")
-    scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-    algorithm, validation_terrains = auto_algorithm(scen, algorithm, elite_handling=elite_handling,
-                                                    reject_falls=reject_falls, plants=plants,
-                                                    validation_terrains=validation_terrains)
-    config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
-                         terrain_noise, elite_handling, validation_terrains, heldout_terrains, overlap=overlap,
-                         energy=energy, energy_weight=energy_weight, energy_per=energy_per,
-                         nominal_speed_ratio=nominal_speed_ratio, convergence_window=convergence_window,
-                         reject_falls=reject_falls, clearance_margin=clearance_margin,
-                         plants=_plant_definitions(plants), plant_cost=plant_cost,
-                         max_robot_time=max_robot_time, heldout_duration=heldout_duration)
     refuse_in_worker_bootstrap("hyq_cosim.learn")
+    scen, config = _checked_learning(
+        scenario, algorithm=algorithm, groups=groups, init=init, seed=seed, max_rollouts=max_rollouts,
+        max_time=max_time, tol=tol, rollout_duration=rollout_duration, terrain_noise=terrain_noise,
+        elite_handling=elite_handling, validation_terrains=validation_terrains, heldout_terrains=heldout_terrains,
+        overlap=overlap, energy=energy, energy_weight=energy_weight, energy_per=energy_per,
+        nominal_speed_ratio=nominal_speed_ratio, convergence_window=convergence_window, reject_falls=reject_falls,
+        clearance_margin=clearance_margin, plants=plants, plant_cost=plant_cost, max_robot_time=max_robot_time,
+        heldout_duration=heldout_duration)
+    algorithm = config.algorithm
     check_workers(workers)
-    check_budget(config, scen.model.terrain.stochastic)
-    check_robot_time_budget(config, scen)
-    if rollout_duration is not None:
-        if scen.discard_time >= rollout_duration:
-            raise ValueError(f"rollout_duration = {rollout_duration} s must exceed the scenario's discarded "
-                             f"acceleration phase ({scen.discard_time} s)")
-    if heldout_duration is not None and scen.discard_time >= heldout_duration:
-        raise ValueError(f"heldout_duration = {heldout_duration} s must exceed the scenario's discarded "
-                         f"acceleration phase ({scen.discard_time} s)")
-    from hyq_cosim.cosim.controller import hyq_rcf
-    hyq_rcf().check_params(scen.baseline)
-    check_energy_source(scen, energy)
     out = Path(out) if out is not None else default_run_dir(scen.name, algorithm, seed)
     if (out / CHECKPOINT).exists():
         raise RunDirError(f"out = {out} already holds a learning run; resume it or choose another directory")
@@ -919,6 +904,57 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "aut
         lock.__exit__(None, None, None)
         raise
     return _run_to_end(run, workers, scheduler, progress, rollout, lock=lock)
+
+
+def _checked_learning(scenario, *, algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
+                      terrain_noise, elite_handling, validation_terrains, heldout_terrains, overlap, energy,
+                      energy_weight, energy_per, nominal_speed_ratio, convergence_window, reject_falls,
+                      clearance_margin, plants, plant_cost, max_robot_time, heldout_duration):
+    """learn()'s checks of a new learning, and the scenario and config it would record: no file, no rollout."""
+    if algorithm != "auto" and algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm = {algorithm!r}: use auto or one of {', '.join(ALGORITHMS)}")
+    scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    algorithm, validation_terrains = auto_algorithm(scen, algorithm, elite_handling=elite_handling,
+                                                    reject_falls=reject_falls, plants=plants,
+                                                    validation_terrains=validation_terrains)
+    config = LearnConfig(algorithm, groups, init, seed, max_rollouts, max_time, tol, rollout_duration,
+                         terrain_noise, elite_handling, validation_terrains, heldout_terrains, overlap=overlap,
+                         energy=energy, energy_weight=energy_weight, energy_per=energy_per,
+                         nominal_speed_ratio=nominal_speed_ratio, convergence_window=convergence_window,
+                         reject_falls=reject_falls, clearance_margin=clearance_margin,
+                         plants=_plant_definitions(plants), plant_cost=plant_cost,
+                         max_robot_time=max_robot_time, heldout_duration=heldout_duration)
+    check_budget(config, scen.model.terrain.stochastic)
+    check_robot_time_budget(config, scen)
+    if rollout_duration is not None:
+        if scen.discard_time >= rollout_duration:
+            raise ValueError(f"rollout_duration = {rollout_duration} s must exceed the scenario's discarded "
+                             f"acceleration phase ({scen.discard_time} s)")
+    if heldout_duration is not None and scen.discard_time >= heldout_duration:
+        raise ValueError(f"heldout_duration = {heldout_duration} s must exceed the scenario's discarded "
+                         f"acceleration phase ({scen.discard_time} s)")
+    from hyq_cosim.cosim.controller import hyq_rcf
+    hyq_rcf().check_params(scen.baseline)
+    check_energy_source(scen, energy)
+    LearningRun(scen, config, Path("."))          # the admissible region's own checks (nothing is written)
+    return scen, config
+
+
+# learn()'s options of a learning (the rest say where and how it runs)
+_RUN_ARGUMENTS = ("scenario", "workers", "scheduler", "out", "progress", "rollout")
+
+
+def prepare_learning(scenario: Scenario | str | Path = "flat-0.5", **options) -> tuple[Scenario, LearnConfig]:
+    """What :func:`learn` would learn with these options, every check made, nothing run or written: the
+    scenario and the config its run directory would record (``config.json``'s ``config``). For callers that
+    plan several learnings (a policy library, repeats) and must refuse bad input before the first one.
+    An option :func:`learn` does not take is a ``ValueError`` naming the ones it does."""
+    params = inspect.signature(learn).parameters
+    known = [name for name in params if name not in _RUN_ARGUMENTS]
+    unknown = [name for name in options if name not in known]
+    if unknown:
+        raise ValueError(f"learning option(s) {', '.join(unknown)} unknown; learn() takes {', '.join(known)}")
+    return _checked_learning(scenario, **{name: options.get(name, params[name].default) for name in known})
 
 
 def _plant_definitions(plants) -> tuple[dict, ...]:
