@@ -289,3 +289,21 @@ def test_check_learns_with_the_librarys_own_seed_and_options(tmp_path):
     config = json.loads((tmp_path / "check" / "flat-0.5" / "config.json").read_text())["config"]
     assert (config["seed"], config["groups"], config["max_rollouts"]) == (3, ["gait"], 60)
     assert res["seed"] == 3 and res["learn_options"] == {"groups": ["gait"], "max_rollouts": 60}
+
+
+def test_smoke_a_library_of_two_co_simulated_learnings_and_its_check(tmp_path):
+    """The default suite's run of the study's code path with the real co-simulation (the committed library,
+    docs/library/, is the long run): two short flat learnings, the library between them, its check at
+    0.35 m/s paired on the same terrain as the learning there. The check's CoT is the co-simulated one of
+    the joined policy (simulated here once more, outside the library's runner)."""
+    from hyq_cosim.cosim.run import simulate
+    kw = dict(workers=1, progress=False, groups=("gait",), max_rollouts=10, rollout_duration=3.0,
+              heldout_duration=3.0)
+    lib = build_library({"flat": [0.2, 0.5]}, out=tmp_path / "lib.json", **kw)
+    assert [e.provenance["scenario"] for e in lib.entries] == ["flat-0.2", "flat-0.5"]
+    res = check_library(tmp_path / "lib.json", {"flat": [0.35]}, out=tmp_path / "check", workers=1, progress=False)
+    (row,) = res["checks"]
+    joined = lib.policy(0.35, "flat")
+    again = simulate(context_scenario("flat", 0.35), params=joined, duration=3.0)
+    assert row["library_cot"] == again.summary["cot_mech"] and row["library_statuses"] == ["ok"]
+    assert row["library_speed_mps"] == again.summary["mean_speed_mps"]
