@@ -1,0 +1,89 @@
+"""The terrain class from the robot's own signals (issue 25; controllers/terrain.py)."""
+import math
+
+import numpy as np
+import pytest
+
+from controllers.terrain import TerrainClassifier, gravity_aligned
+
+# HyQ's nominal feet in the trunk frame, roughly (LF, RF, LH, RH): x +-0.37 m, y +-0.25 m, 0.6 m below
+FEET = np.array([[0.37, 0.25, -0.6], [0.37, -0.25, -0.6], [-0.37, 0.25, -0.6], [-0.37, -0.25, -0.6]])
+
+
+def rotation(roll, pitch):
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    Ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    return Ry @ Rx
+
+
+def feed(clf, ground_heights, roll=0.0, pitch=0.0, cycles=6, dt=0.004, f=1.7, trunk_height=0.6):
+    """A trot's stance flags (pairs LF/RH and RF/LH alternating, duty 0.6) and the feet seen from a trunk
+    at ``trunk_height`` tilted by roll and pitch, each foot on the ground height its touchdown drew."""
+    t, labels = 0.0, []
+    rng_heights = iter(ground_heights)
+    z_ground = np.zeros(4)
+    prev = np.zeros(4, bool)
+    R = rotation(roll, pitch)
+    while t < cycles / f:
+        phase = (t * f) % 1.0
+        stance = np.array([phase < 0.6, (phase + 0.5) % 1 < 0.6, (phase + 0.5) % 1 < 0.6, phase < 0.6])
+        for k in np.flatnonzero(stance & ~prev):
+            z_ground[k] = next(rng_heights)
+        prev = stance
+        world = FEET.copy()
+        world[:, 2] = z_ground - trunk_height           # the feet on their ground, trunk at the origin
+        feet_base = world @ R                           # R^T p per row: the trunk frame
+        labels.append(clf.update(t, stance, feet_base, roll, pitch))
+        t += dt
+    return labels
+
+
+def test_the_tilt_of_the_trunk_cancels_on_flat_ground():
+    """Flat ground seen from a trunk rolled 0.1 rad and pitched 0.15 rad: the footholds' heights differ by
+    nothing once the feet are rotated by the IMU's angles; without the rotation they would differ by
+    ~0.1 m (a 0.74 m pair spacing times the tilt), and the ground would read as rough."""
+    clf = TerrainClassifier()
+    labels = feed(clf, iter(lambda: 0.0, 1), roll=0.1, pitch=0.15)
+    assert labels[-1] == "flat" and clf.spread < 1e-12
+    z = gravity_aligned(FEET @ rotation(0.1, 0.15), 0.1, 0.15)
+    np.testing.assert_allclose(z, FEET, atol=1e-12)
+    untilted = FEET @ rotation(0.1, 0.15)
+    assert np.ptp(untilted[:, 2]) > 0.1
+
+
+def test_stones_of_the_seeds_heights_read_as_cobblestones_and_their_spread_is_the_expected_one():
+    """Footholds uniform in 0-3 cm (the seed's stones): the difference of two has RMS 0.03 / sqrt(6) =
+    12.2 mm; over many touchdowns the classifier's spread converges to it."""
+    rng = np.random.default_rng(0)
+    clf = TerrainClassifier(window=400)
+    labels = feed(clf, iter(lambda: rng.uniform(0, 0.03), 1), roll=0.05, pitch=-0.1, cycles=220)
+    assert labels[-1] == "cobblestones"
+    assert clf.spread == pytest.approx(0.03 / math.sqrt(6), rel=0.08)
+
+
+def test_no_label_before_the_window_is_full_and_bad_settings_are_refused():
+    clf = TerrainClassifier(window=8)
+    labels = feed(clf, iter(lambda: 0.0, 1), cycles=3)      # two pairs land per cycle: 6 of 8 touchdowns
+    assert set(labels) == {None} and math.isnan(TerrainClassifier().spread)
+    for kw, message in (({"threshold": 0}, "threshold"), ({"window": 0}, "window"), ({"settle": -1}, "settle")):
+        with pytest.raises(ValueError, match=message):
+            TerrainClassifier(**kw)
+
+
+def test_co_simulated_trots_are_told_apart_by_their_own_signals():
+    """The baseline trot, 7 s: flat-0.5 reads flat in every labelled cycle, cobblestones-0.5 reads
+    cobblestones in at least 95 % of them (issue 25's mission criterion), from the recording's feet in
+    the trunk frame, roll, pitch and stance flags only."""
+    from hyq_cosim.cosim.run import simulate
+    from hyq_cosim.cosim.terrain_class import share_labelled, terrain_labels
+    flat = simulate("flat-0.5", duration=7.0)
+    stones = simulate("cobblestones-0.5", duration=7.0, seed=11)
+    assert flat.ok and stones.ok
+    on_flat = terrain_labels(flat.recording, 1.7, start=2.0)
+    on_stones = terrain_labels(stones.recording, 1.7, start=2.0)
+    assert sum(c["label"] is not None for c in on_flat) >= 4
+    assert share_labelled(on_flat, "flat") == 1.0
+    assert share_labelled(on_stones, "cobblestones") >= 0.95
+    assert max(c["spread"] for c in on_flat if c["label"]) < 0.001        # measured 0.2-0.3 mm
+    assert min(c["spread"] for c in on_stones if c["label"]) > 0.004      # measured 4.4-12 mm
