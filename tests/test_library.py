@@ -62,6 +62,16 @@ def test_a_fast_context_keeps_its_baseline_admissible_by_a_higher_step_frequency
         prepare_learning(s)                     # the controller's parameter checks (reach included) pass
     with pytest.raises(ValueError, match=r"a desired speed in \[0.05, 1.5\] m/s"):
         derived_scenario("flat", 1.6)
+    # the RCF's start-up ramp is v*/0.5 m/s^2 above 1 s: the discarded phase ends 0.4 s after it (flat-0.8's
+    # margin), the scored 5 s unchanged; on stones the field reaches as far as the rollout walks
+    from controllers.rcf import RCFSettings
+    for v in (0.8, 1.0, 1.5):
+        s = derived_scenario("flat", v)
+        ramp = max(RCFSettings().ramp_min, v / RCFSettings().ramp_accel)
+        assert s.discard_time == pytest.approx(max(2.0, ramp + 0.4)) and s.duration - s.discard_time == pytest.approx(5.0)
+    stones = derived_scenario("cobblestones", 1.2)
+    assert stones.model.terrain.x_range[1] >= stones.model.terrain.x_range[0] + 1.3 * 1.2 * stones.duration
+    assert derived_scenario("cobblestones", 0.5).model == context_scenario("cobblestones", 0.5).model
 
 
 def test_speeds_closer_than_a_millimetre_per_second_are_refused_not_merged():
@@ -307,3 +317,17 @@ def test_smoke_a_library_of_two_co_simulated_learnings_and_its_check(tmp_path):
     again = simulate(context_scenario("flat", 0.35), params=joined, duration=3.0)
     assert row["library_cot"] == again.summary["cot_mech"] and row["library_statuses"] == ["ok"]
     assert row["library_speed_mps"] == again.summary["mean_speed_mps"]
+
+
+def test_a_reused_context_of_another_scenario_is_refused(tmp_path):
+    """The derived scenario's rule can change (the discarded phase above 0.8 m/s did): a context learned on
+    another scenario than the one asked now must not be reused as if it were."""
+    kw = dict(out=tmp_path / "lib.json", workers=1, progress=False, rollout=speed_bowl_rollout, groups=("gait",),
+              max_rollouts=20)
+    build_library({"flat": [0.35]}, **kw)
+    path = tmp_path / "lib-runs" / "flat-0.35" / "config.json"
+    record = json.loads(path.read_text())
+    record["scenario"]["discard_time"] = 2.5
+    path.write_text(json.dumps(record))
+    with pytest.raises(ValueError, match=r"flat-0.35 holds a learning of another scenario \(discard_time differ"):
+        build_library({"flat": [0.35]}, **kw)

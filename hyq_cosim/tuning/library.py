@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.rcf import LEARNING_VARIABLES, Params
+from controllers.rcf import LEARNING_VARIABLES, Params, RCFSettings
 from hyq_cosim.cosim.scenario import Scenario, available_scenarios, load_scenario, params_to_dict, params_with
 from hyq_cosim.rundir import write_json
 
@@ -46,6 +46,7 @@ DEFAULT_CONTEXTS = {"flat": (0.2, 0.5, 0.8), "cobblestones": (0.3, 0.5)}
 # [m/s] a context's desired speed: from a slow trot up to what the hand-tuned trot's rule reaches inside the
 # admissible region (context_scenario: step length at its 0.30 m bound, frequency at its 3 Hz bound, D 0.6)
 SPEED_RANGE = (0.05, 1.5)
+DISCARD_AFTER_RAMP = 0.4            # [s] see derived_scenario
 STEP_LENGTH = Params.index("step_length")
 STEP_FREQUENCY = Params.index("step_frequency")
 DUTY_FACTOR = Params.index("duty_factor")
@@ -84,7 +85,9 @@ def context_scenario(terrain: str, speed: float) -> Scenario:
 def derived_scenario(terrain: str, speed: float) -> Scenario:
     """The terrain class's base scenario at desired speed ``speed``, its hand-tuned trot's step length
     v* D / f (the rule every shipped baseline follows: the stance speed Ls f / D equals the desired speed);
-    past the step length's bound the step frequency rises instead (f = v* D / Ls)."""
+    past the step length's bound the step frequency rises instead (f = v* D / Ls). Above 0.8 m/s the
+    RCF's start-up ramp (v* / 0.5 m/s^2) needs a longer discarded phase, and on stones above 0.9 m/s the
+    field is lengthened to what the rollout walks."""
     _check_terrain(terrain)
     speed = _check_speed(speed)
     base = load_scenario(TERRAIN_BASES[terrain])
@@ -96,7 +99,20 @@ def derived_scenario(terrain: str, speed: float) -> Scenario:
         baseline[STEP_FREQUENCY] = round(speed * baseline[DUTY_FACTOR] / length, 4)
     baseline[STEP_LENGTH] = length
     name = context_name(terrain, speed)
+    # the cost discards the start-up: past the RCF's ramp by at least the shipped scenarios' smallest
+    # margin (flat-0.8: 2.0 s after a 1.6 s ramp); the scored time stays the base scenario's
+    settings = RCFSettings()
+    ramp = max(settings.ramp_min, speed / settings.ramp_accel)
+    discard = round(max(base.discard_time, ramp + DISCARD_AFTER_RAMP), 3)
+    duration = round(base.duration + (discard - base.discard_time), 3)
+    model = base.model
+    terrain_cfg = model.terrain
+    if terrain_cfg.stochastic:          # the stones as far as a rollout walks (30 % above v*), and 1 m more
+        reach = terrain_cfg.x_range[0] + 1.3 * speed * duration + 1.0
+        if reach > terrain_cfg.x_range[1]:
+            model = replace(model, terrain=replace(terrain_cfg, x_range=(terrain_cfg.x_range[0], round(reach, 1))))
     return replace(base, name=name, desired_speed=speed, baseline=baseline, params=baseline.copy(),
+                   discard_time=discard, duration=duration, model=model,
                    source=f"{base.source} at v* = {speed:g} m/s (hyq_cosim.tuning.library.context_scenario)")
 
 

@@ -43,15 +43,25 @@ def _check_reused(run_dir: Path, scenario, learn_kwargs: dict) -> None:
     """A run directory from an earlier call must hold the learning this call asks for: every field of the
     config :func:`learn` would record for ``learn_kwargs`` (the algorithm ``auto`` resolved, every option
     left at its default included) equal to the stored one; otherwise two learnings would be reported as
-    one. ``ValueError`` names the options that differ (bad options are refused as :func:`learn` refuses them)."""
+    one. The scenario must be the one recorded too (a derived scenario's rule may have changed since).
+    ``ValueError`` names what differs (bad options are refused as :func:`learn` refuses them)."""
     from dataclasses import asdict
+
+    from hyq_cosim.cosim.scenario import scenario_dict
     from hyq_cosim.tuning.run import prepare_learning
-    _, config = prepare_learning(scenario, **learn_kwargs)
+    scen, config = prepare_learning(scenario, **learn_kwargs)
     path = run_dir / "config.json"
     if not path.exists():
         return
-    stored = json.loads(path.read_text())["config"]
+    record = json.loads(path.read_text())
+    stored = record["config"]
     norm = lambda v: json.loads(json.dumps(v, default=str))
+    asked_scenario = {k: v for k, v in scenario_dict(scen).items() if k != "source"}
+    stored_scenario = {k: v for k, v in record.get("scenario", {}).items() if k != "source"}
+    other = sorted(k for k in asked_scenario if norm(asked_scenario[k]) != norm(stored_scenario.get(k)))
+    if other:
+        raise ValueError(f"{run_dir} holds a learning of another scenario ({', '.join(other)} differ from "
+                         f"{scen.name}'s as asked now): give another --out, or remove that directory")
     shown = lambda k, v: [p.get("name") for p in v] if k == "plants" and v else v
     asked = asdict(config)
     defaults = asdict(LearnConfig())
