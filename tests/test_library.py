@@ -235,11 +235,17 @@ def test_check_compares_the_library_with_a_learning_at_the_checked_context(tmp_p
         check_library(lib, {"flat": [1.0]}, out=tmp_path / "c3", progress=False, rollout=speed_bowl_rollout)
 
 
-def test_the_default_contexts_are_the_seeds_five_scenarios():
+def test_the_default_contexts_are_the_seeds_five_scenarios_and_two_faster_trots():
+    """The seed's five scenarios are shipped ones (the library's learnings there are the study's); the
+    faster trots are derived, and their hand-tuned baselines are admissible."""
     from hyq_cosim.cosim.scenario import available_scenarios
-    names = {f"{t}-{v:g}" for t, speeds in DEFAULT_CONTEXTS.items() for v in speeds}
-    assert names == {"flat-0.2", "flat-0.5", "flat-0.8", "cobblestones-0.3", "cobblestones-0.5"}
-    assert names <= set(available_scenarios())
+    from hyq_cosim.tuning.run import prepare_learning
+    from hyq_cosim.tuning.library import context_name
+    names = {context_name(t, v) for t, speeds in DEFAULT_CONTEXTS.items() for v in speeds}
+    seeds = {"flat-0.2", "flat-0.5", "flat-0.8", "cobblestones-0.3", "cobblestones-0.5"}
+    assert seeds <= names and seeds <= set(available_scenarios())
+    assert names - seeds == {"flat-1.0", "flat-1.5"}
+    prepare_learning(context_scenario("flat", 1.5))
 
 
 def test_the_command_builds_shows_and_refuses_bad_input_before_any_work(tmp_path, capsys, monkeypatch):

@@ -41,8 +41,9 @@ LIBRARY_FORMAT = "hyq-cosim policy library"
 LIBRARY_VERSION = 1
 # the scenario a context's is derived from, per terrain class: the seed's scenarios at 0.5 m/s
 TERRAIN_BASES = {"flat": "flat-0.5", "cobblestones": "cobblestones-0.5"}
-# the default build set: the seed's five scenarios (Heijmink et al. 2017, Table II)
-DEFAULT_CONTEXTS = {"flat": (0.2, 0.5, 0.8), "cobblestones": (0.3, 0.5)}
+# the default build set: the seed's five scenarios (Heijmink et al. 2017, Table II) and the faster trots
+# of its future work, up to the speed at which the hand-tuned trot's rule ends (1.5 m/s)
+DEFAULT_CONTEXTS = {"flat": (0.2, 0.5, 0.8, 1.0, 1.5), "cobblestones": (0.3, 0.5)}
 # [m/s] a context's desired speed: from a slow trot up to what the hand-tuned trot's rule reaches inside the
 # admissible region (context_scenario: step length at its 0.30 m bound, frequency at its 3 Hz bound, D 0.6)
 SPEED_RANGE = (0.05, 1.5)
@@ -68,7 +69,9 @@ def _check_speed(speed, where: str = "speed") -> float:
 
 
 def context_name(terrain: str, speed: float) -> str:
-    return f"{terrain}-{speed:g}"
+    """``flat-0.35``, ``flat-1.0`` (the shipped scenarios' style: at least one decimal)."""
+    text = f"{speed:g}"
+    return f"{terrain}-{text if '.' in text else text + '.0'}"
 
 
 def context_scenario(terrain: str, speed: float) -> Scenario:
