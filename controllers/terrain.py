@@ -1,20 +1,22 @@
 """The terrain class from what the robot measures (issue 25): the spread of its footholds' heights.
 
-In a trot the two feet of a diagonal pair (LF/RH, RF/LH) land together. Shortly after they land, both
-stand on the ground, and their height difference in the gravity-aligned trunk frame is the ground's
-height difference between the two footholds: the trunk's height and tilt cancel. The inputs are the
-robot's own:
+In a trot the two feet of a diagonal pair (LF/RH, RF/LH) land within about 0.1 s of each other. Once
+the later one has landed, both stand on the ground, and their height difference in the gravity-aligned
+trunk frame is the ground's height difference between the two footholds: the trunk's height and tilt
+cancel. The inputs are the robot's own:
 - the feet in the trunk frame, from the joint encoders through the legs' kinematics;
 - the IMU's roll and pitch;
 - the controller's stance flags.
 Nothing comes from the simulator's terrain.
 
-Measured in the co-simulation (baseline trots, 8 s; ``tests/test_terrain_class.py``):
-- flat ground: 0.1–0.4 mm RMS (flat-0.5, flat-0.8);
-- the seed's cobblestones (stones uniform in 0–3 cm): 9–15 mm.
+Measured in the co-simulation (baseline trots, 8 s, RMS over the whole run; ``tests/test_terrain_class.py``):
+- flat ground: 0.1–0.4 mm (flat-0.5, flat-0.8);
+- the seed's cobblestones (stones uniform in 0–3 cm; two footholds' difference 12 mm RMS expected): 9–15 mm.
 
-The RMS over the last ``window`` touchdowns against ``threshold`` gives the class. The threshold sits
-far from both, at 4 mm, because the IMU's noise enters as tilt times the pairs' 0.9 m spacing.
+The class is the RMS over the last ``window`` touchdowns against ``threshold``. Over a window of 8 the
+stones read 4.4–16 mm, so the 4 mm threshold is nearer the stones' low end than flat ground's 0.4 mm: it
+leaves room for the IMU's noise, which enters as tilt times the pairs' 0.9 m spacing. A slope reads as
+rough ground (5 degrees: about 6 cm per pair): the classes are flat and cobblestones, not inclines.
 """
 from __future__ import annotations
 
@@ -56,8 +58,8 @@ class TerrainClassifier:
         stance = np.asarray(stance, bool)
         for i, (a, b) in enumerate(DIAGONAL_PAIRS):
             landed = (stance[a] and not self._was_stance[a]) or (stance[b] and not self._was_stance[b])
-            if landed and not any(p == i for _, p in self._pending):
-                self._pending.append((t + self.settle, i))
+            if landed:       # the pair's later foot (36-100 ms after the first, measured) sets the time
+                self._pending = [(td, p) for td, p in self._pending if p != i] + [(t + self.settle, i)]
         self._was_stance = stance.copy()
         due = [(td, i) for td, i in self._pending if t >= td - 1e-12]
         if due:

@@ -98,6 +98,8 @@ def test_the_library_gives_each_built_policy_exactly_and_joins_between_them_with
         r = nominal_speed_ratio(p, float(v))
         assert min(nominal_speed_ratio(a, lib.entries[lo].speed), nominal_speed_ratio(b, lib.entries[hi].speed)) - 1e-12 \
             <= r <= max(nominal_speed_ratio(a, lib.entries[lo].speed), nominal_speed_ratio(b, lib.entries[hi].speed)) + 1e-12
+    # a policy may be asked at any speed (a robot's command), not only a context's mm/s grid
+    assert lib.policy(0.34567)[F] != lib.policy(0.346)[F]
     # between two speeds only the interpolation is linear; halfway: the mean
     two = PolicyLibrary([_entry(0.2, 0.03, 1.5, 0.66, 1.0), _entry(0.6, 0.05, 1.7, 0.62, 1.2)])
     p = two.policy(0.4)
@@ -337,3 +339,13 @@ def test_a_reused_context_of_another_scenario_is_refused(tmp_path):
     path.write_text(json.dumps(record))
     with pytest.raises(ValueError, match=r"flat-0.35 holds a learning of another scenario \(discard_time differ"):
         build_library({"flat": [0.35]}, **kw)
+
+
+def test_prepare_learning_takes_every_option_of_learn():
+    """prepare_learning passes learn()'s options (its signature less where and how the run goes) to the
+    checks; a new option of learn() that the checks do not take would break every planned learning."""
+    import inspect
+    from hyq_cosim.tuning.run import _RUN_ARGUMENTS, _checked_learning, learn
+    options = [n for n in inspect.signature(learn).parameters if n not in _RUN_ARGUMENTS]
+    checked = [n for n, p in inspect.signature(_checked_learning).parameters.items() if p.kind is p.KEYWORD_ONLY]
+    assert options == checked

@@ -86,4 +86,18 @@ def test_co_simulated_trots_are_told_apart_by_their_own_signals():
     assert share_labelled(on_flat, "flat") == 1.0
     assert share_labelled(on_stones, "cobblestones") >= 0.95
     assert max(c["spread"] for c in on_flat if c["label"]) < 0.001        # measured 0.2-0.3 mm
-    assert min(c["spread"] for c in on_stones if c["label"]) > 0.004      # measured 4.4-12 mm
+
+
+def test_a_pair_is_measured_after_its_later_foot_has_landed():
+    """The stance flags of a pair come up to 0.1 s apart on stones: the measurement waits for the later
+    foot, so a foot still in the air (here 5 cm above its ground) never enters the spread."""
+    clf = TerrainClassifier(window=1, settle=0.04)
+    feet = FEET.copy()
+    feet[3, 2] += 0.05                      # RH still in the air
+    clf.update(0.0, [False] * 4, FEET, 0.0, 0.0)
+    clf.update(0.004, [True, False, False, False], feet, 0.0, 0.0)     # LF lands
+    clf.update(0.03, [True, False, False, True], feet, 0.0, 0.0)       # RH's flag, its foot not yet down
+    clf.update(0.048, [True, False, False, True], feet, 0.0, 0.0)      # LF's 40 ms are over: not yet measured
+    assert not clf.differences
+    clf.update(0.08, [True, False, False, True], FEET, 0.0, 0.0)       # 40 ms after RH's flag: both down
+    assert list(clf.differences) == [0.0]

@@ -41,7 +41,7 @@ LIBRARY_FORMAT = "hyq-cosim policy library"
 LIBRARY_VERSION = 1
 # the scenario a context's is derived from, per terrain class: the seed's scenarios at 0.5 m/s
 TERRAIN_BASES = {"flat": "flat-0.5", "cobblestones": "cobblestones-0.5"}
-# the default build set: the seed's five scenarios (Heijmink et al. 2017, Table II) and the faster trots
+# the default build set: the seed's five scenarios (Heijmink et al. 2017, Table II) and two faster trots
 # of its future work, up to the speed at which the hand-tuned trot's rule ends (1.5 m/s)
 DEFAULT_CONTEXTS = {"flat": (0.2, 0.5, 0.8, 1.0, 1.5), "cobblestones": (0.3, 0.5)}
 # [m/s] a context's desired speed: from a slow trot up to what the hand-tuned trot's rule reaches inside the
@@ -58,11 +58,14 @@ def _check_terrain(terrain: str) -> None:
         raise ValueError(f"terrain {terrain!r}: a library's terrain class is one of {', '.join(TERRAIN_BASES)}")
 
 
-def _check_speed(speed, where: str = "speed") -> float:
-    """A context's speed, on a 1 mm/s grid: two speeds closer than that would share a name (a run directory)."""
+def _check_speed(speed, where: str = "speed", grid: bool = True) -> float:
+    """A desired speed in range; a context's (``grid``) on a 1 mm/s grid: two contexts closer than that
+    would share a name (a run directory). A policy may be asked at any speed in range."""
     if isinstance(speed, bool) or not isinstance(speed, (int, float)) or not math.isfinite(speed) \
             or not SPEED_RANGE[0] <= speed <= SPEED_RANGE[1]:
         raise ValueError(f"{where} = {speed!r}: a desired speed in [{SPEED_RANGE[0]}, {SPEED_RANGE[1]}] m/s")
+    if not grid:
+        return float(speed)
     if abs(speed - round(speed, 3)) > 1e-9:
         raise ValueError(f"{where} = {speed!r}: give a context's speed to the mm/s (e.g. {round(speed, 3):g})")
     return round(float(speed), 3)
@@ -89,8 +92,8 @@ def derived_scenario(terrain: str, speed: float) -> Scenario:
     """The terrain class's base scenario at desired speed ``speed``, its hand-tuned trot's step length
     v* D / f (the rule every shipped baseline follows: the stance speed Ls f / D equals the desired speed);
     past the step length's bound the step frequency rises instead (f = v* D / Ls). Above 0.8 m/s the
-    RCF's start-up ramp (v* / 0.5 m/s^2) needs a longer discarded phase, and on stones above 0.9 m/s the
-    field is lengthened to what the rollout walks."""
+    discarded phase keeps 0.4 s after the RCF's start-up ramp (v* / 0.5 m/s^2, at least 1 s), and on stones
+    the field is lengthened where a rollout would walk past it (from 0.8 m/s)."""
     _check_terrain(terrain)
     speed = _check_speed(speed)
     base = load_scenario(TERRAIN_BASES[terrain])
@@ -218,7 +221,7 @@ class PolicyLibrary:
         """The learning variables at ``speed`` [m/s] on ``terrain``: a built context's own, or joined
         between the two built speeds around it (module docstring). ``ValueError`` outside the built range."""
         _check_terrain(terrain)
-        speed = _check_speed(speed)
+        speed = _check_speed(speed, grid=False)
         if terrain not in self.terrains:
             raise ValueError(f"the library holds no policy for {terrain}; it holds {', '.join(self.terrains)}")
         v, curve, y = self._curve(terrain)

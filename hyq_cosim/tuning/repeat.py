@@ -47,7 +47,7 @@ def _check_reused(run_dir: Path, scenario, learn_kwargs: dict) -> None:
     ``ValueError`` names what differs (bad options are refused as :func:`learn` refuses them)."""
     from dataclasses import asdict
 
-    from hyq_cosim.cosim.scenario import scenario_dict
+    from hyq_cosim.cosim.scenario import scenario_dict, scenario_from_dict
     from hyq_cosim.tuning.run import prepare_learning
     scen, config = prepare_learning(scenario, **learn_kwargs)
     path = run_dir / "config.json"
@@ -57,7 +57,11 @@ def _check_reused(run_dir: Path, scenario, learn_kwargs: dict) -> None:
     stored = record["config"]
     norm = lambda v: json.loads(json.dumps(v, default=str))
     asked_scenario = {k: v for k, v in scenario_dict(scen).items() if k != "source"}
-    stored_scenario = {k: v for k, v in record.get("scenario", {}).items() if k != "source"}
+    try:     # read back as a scenario: a field added since is its default, as it was for that run
+        stored_scenario = scenario_dict(scenario_from_dict(record.get("scenario", {})))
+    except ValueError:
+        stored_scenario = {}
+    stored_scenario.pop("source", None)
     other = sorted(k for k in asked_scenario if norm(asked_scenario[k]) != norm(stored_scenario.get(k)))
     if other:
         raise ValueError(f"{run_dir} holds a learning of another scenario ({', '.join(other)} differ from "
