@@ -349,3 +349,27 @@ def test_prepare_learning_takes_every_option_of_learn():
     options = [n for n in inspect.signature(learn).parameters if n not in _RUN_ARGUMENTS]
     checked = [n for n, p in inspect.signature(_checked_learning).parameters.items() if p.kind is p.KEYWORD_ONLY]
     assert options == checked
+
+
+def falls_at_0_8_rollout(scenario, params, seed, policy_cost=math.inf, weights=None):
+    """The bowl, but at 0.8 m/s a policy near the bowl's optimum (step height 6.2 cm) falls, the
+    baseline (8 cm) does not: a learning that ends on the edge of a fall."""
+    r = speed_bowl_rollout(scenario, params, seed, policy_cost, weights)
+    if scenario.desired_speed == 0.8 and 0.05 < params[H] < 0.075:
+        r.update(status="fell", cause="trunk below its height")
+    return r
+
+
+def test_a_context_whose_learned_policy_falls_is_left_out_and_said_so(tmp_path, capsys):
+    """Measured on flat-1.25 (docs/library.md): a learning can end on a policy that falls on its own
+    held-out terrain. Stored, the library would hand it out, and join its neighbours through it."""
+    kw = dict(out=tmp_path / "lib.json", workers=1, progress=True, rollout=falls_at_0_8_rollout, groups=("gait",),
+              max_rollouts=60)
+    lib = build_library({"flat": [0.2, 0.8, 1.0]}, **kw)
+    summary = json.loads((tmp_path / "lib-runs" / "flat-0.8" / "summary.json").read_text())
+    assert summary["learned_failures"] == 1
+    assert lib.speeds("flat") == [0.2, 1.0]
+    assert lib.provenance["excluded"] == [{"terrain": "flat", "speed": 0.8, "run": str(tmp_path / "lib-runs" / "flat-0.8"),
+                                           "falls": 1, "terrains": 1}]
+    assert "flat-0.8 left out: its learned policy falls on 1 of its held-out terrains" in capsys.readouterr().err
+    assert PolicyLibrary.load(tmp_path / "lib.json").provenance["excluded"][0]["speed"] == 0.8

@@ -239,7 +239,8 @@ class PolicyLibrary:
         return np.clip(p, lo, hi)
 
     def __repr__(self) -> str:
-        built = "; ".join(f"{t}: {', '.join(f'{s:g}' for s in self.speeds(t))} m/s" for t in self.terrains)
+        built = "; ".join(f"{t}: {', '.join(context_name(t, s).split('-', 1)[1] for s in self.speeds(t))} m/s"
+                          for t in self.terrains)
         return f"PolicyLibrary({built})"
 
 
@@ -322,8 +323,10 @@ def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = N
     after another, each on ``workers`` local processes or a Dask ``scheduler``, into ``runs`` (default
     :func:`runs_dir_for`), and write the library to ``out``. Resumable: a context learned by an earlier
     call is reused (with the same options, else a ``ValueError`` before any work), an interrupted one
-    resumed. Every other option is :func:`~hyq_cosim.tuning.run.learn`'s, the same for every context
-    (``rollout`` replaces the co-simulated rollout, for tests)."""
+    resumed. A context whose learned policy falls on one of its held-out terrains is left out (listed in
+    the file's ``provenance.excluded``): its neighbours are joined across it. Every other option is
+    :func:`~hyq_cosim.tuning.run.learn`'s, the same for every context (``rollout`` replaces the
+    co-simulated rollout, for tests)."""
     from hyq_cosim.rundir import check_output_dir, claim_run_dir
     from hyq_cosim.tuning.provenance import environment
     from hyq_cosim.tuning.repeat import _check_reused
@@ -343,7 +346,7 @@ def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = N
         _check_reused(runs / context_name(t, s), context_scenario(t, s), {"seed": seed, **options})
     runs = claim_run_dir(runs, "library")
     t0 = time.perf_counter()
-    entries = []
+    entries, excluded, walls = [], [], []
     for k, (terrain, speed) in enumerate(todo, 1):
         if progress:
             print(f"library [{k}/{len(todo)}] {context_name(terrain, speed)}: learning into "
@@ -354,11 +357,22 @@ def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = N
             raise RuntimeError(f"{context_name(terrain, speed)}: the learning failed ({summary.get('cause')}); "
                                f"see {runs / context_name(terrain, speed)}, and delete that directory to "
                                "learn the context again")
+        falls = summary.get("learned_failures", 0)
+        if falls:           # a policy known to fall is no policy to store: the neighbours are joined instead
+            excluded.append({"terrain": terrain, "speed": speed, "run": str(runs / context_name(terrain, speed)),
+                             "falls": falls, "terrains": len(summary.get("evaluation_terrain_seeds", []))})
+            print(f"library: {context_name(terrain, speed)} left out: its learned policy falls on {falls} of its "
+                  f"held-out terrains (learn it with another --seed, or build without it)", file=sys.stderr)
+            walls.append(summary.get("wall_s", 0.0))
+            continue
         entries.append(_entry_from_run(terrain, speed, runs / context_name(terrain, speed), summary))
+        walls.append(summary.get("wall_s", 0.0))
+    if not entries:
+        raise RuntimeError(f"every learned policy falls on its held-out terrains ({excluded}); nothing to store")
     library = PolicyLibrary(entries, {
         "contexts": {t: list(s) for t, s in contexts.items()}, "seed": seed, "runs": str(runs),
-        "learn_options": options,
-        "learning_wall_s": sum(e.provenance.get("wall_s", 0.0) for e in entries),
+        "learn_options": options, "excluded": excluded,
+        "learning_wall_s": sum(walls),
         "wall_s_this_call": time.perf_counter() - t0, "environment": environment(),
         "command": command or f"hyq_cosim.tuning.library.build_library({ {t: list(s) for t, s in contexts.items()} })"})
     library.save(out)
