@@ -39,9 +39,9 @@ def test_a_context_between_the_shipped_ones_is_the_shipped_scenario_at_that_spee
     s = context_scenario("flat", 0.35)
     assert (s.name, s.desired_speed, s.duration) == ("flat-0.35", 0.35, 7.0)
     assert s.baseline[L] == round(0.35 * 0.6 / 1.7, 4) and "at v* = 0.35 m/s" in s.source
-    for terrain, v in (("flat", 0.2), ("flat", 0.8), ("cobblestones", 0.3)):
+    for terrain, v in (("flat", 0.2), ("flat", 0.8), ("flat", 1.0), ("flat", 1.5), ("cobblestones", 0.3)):
         shipped, derived = context_scenario(terrain, v), derived_scenario(terrain, v)
-        assert shipped.source.endswith(f"{terrain}-{v:g}.toml") and not derived.source.endswith(".toml")
+        assert shipped.source.endswith(f"{terrain}-{v:.1f}.toml") and not derived.source.endswith(".toml")
         np.testing.assert_array_equal(derived.baseline, shipped.baseline)
         assert (derived.duration, derived.discard_time, derived.model) == (shipped.duration, shipped.discard_time,
                                                                            shipped.model)
@@ -238,15 +238,14 @@ def test_check_compares_the_library_with_a_learning_at_the_checked_context(tmp_p
 
 
 def test_the_default_contexts_are_the_seeds_five_scenarios_and_two_faster_trots():
-    """The seed's five scenarios are shipped ones (the library's learnings there are the study's); the
-    faster trots are derived, and their hand-tuned baselines are admissible."""
+    """The seed's five scenarios and the two faster trots are shipped scenarios (the library's learnings
+    there are learn --scenario NAME's), and the fastest one's hand-tuned baseline is admissible."""
     from hyq_cosim.cosim.scenario import available_scenarios
     from hyq_cosim.tuning.run import prepare_learning
     from hyq_cosim.tuning.library import context_name
     names = {context_name(t, v) for t, speeds in DEFAULT_CONTEXTS.items() for v in speeds}
     seeds = {"flat-0.2", "flat-0.5", "flat-0.8", "cobblestones-0.3", "cobblestones-0.5"}
-    assert seeds <= names and seeds <= set(available_scenarios())
-    assert names - seeds == {"flat-1.0", "flat-1.5"}
+    assert names - seeds == {"flat-1.0", "flat-1.5"} and names <= set(available_scenarios())
     prepare_learning(context_scenario("flat", 1.5))
 
 
