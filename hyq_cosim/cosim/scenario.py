@@ -3,7 +3,8 @@
 A scenario names the terrain and its seed, the desired speed, the duration, the actuator set, the
 controller rate, the learning-variable values (``"baseline"``, or a params file) and the multibody
 settings. Shipped: the seed's five, ``flat-0.2``, ``flat-0.5``, ``flat-0.8`` (7 s) and
-``cobblestones-0.3``, ``cobblestones-0.5`` (15 s); ``hyq_cosim/cosim/scenarios/*.toml``.
+``cobblestones-0.3``, ``cobblestones-0.5`` (15 s), and two faster trots, ``flat-1.0`` (7.4 s) and
+``flat-1.5`` (8.4 s); ``hyq_cosim/cosim/scenarios/*.toml``.
 
 A params file is TOML with a ``[params]`` table of learning-variable names and values (unlisted ones take
 the controller's defaults); ``python -m hyq_cosim.learn`` writes one, ``simulate --params`` reads it.
