@@ -372,3 +372,24 @@ def test_a_context_whose_learned_policy_falls_is_left_out_and_said_so(tmp_path, 
                                            "falls": 1, "terrains": 1}]
     assert "flat-0.8 left out: its learned policy falls on 1 of its held-out terrains" in capsys.readouterr().err
     assert PolicyLibrary.load(tmp_path / "lib.json").provenance["excluded"][0]["speed"] == 0.8
+
+
+def test_a_cobblestone_check_can_compare_on_further_terrains_with_a_standard_error(tmp_path):
+    """On stones the learning's 5 held-out terrains carry ~8 points of noise: --evaluation-terrains N
+    compares the library and the learning on N further common terrains (evaluate_on_terrains' seeds,
+    apart from the learning's own), paired, with the standard error of the difference."""
+    kw = dict(workers=1, progress=False, rollout=speed_bowl_rollout, groups=("gait",), max_rollouts=40)
+    build_library({"cobblestones": [0.3, 0.5]}, out=tmp_path / "lib.json", **kw)
+    res = check_library(tmp_path / "lib.json", {"cobblestones": [0.4]}, out=tmp_path / "check",
+                        evaluation_terrains=4, workers=1, progress=False, rollout=speed_bowl_rollout)
+    (row,) = res["checks"]
+    ev = json.loads((tmp_path / "check" / "cobblestones-0.4" / "evaluation-7000000-4.json").read_text())
+    summary = json.loads((tmp_path / "check" / "cobblestones-0.4" / "summary.json").read_text())
+    assert row["terrain_seeds"] == ev["terrain_seeds"] == list(range(7_000_000, 7_000_004))
+    assert not set(row["terrain_seeds"]) & set(summary["evaluation_terrain_seeds"])
+    assert row["learned_cot"] == ev["learned_cot"] and row["terrains"] == "evaluation"
+    assert row["cot_vs_learned_stderr"] == 0.0          # the bowl does not depend on the terrain
+    assert "± 0.0" in (tmp_path / "check" / "check.md").read_text()
+    with pytest.raises(ValueError, match="evaluation_terrains = -1"):
+        check_library(tmp_path / "lib.json", {"cobblestones": [0.4]}, out=tmp_path / "c2", evaluation_terrains=-1,
+                      rollout=speed_bowl_rollout, progress=False)

@@ -80,6 +80,9 @@ def parse_args(argv=None):
     build.add_argument("--out", required=True, help="the library file (.json); the learnings go beside it")
     check.add_argument("library", help="a library file (build's --out)")
     check.add_argument("--out", required=True, help="directory of the check's learnings and report")
+    check.add_argument("--evaluation-terrains", type=int, default=0, metavar="N",
+                       help="on stones, compare on N further terrains (paired, with a standard error) instead "
+                            "of the learning's 5 held-out ones (default 0: those)")
     show.add_argument("library")
     show.add_argument("--speed", type=float, default=None)
     show.add_argument("--terrain", default="flat")
@@ -122,7 +125,8 @@ def main(argv=None) -> int:
                 raise ValueError("check: give --contexts TERRAIN=SPEEDS, or --terrains and --speeds (speeds the "
                                  "library was not built at)")
             announce_native_build()
-            result = lib.check_library(args.library, contexts, out=args.out, seed=args.seed, workers=args.workers,
+            result = lib.check_library(args.library, contexts, out=args.out, seed=args.seed,
+                                       evaluation_terrains=args.evaluation_terrains, workers=args.workers,
                                        scheduler=args.scheduler, progress=progress, command=command, **options)
             for r in result["checks"]:
                 print(f"{r['terrain']} {r['speed']:g} m/s: library CoT {r['library_cot']:.4f} vs learned "

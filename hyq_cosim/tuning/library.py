@@ -385,19 +385,22 @@ CHECK_TOLERANCE = 0.05       # issue 25: within 5 % of a learning's CoT at that 
 
 
 def check_library(library: PolicyLibrary | str | Path, contexts, *, out: str | Path, seed: int | None = None,
-                  workers: int | None = None, scheduler: str | None = None, progress: bool = True,
-                  command: str | None = None, rollout=None, **learn_kwargs) -> dict:
+                  evaluation_terrains: int = 0, workers: int | None = None, scheduler: str | None = None,
+                  progress: bool = True, command: str | None = None, rollout=None, **learn_kwargs) -> dict:
     """The library's policy at each of ``contexts`` (``{terrain: speeds}``, not built ones) against a
     learning at exactly that context (learned into ``out/<terrain>-<speed>``, resumable, with the library's
     own learning seed and options unless given): both co-simulated on that learning's held-out terrains,
-    paired. A context the library was built at, or cannot give, is refused before any work.
+    paired. On stochastic ground ``evaluation_terrains`` > 0 compares them instead on that many further
+    terrains (:func:`~hyq_cosim.tuning.run.evaluate_on_terrains`' seeds, the learning's own kept apart),
+    with the paired difference's standard error: 5 held-out terrains carry ~8 points of noise on stones.
+    A context the library was built at, or cannot give, is refused before any work.
     Writes ``out/check.json``, ``check.md`` and ``check.png`` (CoT over speed: baseline, learnings,
     library) and returns the figures."""
     from hyq_cosim.rundir import claim_run_dir
     from hyq_cosim.tuning.evaluate import evaluate_rollout
     from hyq_cosim.tuning.provenance import environment
     from hyq_cosim.tuning.repeat import _check_reused
-    from hyq_cosim.tuning.run import LearningRun, _scored_rollout
+    from hyq_cosim.tuning.run import EXTRA_TERRAIN_SEEDS, LearningRun, _scored_rollout, evaluate_on_terrains
     from hyq_cosim.tuning.runner import RolloutRunner, check_workers, local_workers
     rollout = rollout or evaluate_rollout
     lib = library if isinstance(library, PolicyLibrary) else PolicyLibrary.load(library)
@@ -405,6 +408,9 @@ def check_library(library: PolicyLibrary | str | Path, contexts, *, out: str | P
     check_workers(workers)
     options = recorded_options({**lib.provenance.get("learn_options", {}), **learn_kwargs})
     seed = lib.provenance.get("seed", 1) if seed is None else seed
+    if isinstance(evaluation_terrains, bool) or not isinstance(evaluation_terrains, int) or evaluation_terrains < 0:
+        raise ValueError(f"evaluation_terrains = {evaluation_terrains!r}: need an integer >= 0 (0: the learning's "
+                         "own held-out terrains)")
     out = Path(out)
     for terrain, speeds in contexts.items():           # every context checked before any work
         for s in speeds:
@@ -426,28 +432,44 @@ def check_library(library: PolicyLibrary | str | Path, contexts, *, out: str | P
                                     progress=progress, rollout=rollout, **options)
             run = LearningRun.load(out / name)
             scen, seeds = run.heldout_scenario(), list(summary["evaluation_terrain_seeds"])
+            # the learning's figures on those terrains: its held-out comparison, or the further terrains'
+            learned = {k: summary.get(k) for k in ("learned_cot", "learned_speed_mps", "baseline_cot")}
+            learned_per_terrain = None
+            if evaluation_terrains and run.stochastic:
+                path = out / name / f"evaluation-{EXTRA_TERRAIN_SEEDS}-{evaluation_terrains}.json"
+                ev = json.loads(path.read_text()) if path.exists() else evaluate_on_terrains(
+                    out / name, terrains=evaluation_terrains, workers=workers, scheduler=scheduler, rollout=rollout)
+                seeds = list(ev["terrain_seeds"])
+                learned = {k: ev.get(k) for k in learned}
+                learned_per_terrain = np.array([t["learned_cot"] for t in ev["per_terrain"]], float)
             policy = lib.policy(speed, terrain)
             with RolloutRunner(_scored_rollout(run.config, rollout), local_workers(workers), scheduler) as runner:
                 results = runner.run([(scen, policy, sd, math.inf) for sd in seeds])
             cot = np.array([r["cot_mech"] for r in results], float)
             speed_measured = float(np.mean([r["mean_speed_mps"] for r in results]))
             falls = sum(r["status"] != "ok" for r in results)
-            learned_cot = _number(summary.get("learned_cot"))
+            learned_cot = _number(learned["learned_cot"])
+            stderr = math.nan
+            if learned_per_terrain is not None and len(seeds) > 1:       # paired per terrain
+                per = cot / learned_per_terrain - 1
+                stderr = float(np.std(per, ddof=1) / math.sqrt(len(per)))
             rows.append({
                 "terrain": terrain, "speed": speed, "terrain_seeds": seeds, "run": str(out / name),
                 "library_params": params_to_dict(policy), "library_cot": float(cot.mean()),
                 "library_cot_per_terrain": cot.tolist(), "library_speed_mps": speed_measured,
                 "library_statuses": [r["status"] for r in results], "library_falls": falls,
-                "learned_cot": learned_cot, "learned_speed_mps": _number(summary.get("learned_speed_mps")),
-                "baseline_cot": _number(summary.get("baseline_cot")), "learned_converged": bool(summary["converged"]),
+                "learned_cot": learned_cot, "learned_speed_mps": _number(learned["learned_speed_mps"]),
+                "baseline_cot": _number(learned["baseline_cot"]), "learned_converged": bool(summary["converged"]),
                 "learned_rollouts": summary["rollouts"],
-                "cot_vs_learned": float(cot.mean() / learned_cot - 1),
+                "terrains": "evaluation" if learned_per_terrain is not None else "held-out",
+                "cot_vs_learned": float(cot.mean() / learned_cot - 1), "cot_vs_learned_stderr": stderr,
                 "speed_error": float(speed_measured / speed - 1),
             })
             r = rows[-1]
             r["within_tolerance"] = bool(falls == 0 and r["cot_vs_learned"] <= CHECK_TOLERANCE
                                          and abs(r["speed_error"]) <= CHECK_TOLERANCE)
-    result = {"library": lib.provenance.get("command"), "seed": seed, "learn_options": options, "built": {t: lib.speeds(t) for t in lib.terrains},
+    result = {"library": lib.provenance.get("command"), "seed": seed, "learn_options": options,
+              "evaluation_terrains": evaluation_terrains, "built": {t: lib.speeds(t) for t in lib.terrains},
               "built_entries": [{"terrain": e.terrain, "speed": e.speed, **{k: e.provenance.get(k) for k in
                                  ("baseline_cot", "learned_cot", "learned_speed_mps")}} for e in lib.entries],
               "tolerance": CHECK_TOLERANCE, "checks": rows, "all_within_tolerance": all(r["within_tolerance"] for r in rows),
@@ -472,7 +494,9 @@ def write_check_report(result: dict, out: Path) -> list[Path]:
     from hyq_cosim.figures.canvas import save_figure, subplots
     lines = ["# The policy library between its built contexts", "",
              "Each row: the library's policy at a speed it was not built at, against a learning at exactly that "
-             "context; both co-simulated on that learning's held-out terrains (CoT mechanical, mean over them). "
+             "context; both co-simulated on that learning's held-out terrains (CoT mechanical, mean over them)"
+             + (f", on stones on {result['evaluation_terrains']} further terrains instead, with the paired "
+                "difference's standard error. " if result.get("evaluation_terrains") else ". ") +
              f"Within tolerance: no fall, CoT at most {100 * result['tolerance']:.0f} % above the learning's (a "
              f"library cheaper than the learning passes), speed within {100 * result['tolerance']:.0f} % of "
              f"the desired. Learning seed {result['seed']}; learning options "
@@ -482,8 +506,10 @@ def write_check_report(result: dict, out: Path) -> list[Path]:
              "| context | library CoT | learned CoT | library vs learned | library speed [m/s] | speed error "
              "| falls | baseline CoT | within tolerance |", "|---|---|---|---|---|---|---|---|---|"]
     for r in result["checks"]:
+        se = r.get("cot_vs_learned_stderr", math.nan)
+        versus = _pct(r["cot_vs_learned"]) + (f" ± {100 * se:.1f}" if math.isfinite(se) else "")
         lines.append(f"| {r['terrain']} {r['speed']:g} m/s | {r['library_cot']:.4f} | {r['learned_cot']:.4f} | "
-                     f"{_pct(r['cot_vs_learned'])} | {r['library_speed_mps']:.3f} | {_pct(r['speed_error'])} | "
+                     f"{versus} | {r['library_speed_mps']:.3f} | {_pct(r['speed_error'])} | "
                      f"{r['library_falls']} of {len(r['terrain_seeds'])} | {r['baseline_cot']:.4f} | "
                      f"{'yes' if r['within_tolerance'] else 'no'} |")
     lines += ["", f"Made by `{result['command']}`; this call took {result['wall_s_this_call']:.0f} s of wall time "
