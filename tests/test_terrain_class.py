@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pytest
 
+from controllers.rcf import Params
 from controllers.terrain import TerrainClassifier, gravity_aligned
 
 # HyQ's nominal feet in the trunk frame, roughly (LF, RF, LH, RH): x +-0.37 m, y +-0.25 m, 0.6 m below
@@ -101,3 +102,47 @@ def test_a_pair_is_measured_after_its_later_foot_has_landed():
     assert not clf.differences
     clf.update(0.08, [True, False, False, True], FEET, 0.0, 0.0)       # 40 ms after RH's flag: both down
     assert list(clf.differences) == [0.0]
+
+
+# ---- following a command through the library (hyq_cosim.trials.command) ------------------------------
+
+def test_the_clock_keeps_every_legs_phase_when_the_step_frequency_changes():
+    """f t is each leg's phase: after a new f the clock gives the same phase, stays past the start-up ramp
+    (whole cycles added), and the controller's last-tick memory moves with it (its tick interval kept)."""
+    from controllers.layout import MEMORY
+    from hyq_cosim.trials.command import phase_kept_clock
+
+    class Ctrl:
+        memory = np.zeros(MEMORY.size)
+    ctrl = Ctrl()
+    ctrl.memory[MEMORY.previous_time] = 9.996
+    tau = phase_kept_clock(ctrl, 10.0, 1.5, 1.6, ramp=2.0)
+    assert 1.6 * tau == pytest.approx(1.5 * 10.0) and ctrl.memory[MEMORY.previous_time] == pytest.approx(tau - 0.004)
+    early = phase_kept_clock(ctrl, 2.0, 1.5, 3.0, ramp=2.0)          # 1.0 s would re-enter the 2 s ramp
+    assert early >= 2.0 and (3.0 * early - 1.5 * 2.0) == pytest.approx(round(3.0 * early - 1.5 * 2.0))
+
+
+def test_a_trot_follows_a_speed_command_through_the_library_without_a_supervisor_hold(tmp_path):
+    """A rehearsed trot (simulated CAN boards, the supervisor's slew and range checks live) commanded
+    0.5 -> 0.8 m/s at 3 s, through a library of two policies with different step frequencies. Changed
+    at a cycle boundary instead, such a step moved the hips' setpoints past the 0.05 rad slew limit in
+    one tick (HOLD); blended tick by tick it trots on and reaches the new speed."""
+    from hyq_cosim.tuning.library import LibraryEntry, PolicyLibrary, context_scenario
+    from hyq_cosim.trials.command import follow_command
+    slow = context_scenario("flat", 0.5).baseline.copy()
+    fast = context_scenario("flat", 0.8).baseline.copy()
+    fast[Params.index("step_frequency")] = 1.9
+    fast[Params.index("step_length")] = 0.8 * 0.6 / 1.9
+    lib = PolicyLibrary([LibraryEntry("flat", 0.5, slow), LibraryEntry("flat", 0.8, fast)])
+    s = follow_command(lib, [(0, 0.5), (3, 0.8)], duration=7.0, out=tmp_path / "cmd", accel=0.25)
+    assert s["status"] == "ok", s.get("cause")
+    speeds = [c["speed"] for c in s["changes"]]
+    assert speeds[0] == 0.5 and speeds[-1] == pytest.approx(0.8)
+    assert all(b - a <= 0.25 * 0.1 + 1e-9 for a, b in zip(speeds, speeds[1:]))    # logged every 0.1 s
+    rows = np.genfromtxt(tmp_path / "cmd" / "telemetry.csv", delimiter=",", names=True)
+    late = rows["t"] > 5.5
+    assert rows["vx"][late].mean() == pytest.approx(0.8, rel=0.1)
+    with pytest.raises(ValueError, match="times must start at 0 and increase"):
+        follow_command(lib, [(1, 0.5)], duration=2.0, out=tmp_path / "bad")
+    with pytest.raises(ValueError, match="covers 0.5 … 0.8 m/s"):
+        follow_command(lib, [(0, 0.5), (1, 1.0)], duration=2.0, out=tmp_path / "bad2")

@@ -6,11 +6,13 @@ Example::
     python -m hyq_cosim.library build --terrains flat --speeds 0.2 0.5 0.8 --out runs/flat-library.json
     python -m hyq_cosim.library show runs/library.json --speed 0.35 --terrain flat  # the joined policy
     python -m hyq_cosim.library check runs/library.json --terrains flat --speeds 0.35 0.65 --out runs/lib-check
+    python -m hyq_cosim.library follow runs/library.json --profile 0:0.2 12:1.0 26:0.5 --duration 40 --out runs/cmd
 
 ``build`` learns each context (terrain class x desired speed; defaults of ``python -m hyq_cosim.learn``)
 into ``<file stem>-runs/`` beside the library file, one after another, and writes the file; run it again
 to resume (finished contexts are reused). ``check`` compares the library's policy at speeds it was not
-built at with a learning at exactly that context (``check.md``, ``check.png``). See
+built at with a learning at exactly that context (``check.md``, ``check.png``); ``follow`` trots a
+rehearsal that follows a speed command through the library (``command.png``). See
 :mod:`hyq_cosim.tuning.library` for how the learnings are joined. Ctrl-C stops the workers and keeps every
 checkpoint; the same command resumes.
 """
@@ -62,6 +64,16 @@ def parse_args(argv=None):
     build = sub.add_parser("build", help="learn every context and write the library file")
     check = sub.add_parser("check", help="the library at speeds it was not built at, against learnings there")
     show = sub.add_parser("show", help="what a library holds, or its policy at one context")
+    follow = sub.add_parser("follow", help="a rehearsed trot following a speed command through the library")
+    follow.add_argument("library")
+    follow.add_argument("--profile", nargs="+", required=True, metavar="T:V",
+                        help="from time T [s] on the target speed V [m/s], e.g. 0:0.2 12:1.0 26:0.5")
+    follow.add_argument("--duration", type=float, required=True, help="the trot's length [s]")
+    follow.add_argument("--scenario", default="flat-0.5", help="the ground (default flat-0.5's)")
+    follow.add_argument("--terrain", default="auto", help="auto (read from the robot's signals) or a class")
+    follow.add_argument("--accel", type=float, default=0.25, help="the command's rate limit [m/s^2]")
+    follow.add_argument("--out", required=True)
+    follow.add_argument("--verbose", action="store_true")
     for p in (build, check):
         p.add_argument("--terrains", nargs="+", default=None, choices=sorted(TERRAIN_BASES),
                        help="terrain classes (default: " + "; ".join(f"{t} at {', '.join(map(str, s))} m/s"
@@ -110,6 +122,22 @@ def main(argv=None) -> int:
                 from controllers.rcf import params_to_dict
                 print(dumps(params_to_dict(library.policy(args.speed, args.terrain)), indent=2, default=float))
                 return EXIT_OK
+            if args.action == "follow":
+                from hyq_cosim.rundir import claim_run_dir
+                from hyq_cosim.trials.command import follow_command
+                try:
+                    profile = [tuple(float(x) for x in item.split(":")) for item in args.profile]
+                except ValueError:
+                    profile = args.profile
+                library = lib.PolicyLibrary.load(args.library)
+                out = claim_run_dir(args.out, "trial")
+                s = follow_command(library, profile, duration=args.duration, out=out, scenario=args.scenario,
+                                   terrain=args.terrain, accel=args.accel)
+                for seg in s["segments"]:
+                    print(f"target {seg['target']:g} m/s ({seg['from_s']:.1f}-{seg['to_s']:.1f} s): mean speed "
+                          f"{seg['mean_speed_mps']:.3f} m/s ({100 * seg['speed_error']:+.1f} %)")
+                print(f"status {s['status']}; written: {out}/command.json, command.png, telemetry.csv", file=sys.stderr)
+                return EXIT_OK if s["status"] == "ok" else EXIT_FAILED
             options = {} if args.max_rollouts is None else {"max_rollouts": args.max_rollouts}
             progress = not args.quiet
             if args.action == "build":

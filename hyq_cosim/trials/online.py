@@ -335,6 +335,24 @@ class OnlineLearner:
 
 # ---- one trot: the policy schedule the trial's loop calls -----------------------------------------
 
+def cycle_wrapped(tau_before: float, tau: float, f: float) -> float | None:
+    """The time since leg LF's phase wrapped (a gait-cycle boundary) between two ticks of the RCF's clock
+    at step frequency ``f``, or None when it did not."""
+    if math.floor(f * tau + 1e-9) > math.floor(f * tau_before + 1e-9):
+        return tau - math.floor(f * tau + 1e-9) / f
+    return None
+
+
+def boundary_clock(ctrl, tau: float, f_new: float, past: float, ramp: float) -> float:
+    """The RCF's clock after a policy change at a boundary ``past`` s ago: whole cycles of the new gait
+    past the start-up ``ramp`` (no second ramp) plus ``past`` (the phase kept), the controller's memory of
+    its last tick moved with it (its tick interval kept)."""
+    n = math.ceil((ramp + 1e-6) * f_new)
+    shifted = n / f_new + past
+    ctrl.memory[MEMORY.previous_time] += shifted - tau
+    return shifted
+
+
 class TrotSession:
     """One continuous trot (a trial's segment): the start-up gait's ramp, ``warmup_cycles`` on the last safe
     policy, then rollout after rollout.
@@ -364,18 +382,14 @@ class TrotSession:
             return self.tau
         f = float(self.params[STEP_FREQUENCY])
         tau = self.tau + self.period
-        if math.floor(f * tau + 1e-9) > math.floor(f * self.tau + 1e-9):     # leg LF's phase wrapped
-            past = tau - math.floor(f * tau + 1e-9) / f                       # time since the boundary
+        past = cycle_wrapped(self.tau, tau, f)
+        if past is not None:
             new = self._boundary(k)
             if new is not None:
                 self.params = new
                 ctrl.params[:] = new
                 self.policies.append({"t": k * self.period, "mode": self.mode, "params": params_to_dict(new)})
-                f_new = float(new[STEP_FREQUENCY])
-                n = math.ceil((self.ramp + 1e-6) * f_new)                   # whole cycles past the ramp
-                shifted = n / f_new + past
-                ctrl.memory[MEMORY.previous_time] += shifted - tau          # keep its tick interval
-                tau = shifted
+                tau = boundary_clock(ctrl, tau, float(new[STEP_FREQUENCY]), past, self.ramp)
         self.tau = tau
         return tau
 

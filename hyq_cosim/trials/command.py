@@ -1,0 +1,212 @@
+"""A trot that follows a speed command through a policy library (issue 25, "the controller follows a
+command").
+
+Once the start-up ramp is over, at every controller tick the RCF's learning variables are the library's
+policy at the commanded speed on the terrain class the robot reads from its own signals
+(:class:`controllers.terrain.TerrainClassifier`). Three things keep the change smooth:
+- **Rate limit.** The commanded speed moves towards the profile's target by at most ``accel`` per
+  second, so that the policy changes by a hair per tick.
+- **Terrain blend.** A change of terrain class blends the two classes' policies over ``blend_time``.
+- **Phase kept.** A new step frequency rescales the RCF's clock so that every leg's phase f t stays where
+  it was (:func:`phase_kept_clock`), past the start-up ramp.
+
+Changed only at gait-cycle boundaries instead (as an on-robot learning changes its rollouts), a speed
+step of 0.15 m/s moved the hips' setpoints by more than the supervisor's 0.05 rad slew limit in one tick
+(measured: HOLD at LF and LH HFE, 0.2 -> 1.0 m/s with 0.25 m/s^2).
+
+The trot runs through :func:`hyq_cosim.trials.trial.run_trial`: simulated CAN boards in rehearsal, the
+robot's buses otherwise.
+
+    from hyq_cosim.tuning.library import PolicyLibrary
+    from hyq_cosim.trials.command import follow_command
+    summary = follow_command(PolicyLibrary.load("lib.json"), [(0, 0.2), (12, 1.0), (26, 0.5)],
+                             duration=40, out="runs/command")
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from controllers.layout import MEMORY
+from controllers.rcf import Params
+from controllers.terrain import TerrainClassifier
+
+STEP_FREQUENCY = Params.index("step_frequency")
+# telemetry columns (hyq_cosim.trials.trial's rows): q, stance flags, the IMU's roll and pitch
+Q, STANCE, IMU_ROLL, IMU_PITCH = slice(1, 13), slice(73, 77), 80, 81
+
+
+def phase_kept_clock(ctrl, tau: float, f_old: float, f_new: float, ramp: float) -> float:
+    """The RCF's clock for a new step frequency with the gait's phase f t unchanged, whole cycles added
+    if that would fall back into the start-up ramp; the controller's memory of its last tick moved with it."""
+    phase = f_old * tau
+    shifted = phase / f_new
+    if shifted < ramp:
+        shifted += math.ceil((ramp - shifted) * f_new) / f_new
+    ctrl.memory[MEMORY.previous_time] += shifted - tau
+    return shifted
+
+
+def check_profile(profile) -> list[tuple[float, float]]:
+    """``[(t, v), ...]``: from time t [s] on, the target speed v [m/s]; times increasing from 0."""
+    try:
+        steps = [(float(t), float(v)) for t, v in profile]
+    except (TypeError, ValueError):
+        raise ValueError(f"profile = {profile!r}: give [(t, v), ...], from t [s] on the speed v [m/s]") from None
+    if not steps or steps[0][0] != 0.0 or any(b[0] <= a[0] for a, b in zip(steps, steps[1:])):
+        raise ValueError(f"profile = {profile!r}: the times must start at 0 and increase")
+    return steps
+
+
+class CommandSession:
+    """The session hooks of :func:`~hyq_cosim.trials.trial.run_trial` (``gait_time``, ``observed``)."""
+
+    def __init__(self, library, profile, period: float, *, terrain: str = "auto", accel: float = 0.25,
+                 blend_time: float = 2.0, start_terrain: str = "flat", duration: float = math.inf):
+        from hyq_cosim.cosim.controller import hyq_rcf
+        self.profile = check_profile(profile)
+        if not accel > 0:
+            raise ValueError(f"accel = {accel!r} m/s^2 must be positive")
+        if terrain != "auto" and terrain not in library.terrains:
+            raise ValueError(f"terrain = {terrain!r}: auto (read from the robot's signals) or one of the "
+                             f"library's {', '.join(library.terrains)}")
+        self.terrain = start_terrain if terrain == "auto" else terrain
+        self.auto = terrain == "auto"
+        for _, v in self.profile:                        # every target the library can give, before the trot
+            library.policy(v, self.terrain)
+        self.library, self.period, self.accel = library, float(period), float(accel)
+        s = hyq_rcf().settings
+        self.v_max = max(v for _, v in self.profile)
+        # the RCF's v_des only sets its start-up ramp: the fastest target's, so no later change re-enters it
+        self.ramp = max(s.ramp_min, self.v_max / s.ramp_accel)
+        if not blend_time > 0:
+            raise ValueError(f"blend_time = {blend_time!r} s must be positive")
+        self.blend_time = float(blend_time)
+        self.v = self.profile[0][1]
+        self.weights = {t: float(t == self.terrain) for t in library.terrains}
+        self.params = library.policy(self.v, self.terrain)
+        self.tau = -self.period
+        self.classifier = TerrainClassifier()
+        self.changes: list[dict] = []                    # every 0.1 s: time, target, speed, terrain, label
+        self.log_every = max(1, int(round(0.1 / period)))
+        self.max_cycles = int(math.ceil(duration / period)) if math.isfinite(duration) else 10 ** 9
+
+    def target(self, t: float) -> float:
+        return [v for t0, v in self.profile if t0 <= t + 1e-9][-1]
+
+    def _policy(self) -> np.ndarray:
+        """The library's policy at the current speed, the terrain classes mixed by their weights."""
+        p = sum(w * self.library.policy(self.v, t) for t, w in self.weights.items() if w > 0)
+        return np.asarray(p, float)
+
+    def gait_time(self, k: int, ctrl) -> float:
+        if k == 0:
+            ctrl.params[:] = self.params
+            ctrl.v_des[0] = self.v_max
+            self.tau = 0.0
+            return self.tau
+        tau = self.tau + self.period
+        if tau >= self.ramp:                          # past the start-up: follow the command, tick by tick
+            target = self.target(k * self.period)
+            step = self.accel * self.period
+            v = self.v + float(np.clip(target - self.v, -step, step))
+            label = self.classifier.label if self.auto else None
+            if label in self.library.terrains and label != self.terrain:
+                self.terrain = label
+            moved = abs(v - self.v) > 0.0
+            for t in self.weights:                    # the terrain classes blend over blend_time
+                w = self.weights[t]
+                goal = 1.0 if t == self.terrain else 0.0
+                self.weights[t] = w + float(np.clip(goal - w, -self.period / self.blend_time, self.period / self.blend_time))
+                moved |= self.weights[t] != w
+            if moved:
+                self.v = v
+                f_old = float(self.params[STEP_FREQUENCY])
+                self.params = self._policy()
+                ctrl.params[:] = self.params
+                tau = phase_kept_clock(ctrl, tau, f_old, float(self.params[STEP_FREQUENCY]), self.ramp)
+            if k % self.log_every == 0:
+                self.changes.append({"t": k * self.period, "target": target, "speed": self.v,
+                                     "terrain": self.terrain, "label": label,
+                                     "step_frequency": float(self.params[STEP_FREQUENCY])})
+        self.tau = tau
+        return tau
+
+    def observed(self, k: int, row, plant_state) -> None:
+        from hyq_cosim.robot.description import leg_forward_kinematics, load_hyq
+        if not hasattr(self, "_legs"):
+            self._legs = load_hyq().legs
+        q = np.asarray(row[Q], float)
+        feet = np.array([leg_forward_kinematics(leg, q[3 * i:3 * i + 3]) for i, leg in enumerate(self._legs)])
+        self.classifier.update(k * self.period, np.asarray(row[STANCE]) > 0.5, feet, row[IMU_ROLL], row[IMU_PITCH])
+
+
+def follow_command(library, profile, *, duration: float, out, scenario: str = "flat-0.5", terrain: str = "auto",
+                   accel: float = 0.25, seed: int | None = None) -> dict:
+    """A rehearsed trot of ``duration`` s on ``scenario``'s ground following ``profile`` (see
+    :class:`CommandSession`); the trial's summary plus ``changes`` (every boundary's speed and terrain)."""
+    from hyq_cosim.cosim.scenario import load_scenario
+    from hyq_cosim.rundir import write_json
+    from hyq_cosim.trials.online import walkway
+    from hyq_cosim.trials.trial import run_trial
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration = {duration!r} must be a positive number of seconds")
+    sc = load_scenario(scenario)
+    session = CommandSession(library, profile, sc.controller_period, terrain=terrain, accel=accel,
+                             start_terrain=sc.model.terrain.kind if sc.model.terrain.kind in library.terrains
+                             else "flat", duration=duration)
+    sc = walkway(sc, duration).with_overrides(params=session.params, seed=seed)
+    out = Path(out)
+    summary = run_trial(sc, duration, out, rehearse=True, session=session,
+                        params_info={"params_source": "policy library, following a command"})
+    summary = {**summary, "profile": session.profile, "changes": session.changes}
+    summary["segments"] = steady_segments(out / "telemetry.csv", session.profile, accel, duration)
+    write_json(out / "command.json", summary, default=float)
+    command_figure(out, session, summary["segments"])
+    return summary
+
+
+def steady_segments(telemetry: Path, profile, accel: float, duration: float, settle: float = 2.0) -> list[dict]:
+    """Per target of the profile, its steady part (from when the rate-limited command reached it plus
+    ``settle`` s, to the next target): the target and the trunk's mean forward speed there."""
+    rows = np.genfromtxt(telemetry, delimiter=",", names=True)
+    t, vx = rows["t"], rows["vx"]
+    out, v_prev = [], None
+    ends = [t0 for t0, _ in profile[1:]] + [duration]
+    for (t0, v), t1 in zip(profile, ends):
+        start = t0 + (abs(v - v_prev) / accel if v_prev is not None else 0.0) + settle
+        keep = (t >= start) & (t < t1)
+        mean = float(vx[keep].mean()) if keep.any() else math.nan
+        out.append({"target": v, "from_s": start, "to_s": t1, "mean_speed_mps": mean,
+                    "speed_error": mean / v - 1 if keep.any() else math.nan})
+        v_prev = v
+    return out
+
+
+def command_figure(out: Path, session: CommandSession, segments: list[dict]) -> Path:
+    """``command.png``: the profile's target, the rate-limited command and the trunk's forward speed
+    (mean over each gait cycle), and the terrain class the robot read."""
+    from hyq_cosim.figures.canvas import save_figure, subplots
+    rows = np.genfromtxt(out / "telemetry.csv", delimiter=",", names=True)
+    t, vx = rows["t"], rows["vx"]
+    window = max(1, int(round(1.0 / (1.7 * session.period))))
+    smooth = np.convolve(vx, np.ones(window) / window, mode="same")
+    smooth[:window // 2], smooth[len(smooth) - window // 2:] = np.nan, np.nan     # no mean over the edges
+    fig, ax = subplots(figsize=(8, 3.6))
+    ch = session.changes
+    ax.step([0.0] + [t0 for t0, _ in session.profile[1:]] + [t[-1]],
+            [v for _, v in session.profile] + [session.profile[-1][1]], where="post", color="0.5", ls="--",
+            label="target")
+    ax.plot([c["t"] for c in ch], [c["speed"] for c in ch], color="C1", label="command (rate-limited)")
+    ax.plot(t, smooth, color="C0", lw=1, label="trunk forward speed (1-cycle mean)")
+    for seg in segments:
+        if math.isfinite(seg["mean_speed_mps"]):
+            ax.hlines(seg["mean_speed_mps"], seg["from_s"], seg["to_s"], color="C2", lw=2)
+    labels = sorted({c["terrain"] for c in ch})
+    ax.set(xlabel="time [s]", ylabel="speed [m/s]",
+           title=f"following a command through the library (terrain read: {', '.join(labels)})")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    return save_figure(fig, out / "command.png")
