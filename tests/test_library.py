@@ -268,6 +268,14 @@ def test_the_command_builds_shows_and_refuses_bad_input_before_any_work(tmp_path
     assert shown["step_height"] == pytest.approx(0.035)
     assert main(["show", str(tmp_path / "l.json"), "--speed", "0.9"]) == 2
     assert "covers 0.2 … 0.8 m/s" in capsys.readouterr().err
+    # follow: a bad profile or a speed the library does not cover is refused before any trot
+    import hyq_cosim.trials.trial as trial
+    monkeypatch.setattr(trial, "run_trial", lambda *a, **k: pytest.fail("trotted before the input was checked"))
+    for profile, message in ((["x"], "give \\[\\(t, v\\), ...\\]"), (["0:0.5", "2:1.0"], "covers 0.2 … 0.8 m/s")):
+        assert main(["follow", str(tmp_path / "l.json"), "--profile", *profile, "--duration", "4",
+                     "--out", str(tmp_path / "cmd")]) == 2
+        import re
+        assert re.search(message, capsys.readouterr().err)
 
 
 def test_a_reused_context_learned_with_another_budget_is_refused_even_when_the_new_call_gives_the_default(tmp_path):
