@@ -146,3 +146,36 @@ def test_a_trot_follows_a_speed_command_through_the_library_without_a_supervisor
         follow_command(lib, [(1, 0.5)], duration=2.0, out=tmp_path / "bad")
     with pytest.raises(ValueError, match="covers 0.5 … 0.8 m/s"):
         follow_command(lib, [(0, 0.5), (1, 1.0)], duration=2.0, out=tmp_path / "bad2")
+
+
+def test_a_terrain_read_the_library_cannot_give_at_the_commanded_speed_is_not_blended_in():
+    """The default library's stones stop at 0.5 m/s: a cobblestone reading while the command heads for
+    0.8 m/s must not blend in a policy the library cannot give (it raised, and the trot lost its data);
+    at a speed the stones cover it is blended in over blend_time."""
+    from controllers.layout import MEMORY
+    from hyq_cosim.trials.command import CommandSession
+    from hyq_cosim.tuning.library import LibraryEntry, PolicyLibrary, context_scenario
+    entries = [LibraryEntry("flat", v, context_scenario("flat", v).baseline) for v in (0.5, 0.8)]
+    entries += [LibraryEntry("cobblestones", v, context_scenario("cobblestones", v).baseline) for v in (0.3, 0.5)]
+    lib = PolicyLibrary(entries)
+
+    class Reads:
+        label = "cobblestones"
+
+        def update(self, *a):
+            return self.label
+
+    class Ctrl:
+        params = np.zeros(len(entries[0].params))
+        v_des = np.zeros(1)
+        memory = np.zeros(MEMORY.size)
+
+    for profile, stones in (([(0, 0.5), (2.5, 0.8)], False), ([(0, 0.5)], True)):
+        session = CommandSession(lib, profile, 0.004, blend_time=1.0, duration=8.0)
+        session.classifier = Reads()
+        ctrl = Ctrl()
+        for k in range(int(6.0 / 0.004)):
+            session.gait_time(k, ctrl)
+        assert (session.weights["cobblestones"] == 1.0) is stones, profile
+        assert session.v == pytest.approx(profile[-1][1])
+        np.testing.assert_allclose(ctrl.params, lib.policy(profile[-1][1], "cobblestones" if stones else "flat"))

@@ -130,6 +130,9 @@ def main(argv=None) -> int:
                 except ValueError:
                     profile = args.profile
                 library = lib.PolicyLibrary.load(args.library)
+                from hyq_cosim.trials.command import check_profile
+                for _, v in check_profile(profile):          # before the run directory is claimed
+                    library.policy(v, "flat" if args.terrain == "auto" else args.terrain)
                 out = claim_run_dir(args.out, "trial")
                 s = follow_command(library, profile, duration=args.duration, out=out, scenario=args.scenario,
                                    terrain=args.terrain, accel=args.accel)

@@ -14,8 +14,10 @@ Changed only at gait-cycle boundaries instead (as an on-robot learning changes i
 step of 0.15 m/s moved the hips' setpoints by more than the supervisor's 0.05 rad slew limit in one tick
 (measured: HOLD at LF and LH HFE, 0.2 -> 1.0 m/s with 0.25 m/s^2).
 
-The trot runs through :func:`hyq_cosim.trials.trial.run_trial`: simulated CAN boards in rehearsal, the
-robot's buses otherwise.
+The trot runs through :func:`hyq_cosim.trials.trial.run_trial`; :func:`follow_command` rehearses it
+(simulated CAN boards, the supervisor's checks live). A terrain class the library cannot give at the
+commanded speed is not blended in (the library's cobblestones stop at 0.5 m/s), and a command that
+leaves a blended-in class's speeds waits at its edge until the class is blended out.
 
     from hyq_cosim.tuning.library import PolicyLibrary
     from hyq_cosim.trials.command import follow_command
@@ -73,6 +75,7 @@ class CommandSession:
             raise ValueError(f"terrain = {terrain!r}: auto (read from the robot's signals) or one of the "
                              f"library's {', '.join(library.terrains)}")
         self.terrain = start_terrain if terrain == "auto" else terrain
+        self.start_terrain = self.terrain
         self.auto = terrain == "auto"
         for _, v in self.profile:                        # every target the library can give, before the trot
             library.policy(v, self.terrain)
@@ -89,17 +92,23 @@ class CommandSession:
         self.params = library.policy(self.v, self.terrain)
         self.tau = -self.period
         self.classifier = TerrainClassifier()
-        self.changes: list[dict] = []                    # every 0.1 s: time, target, speed, terrain, label
+        self.changes: list[dict] = []      # every 0.1 s after the start-up: time, target, speed, terrain, label
         self.log_every = max(1, int(round(0.1 / period)))
         self.max_cycles = int(math.ceil(duration / period)) if math.isfinite(duration) else 10 ** 9
 
     def target(self, t: float) -> float:
         return [v for t0, v in self.profile if t0 <= t + 1e-9][-1]
 
+    def covers(self, terrain: str, v: float) -> bool:
+        speeds = self.library.speeds(terrain)
+        return bool(speeds) and speeds[0] - 1e-9 <= v <= speeds[-1] + 1e-9
+
     def _policy(self) -> np.ndarray:
-        """The library's policy at the current speed, the terrain classes mixed by their weights."""
-        p = sum(w * self.library.policy(self.v, t) for t, w in self.weights.items() if w > 0)
-        return np.asarray(p, float)
+        """The library's policy at the current speed, the terrain classes mixed by their weights
+        (renormalised)."""
+        mix = {t: w for t, w in self.weights.items() if w > 0}        # each covers the speed (gait_time)
+        total = sum(mix.values())
+        return np.asarray(sum(w / total * self.library.policy(self.v, t) for t, w in mix.items()), float)
 
     def gait_time(self, k: int, ctrl) -> float:
         if k == 0:
@@ -113,14 +122,22 @@ class CommandSession:
             step = self.accel * self.period
             v = self.v + float(np.clip(target - self.v, -step, step))
             label = self.classifier.label if self.auto else None
-            if label in self.library.terrains and label != self.terrain:
+            if label in self.library.terrains and label != self.terrain and self.covers(label, self.v) \
+                    and self.covers(label, target):       # only a class the library has at these speeds
                 self.terrain = label
-            moved = abs(v - self.v) > 0.0
+            if not self.covers(self.terrain, target):      # the command leaves the class: back to the start's
+                self.terrain = self.start_terrain
+            moved = False
             for t in self.weights:                    # the terrain classes blend over blend_time
                 w = self.weights[t]
                 goal = 1.0 if t == self.terrain else 0.0
                 self.weights[t] = w + float(np.clip(goal - w, -self.period / self.blend_time, self.period / self.blend_time))
                 moved |= self.weights[t] != w
+            for t, w in self.weights.items():          # the speed leaves a class's range once it is blended out
+                if w > 0:
+                    speeds = self.library.speeds(t)
+                    v = min(max(v, speeds[0]), speeds[-1])
+            moved |= v != self.v
             if moved:
                 self.v = v
                 f_old = float(self.params[STEP_FREQUENCY])
@@ -146,7 +163,9 @@ class CommandSession:
 def follow_command(library, profile, *, duration: float, out, scenario: str = "flat-0.5", terrain: str = "auto",
                    accel: float = 0.25, seed: int | None = None) -> dict:
     """A rehearsed trot of ``duration`` s on ``scenario``'s ground following ``profile`` (see
-    :class:`CommandSession`); the trial's summary plus ``changes`` (every boundary's speed and terrain)."""
+    :class:`CommandSession`); the trial's summary plus ``changes`` (every 0.1 s: the command and the
+    terrain) and ``segments`` (each target's steady part and its mean speed). The trial summary's cycle
+    statistics and cost terms assume one gait at one speed: here they are the first policy's."""
     from hyq_cosim.cosim.scenario import load_scenario
     from hyq_cosim.rundir import write_json
     from hyq_cosim.trials.online import walkway
@@ -157,39 +176,48 @@ def follow_command(library, profile, *, duration: float, out, scenario: str = "f
     session = CommandSession(library, profile, sc.controller_period, terrain=terrain, accel=accel,
                              start_terrain=sc.model.terrain.kind if sc.model.terrain.kind in library.terrains
                              else "flat", duration=duration)
-    sc = walkway(sc, duration).with_overrides(params=session.params, seed=seed)
+    from dataclasses import replace
+    # the ground as long as the profile's fastest target walks in the whole trot
+    sc = walkway(replace(sc, desired_speed=max(sc.desired_speed, session.v_max)), duration)
+    sc = sc.with_overrides(params=session.params, seed=seed)
     out = Path(out)
     summary = run_trial(sc, duration, out, rehearse=True, session=session,
                         params_info={"params_source": "policy library, following a command"})
-    summary = {**summary, "profile": session.profile, "changes": session.changes}
-    summary["segments"] = steady_segments(out / "telemetry.csv", session.profile, accel, duration)
+    summary = {**{k: v for k, v in summary.items() if k not in ("params", "cost_terms", "cycle", "cot_mech")},
+               "profile": session.profile, "changes": session.changes}
+    rows = np.genfromtxt(out / "telemetry.csv", delimiter=",", names=True)
+    summary["segments"] = steady_segments(rows, session) if rows.size > 1 else []
     write_json(out / "command.json", summary, default=float)
-    command_figure(out, session, summary["segments"])
+    if rows.size > 1:
+        command_figure(out, session, summary["segments"], rows)
     return summary
 
 
-def steady_segments(telemetry: Path, profile, accel: float, duration: float, settle: float = 2.0) -> list[dict]:
-    """Per target of the profile, its steady part (from when the rate-limited command reached it plus
-    ``settle`` s, to the next target): the target and the trunk's mean forward speed there."""
-    rows = np.genfromtxt(telemetry, delimiter=",", names=True)
-    t, vx = rows["t"], rows["vx"]
-    out, v_prev = [], None
-    ends = [t0 for t0, _ in profile[1:]] + [duration]
+def steady_segments(rows, session: CommandSession, settle: float = 2.0) -> list[dict]:
+    """Per target of the profile, its steady part: from ``settle`` s after the command (the session's
+    log) first held the target, never before the start-up ramp plus ``settle``, to the next target; the
+    target and the trunk's mean forward speed along its heading there (NaN where the command never got
+    there)."""
+    t = rows["t"]
+    heading = rows["yaw"]
+    forward = rows["vx"] * np.cos(heading) + rows["vy"] * np.sin(heading)
+    profile = session.profile
+    ends = [t0 for t0, _ in profile[1:]] + [float(t[-1]) + session.period]
+    out = []
     for (t0, v), t1 in zip(profile, ends):
-        start = t0 + (abs(v - v_prev) / accel if v_prev is not None else 0.0) + settle
+        held = [c["t"] for c in session.changes if t0 - 1e-9 <= c["t"] < t1 and abs(c["speed"] - v) < 1e-9]
+        start = max(held[0], session.ramp) + settle if held else math.inf
         keep = (t >= start) & (t < t1)
-        mean = float(vx[keep].mean()) if keep.any() else math.nan
-        out.append({"target": v, "from_s": start, "to_s": t1, "mean_speed_mps": mean,
+        mean = float(forward[keep].mean()) if keep.any() else math.nan
+        out.append({"target": v, "from_s": start if held else None, "to_s": t1, "mean_speed_mps": mean,
                     "speed_error": mean / v - 1 if keep.any() else math.nan})
-        v_prev = v
     return out
 
 
-def command_figure(out: Path, session: CommandSession, segments: list[dict]) -> Path:
+def command_figure(out: Path, session: CommandSession, segments: list[dict], rows) -> Path:
     """``command.png``: the profile's target, the rate-limited command and the trunk's forward speed
     (mean over each gait cycle), and the terrain class the robot read."""
     from hyq_cosim.figures.canvas import save_figure, subplots
-    rows = np.genfromtxt(out / "telemetry.csv", delimiter=",", names=True)
     t, vx = rows["t"], rows["vx"]
     window = max(1, int(round(1.0 / (1.7 * session.period))))
     smooth = np.convolve(vx, np.ones(window) / window, mode="same")
