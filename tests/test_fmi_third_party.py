@@ -36,8 +36,10 @@ def pythonfmu_or_skip():
 # receive threads; PythonFMU's GIL handling, upstream issues #52, #61, #68). So these tests run the example
 # in a fresh interpreter of their own; docs/actuators.md says the same to users.
 
-def in_subprocess(tmp_path, body: str) -> dict:
-    """Run ``body`` (which sets ``result``) in a fresh interpreter; return ``result``."""
+def in_subprocess(tmp_path, body: str, exit_after_result: bool = False) -> dict:
+    """Run ``body`` (which sets ``result``) in a fresh interpreter; return ``result``. ``exit_after_result``:
+    the interpreter ends with ``os._exit(0)`` once the result is printed, skipping its finalisation (for a
+    test of what a failing pythonfmu FMU reports, not of the exit after it: see its comment)."""
     import json
     import os
     import subprocess
@@ -50,7 +52,8 @@ def in_subprocess(tmp_path, body: str) -> dict:
                       "from hyq_cosim.cosim.master import joint_infos\n"
                       "from hyq_cosim.robot.description import HOME_POSE as HOME, load_hyq\n"
                       "J = joint_infos(load_hyq()); Z = np.zeros(12); tmp = Path(sys.argv[1])\n"
-                      + textwrap.dedent(body) + "\nprint(json.dumps(result))\n")
+                      + textwrap.dedent(body) + "\nprint(json.dumps(result))\n"
+                      + ("sys.stdout.flush()\nimport os\nos._exit(0)\n" if exit_after_result else ""))
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     out = subprocess.run([sys.executable, str(script), str(tmp_path)], capture_output=True, text=True, env=env,
                          timeout=300)
@@ -93,8 +96,14 @@ result = {"version": md.fmiVersion, "tool": md.generationTool, "nonzero": bool(n
 
 
 def test_a_failing_third_party_fmu_is_reported_with_its_own_message(tmp_path):
+    """The message of a pythonfmu FMU that fails (T = -1 raises in its Python model) reaches the user.
+    pythonfmu 0.7's own Fatal path corrupts the heap now and then, even with no FMI call after the Fatal,
+    and the interpreter may then abort as it finalises: fresh-clone CI of d66e4ff, "free(): corrupted
+    unsorted chunks" after the correct result was printed. That exit is what
+    test_a_pythonfmu_fmu_that_raises_mid_run_fails_cleanly_50_runs_in_a_row counts (slow); this test ends the
+    interpreter once the result is out, so that it tests the message and only the message."""
     pythonfmu_or_skip()
-    r = in_subprocess(tmp_path, """
+    r = in_subprocess(tmp_path, exit_after_result=True, body="""
 set_file = export_example(tmp / "example")
 (tmp / "example" / "portmap.toml").write_text('[ports]\\nu = "cmd"\\nxv = "spool"\\n[parameters]\\nT = -1.0\\n')
 s = ActuatorSet(set_file, J)
