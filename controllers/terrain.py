@@ -54,7 +54,8 @@ class TerrainClassifier:
         self._pending: list[tuple[float, int]] = []       # (time due, pair index)
 
     def update(self, t: float, stance, feet_base, roll: float, pitch: float) -> str | None:
-        """One tick: the stance flags (4), the feet in the trunk frame (4 x 3), the IMU's roll and pitch."""
+        """One tick: the stance flags (4), the feet in the trunk frame (4 x 3, or a callable giving them:
+        asked only on the ticks a measurement is due), the IMU's roll and pitch."""
         stance = np.asarray(stance, bool)
         for i, (a, b) in enumerate(DIAGONAL_PAIRS):
             landed = (stance[a] and not self._was_stance[a]) or (stance[b] and not self._was_stance[b])
@@ -63,7 +64,7 @@ class TerrainClassifier:
         self._was_stance = stance.copy()
         due = [(td, i) for td, i in self._pending if t >= td - 1e-12]
         if due:
-            z = gravity_aligned(feet_base, roll, pitch)[:, 2]
+            z = gravity_aligned(feet_base() if callable(feet_base) else feet_base, roll, pitch)[:, 2]
             for td, i in due:
                 a, b = DIAGONAL_PAIRS[i]
                 if stance[a] and stance[b]:               # both on the ground: their heights are the ground's

@@ -92,6 +92,8 @@ class CommandSession:
         self.params = library.policy(self.v, self.terrain)
         self.tau = -self.period
         self.classifier = TerrainClassifier()
+        from hyq_cosim.robot.description import load_hyq
+        self.legs = load_hyq().legs                      # the feet from the joint angles (observed)
         self.changes: list[dict] = []      # every 0.1 s after the start-up: time, target, speed, terrain, label
         self.log_every = max(1, int(round(0.1 / period)))
         self.max_cycles = int(math.ceil(duration / period)) if math.isfinite(duration) else 10 ** 9
@@ -152,11 +154,11 @@ class CommandSession:
         return tau
 
     def observed(self, k: int, row, plant_state) -> None:
-        from hyq_cosim.robot.description import leg_forward_kinematics, load_hyq
-        if not hasattr(self, "_legs"):
-            self._legs = load_hyq().legs
+        from hyq_cosim.robot.description import leg_forward_kinematics
         q = np.asarray(row[Q], float)
-        feet = np.array([leg_forward_kinematics(leg, q[3 * i:3 * i + 3]) for i, leg in enumerate(self._legs)])
+
+        def feet():           # the legs' kinematics, only on the ticks the classifier measures
+            return np.array([leg_forward_kinematics(leg, q[3 * i:3 * i + 3]) for i, leg in enumerate(self.legs)])
         self.classifier.update(k * self.period, np.asarray(row[STANCE]) > 0.5, feet, row[IMU_ROLL], row[IMU_PITCH])
 
 
