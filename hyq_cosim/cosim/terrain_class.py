@@ -1,8 +1,12 @@
 """The terrain class of a co-simulated run, cycle by cycle, from the robot's own signals
 (:class:`controllers.terrain.TerrainClassifier`; issue 25's "never from the simulator's ground truth").
 
-From the recording it takes only what the controller measures: the feet in the trunk frame (the joint
-angles through the legs' kinematics), roll and pitch (the IMU's), and the controller's stance flags.
+From the recording it takes the signals the controller measures: the feet in the trunk frame (the joint
+angles through the legs' kinematics), roll and pitch, and the controller's stance flags. The recording
+holds the simulated robot's true state, not what its sensors report: under a plant with sensing errors
+(docs/plants.md) the angles here are the true ones. The rehearsed command trot
+(:mod:`hyq_cosim.trials.command`) classifies from the bus data instead: the boards' joint angles and the
+IMU's roll and pitch, errors included.
 """
 from __future__ import annotations
 
@@ -25,7 +29,7 @@ def terrain_labels(rec, step_frequency: float, *, classifier: TerrainClassifier 
     next_end = start + period
     out = []
     for k in range(len(t)):
-        # base: x, y, z, yaw, pitch, roll (ZYX); the IMU's roll and pitch
+        # base: x, y, z, yaw, pitch, roll (ZYX): the trunk's true attitude
         clf.update(float(t[k]), stance[k], feet[k], float(base[k, 5]), float(base[k, 4]))
         if t[k] >= next_end - 1e-9:
             out.append({"t": float(t[k]), "label": clf.label, "spread": clf.spread})
