@@ -25,7 +25,8 @@ QUICK = {"duration": 1.2, "discard_time": 0.6, "learn_rollouts": 1}
 
 def parse_args(argv):
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.fidelity", description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="flat-0.5", help="scenario name or .toml (default flat-0.5)")
+    ap.add_argument("--scenario", default=None, help="scenario name or .toml (default: the one a --gait params "
+                    "file was learned on, if it is a learning's; else flat-0.5)")
     ap.add_argument("--gait", default="baseline", help="baseline (the scenario's), learn (learned on the spot on the "
                     "scenario's actuator set) or a params file (default baseline)")
     ap.add_argument("--ladder", default=None, help="ladder file (default: the shipped fidelity_ladder.toml)")
@@ -70,8 +71,10 @@ def main(argv=None) -> int:
                 from hyq_cosim.plants import load_plant
                 load_plant(args.plant)               # a bad plant is refused before the output directory
             check_output_dir(args.out)               # before any job, like every command
+            from hyq_cosim.cosim.run import scenario_for_params
+            gait_file = args.gait if args.gait not in ("baseline", "learn") else None
             result = run_fidelity(
-                args.scenario, gait=args.gait, ladder=args.ladder or LADDER_FILE, **kw,
+                scenario_for_params(args.scenario, gait_file), gait=args.gait, ladder=args.ladder or LADDER_FILE, **kw,
                 groups=[g.strip() for g in args.groups.split(",") if g.strip()], seed=args.seed,
                 transfer=not args.no_transfer,
                 transfer_sets=[s.strip() for s in args.transfer_sets.split(",") if s.strip()],

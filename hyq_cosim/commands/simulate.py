@@ -59,7 +59,8 @@ def load_model_config(path: str | None, terrain: str | None, seed: int | None,
 def parse_args(argv):
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.simulate", description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default=None, help="a shipped scenario (flat-0.2, flat-0.5, flat-0.8, "
-                    "cobblestones-0.3, cobblestones-0.5) or a scenario .toml (default flat-0.5)")
+                    "cobblestones-0.3, cobblestones-0.5) or a scenario .toml (default: the one --params were learned "
+                    "on, if they are a learning's; else flat-0.5)")
     ap.add_argument("--params", default=None, help="learning-variable file ([params] table; a learning run's "
                     "learned_params.toml) or a learning run's directory; unset variables take the scenario's baseline")
     ap.add_argument("--actuators", default=None, help="actuator set: hydraulic, ideal or a set .toml")
@@ -92,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main_scenario(args) -> int:
-    from hyq_cosim.cosim.run import prepare, simulate
+    from hyq_cosim.cosim.run import prepare, scenario_for_params, simulate
     try:
         gait_only = [flag for flag, value in (("--terrain", args.terrain), ("--step-size", args.step_size),
                                                ("--config", args.config)) if value is not None]
@@ -110,7 +111,7 @@ def _main_scenario(args) -> int:
             require_rerun()
         if args.out:
             claim_run_dir(args.out, "simulate")
-        scen = prepare(args.scenario or "flat-0.5", params=args.params, actuators=args.actuators,
+        scen = prepare(scenario_for_params(args.scenario, args.params), params=args.params, actuators=args.actuators,
                        duration=args.duration, seed=args.seed, plant=args.plant)
         check_covers_discard(scen)
     except (ValueError, DescriptionError, ViewerExtraMissing) as exc:

@@ -29,7 +29,8 @@ def parse_args(argv):
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.transfer", description=__doc__.splitlines()[0])
     ap.add_argument("--policy", required=True, metavar="RUN_DIR|PARAMS", help="a learning's run directory (brings "
                     "its scenario) or a params .toml")
-    ap.add_argument("--scenario", default=None, help="scenario of a params file (default flat-0.5)")
+    ap.add_argument("--scenario", default=None, help="scenario of a params file (default: the one it was "
+                    "learned on, if it is a learning's learned_params.toml; else flat-0.5)")
     ap.add_argument("--plants", nargs="+", default=None, metavar="NAME", help="shipped plant names or plant .toml "
                     "files (default: every shipped plant; nominal is always run, the gain's reference)")
     ap.add_argument("--terrains", type=int, default=3, help="paired terrains on stochastic ground (default 3)")

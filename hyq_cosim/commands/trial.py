@@ -35,7 +35,8 @@ def main(argv=None) -> int:
                     help="Fig. 9 and Table III of earlier trial directories (e.g. standard and learned)")
     ap.add_argument("--params", default=None, help="learned values: a learning run's learned_params.toml or its "
                     "directory (unset ones: the scenario's hand-tuned baseline)")
-    ap.add_argument("--scenario", default="flat-0.5")
+    ap.add_argument("--scenario", default=None, help="a shipped scenario or a scenario .toml (default: the one "
+                    "--params were learned on, if they are a learning's; else flat-0.5)")
     ap.add_argument("--plant", default=None, help="--rehearse: the simulated robot's deviations from the model, "
                     "CAN latency and jitter included: a shipped plant (nominal ... robot-like) or a plant .toml")
     ap.add_argument("--duration", type=float, default=None, help="seconds of gait (default 5; not with --excite, "
@@ -73,6 +74,8 @@ def main(argv=None) -> int:
             raise ValueError(f"--duration {args.duration} must be > 0 s")
         if args.plant is not None and not args.rehearse:
             raise ValueError("--plant applies to --rehearse: on the buses the robot itself is the plant")
+        from hyq_cosim.cosim.run import scenario_for_params
+        args.scenario = scenario_for_params(args.scenario, args.params)
         out = args.out or next_free_dir("runs/trial")       # a new directory for every trial
         announce_native_build()
         # Ctrl-C (even if the shell that started us left SIGINT ignored) and SIGTERM end the loop through

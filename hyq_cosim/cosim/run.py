@@ -146,6 +146,44 @@ def params_file(path: str | Path) -> Path:
     return path
 
 
+def params_scenario(params) -> Scenario | None:
+    """The scenario a learning's ``learned_params.toml`` (or its run directory) was learned on, from the
+    run directory: a learning's ``config.json`` or an on-robot learning's ``summary.json``. A shipped
+    scenario comes by its name, as shipped; another comes as the learning recorded it. None for a params
+    file that is not a run's own, or a run directory that does not say."""
+    if not isinstance(params, (str, Path)):
+        return None
+    path = Path(params)
+    run_dir = path if path.is_dir() else path.parent
+    if not path.is_dir() and path.name != "learned_params.toml":
+        return None
+    from hyq_cosim.cosim.scenario import available_scenarios, scenario_from_dict
+    for name in ("config.json", "summary.json"):
+        try:
+            data = json.loads((run_dir / name).read_text())
+        except (OSError, ValueError):
+            continue
+        recorded = data.get("scenario") if isinstance(data, dict) else None
+        named = recorded.get("name") if isinstance(recorded, dict) else recorded
+        if isinstance(named, str) and named in available_scenarios():
+            return load_scenario(named)
+        if isinstance(recorded, dict):
+            try:
+                return scenario_from_dict(recorded)
+            except (KeyError, TypeError, ValueError):
+                continue
+    return None
+
+
+def scenario_for_params(scenario, params, default: str = "flat-0.5"):
+    """``scenario`` when given; else the one ``params`` were learned on (:func:`params_scenario`), so that a
+    learning's params run where they were learned; else ``default``."""
+    if scenario is not None:
+        return scenario
+    learned_on = params_scenario(params)
+    return learned_on if learned_on is not None else default
+
+
 def prepare(scenario: Scenario | str | Path, *, params=None, actuators: str | None = None,
             duration: float | None = None, seed: int | None = None, plant=None) -> Scenario:
     """The scenario with the overrides applied and checked (nothing is simulated yet). ``plant``: a

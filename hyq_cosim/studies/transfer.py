@@ -59,13 +59,16 @@ def _policy(policy, scenario) -> tuple[Scenario, np.ndarray, dict]:
     """The scenario, the policy's learning variables and where they came from. A learning's run directory
     brings its scenario (at the duration its summary.json compared at: the scenario's own, whatever its
     learning's rollout duration; a run from before that change, its rollout duration); a params file is
-    run on ``scenario``."""
+    run on ``scenario``, by default on the one it was learned on if it is a learning's (``learned_params.toml``
+    beside its run's record), else on flat-0.5."""
     from hyq_cosim.cosim.run import params_file
     path = Path(policy)
     if not path.exists():
         raise ValueError(f"policy {policy}: no such run directory or params file; give a finished learning's "
                          "run directory or a params .toml")
     source = {"policy": str(path)}
+    if path.is_dir() and not (path / "config.json").is_file() and (path / "learned_params.toml").is_file():
+        path = path / "learned_params.toml"       # an on-robot learning's directory: its params, its scenario
     if path.is_dir():
         from hyq_cosim.tuning.reproduce import run_config
         if not (path / "config.json").is_file():
@@ -81,7 +84,9 @@ def _policy(policy, scenario) -> tuple[Scenario, np.ndarray, dict]:
         source.update(learning_seed=config.seed, learning_terrain_seeds=[first, last - 1],
                       plants_learned_on=[p.get("name") for p in getattr(config, "plants", ())] or [NOMINAL])
     else:
-        scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario or "flat-0.5")
+        from hyq_cosim.cosim.run import scenario_for_params
+        scen = scenario_for_params(scenario, path)
+        scen = scen if isinstance(scen, Scenario) else load_scenario(scen)
     params = load_params(params_file(path), base=scen.baseline)
     from hyq_cosim.cosim.controller import hyq_rcf
     hyq_rcf().check_params(params)
