@@ -683,7 +683,8 @@ def step_height_floor(scenario, policy: np.ndarray, config: OnlineConfig, worker
     """The exploration envelope's step-height floor, from simulation: the start ``policy`` with its step
     height set from the learner's lower bound up in 1 cm steps until it walks (no fall, no failure) on every
     envelope plant and seed; the floor is that height plus ``clearance_margin``. (A walk at a height is
-    taken to imply one at every greater height: measured so on the shipped plants, docs/online.md.)
+    taken to imply one at every greater height: so on flat ground; on robot-like's stones a walk fails by
+    the stones' luck at any height, docs/online.md.)
     Returns the sweep (per height and plant: the statuses) and ``floor``."""
     from hyq_cosim.tuning.evaluate import evaluate_rollout
     from hyq_cosim.tuning.runner import RolloutRunner, local_workers
