@@ -50,9 +50,34 @@ def test_a_params_file_of_its_own_or_an_explicit_scenario_keeps_the_old_behaviou
     assert scenario_for_params(None, own) == "flat-0.5"
     assert scenario_for_params("flat-0.8", run / "learned_params.toml") == "flat-0.8"      # the user's choice
     assert scenario_for_params(None, run).name == "cobblestones-0.3"
-    # a run directory whose records do not say (or are unreadable) is no scenario either
+    assert params_scenario(tmp_path) is None                # a directory with no run record
+
+
+def test_a_record_that_cannot_be_read_is_an_error_not_a_silent_default(tmp_path):
+    run = _learning_dir(tmp_path / "learn-c03", "cobblestones-0.3")
     (run / "config.json").write_text("{not json")
-    assert params_scenario(run) is None
+    with pytest.raises(ValueError, match="config.json.*give the scenario"):
+        params_scenario(run / "learned_params.toml")
+    record = json.loads(json.dumps({"scenario": {**scenario_dict(load_scenario("flat-0.5")), "baseline": [1, 2]}}))
+    (run / "config.json").write_text(json.dumps(record))
+    with pytest.raises(ValueError, match="config.json"):
+        params_scenario(run)
+    robot = _on_robot_dir(tmp_path / "online", "cobblestones-0.5")
+    (robot / "summary.json").write_text(json.dumps({"scenario": "my-hill"}))     # a scenario file not recorded
+    with pytest.raises(ValueError, match="my-hill.*--scenario FILE"):
+        params_scenario(robot)
+
+
+def test_a_copy_and_edit_of_a_shipped_scenario_comes_back_as_learned_not_as_shipped(tmp_path):
+    """A scenario file copied from cobblestones-0.5 keeps its name; the learning's record is what ran."""
+    run = tmp_path / "learn-custom"
+    run.mkdir()
+    sc = load_scenario("cobblestones-0.5").with_overrides(actuators="ideal")
+    record = {**scenario_dict(sc), "desired_speed": 0.7}
+    (run / "config.json").write_text(json.dumps({"config": {}, "scenario": record}))
+    write_params(run / "learned_params.toml", sc.baseline)
+    got = params_scenario(run)
+    assert got.name == "cobblestones-0.5" and got.desired_speed == 0.7 and got.actuators == "ideal"
 
 
 def test_transfer_of_a_learnings_params_file_runs_on_its_scenario(tmp_path):
@@ -64,6 +89,15 @@ def test_transfer_of_a_learnings_params_file_runs_on_its_scenario(tmp_path):
         np.testing.assert_array_equal(params, load_scenario("cobblestones-0.5").baseline)
     scen, _, _ = _policy(str(run / "learned_params.toml"), "flat-0.5")
     assert scen.name == "flat-0.5"
+    # a simulation learning's own file is its run directory: the scenario, and the learning's seeds recorded
+    learning = _learning_dir(tmp_path / "learn-c03", "cobblestones-0.3")
+    config = json.loads((learning / "config.json").read_text())
+    from dataclasses import asdict
+    from hyq_cosim.tuning.run import LearnConfig
+    config["config"] = {**asdict(LearnConfig()), "groups": list(LearnConfig().groups)}
+    (learning / "config.json").write_text(json.dumps(config))
+    scen, _, source = _policy(str(learning / "learned_params.toml"), None)
+    assert scen.name == "cobblestones-0.3" and source["learning_seed"] == 1
 
 
 @pytest.mark.parametrize("command", ["simulate", "trial"])
@@ -96,3 +130,26 @@ def test_the_commands_take_the_scenario_from_the_params_run_directory(tmp_path, 
     with pytest.raises(Stop):
         main(argv)
     assert getattr(asked["scenario"], "name", asked["scenario"]) == "cobblestones-0.3"
+
+
+def test_learning_on_the_robot_from_a_start_run_takes_its_scenario(tmp_path, monkeypatch):
+    """``learn --robot rehearse --start RUN`` without --scenario learns where RUN's policy was learned."""
+    import hyq_cosim.cosim.run as run_module
+    from hyq_cosim.commands.learn import main
+    run = _learning_dir(tmp_path / "learn-c03", "cobblestones-0.3")
+    asked = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_prepare(scenario, **kw):
+        asked.append(scenario)
+        raise Stop
+    monkeypatch.setattr(run_module, "prepare", fake_prepare)
+    with pytest.raises(Stop):
+        main(["--robot", "rehearse", "--start", str(run), "--out", str(tmp_path / "online"), "--quiet"])
+    assert asked[0].name == "cobblestones-0.3"
+    with pytest.raises(Stop):           # an explicit --scenario is the user's choice
+        main(["--robot", "rehearse", "--start", str(run), "--scenario", "flat-0.5", "--out", str(tmp_path / "o2"),
+              "--quiet"])
+    assert asked[1] == "flat-0.5"

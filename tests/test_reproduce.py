@@ -162,7 +162,7 @@ def _recorded(run_dir: Path) -> bool:
     return "environment" in json.loads((run_dir / "config.json").read_text())
 
 
-# plant-set learnings rerun 4 plants per rollout (30-37 s each on a quiet machine): the default suite reruns
+# plant-set learnings rerun 3 or 4 plants per rollout (25-37 s each on a quiet machine): the default suite reruns
 # one of them, the suite's 15-minute budget the rest with -m slow (their score, plant set and seeds aside,
 # the same code path; the worst-plant score has its own tests in test_robust_plant_sets.py)
 SLOW_TO_RERUN = ("transfer/learnings/flat-0.5-robust-worst", "transfer/learnings/flat-0.5-robust-3plants",

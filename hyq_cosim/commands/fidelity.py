@@ -71,10 +71,8 @@ def main(argv=None) -> int:
                 from hyq_cosim.plants import load_plant
                 load_plant(args.plant)               # a bad plant is refused before the output directory
             check_output_dir(args.out)               # before any job, like every command
-            from hyq_cosim.cosim.run import scenario_for_params
-            gait_file = args.gait if args.gait not in ("baseline", "learn") else None
             result = run_fidelity(
-                scenario_for_params(args.scenario, gait_file), gait=args.gait, ladder=args.ladder or LADDER_FILE, **kw,
+                args.scenario, gait=args.gait, ladder=args.ladder or LADDER_FILE, **kw,
                 groups=[g.strip() for g in args.groups.split(",") if g.strip()], seed=args.seed,
                 transfer=not args.no_transfer,
                 transfer_sets=[s.strip() for s in args.transfer_sets.split(",") if s.strip()],

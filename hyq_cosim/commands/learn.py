@@ -40,7 +40,8 @@ NEW_RUN_OPTIONS = ("scenario", "algorithm", "groups", "init", "seed", "max_rollo
 
 def parse_args(argv):
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.learn", description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="flat-0.5", help="scenario name or .toml (default flat-0.5)")
+    ap.add_argument("--scenario", default=None, help="scenario name or .toml (default flat-0.5; with --robot and "
+                    "--start RUN|PARAMS: the scenario the start policy was learned on)")
     ap.add_argument("--algorithm", default=None, help=f"auto or one of {', '.join(tuning.ALGORITHMS)} (default auto: "
                     "pi2 on flat ground, cma-es with one validation terrain on stochastic ground; with --robot: pi2 "
                     "on flat ground, cma-es on stochastic, what study efficiency measured best)")
@@ -124,7 +125,10 @@ def parse_args(argv):
                             "robot variant but ground-soft; 'none': the learner's own floor)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--verbose", action="store_true", help="log every update")
-    return ap.parse_args(argv)
+    args = ap.parse_args(argv)
+    args.scenario_given = args.scenario is not None      # --robot --start RUN takes the start's scenario otherwise
+    args.scenario = args.scenario or "flat-0.5"
+    return args
 
 
 def _ratio(text: str):
@@ -181,7 +185,7 @@ def _repeat(args, progress: bool, argv) -> int:
     return EXIT_OK
 
 
-ON_ROBOT_OPTIONS = ("scenario", "algorithm", "elite_handling", "groups", "seed", "workers", "heldout_terrains", "out", "robot", "plant", "start",
+ON_ROBOT_OPTIONS = ("scenario", "scenario_given", "algorithm", "elite_handling", "groups", "seed", "workers", "heldout_terrains", "out", "robot", "plant", "start",
                     "robot_time", "max_trips", "discard_cycles", "scored_cycles", "envelope_plants", "quiet", "verbose")
 ONLINE_SHOWN = ("scenario", "status", "stop_reason", "plant", "rollouts", "updates", "robot_time_s", "falls",
                 "trips", "heldout_cot_start", "heldout_cot_policy", "heldout_cot_change", "heldout_cot_change_stderr")
@@ -217,7 +221,7 @@ def _on_robot(args, progress: bool) -> int:
         raise ValueError("--plant only with --robot rehearse: on the robot, the robot is the plant")
     announce_native_build()
     try:
-        result = learn_on_robot(args.scenario, robot=args.robot, plant=args.plant, start=args.start, out=args.out,
+        result = learn_on_robot(args.scenario if args.scenario_given else None, robot=args.robot, plant=args.plant, start=args.start, out=args.out,
                                 config=config, workers=args.workers, progress=progress)
     except KeyboardInterrupt:
         print(f"interrupted: the checkpoints are kept (a trot under way ended through HOLD); run the same "

@@ -75,7 +75,12 @@ def main(argv=None) -> int:
         if args.plant is not None and not args.rehearse:
             raise ValueError("--plant applies to --rehearse: on the buses the robot itself is the plant")
         from hyq_cosim.cosim.run import scenario_for_params
-        args.scenario = scenario_for_params(args.scenario, args.params)
+        if args.scenario is None and args.params is not None:
+            args.scenario = scenario_for_params(None, args.params)
+            if not isinstance(args.scenario, str):              # before anything moves: what it will trot
+                print(f"scenario {args.scenario.name} (v* = {args.scenario.desired_speed:g} m/s): the one "
+                      "--params were learned on; give --scenario to choose another", file=sys.stderr)
+        args.scenario = args.scenario or "flat-0.5"
         out = args.out or next_free_dir("runs/trial")       # a new directory for every trial
         announce_native_build()
         # Ctrl-C (even if the shell that started us left SIGINT ignored) and SIGTERM end the loop through

@@ -148,9 +148,11 @@ def params_file(path: str | Path) -> Path:
 
 def params_scenario(params) -> Scenario | None:
     """The scenario a learning's ``learned_params.toml`` (or its run directory) was learned on, from the
-    run directory: a learning's ``config.json`` or an on-robot learning's ``summary.json``. A shipped
-    scenario comes by its name, as shipped; another comes as the learning recorded it. None for a params
-    file that is not a run's own, or a run directory that does not say."""
+    run directory's record: a learning's ``config.json`` holds the scenario as it ran (a copy-and-edit
+    of a shipped scenario, an actuator set, a library's derived context included); an on-robot learning's
+    ``summary.json`` names a shipped one. None for a params file that is not a run's own, or a directory
+    with neither record. A record that exists but cannot be read, or names a scenario it does not hold, is
+    a ``ValueError`` (give the scenario), never a silent default."""
     if not isinstance(params, (str, Path)):
         return None
     path = Path(params)
@@ -158,20 +160,24 @@ def params_scenario(params) -> Scenario | None:
     if not path.is_dir() and path.name != "learned_params.toml":
         return None
     from hyq_cosim.cosim.scenario import available_scenarios, scenario_from_dict
-    for name in ("config.json", "summary.json"):
+    config, summary = run_dir / "config.json", run_dir / "summary.json"
+    if config.is_file():
         try:
-            data = json.loads((run_dir / name).read_text())
-        except (OSError, ValueError):
-            continue
-        recorded = data.get("scenario") if isinstance(data, dict) else None
-        named = recorded.get("name") if isinstance(recorded, dict) else recorded
-        if isinstance(named, str) and named in available_scenarios():
-            return load_scenario(named)
-        if isinstance(recorded, dict):
-            try:
-                return scenario_from_dict(recorded)
-            except (KeyError, TypeError, ValueError):
-                continue
+            return scenario_from_dict(json.loads(config.read_text())["scenario"])
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise ValueError(f"{config}: the learning's record of its scenario cannot be read ({exc}); give "
+                             "the scenario (--scenario NAME|FILE)") from None
+    if summary.is_file():
+        try:
+            name = json.loads(summary.read_text()).get("scenario")
+        except (OSError, ValueError, AttributeError) as exc:
+            raise ValueError(f"{summary}: unreadable ({exc}); give the scenario (--scenario NAME|FILE)") from None
+        if name is None:
+            return None
+        if isinstance(name, str) and name in available_scenarios():
+            return load_scenario(name)
+        raise ValueError(f"{summary}: learned on scenario {name!r}, which is not a shipped one, and the run does "
+                         "not record it; give its file (--scenario FILE)")
     return None
 
 

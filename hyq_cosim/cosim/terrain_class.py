@@ -1,5 +1,5 @@
-"""The terrain class of a co-simulated run, cycle by cycle, from the robot's own signals
-(:class:`controllers.terrain.TerrainClassifier`; issue 25's "never from the simulator's ground truth").
+"""The terrain class of a co-simulated run, cycle by cycle, from the kind of signals the robot measures,
+not from the terrain's geometry (:class:`controllers.terrain.TerrainClassifier`).
 
 From the recording it takes the signals the controller measures: the feet in the trunk frame (the joint
 angles through the legs' kinematics), roll and pitch, and the controller's stance flags. The recording

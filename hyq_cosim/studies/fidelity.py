@@ -165,7 +165,7 @@ def _plain_result(result: dict) -> dict:
     return {k: v for k, v in result.items() if k not in ("cycles", "history", "traceback")}
 
 
-def run_fidelity(scenario: Scenario | str | Path = "flat-0.5", *, gait: str | Path = "baseline",
+def run_fidelity(scenario: Scenario | str | Path | None = None, *, gait: str | Path = "baseline",
                  ladder: str | Path | list[Rung] = LADDER_FILE, duration: float = 5.0,
                  discard_time: float | None = None, learn_rollouts: int = 40, groups=SEED_GROUPS, seed: int = 1,
                  transfer: bool = True, transfer_sets=TRANSFER_SETS, energy: bool = True, trace_leg: int = 0,
@@ -174,7 +174,8 @@ def run_fidelity(scenario: Scenario | str | Path = "flat-0.5", *, gait: str | Pa
     """Run the fidelity study (see the module docstring) and write its report; returns its results.
 
     ``gait``: ``"baseline"`` (the scenario's parameters), ``"learn"`` (learned on the spot on the
-    scenario's actuator set, with the transfer's budget) or a params file. ``duration``: every run's
+    scenario's actuator set, with the transfer's budget), a params file or a learning's run directory
+    (``scenario`` None: the one it was learned on, else flat-0.5). ``duration``: every run's
     and rollout's length [s]; ``discard_time`` overrides the scenario's discarded acceleration phase (for
     short smoke runs). ``learn_rollouts``, ``groups``, ``seed``: the learnings' budget, learned groups and
     seed (the same for every learning, so they differ only in the actuator set or the energy term).
@@ -186,6 +187,12 @@ def run_fidelity(scenario: Scenario | str | Path = "flat-0.5", *, gait: str | Pa
     from hyq_cosim.plants import load_plant
     t_start = time.perf_counter()
     plant = load_plant(plant)
+    from hyq_cosim.cosim.run import params_file, scenario_for_params
+    gait_kind = "file" if str(gait) not in ("baseline", "learn") else str(gait)
+    if gait_kind == "file":
+        gait = params_file(gait)                          # a learning's directory means its learned_params.toml
+    # None: the scenario the gait file was learned on (a learning's), else flat-0.5
+    scenario = scenario_for_params(scenario, gait if gait_kind == "file" else None)
     scen = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration = {duration!r} must be a number of seconds > 0")
@@ -209,7 +216,6 @@ def run_fidelity(scenario: Scenario | str | Path = "flat-0.5", *, gait: str | Pa
                              "nor an existing .toml file")
     if transfer and (len(transfer_sets) < 2 or FULL_SET not in transfer_sets):
         raise ValueError(f"transfer_sets = {transfer_sets}: need at least two sets, {FULL_SET!r} among them")
-    gait_kind = "file" if str(gait) not in ("baseline", "learn") else str(gait)
     if gait_kind == "file":
         from hyq_cosim.cosim.scenario import load_params
         load_params(gait, base=scen.baseline)             # checked now: a bad file fails before any run

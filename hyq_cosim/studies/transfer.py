@@ -69,6 +69,8 @@ def _policy(policy, scenario) -> tuple[Scenario, np.ndarray, dict]:
     source = {"policy": str(path)}
     if path.is_dir() and not (path / "config.json").is_file() and (path / "learned_params.toml").is_file():
         path = path / "learned_params.toml"       # an on-robot learning's directory: its params, its scenario
+    elif path.name == "learned_params.toml" and (path.parent / "config.json").is_file():
+        path = path.parent                        # a learning's own file: its run directory, seeds and all
     if path.is_dir():
         from hyq_cosim.tuning.reproduce import run_config
         if not (path / "config.json").is_file():
@@ -200,7 +202,7 @@ def transfer(policy, *, scenario=None, plants=None, terrains: int = 3, first_see
              scheduler: str | None = None, out: str | Path = "runs/transfer", progress: bool = True,
              command: str | None = None, rollout=evaluate_rollout) -> TransferResult:
     """The baseline and ``policy`` (a learning's run directory or a params file, then on ``scenario``,
-    default flat-0.5) on each of ``plants`` (names, files, dicts; default every shipped plant; ``nominal``
+    default the one a learning's params file was learned on, else flat-0.5) on each of ``plants`` (names, files, dicts; default every shipped plant; ``nominal``
     is always run: it is the gain's reference), on ``terrains`` paired terrains (stochastic ground or a plant
     that draws from the seed, seeds ``first_seed`` ...). ``duration`` overrides the rollouts' length [s]; ``sensitivity`` adds the
     one-at-a-time sweep. Everything is checked before the first rollout; see the module docstring."""

@@ -755,12 +755,13 @@ def walkway(scenario, robot_time: float):
 WALKWAY_HALF_WIDTH = 3.0   # [m]: a trot without heading feedback drifts sideways
 
 
-def learn_on_robot(scenario="flat-0.5", *, robot="rehearse", plant=None, start="simulation", out=None,
+def learn_on_robot(scenario=None, *, robot="rehearse", plant=None, start="simulation", out=None,
                    config: OnlineConfig | None = None, workers: int | None = None, progress: bool = True,
                    operator=None, odometry=None, inject=None) -> OnlineResult:
     """Learn on the robot (``robot``: a bus config TOML path or dict) or in its rehearsal
     (``robot="rehearse"``, on ``plant``). ``start``: ``"simulation"`` (default), ``"baseline"``, a learning
-    run's directory or a params file. ``out`` holding this learning's checkpoint resumes it. Returns the
+    run's directory or a params file. ``scenario`` None: the one a ``start`` run directory (or its
+    ``learned_params.toml``) was learned on, else flat-0.5. ``out`` holding this learning's checkpoint resumes it. Returns the
     learned policy and the summary (``robot_time_s``, ``falls``, ``trips``, the held-out comparison)."""
     from hyq_cosim.cosim.run import prepare
     from hyq_cosim.plants import load_plant
@@ -773,6 +774,12 @@ def learn_on_robot(scenario="flat-0.5", *, robot="rehearse", plant=None, start="
         raise ValueError("out: give the learning's directory (the same one resumes it)")
     out = Path(out)
     rehearse = isinstance(robot, str) and robot == "rehearse"
+    if scenario is None:
+        from hyq_cosim.cosim.run import scenario_for_params
+        named = isinstance(start, (str, Path)) and str(start) not in ("simulation", "baseline")
+        scenario = scenario_for_params(None, start if named else None)
+        if named and progress and not isinstance(scenario, str):
+            print(f"scenario {scenario.name}: the one the start policy was learned on", file=sys.stderr)
     s = prepare(scenario)                 # the learner's: the nominal model (it never sees the plant)
     if rehearse:
         plant = load_plant(plant if plant is not None else "nominal")

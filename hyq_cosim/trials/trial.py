@@ -42,7 +42,7 @@ from learning.cost import CostWeights, RolloutSignals, rollout_cost
 
 from controllers.rcf import params_to_dict
 
-from hyq_cosim.cosim.run import STEP_FREQUENCY, params_file, prepare
+from hyq_cosim.cosim.run import STEP_FREQUENCY, params_file, prepare, scenario_for_params
 from hyq_cosim.processes import refuse_in_worker_bootstrap
 from hyq_cosim.rundir import RunDirError, claim_run_dir, next_free_dir, write_json
 from hyq_cosim.cosim.scenario import read_toml
@@ -545,16 +545,18 @@ def params_record(params) -> dict:
     return {"params_source": "values given to the call"}
 
 
-def rehearse(scenario="flat-0.5", *, params=None, duration: float = 5.0, out=None,
+def rehearse(scenario=None, *, params=None, duration: float = 5.0, out=None,
              inject=None, plant=None, excite=False) -> TrialResult:
     """A trial's rehearsal: the same code path as :func:`trial`, against the simulated boards and robot.
     ``params`` as in :func:`hyq_cosim.simulate` (unset variables from the scenario's baseline; a learning
-    run's directory means its ``learned_params.toml``). ``out``: a new directory (None: the first free
+    run's directory means its ``learned_params.toml``). ``scenario`` None: the one a learning's ``params``
+    were learned on, else flat-0.5. ``out``: a new directory (None: the first free
     ``runs/rehearsal``, ``runs/rehearsal-2`` ...). ``plant``: the simulated robot's deviations from the
     model, the CAN path's latency and jitter included (hyq_cosim.plants; the PC's controller never sees it).
     ``excite``: True (the default sequence) or an :class:`~hyq_cosim.trials.excite.Excitation`: the robot on a
     stand sweeps its joints instead of trotting (``duration`` is then the sweep's plus 1 s at rest)."""
     refuse_in_worker_bootstrap("hyq_cosim.rehearse")
+    scenario = scenario_for_params(scenario, params)      # None: the params' learning's, else flat-0.5
     excitation = _excitation(excite)
     if excitation is not None:
         duration = excitation.duration + 1.0
@@ -576,13 +578,15 @@ def _excitation(excite):
     raise ValueError(f"excite = {excite!r}: give True (the default sequence) or a hyq_cosim.trials.excite.Excitation")
 
 
-def trial(scenario="flat-0.5", *, bus_config, params=None, duration: float = 5.0, out=None,
+def trial(scenario=None, *, bus_config, params=None, duration: float = 5.0, out=None,
           dry_run: bool = False, excite=False) -> TrialResult:
     """A trial on the robot's four CAN buses (``bus_config``: a TOML path or its dict). A hard-wired e-stop
-    remains mandatory: the software supervisor is a second line of defence (docs/hw.md). ``out``: a new
+    remains mandatory: the software supervisor is a second line of defence (docs/hw.md). ``scenario`` and
+    ``params`` as in :func:`rehearse`. ``out``: a new
     directory (None: the first free ``runs/trial``, ``runs/trial-2`` ...). ``excite``: as in :func:`rehearse`;
     the operator puts the robot on a stand first, its feet clear of the ground."""
     refuse_in_worker_bootstrap("hyq_cosim.trial")
+    scenario = scenario_for_params(scenario, params)      # None: the params' learning's, else flat-0.5
     excitation = _excitation(excite)
     if excitation is not None:
         duration = excitation.duration + 1.0
