@@ -39,6 +39,11 @@ def test_a_learnings_params_bring_the_scenario_they_were_learned_on(tmp_path):
     robot = _on_robot_dir(tmp_path / "online-c05", "cobblestones-0.5")
     assert params_scenario(robot / "learned_params.toml").name == "cobblestones-0.5"
     assert params_scenario(robot).name == "cobblestones-0.5"
+    # today's on-robot summary records the scenario as it ran: a custom one comes back whole
+    custom = {**scenario_dict(load_scenario("cobblestones-0.5")), "name": "my-stones", "desired_speed": 0.4}
+    (robot / "summary.json").write_text(json.dumps({"scenario": "my-stones", "scenario_record": custom}))
+    got = params_scenario(robot)
+    assert got.name == "my-stones" and got.desired_speed == 0.4
 
 
 def test_a_params_file_of_its_own_or_an_explicit_scenario_keeps_the_old_behaviour(tmp_path):

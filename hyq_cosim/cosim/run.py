@@ -150,7 +150,7 @@ def params_scenario(params) -> Scenario | None:
     """The scenario a learning's ``learned_params.toml`` (or its run directory) was learned on, from the
     run directory's record: a learning's ``config.json`` holds the scenario as it ran (a copy-and-edit
     of a shipped scenario, an actuator set, a library's derived context included); an on-robot learning's
-    ``summary.json`` names a shipped one. None for a params file that is not a run's own, or a directory
+    ``summary.json`` holds it too (``scenario_record``; before that, only a shipped scenario's name). None for a params file that is not a run's own, or a directory
     with neither record. A record that exists but cannot be read, or names a scenario it does not hold, is
     a ``ValueError`` (give the scenario), never a silent default."""
     if not isinstance(params, (str, Path)):
@@ -169,9 +169,13 @@ def params_scenario(params) -> Scenario | None:
                              "the scenario (--scenario NAME|FILE)") from None
     if summary.is_file():
         try:
-            name = json.loads(summary.read_text()).get("scenario")
-        except (OSError, ValueError, AttributeError) as exc:
-            raise ValueError(f"{summary}: unreadable ({exc}); give the scenario (--scenario NAME|FILE)") from None
+            data = json.loads(summary.read_text())
+            name, record = data.get("scenario"), data.get("scenario_record")
+            if record is not None:                  # an on-robot learning's scenario as it ran
+                return scenario_from_dict(record)
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise ValueError(f"{summary}: its record of the scenario cannot be read ({exc}); give the scenario "
+                             "(--scenario NAME|FILE)") from None
         if name is None:
             return None
         if isinstance(name, str) and name in available_scenarios():

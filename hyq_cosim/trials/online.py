@@ -50,6 +50,7 @@ from controllers.layout import MEMORY
 from controllers.rcf import LEARNING_VARIABLES, SEED_GROUPS, GROUPS, Params, params_to_dict
 from learning.cost import CostWeights, RolloutSignals, rollout_cost
 
+from hyq_cosim.cosim.scenario import scenario_dict
 from hyq_cosim.rundir import RunDirError, append_line, atomic_write, dumps, read_jsonl, write_json
 from hyq_cosim.trials.trial import foot_positions_base
 
@@ -846,7 +847,9 @@ def _finish(L: OnlineLearning, status: str, start_source: str, wall: float, rehe
     write_params(L.out / "learned_params.toml", policy,
                  f"on-robot learning of {L.scenario.name}, {L.learner.rollouts} rollouts, "
                  f"{L.robot_time:.1f} s of robot time")
-    summary = {"mode": "rehearsal" if rehearse else "hardware", "scenario": L.scenario.name, "status": status,
+    # the scenario by name, and as it ran (params_scenario takes it from here for a copy-and-edit scenario)
+    summary = {"mode": "rehearsal" if rehearse else "hardware", "scenario": L.scenario.name,
+               "scenario_record": scenario_dict(L.scenario), "status": status,
                "stop_reason": L.stop_reason or L.odometry_lost, "plant": None if L.plant is None else L.plant.name,
                "start": start_source, "rollouts": L.learner.rollouts, "updates": L.learner.opt.updates,
                "robot_time_s": L.robot_time, "exploration_time_s": L.exploration_time, "falls": L.falls,
