@@ -29,7 +29,7 @@ MARKER = ".hyq-cosim-run"
 LOCK = ".lock"
 KINDS = ("learn", "simulate", "gait", "trial", "gaitmap", "bandwidth", "compare", "transfer", "calibration-loop",
          "online-learning", "efficiency", "library",
-         "library-check")
+         "library-check", "study", "fidelity")
 
 
 class RunWriteError(OSError):
@@ -174,6 +174,10 @@ def _looks_like(out: Path) -> str | None:
         return "trial"
     if (out / "loop.json").exists() or (out / "trial-fit").is_dir():
         return "calibration-loop"
+    if (out / "study.json").exists():
+        return "study"
+    if (out / "invocations.jsonl").exists():
+        return "fidelity"
     return None
 
 

@@ -123,7 +123,6 @@ def main(argv=None) -> int:
                 print(dumps(params_to_dict(library.policy(args.speed, args.terrain)), indent=2, default=float))
                 return EXIT_OK
             if args.action == "follow":
-                from hyq_cosim.rundir import claim_run_dir
                 from hyq_cosim.trials.command import follow_command
                 try:
                     profile = [tuple(float(x) for x in item.split(":")) for item in args.profile]
@@ -133,12 +132,18 @@ def main(argv=None) -> int:
                 from hyq_cosim.trials.command import check_profile
                 for _, v in check_profile(profile):          # before the run directory is claimed
                     library.policy(v, "flat" if args.terrain == "auto" else args.terrain)
-                out = claim_run_dir(args.out, "trial")
+                from hyq_cosim.trials.trial import trial_dir
+                out = trial_dir(args.out, "runs/command")    # never over an earlier trial's CAN log
                 s = follow_command(library, profile, duration=args.duration, out=out, scenario=args.scenario,
                                    terrain=args.terrain, accel=args.accel)
                 for seg in s["segments"]:
+                    mean = seg["mean_speed_mps"]
+                    if seg["from_s"] is None or mean is None or mean != mean:
+                        print(f"target {seg['target']:g} m/s: no steady part before {seg['to_s']:.1f} s (the command "
+                              "reached it too late to settle; a longer --duration or an earlier target measures it)")
+                        continue
                     print(f"target {seg['target']:g} m/s ({seg['from_s']:.1f}-{seg['to_s']:.1f} s): mean speed "
-                          f"{seg['mean_speed_mps']:.3f} m/s ({100 * seg['speed_error']:+.1f} %)")
+                          f"{mean:.3f} m/s ({100 * seg['speed_error']:+.1f} %)")
                 print(f"status {s['status']}; written: {out}/command.json, command.png, telemetry.csv", file=sys.stderr)
                 return EXIT_OK if s["status"] == "ok" else EXIT_FAILED
             options = {} if args.max_rollouts is None else {"max_rollouts": args.max_rollouts}

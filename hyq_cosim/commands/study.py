@@ -73,7 +73,10 @@ def _efficiency(args, progress: bool, argv) -> int:
     if args.plant is not None:
         return error("study efficiency learns and compares on the model; drop --plant")
     out = args.out or f"runs/study-efficiency{'-quick' if args.quick else ''}"
-    check_output_dir(out)
+    try:
+        check_output_dir(out)
+    except ValueError as exc:            # an existing file, an unwritable path: one line, not a traceback
+        return error(str(exc))
     command = shlex.join(["python", "-m", "hyq_cosim.study", *(sys.argv[1:] if argv is None else argv)])
     with sigterm_as_interrupt():
         try:

@@ -27,6 +27,7 @@ import math
 import time
 from pathlib import Path
 
+from hyq_cosim.rundir import claim_run_dir
 from hyq_cosim.studies.jobs import Job, load_results, run_jobs
 # what a study computes lives in seed_plan (shared with seed_report); its names are this module's API too
 from hyq_cosim.studies.seed_plan import (ALGORITHMS, ALL_GROUPS, FULL, FULL_CYCLE_GROUP, NAMES, PLANS, QUICK,  # noqa: F401
@@ -129,6 +130,7 @@ def _check_study_dir(out: Path, name: str, quick: bool, plant: dict | None = Non
     if plant is not None:               # recorded only for a study on a plant: older directories still match
         want["plant"] = plant
     if path.exists():
+        claim_run_dir(out, "study")      # a study's own directory (another command's marker is refused)
         try:
             have = json.loads(path.read_text())
         except json.JSONDecodeError:
@@ -139,7 +141,7 @@ def _check_study_dir(out: Path, name: str, quick: bool, plant: dict | None = Non
                              f"another directory for {name!r} (quick={quick}, plant "
                              f"{(plant or {}).get('name', 'nominal')})")
     else:
-        out.mkdir(parents=True, exist_ok=True)
+        claim_run_dir(out, "study")      # a new study: not into another command's directory, nor over files
         path.write_text(json.dumps(want, indent=2))
 
 

@@ -178,6 +178,10 @@ def follow_command(library, profile, *, duration: float, out, scenario: str = "f
     session = CommandSession(library, profile, sc.controller_period, terrain=terrain, accel=accel,
                              start_terrain=sc.model.terrain.kind if sc.model.terrain.kind in library.terrains
                              else "flat", duration=duration)
+    shortest = session.ramp + SETTLE + 1.0
+    if duration < shortest:             # before anything runs: a shorter trot has no steady part to measure
+        raise ValueError(f"duration = {duration:g} s: a command trot needs at least {shortest:.1f} s (the start-up "
+                         f"ramp of {session.ramp:.1f} s, {SETTLE:g} s to settle, and a second of steady trot)")
     from dataclasses import replace
     # the ground as long as the profile's fastest target walks in the whole trot
     sc = walkway(replace(sc, desired_speed=max(sc.desired_speed, session.v_max)), duration)
@@ -195,7 +199,10 @@ def follow_command(library, profile, *, duration: float, out, scenario: str = "f
     return summary
 
 
-def steady_segments(rows, session: CommandSession, settle: float = 2.0) -> list[dict]:
+SETTLE = 2.0    # [s] after the command first holds a target, before its steady part
+
+
+def steady_segments(rows, session: CommandSession, settle: float = SETTLE) -> list[dict]:
     """Per target of the profile, its steady part: from ``settle`` s after the command (the session's
     log) first held the target, never before the start-up ramp plus ``settle``, to the next target; the
     target and the trunk's mean forward speed along its heading there (NaN where the command never got

@@ -1,0 +1,88 @@
+"""Nothing a user points a command at is overwritten (outside findings of a new user's first hour):
+``study`` and ``fidelity`` wrote into any ``--out`` (a directory of someone's files, another command's run,
+each other's reports), ``library follow`` replaced an earlier trial's CAN log, and a too-short command
+trot crashed after writing its files. Each is refused before any work now, with a clear message."""
+import json
+
+import pytest
+
+from hyq_cosim.rundir import MARKER, RunDirError
+
+
+def _marked(path, kind):
+    path.mkdir()
+    (path / MARKER).write_text(json.dumps({"kind": kind, "format": "hyq-cosim run directory"}))
+    return path
+
+
+def test_a_study_refuses_a_directory_of_other_files_or_another_commands_run(tmp_path, monkeypatch):
+    from hyq_cosim.studies import seed
+    monkeypatch.setattr(seed, "run_jobs", lambda *a, **k: pytest.fail("a job ran before the directory was checked"))
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "a.txt").write_text("my notes")
+    with pytest.raises(RunDirError, match="already holds files that no hyq-cosim study made"):
+        seed.run_study("tables", out=mine, quick=True, workers=1, progress=False)
+    assert sorted(p.name for p in mine.iterdir()) == ["a.txt"]
+    for kind in ("simulate", "learn", "fidelity"):
+        other = _marked(tmp_path / kind, kind)
+        with pytest.raises(RunDirError, match=f"holds a {kind} run"):
+            seed.run_study("tables", out=other, quick=True, workers=1, progress=False)
+        assert not (other / "study.json").exists()
+    fidelity = tmp_path / "fidelity-unmarked"          # a fidelity study's directory from before markers
+    fidelity.mkdir()
+    (fidelity / "invocations.jsonl").write_text("{}\n")
+    with pytest.raises(RunDirError, match="holds a fidelity run"):
+        seed.run_study("tables", out=fidelity, quick=True, workers=1, progress=False)
+
+
+def test_a_fidelity_study_refuses_a_seed_studys_directory(tmp_path):
+    from hyq_cosim.studies.fidelity import run_fidelity
+    study = tmp_path / "study"
+    study.mkdir()
+    (study / "study.json").write_text(json.dumps({"name": "tables"}))
+    (study / "report.md").write_text("# The seed study\n")
+    with pytest.raises(RunDirError, match="holds a study run"):
+        run_fidelity("flat-0.5", out=study, duration=2.5, discard_time=0.5, learn_rollouts=1, transfer=False,
+                     energy=False, progress=False)
+    assert (study / "report.md").read_text() == "# The seed study\n"
+
+
+def _library(tmp_path):
+    from hyq_cosim.tuning.library import LibraryEntry, PolicyLibrary, context_scenario
+    entries = []
+    for v in (0.2, 0.8):
+        p = context_scenario("flat", v).baseline.copy()
+        entries.append(LibraryEntry("flat", v, p, {"scenario": f"flat-{v:g}"}))
+    path = tmp_path / "lib.json"
+    PolicyLibrary(entries).save(path)
+    return path
+
+
+def test_a_command_trot_never_replaces_an_earlier_trials_can_log(tmp_path, monkeypatch, capsys):
+    import hyq_cosim.trials.trial as trial
+    from hyq_cosim.commands.library import main
+    monkeypatch.setattr(trial, "run_trial", lambda *a, **k: pytest.fail("trotted into an earlier trial's directory"))
+    lib = _library(tmp_path)
+    earlier = _marked(tmp_path / "trial", "trial")
+    (earlier / "frames.blf").write_bytes(b"LOGG earlier trial")
+    assert main(["follow", str(lib), "--profile", "0:0.5", "--duration", "6", "--out", str(earlier)]) == 2
+    assert "frames.blf" in capsys.readouterr().err
+    assert (earlier / "frames.blf").read_bytes() == b"LOGG earlier trial"
+
+
+def test_a_command_trot_too_short_to_settle_is_refused_before_it_runs(tmp_path, monkeypatch, capsys):
+    import hyq_cosim.trials.trial as trial
+    from hyq_cosim.commands.library import main
+    monkeypatch.setattr(trial, "run_trial", lambda *a, **k: pytest.fail("trotted before the duration was checked"))
+    lib = _library(tmp_path)
+    assert main(["follow", str(lib), "--profile", "0:0.5", "--duration", "0.5", "--out", str(tmp_path / "c")]) == 2
+    assert "needs at least" in capsys.readouterr().err
+
+
+def test_the_efficiency_study_names_an_output_that_is_a_file_in_one_line(tmp_path, capsys):
+    from hyq_cosim.commands.study import main
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    assert main(["efficiency", "--quick", "--out", str(afile)]) == 2
+    assert "is an existing file" in capsys.readouterr().err
