@@ -86,3 +86,13 @@ def test_the_efficiency_study_names_an_output_that_is_a_file_in_one_line(tmp_pat
     afile.write_text("x")
     assert main(["efficiency", "--quick", "--out", str(afile)]) == 2
     assert "is an existing file" in capsys.readouterr().err
+
+
+def test_a_refused_simulate_leaves_no_directory_that_blocks_the_next_command(tmp_path):
+    """A bad scenario name used to leave a marked, empty directory that a following learn refused."""
+    from hyq_cosim.commands.simulate import main
+    out = tmp_path / "myrun"
+    assert main(["--scenario", "flat-05", "--out", str(out)]) == 2
+    assert not out.exists()
+    assert main(["--params", str(tmp_path / "missing.toml"), "--out", str(out)]) == 2
+    assert not out.exists()

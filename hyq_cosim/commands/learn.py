@@ -304,8 +304,13 @@ def main(argv=None) -> int:
             if args.evaluate:
                 print("interrupted: workers stopped, nothing written; the run directory is unchanged", file=sys.stderr)
                 raise
-            print(f"interrupted: workers stopped, the last checkpoint is kept; continue with "
-                  f"python -m hyq_cosim.learn --resume {run_dir}", file=sys.stderr)
+            if args.out and not args.resume and not os.path.exists(os.path.join(args.out, "checkpoint.json")):
+                # before the first update's checkpoint: nothing to resume yet
+                print(f"interrupted before the first checkpoint: nothing to resume; the same command starts the "
+                      f"learning again ({run_dir})", file=sys.stderr)
+            else:
+                print(f"interrupted: workers stopped, the last checkpoint is kept; continue with "
+                      f"python -m hyq_cosim.learn --resume {run_dir}", file=sys.stderr)
             raise                   # the entry point exits with 130 (commands._common.run)
     print(dumps({k: result.summary.get(k) for k in SHOWN}, indent=2, default=float))
     if result.summary.get("status") == "failed":

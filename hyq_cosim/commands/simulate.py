@@ -109,11 +109,11 @@ def _main_scenario(args) -> int:
             if not args.out:
                 raise ValueError("--rerun writes run.rrd into the run directory: give --out DIR")
             require_rerun()
-        if args.out:
-            claim_run_dir(args.out, "simulate")
         scen = prepare(scenario_for_params(args.scenario, args.params), params=args.params, actuators=args.actuators,
                        duration=args.duration, seed=args.seed, plant=args.plant)
         check_covers_discard(scen)
+        if args.out:                        # after the input is checked: a refused run leaves no directory
+            claim_run_dir(args.out, "simulate")
     except (ValueError, DescriptionError, ViewerExtraMissing) as exc:
         return error(str(exc))
     announce_native_build()
