@@ -120,3 +120,16 @@ def test_the_progress_bar_of_a_robot_time_budget_counts_robot_time(tmp_path, cap
           out=tmp_path / "run", progress=True, rollout=timed_rollout)
     err = capsys.readouterr().err
     assert "/100" in err and "s of robot time" in err and "/10000" not in err
+
+
+@pytest.mark.parametrize("algorithm", ["pi2", "cma-es"])
+def test_a_budget_that_holds_only_the_start_policys_evaluation_says_no_update_runs(algorithm, tmp_path, caplog):
+    """max_rollouts = 1 on flat ground (one validation terrain) evaluates the start policy and stops. The
+    warning said "the run does its first update whole, 10 rollouts" (a new user's finding): it now says
+    what happens, and the run does it (1 rollout, no update, the start kept)."""
+    with caplog.at_level("WARNING", logger="hyq_cosim.tuning.run"):
+        res = learn("flat-0.5", algorithm=algorithm, groups=("gait",), workers=1, max_rollouts=1,
+                    out=tmp_path / "run", progress=False, rollout=timed_rollout)
+    messages = " ".join(r.getMessage() for r in caplog.records)
+    assert "no update runs" in messages and "first update whole" not in messages
+    assert len(rows(tmp_path / "run")) == 1 and res.summary["updates"] == 0
