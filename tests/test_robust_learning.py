@@ -126,6 +126,11 @@ def test_repeats_report_the_distribution_of_every_seeds_outcome(tmp_path):
     stamp = (tmp_path / "rep" / "seed-2" / "summary.json").stat().st_mtime_ns
     assert learn_repeats("cobblestones-0.5", **kw)["heldout_gain"] == res["heldout_gain"]
     assert (tmp_path / "rep" / "seed-2" / "summary.json").stat().st_mtime_ns == stamp
+    assert res["heldout_terrains"] == 5 and "| falls (5) |" in md
+    # on flat ground a seed's held-out comparison is its one terrain, and the report says so (it said 5)
+    flat = learn_repeats("flat-0.5", **{**kw, "repeats": 1, "out": tmp_path / "rep-flat", "max_rollouts": 10})
+    md = (tmp_path / "rep-flat" / "repeats.md").read_text()
+    assert flat["heldout_terrains"] == 1 and "| falls (1) |" in md and "5 held-out" not in md
 
 
 def test_repeats_refuse_to_reuse_a_seed_learned_with_other_settings(tmp_path):

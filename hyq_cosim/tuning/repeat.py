@@ -123,12 +123,15 @@ def learn_repeats(scenario: str = "cobblestones-0.5", *, repeats: int = 10, firs
                      "robot_time_s": summary["exploration_time_s"], "wall_s": summary["wall_s"],
                      "heldout_gain": summary["cot_improvement"],
                      "heldout_falls": summary.get("learned_failures", 0),
+                     "heldout_terrains": len(summary.get("evaluation_terrain_seeds", [])),
                      "rejected_updates": len(summary.get("rejected_updates", [])),
                      "step_height": summary["learned_gait"]["step_height"],
                      "evaluation_gain": evaluation["cot_improvement"] if evaluation else None,
                      "evaluation_falls": evaluation["learned_failures"] if evaluation else None,
                      "evaluation_baseline_falls": evaluation["baseline_failures"] if evaluation else None})
     result = {"scenario": str(name), "repeats": repeats, "seeds": [r["seed"] for r in runs],
+              # each seed's held-out terrains: 5 on stochastic ground by default, flat ground's one
+              "heldout_terrains": max((r["heldout_terrains"] for r in runs), default=0),
               "evaluation_terrains": evaluation_terrains if any(r["evaluation_gain"] is not None for r in runs) else 0,
               "heldout_gain": distribution(r["heldout_gain"] for r in runs),
               "evaluation_gain": distribution(r["evaluation_gain"] for r in runs),
@@ -153,13 +156,14 @@ def _pct(x) -> str:
 
 def write_report(result: dict, out: Path) -> list[Path]:
     """``repeats.md``: the distribution and one row per learning seed; ``repeats.png``: the held-out gain
-    of every seed (its 5 held-out terrains and the common evaluation terrains), falls marked."""
+    of every seed (its held-out terrains and the common evaluation terrains), falls marked."""
     from hyq_cosim.figures.canvas import save_figure, subplots
     runs = result["runs"]
     n_eval = result["evaluation_terrains"]
+    n_held = result.get("heldout_terrains", 5)
     lines = [f"# {result['scenario']}: {result['repeats']} learnings (seeds {result['seeds'][0]}–{result['seeds'][-1]})", "",
              "Gain = the CoT reduction of the final policy against the scenario's baseline, paired on the same",
-             "terrains (positive: the policy is cheaper). Held-out: each seed's 5 held-out terrains; evaluation: "
+             f"terrains (positive: the policy is cheaper). Held-out: each seed's {n_held} held-out terrain(s); evaluation: "
              f"{n_eval} further terrains, the same for every seed.", ""]
     lines += ["| | median | q1 | q3 | worst | best |", "|---|---|---|---|---|---|"]
     for label, key in (("held-out gain", "heldout_gain"), ("evaluation gain", "evaluation_gain")):
@@ -173,7 +177,7 @@ def write_report(result: dict, out: Path) -> list[Path]:
               f"{sum(1 for r in runs if r['heldout_falls'])} on their held-out terrains, "
               f"{sum(1 for r in runs if r['evaluation_falls'])} on the evaluation terrains.", "",
               "| seed | converged | rollouts | robot time [min] | rejected updates | step height [cm] | held-out gain "
-              "| falls (5) | evaluation gain | falls (" + str(n_eval) + ") | baseline falls |",
+              f"| falls ({n_held}) | evaluation gain | falls ({n_eval}) | baseline falls |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         lines.append(f"| {r['seed']} | {'yes' if r['converged'] else 'no'} | {r['rollouts']} | {r['robot_time_s'] / 60:.1f} "
@@ -187,7 +191,7 @@ def write_report(result: dict, out: Path) -> list[Path]:
 
     fig, ax = subplots(figsize=(7, 3.6))
     seeds = [r["seed"] for r in runs]
-    for key, falls, marker, label in (("heldout_gain", "heldout_falls", "o", "5 held-out terrains"),
+    for key, falls, marker, label in (("heldout_gain", "heldout_falls", "o", f"{n_held} held-out terrain(s)"),
                                       ("evaluation_gain", "evaluation_falls", "s", f"{n_eval} evaluation terrains")):
         pts = [(r["seed"], 100 * r[key], bool(r[falls])) for r in runs if r[key] is not None]
         if not pts:
