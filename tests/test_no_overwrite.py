@@ -96,3 +96,13 @@ def test_a_refused_simulate_leaves_no_directory_that_blocks_the_next_command(tmp
     assert not out.exists()
     assert main(["--params", str(tmp_path / "missing.toml"), "--out", str(out)]) == 2
     assert not out.exists()
+
+
+def test_a_library_build_never_writes_over_a_file_that_is_not_a_library(tmp_path, capsys):
+    from hyq_cosim.tuning.library import build_library
+    victim = tmp_path / "results.json"
+    victim.write_text('{"my": "precious results"}')
+    with pytest.raises(RunDirError, match="not a policy library"):
+        build_library({"flat": [0.5]}, out=victim, workers=1, progress=False)
+    assert victim.read_text() == '{"my": "precious results"}'
+    assert not (tmp_path / "results-runs").exists()

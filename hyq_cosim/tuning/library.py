@@ -327,7 +327,7 @@ def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = N
     the file's ``provenance.excluded``): its neighbours are joined across it. Every other option is
     :func:`~hyq_cosim.tuning.run.learn`'s, the same for every context (``rollout`` replaces the
     co-simulated rollout, for tests)."""
-    from hyq_cosim.rundir import check_output_dir, claim_run_dir
+    from hyq_cosim.rundir import RunDirError, check_output_dir, claim_run_dir
     from hyq_cosim.tuning.provenance import environment
     from hyq_cosim.tuning.repeat import _check_reused
     from hyq_cosim.tuning.runner import check_workers
@@ -340,6 +340,16 @@ def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = N
     if out.suffix != ".json":
         raise ValueError(f"out = {str(out)!r}: the library is a .json file (e.g. runs/library.json)")
     check_output_dir(out.parent)
+    if out.exists():                    # only a library is rebuilt in place; any other file is someone's
+        try:
+            previous = PolicyLibrary.load(out)
+        except (OSError, ValueError) as exc:
+            raise RunDirError(f"out = {out} exists and is not a policy library ({exc}); give a new .json path") from None
+        kept = {(e.terrain, round(e.speed, 6)) for e in previous.entries}
+        dropped = sorted(kept - {(t, round(float(v), 6)) for t, speeds in contexts.items() for v in speeds})
+        if dropped and progress:
+            print(f"library: rebuilding {out} without {', '.join(f'{t} {v:g} m/s' for t, v in dropped)} (not in "
+                  "this build's contexts; their learnings stay in the runs directory)", file=sys.stderr)
     runs = Path(runs or runs_dir_for(out))
     todo = [(t, s) for t, speeds in contexts.items() for s in speeds]
     for t, s in todo:         # every context's options (and a reused one's settings) checked before any work
