@@ -201,12 +201,16 @@ def claim_run_dir(out: str | Path, kind: str) -> Path:
             raise RunDirError(f"output directory {out} already holds files that no hyq-cosim {kind} made; "
                               "give a new directory")
     if existing is not None and existing != kind:
-        raise RunDirError(f"output directory {out} holds a {existing} run; a {kind} writes only into a new "
-                          f"directory or one a {kind} made — give another --out")
+        raise RunDirError(f"output directory {out} holds {_article(existing)} {existing} run; {_article(kind)} {kind} writes only into "
+                          f"a new directory or one {_article(kind)} {kind} made — give another --out")
     check_output_dir(out)
     if not (out / MARKER).exists():
         atomic_write(out / MARKER, dumps({"kind": kind, "format": "hyq-cosim run directory"}) + "\n")
     return out
+
+
+def _article(word: str) -> str:
+    return "an" if word[:1] in "aeiou" else "a"
 
 
 def next_free_dir(base: str | Path) -> Path:

@@ -106,3 +106,23 @@ def test_a_library_build_never_writes_over_a_file_that_is_not_a_library(tmp_path
         build_library({"flat": [0.5]}, out=victim, workers=1, progress=False)
     assert victim.read_text() == '{"my": "precious results"}'
     assert not (tmp_path / "results-runs").exists()
+
+
+def test_options_a_command_would_ignore_are_refused_with_one_line(tmp_path, capsys):
+    """A new user's findings: simulate --gait dropped --scenario/--params/--actuators silently, trial
+    --rehearse --dry-run ran a full rehearsal, library show DIR and bandwidth --set nosuch gave tracebacks."""
+    from hyq_cosim.commands.bandwidth import main as bandwidth
+    from hyq_cosim.commands.library import main as library
+    from hyq_cosim.commands.simulate import main as simulate
+    from hyq_cosim.commands.trial import main as trial
+    for extra in (["--scenario", "cobblestones-0.5"], ["--actuators", "ideal"]):
+        assert simulate(["--gait", "stand", *extra, "--out", str(tmp_path / "g")]) == 2
+        assert "not to the bare-model test gaits" in capsys.readouterr().err
+    assert not (tmp_path / "g").exists()
+    assert trial(["--rehearse", "--dry-run", "--out", str(tmp_path / "t")]) == 2
+    assert "--dry-run applies to --bus-config" in capsys.readouterr().err
+    assert library(["show", str(tmp_path)]) == 2
+    assert "a directory" in capsys.readouterr().err
+    assert bandwidth(["--set", "nosuch", "--out", str(tmp_path / "bw")]) == 2
+    assert "actuator set 'nosuch' not found" in capsys.readouterr().err
+    assert not (tmp_path / "bw").exists()

@@ -31,6 +31,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         plant = load_plant(args.plant)
+        from actuators.sets import load_set_spec
+        load_set_spec(args.set)                        # an unknown set: one line, before the directory is made
         if args.out:
             claim_run_dir(args.out, "bandwidth")       # before the study, not after it
     except ValueError as exc:

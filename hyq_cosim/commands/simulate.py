@@ -58,9 +58,10 @@ def load_model_config(path: str | None, terrain: str | None, seed: int | None,
 
 def parse_args(argv):
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.simulate", description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default=None, help="a shipped scenario (flat-0.2, flat-0.5, flat-0.8, "
-                    "cobblestones-0.3, cobblestones-0.5) or a scenario .toml (default: the one --params were learned "
-                    "on, if they are a learning's; else flat-0.5)")
+    from hyq_cosim.cosim.scenario import available_scenarios
+    ap.add_argument("--scenario", default=None, help=f"a shipped scenario ({', '.join(available_scenarios())}) or a "
+                    "scenario .toml (default: the one --params were learned on, if they are a learning's; else "
+                    "flat-0.5)")
     ap.add_argument("--params", default=None, help="learning-variable file ([params] table; a learning run's "
                     "learned_params.toml) or a learning run's directory; unset variables take the scenario's baseline")
     ap.add_argument("--actuators", default=None, help="actuator set: hydraulic, ideal or a set .toml")
@@ -139,6 +140,11 @@ def _main_gait(args) -> int:
         if args.plant is not None:
             raise ValueError("--plant applies to a co-simulated scenario (--scenario), not to the bare-model "
                              "test gaits")
+        scenario_only = [flag for flag, value in (("--scenario", args.scenario), ("--params", args.params),
+                                                  ("--actuators", args.actuators)) if value is not None]
+        if scenario_only:                   # a test gait drives the bare model: it would ignore them silently
+            raise ValueError(f"{', '.join(scenario_only)} apply to a co-simulated scenario, not to the bare-model "
+                             "test gaits (--gait); drop them, or drop --gait")
         if args.terrain is not None and args.terrain not in TERRAIN_KINDS:
             raise ValueError(f"--terrain {args.terrain!r} is unknown; allowed: {', '.join(TERRAIN_KINDS)}")
         duration = 5.0 if args.duration is None else args.duration

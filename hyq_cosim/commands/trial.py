@@ -72,6 +72,9 @@ def main(argv=None) -> int:
             args.duration = 5.0
         if not (0 < args.duration < float("inf")):
             raise ValueError(f"--duration {args.duration} must be > 0 s")
+        if args.dry_run and args.rehearse:
+            raise ValueError("--dry-run applies to --bus-config (everything but enabling the boards); a rehearsal "
+                             "drives simulated boards: drop --dry-run")
         if args.plant is not None and not args.rehearse:
             raise ValueError("--plant applies to --rehearse: on the buses the robot itself is the plant")
         from hyq_cosim.cosim.run import scenario_for_params

@@ -176,6 +176,8 @@ class PolicyLibrary:
         except FileNotFoundError:
             raise ValueError(f"policy library {path}: no such file (build one: python -m hyq_cosim.library "
                              "build --out FILE)") from None
+        except IsADirectoryError:
+            raise ValueError(f"policy library {path}: a directory; give the library's .json file") from None
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise ValueError(f"policy library {path}: not valid JSON ({exc})") from None
         if not isinstance(data, dict) or data.get("format") != LIBRARY_FORMAT:
