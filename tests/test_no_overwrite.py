@@ -126,3 +126,21 @@ def test_options_a_command_would_ignore_are_refused_with_one_line(tmp_path, caps
     assert bandwidth(["--set", "nosuch", "--out", str(tmp_path / "bw")]) == 2
     assert "actuator set 'nosuch' not found" in capsys.readouterr().err
     assert not (tmp_path / "bw").exists()
+
+
+def test_a_trial_that_ends_inside_the_acceleration_phase_is_warned_before_it_runs(tmp_path, monkeypatch, capsys):
+    from hyq_cosim.commands.trial import main
+    from hyq_cosim.trials import trial as trials
+
+    class Stop(Exception):
+        pass
+
+    def fake_rehearse(scenario, **kw):
+        raise Stop
+    monkeypatch.setattr(trials, "rehearse", fake_rehearse)
+    with pytest.raises(Stop):
+        main(["--rehearse", "--duration", "1", "--out", str(tmp_path / "t")])
+    assert "ends inside flat-0.5's 2 s acceleration phase" in capsys.readouterr().err
+    with pytest.raises(Stop):
+        main(["--rehearse", "--duration", "5", "--out", str(tmp_path / "t2")])
+    assert "acceleration phase" not in capsys.readouterr().err

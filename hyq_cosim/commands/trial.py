@@ -84,6 +84,13 @@ def main(argv=None) -> int:
                 print(f"scenario {args.scenario.name} (v* = {args.scenario.desired_speed:g} m/s): the one "
                       "--params were learned on; give --scenario to choose another", file=sys.stderr)
         args.scenario = args.scenario or "flat-0.5"
+        if not args.excite:
+            from hyq_cosim.cosim.scenario import load_scenario
+            sc = args.scenario if not isinstance(args.scenario, str) else load_scenario(args.scenario)
+            if args.duration <= sc.discard_time:     # the summary's cost and CoT would measure the start-up only
+                print(f"warning: --duration {args.duration:g} s ends inside {sc.name}'s {sc.discard_time:g} s "
+                      "acceleration phase: the summary's cost terms, CoT and Fig. 9 measure the start-up ramp, not "
+                      "the gait", file=sys.stderr)
         out = args.out or next_free_dir("runs/trial")       # a new directory for every trial
         announce_native_build()
         # Ctrl-C (even if the shell that started us left SIGINT ignored) and SIGTERM end the loop through
