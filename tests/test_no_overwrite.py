@@ -144,3 +144,10 @@ def test_a_trial_that_ends_inside_the_acceleration_phase_is_warned_before_it_run
     with pytest.raises(Stop):
         main(["--rehearse", "--duration", "5", "--out", str(tmp_path / "t2")])
     assert "acceleration phase" not in capsys.readouterr().err
+
+
+def test_an_unknown_plant_in_a_plant_set_names_the_shipped_plants_once(tmp_path):
+    from hyq_cosim.tuning.plant_rollouts import load_plants
+    with pytest.raises(ValueError) as info:
+        load_plants(["nominal", "nosuch"])
+    assert str(info.value).count("shipped plants") == 1 and "'nosuch' not found" in str(info.value)

@@ -37,6 +37,8 @@ def load_plants(plants) -> tuple:
         try:
             loaded.append(load_plant(p))
         except (ValueError, OSError) as exc:
+            if "shipped plants" in str(exc):         # load_plant's own message already lists them
+                raise ValueError(str(exc)) from None
             raise ValueError(f"plant {p!r}: {exc} (shipped plants: {', '.join(SHIPPED)}, or a plant .toml "
                              "file)") from None
     names = [p.name for p in loaded]
