@@ -151,3 +151,11 @@ def test_an_unknown_plant_in_a_plant_set_names_the_shipped_plants_once(tmp_path)
     with pytest.raises(ValueError) as info:
         load_plants(["nominal", "nosuch"])
     assert str(info.value).count("shipped plants") == 1 and "'nosuch' not found" in str(info.value)
+
+
+def test_learn_refuses_further_terrain_options_that_a_single_learning_would_ignore(tmp_path, capsys):
+    from hyq_cosim.commands.learn import main
+    for extra in (["--terrains", "5"], ["--first-seed", "5"]):
+        assert main([*extra, "--max-rollouts", "3", "--out", str(tmp_path / "run")]) == 2
+        assert "apply to --evaluate RUN_DIR and --repeat K" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()

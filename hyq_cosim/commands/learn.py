@@ -271,6 +271,12 @@ def main(argv=None) -> int:
             if args.envelope_plants is not None:
                 raise ValueError("--envelope-plants sets an on-robot learning's exploration envelope: give it with "
                                  "--robot, or drop it")
+            defaults = vars(parse_args([]))
+            unused = [flag for flag, name in (("--terrains", "terrains"), ("--first-seed", "first_seed"))
+                      if getattr(args, name) != defaults[name]]
+            if unused and args.repeat is None:      # a learning alone would ignore them silently
+                raise ValueError(f"{', '.join(unused)} apply to --evaluate RUN_DIR and --repeat K (the further "
+                                 "terrains), not to a learning; give one of those, or drop them")
             if args.repeat is not None:
                 if args.resume:
                     raise ValueError("--repeat and --resume: give one (--repeat resumes its own runs in --out)")
