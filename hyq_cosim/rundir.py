@@ -188,12 +188,31 @@ def _is_claim_leftover(path: Path) -> bool:
     return name in (LOCK, MARKER + ".tmp") or name.startswith(".write-test-")
 
 
+def check_claimable(out: str | Path, kind: str) -> Path:
+    """What :func:`claim_run_dir` refuses, checked without creating or marking anything (for a command
+    that checks the rest of its input before it makes its directory)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"output directory {out} is an existing file; give a directory path")
+    if out.is_dir():
+        _refuse_foreign(out, kind)
+    return out
+
+
 def claim_run_dir(out: str | Path, kind: str) -> Path:
     """``out`` checked (:func:`check_output_dir`) and marked as a ``kind`` run. Refused: a directory
     another kind of run made, or one holding files no hyq-cosim run made (nothing is overwritten)."""
+    out = Path(out)
+    _refuse_foreign(out, kind)
+    check_output_dir(out)
+    if not (out / MARKER).exists():
+        atomic_write(out / MARKER, dumps({"kind": kind, "format": "hyq-cosim run directory"}) + "\n")
+    return out
+
+
+def _refuse_foreign(out: Path, kind: str) -> None:
     if kind not in KINDS:
         raise ValueError(f"kind = {kind!r}: use one of {', '.join(KINDS)}")
-    out = Path(out)
     existing = run_kind(out) if out.is_dir() else None
     if existing is None and out.is_dir():
         existing = _looks_like(out)
@@ -203,10 +222,6 @@ def claim_run_dir(out: str | Path, kind: str) -> Path:
     if existing is not None and existing != kind:
         raise RunDirError(f"output directory {out} holds {_article(existing)} {existing} run; {_article(kind)} {kind} writes only into "
                           f"a new directory or one {_article(kind)} {kind} made — give another --out")
-    check_output_dir(out)
-    if not (out / MARKER).exists():
-        atomic_write(out / MARKER, dumps({"kind": kind, "format": "hyq-cosim run directory"}) + "\n")
-    return out
 
 
 def _article(word: str) -> str:

@@ -27,7 +27,7 @@ from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.multibody.gaits import GAITS
 from hyq_cosim.multibody.terrain import TERRAIN_KINDS
 from hyq_cosim.robot.description import DescriptionError
-from hyq_cosim.rundir import claim_run_dir, write_json
+from hyq_cosim.rundir import check_claimable, claim_run_dir, write_json
 
 
 # measured: sine-trot on cobblestones, a hind foot at 1.13 s: force (-703, 654, -71) N, ~960 N sideways
@@ -110,6 +110,8 @@ def _main_scenario(args) -> int:
             if not args.out:
                 raise ValueError("--rerun writes run.rrd into the run directory: give --out DIR")
             require_rerun()
+        if args.out:
+            check_claimable(args.out, "simulate")   # the directory's own errors first, nothing made yet
         scen = prepare(scenario_for_params(args.scenario, args.params), params=args.params, actuators=args.actuators,
                        duration=args.duration, seed=args.seed, plant=args.plant)
         check_covers_discard(scen)
