@@ -149,10 +149,11 @@ def params_file(path: str | Path) -> Path:
 def params_scenario(params) -> Scenario | None:
     """The scenario a learning's ``learned_params.toml`` (or its run directory) was learned on, from the
     run directory's record: a learning's ``config.json`` holds the scenario as it ran (a copy-and-edit
-    of a shipped scenario, an actuator set, a library's derived context included); an on-robot learning's
-    ``summary.json`` holds it too (``scenario_record``; before that, only a shipped scenario's name). None for a params file that is not a run's own, or a directory
-    with neither record. A record that exists but cannot be read, or names a scenario it does not hold, is
-    a ``ValueError`` (give the scenario), never a silent default."""
+    of a shipped scenario, an actuator set, a library's derived context included); an on-robot
+    learning's ``summary.json`` holds it too (``scenario_record``; before that, only a shipped
+    scenario's name). None for a params file that is not a run's own, or a directory with neither
+    record. A record that exists but cannot be read, or names a scenario it does not hold, is a
+    ``ValueError`` (give the scenario), never a silent default."""
     if not isinstance(params, (str, Path)):
         return None
     path = Path(params)

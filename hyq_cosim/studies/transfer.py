@@ -202,8 +202,9 @@ def transfer(policy, *, scenario=None, plants=None, terrains: int = 3, first_see
              scheduler: str | None = None, out: str | Path = "runs/transfer", progress: bool = True,
              command: str | None = None, rollout=evaluate_rollout) -> TransferResult:
     """The baseline and ``policy`` (a learning's run directory or a params file, then on ``scenario``,
-    default the one a learning's params file was learned on, else flat-0.5) on each of ``plants`` (names, files, dicts; default every shipped plant; ``nominal``
-    is always run: it is the gain's reference), on ``terrains`` paired terrains (stochastic ground or a plant
+    default the one a learning's params file was learned on, else flat-0.5) on each of ``plants``
+    (names, files, dicts; default every shipped plant; ``nominal`` is always run: it is the gain's
+    reference), on ``terrains`` paired terrains (stochastic ground or a plant
     that draws from the seed, seeds ``first_seed`` ...). ``duration`` overrides the rollouts' length [s]; ``sensitivity`` adds the
     one-at-a-time sweep. Everything is checked before the first rollout; see the module docstring."""
     refuse_in_worker_bootstrap("hyq_cosim.transfer")

@@ -762,8 +762,8 @@ def learn_on_robot(scenario=None, *, robot="rehearse", plant=None, start="simula
     """Learn on the robot (``robot``: a bus config TOML path or dict) or in its rehearsal
     (``robot="rehearse"``, on ``plant``). ``start``: ``"simulation"`` (default), ``"baseline"``, a learning
     run's directory or a params file. ``scenario`` None: the one a ``start`` run directory (or its
-    ``learned_params.toml``) was learned on, else flat-0.5. ``out`` holding this learning's checkpoint resumes it. Returns the
-    learned policy and the summary (``robot_time_s``, ``falls``, ``trips``, the held-out comparison)."""
+    ``learned_params.toml``) was learned on, else flat-0.5. ``out`` holding this learning's checkpoint
+    resumes it. Returns the learned policy and the summary (``robot_time_s``, ``falls``, ``trips``, the held-out comparison)."""
     from hyq_cosim.cosim.run import prepare
     from hyq_cosim.plants import load_plant
     from hyq_cosim.processes import refuse_in_worker_bootstrap
