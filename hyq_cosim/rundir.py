@@ -220,8 +220,9 @@ def _refuse_foreign(out: Path, kind: str) -> None:
             raise RunDirError(f"output directory {out} already holds files that no hyq-cosim {kind} made; "
                               "give a new directory")
     if existing is not None and existing != kind:
-        raise RunDirError(f"output directory {out} holds {_article(existing)} {existing} run; {_article(kind)} {kind} writes only into "
-                          f"a new directory or one {_article(kind)} {kind} made — give another --out")
+        a, b = _article(existing), _article(kind)
+        raise RunDirError(f"output directory {out} holds {a} {existing} run; {b} {kind} writes only into a new "
+                          f"directory or one {b} {kind} made — give another --out")
 
 
 def _article(word: str) -> str:

@@ -221,7 +221,8 @@ def _on_robot(args, progress: bool) -> int:
         raise ValueError("--plant only with --robot rehearse: on the robot, the robot is the plant")
     announce_native_build()
     try:
-        result = learn_on_robot(args.scenario if args.scenario_given else None, robot=args.robot, plant=args.plant, start=args.start, out=args.out,
+        result = learn_on_robot(args.scenario if args.scenario_given else None, robot=args.robot, plant=args.plant,
+                                start=args.start, out=args.out,
                                 config=config, workers=args.workers, progress=progress)
     except KeyboardInterrupt:
         print(f"interrupted: the checkpoints are kept (a trot under way ended through HOLD); run the same "
