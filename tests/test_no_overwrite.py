@@ -159,3 +159,21 @@ def test_learn_refuses_further_terrain_options_that_a_single_learning_would_igno
         assert main([*extra, "--max-rollouts", "3", "--out", str(tmp_path / "run")]) == 2
         assert "apply to --evaluate RUN_DIR and --repeat K" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_comparing_a_trial_without_a_measured_gait_cycle_is_a_clear_error(tmp_path):
+    """trial --compare on an interrupted or very short trial crashed in the figure (a null in the cycle's
+    statistics) after claiming its output directory; it is refused first now, naming the trial."""
+    from hyq_cosim.trials.trial import compare
+    phase = [0.02 * (2 * k + 1) for k in range(25)]
+    whole = {"phase": phase, **{k: {"mean": [0.3] * 25, "variance": [0.01] * 25}
+                                for k in ("cot", "foot_tracking_error_m", "speed_error")}}
+    cut = {**whole, "cot": {"mean": [0.3] * 24 + [None], "variance": [0.01] * 24 + [None]}}
+    for name, cycle in (("whole", whole), ("cut", cut)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(json.dumps({"cycle": cycle, "cost_terms": {}}))
+    with pytest.raises(ValueError, match="cut: its gait cycle is not measured"):
+        compare({"standard": tmp_path / "whole", "cut short": tmp_path / "cut"}, tmp_path / "cmp")
+    assert not (tmp_path / "cmp").exists()
+    path = compare({"standard": tmp_path / "whole", "again": tmp_path / "whole"}, tmp_path / "cmp2")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

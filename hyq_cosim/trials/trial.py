@@ -599,6 +599,21 @@ def trial(scenario=None, *, bus_config, params=None, duration: float = 5.0, out=
     return TrialResult(summary["status"], summary, out)
 
 
+def _cycle_measured(cycle) -> bool:
+    """A trial summary's gait cycle holds a number at every phase of every panel (an interrupted or
+    very short trial leaves null there)."""
+    if not isinstance(cycle, dict) or not cycle.get("phase"):
+        return False
+    for key, value in cycle.items():
+        if key == "phase":
+            continue
+        for part in ("mean", "variance"):
+            column = value.get(part) if isinstance(value, dict) else None
+            if not column or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in column):
+                return False
+    return True
+
+
 def compare(runs: dict[str, str | Path], out: str | Path) -> Path:
     """The seed's Fig. 9 and Table III for several trials (e.g. ``{"standard": A, "learned": B}``)."""
     summaries = {}
@@ -608,9 +623,12 @@ def compare(runs: dict[str, str | Path], out: str | Path) -> Path:
         if "cycle" not in summary:
             raise ValueError(f"{d} is not a trial directory (no summary.json with a trial's gait cycle); give "
                              "directories written by python -m hyq_cosim.trial --rehearse or a hardware trial")
+        if not _cycle_measured(summary["cycle"]):
+            raise ValueError(f"{d}: its gait cycle is not measured (a trial interrupted, or too short to trot whole "
+                             "cycles past its acceleration phase); compare trials that did")
         summaries[name] = summary
-    out = claim_run_dir(out, "compare")
-    path = fig9({n: s["cycle"] for n, s in summaries.items()}, out / "fig9_compare.png", "standard vs learned")
+    out = claim_run_dir(out, "compare")        # after every trial is checked: a refused compare makes nothing
+    path = fig9({n: s["cycle"] for n, s in summaries.items()}, out / "fig9_compare.png", " vs ".join(summaries))
     terms = ("r_s", "r_e", "r_tau", "r_lim", "r_ft", "phi_tm", "total")
     lines = ["| term | " + " | ".join(summaries) + " |", "|---|" + "---|" * len(summaries)]
     for t in terms:
