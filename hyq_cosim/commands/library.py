@@ -19,6 +19,7 @@ checkpoint; the same command resumes.
 from __future__ import annotations
 
 import argparse
+import math
 import shlex
 import sys
 
@@ -138,7 +139,7 @@ def main(argv=None) -> int:
                                    terrain=args.terrain, accel=args.accel)
                 for seg in s["segments"]:
                     mean = seg["mean_speed_mps"]
-                    if seg["from_s"] is None or mean is None or mean != mean:
+                    if math.isnan(mean):                      # the segment has no steady sample
                         print(f"target {seg['target']:g} m/s: no steady part before {seg['to_s']:.1f} s (the command "
                               "reached it too late to settle; a longer --duration or an earlier target measures it)")
                         continue

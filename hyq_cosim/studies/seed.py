@@ -129,8 +129,9 @@ def _check_study_dir(out: Path, name: str, quick: bool, plant: dict | None = Non
     want = {"format": STUDY_FORMAT, "version": STUDY_VERSION, "name": name, "quick": quick}
     if plant is not None:               # recorded only for a study on a plant: older directories still match
         want["plant"] = plant
+    # a study's own directory or a new one: never another command's, nor one holding other files
+    claim_run_dir(out, "study")
     if path.exists():
-        claim_run_dir(out, "study")      # a study's own directory (another command's marker is refused)
         try:
             have = json.loads(path.read_text())
         except json.JSONDecodeError:
@@ -141,7 +142,6 @@ def _check_study_dir(out: Path, name: str, quick: bool, plant: dict | None = Non
                              f"another directory for {name!r} (quick={quick}, plant "
                              f"{(plant or {}).get('name', 'nominal')})")
     else:
-        claim_run_dir(out, "study")      # a new study: not into another command's directory, nor over files
         path.write_text(json.dumps(want, indent=2))
 
 
