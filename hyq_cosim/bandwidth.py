@@ -1,7 +1,8 @@
 """``python -m hyq_cosim.bandwidth``: the command lives in :mod:`hyq_cosim.commands.bandwidth`; this module only runs it."""
 import sys
 
+from hyq_cosim.commands._common import run
 from hyq_cosim.commands.bandwidth import main
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run(main))

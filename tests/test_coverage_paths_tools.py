@@ -184,3 +184,27 @@ def test_each_python_m_module_runs_its_own_command(command, monkeypatch, capsys)
         runpy.run_module(f"hyq_cosim.{command}", run_name="__main__")
     assert done.value.code == 0
     assert capsys.readouterr().out.startswith(f"usage: python -m hyq_cosim.{command}")
+
+
+@pytest.mark.parametrize("command", ["bandwidth", "bench", "calibrate", "cluster", "fidelity", "gaitmap", "study",
+                                     "learn", "library", "simulate", "transfer", "trial"])
+def test_each_python_m_module_exits_130_on_ctrl_c_without_a_traceback(command, monkeypatch):
+    """Ctrl-C inside a command's ``main`` ends ``python -m hyq_cosim.X`` with exit code 130 (the shell's
+    128 + SIGINT) and no traceback. Catches an entry module calling ``main()`` bare (bench, cluster and
+    bandwidth did: a user stopping a minutes-long bench got a KeyboardInterrupt traceback)."""
+    import importlib
+    commands = importlib.import_module(f"hyq_cosim.commands.{command}")
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(commands, "main", interrupted)
+    monkeypatch.setattr(sys, "argv", [f"hyq_cosim.{command}"])
+    monkeypatch.delitem(sys.modules, f"hyq_cosim.{command}", raising=False)
+    try:
+        runpy.run_module(f"hyq_cosim.{command}", run_name="__main__")
+    except KeyboardInterrupt:           # caught here: escaping, it would end the whole pytest session
+        pytest.fail(f"python -m hyq_cosim.{command} let Ctrl-C out as a KeyboardInterrupt traceback")
+    except SystemExit as done:
+        assert done.code == 130
+    else:
+        pytest.fail(f"python -m hyq_cosim.{command} did not exit")
