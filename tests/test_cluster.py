@@ -177,3 +177,40 @@ def test_plain_tcp_beyond_this_machine_is_warned_about(caplog):
         assert not caplog.records
         check_scheduler_address("tcp://10.0.0.7:8786")
     assert len(caplog.records) == 1 and "tls://" in caplog.records[0].getMessage()
+
+
+def _free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_learn_with_no_scheduler_at_the_address_is_one_clear_error_and_the_same_command_runs_later(tmp_path, capsys):
+    """``learn --scheduler tcp://HOST:PORT`` where nothing listens: exit 1 with one line naming the address and
+    what to start (it was Dask's OSError traceback after 30 s), and the run directory left so that the same
+    command, once a scheduler is there, starts the learning (nothing to resume yet)."""
+    from hyq_cosim.commands.learn import main
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    with dask.config.set({"distributed.comm.timeouts.connect": "2s"}):
+        code = main(["--scheduler", address, "--out", str(tmp_path / "run"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert f"scheduler = {address}: no Dask scheduler answered there" in err and "dask scheduler" in err
+    assert "Traceback" not in err
+    assert not (tmp_path / "run" / "checkpoint.json").exists()
+    from hyq_cosim.rundir import check_claimable
+    check_claimable(tmp_path / "run", "learn")       # the same command may claim it again
+
+
+def test_workers_and_scheduler_together_are_refused_by_every_command_that_takes_both(capsys):
+    """--workers N with --scheduler ADDR: one of them would be ignored silently (the scheduler won); argparse
+    refuses the pair, as study always did."""
+    import importlib
+    for command, argv in (("learn", []), ("transfer", ["--policy", "x", "--out", "o"]), ("fidelity", []),
+                          ("library", ["build", "--out", "o.json"]), ("study", ["tables"])):
+        main = importlib.import_module(f"hyq_cosim.commands.{command}").main
+        with pytest.raises(SystemExit) as done:
+            main([*argv, "--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"])
+        assert done.value.code == 2, command
+        assert "not allowed with argument" in capsys.readouterr().err, command

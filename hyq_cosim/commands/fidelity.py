@@ -17,8 +17,9 @@ import argparse
 import shlex
 import sys
 
+from hyq_cosim.processes import WorkerStartError
 from hyq_cosim.rundir import check_output_dir
-from hyq_cosim.commands._common import EXIT_OK, error, setup_logging, sigterm_as_interrupt
+from hyq_cosim.commands._common import EXIT_FAILED, EXIT_OK, error, setup_logging, sigterm_as_interrupt
 
 QUICK = {"duration": 1.2, "discard_time": 0.6, "learn_rollouts": 1}
 
@@ -44,8 +45,9 @@ def parse_args(argv):
                     "2 LH, 3 RH (default 0)")
     ap.add_argument("--plant", default=None, help="run every simulation on this plant (a shipped plant such as "
                     "robot-like, or a plant .toml; docs/plants.md); the learnings keep the model")
-    ap.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
-    ap.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
+    where = ap.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    where.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
     ap.add_argument("--out", default=None, help="output directory (default runs/fidelity, with --quick "
                     "runs/fidelity-quick: a smoke run never mixes its jobs into the full study's directory)")
     ap.add_argument("--quick", action="store_true", help="smoke run: %s" % ", ".join(f"{k} {v}" for k, v in QUICK.items()))
@@ -81,6 +83,9 @@ def main(argv=None) -> int:
                 command=shlex.join(["python", "-m", "hyq_cosim.fidelity", *argv]))
         except ValueError as exc:
             return error(str(exc))
+        except WorkerStartError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_FAILED
         except KeyboardInterrupt:
             print(f"interrupted: finished jobs are recorded in {args.out}/jobs.jsonl; the same command runs "
                   "only what is missing", file=sys.stderr)

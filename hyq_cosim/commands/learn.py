@@ -50,8 +50,9 @@ def parse_args(argv):
                          "add stance_impedance for the full-cycle impedance)")
     ap.add_argument("--init", default="baseline", help="baseline or random (default baseline)")
     ap.add_argument("--seed", type=int, default=1, help="seed of exploration and terrains (default 1)")
-    ap.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
-    ap.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler (instead of --workers)")
+    where = ap.add_mutually_exclusive_group()      # one or the other: a given --workers would be ignored
+    where.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    where.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler (instead of --workers)")
     ap.add_argument("--max-rollouts", type=int, default=None, help="rollout budget (default 120 on flat ground, "
                     "500 on stochastic terrain, where an update costs 11 rollouts); updates are whole: "
                     "exploration stops at the first update that reaches it and the last policy's evaluation "

@@ -84,8 +84,9 @@ def parse_args(argv=None):
                        help="per terrain its own speeds, e.g. flat=0.2,0.5,0.8 cobblestones=0.3,0.5")
         p.add_argument("--seed", type=int, default=None, help="learning seed of every context (build: default 1; "
                                                                 "check: the library's)")
-        p.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
-        p.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
+        where = p.add_mutually_exclusive_group()
+        where.add_argument("--workers", type=int, default=None, help="local worker processes (default: all cores)")
+        where.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
         p.add_argument("--max-rollouts", type=int, default=None, help="rollout budget of every learning "
                                                                        "(default: learn's)")
         p.add_argument("--quiet", action="store_true", help="no progress bars")

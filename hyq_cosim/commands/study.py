@@ -18,8 +18,9 @@ import argparse
 import math
 import sys
 
+from hyq_cosim.processes import WorkerStartError
 from hyq_cosim.rundir import check_output_dir
-from hyq_cosim.commands._common import EXIT_OK, error, setup_logging, sigterm_as_interrupt
+from hyq_cosim.commands._common import EXIT_FAILED, EXIT_OK, error, setup_logging, sigterm_as_interrupt
 from hyq_cosim.studies import seed
 
 
@@ -125,6 +126,11 @@ def main(argv=None) -> int:
                                         quick=args.quick, progress=progress, plant=args.plant)
         except ValueError as exc:
             return error(str(exc))
+        except WorkerStartError as exc:
+            where = args.resume or args.out or "the study directory"
+            print(f"error: {exc}\nevery finished job is kept; continue with python -m hyq_cosim.study --resume "
+                  f"{where}", file=sys.stderr)
+            return EXIT_FAILED
         except KeyboardInterrupt:
             where = args.resume or args.out or "the study directory"
             print(f"interrupted: workers stopped, every finished job is kept; continue with "

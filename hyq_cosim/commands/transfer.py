@@ -39,8 +39,9 @@ def parse_args(argv):
     ap.add_argument("--duration", type=float, default=None, help="override the rollouts' length [s]")
     ap.add_argument("--sensitivity", action="store_true", help="add the one-at-a-time sweep of the plant "
                     "parameters (each at its range's ends, the rest nominal), ranked by the gain it costs")
-    ap.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
-    ap.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
+    where = ap.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    where.add_argument("--scheduler", default=None, help="address of a Dask distributed scheduler")
     ap.add_argument("--out", required=True, help="output directory (the same one resumes an interrupted transfer)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     ap.add_argument("--verbose", action="store_true", help="log what runs")
