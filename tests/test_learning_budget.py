@@ -133,3 +133,16 @@ def test_a_budget_that_holds_only_the_start_policys_evaluation_says_no_update_ru
     messages = " ".join(r.getMessage() for r in caplog.records)
     assert "no update runs" in messages and "first update whole" not in messages
     assert len(rows(tmp_path / "run")) == 1 and res.summary["updates"] == 0
+
+
+@pytest.mark.parametrize("algorithm", ["pi2", "cma-es"])
+def test_a_budget_below_the_first_update_is_said_before_the_run_for_every_algorithm(algorithm, tmp_path, caplog):
+    """max_rollouts = 3 on flat ground: the first update runs whole, 1 + 8 + 1 = 10 rollouts, with PI² and with
+    CMA-ES (its first generation, 8 samples). Catches the warning said for PI² only: CMA-ES ran 10 rollouts
+    against a budget of 3 in silence (a new user's finding)."""
+    with caplog.at_level("WARNING", logger="hyq_cosim.tuning.run"):
+        res = learn("flat-0.5", algorithm=algorithm, groups=("gait",), workers=1, max_rollouts=3,
+                    out=tmp_path / "run", progress=False, rollout=timed_rollout)
+    messages = " ".join(r.getMessage() for r in caplog.records)
+    assert "max_rollouts = 3 is less than one update: the run does its first update whole, 10 rollouts" in messages
+    assert len(rows(tmp_path / "run")) == 10 and res.summary["updates"] == 1

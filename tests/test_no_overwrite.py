@@ -177,3 +177,16 @@ def test_comparing_a_trial_without_a_measured_gait_cycle_is_a_clear_error(tmp_pa
     assert not (tmp_path / "cmp").exists()
     path = compare({"standard": tmp_path / "whole", "again": tmp_path / "whole"}, tmp_path / "cmp2")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_learn_refuses_heldout_terrains_on_deterministic_ground_before_any_file(tmp_path, capsys):
+    """--heldout-terrains 10 on flat ground: its final comparison is one run of each policy, so the option did
+    nothing, silently (a new user's finding). Refused, naming why, before the run directory is made; on
+    stochastic ground it is the option it says."""
+    from hyq_cosim.commands.learn import main
+    assert main(["--heldout-terrains", "10", "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "--heldout-terrains 10: flat-0.5's ground is deterministic" in err and "cobblestones-0.5" in err
+    assert not (tmp_path / "run").exists()
+    assert main(["--scenario", "cobblestones-0.5", "--heldout-terrains", "0", "--out", str(tmp_path / "c")]) == 2
+    assert "heldout_terrains" in capsys.readouterr().err and not (tmp_path / "c").exists()   # its own range check

@@ -292,6 +292,11 @@ def main(argv=None) -> int:
             else:
                 opts = _learn_options(args)
                 scen = load_scenario(args.scenario)
+                if not scen.model.terrain.stochastic and args.heldout_terrains != defaults["heldout_terrains"]:
+                    raise ValueError(f"--heldout-terrains {args.heldout_terrains}: {scen.name}'s ground is "
+                                     "deterministic, so its final comparison is one run of each policy (more "
+                                     "terrains would be the same run again); drop it, or give a stochastic "
+                                     "scenario such as cobblestones-0.5")
                 chosen, _ = tuning.auto_algorithm(scen, opts["algorithm"], elite_handling=opts["elite_handling"],
                                                   reject_falls=opts["reject_falls"], plants=opts["plants"])
                 out = args.out or tuning.default_run_dir(scen.name, chosen, args.seed)

@@ -793,16 +793,17 @@ def default_run_dir(scenario_name: str, algorithm: str, seed: int) -> Path:
 def check_budget(config: LearnConfig, stochastic: bool) -> None:
     """Updates are whole: exploration stops at the first update that reaches the budget and the last
     policy's evaluation (its validation terrains) comes on top (docs/api.md). A budget below the first
-    update (2 x validation terrains + PI²'s 8 samples) still runs that update, said before the run; a budget
-    no larger than the validation terrains runs none (the start policy evaluated and kept), said too."""
+    update (2 x validation terrains + 8 samples, PI²'s or CMA-ES's generation) still runs that update, said
+    before the run; a budget no larger than the validation terrains runs none (the start policy evaluated
+    and kept), said too."""
     c = config.resolved(stochastic)
-    first = c.validation_terrains * 2 + 8 if c.algorithm != "cma-es" else None
+    first = c.validation_terrains * 2 + 8
     if c.max_rollouts <= c.validation_terrains:
         # the overlap loop explores only while the budget has room past the policy's evaluation
         log.warning("max_rollouts = %d holds only the initial policy's evaluation (%d validation terrain(s)): no "
                     "update runs, and the learned policy is the start; give at least %d for one update",
                     c.max_rollouts, c.validation_terrains, c.validation_terrains + 1)
-    elif first is not None and c.max_rollouts < first:
+    elif c.max_rollouts < first:
         log.warning("max_rollouts = %d is less than one update: the run does its first update whole, %d rollouts "
                     "(%d of the initial policy, 8 samples, %d of the updated policy)", c.max_rollouts, first,
                     c.validation_terrains, c.validation_terrains)
