@@ -146,3 +146,19 @@ def test_a_budget_below_the_first_update_is_said_before_the_run_for_every_algori
     messages = " ".join(r.getMessage() for r in caplog.records)
     assert "max_rollouts = 3 is less than one update: the run does its first update whole, 10 rollouts" in messages
     assert len(rows(tmp_path / "run")) == 10 and res.summary["updates"] == 1
+
+
+def test_resuming_a_finished_run_says_that_nothing_is_learned_again(tmp_path, caplog):
+    """``learn --resume RUN`` on a finished run printed the same summary as if it had continued (a new
+    user's finding: was the budget raised? did it learn on?). It says the run had finished and that a larger
+    budget is a new run, and it runs no rollout."""
+    from hyq_cosim.tuning.run import resume
+    learn("flat-0.5", groups=("gait",), workers=1, max_rollouts=10, out=tmp_path / "run", progress=False,
+          rollout=timed_rollout)
+    before = len(rows(tmp_path / "run"))
+    with caplog.at_level("WARNING", logger="hyq_cosim.tuning.run"):
+        res = resume(tmp_path / "run", workers=1, progress=False, rollout=timed_rollout)
+    messages = " ".join(r.getMessage() for r in caplog.records)
+    assert "the run had finished (10 rollouts, 1 update); nothing is learned again" in messages
+    assert "--max-rollouts N" in messages
+    assert len(rows(tmp_path / "run")) == before and res.summary["rollouts"] == 10
