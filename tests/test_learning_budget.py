@@ -162,3 +162,21 @@ def test_resuming_a_finished_run_says_that_nothing_is_learned_again(tmp_path, ca
     assert "the run had finished (10 rollouts, 1 update); nothing is learned again" in messages
     assert "--max-rollouts N" in messages
     assert len(rows(tmp_path / "run")) == before and res.summary["rollouts"] == 10
+
+
+def test_a_new_learning_into_a_directory_where_one_is_running_names_the_running_process(tmp_path):
+    """``learn --out DIR`` while another learning writes into DIR said "already holds a learning run; resume
+    it" — and that resume would be refused as well, the directory being in use. It names the process now;
+    an idle finished or interrupted run is still offered for resuming, with the command."""
+    import os
+
+    from hyq_cosim.rundir import RunDirError, RunLock
+    learn("flat-0.5", groups=("gait",), workers=1, max_rollouts=10, out=tmp_path / "run", progress=False,
+          rollout=timed_rollout)
+    with RunLock(tmp_path / "run"):            # as a learning under way holds it
+        with pytest.raises(RunDirError, match=f"in use by pid {os.getpid()}"):
+            learn("flat-0.5", groups=("gait",), workers=1, max_rollouts=10, out=tmp_path / "run", progress=False,
+                  rollout=timed_rollout)
+    with pytest.raises(RunDirError, match=r"resume it \(python -m hyq_cosim.learn --resume .*run\)"):
+        learn("flat-0.5", groups=("gait",), workers=1, max_rollouts=10, out=tmp_path / "run", progress=False,
+              rollout=timed_rollout)

@@ -894,7 +894,10 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "aut
     check_workers(workers)
     out = Path(out) if out is not None else default_run_dir(scen.name, algorithm, seed)
     if (out / CHECKPOINT).exists():
-        raise RunDirError(f"out = {out} already holds a learning run; resume it or choose another directory")
+        with RunLock(out):      # a learning writing there now is named, not offered for resuming
+            pass
+        raise RunDirError(f"out = {out} already holds a learning run; resume it (python -m hyq_cosim.learn "
+                          f"--resume {out}) or choose another directory")
     claim_run_dir(out, "learn")
     lock = RunLock(out).__enter__()         # held from here to the end of the run
     try:
