@@ -14,7 +14,8 @@ rollout duration, whatever duration the method learned with. Writes ``efficiency
 
 The methods (:data:`METHODS`; docs/learning.md § Sample efficiency has the measurements):
 
-- ``pi2``: today's default, PI² with the scenario's rollouts (15 s on cobblestones) and, on stochastic
+- ``pi2``: the seed's PI² (learn's default on flat ground; CMA-ES became the default on stochastic
+  ground from this study's result), with the scenario's rollouts (15 s on cobblestones) and, on stochastic
   ground, 6 elites re-evaluated and 3 validation terrains per update;
 - ``pi2-short``: the same with 7 s rollouts (5 s scored) and one validation terrain;
 - ``pi2-fresh``: PI² without elites (``elite_handling="none"``: 8 new samples every update on one common
@@ -61,7 +62,7 @@ class Method:
 
 
 METHODS = {m.name: m for m in (
-    Method("pi2", note="today's default"),
+    Method("pi2", note="the seed's PI² (learn's default on flat ground)"),
     Method("pi2-short", rollout_duration=SHORT_ROLLOUT, validation_terrains=1, note="7 s rollouts, 1 validation terrain"),
     Method("pi2-fresh", elite_handling="none", validation_terrains=1,
            note="8 new samples every update, nothing reused, 1 validation terrain"),
