@@ -38,15 +38,17 @@ def _grid(text: str, name: str) -> tuple[float, ...]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.gaitmap", description=__doc__.splitlines()[0])
-    ap.add_argument("--scenario", default="flat-0.5")
-    ap.add_argument("--duty", default="0.5:0.8:0.05", help="duty factors, start:stop:step or a list")
-    ap.add_argument("--freq", default="1.2:2.4:0.2", help="step frequencies [Hz], start:stop:step or a list")
+    ap.add_argument("--scenario", default="flat-0.5", help="scenario name or .toml (default flat-0.5)")
+    ap.add_argument("--duty", default="0.5:0.8:0.05", help="duty factors, start:stop:step or a list (default 0.5:0.8:0.05)")
+    ap.add_argument("--freq", default="1.2:2.4:0.2", help="step frequencies [Hz], start:stop:step or a list "
+                    "(default 1.2:2.4:0.2)")
     ap.add_argument("--step-height", default=None, help="step heights [m] (default: the baseline's)")
-    ap.add_argument("--duration", type=float, default=5.0, help="seconds per cell")
+    ap.add_argument("--duration", type=float, default=5.0, help="seconds per cell (default 5)")
     ap.add_argument("--seed", type=int, default=None, help="terrain seed (default: the scenario's)")
-    ap.add_argument("--workers", type=int, default=max(1, min(4, os.cpu_count() or 1)))
-    ap.add_argument("--out", default="runs/gaitmap")
-    ap.add_argument("--title", default=None)
+    ap.add_argument("--workers", type=int, default=max(1, min(4, os.cpu_count() or 1)),
+                    help="local processes (default: the cores, at most 4)")
+    ap.add_argument("--out", default="runs/gaitmap", help="output directory (default runs/gaitmap)")
+    ap.add_argument("--title", default=None, help="the figure's title (default: the scenario and the seconds per cell)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     from hyq_cosim.studies import gaitmap as gm
