@@ -268,6 +268,11 @@ def test_the_command_builds_shows_and_refuses_bad_input_before_any_work(tmp_path
     assert shown["step_height"] == pytest.approx(0.035)
     assert main(["show", str(tmp_path / "l.json"), "--speed", "0.9"]) == 2
     assert "covers 0.2 … 0.8 m/s" in capsys.readouterr().err
+    # --terrain without --speed listed every context, the terrain ignored (a new user's finding)
+    assert main(["show", str(tmp_path / "l.json"), "--terrain", "cobblestones"]) == 2
+    assert "--terrain cobblestones picks the policy at --speed V; give --speed too" in capsys.readouterr().err
+    assert main(["show", str(tmp_path / "l.json"), "--speed", "0.5", "--terrain", "flat"]) == 0
+    assert json.loads(capsys.readouterr().out) == shown
     # follow: a bad profile or a speed the library does not cover is refused before any trot
     import hyq_cosim.trials.trial as trial
     monkeypatch.setattr(trial, "run_trial", lambda *a, **k: pytest.fail("trotted before the input was checked"))

@@ -98,8 +98,9 @@ def parse_args(argv=None):
                        help="on stones, compare on N further terrains (paired, with a standard error) instead "
                             "of the learning's 5 held-out ones (default 0: those)")
     show.add_argument("library")
-    show.add_argument("--speed", type=float, default=None)
-    show.add_argument("--terrain", default="flat")
+    show.add_argument("--speed", type=float, default=None, help="the joined policy at this desired speed [m/s] "
+                      "(default: list the library's contexts)")
+    show.add_argument("--terrain", default=None, help="with --speed: the terrain class (default flat)")
     show.add_argument("--verbose", action="store_true")
     return ap.parse_args(argv)
 
@@ -112,6 +113,9 @@ def main(argv=None) -> int:
     with sigterm_as_interrupt():
         try:
             if args.action == "show":
+                if args.speed is None and args.terrain is not None:   # else ignored: the listing is every terrain's
+                    raise ValueError(f"--terrain {args.terrain} picks the policy at --speed V; give --speed too, or "
+                                     "drop --terrain to list every context")
                 library = lib.PolicyLibrary.load(args.library)
                 if args.speed is None:
                     print(repr(library))
@@ -122,7 +126,7 @@ def main(argv=None) -> int:
                               f"{_f(p.get('learned_cot'))}, commit {p.get('git_commit')}")
                     return EXIT_OK
                 from controllers.rcf import params_to_dict
-                print(dumps(params_to_dict(library.policy(args.speed, args.terrain)), indent=2, default=float))
+                print(dumps(params_to_dict(library.policy(args.speed, args.terrain or "flat")), indent=2, default=float))
                 return EXIT_OK
             if args.action == "follow":
                 from hyq_cosim.trials.command import follow_command
