@@ -29,7 +29,7 @@ MARKER = ".hyq-cosim-run"
 LOCK = ".lock"
 KINDS = ("learn", "simulate", "gait", "trial", "gaitmap", "bandwidth", "compare", "transfer", "calibration-loop",
          "online-learning", "efficiency", "library",
-         "library-check", "study", "fidelity")
+         "library-check", "study", "fidelity", "mission")
 
 
 class RunWriteError(OSError):

@@ -23,6 +23,25 @@ def test_cobblestones_same_seed_same_field_different_seed_differs():
     assert not np.array_equal(a, c)
 
 
+def test_a_stone_field_across_part_of_the_walkway_is_the_same_stones_with_flat_ground_around():
+    """stones_x = (4, 14): the mission's walkway. Between 4 and 14 m the heights are the full field's (the
+    same draw), outside they are 0 (flat), and the ground under a foot reads the same way. Catches a field
+    redrawn for the cut (a mission's stones then differ from a cobblestones rollout's with the same seed)
+    and stones left outside it."""
+    full = make_terrain(TerrainConfig(kind="cobblestones", seed=5, x_range=(-1.5, 25.0)))
+    cut = make_terrain(TerrainConfig(kind="cobblestones", seed=5, x_range=(-1.5, 25.0), stones_x=(4.0, 14.0)))
+    x = cut.x0 + np.arange(cut.heights.shape[0]) * cut.dx
+    inside, outside = (x >= 4.0) & (x <= 14.0), (x < 4.0) | (x > 14.0)
+    assert np.array_equal(cut.heights[inside], full.heights[inside]) and cut.heights[inside].max() > 0.025
+    assert not cut.heights[outside].any()
+    assert cut.height_at(2.0, 0.05) == 0.0 and cut.height_at(20.0, 0.05) == 0.0
+    assert TerrainConfig(kind="cobblestones").stones_x is None
+    for bad, message in (({"kind": "flat", "stones_x": (1.0, 2.0)}, "flat ground has none"),
+                         ({"kind": "cobblestones", "stones_x": (5.0, 2.0)}, "from < to")):
+        with pytest.raises(ValueError, match=message):
+            TerrainConfig(**bad)
+
+
 def test_stone_size_sets_the_grid():
     field = make_terrain(TerrainConfig(kind="cobblestones", stone_size=0.2, subdivisions=4))
     assert field.dx == pytest.approx(0.05)

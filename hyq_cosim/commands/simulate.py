@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import asdict, replace
+from pathlib import Path
 
 from hyq_cosim.commands._common import (EXIT_FAILED, EXIT_OK, announce_native_build, error,
                                         setup_logging, sigterm_as_interrupt)
@@ -59,9 +60,14 @@ def load_model_config(path: str | None, terrain: str | None, seed: int | None,
 def parse_args(argv):
     ap = argparse.ArgumentParser(prog="python -m hyq_cosim.simulate", description=__doc__.splitlines()[0])
     from hyq_cosim.cosim.scenario import available_scenarios
+    from hyq_cosim.cosim.mission import available_missions
     ap.add_argument("--scenario", default=None, help=f"a shipped scenario ({', '.join(available_scenarios())}) or a "
                     "scenario .toml (default: the one --params were learned on, if they are a learning's; else "
-                    "flat-0.5)")
+                    f"flat-0.5); or a mission ({', '.join(available_missions())}, or a mission .toml) with --library")
+    ap.add_argument("--library", default=None, help="with a mission (--scenario mission-1, or a mission .toml): "
+                    "the policy library it trots through (a library build's file; docs/library.md)")
+    ap.add_argument("--compare", action="store_true", help="with --library: the mission also with single policies "
+                    "(the baseline, each of the library's policies alone), compared in comparison.md/.png")
     ap.add_argument("--params", default=None, help="learning-variable file ([params] table; a learning run's "
                     "learned_params.toml) or a learning run's directory; unset variables take the scenario's baseline")
     ap.add_argument("--actuators", default=None, help="actuator set: hydraulic, ideal or a set .toml")
@@ -93,8 +99,58 @@ def main(argv: list[str] | None = None) -> int:
             raise                   # the entry point exits with 130 (commands._common.run)
 
 
+def _main_mission(args) -> int:
+    """``--scenario MISSION --library FILE``: the mission trotted through the library (a rehearsal)."""
+    from hyq_cosim.cosim.mission import load_mission
+    from hyq_cosim.tuning.library import PolicyLibrary
+    try:
+        other = [flag for flag, value in (("--params", args.params), ("--actuators", args.actuators),
+                                           ("--plant", args.plant), ("--duration", args.duration),
+                                           ("--seed", args.seed), ("--rerun", args.rerun or None)) if value is not None]
+        if other:
+            raise ValueError(f"{', '.join(other)}: a mission sets its ground, length and policies in its file and "
+                             "its --library; drop them (or copy the mission's .toml and change it)")
+        if args.library is None:
+            raise ValueError(f"{args.scenario} is a mission: give the policy library it trots through, --library FILE "
+                             "(python -m hyq_cosim.library build --out FILE; docs/library.md)")
+        mission = load_mission(args.scenario)
+        library = PolicyLibrary.load(args.library)
+        from hyq_cosim.trials.command import CommandSession
+        CommandSession(library, mission.profile, mission.scenario.controller_period, start_terrain="flat")
+        if args.out:
+            check_claimable(args.out, "mission" if args.compare else "trial")
+    except (ValueError, DescriptionError) as exc:
+        return error(str(exc))
+    announce_native_build()
+    out = args.out or f"runs/{mission.name}"
+    if args.compare:
+        from hyq_cosim.trials.mission import compare_mission
+        report = compare_mission(library, mission, out,
+                                 progress=lambda line: print(line, file=sys.stderr, flush=True))
+        print((Path(out) / "comparison.md").read_text())
+        print(f"written: {Path(out) / 'comparison.md'}, comparison.png, comparison.json", file=sys.stderr)
+        return EXIT_OK if report["verdict"]["no_fall"] else EXIT_FAILED
+    from hyq_cosim.trials.mission import run_mission
+    print(f"running {mission.name}: {mission.duration:g} s through {args.library}", file=sys.stderr)
+    r = run_mission(library, mission, out)
+    print(format_table({k: r.get(k) for k in ("mission", "status", "mission_cot", "distance_m",
+                                               "speed_within_tolerance")}))
+    for seg in r["segments"]:
+        print(f"  {seg['target']:g} m/s: steady mean {seg['mean_speed_mps']:.3f} m/s ({seg['speed_error']:+.1%})")
+    tr = r.get("terrain_read", {})
+    print(f"  terrain read right: {tr.get('right')} of {tr.get('samples')} steady samples")
+    print(f"written: {Path(out) / 'mission.json'}, command.png", file=sys.stderr)
+    return EXIT_OK if r["status"] == "ok" else EXIT_FAILED
+
+
 def _main_scenario(args) -> int:
+    from hyq_cosim.cosim.mission import is_mission
     from hyq_cosim.cosim.run import prepare, scenario_for_params, simulate
+    if args.scenario is not None and is_mission(args.scenario):
+        return _main_mission(args)
+    if args.library is not None or args.compare:
+        return error("--library and --compare trot a mission (--scenario mission-1, or a mission .toml); a scenario "
+                     "runs one policy (--params)")
     try:
         gait_only = [flag for flag, value in (("--terrain", args.terrain), ("--step-size", args.step_size),
                                                ("--config", args.config)) if value is not None]

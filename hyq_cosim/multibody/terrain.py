@@ -7,6 +7,9 @@ plane z = 0, and the grid's border vertices are 0, so the two meet without a ste
 Cobblestones: square stones of side ``stone_size`` with flat tops at independent uniform heights in
 [0, ``max_height``] (the seed's 0-0.03 m), separated by joints at height 0 one sub-cell wide, so the
 stones' sides slope over ``stone_size / subdivisions``. The same seed always gives the same field.
+``stones_x = (x0, x1)`` keeps the stones only between x0 and x1 (a stone field across part of a walkway, as
+the mission scenarios have): the grid is flat, height 0, elsewhere, and the field's stones are the same
+ones (the same draw) as without it.
 """
 from __future__ import annotations
 
@@ -26,6 +29,7 @@ class TerrainConfig:
     subdivisions: int = 4         # grid cells per stone side
     x_range: tuple[float, float] = (-1.5, 15.0)
     y_range: tuple[float, float] = (-1.5, 1.5)
+    stones_x: tuple[float, float] | None = None     # [m] where along x the stones lie (None: the whole grid)
 
     def __post_init__(self):
         if self.kind not in TERRAIN_KINDS:
@@ -39,6 +43,12 @@ class TerrainConfig:
         for name, (lo, hi) in (("x_range", self.x_range), ("y_range", self.y_range)):
             if not lo < hi:
                 raise ValueError(f"terrain.{name} = {(lo, hi)} must be (low, high) with low < high")
+        if self.stones_x is not None:
+            if self.kind == "flat":
+                raise ValueError("terrain.stones_x places the stones of a cobblestones terrain; flat ground has none "
+                                 "(drop stones_x, or give kind = \"cobblestones\")")
+            if not (len(self.stones_x) == 2 and self.stones_x[0] < self.stones_x[1]):
+                raise ValueError(f"terrain.stones_x = {self.stones_x}: give (from, to) [m] with from < to")
 
     @property
     def stochastic(self) -> bool:
@@ -108,5 +118,8 @@ def make_terrain(cfg: TerrainConfig) -> HeightField:
     heights = tops[i // cfg.subdivisions, j // cfg.subdivisions].copy()
     joint = (i % cfg.subdivisions == 0) | (j % cfg.subdivisions == 0)
     heights[joint] = 0.0
+    if cfg.stones_x is not None:        # flat ground before and after the field, the stones' draw unchanged
+        x = cfg.x_range[0] + np.arange(nx) * step
+        heights[(x < cfg.stones_x[0]) | (x > cfg.stones_x[1]), :] = 0.0
     heights[0, :] = heights[-1, :] = heights[:, 0] = heights[:, -1] = 0.0
     return HeightField(cfg.x_range[0], cfg.y_range[0], step, step, heights)

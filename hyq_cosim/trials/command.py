@@ -162,22 +162,26 @@ class CommandSession:
         self.classifier.update(k * self.period, np.asarray(row[STANCE]) > 0.5, feet, row[IMU_ROLL], row[IMU_PITCH])
 
 
-def follow_command(library, profile, *, duration: float, out, scenario: str = "flat-0.5", terrain: str = "auto",
-                   accel: float = 0.25, seed: int | None = None) -> dict:
-    """A rehearsed trot of ``duration`` s on ``scenario``'s ground following ``profile`` (see
-    :class:`CommandSession`); the trial's summary plus ``changes`` (every 0.1 s: the command and the
-    terrain) and ``segments`` (each target's steady part and its mean speed). The trial summary's cycle
-    statistics and cost terms assume one gait at one speed: here they are the first policy's."""
-    from hyq_cosim.cosim.scenario import load_scenario
+def follow_command(library, profile, *, duration: float, out, scenario="flat-0.5", terrain: str = "auto",
+                   accel: float = 0.25, seed: int | None = None, start_terrain: str | None = None,
+                   keep_session: bool = False) -> dict:
+    """A rehearsed trot of ``duration`` s on ``scenario``'s ground (a name, a .toml or a Scenario)
+    following ``profile`` (see :class:`CommandSession`); the trial's summary plus ``changes`` (every 0.1 s:
+    the command and the terrain) and ``segments`` (each target's steady part and its mean speed). The trial
+    summary's cycle statistics and cost terms assume one gait at one speed: here they are the first
+    policy's. ``start_terrain``: the class the trot starts on (default: the scenario's ground kind if the
+    library has it, else flat); ``keep_session``: the session under ``"session"`` in the returned dict."""
+    from hyq_cosim.cosim.scenario import Scenario, load_scenario
     from hyq_cosim.rundir import write_json
     from hyq_cosim.trials.online import walkway
     from hyq_cosim.trials.trial import run_trial
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration = {duration!r} must be a positive number of seconds")
-    sc = load_scenario(scenario)
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    if start_terrain is None:
+        start_terrain = sc.model.terrain.kind if sc.model.terrain.kind in library.terrains else "flat"
     session = CommandSession(library, profile, sc.controller_period, terrain=terrain, accel=accel,
-                             start_terrain=sc.model.terrain.kind if sc.model.terrain.kind in library.terrains
-                             else "flat", duration=duration)
+                             start_terrain=start_terrain, duration=duration)
     shortest = session.ramp + SETTLE + 1.0
     if duration < shortest:             # before anything runs: a shorter trot has no steady part to measure
         raise ValueError(f"duration = {duration:g} s: a command trot needs at least {shortest:.1f} s (the start-up "
@@ -196,7 +200,7 @@ def follow_command(library, profile, *, duration: float, out, scenario: str = "f
     write_json(out / "command.json", summary, default=float)
     if rows.size > 1:
         command_figure(out, session, summary["segments"], rows)
-    return summary
+    return {**summary, "session": session} if keep_session else summary
 
 
 SETTLE = 2.0    # [s] after the command first holds a target, before its steady part
