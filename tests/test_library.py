@@ -237,16 +237,24 @@ def test_check_compares_the_library_with_a_learning_at_the_checked_context(tmp_p
         check_library(lib, {"flat": [1.0]}, out=tmp_path / "c3", progress=False, rollout=speed_bowl_rollout)
 
 
-def test_the_default_contexts_are_the_seeds_five_scenarios_and_two_faster_trots():
+def test_the_default_contexts_are_the_seeds_five_scenarios_two_faster_trots_and_mission_1s_stones():
     """The seed's five scenarios and the two faster trots are shipped scenarios (the library's learnings
-    there are learn --scenario NAME's), and the fastest one's hand-tuned baseline is admissible."""
+    there are learn --scenario NAME's), and the fastest one's hand-tuned baseline is admissible; stones at
+    1.0 m/s, mission-1's fast segment, are a derived context whose baseline is admissible too."""
+    from hyq_cosim.cosim.mission import load_mission
     from hyq_cosim.cosim.scenario import available_scenarios
     from hyq_cosim.tuning.run import prepare_learning
     from hyq_cosim.tuning.library import context_name
     names = {context_name(t, v) for t, speeds in DEFAULT_CONTEXTS.items() for v in speeds}
     seeds = {"flat-0.2", "flat-0.5", "flat-0.8", "cobblestones-0.3", "cobblestones-0.5"}
-    assert names - seeds == {"flat-1.0", "flat-1.5"} and names <= set(available_scenarios())
+    assert names - seeds == {"flat-1.0", "flat-1.5", "cobblestones-1.0"}
+    assert names - {"cobblestones-1.0"} <= set(available_scenarios())
     prepare_learning(context_scenario("flat", 1.5))
+    prepare_learning(context_scenario("cobblestones", 1.0))
+    # the library covers every target of mission-1 on both of its grounds
+    for _, v in load_mission("mission-1").profile:
+        assert v in DEFAULT_CONTEXTS["flat"] or DEFAULT_CONTEXTS["flat"][0] <= v <= DEFAULT_CONTEXTS["flat"][-1]
+    assert max(v for _, v in load_mission("mission-1").profile) <= DEFAULT_CONTEXTS["cobblestones"][-1]
 
 
 def test_the_command_builds_shows_and_refuses_bad_input_before_any_work(tmp_path, capsys, monkeypatch):

@@ -2,7 +2,7 @@
 
 Example::
 
-    python -m hyq_cosim.library build --out runs/library.json --workers 2           # the default seven contexts
+    python -m hyq_cosim.library build --out runs/library.json --workers 2           # the default eight contexts
     python -m hyq_cosim.library build --terrains flat --speeds 0.2 0.5 0.8 --out runs/flat-library.json
     python -m hyq_cosim.library show runs/library.json --speed 0.35 --terrain flat  # the joined policy
     python -m hyq_cosim.library check runs/library.json --terrains flat --speeds 0.35 0.65 --out runs/lib-check
