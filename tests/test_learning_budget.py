@@ -148,7 +148,7 @@ def test_a_budget_below_the_first_update_is_said_before_the_run_for_every_algori
     assert len(rows(tmp_path / "run")) == 10 and res.summary["updates"] == 1
 
 
-def test_resuming_a_finished_run_says_that_nothing_is_learned_again(tmp_path, caplog):
+def test_resuming_a_finished_run_says_that_nothing_is_learned_again(tmp_path, caplog, monkeypatch):
     """``learn --resume RUN`` on a finished run printed the same summary as if it had continued (a new
     user's finding: was the budget raised? did it learn on?). It says the run had finished and that a larger
     budget is a new run, and it runs no rollout."""
@@ -156,12 +156,23 @@ def test_resuming_a_finished_run_says_that_nothing_is_learned_again(tmp_path, ca
     learn("flat-0.5", groups=("gait",), workers=1, max_rollouts=10, out=tmp_path / "run", progress=False,
           rollout=timed_rollout)
     before = len(rows(tmp_path / "run"))
+    written = {f: (tmp_path / "run" / f).read_bytes() for f in ("summary.json", "learned_params.toml")}
+    import hyq_cosim.tuning.run as run_module
+
+    def no_runner(*args, **kwargs):
+        pytest.fail("resuming a finished run started rollout workers (its held-out comparison ran again)")
+    monkeypatch.setattr(run_module, "RolloutRunner", no_runner)
     with caplog.at_level("WARNING", logger="hyq_cosim.tuning.run"):
         res = resume(tmp_path / "run", workers=1, progress=False, rollout=timed_rollout)
     messages = " ".join(r.getMessage() for r in caplog.records)
     assert "the run had finished (10 rollouts, 1 update); nothing is learned again" in messages
     assert "--max-rollouts N" in messages
     assert len(rows(tmp_path / "run")) == before and res.summary["rollouts"] == 10
+    assert {f: (tmp_path / "run" / f).read_bytes() for f in written} == written      # nothing rewritten
+    assert res.summary == json.loads(written["summary.json"]) and len(res.history) == 2
+    from hyq_cosim.rundir import RunLock
+    with RunLock(tmp_path / "run"):                  # the lock was given back
+        pass
 
 
 def test_a_new_learning_into_a_directory_where_one_is_running_names_the_running_process(tmp_path):

@@ -28,7 +28,7 @@ def _mission_file(tmp_path, name="m.toml", duration=44.0, profile="[[0.0, 0.2], 
 
 def test_mission_1_is_shipped_with_its_stone_field_across_part_of_the_walkway():
     """The issue's mission: 0.2 -> 1.0 -> 0.5 m/s over flat -> stones -> flat, at least 40 s; its stones are
-    cobblestones-0.5's field (seed 0) between 3 and 16 m, and the ground under the feet reads as the issue
+    cobblestones-0.5's kind (seed 0) between 3 and 16 m, and the ground under the feet reads as the issue
     says: flat where the 0.2 and 0.5 m/s steady parts walk, stones where the 1.0 m/s one does."""
     assert "mission-1" in available_missions()
     m = load_mission("mission-1")
@@ -45,10 +45,20 @@ def test_mission_1_is_shipped_with_its_stone_field_across_part_of_the_walkway():
     (dict(duration=10.0, profile="[[0.0, 0.2], [12.0, 1.0]]"), "last target starts at 12 s, after the mission's 10 s"),
     (dict(stones="[16.0, 3.0]"), r"stones_x = \[16.0, 3.0\]: give \[from, to\]"),
     (dict(duration=-1), "duration = -1 must be a positive number"),
+    (dict(duration=3.0, profile="[[0.0, 0.5]]"), "duration = 3 s: a command trot needs at least 4.0 s"),
+    (dict(stones="[0.2, 5.0]"), "a mission starts on flat ground at x = 0"),
 ])
 def test_a_bad_mission_file_is_refused_naming_the_key(tmp_path, change, message):
     with pytest.raises(ValueError, match=message):
         load_mission(_mission_file(tmp_path, **change))
+
+
+def test_a_mission_name_that_is_not_a_plain_name_is_refused(tmp_path):
+    """The name becomes the default run directory (runs/NAME): a path in it would write elsewhere."""
+    path = _mission_file(tmp_path)
+    path.write_text(path.read_text().replace('name = "m"', 'name = "../elsewhere"'))
+    with pytest.raises(ValueError, match="a plain name"):
+        load_mission(path)
 
 
 def test_a_mission_on_flat_ground_or_with_a_missing_key_is_refused(tmp_path):
@@ -137,3 +147,83 @@ def test_a_short_mission_through_a_library_and_single_policies_compared_and_resu
     monkeypatch.setattr(trials_mission, "run_mission", lambda *a, **k: pytest.fail("a finished trot ran again"))
     again = trials_mission.compare_mission(library, path, tmp_path / "cmp", progress=None)
     assert again["runs"] == report["runs"]
+
+
+def _fake_trot(cots, interrupt_at=None):
+    """run_mission's stand-in: a trot directory with a CAN log, and the given mission CoT per label."""
+    def trot(source, mission, where, *, label):
+        where.mkdir(parents=True, exist_ok=True)
+        (where / "frames.blf").write_bytes(b"log")
+        if label == interrupt_at:
+            raise KeyboardInterrupt
+        r = {"mission": mission.name, "policy": label, "trial_dir": str(where), "status": "ok",
+             "faults": [], "segments": [], "mission_cot": cots[label], "distance_m": 10.0,
+             "speed_within_tolerance": True, "terrain_read": {"samples": 10, "right": 10, "share_right": 1.0}}
+        (where / "mission.json").write_text(json.dumps(r))          # as run_mission writes it
+        return r
+    return trot
+
+
+def test_a_comparison_resumes_after_an_interrupted_trot_and_refuses_another_library(tmp_path, monkeypatch):
+    """Interrupted in its second trot, the comparison keeps the first one; the same call runs the rest, the
+    interrupted trot again in a new directory (its CAN log kept), and names where it went. The verdict: the
+    library's CoT against the best single policy's and the baseline's. Resuming with another library is
+    refused before any trot."""
+    from hyq_cosim.tuning.library import LibraryEntry, PolicyLibrary, context_scenario
+    from hyq_cosim.trials import mission as trials_mission
+    path = _mission_file(tmp_path, duration=6.0, profile="[[0.0, 0.5]]", stones="[1.2, 3.0]")
+    library = PolicyLibrary([LibraryEntry("flat", 0.5, context_scenario("flat", 0.5).baseline.copy(), {})])
+    cots = {"library": 0.20, "baseline": 0.30, "flat-0.5": 0.25}
+    monkeypatch.setattr(trials_mission, "run_mission", _fake_trot(cots, interrupt_at="baseline"))
+    with pytest.raises(KeyboardInterrupt):
+        trials_mission.compare_mission(library, path, tmp_path / "cmp", progress=None)
+    assert (tmp_path / "cmp" / "library" / "mission.json").exists()
+    monkeypatch.setattr(trials_mission, "run_mission", _fake_trot(cots))
+    report = trials_mission.compare_mission(library, path, tmp_path / "cmp", progress=None)
+    assert (tmp_path / "cmp" / "baseline" / "frames.blf").exists()                 # the interrupted trot's log
+    assert report["runs"]["baseline"]["mission_cot"] == 0.30
+    assert json.loads((tmp_path / "cmp" / "baseline" / "mission.json").read_text())["trial_dir"].endswith("baseline-2")
+    v = report["verdict"]
+    assert v["best_single_policy"] == "flat-0.5" and v["cot_below_best_single_policy"] and v["cot_below_baseline"]
+    other = PolicyLibrary([LibraryEntry("flat", 0.5, context_scenario("flat", 0.5).baseline * 1.01, {})])
+    monkeypatch.setattr(trials_mission, "run_mission", lambda *a, **k: pytest.fail("trotted before the check"))
+    with pytest.raises(ValueError, match="holds a comparison of another library or mission"):
+        trials_mission.compare_mission(other, path, tmp_path / "cmp", progress=None)
+
+
+def test_a_library_trot_that_fell_beats_nothing_and_an_unmeasured_cot_is_no_number(tmp_path, monkeypatch):
+    """The verdict's CoT comparisons hold only for a library trot that finished; a CoT that JSON stored as
+    null (inf: no distance walked) compares as infinite instead of crashing a resumed comparison."""
+    from hyq_cosim.tuning.library import LibraryEntry, PolicyLibrary, context_scenario
+    from hyq_cosim.trials import mission as trials_mission
+    path = _mission_file(tmp_path, duration=6.0, profile="[[0.0, 0.5]]", stones="[1.2, 3.0]")
+    library = PolicyLibrary([LibraryEntry("flat", 0.5, context_scenario("flat", 0.5).baseline.copy(), {})])
+    fake = _fake_trot({"library": 0.10, "baseline": None, "flat-0.5": 0.25})
+
+    def fell(source, mission, where, *, label):
+        r = fake(source, mission, where, label=label)
+        return {**r, "status": "fell"} if label == "library" else r
+    monkeypatch.setattr(trials_mission, "run_mission", fell)
+    v = trials_mission.compare_mission(library, path, tmp_path / "cmp", progress=None)["verdict"]
+    assert not v["no_fall"] and not v["cot_below_best_single_policy"] and not v["cot_below_baseline"]
+    assert v["best_single_policy"] == "flat-0.5"           # the baseline's CoT is unmeasured (inf)
+
+
+def test_simulate_mission_refuses_an_earlier_trials_directory_before_any_trot(tmp_path, capsys, monkeypatch):
+    """A mission's trot never goes over an earlier trial's CAN log, and --compare never into a trial's
+    directory: both refused in one line before any trot (they were tracebacks from inside the run)."""
+    from hyq_cosim.commands.simulate import main
+    from hyq_cosim.tuning.library import LibraryEntry, PolicyLibrary, context_scenario
+    from hyq_cosim.trials import mission as trials_mission
+    monkeypatch.setattr(trials_mission, "run_mission", lambda *a, **k: pytest.fail("trotted before the check"))
+    monkeypatch.setattr(trials_mission, "compare_mission", lambda *a, **k: pytest.fail("trotted before the check"))
+    lib = tmp_path / "lib.json"
+    PolicyLibrary([LibraryEntry("flat", v, context_scenario("flat", v).baseline.copy(), {}) for v in (0.2, 1.0)]
+                  ).save(lib)
+    (tmp_path / "trial").mkdir()
+    (tmp_path / "trial" / "frames.blf").write_bytes(b"log")
+    (tmp_path / "trial" / ".hyq-cosim-run").write_text('{"kind": "trial"}')
+    assert main(["--scenario", "mission-1", "--library", str(lib), "--out", str(tmp_path / "trial")]) == 2
+    assert "holds an earlier trial's frames.blf" in capsys.readouterr().err
+    assert main(["--scenario", "mission-1", "--library", str(lib), "--compare", "--out", str(tmp_path / "trial")]) == 2
+    assert "holds a trial run" in capsys.readouterr().err

@@ -184,9 +184,10 @@ def test_learn_refuses_heldout_terrains_on_deterministic_ground_before_any_file(
     nothing, silently (a new user's finding). Refused, naming why, before the run directory is made; on
     stochastic ground it is the option it says."""
     from hyq_cosim.commands.learn import main
-    assert main(["--heldout-terrains", "10", "--out", str(tmp_path / "run")]) == 2
-    err = capsys.readouterr().err
-    assert "--heldout-terrains 10: flat-0.5's ground is deterministic" in err and "cobblestones-0.5" in err
-    assert not (tmp_path / "run").exists()
+    for n in ("10", "5"):                  # 5, the default's value, given is refused too
+        assert main(["--heldout-terrains", n, "--out", str(tmp_path / "run")]) == 2
+        err = capsys.readouterr().err
+        assert f"--heldout-terrains {n}: flat-0.5's ground is deterministic" in err and "cobblestones-0.5" in err
+        assert not (tmp_path / "run").exists()
     assert main(["--scenario", "cobblestones-0.5", "--heldout-terrains", "0", "--out", str(tmp_path / "c")]) == 2
     assert "heldout_terrains" in capsys.readouterr().err and not (tmp_path / "c").exists()   # its own range check

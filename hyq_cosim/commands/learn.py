@@ -71,7 +71,7 @@ def parse_args(argv):
                     "(default 1 flat, 3 stochastic)")
     ap.add_argument("--convergence-window", type=int, default=None, help="updates per window of the 1e-2 "
                     "convergence test (default 5 flat, 10 stochastic)")
-    ap.add_argument("--heldout-terrains", type=int, default=5, help="unseen terrains of the final comparison "
+    ap.add_argument("--heldout-terrains", type=int, default=None, help="unseen terrains of the final comparison "
                     "(stochastic scenarios; default 5)")
     ap.add_argument("--no-overlap", action="store_true", help="evaluate each policy after its update's "
                     "exploration, not beside the next one (the seed's order; one worker idles meanwhile)")
@@ -128,6 +128,8 @@ def parse_args(argv):
     ap.add_argument("--verbose", action="store_true", help="log every update")
     args = ap.parse_args(argv)
     args.scenario_given = args.scenario is not None      # --robot --start RUN takes the start's scenario otherwise
+    args.heldout_terrains_given = args.heldout_terrains is not None   # given on flat ground it is refused
+    args.heldout_terrains = 5 if args.heldout_terrains is None else args.heldout_terrains
     args.scenario = args.scenario or "flat-0.5"
     return args
 
@@ -144,7 +146,8 @@ def _ratio(text: str):
 
 def _refuse_new_run_options_with_resume(args) -> None:
     defaults = vars(parse_args([]))
-    given = [name for name in NEW_RUN_OPTIONS if getattr(args, name) != defaults[name]]
+    given = [name for name in NEW_RUN_OPTIONS if getattr(args, name) != defaults[name]
+             or (name == "heldout_terrains" and args.heldout_terrains_given)]
     if given:
         flags = ", ".join("--" + name.replace("_", "-") for name in given)
         raise ValueError(f"--resume {args.resume} continues that run with its own settings (its checkpoint); "
@@ -186,7 +189,8 @@ def _repeat(args, progress: bool, argv) -> int:
     return EXIT_OK
 
 
-ON_ROBOT_OPTIONS = ("scenario", "scenario_given", "algorithm", "elite_handling", "groups", "seed", "workers", "heldout_terrains", "out", "robot", "plant", "start",
+ON_ROBOT_OPTIONS = ("scenario", "scenario_given", "algorithm", "elite_handling", "groups", "seed", "workers",
+                    "heldout_terrains", "heldout_terrains_given", "out", "robot", "plant", "start",
                     "robot_time", "max_trips", "discard_cycles", "scored_cycles", "envelope_plants", "quiet", "verbose")
 ONLINE_SHOWN = ("scenario", "status", "stop_reason", "plant", "rollouts", "updates", "robot_time_s", "falls",
                 "trips", "heldout_cot_start", "heldout_cot_policy", "heldout_cot_change", "heldout_cot_change_stderr")
@@ -292,7 +296,7 @@ def main(argv=None) -> int:
             else:
                 opts = _learn_options(args)
                 scen = load_scenario(args.scenario)
-                if not scen.model.terrain.stochastic and args.heldout_terrains != defaults["heldout_terrains"]:
+                if not scen.model.terrain.stochastic and args.heldout_terrains_given:
                     raise ValueError(f"--heldout-terrains {args.heldout_terrains}: {scen.name}'s ground is "
                                      "deterministic, so its final comparison is one run of each policy (more "
                                      "terrains would be the same run again); drop it, or give a stochastic "

@@ -15,6 +15,7 @@ Exit code: 0 ran to the end, 1 the robot fell or failed or a component failed, 2
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -28,7 +29,7 @@ from hyq_cosim.multibody.config import ModelConfig
 from hyq_cosim.multibody.gaits import GAITS
 from hyq_cosim.multibody.terrain import TERRAIN_KINDS
 from hyq_cosim.robot.description import DescriptionError
-from hyq_cosim.rundir import check_claimable, claim_run_dir, write_json
+from hyq_cosim.rundir import RunDirError, check_claimable, claim_run_dir, write_json
 
 
 # measured: sine-trot on cobblestones, a hind foot at 1.13 s: force (-703, 654, -71) N, ~960 N sideways
@@ -106,10 +107,14 @@ def _main_mission(args) -> int:
     try:
         other = [flag for flag, value in (("--params", args.params), ("--actuators", args.actuators),
                                            ("--plant", args.plant), ("--duration", args.duration),
-                                           ("--seed", args.seed), ("--rerun", args.rerun or None)) if value is not None]
+                                           ("--seed", args.seed), ("--rerun", args.rerun or None),
+                                           ("--no-animation", args.no_animation or None), ("--terrain", args.terrain),
+                                           ("--step-size", args.step_size), ("--config", args.config))
+                 if value is not None]
         if other:
             raise ValueError(f"{', '.join(other)}: a mission sets its ground, length and policies in its file and "
-                             "its --library; drop them (or copy the mission's .toml and change it)")
+                             "its --library (and draws no animation); drop them, or copy the mission's .toml and "
+                             "change it")
         if args.library is None:
             raise ValueError(f"{args.scenario} is a mission: give the policy library it trots through, --library FILE "
                              "(python -m hyq_cosim.library build --out FILE; docs/library.md)")
@@ -117,29 +122,47 @@ def _main_mission(args) -> int:
         library = PolicyLibrary.load(args.library)
         from hyq_cosim.trials.command import CommandSession
         CommandSession(library, mission.profile, mission.scenario.controller_period, start_terrain="flat")
-        if args.out:
-            check_claimable(args.out, "mission" if args.compare else "trial")
+        # --compare resumes in its directory (default fixed); one trot goes to a new one (default numbered)
+        out = args.out or (f"runs/{mission.name}-compare" if args.compare else None)
+        if out is not None:
+            check_claimable(out, "mission" if args.compare else "trial")
+            if not args.compare and (Path(out) / "frames.blf").exists():
+                raise ValueError(f"output directory {out} holds an earlier trial's frames.blf; a trial never "
+                                 "replaces a CAN log — give a new --out")
+        if args.compare:
+            from hyq_cosim.trials.mission import comparison_inputs
+            recorded = Path(out) / "comparison-inputs.json"
+            if recorded.exists() and json.loads(recorded.read_text()) != comparison_inputs(library, mission):
+                raise ValueError(f"{out} holds a comparison of another library or mission; give another --out, "
+                                 "or the same library and mission to resume it")
     except (ValueError, DescriptionError) as exc:
         return error(str(exc))
     announce_native_build()
-    out = args.out or f"runs/{mission.name}"
-    if args.compare:
-        from hyq_cosim.trials.mission import compare_mission
-        report = compare_mission(library, mission, out,
-                                 progress=lambda line: print(line, file=sys.stderr, flush=True))
-        print((Path(out) / "comparison.md").read_text())
-        print(f"written: {Path(out) / 'comparison.md'}, comparison.png, comparison.json", file=sys.stderr)
-        return EXIT_OK if report["verdict"]["no_fall"] else EXIT_FAILED
-    from hyq_cosim.trials.mission import run_mission
-    print(f"running {mission.name}: {mission.duration:g} s through {args.library}", file=sys.stderr)
-    r = run_mission(library, mission, out)
+    try:
+        if args.compare:
+            from hyq_cosim.trials.mission import compare_mission
+            report = compare_mission(library, mission, out,
+                                     progress=lambda line: print(line, file=sys.stderr, flush=True))
+            print((Path(out) / "comparison.md").read_text())
+            print(f"written: {Path(out) / 'comparison.md'}, comparison.png, comparison.json", file=sys.stderr)
+            return EXIT_OK if report["verdict"]["no_fall"] else EXIT_FAILED
+        from hyq_cosim.trials.mission import run_mission
+        print(f"running {mission.name}: {mission.duration:g} s through {args.library}", file=sys.stderr)
+        r = run_mission(library, mission, out)
+    except (ValueError, RunDirError) as exc:
+        return error(str(exc))
+    except KeyboardInterrupt:
+        if args.compare:
+            print(f"interrupted: every finished trot is kept; the same command resumes ({out})", file=sys.stderr)
+        raise
+    out = r["trial_dir"]
     print(format_table({k: r.get(k) for k in ("mission", "status", "mission_cot", "distance_m",
                                                "speed_within_tolerance")}))
     for seg in r["segments"]:
         print(f"  {seg['target']:g} m/s: steady mean {seg['mean_speed_mps']:.3f} m/s ({seg['speed_error']:+.1%})")
     tr = r.get("terrain_read", {})
     print(f"  terrain read right: {tr.get('right')} of {tr.get('samples')} steady samples")
-    print(f"written: {Path(out) / 'mission.json'}, command.png", file=sys.stderr)
+    print(f"written: {Path(out) / 'mission.json'}, command.png, telemetry.csv, frames.blf", file=sys.stderr)
     return EXIT_OK if r["status"] == "ok" else EXIT_FAILED
 
 
@@ -199,6 +222,7 @@ def _main_gait(args) -> int:
             raise ValueError("--plant applies to a co-simulated scenario (--scenario), not to the bare-model "
                              "test gaits")
         scenario_only = [flag for flag, value in (("--scenario", args.scenario), ("--params", args.params),
+                                                  ("--library", args.library), ("--compare", args.compare or None),
                                                   ("--actuators", args.actuators)) if value is not None]
         if scenario_only:                   # a test gait drives the bare model: it would ignore them silently
             raise ValueError(f"{', '.join(scenario_only)} apply to a co-simulated scenario, not to the bare-model "

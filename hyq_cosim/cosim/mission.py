@@ -69,7 +69,7 @@ def is_mission(name_or_path) -> bool:
 
 def load_mission(name_or_path) -> Mission:
     """A mission by name (:func:`available_missions`) or path; every key checked, with what is allowed."""
-    from hyq_cosim.trials.command import check_profile
+    from hyq_cosim.trials.command import check_profile, shortest_command_trot
     path = MISSION_DIR / f"{name_or_path}.toml" if str(name_or_path) in available_missions() else Path(name_or_path)
     if path.suffix != ".toml" or not path.is_file():
         raise ValueError(f"mission {name_or_path!r} not found; shipped: {', '.join(available_missions())}, or give a "
@@ -91,6 +91,10 @@ def load_mission(name_or_path) -> Mission:
     if isinstance(duration, bool) or not isinstance(duration, (int, float)) or not (0 < duration < math.inf):
         raise ValueError(f"mission {path}: duration = {duration!r} must be a positive number of seconds")
     profile = tuple(check_profile(m["profile"]))
+    shortest = shortest_command_trot(profile)
+    if duration < shortest:          # else refused only once the trot's directory is made
+        raise ValueError(f"mission {path}: duration = {duration:g} s: a command trot needs at least {shortest:.1f} s "
+                         "(the start-up ramp, 2 s to settle, a second of steady trot)")
     if profile[-1][0] >= duration:
         raise ValueError(f"mission {path}: the profile's last target starts at {profile[-1][0]:g} s, after the "
                          f"mission's {duration:g} s")
@@ -100,9 +104,15 @@ def load_mission(name_or_path) -> Mission:
         stones = ()
     if len(stones) != 2 or not stones[0] < stones[1]:
         raise ValueError(f"mission {path}: stones_x = {m['stones_x']!r}: give [from, to] in m with from < to")
+    if stones[0] < STRADDLE:         # the trot starts at x = 0 on the flat policy
+        raise ValueError(f"mission {path}: stones_x = {m['stones_x']!r}: a mission starts on flat ground at x = 0; "
+                         f"begin the stones at {STRADDLE:g} m or later")
+    name = str(m["name"])
+    if not name or Path(name).name != name or name.startswith("."):
+        raise ValueError(f"mission {path}: name = {name!r}: a plain name (it names the run directory), e.g. mission-2")
     seed = m.get("seed", scenario.model.terrain.seed)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"mission {path}: seed = {seed!r} must be an integer >= 0")
     terrain = replace(scenario.model.terrain, seed=seed, stones_x=stones)
-    scenario = replace(scenario, name=str(m["name"]), model=replace(scenario.model, terrain=terrain))
-    return Mission(str(m["name"]), scenario, profile, float(duration), stones, str(path))
+    scenario = replace(scenario, name=name, model=replace(scenario.model, terrain=terrain))
+    return Mission(name, scenario, profile, float(duration), stones, str(path))

@@ -16,7 +16,7 @@ step of 0.15 m/s moved the hips' setpoints by more than the supervisor's 0.05 ra
 
 The trot runs through :func:`hyq_cosim.trials.trial.run_trial`; :func:`follow_command` rehearses it
 (simulated CAN boards, the supervisor's checks live). A terrain class the library cannot give at the
-commanded speed is not blended in (the library's cobblestones stop at 0.5 m/s), and a command that
+commanded speed is not blended in (stones at 1.0 m/s, from a library built without them), and a command that
 leaves a blended-in class's speeds waits at its edge until the class is blended out.
 
     from hyq_cosim.tuning.library import PolicyLibrary
@@ -62,12 +62,24 @@ def check_profile(profile) -> list[tuple[float, float]]:
     return steps
 
 
+def start_up_ramp(v_max: float) -> float:
+    """The RCF's start-up ramp [s] for a trot whose fastest target is ``v_max``."""
+    from hyq_cosim.cosim.controller import hyq_rcf
+    s = hyq_rcf().settings
+    return max(s.ramp_min, v_max / s.ramp_accel)
+
+
+def shortest_command_trot(profile) -> float:
+    """The shortest trot [s] that measures ``profile``: the start-up ramp, SETTLE s to settle, and a second
+    of steady trot."""
+    return start_up_ramp(max(v for _, v in check_profile(profile))) + SETTLE + 1.0
+
+
 class CommandSession:
     """The session hooks of :func:`~hyq_cosim.trials.trial.run_trial` (``gait_time``, ``observed``)."""
 
     def __init__(self, library, profile, period: float, *, terrain: str = "auto", accel: float = 0.25,
                  blend_time: float = 2.0, start_terrain: str = "flat", duration: float = math.inf):
-        from hyq_cosim.cosim.controller import hyq_rcf
         self.profile = check_profile(profile)
         if not accel > 0:
             raise ValueError(f"accel = {accel!r} m/s^2 must be positive")
@@ -80,10 +92,9 @@ class CommandSession:
         for _, v in self.profile:                        # every target the library can give, before the trot
             library.policy(v, self.terrain)
         self.library, self.period, self.accel = library, float(period), float(accel)
-        s = hyq_rcf().settings
         self.v_max = max(v for _, v in self.profile)
         # the RCF's v_des only sets its start-up ramp: the fastest target's, so no later change re-enters it
-        self.ramp = max(s.ramp_min, self.v_max / s.ramp_accel)
+        self.ramp = start_up_ramp(self.v_max)
         if not blend_time > 0:
             raise ValueError(f"blend_time = {blend_time!r} s must be positive")
         self.blend_time = float(blend_time)
@@ -182,7 +193,7 @@ def follow_command(library, profile, *, duration: float, out, scenario="flat-0.5
         start_terrain = sc.model.terrain.kind if sc.model.terrain.kind in library.terrains else "flat"
     session = CommandSession(library, profile, sc.controller_period, terrain=terrain, accel=accel,
                              start_terrain=start_terrain, duration=duration)
-    shortest = session.ramp + SETTLE + 1.0
+    shortest = shortest_command_trot(session.profile)
     if duration < shortest:             # before anything runs: a shorter trot has no steady part to measure
         raise ValueError(f"duration = {duration:g} s: a command trot needs at least {shortest:.1f} s (the start-up "
                          f"ramp of {session.ramp:.1f} s, {SETTLE:g} s to settle, and a second of steady trot)")

@@ -67,7 +67,7 @@ def mission_measures(mission, summary: dict, session, rows, total_mass: float, g
             continue
         for c in session.changes:
             if seg["from_s"] <= c["t"] < seg["to_s"]:
-                k = min(int(round(c["t"] / period)), len(t) - 1)
+                k = min(int(np.searchsorted(t, c["t"] - 0.5 * period)), len(t) - 1)    # the row of that tick
                 truth = str(mission.ground_truth(com_x[k])) if np.isfinite(com_x[k]) else ""
                 if truth:
                     samples.append((c["t"], truth, c["label"]))
@@ -95,7 +95,7 @@ def run_mission(source, mission, out, *, label: str = "library") -> dict:
                        start_terrain="flat", keep_session=True)
     session = s.pop("session")
     rows = np.genfromtxt(out / "telemetry.csv", delimiter=",", names=True)
-    result = {"mission": mission.name, "policy": label, "status": s["status"],
+    result = {"mission": mission.name, "policy": label, "trial_dir": str(out), "status": s["status"],
               "faults": s.get("faults", []), "segments": s["segments"], "stones_x": list(mission.stones_x)}
     if rows.size > 1:
         result.update(mission_measures(mission, s, session, rows, load_hyq().total_mass,
@@ -124,7 +124,13 @@ def compare_mission(library, mission, out, *, progress=print) -> dict:
     from hyq_cosim.cosim.mission import Mission, load_mission
     from hyq_cosim.rundir import claim_run_dir, next_free_dir, write_json
     mission = mission if isinstance(mission, Mission) else load_mission(mission)
+    inputs = comparison_inputs(library, mission)
+    recorded = Path(out) / "comparison-inputs.json"
+    if recorded.exists() and json.loads(recorded.read_text()) != inputs:      # before any trot
+        raise ValueError(f"{out} holds a comparison of another library or mission (comparison-inputs.json); "
+                         "give another --out, or the same library and mission to resume it")
     out = claim_run_dir(out, "mission")
+    write_json(recorded, inputs)
     t0 = time.perf_counter()
     runs = [("library", library)] + [(p.label, p) for p in single_policies(library, mission)]
     results = {}
@@ -136,21 +142,23 @@ def compare_mission(library, mission, out, *, progress=print) -> dict:
         where = out / label if not (out / label / "frames.blf").exists() else next_free_dir(out / label)
         if progress:
             progress(f"{mission.name} [{k}/{len(runs)}] {label}: trotting {mission.duration:g} s into {where}")
-        results[label] = run_mission(source, mission, where, label=label)
-        if where != out / label:          # an interrupted trot's directory is kept; the finished one is found
+        results[label] = {**run_mission(source, mission, where, label=label), "trial_dir": str(where)}
+        if where != out / label:          # an interrupted trot's directory is kept; the finished one is named
             write_json(out / label / "mission.json", results[label], default=float)
-    walked = {k: r for k, r in results.items() if k != "library" and r["status"] == "ok"}
-    best = min(walked, key=lambda k: walked[k]["mission_cot"]) if walked else None
+    cot = {k: _finite(r.get("mission_cot")) for k, r in results.items()}      # a walk of no distance: inf
+    walked = {k: cot[k] for k, r in results.items() if k != "library" and r["status"] == "ok"}
+    best = min(walked, key=walked.get) if walked else None
     lib = results["library"]
+    ok = lib["status"] == "ok"                     # a trot that fell or tripped beats nothing
+    share = (lib.get("terrain_read") or {}).get("share_right")
     verdict = {
-        "no_fall": lib["status"] == "ok",
-        "speed_within_5_percent": bool(lib.get("speed_within_tolerance")),
-        "terrain_right_share": lib.get("terrain_read", {}).get("share_right"),
-        "terrain_right_95_percent": (lib.get("terrain_read", {}).get("share_right") or 0) >= 0.95,
+        "no_fall": ok,
+        "speed_within_5_percent": ok and bool(lib.get("speed_within_tolerance")),
+        "terrain_right_share": share,
+        "terrain_right_95_percent": ok and share is not None and share >= 0.95,
         "best_single_policy": best,
-        "cot_below_best_single_policy": best is not None and lib.get("mission_cot", math.inf) < walked[best]["mission_cot"],
-        "cot_below_baseline": lib.get("mission_cot", math.inf) < results["baseline"].get("mission_cot", math.inf)
-        if results["baseline"]["status"] == "ok" else lib["status"] == "ok"}
+        "cot_below_best_single_policy": ok and best is not None and cot["library"] < walked[best],
+        "cot_below_baseline": ok and (results["baseline"]["status"] != "ok" or cot["library"] < cot["baseline"])}
     report = {"mission": mission.name, "source": mission.source, "profile": [list(p) for p in mission.profile],
               "duration_s": mission.duration, "stones_x": list(mission.stones_x),
               "seed": mission.scenario.model.terrain.seed, "verdict": verdict,
@@ -161,6 +169,24 @@ def compare_mission(library, mission, out, *, progress=print) -> dict:
     (out / "comparison.md").write_text(comparison_markdown(report))
     comparison_figure(report, out / "comparison.png")
     return report
+
+
+def _finite(x) -> float:
+    """A recorded CoT (None where JSON held inf or NaN) as a number to compare: inf unless finite."""
+    return float(x) if isinstance(x, (int, float)) and math.isfinite(x) else math.inf
+
+
+def comparison_inputs(library, mission) -> dict:
+    """What a comparison's trots depend on, to refuse resuming one with another library or mission: the
+    library's policies (not their provenance) and the mission's definition, each as a SHA-256."""
+    import hashlib
+    import json
+    policies = [{"terrain": e.terrain, "speed": e.speed, "params": [float(x) for x in e.params]} for e in library.entries]
+    definition = {"name": mission.name, "profile": [list(p) for p in mission.profile], "duration": mission.duration,
+                  "stones_x": list(mission.stones_x), "scenario": Path(mission.scenario.source).name,
+                  "seed": mission.scenario.model.terrain.seed}
+    digest = lambda d: hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+    return {"library_policies_sha256": digest(policies), "mission_sha256": digest(definition)}
 
 
 def _cell(x, fmt="{:.3f}") -> str:

@@ -41,9 +41,9 @@ LIBRARY_FORMAT = "hyq-cosim policy library"
 LIBRARY_VERSION = 1
 # the scenario a context's is derived from, per terrain class: the seed's scenarios at 0.5 m/s
 TERRAIN_BASES = {"flat": "flat-0.5", "cobblestones": "cobblestones-0.5"}
-# the default build set: the seed's five scenarios (Heijmink et al. 2017, Table II) and two faster trots
-# of its future work, up to the speed at which the hand-tuned trot's rule ends (1.5 m/s)
-# the seed's five scenarios, two faster trots, and stones at 1.0 m/s (the speed mission-1 walks them at)
+# the default build set: the seed's five scenarios (Heijmink et al. 2017, Table II), two faster trots of
+# its future work up to where the hand-tuned trot's rule ends (1.5 m/s), and stones at 1.0 m/s, the speed
+# mission-1 walks them at
 DEFAULT_CONTEXTS = {"flat": (0.2, 0.5, 0.8, 1.0, 1.5), "cobblestones": (0.3, 0.5, 1.0)}
 # [m/s] a context's desired speed: from a slow trot up to what the hand-tuned trot's rule reaches inside the
 # admissible region (context_scenario: step length at its 0.30 m bound, frequency at its 3 Hz bound, D 0.6)

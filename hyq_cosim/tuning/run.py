@@ -1004,11 +1004,16 @@ def resume(run_dir: str | Path, *, workers: int | None = None, scheduler: str | 
         lock.__exit__(None, None, None)
         raise
     log.info("resuming %s: update %d, %d rollouts", run_dir, len(run.history) - 1, run.rollouts)
-    if (Path(run_dir) / "summary.json").exists():       # else the same summary came back without a word
+    if (Path(run_dir) / "summary.json").exists():       # finished: its result as it stands, nothing rerun
         updates = len(run.history) - 1
         log.warning("resume %s: the run had finished (%d rollouts, %d update%s); nothing is learned again, its "
                     "result follows. A larger budget is a new run: --out NEW --max-rollouts N", run_dir,
                     run.rollouts, updates, "" if updates == 1 else "s")
+        try:
+            summary = json.loads((Path(run_dir) / "summary.json").read_text())
+        finally:
+            lock.__exit__(None, None, None)
+        return LearnResult(run.out, summary, run.history, Params(run.full(run.opt.mean)))
     return _run_to_end(run, workers, scheduler, progress, rollout, lock=lock)
 
 
