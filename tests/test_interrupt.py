@@ -120,3 +120,58 @@ def test_the_ctrl_c_tests_hold_in_a_session_started_with_sigint_ignored(tmp_path
                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     assert "1 passed" in out.stdout, out.stdout[-2000:]
+
+
+ENTRY = '''
+import importlib, runpy, sys, time
+from pathlib import Path
+
+
+def long_work(*args, **kwargs):
+    Path({inside!r}).write_text("inside")
+    time.sleep(600)
+    raise AssertionError("never interrupted")
+
+
+def estimate(*args, **kwargs):
+    return {{"study": "tables", "quick": True, "learnings": 1, "evaluations": 0, "jobs": 1, "remaining_jobs": 1,
+             "sim_seconds": 1.0, "realtime_factor": 1.0, "workers": 1, "wall_s": 1.0}}
+
+
+for target, replacement in [({target!r}, long_work)] + [(t, globals()[n]) for t, n in {extra!r}.items()]:
+    module, name = target.split(":")
+    setattr(importlib.import_module(module), name, replacement)
+sys.argv = ["hyq_cosim.{command}"] + [a.format(out={out!r}) for a in {argv!r}]
+runpy.run_module("hyq_cosim.{command}", run_name="__main__")
+'''
+
+
+@pytest.mark.parametrize("command", ["learn", "study", "library"])
+def test_kill_int_stops_a_command_that_a_script_started_in_the_background(command, tmp_path):
+    """``python -m hyq_cosim.X ... &`` in a script starts X with SIGINT ignored (POSIX, for background jobs
+    of a non-interactive shell), and Python then installs no handler: ``kill -INT`` did nothing (found
+    stopping a 45-min study so started; only SIGTERM ended it). The entry point takes SIGINT back: the
+    command ends as interrupted, exit 130."""
+    argv, target, extra = CASES[command]
+    inside = tmp_path / "inside"
+    script = tmp_path / "entry.py"
+    script.write_text(ENTRY.format(inside=str(inside), target=target, extra=extra, command=command, argv=argv,
+                                   out=str(tmp_path / "out")))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        started = _wait_for(lambda: inside.exists() or proc.poll() is not None, 300)
+        assert started and inside.exists(), f"the command did not start its work: {proc.communicate()[0][-2000:]}"
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        output = proc.communicate()[0]
+        pytest.fail(f"kill -INT did not stop python -m hyq_cosim.{command}: {output[-1000:]}")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, output[-2000:]

@@ -42,7 +42,8 @@ def run(main) -> int:
     KeyboardInterrupt into an exit code, so a ``main()`` called inside another program (a test suite, a
     notebook) does not swallow that program's Ctrl-C."""
     try:
-        return main()
+        with sigint_as_interrupt():     # kill -INT works on a command a script started with `cmd &` too
+            return main()
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
 
