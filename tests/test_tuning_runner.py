@@ -143,3 +143,23 @@ def test_an_interrupt_cancels_the_rollouts_queued_on_a_dask_cluster(tmp_path):
         finally:
             release.touch()
     assert sorted(p.name for p in started.iterdir()) == ["0"]
+
+
+def sleepy(scenario: str, params, seed: int, seconds: float) -> dict:
+    time.sleep(seconds)
+    return {"status": "ok", "seed": seed}
+
+
+def test_terminated_workers_leave_no_pool_thread_for_the_interpreters_exit(tmp_path):
+    """After an interrupt (close(terminate=True)) the pool's manager thread has ended: CPython before 3.13
+    wakes every live one at exit without a lock against it closing its pipe (gh-125451), and a study stopped
+    by SIGTERM printed that race's "OSError: [Errno 9] Bad file descriptor" traceback after its own message."""
+    runner = RolloutRunner(sleepy, workers=2)
+    assert runner.run([("flat-0.5", None, k, 0.0) for k in range(2)])[0]["status"] == "ok"
+    pool = runner._pool
+    busy = [pool.submit(sleepy, "flat-0.5", None, k, 30.0) for k in range(2)]
+    time.sleep(1.0)                                   # both workers busy, as when Ctrl-C comes
+    manager = pool._executor_manager_thread
+    runner.close(terminate=True)
+    assert manager is not None and not manager.is_alive()
+    assert all(f.done() for f in busy)

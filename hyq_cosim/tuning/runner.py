@@ -171,8 +171,9 @@ class RolloutRunner:
 
     def _terminate_pool(self) -> None:
         pool = self._pool
-        # before shutdown: on Python < 3.14 shutdown() drops the pool's list of processes
+        # before shutdown: on Python < 3.14 shutdown() drops the pool's list of processes and its thread
         processes = list((getattr(pool, "_processes", None) or {}).values())
+        manager = getattr(pool, "_executor_manager_thread", None)
         if hasattr(pool, "terminate_workers"):          # Python >= 3.14
             pool.terminate_workers()
         else:
@@ -181,6 +182,10 @@ class RolloutRunner:
                 p.terminate()
         for p in processes:
             p.join(timeout=5)
+        # the manager thread closes its wakeup pipe as it ends; left running, CPython < 3.13 may write to
+        # that pipe at interpreter exit as it closes (gh-125451): an "OSError: Bad file descriptor" traceback
+        if manager is not None:
+            manager.join(timeout=5)
 
     def close(self, terminate: bool = False) -> None:
         """Stop the workers (at once with ``terminate``, e.g. after an interrupt); safe to call twice."""
