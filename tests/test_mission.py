@@ -125,12 +125,12 @@ def test_simulate_refuses_a_mission_without_a_library_and_a_library_without_a_mi
 
 
 def test_a_short_mission_through_a_library_and_single_policies_compared_and_resumed(tmp_path, monkeypatch):
-    """A 4.5 s mission (one target, stones from 1.2 m) through a one-context library, and with the baseline
+    """A 4 s mission (the shortest that measures one target; stones from 2.5 m, beyond where it walks) through a one-context library, and with the baseline
     and that context alone: every trot finishes, the comparison files are written, the verdict is computed
     from the runs; the same call again runs nothing (each finished trot's mission.json is reused)."""
     from hyq_cosim.tuning.library import LibraryEntry, PolicyLibrary, context_scenario
     from hyq_cosim.trials import mission as trials_mission
-    path = _mission_file(tmp_path, duration=4.5, profile="[[0.0, 0.5]]", stones="[1.2, 3.0]")
+    path = _mission_file(tmp_path, duration=4.0, profile="[[0.0, 0.5]]", stones="[2.5, 4.0]")
     library = PolicyLibrary([LibraryEntry("flat", 0.5, context_scenario("flat", 0.5).baseline.copy(),
                                           {"scenario": "flat-0.5"})])
     report = trials_mission.compare_mission(library, path, tmp_path / "cmp", progress=None)
@@ -140,6 +140,7 @@ def test_a_short_mission_through_a_library_and_single_policies_compared_and_resu
     assert report["runs"]["library"]["mission_cot"] == report["runs"]["flat-0.5"]["mission_cot"]
     v = report["verdict"]
     assert v["no_fall"] and v["best_single_policy"] in ("baseline", "flat-0.5")
+    assert v["terrain_right_share"] == 1.0            # flat ground, read flat, every steady sample scored
     assert v["cot_below_best_single_policy"] is False          # equal to flat-0.5's, so not below it
     assert (tmp_path / "cmp" / "comparison.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| library | ok |" in (tmp_path / "cmp" / "comparison.md").read_text()

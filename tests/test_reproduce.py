@@ -166,7 +166,15 @@ def _recorded(run_dir: Path) -> bool:
 # one of them, the suite's 15-minute budget the rest with -m slow (their score, plant set and seeds aside,
 # the same code path; the worst-plant score has its own tests in test_robust_plant_sets.py)
 SLOW_TO_RERUN = ("transfer/learnings/flat-0.5-robust-worst", "transfer/learnings/flat-0.5-robust-3plants",
-                 "online/prior-cobblestones-0.5-robust")
+                 "online/prior-cobblestones-0.5-robust",
+                 # the library's learnings: flat-0.5 and cobblestones-0.5 are the regenerated flagship ones to the bit
+                 # (rerun in the default suite under study/regenerated/); the default suite reruns one derived
+                 # context per terrain (check/flat-0.35, library-runs/cobblestones-1.0), the shipped and derived rest
+                 # (the same code paths at other speeds) with -m slow: 3-4 min of the suite's 15 on 2 cores
+                 "library/library-runs/flat-0.5", "library/library-runs/cobblestones-0.5",
+                 "library/library-runs/flat-0.2", "library/library-runs/flat-0.8", "library/library-runs/flat-1.0",
+                 "library/library-runs/flat-1.5", "library/library-runs/cobblestones-0.3",
+                 "library/check/flat-0.65", "library/check/flat-1.2", "library/check/cobblestones-0.4")
 
 
 def _marks(run_dir: Path):
