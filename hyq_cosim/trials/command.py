@@ -175,13 +175,14 @@ class CommandSession:
 
 def follow_command(library, profile, *, duration: float, out, scenario="flat-0.5", terrain: str = "auto",
                    accel: float = 0.25, seed: int | None = None, start_terrain: str | None = None,
-                   keep_session: bool = False) -> dict:
+                   keep_session: bool = False, stones_x: tuple[float, float] | None = None) -> dict:
     """A rehearsed trot of ``duration`` s on ``scenario``'s ground (a name, a .toml or a Scenario)
     following ``profile`` (see :class:`CommandSession`); the trial's summary plus ``changes`` (every 0.1 s:
     the command and the terrain) and ``segments`` (each target's steady part and its mean speed). The trial
     summary's cycle statistics and cost terms assume one gait at one speed: here they are the first
     policy's. ``start_terrain``: the class the trot starts on (default: the scenario's ground kind if the
-    library has it, else flat); ``keep_session``: the session under ``"session"`` in the returned dict."""
+    library has it, else flat); ``keep_session``: the session under ``"session"`` in the returned dict;
+    ``stones_x``: a mission's stone field, shaded in ``command.png`` where the trunk was over it."""
     from hyq_cosim.cosim.scenario import Scenario, load_scenario
     from hyq_cosim.rundir import write_json
     from hyq_cosim.trials.online import walkway
@@ -210,7 +211,7 @@ def follow_command(library, profile, *, duration: float, out, scenario="flat-0.5
     summary["segments"] = steady_segments(rows, session) if rows.size > 1 else []
     write_json(out / "command.json", summary, default=float)
     if rows.size > 1:
-        command_figure(out, session, summary["segments"], rows)
+        command_figure(out, session, summary["segments"], rows, stones_x=stones_x)
     return {**summary, "session": session} if keep_session else summary
 
 
@@ -238,9 +239,17 @@ def steady_segments(rows, session: CommandSession, settle: float = SETTLE) -> li
     return out
 
 
-def command_figure(out: Path, session: CommandSession, segments: list[dict], rows) -> Path:
+def _spans(t, mask):
+    """The (start, end) times of the runs of True in ``mask``."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
+    return [(t[a], t[min(b, len(t) - 1)]) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def command_figure(out: Path, session: CommandSession, segments: list[dict], rows,
+                   stones_x: tuple[float, float] | None = None) -> Path:
     """``command.png``: the profile's target, the rate-limited command and the trunk's forward speed
-    (mean over each gait cycle), and the terrain class the robot read."""
+    (mean over each gait cycle), and the terrain class the robot read; with ``stones_x`` (a mission) the
+    time the trunk was over the stones shaded, and a band along the top where the robot read stones."""
     from hyq_cosim.figures.canvas import save_figure, subplots
     t, vx = rows["t"], rows["vx"]
     window = max(1, int(round(1.0 / (1.7 * session.period))))
@@ -256,6 +265,14 @@ def command_figure(out: Path, session: CommandSession, segments: list[dict], row
     for seg in segments:
         if math.isfinite(seg["mean_speed_mps"]):
             ax.hlines(seg["mean_speed_mps"], seg["from_s"], seg["to_s"], color="C2", lw=2)
+    if stones_x is not None:
+        x = rows["com_x"]
+        over = np.isfinite(x) & (x >= stones_x[0]) & (x <= stones_x[1])
+        for k, (a, b) in enumerate(_spans(t, over)):
+            ax.axvspan(a, b, color="0.5", alpha=0.15, lw=0, label="trunk over the stones" if k == 0 else None)
+        tc = np.array([c["t"] for c in ch])
+        for k, (a, b) in enumerate(_spans(tc, np.array([c["label"] == "cobblestones" for c in ch]))):
+            ax.axvspan(a, b, ymin=0.96, ymax=1.0, color="C3", lw=0, label="read: stones" if k == 0 else None)
     labels = sorted({c["terrain"] for c in ch})
     ax.set(xlabel="time [s]", ylabel="speed [m/s]",
            title=f"following a command through the library (terrain read: {', '.join(labels)})")

@@ -92,7 +92,7 @@ def run_mission(source, mission, out, *, label: str = "library") -> dict:
     mission = mission if isinstance(mission, Mission) else load_mission(mission)
     out = trial_dir(out, f"runs/{mission.name}")        # never over an earlier trial's CAN log
     s = follow_command(source, list(mission.profile), duration=mission.duration, out=out, scenario=mission.scenario,
-                       start_terrain="flat", keep_session=True)
+                       start_terrain="flat", keep_session=True, stones_x=mission.stones_x)
     session = s.pop("session")
     rows = np.genfromtxt(out / "telemetry.csv", delimiter=",", names=True)
     result = {"mission": mission.name, "policy": label, "trial_dir": str(out), "status": s["status"],
