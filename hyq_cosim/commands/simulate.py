@@ -15,7 +15,6 @@ Exit code: 0 ran to the end, 1 the robot fell or failed or a component failed, 2
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -129,12 +128,6 @@ def _main_mission(args) -> int:
             if not args.compare and (Path(out) / "frames.blf").exists():
                 raise ValueError(f"output directory {out} holds an earlier trial's frames.blf; a trial never "
                                  "replaces a CAN log — give a new --out")
-        if args.compare:
-            from hyq_cosim.trials.mission import comparison_inputs
-            recorded = Path(out) / "comparison-inputs.json"
-            if recorded.exists() and json.loads(recorded.read_text()) != comparison_inputs(library, mission):
-                raise ValueError(f"{out} holds a comparison of another library or mission; give another --out, "
-                                 "or the same library and mission to resume it")
     except (ValueError, DescriptionError) as exc:
         return error(str(exc))
     announce_native_build()
