@@ -191,3 +191,24 @@ def test_a_new_learning_into_a_directory_where_one_is_running_names_the_running_
     with pytest.raises(RunDirError, match=r"resume it \(python -m hyq_cosim.learn --resume .*run\)"):
         learn("flat-0.5", groups=("gait",), workers=1, max_rollouts=10, out=tmp_path / "run", progress=False,
               rollout=timed_rollout)
+
+
+@pytest.mark.parametrize("driver", ["repeats", "library"])
+def test_learning_many_times_with_one_budget_says_its_warning_once(driver, tmp_path, caplog):
+    """learn --repeat K and a library build check every learning's options before the first one and then
+    learn each: the budget warning came 2K times for one option (a new user's finding). Once is enough."""
+    from hyq_cosim.tuning.library import build_library
+    from hyq_cosim.tuning.repeat import learn_repeats
+    kw = dict(workers=1, progress=False, rollout=timed_rollout, groups=("gait",), max_rollouts=3)
+    with caplog.at_level("WARNING", logger="hyq_cosim.tuning.run"):
+        if driver == "repeats":
+            learn_repeats("flat-0.5", repeats=3, out=tmp_path / "rep", evaluation_terrains=0, **kw)
+        else:
+            build_library({"flat": (0.3, 0.5, 0.7)}, out=tmp_path / "lib.json", **kw)
+    said = [r.getMessage() for r in caplog.records if "is less than one update" in r.getMessage()]
+    assert len(said) == 1, said
+    # and a learning after them warns again (the once is for one call, not for the process)
+    with caplog.at_level("WARNING", logger="hyq_cosim.tuning.run"):
+        caplog.clear()
+        learn("flat-0.5", out=tmp_path / "single", **kw)
+    assert sum("is less than one update" in r.getMessage() for r in caplog.records) == 1

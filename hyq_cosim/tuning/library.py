@@ -36,6 +36,7 @@ import numpy as np
 from controllers.rcf import LEARNING_VARIABLES, Params, RCFSettings
 from hyq_cosim.cosim.scenario import Scenario, available_scenarios, load_scenario, params_to_dict, params_with
 from hyq_cosim.rundir import write_json
+from hyq_cosim.tuning.run import budget_warnings_once
 
 LIBRARY_FORMAT = "hyq-cosim policy library"
 LIBRARY_VERSION = 1
@@ -319,6 +320,7 @@ def _entry_from_run(terrain: str, speed: float, run_dir: Path, summary: dict) ->
     return LibraryEntry(terrain, float(speed), params, prov)
 
 
+@budget_warnings_once()          # every context with one budget: its warning once
 def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = None, seed: int = 1,
                   workers: int | None = None, scheduler: str | None = None, progress: bool = True,
                   command: str | None = None, rollout=None, **learn_kwargs) -> PolicyLibrary:
@@ -397,6 +399,7 @@ def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = N
 CHECK_TOLERANCE = 0.05       # issue 25: within 5 % of a learning's CoT at that context, speed within 5 %
 
 
+@budget_warnings_once()
 def check_library(library: PolicyLibrary | str | Path, contexts, *, out: str | Path, seed: int | None = None,
                   evaluation_terrains: int = 0, workers: int | None = None, scheduler: str | None = None,
                   progress: bool = True, command: str | None = None, rollout=None, **learn_kwargs) -> dict:

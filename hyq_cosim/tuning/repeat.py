@@ -23,8 +23,8 @@ import numpy as np
 from hyq_cosim.rundir import write_json
 from hyq_cosim.tuning.evaluate import evaluate_rollout
 from hyq_cosim.tuning.provenance import environment
-from hyq_cosim.tuning.run import (CHECKPOINT, EXTRA_TERRAIN_SEEDS, LearnConfig, evaluate_on_terrains,
-                                   learn, resume)
+from hyq_cosim.tuning.run import (CHECKPOINT, EXTRA_TERRAIN_SEEDS, LearnConfig, budget_warnings_once,
+                                  evaluate_on_terrains, learn, resume)
 
 SUMMARY = "repeats.json"
 
@@ -83,6 +83,7 @@ def _check_repeats(repeats, first_seed) -> None:
             raise ValueError(f"{name} = {n!r}: need an integer of at least 1")
 
 
+@budget_warnings_once()          # K learnings with one budget: its warning once, not 2K times
 def learn_repeats(scenario: str = "cobblestones-0.5", *, repeats: int = 10, first_seed: int = 1,
                   out: str | Path | None = None, evaluation_terrains: int = 20, workers: int | None = None,
                   scheduler: str | None = None, progress: bool = True, rollout=evaluate_rollout, command: str | None = None,

@@ -18,6 +18,7 @@ import json
 import logging
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -790,6 +791,30 @@ def default_run_dir(scenario_name: str, algorithm: str, seed: int) -> Path:
     return out
 
 
+_budget_said: set[str] | None = None     # inside budget_warnings_once(): the warnings already given
+
+
+@contextmanager
+def budget_warnings_once():
+    """For a caller that checks and runs many learnings with one set of options (``learn --repeat``, a
+    policy library): each budget warning is said once in the call, not twice per learning."""
+    global _budget_said
+    outer = _budget_said
+    _budget_said = set() if outer is None else outer
+    try:
+        yield
+    finally:
+        _budget_said = outer
+
+
+def _warn_budget(message: str, *args) -> None:
+    if _budget_said is not None:
+        if message % args in _budget_said:
+            return
+        _budget_said.add(message % args)
+    log.warning(message, *args)
+
+
 def check_budget(config: LearnConfig, stochastic: bool) -> None:
     """Updates are whole: exploration stops at the first update that reaches the budget and the last
     policy's evaluation (its validation terrains) comes on top (docs/api.md). A budget below the first
@@ -800,13 +825,13 @@ def check_budget(config: LearnConfig, stochastic: bool) -> None:
     first = c.validation_terrains * 2 + 8
     if c.max_rollouts <= c.validation_terrains:
         # the overlap loop explores only while the budget has room past the policy's evaluation
-        log.warning("max_rollouts = %d holds only the initial policy's evaluation (%d validation terrain(s)): no "
-                    "update runs, and the learned policy is the start; give at least %d for one update",
-                    c.max_rollouts, c.validation_terrains, c.validation_terrains + 1)
+        _warn_budget("max_rollouts = %d holds only the initial policy's evaluation (%d validation terrain(s)): no "
+                     "update runs, and the learned policy is the start; give at least %d for one update",
+                     c.max_rollouts, c.validation_terrains, c.validation_terrains + 1)
     elif c.max_rollouts < first:
-        log.warning("max_rollouts = %d is less than one update: the run does its first update whole, %d rollouts "
-                    "(%d of the initial policy, 8 samples, %d of the updated policy)", c.max_rollouts, first,
-                    c.validation_terrains, c.validation_terrains)
+        _warn_budget("max_rollouts = %d is less than one update: the run does its first update whole, %d rollouts "
+                     "(%d of the initial policy, 8 samples, %d of the updated policy)", c.max_rollouts, first,
+                     c.validation_terrains, c.validation_terrains)
 
 
 def check_robot_time_budget(config: LearnConfig, scenario: Scenario) -> None:
@@ -819,8 +844,8 @@ def check_robot_time_budget(config: LearnConfig, scenario: Scenario) -> None:
     rollouts = 2 * c.validation_terrains + 8
     first = rollouts * (c.rollout_duration or scenario.duration) * max(1, len(c.plants))
     if c.max_robot_time < first:
-        log.warning("max_robot_time = %g s is less than one update: the run does its first update whole, %d "
-                    "rollouts, %g s of robot time, and ends past the budget", c.max_robot_time, rollouts, first)
+        _warn_budget("max_robot_time = %g s is less than one update: the run does its first update whole, %d "
+                     "rollouts, %g s of robot time, and ends past the budget", c.max_robot_time, rollouts, first)
 
 
 def auto_algorithm(scenario: Scenario, algorithm: str = "auto", *, elite_handling: str = "auto",
