@@ -228,3 +228,22 @@ def test_simulate_mission_refuses_an_earlier_trials_directory_before_any_trot(tm
     assert "holds an earlier trial's frames.blf" in capsys.readouterr().err
     assert main(["--scenario", "mission-1", "--library", str(lib), "--compare", "--out", str(tmp_path / "trial")]) == 2
     assert "holds a trial run" in capsys.readouterr().err
+
+
+def test_an_interrupted_comparison_says_once_what_it_kept(tmp_path, capsys, monkeypatch):
+    """Ctrl-C in simulate --compare prints where the finished trots are and how to resume, once: a second,
+    bare "interrupted" line followed it (the command's own catch-all)."""
+    from hyq_cosim.commands.simulate import main
+    from hyq_cosim.tuning.library import LibraryEntry, PolicyLibrary, context_scenario
+    from hyq_cosim.trials import mission as trials_mission
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(trials_mission, "compare_mission", interrupted)
+    lib = tmp_path / "lib.json"
+    PolicyLibrary([LibraryEntry("flat", v, context_scenario("flat", v).baseline.copy(), {}) for v in (0.2, 1.0)]
+                  ).save(lib)
+    with pytest.raises(KeyboardInterrupt):
+        main(["--scenario", "mission-1", "--library", str(lib), "--compare", "--out", str(tmp_path / "cmp")])
+    said = [line for line in capsys.readouterr().err.splitlines() if line.startswith("interrupted")]
+    assert said == [f"interrupted: every finished trot is kept; the same command resumes ({tmp_path / 'cmp'})"]

@@ -94,8 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     with sigterm_as_interrupt():
         try:
             return _main_gait(args) if args.gait is not None else _main_scenario(args)
-        except KeyboardInterrupt:
-            print("interrupted", file=sys.stderr)
+        except KeyboardInterrupt as exc:
+            if not getattr(exc, "reported", False):     # a mission comparison said what it kept already
+                print("interrupted", file=sys.stderr)
             raise                   # the entry point exits with 130 (commands._common.run)
 
 
@@ -144,9 +145,10 @@ def _main_mission(args) -> int:
         r = run_mission(library, mission, out)
     except (ValueError, RunDirError) as exc:
         return error(str(exc))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         if args.compare:
             print(f"interrupted: every finished trot is kept; the same command resumes ({out})", file=sys.stderr)
+            exc.reported = True
         raise
     out = r["trial_dir"]
     print(format_table({k: r.get(k) for k in ("mission", "status", "mission_cot", "distance_m",
