@@ -292,3 +292,4 @@ def test_trial_command_refuses_bad_input(tmp_path, capsys):
     assert main(["--bus-config", str(cfg), "--dry-run", "--out", str(tmp_path / "hw")]) == 1
     summary = json.loads((tmp_path / "hw" / "summary.json").read_text())
     assert summary["mode"] == "hardware" and summary["status"].startswith("startup failed: no heartbeat from LF HAA")
+    assert summary["cause"].startswith("no heartbeat from LF HAA")        # it was empty: the status only said it

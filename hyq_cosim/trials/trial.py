@@ -235,7 +235,7 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
         specs = bus_config["bus"]
         clock = WallClock()
     rows, status, report, interrupt = [], "ok", None, None
-    cause = ""                    # why the rehearsed robot failed (the robot spec's criterion)
+    cause = ""                    # why the run did not complete: the robot spec's criterion, the fault, the start-up's
     buses, networks = [], []
     try:
         buses = [can.Bus(receive_own_messages=False, **{k: v for k, v in s.items()}) for s in specs]
@@ -329,8 +329,11 @@ def run_trial(scenario, duration: float, out: Path, rehearse: bool = True, bus_c
                 report = master.run(controller, cycles)
                 if report.reason != "completed":
                     status = f"hold: {master.supervisor.cause}"
+                    if master.supervisor.faults:
+                        f = master.supervisor.faults[-1]
+                        cause = f"{f.cause}: {f.detail}"
     except StartupError as exc:
-        status = f"startup failed: {exc}"
+        status, cause = f"startup failed: {exc}", str(exc)
     except SessionDone:
         pass                                     # the learning ended the trot (boards held, shut down)
     except _Fell as exc:
