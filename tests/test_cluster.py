@@ -186,10 +186,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_learn_with_no_scheduler_at_the_address_is_one_clear_error_and_the_same_command_runs_later(tmp_path, capsys):
+def test_learn_with_no_scheduler_at_the_address_is_one_clear_error_before_its_run_directory(tmp_path, capsys):
     """``learn --scheduler tcp://HOST:PORT`` where nothing listens: exit 1 with one line naming the address and
-    what to start (it was Dask's OSError traceback after 30 s), and the run directory left so that the same
-    command, once a scheduler is there, starts the learning (nothing to resume yet)."""
+    what to start (it was Dask's OSError traceback after 30 s), found before the run directory is made (it
+    was found after), so the same command, once a scheduler is there, starts the learning."""
     from hyq_cosim.commands.learn import main
     address = f"tcp://127.0.0.1:{_free_port()}"
     with dask.config.set({"distributed.comm.timeouts.connect": "2s"}):
@@ -198,9 +198,28 @@ def test_learn_with_no_scheduler_at_the_address_is_one_clear_error_and_the_same_
     assert code == 1
     assert f"scheduler = {address}: no Dask scheduler answered there" in err and "dask scheduler" in err
     assert "Traceback" not in err
-    assert not (tmp_path / "run" / "checkpoint.json").exists()
-    from hyq_cosim.rundir import check_claimable
-    check_claimable(tmp_path / "run", "learn")       # the same command may claim it again
+    assert not (tmp_path / "run").exists()          # found before the directory was made (it was after)
+
+
+@pytest.mark.parametrize("command, argv", [
+    ("library", ["build", "--out", "{out}/lib.json"]), ("transfer", ["--policy", "{params}", "--out", "{out}/t"]),
+    ("fidelity", ["--out", "{out}/f"]), ("study", ["tables", "--out", "{out}/s"]),
+    ("learn", ["--repeat", "2", "--out", "{out}/r"])])
+def test_every_command_on_a_cluster_finds_no_scheduler_before_it_makes_its_directory(command, argv, tmp_path, capsys):
+    """An address where nothing listens: one line, exit 1, nothing written (library, transfer, fidelity,
+    study and learn --repeat made their directories first, and a library build its runs directory)."""
+    import importlib
+    from hyq_cosim.cosim.scenario import load_scenario, write_params
+    write_params(tmp_path / "params.toml", load_scenario("flat-0.5").baseline)
+    main = importlib.import_module(f"hyq_cosim.commands.{command}").main
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    code = main([*(a.format(out=tmp_path / "out", params=tmp_path / "params.toml") for a in argv),
+                 "--scheduler", address])
+    err = capsys.readouterr().err
+    assert code == 1, err
+    assert f"scheduler = {address}: no Dask scheduler answered there" in err and "Traceback" not in err
+    written = [p for p in (tmp_path / "out").rglob("*") if p.is_file()] if (tmp_path / "out").exists() else []
+    assert written == []
 
 
 def test_workers_and_scheduler_together_are_refused_by_every_command_that_takes_both(capsys):

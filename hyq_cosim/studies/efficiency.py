@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from hyq_cosim.rundir import claim_run_dir, write_json
+from hyq_cosim.tuning.cluster import probe_scheduler
 from hyq_cosim.tuning.provenance import environment
 from hyq_cosim.tuning.repeat import distribution, learn_repeats
 from hyq_cosim.tuning.run import CHECKPOINT, LearnConfig
@@ -107,6 +108,7 @@ def run_efficiency(out: str | Path = "runs/efficiency", *, plan: EfficiencyPlan 
                  for scenario, spec in plan.scenarios.items() for name in spec["methods"]}
     for (scenario, name), kw in learnings.items():     # before any learning: every one checked
         _check_reusable(out / scenario / name, plan.seeds, LearnConfig(**kw))
+    probe_scheduler(scheduler)
     claim_run_dir(out, "efficiency")       # not into another command's directory (a learning's, say)
     t0 = time.perf_counter()
     result = {"plan": {"seeds": plan.seeds, "heldout_terrains": plan.heldout_terrains,

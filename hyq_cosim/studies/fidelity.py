@@ -39,6 +39,7 @@ from hyq_cosim.rundir import check_output_dir, claim_run_dir
 from hyq_cosim.rundir import dumps as strict_dumps     # results.json: strict JSON, null for NaN
 from hyq_cosim.cosim.scenario import Scenario, load_scenario, read_toml
 from hyq_cosim.studies.jobs import Job, run_jobs
+from hyq_cosim.tuning.cluster import probe_scheduler
 
 log = logging.getLogger(__name__)
 
@@ -220,6 +221,7 @@ def run_fidelity(scenario: Scenario | str | Path | None = None, *, gait: str | P
         from hyq_cosim.cosim.scenario import load_params
         load_params(gait, base=scen.baseline)             # checked now: a bad file fails before any run
         gait = str(Path(gait).resolve())
+    probe_scheduler(scheduler)
     out = claim_run_dir(out, "fidelity")       # not into another command's directory, nor over other files
     from hyq_cosim.studies.jobs import load_results
     previous = set(load_results(out))              # jobs an earlier invocation recorded

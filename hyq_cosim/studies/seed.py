@@ -35,6 +35,7 @@ from hyq_cosim.studies.seed_plan import (ALGORITHMS, ALL_GROUPS, FULL, FULL_CYCL
                                          Plan, StudyResult, check_name, full_cycle_keys, gsn_evaluation, learn_job,
                                          learn_key, materialise, study_plan)
 from hyq_cosim.studies.seed_report import write_reports
+from hyq_cosim.tuning.cluster import probe_scheduler
 from hyq_cosim.tuning.runner import check_workers
 
 log = logging.getLogger(__name__)
@@ -164,6 +165,7 @@ def run_study(name: str, *, out: str | Path | None = None, workers: int | None =
     out = study_dir(name, quick, out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out = {out} is an existing file; give a directory")
+    probe_scheduler(scheduler)
     _check_study_dir(out, name, quick, plant_record)
     plan = study_plan(name, budget)
     weight = {j.key: job_sim_seconds(j, budget) for j in plan.learnings + plan.evaluations}

@@ -30,6 +30,7 @@ import numpy as np
 from hyq_cosim.cosim.scenario import Scenario, load_params, load_scenario, scenario_dict
 from hyq_cosim.processes import refuse_in_worker_bootstrap
 from hyq_cosim.rundir import RunDirError, RunLock, append_line, claim_run_dir, dumps, read_jsonl, write_json
+from hyq_cosim.tuning.cluster import probe_scheduler
 from hyq_cosim.tuning.evaluate import evaluate_rollout
 from hyq_cosim.tuning.plant_rollouts import NOMINAL, OnPlant, load_plants, plant_argument, plant_definition
 from hyq_cosim.tuning.run import HELDOUT_SEEDS, _comparison
@@ -237,6 +238,7 @@ def transfer(policy, *, scenario=None, plants=None, terrains: int = 3, first_see
                   "plants": [[label, plant_definition(plant)] for label, plant in labelled], "terrain_seeds": seeds,
                   "sensitivity": sensitivity, "source": source}
     out = Path(out)
+    probe_scheduler(scheduler)
     with RunLock(claim_run_dir(out, "transfer")):
         done = {r["key"]: r for r in _earlier_results(out, definition)}
         jobs = _jobs(scen, scen.baseline, params, labelled, seeds_of)

@@ -15,6 +15,7 @@ import datetime
 import ipaddress
 import logging
 import os
+import socket
 from pathlib import Path
 from urllib.parse import urlsplit
 
@@ -178,3 +179,29 @@ def check_scheduler_address(address: str) -> None:
         raise ValueError(f"scheduler = {address!r}: a TLS cluster needs its credentials; write them once with "
                          f"`python -m hyq_cosim.cluster certs DIR`, copy DIR to every machine and export "
                          f"DASK_CONFIG=DIR (docs/cluster.md)")
+
+
+def no_scheduler_error(address: str, exc: OSError):
+    """The one error of a scheduler address where nothing answers (what to start, or to run locally)."""
+    from hyq_cosim.processes import WorkerStartError
+    return WorkerStartError(f"scheduler = {address}: no Dask scheduler answered there ({exc}); start one with "
+                            "`dask scheduler` and its workers with `dask worker ADDRESS` (docs/cluster.md), check "
+                            "the address, or run on local processes with --workers N instead")
+
+
+def probe_scheduler(address: str | None, timeout: float = 5.0) -> None:
+    """Before a command claims its output directory: a ``tcp://`` or ``tls://`` address where nothing
+    listens is :func:`no_scheduler_error` at once (Dask's client finds it only after its 30 s connect
+    timeout, with the directory made). Only the port is tried; the client's connect checks the rest."""
+    if not address or not address.startswith(("tcp://", "tls://")):
+        return
+    parts = urlsplit(address)
+    try:
+        port = parts.port or 8786                  # Dask's default scheduler port
+    except ValueError:
+        raise ValueError(f"scheduler = {address!r}: the port is not a number (tcp://HOST:PORT, e.g. "
+                         "tcp://127.0.0.1:8786)") from None
+    try:
+        socket.create_connection((parts.hostname or "localhost", port), timeout=timeout).close()
+    except OSError as exc:
+        raise no_scheduler_error(address, exc) from None

@@ -36,6 +36,7 @@ import numpy as np
 from controllers.rcf import LEARNING_VARIABLES, Params, RCFSettings
 from hyq_cosim.cosim.scenario import Scenario, available_scenarios, load_scenario, params_to_dict, params_with
 from hyq_cosim.rundir import write_json
+from hyq_cosim.tuning.cluster import probe_scheduler
 from hyq_cosim.tuning.run import budget_warnings_once
 
 LIBRARY_FORMAT = "hyq-cosim policy library"
@@ -359,6 +360,7 @@ def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = N
     todo = [(t, s) for t, speeds in contexts.items() for s in speeds]
     for t, s in todo:         # every context's options (and a reused one's settings) checked before any work
         _check_reused(runs / context_name(t, s), context_scenario(t, s), {"seed": seed, **options})
+    probe_scheduler(scheduler)         # nobody at the address: said before the runs directory is made
     runs = claim_run_dir(runs, "library")
     t0 = time.perf_counter()
     entries, excluded, walls = [], [], []
@@ -435,6 +437,7 @@ def check_library(library: PolicyLibrary | str | Path, contexts, *, out: str | P
                 raise ValueError(f"{context_name(terrain, s)} is one of the library's built contexts: check it "
                                  "at a speed it was not built at")
             _check_reused(out / context_name(terrain, s), context_scenario(terrain, s), {"seed": seed, **options})
+    probe_scheduler(scheduler)
     out = claim_run_dir(out, "library-check")
     t0 = time.perf_counter()
     rows = []

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from hyq_cosim.rundir import write_json
+from hyq_cosim.tuning.cluster import probe_scheduler
 from hyq_cosim.tuning.evaluate import evaluate_rollout
 from hyq_cosim.tuning.provenance import environment
 from hyq_cosim.tuning.run import (CHECKPOINT, EXTRA_TERRAIN_SEEDS, LearnConfig, budget_warnings_once,
@@ -98,6 +99,7 @@ def learn_repeats(scenario: str = "cobblestones-0.5", *, repeats: int = 10, firs
         raise ValueError("seed: learn_repeats chooses the learning seeds (first_seed ... first_seed + repeats - 1)")
     name = scenario if isinstance(scenario, str) else getattr(scenario, "name", str(scenario))
     out = Path(out or f"runs/repeats-{Path(str(name)).stem}")
+    probe_scheduler(scheduler)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     runs = []

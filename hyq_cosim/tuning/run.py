@@ -32,6 +32,7 @@ from hyq_cosim.cosim.scenario import Scenario, load_scenario, scenario_dict, sce
 from hyq_cosim.processes import refuse_in_worker_bootstrap
 from hyq_cosim.rundir import (RunDirError, RunLock, append_line, atomic_write, claim_run_dir, dumps, next_free_dir,
                               read_jsonl, run_kind, write_json)
+from hyq_cosim.tuning.cluster import probe_scheduler
 from hyq_cosim.tuning.evaluate import check_energy_source, evaluate_rollout
 from hyq_cosim.tuning.provenance import environment
 from hyq_cosim.tuning.runner import RolloutRunner, check_workers, local_workers
@@ -923,6 +924,7 @@ def learn(scenario: Scenario | str | Path = "flat-0.5", *, algorithm: str = "aut
             pass
         raise RunDirError(f"out = {out} already holds a learning run; resume it (python -m hyq_cosim.learn "
                           f"--resume {out}) or choose another directory")
+    probe_scheduler(scheduler)         # nobody at the address: said before the run directory is made
     claim_run_dir(out, "learn")
     lock = RunLock(out).__enter__()         # held from here to the end of the run
     try:

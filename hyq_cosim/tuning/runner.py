@@ -13,7 +13,7 @@ import signal
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
-from hyq_cosim.processes import WorkerStartError, check_main_importable, raise_if_bootstrap_failed
+from hyq_cosim.processes import check_main_importable, raise_if_bootstrap_failed
 from hyq_cosim.tuning.evaluate import failed_result
 
 log = logging.getLogger(__name__)
@@ -59,15 +59,12 @@ class RolloutRunner:
             except ImportError:
                 raise ValueError("scheduler: rollouts on a Dask cluster need dask.distributed: "
                                  "pip install 'hyq-cosim[cluster]'") from None
-            from hyq_cosim.tuning.cluster import check_scheduler_address
+            from hyq_cosim.tuning.cluster import check_scheduler_address, no_scheduler_error
             check_scheduler_address(scheduler)      # tls:// without credentials: a clear error
             try:
                 self._client = Client(scheduler)
             except OSError as exc:          # no scheduler there (distributed waits its connect timeout, 30 s)
-                raise WorkerStartError(
-                    f"scheduler = {scheduler}: no Dask scheduler answered there ({exc}); start one with "
-                    "`dask scheduler` and its workers with `dask worker ADDRESS` (docs/cluster.md), check the "
-                    "address, or run on local processes with --workers N instead") from None
+                raise no_scheduler_error(scheduler, exc) from None
             log.info("rollouts on the Dask cluster at %s", scheduler)
 
     @property
