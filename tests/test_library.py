@@ -414,3 +414,21 @@ def test_a_cobblestone_check_can_compare_on_further_terrains_with_a_standard_err
     with pytest.raises(ValueError, match="evaluation_terrains = -1"):
         check_library(tmp_path / "lib.json", {"cobblestones": [0.4]}, out=tmp_path / "c2", evaluation_terrains=-1,
                       rollout=speed_bowl_rollout, progress=False)
+
+
+def test_the_committed_library_rebuilds_from_its_committed_learnings_without_learning_again(tmp_path):
+    """docs/library/library-runs is what `library build` made: the default build over a copy of it reuses
+    every learning (none runs again) and gives the committed library's policies. The directory lacked
+    the run marker a build leaves, so a build there was refused as holding foreign files."""
+    import shutil
+    from pathlib import Path
+    docs = Path(__file__).resolve().parents[1] / "docs" / "library"
+    shutil.copytree(docs / "library-runs", tmp_path / "library-runs")
+
+    def no_rollout(*args, **kwargs):
+        raise AssertionError("a committed learning ran again")
+    rebuilt = build_library(out=tmp_path / "library.json", progress=False, rollout=no_rollout)
+    committed = PolicyLibrary.load(docs / "library.json")
+    assert [(e.terrain, e.speed) for e in rebuilt.entries] == [(e.terrain, e.speed) for e in committed.entries]
+    for a, b in zip(rebuilt.entries, committed.entries):
+        assert np.array_equal(a.params, b.params), (a.terrain, a.speed)
