@@ -204,22 +204,61 @@ def test_learn_with_no_scheduler_at_the_address_is_one_clear_error_before_its_ru
 @pytest.mark.parametrize("command, argv", [
     ("library", ["build", "--out", "{out}/lib.json"]), ("transfer", ["--policy", "{params}", "--out", "{out}/t"]),
     ("fidelity", ["--out", "{out}/f"]), ("study", ["tables", "--out", "{out}/s"]),
-    ("learn", ["--repeat", "2", "--out", "{out}/r"])])
+    ("study", ["efficiency", "--quick", "--out", "{out}/e"]), ("learn", ["--repeat", "2", "--out", "{out}/r"]),
+    ("library", ["check", "{library}", "--contexts", "flat=0.35", "--out", "{out}/c"])])
 def test_every_command_on_a_cluster_finds_no_scheduler_before_it_makes_its_directory(command, argv, tmp_path, capsys):
-    """An address where nothing listens: one line, exit 1, nothing written (library, transfer, fidelity,
+    """An address where nothing listens: one line, exit 1, no directory made (library, transfer, fidelity,
     study and learn --repeat made their directories first, and a library build its runs directory)."""
     import importlib
     from hyq_cosim.cosim.scenario import load_scenario, write_params
     write_params(tmp_path / "params.toml", load_scenario("flat-0.5").baseline)
     main = importlib.import_module(f"hyq_cosim.commands.{command}").main
     address = f"tcp://127.0.0.1:{_free_port()}"
-    code = main([*(a.format(out=tmp_path / "out", params=tmp_path / "params.toml") for a in argv),
-                 "--scheduler", address])
+    from hyq_cosim.tuning.library import LibraryEntry, PolicyLibrary, context_scenario
+    PolicyLibrary([LibraryEntry("flat", v, context_scenario("flat", v).baseline.copy(), {}) for v in (0.2, 0.5)]
+                  ).save(tmp_path / "lib.json")
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):     # the probe retries as long
+        code = main([*(a.format(out=tmp_path / "out", params=tmp_path / "params.toml", library=tmp_path / "lib.json")
+                       for a in argv), "--scheduler", address])
     err = capsys.readouterr().err
     assert code == 1, err
     assert f"scheduler = {address}: no Dask scheduler answered there" in err and "Traceback" not in err
-    written = [p for p in (tmp_path / "out").rglob("*") if p.is_file()] if (tmp_path / "out").exists() else []
-    assert written == []
+    assert "continue with" not in err and "resume" not in err           # no study or learning was started
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("address, message", [
+    ("tcp://127.0.0.1", "give the host and port"), ("tcp://127.0.0.1:99999", "a number in 0-65535"),
+    ("tcp://::1:8786", "IPv6 host goes in brackets")])
+def test_a_malformed_scheduler_address_is_refused_before_any_connection(address, message):
+    from hyq_cosim.tuning.cluster import probe_scheduler
+    with pytest.raises(ValueError, match=message):
+        probe_scheduler(address)
+
+
+def test_the_probe_finds_a_scheduler_that_starts_listening_while_it_waits_and_takes_an_address_without_scheme():
+    """A script that starts `dask scheduler &` and the command at once: Dask's client retries a refused
+    connection up to its connect timeout, and so must the probe (one attempt would call it absent)."""
+    import socket
+    import threading
+    import time
+    from hyq_cosim.tuning.cluster import probe_scheduler
+    port = _free_port()
+    server = socket.socket()
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+
+    def listen_later():
+        time.sleep(0.3)
+        server.bind(("127.0.0.1", port))
+        server.listen()
+    late = threading.Thread(target=listen_later)
+    late.start()
+    try:
+        with dask.config.set({"distributed.comm.timeouts.connect": "20s"}):
+            probe_scheduler(f"127.0.0.1:{port}")         # no scheme: Dask's default, tcp
+    finally:
+        late.join()
+        server.close()
 
 
 def test_workers_and_scheduler_together_are_refused_by_every_command_that_takes_both(capsys):

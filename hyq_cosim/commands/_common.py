@@ -53,6 +53,23 @@ def error(message: str) -> int:
     return EXIT_USAGE
 
 
+def scheduler_unreachable(address: str | None) -> int | None:
+    """A ``--scheduler`` where nothing listens, or a malformed one, said in one line before the command
+    makes any directory: its exit code (1, or 2 for bad input); None when there is no scheduler or it answers."""
+    if not address:
+        return None
+    from hyq_cosim.processes import WorkerStartError
+    from hyq_cosim.tuning.cluster import probe_scheduler
+    try:
+        probe_scheduler(address)
+    except ValueError as exc:
+        return error(str(exc))
+    except WorkerStartError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    return None
+
+
 # the native parts every run needs, by their build-cache prefixes (fmus.cbuild)
 NATIVE_PARTS = ("hyq_kernel-", "rcf_gen-", "actuator_chain-", "fmus")
 

@@ -19,7 +19,8 @@ import sys
 
 from hyq_cosim.processes import WorkerStartError
 from hyq_cosim.rundir import check_output_dir
-from hyq_cosim.commands._common import EXIT_FAILED, EXIT_OK, error, setup_logging, sigterm_as_interrupt
+from hyq_cosim.commands._common import (EXIT_FAILED, EXIT_OK, error, scheduler_unreachable, setup_logging,
+                                        sigterm_as_interrupt)
 
 QUICK = {"duration": 1.2, "discard_time": 0.6, "learn_rollouts": 1}
 
@@ -72,6 +73,8 @@ def main(argv=None) -> int:
             if args.plant is not None:
                 from hyq_cosim.plants import load_plant
                 load_plant(args.plant)               # a bad plant is refused before the output directory
+            if (code := scheduler_unreachable(args.scheduler)) is not None:
+                return code                          # before the output directory is made
             check_output_dir(args.out)               # before any job, like every command
             result = run_fidelity(
                 args.scenario, gait=args.gait, ladder=args.ladder or LADDER_FILE, **kw,

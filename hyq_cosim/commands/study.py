@@ -20,7 +20,8 @@ import sys
 
 from hyq_cosim.processes import WorkerStartError
 from hyq_cosim.rundir import check_output_dir
-from hyq_cosim.commands._common import EXIT_FAILED, EXIT_OK, error, setup_logging, sigterm_as_interrupt
+from hyq_cosim.commands._common import (EXIT_FAILED, EXIT_OK, error, scheduler_unreachable, setup_logging,
+                                        sigterm_as_interrupt)
 from hyq_cosim.studies import seed
 
 
@@ -74,6 +75,8 @@ def _efficiency(args, progress: bool, argv) -> int:
     if args.plant is not None:
         return error("study efficiency learns and compares on the model; drop --plant")
     out = args.out or f"runs/study-efficiency{'-quick' if args.quick else ''}"
+    if (code := scheduler_unreachable(args.scheduler)) is not None:
+        return code
     try:
         check_output_dir(out)
     except ValueError as exc:            # an existing file, an unwritable path: one line, not a traceback
@@ -86,6 +89,10 @@ def _efficiency(args, progress: bool, argv) -> int:
                                                command=command)
         except ValueError as exc:
             return error(str(exc))
+        except WorkerStartError as exc:
+            print(f"error: {exc}\nevery finished learning is kept; the same command continues ({out})",
+                  file=sys.stderr)
+            return EXIT_FAILED
         except KeyboardInterrupt:
             print(f"interrupted: every finished learning is kept; the same command continues ({out})",
                   file=sys.stderr)
@@ -107,6 +114,8 @@ def main(argv=None) -> int:
     if args.workers is not None and args.workers < 1:
         return error(f"--workers {args.workers}: need at least 1")
     progress = not args.quiet
+    if not args.resume and (code := scheduler_unreachable(args.scheduler)) is not None:
+        return code                 # before any directory (a resumed study's is there: its advice below)
     if args.name == EFFICIENCY:
         return _efficiency(args, progress, argv)
     with sigterm_as_interrupt():

@@ -16,6 +16,7 @@ import ipaddress
 import logging
 import os
 import socket
+import time
 from pathlib import Path
 from urllib.parse import urlsplit
 
@@ -181,6 +182,9 @@ def check_scheduler_address(address: str) -> None:
                          f"DASK_CONFIG=DIR (docs/cluster.md)")
 
 
+NEEDS_DASK = "scheduler: rollouts on a Dask cluster need dask.distributed: pip install 'hyq-cosim[cluster]'"
+
+
 def no_scheduler_error(address: str, exc: OSError):
     """The one error of a scheduler address where nothing answers (what to start, or to run locally)."""
     from hyq_cosim.processes import WorkerStartError
@@ -189,19 +193,45 @@ def no_scheduler_error(address: str, exc: OSError):
                             "the address, or run on local processes with --workers N instead")
 
 
-def probe_scheduler(address: str | None, timeout: float = 5.0) -> None:
-    """Before a command claims its output directory: a ``tcp://`` or ``tls://`` address where nothing
-    listens is :func:`no_scheduler_error` at once (Dask's client finds it only after its 30 s connect
-    timeout, with the directory made). Only the port is tried; the client's connect checks the rest."""
-    if not address or not address.startswith(("tcp://", "tls://")):
+def probe_scheduler(address: str | None) -> None:
+    """Before a command makes its output directory: a scheduler address where nothing listens is
+    :func:`no_scheduler_error` (Dask's client found it only after the directory was claimed). Connections
+    are retried as the client retries them, up to Dask's connect timeout (``distributed.comm.timeouts.connect``,
+    30 s), so a scheduler started just before the command is found. Only the port is tried (the client's
+    handshake checks the rest); ``inproc://`` and other transports are left to the client."""
+    if not address:
         return
-    parts = urlsplit(address)
     try:
-        port = parts.port or 8786                  # Dask's default scheduler port
+        import dask.config
+        import distributed  # noqa: F401  (the client the rollouts will need)
+        from dask.utils import parse_timedelta
+    except ImportError:
+        raise ValueError(NEEDS_DASK) from None
+    check_scheduler_address(address)               # tls:// without credentials: said now
+    scheme, sep, rest = address.partition("://")
+    if not sep:                                    # HOST:PORT: Dask's default transport, tcp
+        scheme, rest = "tcp", address
+    if scheme.lower() not in ("tcp", "tls"):
+        return
+    parts = urlsplit(f"tcp://{rest}")
+    try:
+        port = parts.port
     except ValueError:
-        raise ValueError(f"scheduler = {address!r}: the port is not a number (tcp://HOST:PORT, e.g. "
-                         "tcp://127.0.0.1:8786)") from None
-    try:
-        socket.create_connection((parts.hostname or "localhost", port), timeout=timeout).close()
-    except OSError as exc:
-        raise no_scheduler_error(address, exc) from None
+        raise ValueError(f"scheduler = {address!r}: the port must be a number in 0-65535 (an IPv6 host goes in "
+                         "brackets: tcp://[::1]:8786)") from None
+    if port is None or not parts.hostname:
+        raise ValueError(f"scheduler = {address!r}: give the host and port, e.g. tcp://127.0.0.1:8786 (a Dask "
+                         "scheduler listens on 8786 unless started with --port)")
+    deadline = time.monotonic() + parse_timedelta(dask.config.get("distributed.comm.timeouts.connect"), "s")
+    delay = 0.05
+    while True:
+        try:
+            socket.create_connection((parts.hostname, port), timeout=max(0.1, deadline - time.monotonic())).close()
+            return
+        except socket.gaierror as exc:             # the host name does not resolve: no retry helps
+            raise no_scheduler_error(address, exc) from None
+        except OSError as exc:
+            if time.monotonic() + delay >= deadline:
+                raise no_scheduler_error(address, exc) from None
+            time.sleep(delay)
+            delay = min(2 * delay, 1.0)

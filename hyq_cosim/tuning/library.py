@@ -339,6 +339,7 @@ def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = N
     from hyq_cosim.tuning.runner import check_workers
     contexts = check_contexts(DEFAULT_CONTEXTS if contexts is None else contexts)
     check_workers(workers)
+    probe_scheduler(scheduler)         # nobody at the address: said before any directory is made
     if "out" in learn_kwargs or "scenario" in learn_kwargs:
         raise ValueError("build_library chooses each context's scenario and run directory (runs=...)")
     options = recorded_options(learn_kwargs)
@@ -360,7 +361,6 @@ def build_library(contexts=None, *, out: str | Path, runs: str | Path | None = N
     todo = [(t, s) for t, speeds in contexts.items() for s in speeds]
     for t, s in todo:         # every context's options (and a reused one's settings) checked before any work
         _check_reused(runs / context_name(t, s), context_scenario(t, s), {"seed": seed, **options})
-    probe_scheduler(scheduler)         # nobody at the address: said before the runs directory is made
     runs = claim_run_dir(runs, "library")
     t0 = time.perf_counter()
     entries, excluded, walls = [], [], []

@@ -57,8 +57,8 @@ class RolloutRunner:
             try:
                 from dask.distributed import Client
             except ImportError:
-                raise ValueError("scheduler: rollouts on a Dask cluster need dask.distributed: "
-                                 "pip install 'hyq-cosim[cluster]'") from None
+                from hyq_cosim.tuning.cluster import NEEDS_DASK
+                raise ValueError(NEEDS_DASK) from None
             from hyq_cosim.tuning.cluster import check_scheduler_address, no_scheduler_error
             check_scheduler_address(scheduler)      # tls:// without credentials: a clear error
             try:
