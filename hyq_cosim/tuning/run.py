@@ -19,6 +19,7 @@ import logging
 import math
 import time
 from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -792,28 +793,28 @@ def default_run_dir(scenario_name: str, algorithm: str, seed: int) -> Path:
     return out
 
 
-_budget_said: set[str] | None = None     # inside budget_warnings_once(): the warnings already given
+# inside budget_warnings_once(): the warnings already given (per thread and task, as contextvars are)
+_budget_said: ContextVar[set[str] | None] = ContextVar("budget_said", default=None)
 
 
 @contextmanager
 def budget_warnings_once():
     """For a caller that checks and runs many learnings with one set of options (``learn --repeat``, a
     policy library): each budget warning is said once in the call, not twice per learning."""
-    global _budget_said
-    outer = _budget_said
-    _budget_said = set() if outer is None else outer
+    token = _budget_said.set(_budget_said.get() if _budget_said.get() is not None else set())
     try:
         yield
     finally:
-        _budget_said = outer
+        _budget_said.reset(token)
 
 
 def _warn_budget(message: str, *args) -> None:
-    if _budget_said is not None:
-        if message % args in _budget_said:
+    said, text = _budget_said.get(), message % args
+    if said is not None:
+        if text in said:
             return
-        _budget_said.add(message % args)
-    log.warning(message, *args)
+        said.add(text)
+    log.warning(text)
 
 
 def check_budget(config: LearnConfig, stochastic: bool) -> None:
