@@ -432,3 +432,15 @@ def test_the_committed_library_rebuilds_from_its_committed_learnings_without_lea
     assert [(e.terrain, e.speed) for e in rebuilt.entries] == [(e.terrain, e.speed) for e in committed.entries]
     for a, b in zip(rebuilt.entries, committed.entries):
         assert np.array_equal(a.params, b.params), (a.terrain, a.speed)
+
+
+@pytest.mark.parametrize("where, kind", [("library-runs", "library"), ("check", "library-check"),
+                                         ("mission", "mission")])
+def test_every_committed_library_output_can_be_resumed_by_its_own_command(where, kind):
+    """library build, library check and simulate --compare resume in their directory: the committed ones
+    must carry the run marker those commands leave (they were copied without it, and each command refused
+    its own committed output as a directory of foreign files)."""
+    from pathlib import Path
+    from hyq_cosim.rundir import check_claimable
+    check_claimable(Path(__file__).resolve().parents[1] / "docs" / "library" / where, kind)
+
