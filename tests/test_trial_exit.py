@@ -169,3 +169,17 @@ def test_a_rehearsal_drops_its_sdo_transport_once_the_boards_are_configured(tmp_
     result = trial_module.rehearse("flat-0.5", duration=0.1, out=tmp_path / "trial", inject=count)
     assert result.status == "ok"
     assert listeners == [2, 2, 2, 2]                    # per leg's channel: the master's bus and the boards'
+
+
+def test_a_rehearsal_that_ends_in_hold_says_its_cause_in_the_summary(tmp_path):
+    """summary.json's cause says which fault held the boards (it was empty: only the status string named
+    the fault's kind, not its detail)."""
+    import json
+
+    def trip(k, master, sim):
+        if k == 10:
+            master.supervisor.trip(master.t, "test_fault", "tripped by the test at cycle 10")
+    result = trial_module.rehearse("flat-0.5", duration=0.2, out=tmp_path / "trial", inject=trip)
+    assert result.status == "hold: test_fault"
+    saved = json.loads((tmp_path / "trial" / "summary.json").read_text())
+    assert saved["cause"] == "test_fault: tripped by the test at cycle 10"
