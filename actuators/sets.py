@@ -418,13 +418,18 @@ class ActuatorSet:
         self.qd[:] = qd
         rc = self._step(self._chain, self.time, self.step_size)
         if rc:
-            status = self._lib.chain_failed_status(self._chain)
-            inst = self._stage_instances[rc - 1]
-            if inst is not None:         # so that close() makes only the calls FMI still allows
-                inst.record_status(status, f"a step at t = {self.time:.6f} s")
-            raise ActuatorError(self._describe_failure(rc - 1, status))
+            raise ActuatorError(self.step_failure(rc))
         self.time += self.step_size
         return self.tau
+
+    def step_failure(self, rc: int) -> str:
+        """What failed in the chain's step that returned ``rc`` (1 + the stage), its instance's status
+        recorded (so that close() makes only the calls FMI still allows)."""
+        status = self._lib.chain_failed_status(self._chain)
+        inst = self._stage_instances[rc - 1]
+        if inst is not None:
+            inst.record_status(status, f"a step at t = {self.time:.6f} s")
+        return self._describe_failure(rc - 1, status)
 
     def _describe_failure(self, stage: int, status: int) -> str:
         inst = self._stage_instances[stage]

@@ -87,9 +87,13 @@ class CompiledRCF:
         if self._f(self._arg, self._res, self._iw_p, self._w_p, 0) != 0:
             raise RuntimeError("compiled RCF returned an error")
         if check and not np.isfinite(self.output_buffer).all():
-            bad = [n for n, o in zip(self.names_out, self.outputs) if not np.isfinite(o).all()]
-            raise FloatingPointError(f"RCF produced non-finite {', '.join(bad)} at t = {self.t[0]:.4f} s "
-                                     f"(state finite: {bool(np.isfinite(self.state).all())})")
+            raise FloatingPointError(self.nonfinite_message())
+
+    def nonfinite_message(self) -> str:
+        """What :meth:`evaluate` says of non-finite outputs (the co-simulation's C loop says the same)."""
+        bad = [n for n, o in zip(self.names_out, self.outputs) if not np.isfinite(o).all()]
+        return (f"RCF produced non-finite {', '.join(bad)} at t = {self.t[0]:.4f} s "
+                f"(state finite: {bool(np.isfinite(self.state).all())})")
 
     def __call__(self, state, t, params, v_des, memory) -> dict[str, np.ndarray]:
         """One evaluation from the given inputs (``memory`` explicit: the caller owns the feedback)."""

@@ -95,6 +95,11 @@ class FailureMonitor:
 
     def check(self, state, terrain_height: float) -> tuple[RunStatus, str] | None:
         # called at 250 Hz in the co-simulation: plain floats and two vector tests on the healthy path
+        return self.check_pose(state, terrain_height) or self._slip(state)
+
+    def check_pose(self, state, terrain_height: float) -> tuple[RunStatus, str] | None:
+        """The criteria of this instant alone (height, tilt, joint ranges, knees); :meth:`check` adds the
+        slip, which needs the stance's history."""
         c = self.criteria
         x, y, z = state.base_position.tolist()
         if z - terrain_height < c.min_height:
@@ -114,7 +119,11 @@ class FailureMonitor:
         if (knees < 0).any():
             k = int(np.flatnonzero(knees < 0)[0])
             return RunStatus.FAILED, f"{LEG_NAMES[k]} knee flipped (KFE = {q[self.knee_index[k]]:.3f} rad)"
-        return self._slip(state)
+        return None
+
+    @staticmethod
+    def slip_message(leg: int, d2: float) -> str:
+        return f"{LEG_NAMES[leg]} foot slipped {math.sqrt(d2):.3f} m in one stance"
 
     def _slip(self, state) -> tuple[RunStatus, str] | None:
         contact = state.in_contact.tolist()
@@ -130,5 +139,5 @@ class FailureMonitor:
                 continue
             d2 = (feet[k][0] - a[0]) ** 2 + (feet[k][1] - a[1]) ** 2
             if d2 > limit2:
-                return RunStatus.FAILED, f"{LEG_NAMES[k]} foot slipped {math.sqrt(d2):.3f} m in one stance"
+                return RunStatus.FAILED, self.slip_message(k, d2)
         return None
