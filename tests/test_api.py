@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import hyq_cosim
+from hyq_cosim.cosim import master
 from hyq_cosim.robot.spec import FailureCriteria, FailureMonitor, RunStatus
 
 # docs/api.md's examples are run (as saved scripts) and checked in tests/test_docs_scripts.py
@@ -66,6 +67,7 @@ def test_a_component_error_is_not_a_fall_and_a_failure_at_t0_still_gives_a_resul
     def broken(self, q, qd):
         raise hyq_cosim.cosim.master.ActuatorError("valve board unreachable")
     monkeypatch.setattr(ActuatorSet, "step", broken)
+    monkeypatch.setattr(master, "NATIVE_LOOP", False)     # the fault goes into a Python loop method; the C loop's: test_native_loop.py
     result = hyq_cosim.simulate("flat-0.5", duration=1.0)
     assert result.status is RunStatus.ERROR and result.summary["fell"] is False
     assert "valve board unreachable" in result.cause
@@ -84,6 +86,7 @@ def test_the_compiled_controllers_error_code_ends_the_run_instead_of_raising(mon
     def failing(self, check=True):
         raise RuntimeError("compiled RCF returned an error")
     monkeypatch.setattr(CompiledRCF, "evaluate", failing)
+    monkeypatch.setattr(master, "NATIVE_LOOP", False)     # the fault goes into a Python loop method; the C loop's: test_native_loop.py
     result = hyq_cosim.simulate("flat-0.5", duration=0.5)
     assert result.status is RunStatus.ERROR and result.cause.startswith("controller:")
 

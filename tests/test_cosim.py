@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 
+from hyq_cosim.cosim import master
 from hyq_cosim.cosim.master import CoSimulation
 from hyq_cosim.cosim.metrics import run_metrics
 from hyq_cosim.cosim.run import simulate
@@ -146,6 +147,7 @@ def test_a_failing_fmu_ends_the_run_with_a_clear_status(monkeypatch):
         return original(self, q, qd)
 
     monkeypatch.setattr(ActuatorSet, "step", broken_sensor)
+    monkeypatch.setattr(master, "NATIVE_LOOP", False)     # the fault goes into a Python loop method; the C loop's: test_native_loop.py
     summary, _, _ = run_scenario(load_scenario("flat-0.5").with_overrides(duration=2.0))
     assert summary["status"] == "error"
     assert summary["cause"].startswith("actuators: FMU joint_controller instance 'hydraulic.hfe_kfe.joint_controller'")
@@ -165,6 +167,7 @@ def test_a_nan_in_the_state_ends_the_run_with_a_clear_status(monkeypatch):
         return st
 
     monkeypatch.setattr(model_module.HyQModel, "state", corrupt)
+    monkeypatch.setattr(master, "NATIVE_LOOP", False)     # the fault goes into a Python loop method; the C loop's: test_native_loop.py
     summary, _, _ = run_scenario(load_scenario("flat-0.5").with_overrides(duration=2.0))
     assert summary["status"] == "error"
     assert summary["cause"] == "multibody: non-finite state at t = 0.5000 s"

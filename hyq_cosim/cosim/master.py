@@ -35,6 +35,9 @@ from hyq_cosim.robot.spec import FailureCriteria, FailureMonitor, RunStatus, is_
 
 
 ACTUATOR_SIGNALS = ("tau_ref", "p_A", "p_B", "xv", "Q_s", "Q_r")      # copied from the set every step
+# the loop's per-step work in C where it can be (hyq_cosim/cosim/native_loop.py: the same results to the
+# bit); False runs the Python loop below everywhere (tests compare the two)
+NATIVE_LOOP = True
 Q_S, Q_R, POWER = 4, 5, 6          # rows of Recorder.actuator
 if SIGNALS[:len(ACTUATOR_SIGNALS)] != ACTUATOR_SIGNALS:      # a step's record copies them as one block
     raise ImportError(f"actuators.sets.SIGNALS must begin with {ACTUATOR_SIGNALS}")
@@ -159,6 +162,16 @@ class CoSimulation:
         self.monitor = FailureMonitor(self.robot, failure)
         self.cause = ""                  # why the last run ended (empty when it ran to the end)
         self.timing = {"multibody": 0.0, "actuators": 0.0, "controller": 0.0, "glue": 0.0}
+        # the C loop, bound now (set-up, not run time) where it applies: no sensor model, one multibody step
+        # per actuator step, the compiled RCF as controller; elsewhere run() keeps the Python loop
+        from controllers.codegen import CompiledRCF
+        self._native = None
+        if self.sensors is None and self.model.substeps == 1 and type(self.controller) is CompiledRCF:
+            from hyq_cosim.cosim.native_loop import NativeLoop
+            self._native = NativeLoop(self)
+
+    def _native_loop(self):
+        return self._native if NATIVE_LOOP else None
 
     def start_pose(self) -> np.ndarray:
         """The RCF's standing pose (nominal feet) placed just above the terrain."""
@@ -203,6 +216,11 @@ class CoSimulation:
         n_sig = len(ACTUATOR_SIGNALS)
         signal_block = acts.signal_block[:n_sig]
         controller_block = _adjacent(out.feet_des, out.stance)
+        native = self._native_loop()
+        if native is not None:
+            ctrl.reset(self.rcf.initial_memory())     # as the Python loop's first tick does
+            status, self.cause = native.run(n, rec, stop, record)
+            return status, rec
         for i in range(n):
             t0 = clock()
             t = model.time
