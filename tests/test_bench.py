@@ -10,7 +10,8 @@ from hyq_cosim.commands.bench import main
 CASES = ("bare Exudyn tree (no forces, no callback)", "tree + trivial Python force callback",
          "model with contact (standing)", "model + hydraulic actuators (stance held)",
          "full co-simulation, hydraulic (flat-0.5)", "full co-simulation, ideal (flat-0.5)",
-         "full co-simulation, hydraulic (cobblestones-0.5)")
+         "full co-simulation, hydraulic (cobblestones-0.5)",
+         "full co-simulation, hydraulic (flat-0.5), Python loop")      # the master's loop without its C part
 
 
 def test_bench_quick_writes_the_floors(tmp_path, capsys):
@@ -56,10 +57,10 @@ def test_bench_quick_writes_the_floors(tmp_path, capsys):
     assert parts[1] < c["model + hydraulic actuators (stance held)"]["us_per_sim_ms"]
     x = b["full hydraulic co-simulation, x bare tree"]
     assert x["x_bare_tree"] == c[CASES[4]]["x_bare_tree"] and x["met"] == (x["x_bare_tree"] <= 2.6)
-    for name in CASES[4:]:
+    for name in CASES[4:7]:                   # the budgets: the C loop's cases
         row = b[f"{name}, x real time"]
         assert row["realtime_factor"] == c[name]["realtime_factor"] and row["met"] == (row["realtime_factor"] >= row["target"])
-    assert [b[f"{n}, x real time"]["target"] for n in CASES[4:]] == [30.0, 50.0, 25.0]
+    assert [b[f"{n}, x real time"]["target"] for n in CASES[4:7]] == [30.0, 50.0, 25.0]
     assert "bare Exudyn tree" in capsys.readouterr().out
 
 

@@ -94,6 +94,7 @@ def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO, rounds: int = 
     """
     from actuators.sets import ActuatorSet
 
+    from hyq_cosim.cosim import master
     from hyq_cosim.cosim.master import CoSimulation, joint_infos
     from hyq_cosim.cosim.scenario import load_scenario
     from hyq_cosim.multibody.gaits import DEFAULT_KD, DEFAULT_KP, StandGait
@@ -176,15 +177,17 @@ def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO, rounds: int = 
                 return clock
             mujoco_cases[label] = run_mujoco
 
-    def run_cosim(acts_name: str, name: str, sc=s) -> _Clock:
+    def run_cosim(acts_name: str, name: str, sc=s, python_loop: bool = False) -> _Clock:
         with _Clock() as build:
             sim = CoSimulation(sc.params, sc.desired_speed, sc.model, acts_name, sc.controller_period)
-        if sc is s:
+        if sc is s and not python_loop:
             setup[acts_name].append(build.wall)
+        master.NATIVE_LOOP = not python_loop
         try:
             with _Clock() as clock:
                 status, rec = sim.run(sc.duration, record=True)
         finally:
+            master.NATIVE_LOOP = True
             sim.close()
         total = sum(sim.timing.values()) or 1.0
         # the loop's own wall time per part, and the rest of the run (failure monitor, loop, timers) apart
@@ -210,6 +213,9 @@ def bench_floors(sim_time: float, scenario: str = FLOOR_SCENARIO, rounds: int = 
         f"full co-simulation, ideal ({scenario})": lambda: run_cosim("ideal", f"full co-simulation, ideal ({scenario})"),
         f"full co-simulation, hydraulic ({STOCHASTIC_FLOOR_SCENARIO})": lambda: run_cosim(
             "hydraulic", f"full co-simulation, hydraulic ({STOCHASTIC_FLOOR_SCENARIO})", stochastic),
+        # the same as the first full case through the master's Python loop: what the C loop saves, in this run
+        f"full co-simulation, hydraulic ({scenario}), Python loop": lambda: run_cosim(
+            "hydraulic", f"full co-simulation, hydraulic ({scenario}), Python loop", python_loop=True),
         **mujoco_cases,
     }
     _bare_tree_steps(bare, 20)                       # warm-up
