@@ -2,6 +2,7 @@
 the status, the cause and the clocks identical to the bit, on flat ground and stones, with each actuator
 set, through every way a run ends (falls and damage of each criterion, a non-finite state, a non-finite
 controller output, an early stop), without recording, on a stand, and run twice on one co-simulation."""
+import dataclasses
 import hashlib
 
 import numpy as np
@@ -14,10 +15,12 @@ from hyq_cosim.multibody.model import SNAPSHOT_LAYOUT
 
 
 def _run(native, scenario="flat-0.5", duration=1.0, actuators=None, failure=None, edit=None, stop=None,
-         record=True, runs=1, hold=False, plant=None):
+         record=True, runs=1, hold=False, plant=None, step_size=None):
     master.NATIVE_LOOP = native
     try:
         sc = load_scenario(scenario)
+        if step_size is not None:
+            sc = dataclasses.replace(sc, model=dataclasses.replace(sc.model, step_size=step_size))
         kw = {"failure": failure} if failure is not None else {}
         with CoSimulation(sc.baseline, sc.desired_speed, sc.model, actuators=actuators or sc.actuators,
                           plant=plant, **kw) as cs:
@@ -145,3 +148,57 @@ def test_the_compiled_controllers_error_code_ends_the_run_as_the_python_loop_say
         status, rec = cs.run(1.0)
     assert status.value == "error" and cs.cause == "controller: compiled RCF returned an error"
     assert rec.size == 500                            # the tick at 0.5 s is the first step not taken
+
+
+def _seen_in_stop(seen, act):
+    """A stop callback that records what it reads (the set's clock) and acts at step 100 (found in review:
+    the C loop read its bindings once per run, so such changes were missed or stepped freed memory)."""
+    def stop(i, rec, cs):
+        seen.append(cs.actuators.time)
+        if i == 100:
+            act(cs)
+        return False
+    return stop
+
+
+@pytest.mark.parametrize("act", [
+    lambda cs: cs.actuators.close(),                                     # the next step's error, not a crash
+    lambda cs: cs.model.hold_base(cs.model.state().q[:6].copy()),        # on a stand from 0.1 s on
+    lambda cs: cs.model.reset(cs.start_pose()),                          # a new start, Exudyn's new arrays
+])
+def test_what_a_stop_callback_changes_mid_run_acts_as_in_the_python_loop(act):
+    seen = {True: [], False: []}
+    for native in (False, True):
+        results, used = _run(native, stop=_seen_in_stop(seen[native], act), duration=0.4)
+        seen[native] = (results, seen[native])
+    assert seen[True] == seen[False]
+
+
+def test_a_failing_solve_and_a_non_finite_readout_leave_the_python_loops_clocks_and_rows():
+    class FailingSolver:
+        def __init__(self, solver, model):
+            self._solver, self._model = solver, model
+
+        def __getattr__(self, name):
+            return getattr(self._solver, name)
+
+        def SolveSteps(self, mbs, settings):
+            if self._model.time >= 0.05:
+                raise RuntimeError("injected: the mass matrix is singular")
+            return self._solver.SolveSteps(mbs, settings)
+
+    def failing_solver(cs):
+        cs.model.solver = FailingSolver(cs.model.solver, cs.model)
+    (status, said, size, *_), native = _same(edit=failing_solver)
+    assert native and said.startswith("multibody: multibody step failed at t = 0.0500 s") and size == 50
+    (status, said, size, *_), native = _same(edit=lambda cs: cs.model.hold_base(np.full(6, np.nan)))
+    assert native and said == "multibody: multibody state is not finite at t = 0.0010 s" and size == 0
+
+
+def test_a_multibody_step_that_is_not_the_actuator_step_keeps_the_python_loop():
+    """The C loop counts time in actuator steps: a model step one bit off (still one step per actuator
+    step) must run the Python loop, whose clock counts the model's own steps."""
+    off = float(np.nextafter(1e-3, 1.0))
+    (status, *_), native = _same(step_size=off, duration=0.3)
+    assert not native
+

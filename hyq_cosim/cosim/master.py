@@ -166,12 +166,14 @@ class CoSimulation:
         # per actuator step, the compiled RCF as controller; elsewhere run() keeps the Python loop
         from controllers.codegen import CompiledRCF
         self._native = None
-        if self.sensors is None and self.model.substeps == 1 and type(self.controller) is CompiledRCF:
+        if (self.sensors is None and self.model.config.step_size == actuator_step
+                and type(self.controller) is CompiledRCF):
             from hyq_cosim.cosim.native_loop import NativeLoop
             self._native = NativeLoop(self)
 
     def _native_loop(self):
-        return self._native if NATIVE_LOOP else None
+        n = self._native
+        return n if NATIVE_LOOP and n is not None and n.controller is self.controller else None
 
     def start_pose(self) -> np.ndarray:
         """The RCF's standing pose (nominal feet) placed just above the terrain."""
@@ -218,8 +220,9 @@ class CoSimulation:
         controller_block = _adjacent(out.feet_des, out.stance)
         native = self._native_loop()
         if native is not None:
-            ctrl.reset(self.rcf.initial_memory())     # as the Python loop's first tick does
-            status, self.cause = native.run(n, rec, stop, record)
+            if n > 0:
+                ctrl.reset(self.rcf.initial_memory())     # as the Python loop's first tick does
+            status, self.cause = native.run(self, n, rec, stop, record)
             return status, rec
         for i in range(n):
             t0 = clock()

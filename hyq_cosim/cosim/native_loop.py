@@ -33,7 +33,7 @@ _vp, _d, _ll = ctypes.c_void_p, ctypes.c_double, ctypes.c_longlong
 
 class Glue(ctypes.Structure):
     """cosim_glue.c's ``Glue``, field by field in its order (its size is checked against the C side's)."""
-    _fields_ = ([("i", _ll), ("ratio", _ll), ("record", _ll), ("h", _d), ("act_time", _d),
+    _fields_ = ([("i", _ll), ("step_offset", _ll), ("ratio", _ll), ("record", _ll), ("h", _d), ("act_time", _d),
                  ("kernel", _vp), ("kernel_step", _vp), ("kernel_readout", _vp), ("q", _vp), ("qd", _vp),
                  ("f", _vp), ("tau", _vp), ("snap", _vp)]
                 + [(f"off_{name}", _ll) for name in ("time", "torques", "joint_angles", "joint_velocities", "roll",
@@ -59,7 +59,9 @@ def _lib() -> ctypes.CDLL:
         return _LIB
     except NameError:
         pass
-    lib = ctypes.CDLL(str(build_shared_library("cosim_glue", [_SOURCE])))
+    # no contraction into fused multiply-adds, no fast math: the C side must round as Python does
+    lib = ctypes.CDLL(str(build_shared_library("cosim_glue", [_SOURCE], extra_flags=("-ffp-contract=off",
+                                                                                    "-fno-fast-math"))))
     lib.glue_struct_size.restype = _ll
     if lib.glue_struct_size() != ctypes.sizeof(Glue):
         raise RuntimeError(f"cosim_glue.c's Glue is {lib.glue_struct_size()} bytes, native_loop.Glue "
@@ -93,7 +95,8 @@ class NativeLoop:
 
     def __init__(self, sim):
         from hyq_cosim.multibody.kernel import _lib as kernel_lib
-        self.sim, self.lib = sim, _lib()
+        self.lib = _lib()              # (sim itself is not kept: no reference cycle with the co-simulation)
+        self.controller = sim.controller
         model, acts, ctrl, monitor = sim.model, sim.actuators, sim.controller, sim.monitor
         g = self.glue = Glue()
         self._keep = []                  # arrays whose addresses the struct holds
@@ -131,10 +134,10 @@ class NativeLoop:
         g.H = _addr(heights) if heights.size else None
         self._keep.append(heights)
 
-    def run(self, n: int, rec, stop, record: bool) -> tuple[RunStatus, str]:
-        """The run's ``n`` actuator steps into ``rec`` (the caller has reset the model, the monitor and the
-        controller's memory); its status and cause."""
-        sim, lib, g = self.sim, self.lib, self.glue
+    def run(self, sim, n: int, rec, stop, record: bool) -> tuple[RunStatus, str]:
+        """``sim``'s run of ``n`` actuator steps into ``rec`` (the caller has reset the model, the monitor
+        and the controller's memory); its status and cause."""
+        lib, g = self.lib, self.glue
         model, acts, ctrl, monitor = sim.model, sim.actuators, sim.controller, sim.monitor
         ref = ctypes.byref(g)
         if not acts._chain:                  # closed: what the Python loop's first actuator step says
@@ -156,7 +159,6 @@ class NativeLoop:
         pre, post = lib.glue_pre, lib.glue_post
         mbs, ss, solver, it, tree = model.mbs, model.sim_settings, model.solver, model.solver.it, model.tree
         set_forces, solve, forces = mbs.SetObjectParameter, solver.SolveSteps, model._f
-        held = model._held_base
         h = model.config.step_size
         steps = model._steps
         clock = time.perf_counter
@@ -166,7 +168,7 @@ class NativeLoop:
             for i in range(n):
                 rc = pre(ref)
                 if rc:
-                    status, cause = self._pre_failure(rc, steps * h)
+                    status, cause = self._pre_failure(sim, rc, steps * h)
                     break
                 t0 = clock()
                 set_forces(tree, "jointForceVector", forces)
@@ -179,23 +181,30 @@ class NativeLoop:
                     status, cause = RunStatus.ERROR, (f"multibody: multibody step failed at t = "
                                                       f"{(steps - 1) * h:.4f} s: {exc}")
                     break
+                held = model._held_base
                 if held is not None:                 # on a stand (hold_base): the trunk does not move
                     model._q_view[:6] = held
                     model._qd_view[:6] = 0.0
                 model.time = steps * h
                 t_multibody += clock() - t0
                 rc = post(ref)
-                if record:
+                if record and rc != READOUT_NONFINITE:      # that step is not recorded (the Python loop's)
                     rec.size = i + 1
                 if rc:
-                    status, cause = self._post_failure(rc, steps * h)
+                    status, cause = self._post_failure(sim, rc, steps * h)
                     break
-                if stop is not None and stop(i, rec):
-                    status, cause = RunStatus.ABORTED, f"stopped early at t = {steps * h:.3f} s"
-                    break
+                if stop is not None:
+                    acts.time = g.act_time               # what a callback may read, as the Python loop has it
+                    if stop(i, rec):
+                        status, cause = RunStatus.ABORTED, f"stopped early at t = {steps * h:.3f} s"
+                        break
+                    if acts._chain != g.chain:           # the callback closed the set: its next step's error
+                        status, cause = RunStatus.ERROR, f"actuators: actuator set {acts.name} was closed"
+                        break
+                    if model._steps != steps:            # it reset the model: its clock and coordinates
+                        g.q, g.qd = _addr(model._q_view), _addr(model._qd_view)
+                        steps, g.step_offset = model._steps, i + 1 - model._steps
         finally:
-            model._steps = steps
-            model.time = steps * h
             acts.time = g.act_time
             tm = sim.timing
             tm["controller"] += g.t_controller
@@ -204,8 +213,8 @@ class NativeLoop:
             tm["glue"] += (clock() - t_start) - t_multibody - g.t_kernel - g.t_controller - g.t_actuators
         return status, cause
 
-    def _pre_failure(self, rc: int, t_start: float) -> tuple[RunStatus, str]:
-        sim, ctrl = self.sim, self.sim.controller
+    def _pre_failure(self, sim, rc: int, t_start: float) -> tuple[RunStatus, str]:
+        ctrl = sim.controller
         if rc == CONTROLLER_ERROR:
             return RunStatus.ERROR, "controller: compiled RCF returned an error"
         if rc == CONTROLLER_NONFINITE:
@@ -217,8 +226,8 @@ class NativeLoop:
             return RunStatus.ERROR, f"multibody: multibody state is not finite at t = {t_start:.4f} s"
         raise RuntimeError(f"native loop: unknown code {rc} before the solve")
 
-    def _post_failure(self, rc: int, t: float) -> tuple[RunStatus, str]:
-        sim, g = self.sim, self.glue
+    def _post_failure(self, sim, rc: int, t: float) -> tuple[RunStatus, str]:
+        g = self.glue
         if rc == READOUT_NONFINITE:
             return RunStatus.ERROR, f"multibody: multibody state is not finite at t = {t:.4f} s"
         if rc == SLIP:

@@ -13,9 +13,13 @@
  * -std=c99 (no floating-point contraction). Return codes: 0 ok, else GLUE_* below (details in the
  * struct's fail_* fields) so that Python words every message as before. */
 #define _POSIX_C_SOURCE 199309L      /* clock_gettime under -std=c99 */
+#ifdef __FAST_MATH__
+#error "cosim_glue.c must round as Python does: build it without -ffast-math / -Ofast"
+#endif
 #include <math.h>
 #include <string.h>
 #include <time.h>
+#pragma STDC FP_CONTRACT OFF       /* no fused multiply-adds (also -ffp-contract=off: gcc ignores the pragma) */
 
 #if defined(_WIN32)
 #define EXPORT __declspec(dllexport)
@@ -41,6 +45,7 @@ typedef int (*kread_fn)(void *k, const double *q, const double *qd, double *out)
 /* Mirrored field by field by native_loop.Glue (ctypes): keep both in the same order. */
 typedef struct {
     long long i;                 /* the actuator step glue_pre runs next (glue_post: the one just run) */
+    long long step_offset;       /* i at the model's last reset: its clock counts steps since then */
     long long ratio;             /* actuator steps per controller tick */
     long long record;            /* write a row per step */
     double h;                    /* the actuator step = the multibody step [s] */
@@ -86,6 +91,7 @@ static double now(void) {
 
 EXPORT void glue_reset(Glue *g) {
     g->i = 0;
+    g->step_offset = 0;
     for (int k = 0; k < 4; k++) g->anchored[k] = 0;
     g->t_controller = g->t_actuators = g->t_glue = g->t_kernel = 0.0;
     g->fail_index = 0;
@@ -175,7 +181,7 @@ EXPORT int glue_post(Glue *g) {
     double t0 = now();
     if (g->kernel_readout(g->kernel, g->q, g->qd, g->snap)) return GLUE_READOUT_NONFINITE;
     double *s = g->snap;
-    s[g->off_time] = (double)(g->i + 1) * g->h;
+    s[g->off_time] = (double)(g->i + 1 - g->step_offset) * g->h;      /* model._steps * step_size */
     memcpy(s + g->off_torques, g->tau, 12 * sizeof(double));
     double t1 = now();
     if (g->record) {
