@@ -109,11 +109,12 @@ def test_an_early_stop_no_recording_a_stand_and_a_second_run_are_the_python_loop
     _same(runs=2, scenario="cobblestones-0.5")        # the second run: the set's clock and FMU states go on
 
 
-def test_a_plant_with_a_sensor_model_keeps_the_python_loop():
-    """The C loop copies the true state into the controller; a plant's sensing errors need the Python
-    loop's sensor model, so such a co-simulation does not take the C loop."""
-    _, native = _run(True, plant="sensor-noise", duration=0.2)
-    assert not native
+@pytest.mark.parametrize("plant", ["sensor-noise", "latency-4ms", "robot-like", "hyq-2017"])
+def test_a_plant_runs_the_c_loop_with_its_sensor_model_in_python_to_the_bit(plant):
+    """A plant's sensing errors and latency (hyq_cosim.plants.sensing) stay Python, called per tick (and per
+    step for a latency) as in the Python loop; the rest of the step runs in C, and the run is the same."""
+    (status, *_), native = _same(plant=plant, duration=0.6, scenario="cobblestones-0.5")
+    assert native
 
 
 def test_a_run_after_close_is_the_python_loops_error_not_a_crash():

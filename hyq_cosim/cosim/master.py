@@ -162,12 +162,11 @@ class CoSimulation:
         self.monitor = FailureMonitor(self.robot, failure)
         self.cause = ""                  # why the last run ended (empty when it ran to the end)
         self.timing = {"multibody": 0.0, "actuators": 0.0, "controller": 0.0, "glue": 0.0}
-        # the C loop, bound now (set-up, not run time) where it applies: no sensor model, one multibody step
-        # per actuator step, the compiled RCF as controller; elsewhere run() keeps the Python loop
+        # the C loop, bound now (set-up, not run time) where it applies: the multibody step is the actuator
+        # step, the controller the compiled RCF; elsewhere run() keeps the Python loop
         from controllers.codegen import CompiledRCF
         self._native = None
-        if (self.sensors is None and self.model.config.step_size == actuator_step
-                and type(self.controller) is CompiledRCF):
+        if self.model.config.step_size == actuator_step and type(self.controller) is CompiledRCF:
             from hyq_cosim.cosim.native_loop import NativeLoop
             self._native = NativeLoop(self)
 

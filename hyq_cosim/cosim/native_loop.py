@@ -1,7 +1,7 @@
 """The master's loop with its per-step work in C (``native/cosim_glue.c``): bit for bit the Python loop
 of :meth:`~hyq_cosim.cosim.master.CoSimulation.run`, which stays for what the C side does not cover (a
-plant's sensor model, more than one multibody step per actuator step, a controller that is not the
-compiled RCF).
+multibody step other than the actuator step, a controller that is not the compiled RCF). A plant's
+sensor model stays Python, called between the C calls as the Python loop calls it.
 
 Per actuator step, Python makes one C call before Exudyn's solve (the controller tick, the actuator
 chain, the contact kernel's forces) and one after it (the state readout, the recorded row, the failure
@@ -33,7 +33,8 @@ _vp, _d, _ll = ctypes.c_void_p, ctypes.c_double, ctypes.c_longlong
 
 class Glue(ctypes.Structure):
     """cosim_glue.c's ``Glue``, field by field in its order (its size is checked against the C side's)."""
-    _fields_ = ([("i", _ll), ("step_offset", _ll), ("ratio", _ll), ("record", _ll), ("h", _d), ("act_time", _d),
+    _fields_ = ([("i", _ll), ("step_offset", _ll), ("ratio", _ll), ("record", _ll), ("sensed", _ll), ("h", _d),
+                 ("act_time", _d),
                  ("kernel", _vp), ("kernel_step", _vp), ("kernel_readout", _vp), ("q", _vp), ("qd", _vp),
                  ("f", _vp), ("tau", _vp), ("snap", _vp)]
                 + [(f"off_{name}", _ll) for name in ("time", "torques", "joint_angles", "joint_velocities", "roll",
@@ -145,6 +146,10 @@ class NativeLoop:
         g.chain = acts._chain
         g.q, g.qd = _addr(model._q_view), _addr(model._qd_view)     # re-taken by every reset
         g.act_time, g.record = acts.time, int(record)
+        sensors = sim.sensors                # a plant's sensing errors and latency, in Python per tick
+        g.sensed = int(sensors is not None)
+        delayed = sensors is not None and sensors.latency_steps > 0
+        state, c_state, ratio = model.state(), ctrl.state, sim.ratio
         g.rec_robot, g.rec_act, g.rec_ctrl = _addr(rec.robot), _addr(rec.actuator), _addr(rec.controller)
         signal_block = acts.signal_block[:6]
         g.sig_block, g.sig_n, g.rec_act_stride = _addr(signal_block), signal_block.size, rec.actuator[0].size
@@ -166,6 +171,11 @@ class NativeLoop:
         status, cause = RunStatus.OK, ""
         try:
             for i in range(n):
+                if sensors is not None:              # as the Python loop: observed every step, read per tick
+                    if delayed:
+                        sensors.observe(state)
+                    if i % ratio == 0:
+                        sensors.fill(c_state, state)
                 rc = pre(ref)
                 if rc:
                     status, cause = self._pre_failure(sim, rc, steps * h)

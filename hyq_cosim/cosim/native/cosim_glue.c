@@ -48,6 +48,7 @@ typedef struct {
     long long step_offset;       /* i at the model's last reset: its clock counts steps since then */
     long long ratio;             /* actuator steps per controller tick */
     long long record;            /* write a row per step */
+    long long sensed;            /* a plant's sensor model fills the controller's state (Python, per tick) */
     double h;                    /* the actuator step = the multibody step [s] */
     double act_time;             /* the actuator set's clock */
     /* multibody: the kernel, Exudyn's live coordinates, the force and torque buffers, the snapshot */
@@ -103,12 +104,14 @@ EXPORT int glue_pre(Glue *g) {
     const double *s = g->snap;
     if (g->i % g->ratio == 0) {
         double *c = g->c_state;
-        c[g->st_roll] = s[g->off_roll];
-        c[g->st_pitch] = s[g->off_pitch];
-        memcpy(c + g->st_omega, s + g->off_omega, 3 * sizeof(double));
-        memcpy(c + g->st_q, s + g->off_joint_angles, 12 * sizeof(double));
-        memcpy(c + g->st_qd, s + g->off_joint_velocities, 12 * sizeof(double));
-        memcpy(c + g->st_tau, s + g->off_torques, 12 * sizeof(double));
+        if (!g->sensed) {         /* the true state (with a sensor model Python has filled it) */
+            c[g->st_roll] = s[g->off_roll];
+            c[g->st_pitch] = s[g->off_pitch];
+            memcpy(c + g->st_omega, s + g->off_omega, 3 * sizeof(double));
+            memcpy(c + g->st_q, s + g->off_joint_angles, 12 * sizeof(double));
+            memcpy(c + g->st_qd, s + g->off_joint_velocities, 12 * sizeof(double));
+            memcpy(c + g->st_tau, s + g->off_torques, 12 * sizeof(double));
+        }
         g->c_t[0] = s[g->off_time];
         if (g->rcf(g->arg, g->res, g->iw, g->w, 0) != 0) return GLUE_CONTROLLER_ERROR;
         for (long long k = 0; k < g->c_out_n; k++)
