@@ -221,7 +221,7 @@ class CoSimulation:
         if native is not None:
             if n > 0:
                 ctrl.reset(self.rcf.initial_memory())     # as the Python loop's first tick does
-            status, self.cause = native.run(self, n, rec, stop, record)
+            status, self.cause = native.run(self, n, rec, stop, record, signal_block)
             return status, rec
         for i in range(n):
             t0 = clock()

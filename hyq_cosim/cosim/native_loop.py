@@ -13,6 +13,7 @@ bit; tests/test_native_loop.py holds that on flat ground, on stones, with falls 
 from __future__ import annotations
 
 import ctypes
+import functools
 import time
 from pathlib import Path
 
@@ -54,12 +55,8 @@ class Glue(ctypes.Structure):
                    ("fail_index", _ll), ("fail_value", _d)])
 
 
+@functools.cache                 # built and loaded once per process
 def _lib() -> ctypes.CDLL:
-    global _LIB
-    try:
-        return _LIB
-    except NameError:
-        pass
     # no contraction into fused multiply-adds, no fast math: the C side must round as Python does
     lib = ctypes.CDLL(str(build_shared_library("cosim_glue", [_SOURCE], extra_flags=("-ffp-contract=off",
                                                                                     "-fno-fast-math"))))
@@ -70,7 +67,6 @@ def _lib() -> ctypes.CDLL:
     for name in ("glue_reset", "glue_pre", "glue_post"):
         getattr(lib, name).argtypes = [ctypes.POINTER(Glue)]
     lib.glue_pre.restype = lib.glue_post.restype = ctypes.c_int
-    _LIB = lib
     return lib
 
 
@@ -135,9 +131,10 @@ class NativeLoop:
         g.H = _addr(heights) if heights.size else None
         self._keep.append(heights)
 
-    def run(self, sim, n: int, rec, stop, record: bool) -> tuple[RunStatus, str]:
+    def run(self, sim, n: int, rec, stop, record: bool, signal_block: np.ndarray) -> tuple[RunStatus, str]:
         """``sim``'s run of ``n`` actuator steps into ``rec`` (the caller has reset the model, the monitor
-        and the controller's memory); its status and cause."""
+        and the controller's memory; ``signal_block``: the set's signals a row records); its status and
+        cause."""
         lib, g = self.lib, self.glue
         model, acts, ctrl, monitor = sim.model, sim.actuators, sim.controller, sim.monitor
         ref = ctypes.byref(g)
@@ -151,7 +148,6 @@ class NativeLoop:
         delayed = sensors is not None and sensors.latency_steps > 0
         state, c_state, ratio = model.state(), ctrl.state, sim.ratio
         g.rec_robot, g.rec_act, g.rec_ctrl = _addr(rec.robot), _addr(rec.actuator), _addr(rec.controller)
-        signal_block = acts.signal_block[:6]
         g.sig_block, g.sig_n, g.rec_act_stride = _addr(signal_block), signal_block.size, rec.actuator[0].size
         g.feet_des, g.stance = _addr(ctrl.feet_des), _addr(ctrl.stance)
         c = monitor.criteria                  # the monitor's criteria as they are now
